@@ -1,0 +1,20 @@
+"""finger_rl: deep-RL control of a prosthetic index finger.
+
+The finger model is in `finger_rl.finger` (Table 1, ranges, frames) with its URDF in
+`finger_rl.urdf`; the dynamics in `finger_rl.dynamics`; the task in `finger_rl.env`; the
+agents in `finger_rl.agents`; the command line in `finger_rl.cli`.
+"""
+
+from gymnasium.envs.registration import register, registry
+
+ENV_ID = "finger_rl/FingerTrajectory-v0"
+
+if ENV_ID not in registry:
+    register(
+        id=ENV_ID,
+        entry_point="finger_rl.env:FingerTrajectoryEnv",
+        vector_entry_point="finger_rl.env:FingerTrajectoryVectorEnv",
+        disable_env_checker=False,
+    )
+
+__version__ = "0.1.0"

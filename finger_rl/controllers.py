@@ -1,0 +1,91 @@
+"""The model-based reference: computed torque (inverse dynamics by RNEA) plus PD feedback.
+
+It acts through the env's public step like any policy: an observation in, an action in [-1, 1]
+out. It keeps its own clock (one call per step), so call reset() with each env reset.
+
+Both paths end exactly on the upper edge of all three joint ranges, the linear one still moving
+at pi/2 rad/s (SPEC §4). Tracked exactly, the finger grazes the edge and "fails" in the last
+steps. So the reference is the desired path pulled smoothly inside the edge,
+
+    theta_ref = U - m - softplus_beta(U - m - theta_d),
+
+which equals theta_d away from the edge and brakes to rest m + ln2/beta below it; its
+derivatives follow by the chain rule. The start, on the lower edge, is treated the same way.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from finger_rl import dynamics as dy
+from finger_rl import finger as fg
+from finger_rl import trajectory as tr
+from finger_rl.env import TORQUE_SCALE
+
+
+def _softplus(x, beta):
+    return np.logaddexp(0.0, beta * x) / beta
+
+
+def _sigmoid(x):
+    return 0.5 * (1.0 + np.tanh(0.5 * x))
+
+
+def braked_reference(selector, t, margin=1e-3, beta=2000.0):
+    """The desired joint path pulled inside both edges: (theta, theta_dot, theta_ddot).
+
+    theta_ref = L + m + sp(U - L - 2m - sp(U - m - theta_d)) ... is more than needed; the two
+    edges are far apart (>= pi/2), so the soft clips are applied one after the other."""
+    q, v, a = tr.desired_joints(selector, t)
+    for edge, sign in ((fg.JOINT_UPPER - margin, 1.0), (fg.JOINT_LOWER + margin, -1.0)):
+        # upper: q <- edge - sp(edge - q); lower: q <- edge + sp(q - edge)
+        x = sign * (edge - q)
+        s = _sigmoid(beta * x)  # d softplus / dx
+        q = edge - sign * _softplus(x, beta)
+        a = s * a - beta * s * (1.0 - s) * v * v * sign
+        v = s * v
+    return q, v, a
+
+
+class ComputedTorqueController:
+    """tau = RNEA(theta, theta_dot, a_ref), a_ref = theta_ddot_ref + Kd e_dot + Kp e, within 0.1 N m.
+
+    Gains are in acceleration units (1/s^2, 1/s): omega_n = 150 rad/s, critically damped.
+    """
+
+    def __init__(self, selector="sinusoidal", scale=1.0, finger: fg.Finger | None = None, inertia=None,
+                 omega_n: float = 150.0, margin: float = 1e-3, beta: float = 2000.0):
+        base = fg.PAPER_FINGER if finger is None else finger
+        self.dynamics = dy.FingerDynamics(base.at_scale(scale), inertia)
+        self.selector = tr.selector_weights(selector)
+        self.kp, self.kd = omega_n**2, 2.0 * omega_n
+        self.margin, self.beta = margin, beta
+        self._k = 0
+
+    def reset(self, selector=None, scale=None):
+        if selector is not None:
+            self.selector = tr.selector_weights(selector)
+        if scale is not None:
+            self.dynamics.set_scale(scale)
+        self._k = 0
+
+    def torque(self, q, v, t):
+        qr, vr, ar = braked_reference(self.selector, t, self.margin, self.beta)
+        a_ref = ar + self.kd * (vr - v) + self.kp * (qr - q)
+        # Saturate in acceleration space: tau(alpha) = bias + alpha D a_ref, with the largest
+        # alpha in [0, 1] that keeps every joint within 0.1 N m. Clipping each torque instead
+        # would break the coupling terms and throw the light distal joints out of range.
+        bias = self.dynamics.bias(q, v)
+        push = self.dynamics.mass_matrix(q) @ a_ref
+        limit = fg.EFFORT_LIMIT
+        with np.errstate(divide="ignore", invalid="ignore"):
+            room = np.where(push > 0, (limit - bias) / push, np.where(push < 0, (-limit - bias) / push, np.inf))
+        alpha = float(np.clip(np.min(room), 0.0, 1.0))
+        return np.clip(bias + alpha * push, -limit, limit)
+
+    def __call__(self, obs):
+        obs = np.asarray(obs, float)
+        q, v = obs[2:5], obs[5:8]
+        t = (self._k + 0.5) * tr.CONTROL_DT  # the middle of the step this torque is held for
+        self._k += 1
+        return self.torque(q, v, t) / TORQUE_SCALE
