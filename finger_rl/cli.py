@@ -32,17 +32,44 @@ def cmd_urdf(args):
     return 0
 
 
+def cmd_main(args):
+    """The main job: the finger at the paper's four scales, then the model-based reference."""
+    from finger_rl import evaluate as ev
+    from finger_rl import finger as fg
+    from finger_rl import urdf
+    from finger_rl.controllers import ComputedTorqueController
+
+    out = Path(args.out)
+    for s in fg.PAPER_SCALES:
+        finger = fg.paper_finger(s)
+        path = urdf.write_urdf(finger, out / f"urdf_scale_{s:g}")
+        print(urdf.mass_property_table(finger))
+        print(f"wrote {path}\n")
+    print("computed-torque reference (RNEA + PD), waypoint error in mm at the 25 waypoint instants:")
+    print(f"{'selector':<11} {'scale':>5} {'steps':>5} {'return':>8} {'mean':>7} {'std':>7} {'max':>7}")
+    for sel in ("sinusoidal", "linear", "M5050"):
+        for s in fg.PAPER_SCALES:
+            ro = ev.rollout(ComputedTorqueController(sel, s), sel, s)
+            e = ev.waypoint_errors_mm(ro)
+            print(f"{sel:<11} {s:5.2f} {ro['steps']:5d} {ro['ret']:8.1f} {e.mean():7.3f} {e.std():7.3f} {e.max():7.3f}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="finger-rl", description="Deep-RL control of a prosthetic index finger (Rubio et al., Robotics 2025).")
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("urdf", help="write a finger URDF and its frustum meshes")
     p.add_argument("--scale", type=_scale, default=1.0, help="uniform finger scale, 0.5-2.0 (the paper used 0.9-1.25)")
-    p.add_argument("--inertia", choices=None, default=None, help="inertia source: paper (Table 1, the paper preset's default) or mesh (trimesh)")
+    p.add_argument("--inertia", default=None, help="inertia source: paper (Table 1, the paper preset's default) or mesh (trimesh)")
     p.add_argument("--anthropometry", type=Path, default=None, help="TOML file describing your own finger (see finger_rl/finger.py)")
     p.add_argument("--out", type=Path, required=True, help="output folder; gets finger.urdf and meshes/")
     p.add_argument("--mesh-dir", type=Path, default=None, help="mesh folder (default OUT/meshes)")
     p.set_defaults(func=cmd_urdf)
+
+    p = sub.add_parser("main", help="the main job of `make run`: URDFs at the paper's scales and the reference controller")
+    p.add_argument("--out", type=Path, default=Path("out"), help="output folder")
+    p.set_defaults(func=cmd_main)
     return parser
 
 

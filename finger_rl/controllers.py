@@ -54,12 +54,13 @@ class ComputedTorqueController:
     """
 
     def __init__(self, selector="sinusoidal", scale=1.0, finger: fg.Finger | None = None, inertia=None,
-                 omega_n: float = 150.0, margin: float = 1e-3, beta: float = 2000.0):
+                 omega_n: float = 150.0, margin: float = 1e-3, beta: float = 2000.0, torque_limit=fg.EFFORT_LIMIT):
         base = fg.PAPER_FINGER if finger is None else finger
         self.dynamics = dy.FingerDynamics(base.at_scale(scale), inertia)
         self.selector = tr.selector_weights(selector)
         self.kp, self.kd = omega_n**2, 2.0 * omega_n
         self.margin, self.beta = margin, beta
+        self.limit = np.broadcast_to(np.asarray(torque_limit, float), (3,)).copy()  # N m per joint
         self._k = 0
 
     def reset(self, selector=None, scale=None):
@@ -77,7 +78,7 @@ class ComputedTorqueController:
         # would break the coupling terms and throw the light distal joints out of range.
         bias = self.dynamics.bias(q, v)
         push = self.dynamics.mass_matrix(q) @ a_ref
-        limit = fg.EFFORT_LIMIT
+        limit = self.limit
         with np.errstate(divide="ignore", invalid="ignore"):
             room = np.where(push > 0, (limit - bias) / push, np.where(push < 0, (-limit - bias) / push, np.inf))
         alpha = float(np.clip(np.min(room), 0.0, 1.0))

@@ -279,7 +279,9 @@ class FingerTrajectoryVectorEnv(VectorEnv):
     def _per_env(self, value, what):
         """One value for every finger, or a list of num_envs values. A selector is one value
         when it is a name or a pair of numbers."""
-        single = isinstance(value, str) or np.ndim(value) == 0
+        # (no np.ndim on lists: a list mixing names and weight pairs is ragged)
+        single = isinstance(value, str) or not isinstance(value, (list, tuple, np.ndarray)) or (
+            isinstance(value, np.ndarray) and value.ndim == 0)
         if what == "selector" and not single:
             single = all(isinstance(x, (int, float, np.number)) for x in value)
         if single:

@@ -62,9 +62,10 @@ def parse_selector(text: str):
     """A CLI selector: a name, or 'w_s,w_l'."""
     if "," in text:
         try:
-            return selector_weights([float(x) for x in text.split(",")])
+            weights = [float(x) for x in text.split(",")]
         except ValueError:
             raise SelectorError(f"selector weights must be numbers, got {text!r}") from None
+        return selector_weights(weights)
     return selector_weights(text)
 
 

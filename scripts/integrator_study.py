@@ -3,8 +3,8 @@
 Three representative 1 s torque sequences along the sinusoidal path, each a fixed feedback law
 run in closed loop with every candidate and with `paper` (Dormand-Prince 5(4) at 1e-5 s):
 
-  bang-bang  computed torque at omega_n = 1500 rad/s on the linear path: on the 0.1 N m
-             limit for most of the first 100 ms, then at it again while braking at the end
+  bang-bang  computed torque at omega_n = 400 rad/s on the linear path: on the 0.1 N m limit
+             through the start, and again while braking at the end
   random     gravity compensation + PD + uniform noise of +-0.05 N m, clipped to 0.1 N m
   smooth     computed torque along the path + gentle PD, clipped to 0.1 N m
 
@@ -25,6 +25,7 @@ from finger_rl import trajectory as tr
 from finger_rl.controllers import ComputedTorqueController
 
 CANDIDATES = ["euler-10", "euler-50", "rk4-1", "rk4-2", "rk4-3", "rk4-4", "rk4-5", "dopri5-1", "dopri5-2"]
+FLOOR_LIMIT_M = 1e-7  # a sequence ranks integrators only if `paper` at half its step agrees to this
 TOLERANCE_M = 1e-6
 
 
@@ -43,8 +44,9 @@ def run(kind: str, integrator: str, steps: int, seed: int = 0):
     The noise floor printed first (`paper` against itself at half the step) shows the
     sequences here are not chaotic.
     """
+    seed = seed + (1 if kind.endswith("-2") else 0)
     noise = np.random.default_rng(seed).uniform(-0.05, 0.05, (steps, 3))
-    saturating = ComputedTorqueController("linear", omega_n=1500.0)
+    saturating = ComputedTorqueController("linear", omega_n=400.0)
     dyn = dy.FingerDynamics(integrator=integrator)
     q, v = fg.REST.copy(), np.zeros(3)
     tips, elapsed = [], 0.0
@@ -52,7 +54,7 @@ def run(kind: str, integrator: str, steps: int, seed: int = 0):
         qd, vd, ad = tr.desired_joints("sinusoidal", k * tr.CONTROL_DT)
         if kind == "bang-bang":
             tau = saturating.torque(q, v, k * tr.CONTROL_DT)
-        elif kind == "random":
+        elif kind.startswith("random"):
             tau = dyn.gravity(q) + KP * (qd - q) + KD * (vd - v) + noise[k - 1]
         else:  # smooth: computed torque along the path with gentle PD
             tau = dyn.rnea(qd, vd, ad) + KP * (qd - q) + KD * (vd - v)
@@ -69,10 +71,14 @@ def main():
     parser.add_argument("--quick", action="store_true", help="200 steps instead of the full 1000")
     args = parser.parse_args()
     steps = 200 if args.quick else tr.EPISODE_STEPS
-    kinds = ("bang-bang", "random", "smooth")
+    kinds = ("bang-bang", "random", "random-2", "smooth")
     reference = {kind: run(kind, "paper", steps)[0] for kind in kinds}
     floor = [np.linalg.norm(run(kind, "dopri5-200", steps)[0] - reference[kind], axis=1).max() for kind in kinds]
-    print("noise floor: 'paper' against itself at half the step (um): " + " ".join(f"{f * 1e6:.2e}" for f in floor))
+    print("noise floor: 'paper' against itself at half the step (um): " + " ".join(f"{k} {f * 1e6:.2e}" for k, f in zip(kinds, floor)))
+    ranked = [f <= FLOOR_LIMIT_M for f in floor]
+    for kind, ok in zip(kinds, ranked):
+        if not ok:
+            print(f"  {kind}: not converged even for `paper`, so it cannot rank integrators at 1 um; shown, not used")
     print(f"max fingertip deviation from 'paper' over {steps} steps (um), and time per 1 ms step (us)")
     print(f"{'integrator':<10} " + " ".join(f"{k:>10}" for k in kinds) + f" {'us/step':>9}")
     passing = []
@@ -83,7 +89,7 @@ def main():
             devs.append(np.linalg.norm(tips - reference[kind], axis=1).max())
             times.append(per_step)
         us = 1e6 * float(np.median(times))
-        ok = max(devs) <= TOLERANCE_M
+        ok = max(d for d, r in zip(devs, ranked) if r) <= TOLERANCE_M
         print(f"{name:<10} " + " ".join(f"{d * 1e6:10.4f}" for d in devs) + f" {us:9.1f} {'ok' if ok else ''}")
         if ok:
             passing.append((us, name))

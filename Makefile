@@ -1,0 +1,39 @@
+# `make run`: set up .venv and run the main job. `make test`: set up .venv and run the tests.
+PYTHON ?= python3
+VENV ?= .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed-stamp
+OUT ?= out
+
+.PHONY: install run test bench assets clean browser
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	# exactly the CPU wheel on this disk first; the pyproject range then installs nothing more
+	$(PY) -m pip install --quiet torch==2.13.0
+	$(PY) -m pip install --quiet -e ".[test]"
+	touch $(STAMP)
+
+install: $(STAMP)
+
+# Chromium for the browser replay test (Debian's package; skipped only where apt cannot run)
+browser:
+	@command -v chromium >/dev/null 2>&1 || { (apt-get update -qq && apt-get install -y -qq chromium >/dev/null) || echo "note: chromium could not be installed; the browser test will be skipped"; }
+
+run: install
+	$(VENV)/bin/finger-rl main --out $(OUT)
+
+test: install browser
+	$(PY) -m pytest -q
+
+bench: install
+	$(PY) scripts/bench_dynamics.py
+	$(PY) scripts/bench_env.py
+
+# regenerate the committed urdf/finger.urdf and meshes/ (scale 1.0, paper preset)
+assets: install
+	$(VENV)/bin/finger-rl urdf --scale 1.0 --out urdf --mesh-dir meshes
+
+clean:
+	rm -rf $(VENV) $(OUT)

@@ -1,0 +1,191 @@
+"""Deterministic rollouts and the paper's metrics (SPEC §8), plus the report against the paper.
+
+The primary error is at the 25 waypoint instants (40, 80, ..., 1000 ms) against the desired
+fingertip at that instant; the dense error over all steps against the continuous path is
+reported beside it (SPEC §8, a choice the paper leaves open). Errors are in mm, torques N mm.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from finger_rl import finger as fg
+from finger_rl import trajectory as tr
+from finger_rl.env import FingerTrajectoryEnv
+from finger_rl.io import atomic_write_text
+
+# SPEC §8, for the report.
+PAPER_ERRORS_MM = {  # scale: {selector: (mean, std)}
+    1.0: {"sinusoidal": (3.984, 2.899), "linear": (3.220, 1.419)},
+    0.9: {"sinusoidal": (3.495, 2.612), "linear": (2.760, 1.208)},
+    1.1: {"sinusoidal": (4.069, 2.963), "linear": (3.417, 1.752)},
+    1.25: {"sinusoidal": (4.635, 3.401), "linear": (3.915, 2.028)},
+}
+PAPER_FINAL_POINT_MM = {"sinusoidal": ((-25.249, -27.611), 4.883), "linear": ((-25.503, -26.405), 4.772)}
+PAPER_MAX_MIN_MM = {"sinusoidal": (16.241, 0.081), "linear": (10.563, 0.225)}
+PAPER_PEAK_TORQUE_J1_NMM = {"sinusoidal": 97.512, "linear": 80.898}
+PAPER_TABLE2_MM = {
+    "M2575": {"own": (4.952, 2.467), "linear": (4.428, 2.146), "sinusoidal": (22.53, 10.91)},
+    "M5050": {"own": (5.976, 2.973), "linear": (17.92, 9.607), "sinusoidal": (8.178, 4.096)},
+    "M7525": {"own": (5.001, 3.100), "linear": (22.40, 12.43), "sinusoidal": (4.330, 2.429)},
+}
+MIXTURES = ("M2575", "M5050", "M7525")
+
+
+def rollout(policy, selector="sinusoidal", scale=1.0, env: FingerTrajectoryEnv | None = None, **env_kwargs):
+    """Run one noiseless episode; returns per-step arrays (time, q, v, torque, fingertip, target,
+    reward) and the totals. `policy` maps an observation (8,) to an action (3,)."""
+    env = env or FingerTrajectoryEnv(selector=selector, scale=scale, **env_kwargs)
+    obs, _ = env.reset(options={"selector": selector, "scale": scale})
+    if hasattr(policy, "reset"):
+        policy.reset(selector=selector, scale=scale) if _takes_kwargs(policy.reset) else policy.reset()
+    rec = {k: [] for k in ("time", "q", "v", "torque", "fingertip", "target", "reward")}
+    failure = False
+    while True:
+        obs, reward, terminated, truncated, info = env.step(policy(obs))
+        rec["time"].append(info["time"])
+        rec["q"].append(obs[2:5])
+        rec["v"].append(obs[5:8])
+        rec["torque"].append(info["torque"])
+        rec["fingertip"].append(info["fingertip"])
+        rec["target"].append(info["target"])
+        rec["reward"].append(reward)
+        if terminated or truncated:
+            failure = bool(info["failure"])
+            break
+    out = {k: np.array(v) for k, v in rec.items()}
+    out.update(selector=tr.selector_weights(selector), scale=float(scale), lengths=env.dynamics.lengths,
+               steps=len(out["time"]), failure=failure, ret=float(out["reward"].sum()))
+    return out
+
+
+def _takes_kwargs(fn):
+    import inspect
+
+    try:
+        params = inspect.signature(fn).parameters
+    except (TypeError, ValueError):
+        return False
+    return "selector" in params
+
+
+def _stats(errors_mm):
+    e = np.asarray(errors_mm, float)
+    if e.size == 0:
+        return {"mean": math.nan, "std": math.nan, "max": math.nan, "min": math.nan, "n": 0}
+    return {"mean": float(e.mean()), "std": float(e.std()), "max": float(e.max()), "min": float(e.min()), "n": int(e.size)}
+
+
+def waypoint_errors_mm(ro, against=None):
+    """Fingertip error (mm) at the waypoint instants reached, against the desired path of
+    `against` (default the rollout's own selector) at that instant."""
+    against = ro["selector"] if against is None else against
+    reached = tr.WAYPOINT_STEPS[tr.WAYPOINT_STEPS <= ro["steps"]]
+    desired = tr.desired_fingertip(against, reached * tr.CONTROL_DT, ro["lengths"])
+    return np.linalg.norm(ro["fingertip"][reached - 1] - desired, axis=1) * 1e3
+
+
+def dense_errors_mm(ro, against=None):
+    against = ro["selector"] if against is None else against
+    desired = tr.desired_fingertip(against, ro["time"], ro["lengths"])
+    return np.linalg.norm(ro["fingertip"] - desired, axis=1) * 1e3
+
+
+def metrics(ro) -> dict:
+    """SPEC §8 metrics of one rollout."""
+    final_desired = tr.desired_fingertip(ro["selector"], tr.DURATION, ro["lengths"]) * 1e3
+    final = ro["fingertip"][-1] * 1e3
+    torque_nmm = ro["torque"] * 1e3
+    return {
+        "selector": tr.selector_name(ro["selector"]),
+        "scale": ro["scale"],
+        "steps": ro["steps"],
+        "completed": ro["steps"] == tr.EPISODE_STEPS and not ro["failure"],
+        "failure": ro["failure"],
+        "return": ro["ret"],
+        "waypoint_error_mm": _stats(waypoint_errors_mm(ro)),
+        "dense_error_mm": _stats(dense_errors_mm(ro)),
+        "final_point_mm": final.tolist(),
+        "final_error_mm": float(np.linalg.norm(final - final_desired)) if ro["steps"] == tr.EPISODE_STEPS else math.nan,
+        "peak_torque_nmm": np.abs(torque_nmm).max(axis=0).tolist(),
+        "first_step_torque_nmm": torque_nmm[0].tolist(),
+    }
+
+
+def table2(policy, scale=1.0, rollouts=None) -> dict:
+    """Each mixture's fingertip path against its own mix, the linear and the sinusoidal path."""
+    out = {}
+    for mix in MIXTURES:
+        ro = rollouts[mix] if rollouts else rollout(policy, mix, scale)
+        out[mix] = {
+            "own": _stats(waypoint_errors_mm(ro)),
+            "linear": _stats(waypoint_errors_mm(ro, "linear")),
+            "sinusoidal": _stats(waypoint_errors_mm(ro, "sinusoidal")),
+            "steps": ro["steps"],
+        }
+    return out
+
+
+def evaluate_policy(policy, scales=fg.PAPER_SCALES, selectors=("sinusoidal", "linear"), mixtures=True) -> dict:
+    """Everything the report needs: per scale and selector, and Table 2 at scale 1."""
+    results = {"scales": {}, "table2": None}
+    for s in scales:
+        results["scales"][f"{s:g}"] = {tr.selector_name(tr.selector_weights(sel)): metrics(rollout(policy, sel, s)) for sel in selectors}
+    if mixtures:
+        results["table2"] = table2(policy, 1.0)
+    return results
+
+
+def _pm(stats):
+    return f"{stats['mean']:.3f} ± {stats['std']:.3f}" if stats["n"] else "n/a"
+
+
+def report_markdown(results: dict, title: str, source: str, figures=()) -> str:
+    lines = [f"# {title}", "", f"Policy: `{source}`. Deterministic rollouts; errors in mm at the 25 waypoint instants "
+             "(40, 80, ..., 1000 ms) against the desired fingertip there (SPEC §8). Paper values from Rubio et al. 2025.", ""]
+    lines += ["## Waypoint error by finger scale", "",
+              "| scale | selector | steps | return | waypoint error (mm) | paper (mm) | dense error (mm) | max / min (mm) | final point (mm) | final error (mm) | peak torque J1, J2, J3 (N mm) |",
+              "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for s, per in results["scales"].items():
+        for sel, m in per.items():
+            paper = PAPER_ERRORS_MM.get(float(s), {}).get(sel)
+            paper_txt = f"{paper[0]:.3f} ± {paper[1]:.3f}" if paper else "-"
+            w = m["waypoint_error_mm"]
+            lines.append(
+                f"| {s} | {sel} | {m['steps']} | {m['return']:.1f} | {_pm(w)} | {paper_txt} | {_pm(m['dense_error_mm'])} | "
+                f"{w['max']:.3f} / {w['min']:.3f} | ({m['final_point_mm'][0]:.3f}, {m['final_point_mm'][1]:.3f}) | {m['final_error_mm']:.3f} | "
+                + ", ".join(f"{t:.2f}" for t in m["peak_torque_nmm"]) + " |")
+    one = results["scales"].get("1")
+    if one:
+        lines += ["", "## Scale 1.0 against the paper's other figures", "", "| selector | figure | ours | paper |", "|---|---|---|---|"]
+        for sel in ("sinusoidal", "linear"):
+            if sel not in one:
+                continue
+            m = one[sel]
+            (px, py), perr = PAPER_FINAL_POINT_MM[sel]
+            pmax, pmin = PAPER_MAX_MIN_MM[sel]
+            lines.append(f"| {sel} | final point (mm) | ({m['final_point_mm'][0]:.3f}, {m['final_point_mm'][1]:.3f}) | ({px}, {py}) |")
+            lines.append(f"| {sel} | final-point error (mm) | {m['final_error_mm']:.3f} | {perr} |")
+            lines.append(f"| {sel} | max / min waypoint error (mm) | {m['waypoint_error_mm']['max']:.3f} / {m['waypoint_error_mm']['min']:.3f} | {pmax} / {pmin} |")
+            lines.append(f"| {sel} | joint-1 torque at step 1 (N mm) | {m['first_step_torque_nmm'][0]:.3f} | {PAPER_PEAK_TORQUE_J1_NMM[sel]} |")
+    if results.get("table2"):
+        lines += ["", "## Table 2: mixtures (scale 1.0)", "",
+                  "| input | steps | vs its own mix | paper | vs linear | paper | vs sinusoidal | paper |", "|---|---|---|---|---|---|---|---|"]
+        for mix, row in results["table2"].items():
+            p = PAPER_TABLE2_MM[mix]
+            lines.append(f"| {mix} | {row['steps']} | {_pm(row['own'])} | {p['own'][0]} ± {p['own'][1]} | {_pm(row['linear'])} | "
+                         f"{p['linear'][0]} ± {p['linear'][1]} | {_pm(row['sinusoidal'])} | {p['sinusoidal'][0]} ± {p['sinusoidal'][1]} |")
+    if figures:
+        lines += ["", "## Figures", ""] + [f"![{Path(f).stem}]({Path(f).name})" for f in figures]
+    return "\n".join(lines) + "\n"
+
+
+def write_results(results: dict, out_dir, title: str, source: str, figures=()):
+    out_dir = Path(out_dir)
+    atomic_write_text(out_dir / "results.json", json.dumps(results, indent=2, default=float))
+    atomic_write_text(out_dir / "report.md", report_markdown(results, title, source, figures))
+    return out_dir / "results.json", out_dir / "report.md"

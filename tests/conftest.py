@@ -1,0 +1,91 @@
+"""Shared helpers for the test suite.
+
+Expected values in the tests are computed from SPEC formulas (../shared/reference/SPEC.md),
+never copied from the implementation. The helpers here restate those formulas once.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parent.parent
+
+# SPEC §1 Table 1, restated here so the tests do not read it from the code under test.
+SPEC_L = np.array([45.30e-3, 25.60e-3, 24.50e-3])  # m
+SPEC_LC = np.array([28.70e-3, 17.80e-3, 13.40e-3])  # m
+SPEC_M = np.array([17.10e-3, 6.40e-3, 3.60e-3])  # kg
+SPEC_I = np.array([3.33e-6, 4.36e-7, 1.44e-7])  # kg m^2
+SPEC_DENSITY = 1160.0
+SPEC_G = 9.81
+SPEC_LOWER = np.array([math.pi / 2, 0.0, 0.0])
+SPEC_UPPER = np.array([math.pi, math.pi / 2, math.pi / 2])
+SCALES = (0.5, 0.9, 1.0, 1.25, 2.0)
+
+
+def spec_fingertip(theta, lengths):
+    """SPEC §2: p = sum_i l_i (cos phi_i, sin phi_i), phi the cumulative angles."""
+    theta = np.asarray(theta, float)
+    phi = np.cumsum(theta, axis=-1)
+    return np.stack([(lengths * np.cos(phi)).sum(-1), (lengths * np.sin(phi)).sum(-1)], axis=-1)
+
+
+def spec_desired_joints(ws, wl, t):
+    """SPEC §4 Eq. 5-10 (and the mixture rule): desired angles and velocities at t."""
+    t = np.asarray(t, float)
+    sin_th1 = math.pi / 2 * np.sin(math.pi * t / 2) + math.pi / 2
+    sin_th2 = math.pi / 2 * np.sin(math.pi * t / 2)
+    sin_dth = math.pi**2 / 4 * np.cos(math.pi * t / 2)
+    lin_th1 = math.pi / 2 * (t + 1)
+    lin_th2 = math.pi / 2 * t
+    lin_dth = np.full_like(t, math.pi / 2)
+    th = np.stack([ws * sin_th1 + wl * lin_th1, ws * sin_th2 + wl * lin_th2, ws * sin_th2 + wl * lin_th2], axis=-1)
+    dth = np.stack([ws * sin_dth + wl * lin_dth] * 3, axis=-1)
+    return th, dth
+
+
+def spec_tracking_reward(e):
+    """SPEC §5 Eq. 14."""
+    return 5.0 * math.exp(math.log(0.001) / 0.2 * e) - 5.0
+
+
+def spec_failure_reward(excess_norm):
+    """SPEC §5 Eq. 11."""
+    return 10.0 * math.exp(math.log(0.001) / 0.5 * excess_norm) - 20.0
+
+
+def spec_excess(q):
+    """SPEC §5: E_i, the amount each joint is beyond its range."""
+    q = np.asarray(q, float)
+    e = np.zeros(3)
+    for i in range(3):
+        if q[i] < SPEC_LOWER[i]:
+            e[i] = SPEC_LOWER[i] - q[i]
+        elif q[i] > SPEC_UPPER[i]:
+            e[i] = q[i] - SPEC_UPPER[i]
+    return e
+
+
+def rel_err(a, b):
+    """Norm-relative difference |a - b| / |b| (b the reference)."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    return float(np.linalg.norm(a - b) / np.linalg.norm(b))
+
+
+def run_cli(*args, cwd=None, timeout=120):
+    """Run `python -m finger_rl.cli ARGS` in a fresh process; returns CompletedProcess."""
+    env = dict(os.environ)
+    env.pop("PYTHONWARNINGS", None)
+    return subprocess.run([sys.executable, "-m", "finger_rl.cli", *map(str, args)], capture_output=True, text=True,
+                          cwd=cwd, env=env, timeout=timeout)
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(20250049)
