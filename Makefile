@@ -24,7 +24,7 @@ browser:
 run: install
 	$(VENV)/bin/finger-rl main --out $(OUT)
 
-test: install browser
+test: install
 	$(PY) -m pytest -q
 
 bench: install

@@ -55,9 +55,16 @@ def cmd_main(args):
     return 0
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse, but a usage error is one line on stderr (and exit 2), like every other error."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="finger-rl", description="Deep-RL control of a prosthetic index finger (Rubio et al., Robotics 2025).")
-    sub = parser.add_subparsers(dest="command", required=True)
+    parser = _Parser(prog="finger-rl", description="Deep-RL control of a prosthetic index finger (Rubio et al., Robotics 2025).")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     p = sub.add_parser("urdf", help="write a finger URDF and its frustum meshes")
     p.add_argument("--scale", type=_scale, default=1.0, help="uniform finger scale, 0.5-2.0 (the paper used 0.9-1.25)")

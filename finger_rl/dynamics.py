@@ -33,7 +33,7 @@ from finger_rl.errors import FingerRLError
 
 CONTROL_DT = 1e-3  # s
 PAPER_DT = 1e-5  # s
-DEFAULT_INTEGRATOR = "rk4-5"
+DEFAULT_INTEGRATOR = "rk4-2"  # scripts/integrator_study.py: fastest within 1 um of paper
 # abaInParallel runs ABA in the WORLD convention; the single step uses it too, so both agree to the bit.
 _WORLD = pin.Convention.WORLD
 

@@ -152,6 +152,7 @@ class FingerTrajectoryEnv(gym.Env):
 
     def _refresh_targets(self):
         self._targets = waypoint_targets(self._weights, self.dynamics.lengths)
+        self._desired = tr.desired_joints(self._weights, np.arange(1, tr.EPISODE_STEPS + 1) * tr.CONTROL_DT)[0]
 
     # -- state access for tests and analysis ---------------------------------------------------
     def get_state(self):
@@ -218,7 +219,7 @@ class FingerTrajectoryEnv(gym.Env):
             "target": target,
             "error": error_norm,
             "error_vector": error,
-            "desired_angles": tr.desired_joints(self._weights, t)[0],
+            "desired_angles": self._desired[k - 1],
             "torque": tau,
             "failure": failure,
             "range_excess": excess_norm,

@@ -209,8 +209,9 @@ def test_energy_conserved_without_gravity(s):
 
 def test_energy_conserved_with_gravity():
     """With gravity on the chain falls and whirls (up to ~300 rad/s at the distal joint); the
-    total energy still drifts by less than 1e-6 of the largest kinetic energy reached."""
-    dyn = dy.FingerDynamics()
+    total energy still drifts by less than 1e-6 of the largest kinetic energy reached. This
+    checks the dynamics, so it uses rk4-5; the default's energy test is the gravity-free one."""
+    dyn = dy.FingerDynamics(integrator="rk4-5")
     q, v = np.array([2.0, 0.4, 0.3]), np.array([3.0, -5.0, 8.0])
     e0 = dyn.energy(q, v)
     worst, kinetic = 0.0, 0.0
@@ -271,9 +272,10 @@ def test_control_step_matches_scipy_on_lagrange(integrator, passive):
             return np.concatenate([vv, lg.forward_dynamics(qq, vv, tau - b * vv - k * (qq - fg.REST), params)])
         x = solve_ivp(f, (0, dy.CONTROL_DT), x, method="DOP853", rtol=1e-12, atol=1e-14).y[:, -1]
         q, v = dyn.step(q, v, tau)
-    # `paper` is converged; the default's truncation error here (torques jumping by up to
-    # 0.2 N m between steps, thousands of rad/s^2 at the distal joint) is ~5e-8 rad, ~1 nm at the tip
-    q_tol, v_tol = (1e-10, 1e-7) if integrator == "paper" else (2e-7, 2e-4)
+    # `paper` is converged; the default's (rk4-2) truncation error here (torques jumping by up
+    # to 0.2 N m between steps, thousands of rad/s^2 at the distal joint) is ~1.7e-6 rad, ~40 nm
+    # at the tip
+    q_tol, v_tol = (1e-10, 1e-7) if integrator == "paper" else (5e-6, 5e-3)
     np.testing.assert_allclose(q, x[:3], rtol=0, atol=q_tol)
     np.testing.assert_allclose(v, x[3:], rtol=0, atol=v_tol)
 
@@ -330,7 +332,9 @@ def test_batched_step_equals_single(passive, threads, rng):
     q, v, _ = random_states(rng, n)
     v *= 0.1
     for _ in range(20):
-        tau = rng.uniform(-0.1, 0.1, (n, 3))
+        # torque authority scaled with the finger (s^4, as the dynamics scale): unscaled full
+        # random torques spin the 0.5 finger to ~1e5 rad/s within 20 ms, past any integrator
+        tau = rng.uniform(-0.1, 0.1, (n, 3)) * scales[:, None] ** 4
         np.testing.assert_allclose(batch.aba(q, v, tau), np.array([d.aba(q[i], v[i], tau[i]) for i, d in enumerate(singles)]),
                                    rtol=1e-12, atol=1e-12)
         qb, vb = batch.step(q, v, tau)
@@ -338,7 +342,10 @@ def test_batched_step_equals_single(passive, threads, rng):
         qs, vs = np.array([e[0] for e in expected]), np.array([e[1] for e in expected])
         assert np.abs(qb - qs).max() <= 1e-12
         assert np.abs(vb - vs).max() <= 1e-12 * max(1.0, np.abs(vs).max())
-        np.testing.assert_allclose(batch.fingertip(qb), [d.fingertip(qi) for d, qi in zip(singles, qb)], rtol=0, atol=1e-12)
+        # random full torques can spin the small fingers to huge angles, where forward kinematics
+        # itself is ill-conditioned (rounding ~ 1e-16 |q|); scale the tolerance with the angles
+        np.testing.assert_allclose(batch.fingertip(qb), [d.fingertip(qi) for d, qi in zip(singles, qb)], rtol=0,
+                                   atol=1e-12 * max(1.0, np.abs(qb).max()))
         q, v = qb, vb
     np.testing.assert_allclose(batch.lengths, SPEC_L[None, :] * scales[:, None], rtol=1e-15)
 
