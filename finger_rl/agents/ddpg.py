@@ -244,7 +244,8 @@ class DDPG:
         soft_update(self.critic_target, self.critic, c.tau)
         soft_update(self.actor_target, self.actor, c.tau)
         self.updates += 1
-        return {"critic_loss": float(critic_loss), "actor_loss": float(actor_loss), "bc_loss": float(bc_loss), "q": float(q.mean())}
+        return {"critic_loss": float(critic_loss.detach()), "actor_loss": float(actor_loss.detach()),
+                "bc_loss": float(bc_loss.detach()), "q": float(q.detach().mean())}
 
     def behaviour_clone(self, demo_obs, demo_action, rng: np.random.Generator, updates: int, batch_size: int, lr: float):
         """Supervised pre-training of the actor on demonstrations (MSE on actions)."""
