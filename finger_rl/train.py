@@ -37,7 +37,7 @@ from finger_rl.agents.ddpg import DDPG, OUNoise, ReplayBuffer
 from finger_rl.config import TrainConfig, config_from_dict
 from finger_rl.controllers import ComputedTorqueController
 from finger_rl.env import TORQUE_SCALE, FingerTrajectoryEnv
-from finger_rl.errors import CheckpointError, ConfigError
+from finger_rl.errors import CheckpointError
 from finger_rl.io import atomic_torch_save, atomic_write_text, check_writable_dir
 
 START_STEPS, START_REPEATS = 10, 50
@@ -371,11 +371,3 @@ def _update_bar(bar, s: LoopState):
         post["mm"] = "/".join(f"{ev_[k]['waypoint_mm']:.2f}" for k in ("sinusoidal", "linear"))
     bar.set_postfix(post, refresh=False)
 
-
-def resolve_config(spec):
-    from finger_rl.config import load_config
-
-    try:
-        return load_config(spec)
-    except ConfigError:
-        raise
