@@ -57,6 +57,7 @@ class TrainConfig:
     bc_episodes: int = 0  # computed-torque demonstration episodes per selector (0: none)
     bc_noise: float = 0.0  # action noise injected while recording demos (DART), action units
     bc_margin: tuple = (1e-3, 1e-3)  # the demonstrator aims this far (rad) inside the (lower, upper) range edges
+    bc_end_repeats: int = 1  # demo states of the last 100 steps (where both paths settle onto the upper edges) enter the clone's data this many times
     bc_updates: int = 0  # behaviour-cloning updates of the actor before RL
     bc_dagger_rounds: int = 0  # DAgger rounds after cloning: the clone drives, the controller labels
     bc_dagger_episodes: int = 2  # clone-driven episodes per selector in each DAgger round
@@ -111,7 +112,8 @@ class TrainConfig:
             v = getattr(self, key)
             check(isinstance(v, (int, float)) and math.isfinite(v) and 0 < v <= 1, f"{key} must be in (0, 1], got {v!r}")
         check(0 <= self.gamma < 1, f"gamma must be in [0, 1), got {self.gamma!r}")
-        for key in ("batch_size", "buffer_size", "updates_per_step", "td3_policy_delay", "eval_every_iterations", "bc_batch_size", "torch_threads"):
+        for key in ("batch_size", "buffer_size", "updates_per_step", "td3_policy_delay", "eval_every_iterations", "bc_batch_size", "torch_threads",
+                    "bc_end_repeats"):
             v = getattr(self, key)
             check(isinstance(v, int) and not isinstance(v, bool) and v >= 1, f"{key} must be an integer >= 1, got {v!r}")
         for key in ("bc_episodes", "bc_updates", "seed", "critic_warmup", "bc_dagger_rounds", "bc_dagger_episodes"):

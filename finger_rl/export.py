@@ -3,7 +3,7 @@
     finger-rl export runs/fast-ddpg-s0 --format torchscript --out policy.pt
     finger-rl export runs/fast-ddpg-s0/best.pt --format onnx --out policy.onnx
 
-The exported module is TorquePolicy. Input "observation": (N, 8) float32, the env's observation
+The exported module is FoldedTorquePolicy, TorquePolicy rewritten with fewer operations. Input "observation": (N, 8) float32, the env's observation
 in its order and units (w_s, w_l, theta1-3 in rad, theta_dot1-3 in rad/s; see
 FingerTrajectoryEnv); a policy trained with observe_scale takes (N, 9), the finger scale
 appended. Output "torque": (N, 3) float32, the MCP, PIP and DIP torques in N m,
@@ -77,6 +77,74 @@ class TorquePolicy(nn.Module):
 
     def forward(self, observation):
         return torch.clamp(self.actor(observation), -1.0, 1.0) * self.torque_scale
+
+
+class FoldedTorquePolicy(nn.Module):
+    """TorquePolicy rewritten for inference with fewer, larger operations; what is exported.
+
+    - The observation normalisation (obs - center) / spread is folded into the first layers'
+      weights and biases.
+    - The selector branch's first layer and the trunk's first layer read the whole observation
+      through zero-padded weights, so there is no slice and no concatenation: the trunk's first
+      layer is W_h h + W_s' obs + b'.
+    - The output is tanh(z) x (action_scale x TORQUE_SCALE). The clip to [-1, 1] is dropped,
+      being the identity for action_scale <= 1 (what every config validates).
+    - For a SAC actor only the mean rows of the last layer are kept (its deterministic action).
+
+    It is the same function up to float32 rounding; export_policy checks it against the torch
+    policy to TOLERANCE_NM before writing anything. Works for Actor and SACActor."""
+
+    def __init__(self, actor: nn.Module):
+        super().__init__()
+        from finger_rl.agents.ddpg import LEAK, SELECTOR_DIM
+        from finger_rl.env import TORQUE_SCALE
+
+        actor = copy.deepcopy(actor).eval()
+        scale = actor.action_scale.detach().double()
+        if not bool((scale <= 1.0).all()):
+            raise ExportError(f"action_scale {scale.tolist()} has an entry above 1; the folded export assumes the clip is the identity")
+        self.leak = LEAK
+        norm = actor.norm
+        center = norm.center.double() if norm.enabled else torch.zeros_like(norm.center, dtype=torch.float64)
+        spread = norm.spread.double() if norm.enabled else torch.ones_like(norm.spread, dtype=torch.float64)
+        n_in = center.numel()
+        selector = [m for m in actor.selector_branch.modules() if isinstance(m, nn.Linear)]
+        trunk = [m for m in actor.trunk if isinstance(m, nn.Linear)]
+
+        def linear(weight, bias):
+            layer = nn.Linear(weight.shape[1], weight.shape[0])
+            with torch.no_grad():
+                layer.weight.copy_(weight.float())
+                layer.bias.copy_(bias.float())
+            return layer
+
+        def fold(weight, bias, columns):  # weight acts on normalised inputs `columns`; return it on raw obs
+            w = torch.zeros(weight.shape[0], n_in, dtype=torch.float64)
+            w[:, columns] = weight.double() / spread[columns]
+            return w, bias.double() - w[:, columns] @ center[columns]
+
+        first_sel = fold(selector[0].weight.detach(), selector[0].bias.detach(), slice(0, SELECTOR_DIM))
+        self.selector = nn.ModuleList([linear(*first_sel)] + [linear(m.weight.detach(), m.bias.detach()) for m in selector[1:]])
+        w0, b0 = trunk[0].weight.detach(), trunk[0].bias.detach()
+        h_width = selector[-1].out_features
+        self.trunk_h = nn.Linear(h_width, w0.shape[0], bias=False)
+        with torch.no_grad():
+            self.trunk_h.weight.copy_(w0[:, :h_width])
+        self.trunk_obs = linear(*fold(w0[:, h_width:], b0, slice(SELECTOR_DIM, n_in)))
+        last = trunk[-1]
+        rest = [linear(m.weight.detach(), m.bias.detach()) for m in trunk[1:-1]]
+        rest.append(linear(last.weight.detach()[:3], last.bias.detach()[:3]))
+        self.trunk = nn.ModuleList(rest)
+        self.register_buffer("out_scale", (scale * TORQUE_SCALE).float())
+
+    def forward(self, observation):
+        h = observation
+        for layer in self.selector:
+            h = torch.nn.functional.leaky_relu(layer(h), self.leak)
+        z = torch.nn.functional.leaky_relu(torch.addmm(self.trunk_obs(observation), h, self.trunk_h.weight.t()), self.leak)  # one Gemm
+        for layer in self.trunk[:-1]:
+            z = torch.nn.functional.leaky_relu(layer(z), self.leak)
+        return torch.tanh(self.trunk[-1](z)) * self.out_scale
 
 
 @dataclass
@@ -266,6 +334,7 @@ def export_policy(source, fmt: str, out, exporter: str | None = None) -> ExportR
     "torchscript", default onnx_exporter()). Raises ExportError if the export disagrees with the
     torch policy by more than TOLERANCE_NM; nothing is written then."""
     import finger_rl
+    from finger_rl.env import TORQUE_SCALE
     from finger_rl.policy import load_policy
 
     if fmt not in FORMATS:
@@ -281,7 +350,7 @@ def export_policy(source, fmt: str, out, exporter: str | None = None) -> ExportR
     else:
         exporter = "torch.jit.trace+optimize_for_inference"
     policy = load_policy(source)
-    module = TorquePolicy(policy.actor).eval()
+    module = FoldedTorquePolicy(policy.actor).eval()
     with_scale = bool(getattr(policy, "observe_scale", False))
     inputs = f"{INPUT_NAME} (N, {8 + with_scale}) float32: w_s, w_l, theta1-3 (rad), theta_dot1-3 (rad/s)" + (", finger scale" if with_scale else "")
     metadata = {
@@ -291,7 +360,7 @@ def export_policy(source, fmt: str, out, exporter: str | None = None) -> ExportR
         "algo": policy.config.get("algo", "ddpg"),
         "input": inputs,
         "output": f"{OUTPUT_NAME} (N, 3) float32: MCP, PIP, DIP joint torque (N m)",
-        "torque_scale_nm": float(module.torque_scale),
+        "torque_scale_nm": float(TORQUE_SCALE),
         "action_scale": [float(x) for x in policy.config.get("action_scale", (1.0, 1.0, 1.0))],
         "finger_rl_version": finger_rl.__version__,
         "torch_version": torch.__version__,

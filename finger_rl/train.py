@@ -224,8 +224,9 @@ class Trainer:
             label = np.clip(ctrl(obs), -scale, scale)
             # The start lies on the lower edge of every range: there the action must be nearly
             # exact, or a joint dips below its range at step 1. Those few states are repeated so
-            # the clone fits them tightly.
-            repeats = START_REPEATS if k < START_STEPS else 1
+            # the clone fits them tightly. The last 100 steps, where both paths settle onto the
+            # upper edges and a clone's overshoot ends the episode, count bc_end_repeats times.
+            repeats = START_REPEATS if k < START_STEPS else c.bc_end_repeats if k >= tr.EPISODE_STEPS - NOISE_FADE_STEPS else 1
             x = self._input(obs, finger_scale)
             obs_rows += [x] * repeats
             act_rows += [label] * repeats

@@ -5,7 +5,8 @@ Usage: python scripts/bench_policy.py [RUN_DIR|CHECKPOINT|pretrained] [--calls N
 Without a source it times a freshly initialised actor of the `fast` config: latency does not
 depend on the weights, only on the network's shape. Each backend gets the same (1, 8) float32
 observation and returns the (1, 3) joint torque in N m:
-  - eager torch: finger_rl.export.TorquePolicy (the actor x 0.1) under torch.inference_mode;
+  - eager torch: finger_rl.export.TorquePolicy (the actor x 0.1) under torch.inference_mode, and
+    FoldedTorquePolicy, the same function with the normalisation folded in (what is exported);
   - the Policy API: finger_rl.load_policy(...)(obs), numpy in and out (action, not torque);
   - TorchScript: the `finger-rl export --format torchscript` file, torch.jit.load;
   - ONNX: the `--format onnx` file in onnxruntime, intra_op_num_threads = inter_op_num_threads = 1,
@@ -31,6 +32,16 @@ from finger_rl import export as ex
 from finger_rl.policy import load_policy
 
 TARGET_US = 20.0
+
+
+def cpu_times():
+    """(steal, total) jiffies of all CPUs from /proc/stat, or None off Linux. Steal is time the
+    hypervisor gave this VM's CPUs to others: it inflates every figure below."""
+    try:
+        fields = [int(x) for x in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]]
+    except (OSError, ValueError):
+        return None
+    return fields[7] if len(fields) > 7 else 0, sum(fields[:8])
 
 
 def time_calls(fn, obs, calls, repeats, warmup=2000):
@@ -71,12 +82,16 @@ def main(argv=None) -> int:
         with_scale = bool(getattr(policy, "observe_scale", False))
         obs = ex.check_observations(8, with_scale=with_scale)[3:4]  # one observation, (1, 8) float32 ((1, 9) with the scale)
         module = ex.TorquePolicy(policy.actor).eval()
+        folded = ex.FoldedTorquePolicy(policy.actor).eval()
 
-        def eager(x):
-            with torch.inference_mode():
-                return module(torch.from_numpy(x))
+        def eager(m):
+            def run(x):
+                with torch.inference_mode():
+                    return m(torch.from_numpy(x))
+            return run
 
-        rows = [("eager torch (TorquePolicy)", eager), ("Policy API (numpy, eager)", lambda x: policy(x[0, :8]))]
+        rows = [("eager torch (TorquePolicy)", eager(module)), ("eager torch (FoldedTorquePolicy)", eager(folded)),
+                ("Policy API (numpy, eager)", lambda x: policy(x[0, :8]))]
         ts = ex.export_policy(source, "torchscript", tmp / "policy.pt")
         rows.append(("TorchScript (trace, frozen)", ex.load_exported(ts.path)))
         onnx_note = None
@@ -102,13 +117,17 @@ def main(argv=None) -> int:
               f"python {platform.python_version()}, {platform.machine()}")
         print(f"one {tuple(obs.shape)} float32 observation per call; median of {args.repeats} x {args.calls} calls; target {TARGET_US:g} us")
         print(f"{'backend':<34} {'us/action':>10} {'best':>8} {'/ target':>9}")
+        before = cpu_times()
         for name, fn in rows:
             median, best = time_calls(fn, obs, args.calls, args.repeats)
             print(f"{name:<34} {median:10.2f} {best:8.2f} {median / TARGET_US:8.2f}x")
+        after = cpu_times()
+        if before and after and after[1] > before[1]:
+            print(f"CPU steal during the runs: {100 * (after[0] - before[0]) / (after[1] - before[1]):.1f} % (time the hypervisor took; 0 on a dedicated machine)")
         if onnx_note:
             print(f"ONNX Runtime: skipped ({onnx_note})")
         reference = ex.TorquePolicy(policy.actor)(torch.from_numpy(obs)).detach().numpy()
-        for name, fn in rows[2:]:
+        for name, fn in rows[3:]:
             print(f"{name}: max |torque - eager| = {np.abs(np.asarray(fn(obs)) - reference).max():.2e} N m")
     return 0
 

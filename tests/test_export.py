@@ -270,3 +270,30 @@ def test_cli_onnx_missing_says_how_to_install(tmp_path):
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, timeout=120)
     assert_one_line_error(result, "pip install .[export]", "onnx")
     assert not out.exists()
+
+
+def test_folded_module_is_the_torque_policy(policy_file):
+    """The exported module (normalisation folded in, no slice, concat or clip) computes the
+    reference TorquePolicy, saturated outputs included (the last layer's weights blown up so
+    that tanh saturates)."""
+    import copy
+
+    actor = load_policy(policy_file).actor
+    loud = copy.deepcopy(actor)
+    with torch.no_grad():
+        last = [m for m in loud.trunk if isinstance(m, torch.nn.Linear)][-1]
+        last.weight.mul_(1e4), last.bias.mul_(1e4)
+    obs = torch.from_numpy(observations_for(policy_file))
+    with torch.no_grad():
+        for a in (actor, loud):
+            want, got = ex.TorquePolicy(a)(obs), ex.FoldedTorquePolicy(a)(obs)
+            assert torch.allclose(got, want, atol=ex.TOLERANCE_NM, rtol=0), float((got - want).abs().max())
+    limit = TORQUE_PER_ACTION * loud.action_scale
+    assert bool((want.abs() > 0.999 * limit).any())  # the loud actor does saturate
+
+
+def test_folded_module_refuses_an_action_scale_above_one(tmp_path):
+    actor = load_policy(write_policy(tmp_path / "p.pt")).actor
+    actor.action_scale.fill_(1.5)
+    with pytest.raises(ex.ExportError, match="action_scale"):
+        ex.FoldedTorquePolicy(actor)

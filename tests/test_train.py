@@ -231,3 +231,27 @@ def test_one_update_is_deterministic_under_a_seed(algo):
         for k in a[key]:
             assert torch.equal(a[key][k], b[key][k])
     assert not all(torch.equal(a["actor"][k], c["actor"][k]) for k in a["actor"])
+
+
+def test_end_repeats_weigh_the_last_100_steps_of_each_demonstration(tiny, tmp_path):
+    """bc_end_repeats puts each demonstration state of the last 100 steps into the clone's data
+    that many times; the rest of the data is unchanged, and 0 is refused."""
+    import dataclasses
+
+    from finger_rl.config import ConfigError
+    from finger_rl.train import NOISE_FADE_STEPS
+
+    base = load_config(tiny)
+    demos = {}
+    for repeats in (1, 3):
+        trainer = Trainer(dataclasses.replace(base, bc_end_repeats=repeats).validate(), tmp_path / f"r{repeats}")
+        trainer.run(max_steps=0, progress=False)
+        demos[repeats] = trainer.demos[0]
+    # the smoke config records one clean demonstration per selector, and each completes
+    extra = len(base.selectors) * NOISE_FADE_STEPS * (3 - 1)
+    assert len(demos[3]) == len(demos[1]) + extra
+    tail = demos[1][-NOISE_FADE_STEPS:]  # the last selector's last 100 states, each once ...
+    assert np.array_equal(demos[3][-3 * NOISE_FADE_STEPS::3], tail)  # ... and three times
+    with pytest.raises(ConfigError, match="bc_end_repeats"):
+        dataclasses.replace(base, bc_end_repeats=0).validate()
+
