@@ -56,6 +56,22 @@ def time_calls(fn, obs, calls, repeats, warmup=2000):
     return statistics.median(per_call), min(per_call)
 
 
+def bound_session(session, obs):
+    """A callable running `session` through an IOBinding whose buffers are bound once, as a
+    control loop would: copy the observation in, run, read the torque out."""
+    binding = session.io_binding()
+    inp, out = np.zeros(obs.shape, np.float32), np.zeros((1, 3), np.float32)
+    binding.bind_input(ex.INPUT_NAME, "cpu", 0, np.float32, inp.shape, inp.ctypes.data)
+    binding.bind_output(ex.OUTPUT_NAME, "cpu", 0, np.float32, out.shape, out.ctypes.data)
+
+    def run(x):
+        np.copyto(inp, x)
+        session.run_with_iobinding(binding)
+        return out
+
+    return run
+
+
 def fresh_policy_file(folder: Path) -> Path:
     from finger_rl.agents import make_actor
     from finger_rl.config import load_config
@@ -98,18 +114,12 @@ def main(argv=None) -> int:
         try:
             onnx_path = ex.export_policy(source, "onnx", tmp / "policy.onnx")
             rows.append((f"ONNX Runtime run() ({onnx_path.exporter})", ex.load_exported(onnx_path.path, threads=1)))
-            session = ex.onnx_session(onnx_path.path, threads=1)
-            binding = session.io_binding()
-            inp, out = np.zeros(obs.shape, np.float32), np.zeros((1, 3), np.float32)
-            binding.bind_input(ex.INPUT_NAME, "cpu", 0, np.float32, inp.shape, inp.ctypes.data)
-            binding.bind_output(ex.OUTPUT_NAME, "cpu", 0, np.float32, out.shape, out.ctypes.data)
-
-            def bound(x):  # buffers bound once, as a control loop would: copy in, run, read out
-                np.copyto(inp, x)
-                session.run_with_iobinding(binding)
-                return out
-
-            rows.append(("ONNX Runtime IOBinding", bound))
+            rows.append(("ONNX Runtime IOBinding", bound_session(ex.onnx_session(onnx_path.path, threads=1), obs)))
+            # the same network exported without folding (TorquePolicy as written): the reference
+            # the folded export is measured against, in this process
+            with torch.no_grad():
+                unfolded = ex._onnx_bytes(module, torch.from_numpy(obs), {}, onnx_path.exporter)
+            rows.append(("ONNX IOBinding, unfolded (reference)", bound_session(ex.onnx_session(unfolded, threads=1), obs)))
         except ex.ExportError as exc:
             onnx_note = str(exc)
 
@@ -118,12 +128,16 @@ def main(argv=None) -> int:
         print(f"one {tuple(obs.shape)} float32 observation per call; median of {args.repeats} x {args.calls} calls; target {TARGET_US:g} us")
         print(f"{'backend':<34} {'us/action':>10} {'best':>8} {'/ target':>9}")
         before = cpu_times()
+        times = []
         for name, fn in rows:
             median, best = time_calls(fn, obs, args.calls, args.repeats)
+            times.append((median, best))
             print(f"{name:<34} {median:10.2f} {best:8.2f} {median / TARGET_US:8.2f}x")
         after = cpu_times()
         if before and after and after[1] > before[1]:
             print(f"CPU steal during the runs: {100 * (after[0] - before[0]) / (after[1] - before[1]):.1f} % (time the hypervisor took; 0 on a dedicated machine)")
+        if len(rows) > 6:
+            print(f"folded / unfolded ONNX (IOBinding): {times[-2][0] / times[-1][0]:.2f} (below 1: the folded export is faster)")
         if onnx_note:
             print(f"ONNX Runtime: skipped ({onnx_note})")
         reference = ex.TorquePolicy(policy.actor)(torch.from_numpy(obs)).detach().numpy()
