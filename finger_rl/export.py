@@ -3,10 +3,11 @@
     finger-rl export runs/fast-ddpg-s0 --format torchscript --out policy.pt
     finger-rl export runs/fast-ddpg-s0/best.pt --format onnx --out policy.onnx
 
-The exported module is FoldedTorquePolicy, TorquePolicy rewritten with fewer operations. Input "observation": (N, 8) float32, the env's observation
-in its order and units (w_s, w_l, theta1-3 in rad, theta_dot1-3 in rad/s; see
-FingerTrajectoryEnv); a policy trained with observe_scale takes (N, 9), the finger scale
-appended. Output "torque": (N, 3) float32, the MCP, PIP and DIP torques in N m,
+The exported module is FoldedTorquePolicy (TorquePolicy rewritten with fewer operations).
+Input "observation": (N, 8) float32, the env's observation in its order and units (w_s, w_l,
+theta1-3 in rad, theta_dot1-3 in rad/s; see FingerTrajectoryEnv); a policy trained with
+observe_scale takes (N, 9), the finger scale appended. Output "torque": (N, 3) float32, the
+MCP, PIP and DIP torques in N m,
 
     torque = TORQUE_SCALE * clip(actor(observation), -1, 1),
 
