@@ -116,6 +116,33 @@ def metrics(ro) -> dict:
     }
 
 
+def noiseless_check(policy, scale=1.0, selectors=("sinusoidal", "linear"), **env_kwargs) -> dict:
+    """The check training runs at each evaluation: one noiseless episode per selector,
+    {selector: {return, steps, completed, waypoint_mm}} (waypoint_mm: mean over the waypoints
+    reached, nan if none)."""
+    res = {}
+    for sel in selectors:
+        ro = rollout(policy, sel, scale, **env_kwargs)
+        err = waypoint_errors_mm(ro)
+        res[sel] = {"return": ro["ret"], "steps": ro["steps"], "completed": ro["steps"] == tr.EPISODE_STEPS and not ro["failure"],
+                    "waypoint_mm": float(err.mean()) if err.size else float("nan")}
+    return res
+
+
+def passes(check: dict, threshold: float) -> bool:
+    """The paper's stop: every episode of a noiseless_check completed with return above threshold."""
+    return all(r["completed"] and r["return"] > threshold for r in check.values())
+
+
+def rank_key(check: dict) -> list:
+    """How a noiseless_check ranks for the best policy (larger is better): most episodes
+    completed, then most steps survived, then the lowest worst-case waypoint error, so a best
+    policy exists from the first check on."""
+    error = max(r["waypoint_mm"] for r in check.values())
+    return [sum(r["completed"] for r in check.values()), sum(r["steps"] for r in check.values()),
+            -error if math.isfinite(error) else -math.inf]
+
+
 def table2(policy, scale=1.0, rollouts=None) -> dict:
     """Each mixture's fingertip path against its own mix, the linear and the sinusoidal path."""
     out = {}

@@ -22,7 +22,6 @@ totals over all resumes.
 from __future__ import annotations
 
 import csv
-import math
 import json
 import signal
 import time
@@ -284,13 +283,8 @@ class Trainer:
     # -- evaluation --------------------------------------------------------------------------------
     def evaluate(self):
         c = self.config
-        res = {}
-        for sel in ("sinusoidal", "linear"):
-            ro = ev.rollout(lambda obs: self.agent.act(self._input(obs, c.scale)), sel, c.scale, **c.env_kwargs())
-            err = ev.waypoint_errors_mm(ro)
-            res[sel] = {"return": ro["ret"], "steps": ro["steps"], "completed": ro["steps"] == tr.EPISODE_STEPS and not ro["failure"],
-                        "waypoint_mm": float(err.mean()) if err.size else float("nan")}
-        passed = all(r["completed"] and r["return"] > c.reward_threshold for r in res.values())
+        res = ev.noiseless_check(lambda obs: self.agent.act(self._input(obs, c.scale)), c.scale, **c.env_kwargs())
+        passed = ev.passes(res, c.reward_threshold)
         s = self.state
         s.last_eval = res
         self._log(EVAL_LOG, EVAL_FIELDS, {
@@ -303,15 +297,10 @@ class Trainer:
             for sel, r in res.items():
                 self.tb.add_scalar(f"eval/{sel}_return", r["return"], s.env_steps)
                 self.tb.add_scalar(f"eval/{sel}_waypoint_mm", r["waypoint_mm"], s.env_steps)
-        # best: most episodes completed, then most steps survived, then the lowest worst-case
-        # waypoint error (so a best policy exists from the first evaluation on)
-        completed = sum(r["completed"] for r in res.values())
-        steps = sum(r["steps"] for r in res.values())
-        error = max(r["waypoint_mm"] for r in res.values())
-        key = [completed, steps, -error if math.isfinite(error) else -math.inf]
+        key = ev.rank_key(res)
         if s.best_key is None or key > s.best_key:
             s.best_key = key
-            s.best_error_mm = error if completed == len(res) else float("inf")
+            s.best_error_mm = max(r["waypoint_mm"] for r in res.values()) if all(r["completed"] for r in res.values()) else float("inf")
             atomic_torch_save(self.run_dir / BEST, {
                 "format": policy_io.POLICY_FORMAT, "actor": self.agent.actor.state_dict(), "config": c.to_dict(),
                 "evaluation": res, "env_steps": s.env_steps, "wall_s": s.elapsed_s})

@@ -32,6 +32,7 @@ from finger_rl import export as ex
 from finger_rl.policy import load_policy
 
 TARGET_US = 20.0
+BOUND, UNFOLDED = "ONNX Runtime IOBinding", "ONNX IOBinding, unfolded (reference)"
 
 
 def cpu_times():
@@ -114,12 +115,12 @@ def main(argv=None) -> int:
         try:
             onnx_path = ex.export_policy(source, "onnx", tmp / "policy.onnx")
             rows.append((f"ONNX Runtime run() ({onnx_path.exporter})", ex.load_exported(onnx_path.path, threads=1)))
-            rows.append(("ONNX Runtime IOBinding", bound_session(ex.onnx_session(onnx_path.path, threads=1), obs)))
+            rows.append((BOUND, bound_session(ex.onnx_session(onnx_path.path, threads=1), obs)))
             # the same network exported without folding (TorquePolicy as written): the reference
             # the folded export is measured against, in this process
             with torch.no_grad():
                 unfolded = ex._onnx_bytes(module, torch.from_numpy(obs), {}, onnx_path.exporter)
-            rows.append(("ONNX IOBinding, unfolded (reference)", bound_session(ex.onnx_session(unfolded, threads=1), obs)))
+            rows.append((UNFOLDED, bound_session(ex.onnx_session(unfolded, threads=1), obs)))
         except ex.ExportError as exc:
             onnx_note = str(exc)
 
@@ -128,20 +129,22 @@ def main(argv=None) -> int:
         print(f"one {tuple(obs.shape)} float32 observation per call; median of {args.repeats} x {args.calls} calls; target {TARGET_US:g} us")
         print(f"{'backend':<34} {'us/action':>10} {'best':>8} {'/ target':>9}")
         before = cpu_times()
-        times = []
+        medians = {}
         for name, fn in rows:
             median, best = time_calls(fn, obs, args.calls, args.repeats)
-            times.append((median, best))
+            medians[name] = median
             print(f"{name:<34} {median:10.2f} {best:8.2f} {median / TARGET_US:8.2f}x")
         after = cpu_times()
         if before and after and after[1] > before[1]:
             print(f"CPU steal during the runs: {100 * (after[0] - before[0]) / (after[1] - before[1]):.1f} % (time the hypervisor took; 0 on a dedicated machine)")
-        if len(rows) > 6:
-            print(f"folded / unfolded ONNX (IOBinding): {times[-2][0] / times[-1][0]:.2f} (below 1: the folded export is faster)")
+        if UNFOLDED in medians:
+            print(f"folded / unfolded ONNX (IOBinding): {medians[BOUND] / medians[UNFOLDED]:.2f} (below 1: the folded export is faster)")
         if onnx_note:
             print(f"ONNX Runtime: skipped ({onnx_note})")
         reference = ex.TorquePolicy(policy.actor)(torch.from_numpy(obs)).detach().numpy()
-        for name, fn in rows[3:]:
+        for name, fn in rows:
+            if name.startswith(("eager", "Policy API")):  # the reference itself, or an action, not a torque
+                continue
             print(f"{name}: max |torque - eager| = {np.abs(np.asarray(fn(obs)) - reference).max():.2e} N m")
     return 0
 

@@ -31,6 +31,7 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
+import io
 import json
 import math
 import multiprocessing as mp
@@ -48,7 +49,7 @@ SELECTORS = ("sinusoidal", "linear")
 FIELDS = ["algo", "seed", "minutes", "threshold_s", "env_steps",
           "best_sinusoidal_mm", "best_linear_mm", "best_sinusoidal_steps", "best_linear_steps",
           "last_sinusoidal_mm", "last_linear_mm", "last_sinusoidal_steps", "last_linear_steps"]
-PAPER_THRESHOLD = -650.0
+PAPER_THRESHOLD = load_config("paper").reward_threshold  # -650, the one our trainers use
 
 
 def mark_path(trial_dir: Path, minutes: float) -> Path:
@@ -83,22 +84,6 @@ def run_ours(algo, seed, marks, config, trial_dir: Path):
 
 
 # -- SB3's TD3 with its defaults -----------------------------------------------------------------
-def _noiseless(predict) -> tuple[dict, bool]:
-    res = {}
-    for sel in SELECTORS:
-        ro = ev.rollout(predict, sel, 1.0)
-        err = ev.waypoint_errors_mm(ro)
-        res[sel] = {"return": ro["ret"], "steps": ro["steps"], "completed": ro["steps"] == tr.EPISODE_STEPS and not ro["failure"],
-                    "waypoint_mm": float(err.mean()) if err.size else math.nan}
-    return res, all(r["completed"] and r["return"] > PAPER_THRESHOLD for r in res.values())
-
-
-def _rank(res: dict) -> list:
-    error = max(r["waypoint_mm"] for r in res.values())
-    return [sum(r["completed"] for r in res.values()), sum(r["steps"] for r in res.values()),
-            -error if math.isfinite(error) else -math.inf]
-
-
 def run_sb3_td3(seed, marks, trial_dir: Path, check_every=2000):
     import gymnasium as gym
     import torch
@@ -120,12 +105,12 @@ def run_sb3_td3(seed, marks, trial_dir: Path, check_every=2000):
         model = TD3("MlpPolicy", env, seed=seed, verbose=0, device="cpu")
     predict = lambda obs: model.predict(obs, deterministic=True)[0]
 
-    def check():
-        res, passed = _noiseless(predict)
-        if passed and state["threshold_s"] is None:
+    def check():  # what Trainer.evaluate does for ours
+        res = ev.noiseless_check(predict)
+        if ev.passes(res, PAPER_THRESHOLD) and state["threshold_s"] is None:
             state["threshold_s"] = state["elapsed_s"]
-        if state["best_key"] is None or _rank(res) > state["best_key"]:
-            state["best_key"], state["best"] = _rank(res), res
+        if state["best_key"] is None or ev.rank_key(res) > state["best_key"]:
+            state["best_key"], state["best"] = ev.rank_key(res), res
             model.save(str(trial_dir / "best"))
         return res
 
@@ -185,10 +170,11 @@ def collect(out: Path) -> list[dict]:
 
 def write_outputs(out: Path) -> str:
     rows = collect(out)
-    buf = [",".join(FIELDS)]
-    for r in sorted(rows, key=lambda r: (float(r["minutes"]), r["algo"], int(r["seed"]))):
-        buf.append(",".join("" if r[k] is None else str(r[k]) for k in FIELDS))
-    atomic_write_text(out / "compare.csv", "\n".join(buf) + "\n")
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, FIELDS, lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(sorted(rows, key=lambda r: (float(r["minutes"]), r["algo"], int(r["seed"]))))
+    atomic_write_text(out / "compare.csv", buf.getvalue())
     text = table(rows)
     atomic_write_text(out / "compare.md", text)
     return text
