@@ -36,6 +36,7 @@ class TrainConfig:
     buffer_size: int = 100_000  # replay capacity
     failure_cap: float = 0.2  # failures may fill at most this share of the buffer
     updates_per_step: int = 1  # critic + actor updates per env step
+    num_envs: int = 1  # fingers stepped together through the batched env in RL, each with its own episodes; 1: Algorithm 1's one at a time (see Trainer._vector_step)
     mask_failures: bool = False  # (1 - done) mask on failure transitions; the paper has none
     failure_penalty: str = "paper"  # training reward of a failure: paper (Eq. 11) or steps_left (Eq. 11 minus 5 per step cut off, discounted)
     observe_scale: bool = False  # variant: the networks also see the finger scale (a 9th input); not the paper's observation
@@ -58,6 +59,7 @@ class TrainConfig:
     bc_noise: float = 0.0  # action noise injected while recording demos (DART), action units
     bc_margin: tuple = (1e-3, 1e-3)  # the demonstrator aims this far (rad) inside the (lower, upper) range edges
     bc_end_repeats: int = 1  # demo states of the last 100 steps (where both paths settle onto the upper edges) enter the clone's data this many times
+    bc_batched_env: bool = False  # record each round's demonstrations together, as the fingers of one batched env (pin.abaInParallel)
     bc_updates: int = 0  # behaviour-cloning updates of the actor before RL
     bc_dagger_rounds: int = 0  # DAgger rounds after cloning: the clone drives, the controller labels
     bc_dagger_episodes: int = 2  # clone-driven episodes per selector in each DAgger round
@@ -68,6 +70,7 @@ class TrainConfig:
     critic_warmup: int = 0  # env steps at the start of RL during which only the critic learns
     # -- evaluation and stopping (Algorithm 1)
     eval_every_iterations: int = 50  # noiseless evaluation of both selectors every N iterations
+    eval_scales: tuple = ()  # finger scales of each noiseless evaluation, run together through the batched env; () evaluates at `scale` only
     reward_threshold: float = -650.0  # noisy episode above this triggers an evaluation; both noiseless above it stops
     stop_at_threshold: bool = True  # stop when both noiseless episodes pass the threshold
     seed: int = 0  # seeds torch, numpy and the envs
@@ -102,6 +105,15 @@ class TrainConfig:
                     fg.validate_scale(x)
                 except Exception as exc:
                     raise ConfigError(f"config {self.name!r}: scale_range: {exc}") from None
+        for x in self.eval_scales:
+            check(not isinstance(x, bool), f"eval_scales must be numbers, got {x!r}")
+            try:
+                fg.validate_scale(x)
+            except Exception as exc:
+                raise ConfigError(f"config {self.name!r}: eval_scales: {exc}") from None
+        # results are keyed by f"{scale:g}", so two scales must differ there
+        check(len({f"{float(x):g}" for x in self.eval_scales}) == len(self.eval_scales),
+              f"eval_scales repeats a scale (to 6 digits): {list(self.eval_scales)!r}")
         for key in ("damping", "stiffness"):
             try:
                 fg.passive_values(getattr(self, key), key)
@@ -112,7 +124,7 @@ class TrainConfig:
             v = getattr(self, key)
             check(isinstance(v, (int, float)) and math.isfinite(v) and 0 < v <= 1, f"{key} must be in (0, 1], got {v!r}")
         check(0 <= self.gamma < 1, f"gamma must be in [0, 1), got {self.gamma!r}")
-        for key in ("batch_size", "buffer_size", "updates_per_step", "td3_policy_delay", "eval_every_iterations", "bc_batch_size", "torch_threads",
+        for key in ("batch_size", "buffer_size", "updates_per_step", "num_envs", "td3_policy_delay", "eval_every_iterations", "bc_batch_size", "torch_threads",
                     "bc_end_repeats"):
             v = getattr(self, key)
             check(isinstance(v, int) and not isinstance(v, bool) and v >= 1, f"{key} must be an integer >= 1, got {v!r}")
@@ -143,6 +155,7 @@ class TrainConfig:
         d["action_scale"] = list(self.action_scale)
         d["bc_margin"] = list(self.bc_margin)
         d["scale_range"] = list(self.scale_range)
+        d["eval_scales"] = [float(x) for x in self.eval_scales]
         for key in ("damping", "stiffness"):
             if not isinstance(d[key], str):
                 d[key] = [float(x) for x in d[key]]

@@ -15,7 +15,7 @@ import numpy as np
 
 from finger_rl import finger as fg
 from finger_rl import trajectory as tr
-from finger_rl.env import FingerTrajectoryEnv
+from finger_rl.env import FingerTrajectoryEnv, FingerTrajectoryVectorEnv
 from finger_rl.io import atomic_write_text
 
 # SPEC §8, for the report.
@@ -129,6 +129,64 @@ def noiseless_check(policy, scale=1.0, selectors=("sinusoidal", "linear"), **env
     return res
 
 
+def batched_check(policy, scales, selectors=("sinusoidal", "linear"), threads=1, **env_kwargs) -> dict:
+    """noiseless_check at several finger scales at once, through the batched env.
+
+    Every (selector, scale) episode runs as one finger of a FingerTrajectoryVectorEnv, and
+    `policy(obs, scales)` maps the (N, 8) observations and the (N,) finger scales to (N, 3)
+    actions each step. Each selector's entry is its worst over the scales (lowest return, fewest
+    steps, completed only if every scale completed, largest waypoint error), so passes() and
+    rank_key() read it as they read noiseless_check's; `by_scale` holds each scale's own entry.
+    """
+    scales = [float(s) for s in scales]
+    pairs = [(sel, s) for sel in selectors for s in scales]
+    n = len(pairs)
+    env = FingerTrajectoryVectorEnv(n, selectors=[p[0] for p in pairs], scales=[p[1] for p in pairs], threads=threads, **env_kwargs)
+    obs, _ = env.reset()
+    row_scales = np.array([p[1] for p in pairs])
+    alive = np.ones(n, bool)
+    steps = np.zeros(n, int)
+    ret = np.zeros(n)
+    failed = np.zeros(n, bool)
+    tips = np.full((n, tr.EPISODE_STEPS, 2), np.nan)
+    for k in range(tr.EPISODE_STEPS):
+        action = np.asarray(policy(obs, row_scales), float)
+        action = np.where(alive[:, None], action, 0.0)  # a finished finger's action is never used
+        obs, reward, terminated, truncated, info = env.step(action)
+        ret[alive] += reward[alive]
+        steps[alive] += 1
+        tips[alive, k] = info["fingertip"][alive]
+        failed |= terminated & alive
+        alive &= ~(terminated | truncated)
+        if not alive.any():
+            break
+    lengths = env.dynamics.lengths
+    res = {}
+    for sel in selectors:
+        by_scale = {}
+        for i, (psel, s) in enumerate(pairs):
+            if psel != sel:
+                continue
+            reached = tr.WAYPOINT_STEPS[tr.WAYPOINT_STEPS <= steps[i]]
+            desired = tr.desired_fingertip(sel, reached * tr.CONTROL_DT, lengths[i])
+            err = np.linalg.norm(tips[i, reached - 1] - desired, axis=1) * 1e3
+            by_scale[f"{s:g}"] = {"return": float(ret[i]), "steps": int(steps[i]),
+                                  "completed": bool(steps[i] == tr.EPISODE_STEPS and not failed[i]),
+                                  "waypoint_mm": float(err.mean()) if err.size else float("nan")}
+        rows = list(by_scale.values())
+        res[sel] = {"return": min(r["return"] for r in rows), "steps": min(r["steps"] for r in rows),
+                    "completed": all(r["completed"] for r in rows),
+                    "waypoint_mm": _worst(r["waypoint_mm"] for r in rows),
+                    "by_scale": by_scale}
+    return res
+
+
+def _worst(errors_mm) -> float:
+    """The largest error, nan (no waypoint reached) counting as the worst."""
+    errors = list(errors_mm)
+    return math.nan if any(math.isnan(e) for e in errors) else max(errors)
+
+
 def passes(check: dict, threshold: float) -> bool:
     """The paper's stop: every episode of a noiseless_check completed with return above threshold."""
     return all(r["completed"] and r["return"] > threshold for r in check.values())
@@ -138,7 +196,7 @@ def rank_key(check: dict) -> list:
     """How a noiseless_check ranks for the best policy (larger is better): most episodes
     completed, then most steps survived, then the lowest worst-case waypoint error, so a best
     policy exists from the first check on."""
-    error = max(r["waypoint_mm"] for r in check.values())
+    error = _worst(r["waypoint_mm"] for r in check.values())
     return [sum(r["completed"] for r in check.values()), sum(r["steps"] for r in check.values()),
             -error if math.isfinite(error) else -math.inf]
 

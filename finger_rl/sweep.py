@@ -157,6 +157,8 @@ class SweepSpec:
             raise SweepError("a sweep needs at least one seed, scale and algo")
         if max_steps is not None and max_minutes is not None:
             raise SweepError("give at most one budget: --max-steps or --minutes")
+        if base.eval_scales and (len(scales) > 1 or float(scales[0]) != base.scale):
+            raise SweepError("the config evaluates at its eval_scales, not at each trial's scale; sweep scales with eval_scales = [] or drop --scales")
         spec = cls(base, seeds, [float(s) for s in scales], algos, max_steps, max_minutes,
                    config_source="" if isinstance(config, TrainConfig) else str(config))
         trials = spec.trials(Path("."))

@@ -17,6 +17,12 @@ The loop is a state machine whose whole state (networks, targets, optimisers, bu
 RNGs, counters, the env mid-episode) goes into the checkpoint, so stopping anywhere and
 resuming gives the same numbers as never stopping. Budgets (--max-steps, --max-minutes) are
 totals over all resumes.
+
+Three variants run through the batched env (FingerTrajectoryVectorEnv, pin.abaInParallel), all
+off by default: bc_batched_env records the demonstrations side by side, eval_scales checks both
+trajectories at several finger scales at once (the threshold and best.pt then hold for the
+worst of them), and num_envs > 1 runs that many fingers' RL episodes side by side
+(Trainer._vector_step says where that departs from the loop above).
 """
 
 from __future__ import annotations
@@ -38,8 +44,8 @@ from finger_rl.agents import make_agent
 from finger_rl.agents.ddpg import OUNoise, ReplayBuffer
 from finger_rl.config import TrainConfig, config_from_dict
 from finger_rl.controllers import ComputedTorqueController
-from finger_rl.env import TORQUE_SCALE, FingerTrajectoryEnv
-from finger_rl.errors import CheckpointError
+from finger_rl.env import TORQUE_SCALE, FingerTrajectoryEnv, FingerTrajectoryVectorEnv
+from finger_rl.errors import CheckpointError, FingerRLError
 from finger_rl.io import atomic_torch_save, atomic_write_text, check_writable_dir
 
 START_STEPS, START_REPEATS = 10, 50
@@ -80,6 +86,7 @@ class LoopState:
     threshold_env_steps: int | None = None
     last_eval: dict = field(default_factory=dict)
     log_rows: dict = field(default_factory=lambda: {EPISODE_LOG: 0, EVAL_LOG: 0})
+    fingers: dict = field(default_factory=dict)  # num_envs > 1: per-finger in_episode, selector_index, episode_return, episode_scale
 
 
 def config_toml(config: TrainConfig) -> str:
@@ -114,16 +121,24 @@ class Trainer:
         self.rng = np.random.default_rng(c.seed)
         self.agent = make_agent(c)
         self.buffer = ReplayBuffer(c.buffer_size, c.failure_cap, obs_dim=8 + int(c.observe_scale))
-        self.noise = OUNoise(self.rng, c.ou_theta, c.ou_sigma, c.ou_dt)
-        self.env = FingerTrajectoryEnv(selector=c.selectors[0], scale=c.scale, **c.env_kwargs())
+        self.vector = c.num_envs > 1  # RL episodes through the batched env, several fingers at once
+        self.noise = OUNoise(self.rng, c.ou_theta, c.ou_sigma, c.ou_dt, size=(c.num_envs, 3) if self.vector else 3)
+        if self.vector:
+            self.env = FingerTrajectoryVectorEnv(c.num_envs, selectors=c.selectors[0], scales=c.scale, threads=1, **c.env_kwargs())
+        else:
+            self.env = FingerTrajectoryEnv(selector=c.selectors[0], scale=c.scale, **c.env_kwargs())
         self.state = LoopState()
+        if self.vector:  # finger i starts on selector i mod len(selectors), so every trajectory runs at once
+            n = c.num_envs
+            self.state.fingers = {"in_episode": [False] * n, "selector_index": [i % len(c.selectors) for i in range(n)],
+                                  "episode_return": [0.0] * n, "episode_scale": [c.scale] * n}
         self.obs = None
         self.demos = None  # (obs, action) arrays
         self._stop_signal = None
         if _checkpoint is not None:
             try:
                 self._restore(_checkpoint)
-            except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+            except (KeyError, TypeError, ValueError, RuntimeError, FingerRLError) as exc:
                 raise CheckpointError(f"{self.run_dir / CHECKPOINT} is damaged or from another version ({type(exc).__name__}: {str(exc)[:120]})") from None
         else:
             if (self.run_dir / CHECKPOINT).exists():
@@ -147,7 +162,8 @@ class Trainer:
             "rng": self.rng.bit_generator.state,
             "torch_rng": torch.get_rng_state(),
             "loop": vars(self.state).copy(),
-            "env": {"q": q, "v": v, "k": self.env.step_count, "selector": self.env.selector, "obs": self.obs},
+            "env": {"q": q, "v": v, "obs": self.obs, **({"k": self.env.step_counts, "selector": self.env.selectors, "scale": self.env.scales}
+                                                          if self.vector else {"k": self.env.step_count, "selector": self.env.selector})},
         }
 
     def save_checkpoint(self):
@@ -175,9 +191,13 @@ class Trainer:
         torch.set_rng_state(ckpt["torch_rng"])
         self.state = LoopState(**ckpt["loop"])
         env = ckpt["env"]
-        self.env.reset(options={"selector": env["selector"]})
+        if self.vector:
+            self.env.reset(options={"selector": list(env["selector"]), "scale": list(env["scale"])})
+            self.env._k = np.array(env["k"], dtype=np.int64)
+        else:  # the episode's own scale (with scale_range it is not config.scale)
+            self.env.reset(options={"selector": env["selector"], "scale": self.state.episode_scale})
+            self.env._k = int(env["k"])
         self.env.set_state(env["q"], env["v"])
-        self.env._k = int(env["k"])
         self.obs = None if env["obs"] is None else np.array(env["obs"])
         for name, rows in self.state.log_rows.items():  # drop log rows written after this checkpoint
             path = self.run_dir / name
@@ -205,43 +225,93 @@ class Trainer:
         self.state.log_rows[name] += 1
 
     # -- demonstrations ----------------------------------------------------------------------------
-    def _demo_episode(self, env, sel, drive, noise_level):
-        """One episode labelled by the computed-torque controller: (obs, labels) arrays.
+    # The start lies on the lower edge of every range: there the action must be nearly exact, or a
+    # joint dips below its range at step 1. Those few states are repeated so the clone fits them
+    # tightly. The last 100 steps, where both paths settle onto the upper edges and a clone's
+    # overshoot ends the episode, count bc_end_repeats times. DART noise is off while every joint
+    # still sits by its lower edge (the first 20 ms) and fades out over the last 100 ms.
+    def _repeats(self, k) -> int:
+        return START_REPEATS if k < START_STEPS else self.config.bc_end_repeats if k >= tr.EPISODE_STEPS - NOISE_FADE_STEPS else 1
 
-        `drive` picks the executed action from (network input, label): the label itself (demonstrations,
-        DART noise added) or the actor's own action (DAgger). The label is always the clean
-        controller action at the state actually visited."""
+    @staticmethod
+    def _ramp(k) -> float:
+        return min(1.0, max(0.0, (k - NOISE_FREE_STEPS) / NOISE_FREE_STEPS), (tr.EPISODE_STEPS - k) / NOISE_FADE_STEPS)
+
+    def _controller(self, sel, finger_scale):
         c = self.config
-        scale = np.asarray(c.action_scale)
         # torque limits inside the actor's reach (tanh never reaches its bounds)
+        return ComputedTorqueController(sel, finger_scale, inertia=c.inertia, margin=c.bc_margin,
+                                        torque_limit=0.9 * TORQUE_SCALE * np.asarray(c.action_scale), damping=c.damping, stiffness=c.stiffness)
+
+    def _record(self, env, episodes, drive):
+        """Demonstration episodes labelled by the computed-torque controller: an (obs, labels)
+        pair of lists per (selector, noise level) in `episodes`, in order.
+
+        `drive` picks the executed actions from (network inputs, labels): the labels themselves
+        (demonstrations, DART noise added) or the actor's own actions (DAgger). The label is always
+        the clean controller action at the state actually visited. With bc_batched_env the
+        episodes run together as the fingers of one batched env, otherwise one after another."""
+        if self.config.bc_batched_env:
+            return self._record_batched(episodes, drive)
+        out = []
+        for sel, noise_level in episodes:
+            self._check_stop()
+            out.append(self._demo_episode(env, sel, drive, noise_level))
+        return out
+
+    def _demo_episode(self, env, sel, drive, noise_level):
+        scale = np.asarray(self.config.action_scale)
         finger_scale = self._draw_scale()
-        ctrl = ComputedTorqueController(sel, finger_scale, inertia=c.inertia, margin=c.bc_margin, torque_limit=0.9 * TORQUE_SCALE * scale,
-                                        damping=c.damping, stiffness=c.stiffness)
+        ctrl = self._controller(sel, finger_scale)
         obs, _ = env.reset(options={"selector": sel, "scale": finger_scale})
         obs_rows, act_rows = [], []
         for k in range(tr.EPISODE_STEPS):
             label = np.clip(ctrl(obs), -scale, scale)
-            # The start lies on the lower edge of every range: there the action must be nearly
-            # exact, or a joint dips below its range at step 1. Those few states are repeated so
-            # the clone fits them tightly. The last 100 steps, where both paths settle onto the
-            # upper edges and a clone's overshoot ends the episode, count bc_end_repeats times.
-            repeats = START_REPEATS if k < START_STEPS else c.bc_end_repeats if k >= tr.EPISODE_STEPS - NOISE_FADE_STEPS else 1
             x = self._input(obs, finger_scale)
-            obs_rows += [x] * repeats
-            act_rows += [label] * repeats
-            # no noise while every joint still sits by its lower edge (the first 20 ms), and
-            # fading out over the last 100 ms, where both paths settle onto the upper edges
-            ramp = min(1.0, max(0.0, (k - NOISE_FREE_STEPS) / NOISE_FREE_STEPS), (tr.EPISODE_STEPS - k) / NOISE_FADE_STEPS)
-            executed = np.clip(drive(x, label) + ramp * noise_level * self.rng.standard_normal(3) * scale, -1, 1)
+            obs_rows += [x] * self._repeats(k)
+            act_rows += [label] * self._repeats(k)
+            executed = np.clip(drive(x, label) + self._ramp(k) * noise_level * self.rng.standard_normal(3) * scale, -1, 1)
             obs, _, terminated, truncated, _ = env.step(executed)
             self.state.demo_steps += 1
             if terminated or truncated:
                 break
         return obs_rows, act_rows
 
+    def _record_batched(self, episodes, drive):
+        c = self.config
+        scale = np.asarray(c.action_scale)
+        n = len(episodes)
+        finger_scales = np.array([self._draw_scale() for _ in episodes])
+        ctrls = [self._controller(sel, s) for (sel, _), s in zip(episodes, finger_scales)]
+        env = FingerTrajectoryVectorEnv(n, selectors=[sel for sel, _ in episodes], scales=finger_scales, threads=1, **c.env_kwargs())
+        obs, _ = env.reset()
+        noise = np.array([level for _, level in episodes])[:, None]
+        rows = [([], []) for _ in episodes]
+        alive = np.ones(n, bool)
+        for k in range(tr.EPISODE_STEPS):
+            self._check_stop()
+            live = np.flatnonzero(alive)
+            labels = np.zeros((n, 3))
+            for i in live:
+                labels[i] = np.clip(ctrls[i](obs[i]), -scale, scale)
+            x = self._input(obs, finger_scales)
+            for i in live:
+                rows[i][0].extend([x[i]] * self._repeats(k))
+                rows[i][1].extend([labels[i]] * self._repeats(k))
+            executed = np.clip(drive(x, labels) + self._ramp(k) * noise * self.rng.standard_normal((n, 3)) * scale, -1, 1)
+            obs, _, terminated, truncated, _ = env.step(np.where(alive[:, None], executed, 0.0))
+            self.state.demo_steps += live.size
+            alive &= ~(terminated | truncated)
+            if not alive.any():
+                break
+        return rows
+
     def _input(self, obs, scale):
-        """What the networks see: the paper's 8 numbers, plus the finger scale if observe_scale."""
-        return np.append(obs, scale) if self.config.observe_scale else obs
+        """What the networks see: the paper's 8 numbers, plus the finger scale if observe_scale.
+        One observation (8,) with its scale, or a batch (N, 8) with N scales."""
+        if not self.config.observe_scale:
+            return obs
+        return np.append(obs, scale) if np.ndim(obs) == 1 else np.column_stack([obs, scale])
 
     def _draw_scale(self) -> float:
         """The finger scale of the next episode: fixed, or uniform over config.scale_range."""
@@ -261,29 +331,29 @@ class Trainer:
         c = self.config
         env = FingerTrajectoryEnv(selector=c.selectors[0], scale=c.scale, **c.env_kwargs())
         obs_rows, act_rows = [], []
-        for sel in c.selectors:
-            for ep in range(c.bc_episodes):
-                noise_level = c.bc_noise * ep / max(1, c.bc_episodes - 1)  # from clean to noisiest
-                self._check_stop()
-                o, a = self._demo_episode(env, sel, lambda x, label: label, noise_level)
-                obs_rows += o
-                act_rows += a
+
+        def add(recorded):
+            for o, a in recorded:
+                obs_rows.extend(o)
+                act_rows.extend(a)
+
+        # noise from clean to noisiest over each selector's episodes
+        add(self._record(env, [(sel, c.bc_noise * ep / max(1, c.bc_episodes - 1)) for sel in c.selectors for ep in range(c.bc_episodes)],
+                         lambda x, label: label))
         self.agent.behaviour_clone(np.array(obs_rows), np.array(act_rows), self.rng, c.bc_updates, c.bc_batch_size, c.bc_lr, self._check_stop)
         for _ in range(c.bc_dagger_rounds):
-            for sel in c.selectors:
-                for ep in range(c.bc_dagger_episodes):
-                    noise_level = c.bc_noise * ep / max(1, c.bc_dagger_episodes)  # clean first
-                    self._check_stop()
-                    o, a = self._demo_episode(env, sel, lambda x, label: self.agent.act(x), noise_level)
-                    obs_rows += o
-                    act_rows += a
+            add(self._record(env, [(sel, c.bc_noise * ep / max(1, c.bc_dagger_episodes)) for sel in c.selectors for ep in range(c.bc_dagger_episodes)],
+                             lambda x, label: self.agent.act(x)))  # clean first
             self.agent.behaviour_clone(np.array(obs_rows), np.array(act_rows), self.rng, c.bc_updates // 2, c.bc_batch_size, c.bc_lr, self._check_stop)
         self.demos = (np.array(obs_rows), np.array(act_rows))
 
     # -- evaluation --------------------------------------------------------------------------------
     def evaluate(self):
         c = self.config
-        res = ev.noiseless_check(lambda obs: self.agent.act(self._input(obs, c.scale)), c.scale, **c.env_kwargs())
+        if c.eval_scales:  # every (selector, scale) at once, through the batched env
+            res = ev.batched_check(lambda obs, scales: self.agent.act(self._input(obs, scales)), c.eval_scales, **c.env_kwargs())
+        else:
+            res = ev.noiseless_check(lambda obs: self.agent.act(self._input(obs, c.scale)), c.scale, **c.env_kwargs())
         passed = ev.passes(res, c.reward_threshold)
         s = self.state
         s.last_eval = res
@@ -354,10 +424,10 @@ class Trainer:
                     self.evaluate()
                     _update_bar(bar, s)
                     continue
-                self._env_step()
+                self._vector_step() if self.vector else self._env_step()
                 if bar is not None:
-                    bar.update(1)
-                    if s.env_steps % 200 == 0:
+                    bar.update(c.num_envs)
+                    if s.env_steps % 200 < c.num_envs:
                         _update_bar(bar, s)
             s.elapsed_s = time.perf_counter() - t0
             self.save_checkpoint()
@@ -382,42 +452,85 @@ class Trainer:
         x = self._input(self.obs, s.episode_scale)
         action = self.agent.explore(x, self.noise() * np.asarray(c.action_scale))
         next_obs, reward, terminated, truncated, info = env.step(action)
-        stored = reward
-        if info["failure"] and c.failure_penalty == "steps_left":
-            # masked targets drop the future, so charge it here: the worst in-range reward (-5)
-            # for every step the failure cut off, discounted. Leaving the range then never pays.
-            left = tr.EPISODE_STEPS - env.step_count
-            stored = reward - 5.0 * (1.0 - c.gamma**left) / (1.0 - c.gamma)
+        stored = self._stored_reward(reward, info["failure"], env.step_count)
         self.buffer.add(x, action, stored, self._input(next_obs, s.episode_scale), bool(info["failure"]))
         self.obs = next_obs
         s.env_steps += 1
         s.episode_return += reward
+        self._learn(c.updates_per_step)
+        if terminated or truncated:
+            self._end_episode(c.selectors[s.selector_index], s.episode_scale, s.episode_return, env.step_count, bool(info["failure"]))
+            s.in_episode = False
+            s.selector_index = (s.selector_index + 1) % len(c.selectors)
+
+    def _vector_step(self):
+        """One step of num_envs fingers through the batched env. Each finger runs its own episodes
+        (its own selector sequence, drawn scale and OU noise), as _env_step runs one; its
+        transitions enter the one buffer, with updates_per_step updates for each.
+
+        Two things read differently from Algorithm 1 here: an iteration is any len(selectors)
+        finished episodes (fingers end at different times, so not always one per selector), and
+        env_steps grows by num_envs per call, so --max-steps may be overshot by num_envs - 1."""
+        c, s, env, f = self.config, self.state, self.env, self.state.fingers
+        n = c.num_envs
+        starting = [i for i in range(n) if not f["in_episode"][i]]
+        if starting:
+            for i in starting:
+                f["episode_scale"][i] = self._draw_scale()
+                f["in_episode"][i], f["episode_return"][i] = True, 0.0
+                self.noise.x[i] = 0.0
+            self.obs, _ = env.reset(options={"reset_mask": np.isin(np.arange(n), starting), "scale": f["episode_scale"],
+                                             "selector": [c.selectors[j] for j in f["selector_index"]]})
+        scales = np.array(f["episode_scale"])
+        x = self._input(self.obs, scales)
+        actions = self.agent.explore(x, self.noise() * np.asarray(c.action_scale))
+        next_obs, reward, terminated, truncated, info = env.step(actions)
+        next_x = self._input(next_obs, scales)
+        steps = env.step_counts
+        for i in range(n):
+            failure = bool(info["failure"][i])
+            self.buffer.add(x[i], actions[i], self._stored_reward(reward[i], failure, steps[i]), next_x[i], failure)
+            f["episode_return"][i] += float(reward[i])
+        self.obs = next_obs
+        s.env_steps += n
+        self._learn(n * c.updates_per_step)
+        for i in np.flatnonzero(terminated | truncated):
+            self._end_episode(c.selectors[f["selector_index"][i]], f["episode_scale"][i], f["episode_return"][i], int(steps[i]),
+                              bool(info["failure"][i]))
+            f["in_episode"][i] = False
+            f["selector_index"][i] = (f["selector_index"][i] + 1) % len(c.selectors)
+
+    def _stored_reward(self, reward, failure, step_count):
+        """The reward the buffer keeps: the env's, plus with steps_left the cost of a failure."""
+        c = self.config
+        if failure and c.failure_penalty == "steps_left":
+            # masked targets drop the future, so charge it here: the worst in-range reward (-5)
+            # for every step the failure cut off, discounted. Leaving the range then never pays.
+            left = tr.EPISODE_STEPS - step_count
+            return reward - 5.0 * (1.0 - c.gamma**left) / (1.0 - c.gamma)
+        return reward
+
+    def _learn(self, updates):
+        c, s = self.config, self.state
         if len(self.buffer) >= c.batch_size:
-            for _ in range(c.updates_per_step):
+            for _ in range(updates):
                 batch = self.buffer.sample(self.rng, c.batch_size, c.failure_fraction)
                 demo = None
                 if c.bc_weight > 0 and self.demos is not None:
                     idx = self.rng.integers(0, len(self.demos[0]), c.batch_size)
                     demo = (self.demos[0][idx], self.demos[1][idx])
                 self.agent.update(batch, demo, update_actor=s.env_steps > c.critic_warmup)
-        if terminated or truncated:
-            self._end_episode(info)
 
-    def _end_episode(self, info):
+    def _end_episode(self, sel, scale, ret, steps, failure):
         c, s = self.config, self.state
-        sel = c.selectors[s.selector_index]
-        self._log(EPISODE_LOG, EPISODE_FIELDS, {"env_steps": s.env_steps, "iteration": s.iteration, "selector": sel, "scale": round(s.episode_scale, 6),
-                                                "return": round(s.episode_return, 6), "steps": self.env.step_count,
-                                                "failure": bool(info["failure"]), "wall_s": round(s.elapsed_s, 3)})
+        self._log(EPISODE_LOG, EPISODE_FIELDS, {"env_steps": s.env_steps, "iteration": s.iteration, "selector": sel, "scale": round(scale, 6),
+                                                "return": round(ret, 6), "steps": steps, "failure": failure, "wall_s": round(s.elapsed_s, 3)})
         if self.tb:
-            self.tb.add_scalar(f"train/{sel}_return", s.episode_return, s.env_steps)
+            self.tb.add_scalar(f"train/{sel}_return", ret, s.env_steps)
         s.episodes += 1
-        s.in_episode = False
-        if s.episode_return > c.reward_threshold and not info["failure"]:
+        if ret > c.reward_threshold and not failure:
             s.eval_pending = True  # a noisy episode passed the threshold
-        s.selector_index += 1
-        if s.selector_index == len(c.selectors):
-            s.selector_index = 0
+        if s.episodes % len(c.selectors) == 0:  # an iteration: one episode per selector (with num_envs > 1, any len(selectors) episodes)
             s.iteration += 1
             if s.iteration % c.eval_every_iterations == 0:
                 s.eval_pending = True

@@ -147,15 +147,18 @@ def _pm(values) -> str:
 
 def table(rows) -> str:
     """One line per budget and algorithm. Errors are averaged over the seeds whose episode
-    completed; the `completed` columns count them (so "n/a, 0/3" means none completed)."""
-    lines = ["| algo | budget (min) | seeds | reached the threshold | time to it (s) | best: sinusoidal (mm) | best: linear (mm) "
+    completed; the `completed` columns count them (so "n/a, 0/3" means none completed). The env
+    steps a trial reached within its budget show the compute it got: fewer than the same
+    algorithm's other seeds at the same budget may mean it shared its core."""
+    lines = ["| algo | budget (min) | seeds | reached the threshold | time to it (s) | env steps (thousands) | best: sinusoidal (mm) | best: linear (mm) "
              "| best completed (sin / lin) | last: sinusoidal (mm) | last: linear (mm) | last completed (sin / lin) |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     keys = sorted({(float(r["minutes"]), r["algo"]) for r in rows}, key=lambda k: (k[0], ALGOS.index(k[1]) if k[1] in ALGOS else 99))
     for minutes, algo in keys:
         rs = sorted((r for r in rows if r["algo"] == algo and float(r["minutes"]) == minutes), key=lambda r: int(r["seed"]))
         reached = [float(r["threshold_s"]) for r in rs if r["threshold_s"] not in (None, "")]
-        cells = [algo, f"{minutes:g}", ",".join(str(r["seed"]) for r in rs), f"{len(reached)}/{len(rs)}", _pm(reached)]
+        steps = " / ".join(f"{int(r['env_steps']) / 1e3:.1f}" for r in rs)  # per seed, in the seeds' order
+        cells = [algo, f"{minutes:g}", ",".join(str(r["seed"]) for r in rs), f"{len(reached)}/{len(rs)}", _pm(reached), steps]
         for tag in ("best", "last"):
             done = {sel: [r for r in rs if int(r[f"{tag}_{sel}_steps"]) == tr.EPISODE_STEPS] for sel in SELECTORS}
             cells += [_pm([float(r[f"{tag}_{sel}_mm"]) for r in done[sel]]) for sel in SELECTORS]

@@ -2,6 +2,7 @@
 the README states are what the env gives today."""
 
 import json
+import math
 import re
 from pathlib import Path
 
@@ -13,7 +14,7 @@ import finger_rl
 from finger_rl import cli
 from finger_rl import evaluate as ev
 from finger_rl.errors import ActionError, CheckpointError
-from finger_rl.policy import PRETRAINED
+from finger_rl.policy import PRETRAINED, load_policy
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 
@@ -102,3 +103,34 @@ def test_evaluate_mixture_table(tmp_path, capsys):
     assert set(results["table2"]) == {"M2575", "M5050", "M7525"}
     assert "w_s=0.3,w_l=0.7" in results["scales"]["1"]
     assert "Table 2" in (tmp_path / "report.md").read_text()
+
+
+def test_batched_check_matches_one_noiseless_check_per_scale():
+    """All (selector, scale) episodes at once through the batched env give what noiseless_check
+    gives at each scale alone, and each selector's entry is its worst over the scales."""
+    policy = load_policy("pretrained")
+    scales = (0.9, 1.0, 1.25)
+    batched = ev.batched_check(lambda obs, s: policy(obs), scales)
+    for sel in ("sinusoidal", "linear"):
+        rows = batched[sel]["by_scale"]
+        assert list(rows) == ["0.9", "1", "1.25"]
+        for s in scales:
+            alone = ev.noiseless_check(policy, s)[sel]
+            row = rows[f"{s:g}"]
+            assert row["steps"] == alone["steps"] and row["completed"] == alone["completed"]
+            # float32 actor: one row at a time and a batch round differently (about 1e-8 relative)
+            assert row["return"] == pytest.approx(alone["return"], rel=1e-6)
+            assert row["waypoint_mm"] == pytest.approx(alone["waypoint_mm"], rel=1e-5)
+        assert batched[sel]["steps"] == min(r["steps"] for r in rows.values())
+        assert batched[sel]["return"] == min(r["return"] for r in rows.values())
+        assert batched[sel]["completed"] == all(r["completed"] for r in rows.values())
+        assert batched[sel]["waypoint_mm"] == max(r["waypoint_mm"] for r in rows.values())
+    # the fixed-scale pretrained policy fails at 1.25 (README), so the worst-case entry does too
+    assert not ev.passes(batched, -650.0) and ev.passes(ev.batched_check(lambda obs, s: policy(obs), (1.0,)), -650.0)
+
+
+def test_rank_key_counts_a_missing_waypoint_error_as_the_worst():
+    one = {"return": -500.0, "steps": 30, "completed": False, "waypoint_mm": math.nan}
+    other = {"return": -500.0, "steps": 30, "completed": False, "waypoint_mm": 0.5}
+    assert ev.rank_key({"sinusoidal": other, "linear": one}) == ev.rank_key({"sinusoidal": one, "linear": other})
+    assert ev.rank_key({"sinusoidal": other, "linear": one})[2] == -math.inf

@@ -255,6 +255,12 @@ def test_spec_parsing_and_the_finished_rule():
         sweep.parse_scales("1.0,3.0")  # outside the accepted finger scales
     with pytest.raises(ConfigError):
         sweep.SweepSpec.build("fast", "0", algos="nope")  # every trial's config is validated up front
+    import dataclasses
+
+    several = dataclasses.replace(sweep.load_config("fast"), eval_scales=(0.9, 1.25)).validate()
+    with pytest.raises(sweep.SweepError, match="eval_scales"):  # its trials would not be evaluated at their own scale
+        sweep.SweepSpec.build(several, "0", scales="0.9,1.0")
+    assert sweep.SweepSpec.build(several, "0-1").scales == [1.0]
     assert sweep.budget_used({"done": True, "env_steps": 5}, 100, None)  # the threshold stopped it
     assert sweep.budget_used({"env_steps": 100}, 100, None)
     assert not sweep.budget_used({"env_steps": 99, "stop_reason": "signal SIGINT"}, 100, None)

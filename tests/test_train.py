@@ -255,3 +255,107 @@ def test_end_repeats_weigh_the_last_100_steps_of_each_demonstration(tiny, tmp_pa
     with pytest.raises(ConfigError, match="bc_end_repeats"):
         dataclasses.replace(base, bc_end_repeats=0).validate()
 
+
+
+def test_batched_demonstrations_match_one_episode_after_another(tiny, tmp_path):
+    """bc_batched_env records the same demonstrations through the batched env as the single env
+    does one by one (noise off, so the random draws cannot differ), to the batched step's 1e-12."""
+    import dataclasses
+
+    base = dataclasses.replace(load_config(tiny), bc_episodes=2, bc_noise=0.0, bc_updates=0)
+    demos = {}
+    for batched in (False, True):
+        trainer = Trainer(dataclasses.replace(base, bc_batched_env=batched).validate(), tmp_path / f"b{batched}")
+        trainer._pretrain()
+        demos[batched] = trainer.demos
+        assert trainer.state.demo_steps == 4 * 1000  # 2 selectors x 2 episodes, each complete
+    assert demos[True][0].shape == demos[False][0].shape
+    np.testing.assert_allclose(demos[True][0], demos[False][0], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(demos[True][1], demos[False][1], rtol=0, atol=1e-9)
+    # with scale_range each batched finger has its own drawn scale, which the 9th input carries
+    trainer = Trainer(dataclasses.replace(base, bc_batched_env=True, scale_range=(0.9, 1.25), observe_scale=True).validate(), tmp_path / "obs")
+    trainer._pretrain()
+    seen = np.unique(trainer.demos[0][:, 8])
+    assert len(seen) == 4 and np.all((seen >= 0.9) & (seen <= 1.25))
+
+
+def test_evaluation_at_several_scales_ranks_by_the_worst(tmp_path):
+    """With eval_scales every noiseless evaluation runs each selector at each scale through the
+    batched env; the log and best.pt carry the worst scale, best.pt the per-scale detail too."""
+    import csv
+
+    path = tmp_path / "c.toml"
+    path.write_text(TINY + "scale_range = [0.9, 1.25]\nobserve_scale = true\nbc_batched_env = true\neval_scales = [0.9, 1.25]\n")
+    trainer = Trainer(load_config(path), tmp_path / "run")
+    trainer.run(max_steps=0, progress=False)
+    res = trainer.state.last_eval
+    from finger_rl import evaluate as ev
+
+    for scale in (0.9, 1.25):  # each row is that scale's own episode, the scale fed to the network
+        alone = ev.noiseless_check(lambda obs: trainer.agent.act(trainer._input(obs, scale)), scale)
+        for sel in ("sinusoidal", "linear"):
+            row = res[sel]["by_scale"][f"{scale:g}"]
+            assert row["steps"] == alone[sel]["steps"] and row["return"] == pytest.approx(alone[sel]["return"], rel=1e-6)
+    for sel in ("sinusoidal", "linear"):
+        rows = res[sel]["by_scale"]
+        assert set(rows) == {"0.9", "1.25"}
+        assert res[sel]["steps"] == min(r["steps"] for r in rows.values())
+        assert res[sel]["return"] == min(r["return"] for r in rows.values())
+    logged = list(csv.DictReader(open(tmp_path / "run" / "evaluations.csv")))
+    assert len(logged) == 1 and int(logged[0]["sinusoidal_steps"]) == res["sinusoidal"]["steps"]
+    best = torch.load(tmp_path / "run" / "best.pt", weights_only=False)
+    assert best["evaluation"]["linear"]["by_scale"].keys() == {"0.9", "1.25"}
+    from finger_rl.config import ConfigError
+
+    for bad, what in (("[0.9, 3.0]", "eval_scales"), ("[1.0, 1.0000001]", "repeats"), ("[true]", "numbers")):
+        path.write_text(TINY + f"eval_scales = {bad}\n")
+        with pytest.raises(ConfigError, match=what):
+            load_config(path)
+
+
+@pytest.mark.parametrize("num_envs", [1, 3])
+def test_scale_randomised_runs_resume_bit_identically_with_one_or_several_fingers(tmp_path, num_envs):
+    """With scale_range each episode has its own scale, and a run split mid-episode resumes at
+    it. With num_envs > 1 the fingers step together through the batched env, each logging its
+    own episodes; the split falls right after one finger's episode ended."""
+    import csv
+
+    path = tmp_path / "c.toml"
+    path.write_text(TINY + f"scale_range = [0.9, 1.25]\nnum_envs = {num_envs}\n")
+    straight, split = tmp_path / "straight", tmp_path / "split"
+    total = 330
+    assert _train(["--config", path, "--out", straight, "--max-steps", total]) == 0
+    rows = list(csv.DictReader(open(straight / "episodes.csv")))
+    # split right after an episode end (several fingers) or mid-episode (one finger)
+    cut = int(rows[1]["env_steps"]) if num_envs > 1 else int(rows[1]["env_steps"]) + 7
+    assert _train(["--config", path, "--out", split, "--max-steps", cut]) == 0
+    mid = load_checkpoint(split / CHECKPOINT)
+    assert mid["loop"]["env_steps"] == cut
+    if num_envs > 1:
+        assert not all(mid["loop"]["fingers"]["in_episode"])  # a finger waits for its next episode
+    else:
+        assert mid["loop"]["in_episode"] and mid["loop"]["episode_scale"] != 1.0
+    assert _train(["--out", split, "--resume", "--max-steps", total]) == 0
+    a, b = load_checkpoint(straight / CHECKPOINT), load_checkpoint(split / CHECKPOINT)
+    assert a["loop"]["env_steps"] == b["loop"]["env_steps"] == total  # 110 steps of 3 fingers, or 330 of one
+    _same_nets(a, b)
+    assert a["loop"]["fingers"] == b["loop"]["fingers"]
+    np.testing.assert_array_equal(a["env"]["q"], b["env"]["q"])
+    assert [{**r, "wall_s": 0} for r in rows] == [{**r, "wall_s": 0} for r in csv.DictReader(open(split / "episodes.csv"))]
+    assert len(rows) >= 3 and {r["selector"] for r in rows} == {"sinusoidal", "linear"}
+    scales = [float(r["scale"]) for r in rows]
+    assert all(0.9 <= x <= 1.25 for x in scales) and len(set(scales)) == len(scales)  # drawn afresh each episode
+    assert np.shape(a["env"]["q"]) == ((num_envs, 3) if num_envs > 1 else (3,))
+
+
+def test_a_checkpoint_from_before_the_batched_env_resumes(tiny, tmp_path):
+    """Checkpoints written before num_envs existed have no per-finger state; they still resume."""
+    out = tmp_path / "run"
+    assert _train(["--config", tiny, "--out", out, "--max-steps", 110]) == 0
+    ckpt = load_checkpoint(out / CHECKPOINT)
+    del ckpt["loop"]["fingers"]
+    for key in ("num_envs", "eval_scales", "bc_batched_env"):
+        del ckpt["config"][key]
+    torch.save(ckpt, out / CHECKPOINT)
+    assert _train(["--out", out, "--resume", "--max-steps", 200]) == 0
+    assert load_checkpoint(out / CHECKPOINT)["loop"]["env_steps"] == 200
