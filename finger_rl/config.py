@@ -61,6 +61,7 @@ class TrainConfig:
     bc_end_repeats: int = 1  # demo states of the last 100 steps (where both paths settle onto the upper edges) enter the clone's data this many times
     bc_batched_env: bool = False  # record each round's demonstrations together, as the fingers of one batched env (pin.abaInParallel)
     bc_updates: int = 0  # behaviour-cloning updates of the actor before RL
+    bc_select_every: int = 0  # every N cloning updates (and at the end) run the noiseless evaluation and keep the best clone (rank_key); 0: keep the last
     bc_dagger_rounds: int = 0  # DAgger rounds after cloning: the clone drives, the controller labels
     bc_dagger_episodes: int = 2  # clone-driven episodes per selector in each DAgger round
     bc_batch_size: int = 256  # behaviour-cloning minibatch
@@ -128,7 +129,7 @@ class TrainConfig:
                     "bc_end_repeats"):
             v = getattr(self, key)
             check(isinstance(v, int) and not isinstance(v, bool) and v >= 1, f"{key} must be an integer >= 1, got {v!r}")
-        for key in ("bc_episodes", "bc_updates", "seed", "critic_warmup", "bc_dagger_rounds", "bc_dagger_episodes"):
+        for key in ("bc_episodes", "bc_updates", "seed", "critic_warmup", "bc_dagger_rounds", "bc_dagger_episodes", "bc_select_every"):
             v = getattr(self, key)
             check(isinstance(v, int) and not isinstance(v, bool) and v >= 0, f"{key} must be an integer >= 0, got {v!r}")
         check(self.batch_size <= self.buffer_size, "batch_size must not exceed buffer_size")

@@ -86,6 +86,7 @@ class LoopState:
     threshold_env_steps: int | None = None
     last_eval: dict = field(default_factory=dict)
     log_rows: dict = field(default_factory=lambda: {EPISODE_LOG: 0, EVAL_LOG: 0})
+    bc_selected_update: int | None = None  # bc_select_every: after how many updates the kept clone was taken
     fingers: dict = field(default_factory=dict)  # num_envs > 1: per-finger in_episode, selector_index, episode_return, episode_scale
 
 
@@ -207,6 +208,8 @@ class Trainer:
     def summary(self) -> str:
         s = self.state
         lines = [f"stopped: {s.stop_reason or 'not started'} after {s.env_steps} env steps, {s.iteration} iterations, {s.elapsed_s:.1f} s"]
+        if s.bc_selected_update is not None:
+            lines.append(f"clone kept (bc_select_every): the one after {s.bc_selected_update} of {self.config.bc_updates} cloning updates")
         if s.threshold_wall_s is not None:
             lines.append(f"threshold ({self.config.reward_threshold:g}, both noiseless episodes) reached at {s.threshold_wall_s:.1f} s, {s.threshold_env_steps} env steps")
         else:
@@ -340,20 +343,45 @@ class Trainer:
         # noise from clean to noisiest over each selector's episodes
         add(self._record(env, [(sel, c.bc_noise * ep / max(1, c.bc_episodes - 1)) for sel in c.selectors for ep in range(c.bc_episodes)],
                          lambda x, label: label))
-        self.agent.behaviour_clone(np.array(obs_rows), np.array(act_rows), self.rng, c.bc_updates, c.bc_batch_size, c.bc_lr, self._check_stop)
+        self._clone(np.array(obs_rows), np.array(act_rows), c.bc_updates)
         for _ in range(c.bc_dagger_rounds):
             add(self._record(env, [(sel, c.bc_noise * ep / max(1, c.bc_dagger_episodes)) for sel in c.selectors for ep in range(c.bc_dagger_episodes)],
                              lambda x, label: self.agent.act(x)))  # clean first
-            self.agent.behaviour_clone(np.array(obs_rows), np.array(act_rows), self.rng, c.bc_updates // 2, c.bc_batch_size, c.bc_lr, self._check_stop)
+            self._clone(np.array(obs_rows), np.array(act_rows), c.bc_updates // 2)
         self.demos = (np.array(obs_rows), np.array(act_rows))
 
+    def _clone(self, obs, actions, updates):
+        """Behaviour cloning. With bc_select_every the clone is checked every that many updates
+        (and at the end) by the noiseless evaluation training uses, and the best by rank_key is
+        kept; the checks draw no random numbers, so the updates are those of an unchecked clone."""
+        c = self.config
+        best = {}
+
+        def select(actor):
+            key = ev.rank_key(self._noiseless_check())
+            best["checks"] = best.get("checks", 0) + 1
+            if "key" not in best or key > best["key"]:
+                best.update(key=key, state={k: v.clone() for k, v in actor.state_dict().items()}, at=best["checks"])
+
+        self.agent.behaviour_clone(obs, actions, self.rng, updates, c.bc_batch_size, c.bc_lr, self._check_stop,
+                                   select if c.bc_select_every else None, c.bc_select_every)
+        if best:
+            self.agent.actor.load_state_dict(best["state"])
+            self.agent.actor_target.load_state_dict(best["state"])
+            self.state.bc_selected_update = min(best["at"] * c.bc_select_every, updates)
+
     # -- evaluation --------------------------------------------------------------------------------
+    def _noiseless_check(self):
+        """The actor's noiseless episodes: at config.scale, or at every eval_scales scale at once
+        through the batched env."""
+        c = self.config
+        if c.eval_scales:
+            return ev.batched_check(lambda obs, scales: self.agent.act(self._input(obs, scales)), c.eval_scales, **c.env_kwargs())
+        return ev.noiseless_check(lambda obs: self.agent.act(self._input(obs, c.scale)), c.scale, **c.env_kwargs())
+
     def evaluate(self):
         c = self.config
-        if c.eval_scales:  # every (selector, scale) at once, through the batched env
-            res = ev.batched_check(lambda obs, scales: self.agent.act(self._input(obs, scales)), c.eval_scales, **c.env_kwargs())
-        else:
-            res = ev.noiseless_check(lambda obs: self.agent.act(self._input(obs, c.scale)), c.scale, **c.env_kwargs())
+        res = self._noiseless_check()
         passed = ev.passes(res, c.reward_threshold)
         s = self.state
         s.last_eval = res

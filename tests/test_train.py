@@ -359,3 +359,22 @@ def test_a_checkpoint_from_before_the_batched_env_resumes(tiny, tmp_path):
     torch.save(ckpt, out / CHECKPOINT)
     assert _train(["--out", out, "--resume", "--max-steps", 200]) == 0
     assert load_checkpoint(out / CHECKPOINT)["loop"]["env_steps"] == 200
+
+
+def test_clone_selection_keeps_the_best_checked_clone_without_changing_the_updates(tiny, tmp_path):
+    """bc_select_every checks the clone every N updates and at the end and keeps the best by
+    rank_key; the checks draw no random numbers, so the cloning itself is unchanged."""
+    import dataclasses
+
+    from finger_rl import evaluate as ev
+
+    base = dataclasses.replace(load_config(tiny), bc_updates=40)
+    plain = Trainer(base, tmp_path / "plain")
+    plain._pretrain()
+    chosen = Trainer(dataclasses.replace(base, bc_select_every=10).validate(), tmp_path / "chosen")
+    chosen._pretrain()
+    assert chosen.rng.bit_generator.state == plain.rng.bit_generator.state
+    assert chosen.state.bc_selected_update in (10, 20, 30, 40) and plain.state.bc_selected_update is None
+    assert ev.rank_key(chosen._noiseless_check()) >= ev.rank_key(plain._noiseless_check())
+    same = all(torch.equal(a, b) for a, b in zip(chosen.agent.actor.state_dict().values(), plain.agent.actor.state_dict().values()))
+    assert same == (chosen.state.bc_selected_update == 40)  # the last clone is kept only when it ranked best

@@ -280,9 +280,11 @@ class DDPG:
         return (((self.actor(obs) - action) / scale) ** 2).mean()
 
     def behaviour_clone(self, demo_obs, demo_action, rng: np.random.Generator, updates: int, batch_size: int, lr: float,
-                        check_stop=None):
+                        check_stop=None, select=None, select_every=0):
         """Supervised pre-training of the actor on demonstrations (MSE on actions). check_stop,
-        if given, is called every 100 updates and may raise to abandon the clone."""
+        if given, is called every 100 updates and may raise to abandon the clone. select, if
+        given, is called every select_every updates and after the last with the actor (it may
+        keep a copy; it must not change it)."""
         opt = torch.optim.Adam(self.actor.parameters(), lr=lr)
         obs_t = torch.as_tensor(demo_obs, dtype=torch.float32)
         act_t = torch.as_tensor(demo_action, dtype=torch.float32)
@@ -298,6 +300,10 @@ class DDPG:
             opt.zero_grad()
             loss.backward()
             opt.step()
+            if select is not None and select_every and (k + 1) % select_every == 0 and k + 1 < updates:
+                select(self.actor)
+        if select is not None:
+            select(self.actor)
         self.actor_target.load_state_dict(self.actor.state_dict())
         return float(loss.detach())
 
