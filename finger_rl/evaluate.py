@@ -120,13 +120,14 @@ def noiseless_check(policy, scale=1.0, selectors=("sinusoidal", "linear"), **env
     """The check training runs at each evaluation: one noiseless episode per selector,
     {selector: {return, steps, completed, waypoint_mm}} (waypoint_mm: mean over the waypoints
     reached, nan if none)."""
-    res = {}
-    for sel in selectors:
-        ro = rollout(policy, sel, scale, **env_kwargs)
-        err = waypoint_errors_mm(ro)
-        res[sel] = {"return": ro["ret"], "steps": ro["steps"], "completed": ro["steps"] == tr.EPISODE_STEPS and not ro["failure"],
-                    "waypoint_mm": float(err.mean()) if err.size else float("nan")}
-    return res
+    return {sel: _check_entry(rollout(policy, sel, scale, **env_kwargs)) for sel in selectors}
+
+
+def _check_entry(ro) -> dict:
+    """One episode's entry in a check, from its rollout (or the same keys of a batched one)."""
+    err = waypoint_errors_mm(ro)
+    return {"return": float(ro["ret"]), "steps": int(ro["steps"]), "completed": bool(ro["steps"] == tr.EPISODE_STEPS and not ro["failure"]),
+            "waypoint_mm": float(err.mean()) if err.size else float("nan")}
 
 
 def batched_check(policy, scales, selectors=("sinusoidal", "linear"), threads=1, **env_kwargs) -> dict:
@@ -138,12 +139,11 @@ def batched_check(policy, scales, selectors=("sinusoidal", "linear"), threads=1,
     steps, completed only if every scale completed, largest waypoint error), so passes() and
     rank_key() read it as they read noiseless_check's; `by_scale` holds each scale's own entry.
     """
-    scales = [float(s) for s in scales]
-    pairs = [(sel, s) for sel in selectors for s in scales]
+    pairs = [(sel, float(s)) for sel in selectors for s in scales]
     n = len(pairs)
-    env = FingerTrajectoryVectorEnv(n, selectors=[p[0] for p in pairs], scales=[p[1] for p in pairs], threads=threads, **env_kwargs)
+    row_scales = np.array([s for _, s in pairs])
+    env = FingerTrajectoryVectorEnv(n, selectors=[sel for sel, _ in pairs], scales=row_scales, threads=threads, **env_kwargs)
     obs, _ = env.reset()
-    row_scales = np.array([p[1] for p in pairs])
     alive = np.ones(n, bool)
     steps = np.zeros(n, int)
     ret = np.zeros(n)
@@ -163,16 +163,9 @@ def batched_check(policy, scales, selectors=("sinusoidal", "linear"), threads=1,
     lengths = env.dynamics.lengths
     res = {}
     for sel in selectors:
-        by_scale = {}
-        for i, (psel, s) in enumerate(pairs):
-            if psel != sel:
-                continue
-            reached = tr.WAYPOINT_STEPS[tr.WAYPOINT_STEPS <= steps[i]]
-            desired = tr.desired_fingertip(sel, reached * tr.CONTROL_DT, lengths[i])
-            err = np.linalg.norm(tips[i, reached - 1] - desired, axis=1) * 1e3
-            by_scale[f"{s:g}"] = {"return": float(ret[i]), "steps": int(steps[i]),
-                                  "completed": bool(steps[i] == tr.EPISODE_STEPS and not failed[i]),
-                                  "waypoint_mm": float(err.mean()) if err.size else float("nan")}
+        by_scale = {f"{s:g}": _check_entry({"selector": sel, "lengths": lengths[i], "fingertip": tips[i], "steps": steps[i],
+                                            "ret": ret[i], "failure": failed[i]})
+                    for i, (psel, s) in enumerate(pairs) if psel == sel}
         rows = list(by_scale.values())
         res[sel] = {"return": min(r["return"] for r in rows), "steps": min(r["steps"] for r in rows),
                     "completed": all(r["completed"] for r in rows),

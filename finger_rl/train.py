@@ -270,9 +270,9 @@ class Trainer:
         obs_rows, act_rows = [], []
         for k in range(tr.EPISODE_STEPS):
             label = np.clip(ctrl(obs), -scale, scale)
-            x = self._input(obs, finger_scale)
-            obs_rows += [x] * self._repeats(k)
-            act_rows += [label] * self._repeats(k)
+            x, repeats = self._input(obs, finger_scale), self._repeats(k)
+            obs_rows += [x] * repeats
+            act_rows += [label] * repeats
             executed = np.clip(drive(x, label) + self._ramp(k) * noise_level * self.rng.standard_normal(3) * scale, -1, 1)
             obs, _, terminated, truncated, _ = env.step(executed)
             self.state.demo_steps += 1
@@ -297,10 +297,10 @@ class Trainer:
             labels = np.zeros((n, 3))
             for i in live:
                 labels[i] = np.clip(ctrls[i](obs[i]), -scale, scale)
-            x = self._input(obs, finger_scales)
+            x, repeats = self._input(obs, finger_scales), self._repeats(k)
             for i in live:
-                rows[i][0].extend([x[i]] * self._repeats(k))
-                rows[i][1].extend([labels[i]] * self._repeats(k))
+                rows[i][0].extend([x[i]] * repeats)
+                rows[i][1].extend([labels[i]] * repeats)
             executed = np.clip(drive(x, labels) + self._ramp(k) * noise * self.rng.standard_normal((n, 3)) * scale, -1, 1)
             obs, _, terminated, truncated, _ = env.step(np.where(alive[:, None], executed, 0.0))
             self.state.demo_steps += live.size
@@ -357,18 +357,17 @@ class Trainer:
         c = self.config
         best = {}
 
-        def select(actor):
+        def select(actor, done):
             key = ev.rank_key(self._noiseless_check())
-            best["checks"] = best.get("checks", 0) + 1
             if "key" not in best or key > best["key"]:
-                best.update(key=key, state={k: v.clone() for k, v in actor.state_dict().items()}, at=best["checks"])
+                best.update(key=key, state={k: v.clone() for k, v in actor.state_dict().items()}, at=done)
 
         self.agent.behaviour_clone(obs, actions, self.rng, updates, c.bc_batch_size, c.bc_lr, self._check_stop,
                                    select if c.bc_select_every else None, c.bc_select_every)
         if best:
             self.agent.actor.load_state_dict(best["state"])
             self.agent.actor_target.load_state_dict(best["state"])
-            self.state.bc_selected_update = min(best["at"] * c.bc_select_every, updates)
+            self.state.bc_selected_update = best["at"]
 
     # -- evaluation --------------------------------------------------------------------------------
     def _noiseless_check(self):

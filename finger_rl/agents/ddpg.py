@@ -283,8 +283,8 @@ class DDPG:
                         check_stop=None, select=None, select_every=0):
         """Supervised pre-training of the actor on demonstrations (MSE on actions). check_stop,
         if given, is called every 100 updates and may raise to abandon the clone. select, if
-        given, is called every select_every updates and after the last with the actor (it may
-        keep a copy; it must not change it)."""
+        given, is called as select(actor, updates done) every select_every updates and after the
+        last (it may keep a copy of the actor; it must not change it)."""
         opt = torch.optim.Adam(self.actor.parameters(), lr=lr)
         obs_t = torch.as_tensor(demo_obs, dtype=torch.float32)
         act_t = torch.as_tensor(demo_action, dtype=torch.float32)
@@ -301,9 +301,9 @@ class DDPG:
             loss.backward()
             opt.step()
             if select is not None and select_every and (k + 1) % select_every == 0 and k + 1 < updates:
-                select(self.actor)
+                select(self.actor, k + 1)
         if select is not None:
-            select(self.actor)
+            select(self.actor, updates)
         self.actor_target.load_state_dict(self.actor.state_dict())
         return float(loss.detach())
 
