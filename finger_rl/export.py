@@ -243,7 +243,10 @@ def _torchscript_runner(data: bytes):
     return run
 
 
-def _onnx_bytes(module, example, metadata, exporter) -> bytes:
+def onnx_bytes(module, example, metadata: dict, exporter: str) -> bytes:
+    """`module` (any torch module taking one (N, inputs) float32 tensor) as a serialized,
+    checked ONNX model with a dynamic batch axis, `metadata` stored as JSON model properties.
+    export_policy uses it on FoldedTorquePolicy; scripts/bench_policy.py on TorquePolicy."""
     onnx = _require("onnx", "ONNX export")
     with tempfile.TemporaryDirectory() as tmp, warnings.catch_warnings(), _quiet_torch_onnx():
         warnings.simplefilter("ignore")
@@ -370,7 +373,7 @@ def export_policy(source, fmt: str, out, exporter: str | None = None) -> ExportR
     example = torch.from_numpy(check_observations(2, with_scale=with_scale))
     try:
         with torch.no_grad():
-            data = _torchscript_bytes(module, example, metadata) if fmt == "torchscript" else _onnx_bytes(module, example, metadata, exporter)
+            data = _torchscript_bytes(module, example, metadata) if fmt == "torchscript" else onnx_bytes(module, example, metadata, exporter)
         run = _torchscript_runner(data) if fmt == "torchscript" else _onnx_runner(data)
     except ExportError:
         raise

@@ -55,6 +55,8 @@ BEST = "best.pt"
 EPISODE_LOG = "episodes.csv"
 EVAL_LOG = "evaluations.csv"
 EPISODE_FIELDS = ["env_steps", "iteration", "selector", "scale", "return", "steps", "failure", "wall_s"]
+CLONE_LOG = "clone_checks.csv"  # bc_select_every: one row per check of the clone
+CLONE_FIELDS = ["round", "updates", "completed", "steps", "worst_waypoint_mm", "best_so_far"]
 EVAL_FIELDS = ["env_steps", "iteration", "wall_s", "sinusoidal_return", "linear_return", "sinusoidal_steps", "linear_steps",
                "sinusoidal_waypoint_mm", "linear_waypoint_mm", "passed"]
 
@@ -209,7 +211,10 @@ class Trainer:
         s = self.state
         lines = [f"stopped: {s.stop_reason or 'not started'} after {s.env_steps} env steps, {s.iteration} iterations, {s.elapsed_s:.1f} s"]
         if s.bc_selected_update is not None:
-            lines.append(f"clone kept (bc_select_every): the one after {s.bc_selected_update} of {self.config.bc_updates} cloning updates")
+            c = self.config
+            total = c.bc_updates + c.bc_dagger_rounds * (c.bc_updates // 2)
+            lines.append(f"clone kept (bc_select_every): the one after {s.bc_selected_update} of {total} cloning updates"
+                         + (f" (the first {c.bc_updates} before DAgger)" if c.bc_dagger_rounds else ""))
         if s.threshold_wall_s is not None:
             lines.append(f"threshold ({self.config.reward_threshold:g}, both noiseless episodes) reached at {s.threshold_wall_s:.1f} s, {s.threshold_env_steps} env steps")
         else:
@@ -332,7 +337,8 @@ class Trainer:
         """Demonstrations (DART), behaviour cloning, then DAgger rounds: the clone drives, the
         controller labels the states the clone reaches, and the clone trains on all of it."""
         c = self.config
-        env = FingerTrajectoryEnv(selector=c.selectors[0], scale=c.scale, **c.env_kwargs())
+        # one env, reset per episode; with bc_batched_env _record builds a batched env per round
+        env = None if c.bc_batched_env else FingerTrajectoryEnv(selector=c.selectors[0], scale=c.scale, **c.env_kwargs())
         obs_rows, act_rows = [], []
 
         def add(recorded):
@@ -343,24 +349,35 @@ class Trainer:
         # noise from clean to noisiest over each selector's episodes
         add(self._record(env, [(sel, c.bc_noise * ep / max(1, c.bc_episodes - 1)) for sel in c.selectors for ep in range(c.bc_episodes)],
                          lambda x, label: label))
-        self._clone(np.array(obs_rows), np.array(act_rows), c.bc_updates)
-        for _ in range(c.bc_dagger_rounds):
+        best = {}  # with bc_select_every: the best clone of any round
+        if c.bc_select_every:  # written whole by each pretraining (a resume redoes it from the start)
+            atomic_write_text(self.run_dir / CLONE_LOG, ",".join(CLONE_FIELDS) + "\n")
+        done = self._clone(np.array(obs_rows), np.array(act_rows), c.bc_updates, best, 0, 0)
+        for dagger_round in range(1, c.bc_dagger_rounds + 1):
             add(self._record(env, [(sel, c.bc_noise * ep / max(1, c.bc_dagger_episodes)) for sel in c.selectors for ep in range(c.bc_dagger_episodes)],
                              lambda x, label: self.agent.act(x)))  # clean first
-            self._clone(np.array(obs_rows), np.array(act_rows), c.bc_updates // 2)
+            done = self._clone(np.array(obs_rows), np.array(act_rows), c.bc_updates // 2, best, done, dagger_round)
         self.demos = (np.array(obs_rows), np.array(act_rows))
 
-    def _clone(self, obs, actions, updates):
-        """Behaviour cloning. With bc_select_every the clone is checked every that many updates
-        (and at the end) by the noiseless evaluation training uses, and the best by rank_key is
-        kept; the checks draw no random numbers, so the updates are those of an unchecked clone."""
+    def _clone(self, obs, actions, updates, best, done, dagger_round) -> int:
+        """Behaviour cloning; returns the cloning updates done so far. With bc_select_every the
+        clone is checked every that many updates (and at the end) by the noiseless evaluation
+        training uses, and `best` keeps the best by rank_key over every round, with the update
+        count (over all rounds) it was taken at; the actor is then the best so far, which drives the
+        next DAgger round and which the next round's cloning goes on from. Each check is a row of
+        clone_checks.csv (dagger_round 0 is the first clone). The checks draw no random numbers,
+        so the updates are those of an unchecked clone."""
         c = self.config
-        best = {}
 
-        def select(actor, done):
+        def select(actor, k):
             key = ev.rank_key(self._noiseless_check())
-            if "key" not in best or key > best["key"]:
-                best.update(key=key, state={k: v.clone() for k, v in actor.state_dict().items()}, at=done)
+            kept = "key" not in best or key > best["key"]
+            if kept:
+                best.update(key=key, state={n: v.clone() for n, v in actor.state_dict().items()}, at=done + k)
+            with open(self.run_dir / CLONE_LOG, "a", newline="") as fh:
+                csv.DictWriter(fh, fieldnames=CLONE_FIELDS).writerow({
+                    "round": dagger_round, "updates": done + k, "completed": key[0], "steps": key[1],
+                    "worst_waypoint_mm": round(-key[2], 6), "best_so_far": kept})
 
         self.agent.behaviour_clone(obs, actions, self.rng, updates, c.bc_batch_size, c.bc_lr, self._check_stop,
                                    select if c.bc_select_every else None, c.bc_select_every)
@@ -368,6 +385,7 @@ class Trainer:
             self.agent.actor.load_state_dict(best["state"])
             self.agent.actor_target.load_state_dict(best["state"])
             self.state.bc_selected_update = best["at"]
+        return done + updates
 
     # -- evaluation --------------------------------------------------------------------------------
     def _noiseless_check(self):

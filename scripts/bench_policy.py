@@ -119,7 +119,7 @@ def main(argv=None) -> int:
             # the same network exported without folding (TorquePolicy as written): the reference
             # the folded export is measured against, in this process
             with torch.no_grad():
-                unfolded = ex._onnx_bytes(module, torch.from_numpy(obs), {}, onnx_path.exporter)
+                unfolded = ex.onnx_bytes(module, torch.from_numpy(obs), {}, onnx_path.exporter)
             rows.append((UNFOLDED, bound_session(ex.onnx_session(unfolded, threads=1), obs)))
         except ex.ExportError as exc:
             onnx_note = str(exc)

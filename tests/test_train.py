@@ -1,6 +1,7 @@
 """The training loop and the train / evaluate CLI: resume is bit-identical, budgets are totals,
 signals checkpoint, bad input exits 2 and leaves what was saved intact."""
 
+import csv
 import os
 import signal
 import subprocess
@@ -198,7 +199,6 @@ def test_scale_randomisation_draws_within_the_range_and_logs_it(tmp_path):
     out = tmp_path / "run"
     trainer = Trainer(load_config(path), out)
     trainer.run(max_steps=150, progress=False)
-    import csv
 
     rows = list(csv.DictReader(open(out / "episodes.csv")))
     scales = [float(r["scale"]) for r in rows]
@@ -282,7 +282,6 @@ def test_batched_demonstrations_match_one_episode_after_another(tiny, tmp_path):
 def test_evaluation_at_several_scales_ranks_by_the_worst(tmp_path):
     """With eval_scales every noiseless evaluation runs each selector at each scale through the
     batched env; the log and best.pt carry the worst scale, best.pt the per-scale detail too."""
-    import csv
 
     path = tmp_path / "c.toml"
     path.write_text(TINY + "scale_range = [0.9, 1.25]\nobserve_scale = true\nbc_batched_env = true\neval_scales = [0.9, 1.25]\n")
@@ -318,7 +317,6 @@ def test_scale_randomised_runs_resume_bit_identically_with_one_or_several_finger
     """With scale_range each episode has its own scale, and a run split mid-episode resumes at
     it. With num_envs > 1 the fingers step together through the batched env, each logging its
     own episodes; the split falls right after one finger's episode ended."""
-    import csv
 
     path = tmp_path / "c.toml"
     path.write_text(TINY + f"scale_range = [0.9, 1.25]\nnum_envs = {num_envs}\n")
@@ -378,3 +376,33 @@ def test_clone_selection_keeps_the_best_checked_clone_without_changing_the_updat
     assert ev.rank_key(chosen._noiseless_check()) >= ev.rank_key(plain._noiseless_check())
     same = all(torch.equal(a, b) for a, b in zip(chosen.agent.actor.state_dict().values(), plain.agent.actor.state_dict().values()))
     assert same == (chosen.state.bc_selected_update == 40)  # the last clone is kept only when it ranked best
+
+
+def test_clone_selection_spans_the_dagger_rounds(tiny, tmp_path):
+    """With DAgger rounds the kept clone is the best of every check of every round, and the
+    update count it was taken at runs on over the rounds (40 cloning updates, then 20)."""
+    import dataclasses
+
+    from finger_rl import evaluate as ev
+
+    config = dataclasses.replace(load_config(tiny), bc_updates=40, bc_dagger_rounds=1, bc_select_every=10).validate()
+    trainer = Trainer(config, tmp_path / "run")
+    check, keys = trainer._noiseless_check, []
+
+    def recording():
+        result = check()
+        keys.append(ev.rank_key(result))
+        return result
+
+    trainer._noiseless_check = recording
+    trainer._pretrain()
+    assert len(keys) == 4 + 2
+    assert ev.rank_key(check()) == max(keys)
+    assert trainer.state.bc_selected_update == [10, 20, 30, 40, 50, 60][keys.index(max(keys))]
+    assert "of 60 cloning updates (the first 40 before DAgger)" in trainer.summary()
+    rows = list(csv.DictReader(open(tmp_path / "run" / "clone_checks.csv")))
+    assert [(int(r["round"]), int(r["updates"])) for r in rows] == [(0, 10), (0, 20), (0, 30), (0, 40), (1, 50), (1, 60)]
+    assert [[int(r["completed"]), int(r["steps"]), -float(r["worst_waypoint_mm"])] for r in rows] == [
+        [k[0], k[1], pytest.approx(k[2], abs=1e-6)] for k in keys]
+    kept = [int(r["updates"]) for r in rows if r["best_so_far"] == "True"]
+    assert kept[0] == 10 and kept[-1] == trainer.state.bc_selected_update
