@@ -211,10 +211,9 @@ class Trainer:
         s = self.state
         lines = [f"stopped: {s.stop_reason or 'not started'} after {s.env_steps} env steps, {s.iteration} iterations, {s.elapsed_s:.1f} s"]
         if s.bc_selected_update is not None:
-            c = self.config
-            total = c.bc_updates + c.bc_dagger_rounds * (c.bc_updates // 2)
-            lines.append(f"clone kept (bc_select_every): the one after {s.bc_selected_update} of {total} cloning updates"
-                         + (f" (the first {c.bc_updates} before DAgger)" if c.bc_dagger_rounds else ""))
+            plan = self._clone_plan()
+            lines.append(f"clone kept (bc_select_every): the one after {s.bc_selected_update} of {sum(plan)} cloning updates"
+                         + (f" (the first {plan[0]} before DAgger)" if len(plan) > 1 else ""))
         if s.threshold_wall_s is not None:
             lines.append(f"threshold ({self.config.reward_threshold:g}, both noiseless episodes) reached at {s.threshold_wall_s:.1f} s, {s.threshold_env_steps} env steps")
         else:
@@ -228,8 +227,7 @@ class Trainer:
 
     # -- logging -----------------------------------------------------------------------------------
     def _log(self, name, fields, row):
-        with open(self.run_dir / name, "a", newline="") as fh:
-            csv.DictWriter(fh, fieldnames=fields).writerow(row)
+        _append_row(self.run_dir / name, fields, row)
         self.state.log_rows[name] += 1
 
     # -- demonstrations ----------------------------------------------------------------------------
@@ -352,32 +350,38 @@ class Trainer:
         best = {}  # with bc_select_every: the best clone of any round
         if c.bc_select_every:  # written whole by each pretraining (a resume redoes it from the start)
             atomic_write_text(self.run_dir / CLONE_LOG, ",".join(CLONE_FIELDS) + "\n")
-        done = self._clone(np.array(obs_rows), np.array(act_rows), c.bc_updates, best, 0, 0)
+        self._clone(np.array(obs_rows), np.array(act_rows), 0, best)
         for dagger_round in range(1, c.bc_dagger_rounds + 1):
             add(self._record(env, [(sel, c.bc_noise * ep / max(1, c.bc_dagger_episodes)) for sel in c.selectors for ep in range(c.bc_dagger_episodes)],
                              lambda x, label: self.agent.act(x)))  # clean first
-            done = self._clone(np.array(obs_rows), np.array(act_rows), c.bc_updates // 2, best, done, dagger_round)
+            self._clone(np.array(obs_rows), np.array(act_rows), dagger_round, best)
         self.demos = (np.array(obs_rows), np.array(act_rows))
 
-    def _clone(self, obs, actions, updates, best, done, dagger_round) -> int:
-        """Behaviour cloning; returns the cloning updates done so far. With bc_select_every the
-        clone is checked every that many updates (and at the end) by the noiseless evaluation
-        training uses, and `best` keeps the best by rank_key over every round, with the update
-        count (over all rounds) it was taken at; the actor is then the best so far, which drives the
-        next DAgger round and which the next round's cloning goes on from. Each check is a row of
-        clone_checks.csv (dagger_round 0 is the first clone). The checks draw no random numbers,
-        so the updates are those of an unchecked clone."""
+    def _clone_plan(self) -> list[int]:
+        """Cloning updates per round: the first clone, then each DAgger round's."""
         c = self.config
+        return [c.bc_updates] + [c.bc_updates // 2] * c.bc_dagger_rounds
+
+    def _clone(self, obs, actions, dagger_round, best):
+        """Behaviour cloning, round `dagger_round` of _clone_plan (0: the first clone). With
+        bc_select_every the clone is checked every that many updates (and at the end) by the
+        noiseless evaluation training uses, and `best` keeps the best by rank_key over every
+        round, with the update count (over all rounds) it was taken at; the actor is then the best
+        so far, which drives the next DAgger round and which the next round's cloning goes on from.
+        Each check is a row of clone_checks.csv. The checks draw no random numbers, so the updates
+        are those of an unchecked clone."""
+        c = self.config
+        plan = self._clone_plan()
+        done, updates = sum(plan[:dagger_round]), plan[dagger_round]
 
         def select(actor, k):
             key = ev.rank_key(self._noiseless_check())
             kept = "key" not in best or key > best["key"]
             if kept:
                 best.update(key=key, state={n: v.clone() for n, v in actor.state_dict().items()}, at=done + k)
-            with open(self.run_dir / CLONE_LOG, "a", newline="") as fh:
-                csv.DictWriter(fh, fieldnames=CLONE_FIELDS).writerow({
-                    "round": dagger_round, "updates": done + k, "completed": key[0], "steps": key[1],
-                    "worst_waypoint_mm": round(-key[2], 6), "best_so_far": kept})
+            _append_row(self.run_dir / CLONE_LOG, CLONE_FIELDS, {
+                "round": dagger_round, "updates": done + k, "completed": key[0], "steps": key[1],
+                "worst_waypoint_mm": round(-key[2], 6), "best_so_far": kept})
 
         self.agent.behaviour_clone(obs, actions, self.rng, updates, c.bc_batch_size, c.bc_lr, self._check_stop,
                                    select if c.bc_select_every else None, c.bc_select_every)
@@ -385,7 +389,6 @@ class Trainer:
             self.agent.actor.load_state_dict(best["state"])
             self.agent.actor_target.load_state_dict(best["state"])
             self.state.bc_selected_update = best["at"]
-        return done + updates
 
     # -- evaluation --------------------------------------------------------------------------------
     def _noiseless_check(self):
@@ -579,6 +582,11 @@ class Trainer:
             s.iteration += 1
             if s.iteration % c.eval_every_iterations == 0:
                 s.eval_pending = True
+
+
+def _append_row(path, fields, row):
+    with open(path, "a", newline="") as fh:
+        csv.DictWriter(fh, fieldnames=fields).writerow(row)
 
 
 def load_checkpoint(path) -> dict:
