@@ -382,7 +382,7 @@ def from_data(data: dict, path) -> GeneralistPolicy:
     if inputs not in (INPUTS, INPUTS_V1):
         raise CheckpointError(f"{path} was made for the inputs {data.get('inputs')}, not {list(INPUTS)}")
     try:
-        base = data.get("base", "computed-torque" if data.get("residual") else "none")
+        base = data.get("base", "none")  # a first-generation file has no base
         actor = Actor(tuple(data["hidden"]), n_inputs=len(inputs), base=base)
         actor.load_state_dict(data["actor"])
     except Exception as exc:
