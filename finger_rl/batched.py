@@ -8,6 +8,13 @@ with more than two cores times abaInParallel once at 1 thread and at up to 4 thr
 a core free, in interleaved rounds, and keeps the extra threads only if their total time is at
 least PARALLEL_GAIN times smaller; the choice is remembered per N for the process. Otherwise,
 and always on 1 or 2 cores, 1 thread. The thread count never changes the numbers.
+
+Backends. backend="aba" (the default) steps every finger with Pinocchio's ABA, as the single
+env does, bit for bit. backend="lagrange" evaluates the paper's own Euler-Lagrange equations
+(Eq. 1-4, lagrange.BatchedChain) in closed form over all fingers at once, with the parameters
+read from the same Pinocchio model: 3-4x faster at N = 1024, agreeing with ABA to about 1e-15
+relative per call (so an episode's path differs from the "aba" one in the last digits, not bit
+for bit; tests/test_batched_lagrange.py). It needs the planar chain that urdf.py writes.
 """
 
 from __future__ import annotations
@@ -19,11 +26,13 @@ import numpy as np
 import pinocchio as pin
 
 from finger_rl import finger as fg
+from finger_rl import lagrange
 from finger_rl.errors import FingerRLError
 from finger_rl.dynamics import (_WORLD, DEFAULT_INTEGRATOR, _control_step, _factors, _passive, _Scaling, load_model,
                                 parse_integrator, varied_inertia)
 
 
+BACKENDS = ("aba", "lagrange")  # Pinocchio's ABA (the default), or the paper's Eq. 1-4 in closed form
 MIN_PARALLEL_N = 64
 PARALLEL_GAIN = 1.2
 _chosen_threads = {}  # N -> threads, measured once per process
@@ -81,16 +90,21 @@ class BatchedDynamics:
     (N, 3). While any finger has mass or inertia factors (set_factors), ABA runs instead on
     forest models of FOREST_FINGERS fingers each (forest_model), the fingers' bodies carrying
     their own inertias: 1.1x abaInParallel's time per finger at one thread, half that of a loop
-    over per-finger models (bench_env.py).
+    over per-finger models (bench_env.py). With backend="lagrange" neither is used: the closed
+    form takes each finger's factors directly (module docstring).
     """
 
     def __init__(self, n: int, finger: fg.Finger = fg.PAPER_FINGER, inertia: str | None = None,
                  integrator: str = DEFAULT_INTEGRATOR, scales=None, damping=(0.0, 0.0, 0.0),
-                 stiffness=(0.0, 0.0, 0.0), threads: int | None = None):
+                 stiffness=(0.0, 0.0, 0.0), threads: int | None = None, backend: str = "aba"):
         self.n = int(n)
         self.finger = finger
         self.inertia = finger.resolve_inertia(inertia)
         self.model, self.tip_frame = load_model(finger, self.inertia)
+        if backend not in BACKENDS:
+            raise FingerRLError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+        self.backend = backend
+        self._chain = lagrange.BatchedChain.from_model(self.model, self.n) if backend == "lagrange" else None
         self.threads = default_threads(self.n, self.model) if threads is None else int(threads)
         if self.threads < 1:
             raise FingerRLError(f"threads must be >= 1, got {threads!r}")
@@ -116,6 +130,9 @@ class BatchedDynamics:
         if np.array_equal(mass, self.mass_factors[i]) and np.array_equal(inertia, self.inertia_factors[i]):
             return
         self.mass_factors[i], self.inertia_factors[i] = mass, inertia
+        if self._chain is not None:  # the closed form takes each finger's factors directly
+            self._chain.set_factors(mass, inertia, rows=i)
+            return
         self._varied[i] = not (np.all(mass == 1.0) and np.all(inertia == 1.0))
         if self._forests is None:
             if not self._varied[i]:
@@ -149,6 +166,8 @@ class BatchedDynamics:
         return self._unit_aba(q, k.sqrt_s * v, tau * k.inv_s4) * k.inv_s
 
     def _unit_aba(self, q, v, tau):
+        if self._chain is not None:
+            return self._chain.forward_dynamics(q, v, tau)
         if self._varied.any():
             out = np.empty((self.n, 3))
             for start, stop, forest, data in self._forests:
@@ -160,7 +179,9 @@ class BatchedDynamics:
 
     def gravity(self, q):
         """g(q) of every finger, (N, 3) in N m (g_s = s^4 g_1)."""
-        if self._varied.any():
+        if self._chain is not None:
+            out = self._chain.gravity_vector(q)
+        elif self._varied.any():
             out = np.empty((self.n, 3))
             for start, stop, forest, data in self._forests:
                 out[start:stop] = pin.computeGeneralizedGravity(forest, data, np.ascontiguousarray(q[start:stop]).ravel()).reshape(-1, 3)

@@ -2,7 +2,11 @@
 
     D(theta) theta_ddot + C(theta, theta_dot) theta_dot + g(theta) = tau
 
-Written in closed form, independently of Pinocchio, so the tests can hold one against the other.
+Written in closed form, independently of Pinocchio, so the tests can hold one against the other;
+BatchedChain (the end of the module) evaluates them over N fingers at once as the batched env's
+faster backend (batched.py, backend="lagrange"). randomised.ChainBatch, the generalist's
+simulator, has its own vectorised form of the same equations, kept as it is because the shipped
+generalist's numbers were made with its rounding.
 With COM i at distance lc_i along phalanx i, and c_ij... = cos(theta_i + theta_j + ...):
 
     A = m2 l1 lc2 + m3 l1 l2     (couples phalanx 1 with 2, through cos theta2)
@@ -31,6 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from finger_rl import finger as fg
+from finger_rl.errors import FingerRLError
 
 
 @dataclass(frozen=True)
@@ -127,3 +132,109 @@ def bias(theta, theta_dot, p: ChainParameters) -> np.ndarray:
 def forward_dynamics(theta, theta_dot, tau, p: ChainParameters) -> np.ndarray:
     """theta_ddot = D^-1 (tau - C theta_dot - g)."""
     return np.linalg.solve(mass_matrix(theta, p), np.asarray(tau, float) - bias(theta, theta_dot, p))
+
+
+class BatchedChain:
+    """The equations above for N chains at once, each with its own masses and inertias: the
+    closed-form alternative to Pinocchio's ABA in batched.BatchedDynamics (dynamics="lagrange").
+
+    D, C qd and g are written out per entry as arrays over the fingers, and D qdd = r is solved by
+    its cofactors (D is symmetric positive definite). C qd is
+
+        h1 = -P (2 qd1 qd2 + qd2^2) - R (2 qd1 qd3 + 2 qd2 qd3 + qd3^2)
+        h2 =  P qd1^2 - S (2 qd1 qd3 + 2 qd2 qd3 + qd3^2)
+        h3 =  Q qd1^2 + S (qd1 + qd2)^2
+
+    with P = A s2 + B s23, Q = B s23, R = B s23 + E s3, S = E s3 (s23 = sin(theta2 + theta3)).
+    The parameters are read from a Pinocchio model (from_model), so both backends step the same
+    URDF; the rounding differs, so they agree to about 1e-15 relative per call, not bit for bit.
+    """
+
+    def __init__(self, l, lc, m, inertia, gravity: float):
+        self.l = np.asarray(l, float)  # (3,), shared
+        self.lc = np.asarray(lc, float)  # (N, 3)
+        self.m0, self.inertia0 = np.array(m, float), np.array(inertia, float)  # (N, 3), the nominal
+        self.gravity = float(gravity)
+        self.set_factors(np.ones_like(self.m0), np.ones_like(self.m0))
+
+    @classmethod
+    def from_model(cls, model, n: int) -> "BatchedChain":
+        """n copies of a planar 3R Pinocchio model: revolute z joints placed along x, COMs on x,
+        gravity along -y (what urdf.py writes). Anything else is refused, but for COM offsets off
+        the x axis below 1e-12 m (a mesh's integration noise, about 1e-19 m). Only I_zz enters:
+        with every axis along z, the products of inertia load the joints' bearings, not their
+        motion."""
+        if model.nq != 3 or any(model.joints[j].shortname() != "JointModelRZ" for j in range(1, 4)):
+            raise FingerRLError("the closed-form dynamics need a chain of three revolute z joints")
+        placements = [model.jointPlacements[j] for j in range(1, 4)]
+        levers = [model.inertias[j].lever for j in range(1, 4)]
+        if (any(not np.allclose(p.rotation, np.eye(3), atol=0) or np.any(p.translation[1:]) for p in placements)
+                or any(np.any(np.abs(c[1:]) > 1e-12) for c in levers) or np.any(model.gravity.linear[[0, 2]]) or np.any(model.gravity.angular)):
+            raise FingerRLError("the closed-form dynamics need joints placed along x, COMs on x and gravity along -y")
+        l = [placements[1].translation[0], placements[2].translation[0], 0.0]  # l3 does not enter the dynamics
+        row = lambda values: np.tile(np.asarray(values, float), (int(n), 1))  # noqa: E731
+        return cls(l, row([c[0] for c in levers]), row([model.inertias[j].mass for j in range(1, 4)]),
+                   row([model.inertias[j].inertia[2, 2] for j in range(1, 4)]), -model.gravity.linear[1])
+
+    def set_factors(self, mass_factors, inertia_factors, rows=slice(None)):
+        """Scale the phalanges' masses and their inertias about the COM (as dynamics.varied_inertia)
+        of the fingers `rows`; the per-finger constants follow at the next call."""
+        if not hasattr(self, "m"):
+            self.m, self.inertia = self.m0.copy(), self.inertia0.copy()
+        self.m[rows] = self.m0[rows] * mass_factors
+        self.inertia[rows] = self.inertia0[rows] * inertia_factors
+        self._stale = True
+
+    def _constants(self):
+        self._stale = False
+        (l1, l2, _), (lc1, lc2, lc3) = self.l, self.lc.T
+        (m1, m2, m3), (i1, i2, i3) = self.m.T, self.inertia.T
+        self.a, self.b, self.e = m2 * l1 * lc2 + m3 * l1 * l2, m3 * l1 * lc3, m3 * l2 * lc3
+        self.k33 = i3 + m3 * lc3**2
+        self.k22 = i2 + self.k33 + m2 * lc2**2 + m3 * l2**2
+        self.k11 = i1 + self.k22 + m1 * lc1**2 + (m2 + m3) * l1**2
+        g = self.gravity
+        self.g1, self.g2, self.g3 = g * (m1 * lc1 + (m2 + m3) * l1), g * (m2 * lc2 + m3 * l2), g * m3 * lc3
+
+    def _gravity(self, t1, t12, t123):
+        g3 = self.g3 * np.cos(t123)
+        g2 = self.g2 * np.cos(t12) + g3
+        return self.g1 * np.cos(t1) + g2, g2, g3
+
+    def gravity_vector(self, q):
+        """g(theta) of every chain, (N, 3)."""
+        if self._stale:
+            self._constants()
+        t1, t2, t3 = np.asarray(q, float).T
+        t12 = t1 + t2
+        return np.stack(self._gravity(t1, t12, t12 + t3), axis=1)
+
+    def forward_dynamics(self, q, v, tau):
+        """theta_ddot of every chain, (N, 3) arrays in and out."""
+        if self._stale:
+            self._constants()
+        (t1, t2, t3), (w1, w2, w3), (u1, u2, u3) = np.asarray(q, float).T, np.asarray(v, float).T, np.asarray(tau, float).T
+        t23, t12 = t2 + t3, t1 + t2
+        ac2, bc23, ec3 = self.a * np.cos(t2), self.b * np.cos(t23), self.e * np.cos(t3)
+        d23 = self.k33 + ec3
+        d13 = d23 + bc23
+        d22 = self.k22 + 2.0 * ec3
+        d12 = d22 + ac2 + bc23
+        d11 = self.k11 + 2.0 * (ac2 + bc23 + ec3)
+        d33 = self.k33
+        bs23, s = self.b * np.sin(t23), self.e * np.sin(t3)
+        p, r = self.a * np.sin(t2) + bs23, bs23 + s
+        w12 = w1 + w2
+        far = w3 * (2.0 * w12 + w3)  # 2 qd1 qd3 + 2 qd2 qd3 + qd3^2
+        g1, g2, g3 = self._gravity(t1, t12, t12 + t3)
+        r1 = u1 + p * (w2 * (2.0 * w1 + w2)) + r * far - g1
+        r2 = u2 - p * (w1 * w1) + s * far - g2
+        r3 = u3 - bs23 * (w1 * w1) - s * (w12 * w12) - g3
+        c11, c12, c13 = d22 * d33 - d23 * d23, d13 * d23 - d12 * d33, d12 * d23 - d13 * d22
+        c22, c23, c33 = d11 * d33 - d13 * d13, d12 * d13 - d11 * d23, d11 * d22 - d12 * d12
+        inv = 1.0 / (d11 * c11 + d12 * c12 + d13 * c13)
+        out = np.empty((len(t1), 3))
+        out[:, 0] = (c11 * r1 + c12 * r2 + c13 * r3) * inv
+        out[:, 1] = (c12 * r1 + c22 * r2 + c23 * r3) * inv
+        out[:, 2] = (c13 * r1 + c23 * r2 + c33 * r3) * inv
+        return out

@@ -29,7 +29,9 @@ class FingerTrajectoryVectorEnv(VectorEnv):
     or a list gives each finger its own.
 
     Also as the single env: failure_cost, discount and gravity_compensation (the learnable
-    variant), observe_scale. num_envs must be a whole number >= 1. The variation options of the single env (mass_factors, ..., action_delay) are one value or
+    variant), observe_scale. num_envs must be a whole number >= 1. `backend="lagrange"` steps the
+    fingers with the paper's closed-form equations instead of ABA: 3-4x faster dynamics at N = 1024,
+    equal to the "aba" numbers to about 1e-12 over an episode rather than bit for bit (batched.py). The variation options of the single env (mass_factors, ..., action_delay) are one value or
     range for every finger; each finger draws its ranges from its own generator (finger i of a
     vector env reset with seed s draws as a single env reset with seed s + i). Per-finger
     values: `finger_options`, a list of N dicts of those options (and "scale"), e.g.
@@ -51,7 +53,7 @@ class FingerTrajectoryVectorEnv(VectorEnv):
                  finger: fg.Finger | None = None, damping=(0.0, 0.0, 0.0), stiffness=(0.0, 0.0, 0.0), init_noise=0.0,
                  autoreset_mode=AutoresetMode.NEXT_STEP, threads=None, selector=None, scale=None, finger_options=None,
                  observe_scale=False, failure_cost="paper", discount=0.99, gravity_compensation=False, render_mode=None,
-                 max_episode_steps=None, **variation):
+                 max_episode_steps=None, backend="aba", **variation):
         if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise FingerRLError(f"num_envs must be a whole number >= 1, got {num_envs!r}")
         self.num_envs = int(num_envs)
@@ -74,7 +76,7 @@ class FingerTrajectoryVectorEnv(VectorEnv):
         centers = [spec.center() for spec in self._specs]  # the finger before the first reset
         self.finger = fg.PAPER_FINGER if finger is None else finger
         self.dynamics = dy.BatchedDynamics(self.num_envs, self.finger, inertia, integrator, [c.scale for c in centers],
-                                           threads=threads)
+                                           threads=threads, backend=backend)
         self.variations = [None] * self.num_envs
         self._apply(range(self.num_envs), centers)
         self.init_noise = nonnegative(init_noise, "init_noise")

@@ -1,6 +1,6 @@
 """Benchmark of the environment's step, as ratios against references timed in the same run.
 
-Usage: python scripts/bench_env.py [--quick]
+Usage: python scripts/bench_env.py [--quick] [--batched N [N ...]]
 
 1) Single env (FingerTrajectoryEnv.step, reward, observation and info included), against
    - the previous implementation: a frozen copy of the step before issue 16 (PreviousEnv below,
@@ -13,8 +13,9 @@ Usage: python scripts/bench_env.py [--quick]
    sensors, observe_scale, the learnable variant): options off must cost nothing.
 2) Batched env (FingerTrajectoryVectorEnv.step) at N = 1 ... 1024: env-steps/s with 1 thread,
    2 threads and the default, against its floor (8 abaInParallel calls) and mujoco.rollout per
-   finger (one thread, the same 2 substeps). Goals: default never slower than 1 thread,
-   >= 3x mujoco.rollout per finger at N = 1024.
+   finger (one thread, the same 2 substeps), and the env with backend="lagrange" (the paper's
+   closed-form equations over all fingers at once instead of ABA). Goals: default never slower
+   than 1 thread, >= 3x mujoco.rollout per finger at N = 1024.
 
 Every figure is the best of several interleaved rounds, so that other jobs on a shared machine
 slow all candidates alike. The actions replay one computed-torque episode on the sinusoidal path;
@@ -232,7 +233,7 @@ def batched(actions, sizes, rounds, block_s):
     print("\n2) batched env step, env-steps/s (thousands)")
     loaded = mujoco_finger.load()
     header = (f"   {'N':>5} {'1 thread':>9} {'2 threads':>10} {'default':>8} ({'thr':>3}) {'floor':>8} {'mj.rollout':>10} "
-              f"{'default/1thr':>12} {'/rollout':>9} {'own masses':>10}")
+              f"{'default/1thr':>12} {'/rollout':>9} {'own masses':>10} {'lagrange':>9} {'lg/rollout':>10}")
     print(header)
     for n in sizes:
         rng = np.random.default_rng(0)
@@ -243,6 +244,7 @@ def batched(actions, sizes, rounds, block_s):
         # every finger with its own masses and inertias, drawn at each reset (forest models)
         envs["own"] = FingerTrajectoryVectorEnv(num_envs=n, selectors=selectors, scales=scales, mass_factors=(0.8, 1.2),
                                                 inertia_factors=(0.8, 1.2))
+        envs["lagrange"] = FingerTrajectoryVectorEnv(num_envs=n, selectors=selectors, scales=scales, backend="lagrange")
 
         def runner(venv):
             venv.reset(seed=0)
@@ -273,9 +275,10 @@ def batched(actions, sizes, rounds, block_s):
         rate = {key: 1e-3 / sec for key, sec in best.items()}
         mj = f"{rate['rollout']:10.1f}" if "rollout" in rate else f"{'-':>10}"
         vs_mj = f"{rate[None] / rate['rollout']:8.2f}x" if "rollout" in rate else f"{'-':>9}"
+        lg_mj = f"{rate['lagrange'] / rate['rollout']:9.2f}x" if "rollout" in rate else f"{'-':>10}"
         print(f"   {n:5d} {rate[1]:9.1f} {rate[2]:10.1f} {rate[None]:8.1f} ({envs[None].dynamics.threads:3d}) {rate['floor']:8.1f} "
-              f"{mj} {rate[None] / rate[1]:11.2f}x {vs_mj} {rate['own'] / rate[None]:9.2f}x")
-    print("   goals: default/1thr >= 1 at every N (within timing noise); /rollout >= 3 at N = 1024")
+              f"{mj} {rate[None] / rate[1]:11.2f}x {vs_mj} {rate['own'] / rate[None]:9.2f}x {rate['lagrange']:9.1f} {lg_mj}")
+    print("   goals: default/1thr >= 1 at every N (within timing noise); /rollout >= 3 at N = 1024 (lg/rollout: with backend=\"lagrange\")")
     print("   own masses: the default env with mass and inertia factors drawn per finger, U(0.8, 1.2), against nominal")
 
 
@@ -301,9 +304,13 @@ def rollout_runner(mujoco, model, n, actions, steps=50):
 def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--quick", action="store_true", help="fewer, shorter rounds and N up to 64")
+    parser.add_argument("--batched", type=int, nargs="+", metavar="N", help="only the batched table, at these N")
     args = parser.parse_args()
     actions = recorded_actions()
     rounds, block = (3, 0.1) if args.quick else (5, 0.3)
+    if args.batched:
+        batched(actions, args.batched, rounds, block)
+        return
     single(actions, rounds, block)
     batched(actions, (1, 16, 64) if args.quick else (1, 16, 64, 256, 1024), rounds, block)
 
