@@ -40,6 +40,7 @@ LABEL_LIMIT = 0.9 * TORQUE_SCALE * ACTION_SCALE  # N m: labels stay inside the s
 LAUNCH_S = (0.05, 0.02, 0.005)
 UPPER_MARGIN_RAD = (1e-2, 1e-2, 1.5e-2)
 OMEGA_N = 250.0  # rad/s
+BRAKE_BETA = 2000.0  # 1/rad: the sharpness of the soft clip below the upper edge (_brake)
 OFFSET = (1.0, 0.0, 0.0)  # rad / (pi / 2): joint 1 starts at pi / 2
 _UPPER, _LOWER = tuple(fg.JOINT_UPPER.tolist()), tuple(fg.JOINT_LOWER.tolist())
 MODELS = ("true", "nominal", "nominal-masses")  # nominal-masses: Table 1 masses, the finger's damping and stiffness
@@ -75,7 +76,7 @@ def stream_weights(streams, k):
     return 0.5 * (lo + hi), (hi - lo) / tr.CONTROL_DT
 
 
-def warped_reference(w, dw, t, launch=LAUNCH_S, margin=UPPER_MARGIN_RAD, beta=2000.0, lower_margin=None):
+def warped_reference(w, dw, t, launch=LAUNCH_S, margin=UPPER_MARGIN_RAD, beta=BRAKE_BETA, lower_margin=None):
     """(theta, theta_dot, theta_ddot), each (N, 3), at time t (s) for weights w and rates dw (N, 2):
     the desired path with the per-joint launch warp (launch 0: none), softly clipped below the
     upper edge (and above the lower one by lower_margin, as controllers.braked_reference)."""
@@ -89,7 +90,7 @@ def warped_reference(w, dw, t, launch=LAUNCH_S, margin=UPPER_MARGIN_RAD, beta=20
     return q, v, a
 
 
-def warped_reference_1(w, dw, t, launch=LAUNCH_S, margin=UPPER_MARGIN_RAD, beta=2000.0, lower_margin=None):
+def warped_reference_1(w, dw, t, launch=LAUNCH_S, margin=UPPER_MARGIN_RAD, beta=BRAKE_BETA, lower_margin=None):
     """warped_reference for one finger (w, dw: 2 floats each), as three tuples of 3 floats: the
     same formulas (_warp_1, _path, _brake) joint by joint in plain floats and math, for a single
     controller's step (finger_rl.generalist._Finger); math.tanh may differ from np.tanh in the

@@ -326,11 +326,12 @@ def _is_onnx(data: bytes) -> bool:
 
 
 # -- the export ---------------------------------------------------------------------------------------------
-def export_policy(source, fmt: str, out, exporter: str | None = None) -> ExportResult:
+def export_policy(source, fmt: str, out, exporter: str | None = None, policy=None) -> ExportResult:
     """Export the policy of `source` (a run directory, a checkpoint or policy file, or
     'pretrained') as `fmt` to the file `out`. `exporter` picks the ONNX exporter ("dynamo" or
     "torchscript", default onnx_exporter()). Raises ExportError if the export disagrees with the
-    torch policy by more than TOLERANCE_NM; nothing is written then."""
+    torch policy by more than TOLERANCE_NM; nothing is written then. policy: the already loaded
+    policy of `source` (finger_rl.load_policy), not loaded again."""
     import finger_rl
     from finger_rl.env import TORQUE_SCALE
     from finger_rl.policy import load_policy
@@ -349,7 +350,7 @@ def export_policy(source, fmt: str, out, exporter: str | None = None) -> ExportR
         exporter = "torch.jit.trace+optimize_for_inference"
     from finger_rl.deploy import network as nw
 
-    policy = load_policy(source)
+    policy = load_policy(source) if policy is None else policy
     names = nw.input_names(policy)
     base = None
     if names is not None:  # a generalist: its actor (and a residual's base) over its own network input, unfolded

@@ -31,9 +31,10 @@ TOLERANCE_NM = 1e-5
 class PolicyBackend:
     """`obs` is the input buffer (float32, the actor's width); call() returns the torque."""
 
-    def __init__(self, name: str, obs: np.ndarray, call, keep=None):
+    def __init__(self, name: str, obs: np.ndarray, call, keep=None, controller_library=None):
         self.name, self.obs, self.call = name, obs, call
         self._keep = keep  # temp folders, sessions: alive as long as the backend
+        self.controller_library = controller_library  # a generalist's C build: its whole step too (ccontroller.py)
 
     def __call__(self, obs) -> np.ndarray:
         self.obs[:] = obs
@@ -64,13 +65,13 @@ def _cached_shared(src_dir: Path, flags) -> Path:
     return lib
 
 
-def _c_backend(source, tmp: Path):
+def _c_backend(source, tmp: Path, policy):
     from finger_rl.deploy import cbuild, cexport
     from finger_rl.export import ExportError
 
     if cbuild.find_compiler() is None:
         raise ExportError("no C compiler")
-    result = cexport.export_c(source, tmp / "c", compile_check=False)  # checked below, as every backend
+    result = cexport.export_c(source, tmp / "c", compile_check=False, policy=policy)  # checked below, as every backend
     flags = FAST_FLAGS
     try:
         lib = _cached_shared(tmp / "c", flags)
@@ -78,13 +79,13 @@ def _c_backend(source, tmp: Path):
         flags = cbuild.C_FLAGS
         lib = _cached_shared(tmp / "c", flags)
     c = cbuild.CPolicy(lib, result.network.obs_dim)
-    return PolicyBackend(f"c (ctypes, {' '.join(flags[1:3])})", c.obs, c.step, c)
+    return PolicyBackend(f"c (ctypes, {' '.join(flags[1:3])})", c.obs, c.step, c, lib if result.network.controller is not None else None)
 
 
-def _onnx_backend(source, tmp: Path, obs_dim: int):
+def _onnx_backend(source, tmp: Path, obs_dim: int, policy):
     from finger_rl import export as ex
 
-    result = ex.export_policy(source, "onnx", tmp / "policy.onnx")
+    result = ex.export_policy(source, "onnx", tmp / "policy.onnx", policy=policy)
     session = ex.onnx_session(result.path, threads=1)
     binding = session.io_binding()
     inp, out = np.zeros((1, obs_dim), np.float32), np.zeros((1, 3), np.float32)
@@ -120,7 +121,9 @@ def _torch_backend(policy, obs_dim: int):
 
 
 def make_backend(source, name: str = "auto"):
-    """(backend, note): the policy of `source` on backend `name`; note says what was skipped."""
+    """(backend, policy, note): the policy of `source` (loaded once) on backend `name`; note says
+    what was skipped. A generalist's C backend also names the library of its whole step
+    (backend.controller_library; torque_sources.generalist_control)."""
     from finger_rl.deploy import network as nw
     from finger_rl.env import TORQUE_SCALE
     from finger_rl.errors import FingerRLError
@@ -137,9 +140,9 @@ def make_backend(source, name: str = "auto"):
     for candidate in order:
         try:
             if candidate == "c":
-                backend = _c_backend(source, Path(tmp.name))
+                backend = _c_backend(source, Path(tmp.name), policy)
             elif candidate == "onnx":
-                backend = _onnx_backend(source, Path(tmp.name), obs_dim)
+                backend = _onnx_backend(source, Path(tmp.name), obs_dim, policy)
             else:
                 backend = _torch_backend(policy, obs_dim)
         except (FingerRLError, ImportError, OSError) as exc:

@@ -55,14 +55,19 @@ def round_up(x: float, digits: int = 2) -> float:
     return math.ceil(x / 10.0**e) * 10.0**e
 
 
-def export_c(source, out_dir, weights: str = "float32", compile_check: bool = True) -> CExportResult:
+def export_c(source, out_dir, weights: str = "float32", compile_check: bool = True, policy=None) -> CExportResult:
     """Export the policy of `source` ('pretrained', a run directory or a .pt file) as C to
     out_dir. ExportError if the C disagrees with torch (float32: by more than TOLERANCE_NM).
-    compile_check=False skips compiling the check harness (for callers that compile it themselves)."""
+    compile_check=False skips compiling the check harness (for callers that compile it themselves).
+    policy: the already loaded policy of `source` (finger_rl.load_policy), not loaded again.
+    A generalist's export holds its whole per-step controller too (ccontroller.py); the compiled
+    check then also runs it against the Python policy over cstep.CHECK_STEPS steps."""
+    import dataclasses
+
     import numpy as np
 
     import finger_rl
-    from finger_rl.deploy import cbuild, csource
+    from finger_rl.deploy import cbuild, ccontroller, csource, cstep
     from finger_rl.deploy import network as nw
     from finger_rl.env import TORQUE_SCALE
     from finger_rl.export import ExportError
@@ -75,8 +80,11 @@ def export_c(source, out_dir, weights: str = "float32", compile_check: bool = Tr
     if out_dir.exists() and not out_dir.is_dir():
         raise ExportError(f"--out {out_dir} is a file; the C export writes a folder")
     check_writable_dir(out_dir)
-    policy = load_policy(source)
-    net = nw.read_actor(policy.actor, TORQUE_SCALE, nw.input_names(policy))
+    policy = load_policy(source) if policy is None else policy
+    names = nw.input_names(policy)
+    net = nw.read_actor(policy.actor, TORQUE_SCALE, names)
+    if names is not None:  # a generalist: its controller, the network input built in C
+        net = dataclasses.replace(net, controller=ccontroller.parameters(policy))
     if weights == "int8":
         net = nw.quantise_int8(net)
     provenance = {"source": policy.source, "algo": policy.config.get("algo", "ddpg"), "config": policy.config.get("name"),
@@ -87,6 +95,7 @@ def export_c(source, out_dir, weights: str = "float32", compile_check: bool = Tr
     if weights == "float32" and not twin <= TOLERANCE_NM:
         raise ExportError(f"the C export's arrays disagree with the torch actor by {twin:.3g} N m (> {TOLERANCE_NM:g}); nothing written")
     source_text = csource.source_text(net)
+    controller_diff = None
     diff, checked_by = float(twin), "numpy forward pass of the written arrays (" + ("no C compiler found)" if compile_check else "compile check skipped)")
     if compile_check and cbuild.find_compiler() is not None:
         with tempfile.TemporaryDirectory(prefix="finger-rl-cexport-") as tmp:
@@ -94,6 +103,8 @@ def export_c(source, out_dir, weights: str = "float32", compile_check: bool = Tr
             (tmp / csource.SOURCE).write_text(source_text)
             (tmp / csource.HEADER).write_text(csource.header_text(net, provenance, "(pending)"))
             got = cbuild.run_harness(cbuild.build_harness(tmp), obs)
+            if net.controller is not None and weights == "float32":  # raises ExportError beyond its tolerance
+                controller_diff = cstep.check(cstep.CController(cbuild.build_shared(tmp, tmp)), policy)
         diff, checked_by = float(np.abs(got - reference).max()), "compiled C (cc -O2), text harness"
         if weights == "float32" and not diff <= TOLERANCE_NM:
             raise ExportError(f"the compiled C disagrees with the torch actor by {diff:.3g} N m (> {TOLERANCE_NM:g}); nothing written")
@@ -101,6 +112,9 @@ def export_c(source, out_dir, weights: str = "float32", compile_check: bool = Tr
     reference_name = "torch actor" if net.base is None else "torch policy (actor + base)"
     checked = (f"max |torque - {reference_name} x {TORQUE_SCALE:g}| = {diff:.3g} N m over {CHECK_OBSERVATIONS} observations\n"
                f" *   (finger_rl.deploy.network.check_observations, seed 0), by {checked_by}")
+    if controller_diff is not None:
+        checked += (f";\n *   finger_controller_step against the Python policy (each step from its state, same float32 readings,"
+                    f"\n *   {cstep.CHECK_STEPS} steps of a swing stream at size 1; finger_rl.deploy.cstep.check): max {controller_diff:.3g} N m")
     if bound is not None:
         checked += (f";\n *   {INT8_BOUND_LABEL}: {bound:.2g} N m on those observations ({100 * bound / TORQUE_SCALE:.2g} % of the"
                     f" {TORQUE_SCALE:g} N m range;\n *   measured, not a worst-case guarantee)")

@@ -7,6 +7,9 @@ vectorises at -O2 without -ffast-math, and each output's sum is taken in input o
 libm beyond tanhf (and cosf in a residual generalist's base), no memcpy (the concatenation is written in place), nothing else.
 A residual generalist's base (finger_rl.deploy.residual) is a function after the network, its
 constants `static const float`; its action is the network's plus the base, clipped.
+policy_action computes the clipped action; finger_policy is 0.1 N m times it. A generalist's
+export also holds its whole per-step controller after it (finger_rl.deploy.ccontroller: the
+network input built in C, finger_controller_reset/step with a caller-owned state; expf besides).
 
 The header's comment states the observation layout, the sizes (FLOPs per call, bytes of
 weights) and an estimate by count of the time per call on a Cortex-M7 at 600 MHz, with the
@@ -19,7 +22,7 @@ import textwrap
 
 import numpy as np
 
-from finger_rl.deploy import residual
+from finger_rl.deploy import ccontroller, residual
 from finger_rl.deploy.network import INT8_MIN_WEIGHTS, ActorNetwork
 
 HEADER, SOURCE = "finger_policy.h", "finger_policy.c"
@@ -114,6 +117,12 @@ def header_text(net: ActorNetwork, provenance: dict, checked: str) -> str:
         trig = f" ({residual.BASE_FLOPS} FLOPs and {residual.BASE_TRIG} cosf in the base)"
     quant = (f"int8 with one float32 scale per output in the layers of >= {INT8_MIN_WEIGHTS} weights, float32 elsewhere"
              if net.weights == "int8" else "float32")
+    controller, declarations = "", ""
+    if net.controller is not None:
+        step = m7_cycles(net) + ccontroller.STEP_FLOPS + (ccontroller.STEP_TRIG + 3) * M7_CYCLES_PER_TANHF
+        controller = (ccontroller.header_comment(net.controller) + f"\n * Cortex-M7 @ 600 MHz by the same count, one finger_controller_step"
+                      f" (finger_policy's and the input's, 1 cycle a FLOP, 100 a cosf or expf): {step:.0f} cycles = {step / M7_CLOCK_HZ * 1e6:.0f} us.")
+        declarations = "\n" + ccontroller.header_declarations()
     return f"""/* {HEADER}: a trained finger_rl policy as dependency-free C99 (generated; do not edit).
  *
  *   void {FUNCTION}(const float obs[FINGER_POLICY_OBS_DIM], float torque_Nm[3]);
@@ -132,9 +141,9 @@ def header_text(net: ActorNetwork, provenance: dict, checked: str) -> str:
  *   -> {trunk}; LeakyReLU({net.selector[0].slope:g}) on hidden layers, tanh on the output.
  * Weights: {quant};
  *   {net.parameters()} parameters, {net.weight_bytes()} bytes of const data.
- * Per call: {net.macs()} multiply-accumulates, {flops(net)} FLOPs, 3 tanhf{trig}; stack {4 * (2 * _widest(net) + net.selector_dim + net.trunk[0].n_in)} bytes; no malloc.
+ * Per call: {net.macs()} multiply-accumulates, {flops(net)} FLOPs, 3 tanhf{trig}; stack {_stack_bytes(net)} bytes; no malloc.
  * Cortex-M7 @ 600 MHz, estimated by count: {m7_cycles(net):.0f} cycles = {m7_time_us(net):.0f} us per call. Assumed:
- *   {M7_ASSUMPTIONS}.
+ *   {M7_ASSUMPTIONS}.{controller}
  * Checked at export: {checked}.
  */
 #ifndef FINGER_POLICY_H
@@ -148,7 +157,7 @@ extern "C" {{
 #endif
 
 void {FUNCTION}(const float obs[FINGER_POLICY_OBS_DIM], float torque_Nm[3]);
-
+{declarations}
 #ifdef __cplusplus
 }}
 #endif
@@ -203,39 +212,71 @@ def source_text(net: ActorNetwork) -> str:
         else:
             parts.append(_array("float", f"L{i}_W", d.weight.T, _floats))
         parts.append(_array("float", f"L{i}_B", d.bias, _floats))
+    chain = net.base or (residual.base_parameters("computed-torque") if net.controller is not None else None)
+    if chain is not None:  # the nominal chain: the base's, and the controller's disturbance estimate's
+        parts.append(residual.c_chain_constants(chain))
     if net.base is not None:
-        parts.append(residual.c_constants(net.base))
+        parts.append(residual.c_base_constants(net.base))
     parts += [_layer_function(i, d) for i, d in enumerate(net.layers)]
+    if chain is not None:
+        parts.append(residual.c_chain())
     if net.base is not None:
         parts.append(residual.c_function(net.base))
     parts.append(_body(net))
+    if net.controller is not None:
+        parts.append(ccontroller.c_source(net.controller))
     return "\n".join(parts)
 
 
-def _body(net: ActorNetwork) -> str:
+def _plan(net: ActorNetwork):
+    """(buffers, calls, output): the stack buffers policy_action declares (name -> floats; only
+    those it uses: -Wall -Werror refuses an unused one), its layer calls and its output buffer.
+    Without normalisation the first layer reads obs itself."""
     k, h = net.selector_dim, net.selector[-1].n_out
-    rest = net.obs_dim - k
-    width = _widest(net)
-    lines = [f"void {FUNCTION}(const float obs[FINGER_POLICY_OBS_DIM], float torque_Nm[3])", "{",
-             f"    float a[{width}], b[{width}]; /* ping-pong activations */",
-             f"    float selector_in[{k}], trunk_in[{h + rest}];", "    int j;",
-             "    /* normalised: the selector into selector_in, the rest straight into the trunk's input, after the branch's output */"]
-    norm = "(obs[{i}] - NORM_CENTER[{i}]) / NORM_SPREAD[{i}]" if net.center is not None else "obs[{i}]"
-    lines.append(f"    for (j = 0; j < {k}; ++j) selector_in[j] = {norm.format(i='j')};")
-    lines.append(f"    for (j = 0; j < {rest}; ++j) trunk_in[{h} + j] = {norm.format(i=f'{k} + j')};")
-    x, n = "selector_in", len(net.selector)
+    width, n = _widest(net), len(net.selector)
+    x = "selector_in" if net.center is not None else "obs"
+    buffers, calls = {}, []
+    if x == "selector_in":
+        buffers["selector_in"] = k
     for i, d in enumerate(net.layers):
         y = "trunk_in" if i == n - 1 else ("a" if x != "a" else "b")
-        lines.append(f"    layer_{i}({x}, {y});")
+        buffers[y] = h + net.obs_dim - k if y == "trunk_in" else width
+        calls.append(f"    layer_{i}({x}, {y});")
         x = y
+    return buffers, calls, x
+
+
+def _stack_bytes(net: ActorNetwork) -> int:
+    return 4 * sum(_plan(net)[0].values())
+
+
+def _body(net: ActorNetwork) -> str:
+    """policy_action (the clipped action) and finger_policy (0.1 N m x it)."""
+    k, h = net.selector_dim, net.selector[-1].n_out
+    rest = net.obs_dim - k
+    buffers, calls, out = _plan(net)
+    lines = ["/* the policy's action in [-1, 1] for its input obs */",
+             "static void policy_action(const float obs[FINGER_POLICY_OBS_DIM], float action[3])", "{",
+             "    float " + ", ".join(f"{name}[{size}]" for name, size in buffers.items()) + ";"]
+    if net.base is not None:
+        lines.append("    float base[3];")
+    lines.append("    int j;")
+    if net.center is not None:
+        lines.append("    /* normalised: the selector into selector_in, the rest straight into the trunk's input, after the branch's output */")
+        lines.append(f"    for (j = 0; j < {k}; ++j) selector_in[j] = (obs[j] - NORM_CENTER[j]) / NORM_SPREAD[j];")
+    if rest:
+        norm = f"(obs[{k} + j] - NORM_CENTER[{k} + j]) / NORM_SPREAD[{k} + j]" if net.center is not None else f"obs[{k} + j]"
+        lines.append(f"    for (j = 0; j < {rest}; ++j) trunk_in[{h} + j] = {norm};")
+    lines += calls
     plus = ""
     if net.base is not None:  # the residual's base, added to the network's action
-        lines.insert(4, "    float base[3];")
         lines.append("    base_action(obs, base);")
         plus = " + base[j]"
     lines += ["    for (j = 0; j < 3; ++j) {",
-              f"        float action = tanhf({x}[j]) * ACTION_SCALE[j]{plus};",
-              "        action = action > 1.0f ? 1.0f : (action < -1.0f ? -1.0f : action);",
-              f"        torque_Nm[j] = {_float_literal(net.torque_scale)} * action;",
-              "    }", "}", ""]
+              f"        const float raw = tanhf({out}[j]) * ACTION_SCALE[j]{plus};",
+              "        action[j] = raw > 1.0f ? 1.0f : (raw < -1.0f ? -1.0f : raw);",
+              "    }", "}", "",
+              f"void {FUNCTION}(const float obs[FINGER_POLICY_OBS_DIM], float torque_Nm[3])", "{",
+              "    float action[3];", "    int j;", "    policy_action(obs, action);",
+              f"    for (j = 0; j < 3; ++j) torque_Nm[j] = {_float_literal(net.torque_scale)} * action[j];", "}", ""]
     return "\n".join(lines)

@@ -82,6 +82,7 @@ class ActorNetwork:
     input_names: list | None = None  # what each input is, where it is not the env's observation
     input_range: tuple | None = None  # (centre, spread) of the inputs seen in training, where not in center/spread
     base: object = None  # residual.BaseParameters of a residual generalist: its action is the network's plus this base
+    controller: object = None  # ccontroller.ControllerParameters of a generalist's export: its whole step in C
 
     @property
     def layers(self):
@@ -99,7 +100,11 @@ class ActorNetwork:
         total = 4 * (self.action_scale.size + (0 if self.center is None else 2 * self.obs_dim))
         for d in self.layers:
             total += 4 * d.bias.size + (d.quant.size + 4 * d.quant_scale.size if d.quant is not None else 4 * d.weight.size)
-        return total + (4 * residual.C_CONSTANTS if self.base is not None else 0)
+        if self.base is not None:
+            total += 4 * (residual.CHAIN_CONSTANTS + residual.BASE_CONSTANTS)
+        elif self.controller is not None:  # the controller's disturbance estimate needs the chain without the base
+            total += 4 * residual.CHAIN_CONSTANTS
+        return total + (4 * self.controller.const_floats() if self.controller is not None else 0)
 
     def observation_names(self):
         if self.input_names is not None:

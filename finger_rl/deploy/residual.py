@@ -18,7 +18,7 @@ export checks itself on inputs of sizes 0.9-1.25). So one export serves every fi
 what x[8] says is what it computes for.
 
 ComputedTorqueBase is the base in torch ops (float64 inside: the exports agree with the float64
-policy to 2e-8 N m on float32 inputs); c_function writes it in C99 float, with cosf (libm).
+policy to 2e-8 N m on float32 inputs); c_chain and c_function write it in C99 float, with cosf (libm).
 """
 
 from __future__ import annotations
@@ -34,9 +34,9 @@ BASE_FORMULA = ("base(x) = computed torque on the nominal Table 1 chain at size 
                 "a = x[19:22] + kd (x[16:19] - x[5:8]) + kp (x[13:16] - x[2:5]); tau = clip(bias + alpha M a, -limit, limit), "
                 "M = M(q), bias = C(q, v) v + g(q) at q = x[2:5], v = x[5:8], alpha in [0, 1] the largest keeping every joint "
                 "within limit; base = tau / TORQUE_SCALE")
-BASE_FLOPS = 193  # per call of c_function, counted by hand (multiplies, adds, 3 divisions, compares)
-BASE_TRIG = 9  # cosf calls per call of c_function (sines as shifted cosines)
-C_CONSTANTS = 16  # floats c_constants writes
+BASE_FLOPS = 193  # per call of c_function with c_chain, counted by hand (multiplies, adds, 3 divisions, compares)
+BASE_TRIG = 9  # cosf calls per call of c_function (in c_chain) (sines as shifted cosines)
+CHAIN_CONSTANTS, BASE_CONSTANTS = 11, 5  # floats c_chain_constants and c_base_constants write
 
 
 @dataclass(frozen=True)
@@ -167,27 +167,34 @@ def _c_float(v) -> str:
     return _float_literal(np.float32(v))
 
 
-def c_constants(p: BaseParameters) -> str:
-    """The base's constants as `static const float` (size-1 chain values, module docstring)."""
+def c_chain_constants(p: BaseParameters) -> str:
+    """The nominal chain's constants as `static const float` (size-1 values, module docstring):
+    what nominal_chain needs, for the base and for the generalist's controller (ccontroller.py)."""
     rows = [("BASE_A", p.couplings[0], "kg m^2, at size 1 (x s^5)"), ("BASE_B", p.couplings[1], ""), ("BASE_E", p.couplings[2], ""),
             ("BASE_D11C", p.diagonal[0], ""), ("BASE_D22C", p.diagonal[1], ""), ("BASE_D33", p.diagonal[2], ""),
-            ("BASE_G1", p.gravity[0], "N m, at size 1 (x s^4)"), ("BASE_G2", p.gravity[1], ""), ("BASE_G3", p.gravity[2], ""),
-            ("BASE_KP", p.kp, "1/s^2"), ("BASE_KD", p.kd, "1/s")]
+            ("BASE_G1", p.gravity[0], "N m, at size 1 (x s^4)"), ("BASE_G2", p.gravity[1], ""), ("BASE_G3", p.gravity[2], "")]
     lines = [f"static const float {name} = {_c_float(v)};" + (f" /* {note} */" if note else "") for name, v, note in rows]
-    lines.append("static const float BASE_LIMIT[3] = {" + ", ".join(_c_float(v) for v in p.limit_nm) + "}; /* N m */")
     lines.append(f"static const float BASE_INV_TORQUE_SCALE = {_c_float(1.0 / p.torque_scale)};")
     lines.append(f"static const float BASE_HALF_PI = {_c_float(np.pi / 2)};")
     return "\n".join(lines) + "\n"
 
 
-def c_function(p: BaseParameters) -> str:
-    """static void base_action(obs, base): ComputedTorqueBase in C99 float (libm's cosf only)."""
-    disturbance = " + obs[25 + j]" if p.with_disturbance else ""
-    return f"""/* the residual's base: computed torque on the nominal Table 1 chain at the size obs[8] (finger_rl.deploy.residual; the formula is in finger_policy.h) */
-static void base_action(const float obs[FINGER_POLICY_OBS_DIM], float base[3])
-{{
-    const float s = obs[8], s4 = s * s * s * s, s5 = s4 * s;
-    const float q1 = obs[2], q2 = obs[3], q3 = obs[4], v1 = obs[5], v2 = obs[6], v3 = obs[7];
+def c_base_constants(p: BaseParameters) -> str:
+    """The base's own constants: its gains and torque limit."""
+    lines = [f"static const float BASE_KP = {_c_float(p.kp)}; /* 1/s^2 */", f"static const float BASE_KD = {_c_float(p.kd)}; /* 1/s */",
+             "static const float BASE_LIMIT[3] = {" + ", ".join(_c_float(v) for v in p.limit_nm) + "}; /* N m */"]
+    return "\n".join(lines) + "\n"
+
+
+def c_chain() -> str:
+    """static void nominal_chain(s, q, v, m, bias): M(q) and C(q, v) v + g(q) of the nominal Table 1
+    chain at size s in C99 float (libm's cosf only), ComputedTorqueBase's formulas."""
+    return """/* the nominal Table 1 chain at size s (finger_rl.deploy.residual): M(q)'s entries 11, 12, 13, 22, 23, 33 into m,
+ * C(q, v) v + g(q) into bias (N m); the constants at size 1, scaled by s^5 (M, C) and s^4 (g) */
+static void nominal_chain(float s, const float q[3], const float v[3], float m[6], float bias[3])
+{
+    const float s4 = s * s * s * s, s5 = s4 * s;
+    const float q1 = q[0], q2 = q[1], q3 = q[2], v1 = v[0], v2 = v[1], v3 = v[2];
     const float A = BASE_A * s5, B = BASE_B * s5, E = BASE_E * s5, d33 = BASE_D33 * s5;
     /* sin x as cos(x - pi/2) (within 1e-7): GCC fuses a sinf and a cosf of one angle into sincosf, outside C99 */
     const float c2 = cosf(q2), c3 = cosf(q3), c23 = cosf(q2 + q3);
@@ -202,15 +209,27 @@ static void base_action(const float obs[FINGER_POLICY_OBS_DIM], float base[3])
     const float quad2 = p211 * v1 * v1 + 2.0f * (p212 * v1 * v2 + p213 * v1 * v3);
     const float quad3 = p311 * v1 * v1 + p322 * v2 * v2 + 2.0f * (p312 * v1 * v2 + p313 * v1 * v3 + p323 * v2 * v3);
     const float g3 = BASE_G3 * s4 * cosf(q1 + q2 + q3), g2 = BASE_G2 * s4 * cosf(q1 + q2) + g3, g1 = BASE_G1 * s4 * cosf(q1) + g2;
-    float a[3], push[3], bias[3], alpha = 1.0f;
-    int j;
-    for (j = 0; j < 3; ++j) a[j] = obs[19 + j] + BASE_KD * (obs[16 + j] - obs[5 + j]) + BASE_KP * (obs[13 + j] - obs[2 + j]);
-    push[0] = d11 * a[0] + d12 * a[1] + d13 * a[2];
-    push[1] = d12 * a[0] + d22 * a[1] + d23 * a[2];
-    push[2] = d13 * a[0] + d23 * a[1] + d33 * a[2];
+    m[0] = d11; m[1] = d12; m[2] = d13; m[3] = d22; m[4] = d23; m[5] = d33;
     bias[0] = e11 * v1 + e12 * v2 + e13 * v3 + g1;
     bias[1] = e12 * v1 + e22 * v2 + e23 * v3 - 0.5f * quad2 + g2;
     bias[2] = e13 * v1 + e23 * v2 - 0.5f * quad3 + g3;
+}
+"""
+
+
+def c_function(p: BaseParameters) -> str:
+    """static void base_action(obs, base): ComputedTorqueBase in C99 float, on nominal_chain."""
+    disturbance = " + obs[25 + j]" if p.with_disturbance else ""
+    return f"""/* the residual's base: computed torque on the nominal Table 1 chain at the size obs[8] (finger_rl.deploy.residual; the formula is in finger_policy.h) */
+static void base_action(const float obs[FINGER_POLICY_OBS_DIM], float base[3])
+{{
+    float m[6], a[3], push[3], bias[3], alpha = 1.0f;
+    int j;
+    nominal_chain(obs[8], obs + 2, obs + 5, m, bias);
+    for (j = 0; j < 3; ++j) a[j] = obs[19 + j] + BASE_KD * (obs[16 + j] - obs[5 + j]) + BASE_KP * (obs[13 + j] - obs[2 + j]);
+    push[0] = m[0] * a[0] + m[1] * a[1] + m[2] * a[2];
+    push[1] = m[1] * a[0] + m[3] * a[1] + m[4] * a[2];
+    push[2] = m[2] * a[0] + m[4] * a[1] + m[5] * a[2];
     for (j = 0; j < 3; ++j) {{ /* alpha: the largest in [0, 1] keeping every joint within BASE_LIMIT */
         float room = 1.0f;
         if (push[j] > 0.0f) room = (BASE_LIMIT[j] - bias[j]) / push[j];
@@ -225,4 +244,3 @@ static void base_action(const float obs[FINGER_POLICY_OBS_DIM], float base[3])
     }}
 }}
 """
-

@@ -11,7 +11,9 @@ rk4-2), log the row (servelog), then sleep until ~SPIN_NS before the next deadli
 busy-wait the rest (time.perf_counter_ns). The deadlines are absolute (start + k ms), so
 lateness does not accumulate; a step whose work ends after the next deadline is a missed
 deadline. The garbage collector is off during the loop. The policy runs on the fastest path
-that builds (backends.py: the C export through ctypes, else ONNX Runtime, else torch).
+that builds (backends.py: the C export through ctypes, else ONNX Runtime, else torch); a
+generalist on the C path runs its whole step in C, its network input built there too
+(torque_sources.CGeneralistControl).
 
 The selector's meaning over time (a design choice; the paper's episode is one 1 s motion):
 - the motion is the paper's 1 s path, repeated: a cycle starts with the finger at rest and
@@ -51,7 +53,7 @@ from pathlib import Path
 
 import numpy as np
 
-from finger_rl.deploy.torque_sources import GeneralistControl, PolicyControl, ReferenceControl, SafeHold
+from finger_rl.deploy.torque_sources import PolicyControl, ReferenceControl, SafeHold, generalist_control
 
 PERIOD_NS = 1_000_000  # 1 kHz
 SPIN_NS = 200_000  # busy-wait the last 0.2 ms before each deadline
@@ -320,7 +322,7 @@ def run(args) -> int:
         from finger_rl.generalist import GeneralistPolicy
 
         backend, policy, note = backends.make_backend("pretrained" if args.pretrained else args.source, args.backend)
-        control = GeneralistControl(backend, policy, scale) if isinstance(policy, GeneralistPolicy) else PolicyControl(backend, scale)
+        control = generalist_control(backend, policy, scale) if isinstance(policy, GeneralistPolicy) else PolicyControl(backend, scale)
         if note:
             print(f"backends skipped: {note}", file=sys.stderr)
     receiver = SelectorReceiver(args.udp_port, args.max_age_ms / 1e3)

@@ -88,6 +88,44 @@ class GeneralistControl(PolicyControl):
         return self.torque_scale * self.policy(o)
 
 
+class CGeneralistControl(PolicyControl):
+    """A generalist's whole step in C (finger_rl.deploy.ccontroller, through cstep.CController):
+    the selector, angles and velocities go in, the torque comes out; the history lives in the C
+    struct. Python does no per-step policy work. A cycle's first step resets it, as GeneralistControl."""
+
+    def __init__(self, controller, scale: float):
+        from finger_rl import trajectory as tr
+
+        self.controller, self.scale, self.dt = controller, float(scale), tr.CONTROL_DT
+        self.raw, self.out, self.ok = controller.raw, controller.out, 0
+        self.nan = np.full(3, np.nan)
+        self.name = "generalist, whole step in C (ctypes)"
+        controller.reset(self.scale)
+
+    def torque(self, q, v, weights, t):
+        if t < self.dt:
+            self.controller.reset(self.scale)
+        r = self.raw
+        r[0], r[1] = weights
+        r[2:5], r[5:8] = q, v
+        if self.controller.step() != self.ok:  # a non-finite reading: NaN, and the loop holds
+            return self.nan
+        return self.out.astype(float)
+
+
+def generalist_control(backend, policy, scale: float):
+    """The serve loop's control of a generalist: its whole step in C when the backend is its C
+    build (checked first against the Python policy, cstep.check), else GeneralistControl (the
+    policy's Python input building around the backend's network)."""
+    if backend.controller_library is None:
+        return GeneralistControl(backend, policy, scale)
+    from finger_rl.deploy import cstep
+
+    controller = cstep.CController(backend.controller_library)
+    cstep.check(controller, policy, scale)  # ExportError (a FingerRLError) if it disagrees: not served
+    return CGeneralistControl(controller, scale)
+
+
 class _BackendActor:
     """Stands in for a generalist's torch actor: its input (1, n), numpy -> the backend's action
     (1, 3), numpy (finger_rl.generalist.act passes a stand-in numpy, no torch)."""
