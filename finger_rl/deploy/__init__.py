@@ -6,6 +6,9 @@
   Cortex-M7 estimate in the header;
 - residual.py: a residual generalist's base (computed torque on the nominal chain at the input's
   size) in torch and in C, so that every export computes the policy's whole torque;
+- ccontroller.py: a generalist's whole per-step controller in C (its network input built there,
+  finger_controller_reset/step with a caller-owned state), written into the same export;
+- cstep.py: that C step through ctypes, and held against the Python policy (recordings, checks);
 - cbuild.py: finding the C compiler, building the test harness and the shared library, and
   calling the C policy through ctypes;
 - cexport.py: `finger-rl export --format c` (the export, its check, its CLI arguments);

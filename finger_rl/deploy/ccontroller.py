@@ -112,7 +112,10 @@ def header_comment(p: ControllerParameters) -> str:
  * reset, a scale outside [{p.scale_range[0]:g}, {p.scale_range[1]:g}]); FINGER_CONTROLLER_EPISODE_OVER (2) after {p.episode_steps} steps:
  * then torque_Nm is zero and *s unchanged, and the caller holds the finger (finger-rl serve: its safe hold).
  * Float32 throughout; libm's cosf and expf besides tanhf (log1p by its own series). Per step besides finger_policy:
- * about {STEP_FLOPS} FLOPs, {STEP_TRIG} cosf and 3 expf (counted by hand)."""
+ * about {STEP_FLOPS} FLOPs, {STEP_TRIG} cosf and 3 expf (counted by hand). It agrees with the Python policy (float64 inputs,
+ * torch actor) to float32: each step from the policy's state on the same readings, and each driving its own finger,
+ * within 1e-5 N m per step over whole episodes (tests/test_ccontroller.py; the export's own check below). Kept on
+ * another run's readings with its own state, its disturbance estimate integrates the float32 differences: up to ~5e-5 N m."""
 
 
 def header_declarations() -> str:

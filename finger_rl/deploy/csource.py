@@ -120,8 +120,8 @@ def header_text(net: ActorNetwork, provenance: dict, checked: str) -> str:
     controller, declarations = "", ""
     if net.controller is not None:
         step = m7_cycles(net) + ccontroller.STEP_FLOPS + (ccontroller.STEP_TRIG + 3) * M7_CYCLES_PER_TANHF
-        controller = (ccontroller.header_comment(net.controller) + f"\n * Cortex-M7 @ 600 MHz by the same count, one finger_controller_step"
-                      f" (finger_policy's and the input's, 1 cycle a FLOP, 100 a cosf or expf): {step:.0f} cycles = {step / M7_CLOCK_HZ * 1e6:.0f} us.")
+        controller = (ccontroller.header_comment(net.controller) + "\n * Cortex-M7 @ 600 MHz by the same count, one finger_controller_step"
+                      f" (finger_policy's and the input's;\n *   1 cycle a FLOP, 100 a cosf or expf): {step:.0f} cycles = {step / M7_CLOCK_HZ * 1e6:.0f} us.")
         declarations = "\n" + ccontroller.header_declarations()
     return f"""/* {HEADER}: a trained finger_rl policy as dependency-free C99 (generated; do not edit).
  *
