@@ -1,0 +1,60 @@
+"""The generalist's C step (finger_controller_step) against the Python/torch generalist over
+whole 1000-step episodes, three ways (finger_rl.deploy.cstep's docstring), as a table.
+
+Usage: python scripts/c_controller_agreement.py [--seed 3]
+
+Per episode: max |C torque - Python torque| per step (N m) with each C step started from the
+Python policy's state on the same float32 readings; with the C driving its own finger (closed
+loop), and the largest angle gap between the two fingers; and with the C keeping its own state
+on the Python episode's readings. Needs a C compiler ($CC or cc); the export is built with the
+export's own -Werror flags (cbuild.C_FLAGS).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+import finger_rl
+from finger_rl import randomised as rd
+from finger_rl.deploy import cbuild, cexport, cstep
+from finger_rl.env import FingerTrajectoryEnv
+
+PHYS = rd.PHYSIOLOGICAL
+RANDOMISED = dict(mass_factors=(1.1, 0.9, 1.2), inertia_factors=(0.8, 1.2, 1.1), damping=PHYS["damping"], stiffness=PHYS["stiffness"],
+                  angle_noise=1e-3, velocity_noise=0.02, observation_delay=1)
+EPISODES = [("sinusoidal, size 1", "sinusoidal", 1.0, {}), ("linear, 0.9", "linear", 0.9, {}), ("swing stream, 1.1", "swing", 1.1, {}),
+            ("ramp stream, 1", "ramp", 1.0, {}), ("step stream, 1.25, randomised", "step", 1.25, RANDOMISED)]
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--seed", type=int, default=3)
+    args = ap.parse_args(argv)
+    if cbuild.find_compiler() is None:
+        print("no C compiler: set $CC or put `cc` on PATH")
+        return 1
+    policy = finger_rl.load_policy("pretrained")
+    with tempfile.TemporaryDirectory(prefix="c-controller-") as tmp:
+        cexport.export_c("pretrained", tmp, compile_check=False, policy=policy)
+        controller = cstep.CController(cbuild.build_shared(Path(tmp), Path(tmp)))
+        print("| episode | steps | each C step from the policy's state | C driving its own finger (max angle gap) | C's own state on the policy's readings |")
+        print("|---|---|---|---|---|")
+        for label, selector, scale, options in EPISODES:
+            rec = cstep.recorded_episode(policy, FingerTrajectoryEnv(selector, scale, **options), scale, seed=args.seed)
+            forced, _ = cstep.replayed(controller, rec, scale, forced=True)
+            free, _ = cstep.replayed(controller, rec, scale, forced=False)
+            raw, closed = cstep.driven_episode(controller, FingerTrajectoryEnv(selector, scale, **options), scale, seed=args.seed)
+            n = min(len(raw), len(rec.raw))
+            print(f"| {label} | {len(rec.raw)} | {np.abs(forced - rec.torques).max():.2g} N m | "
+                  f"{np.abs(closed[:n] - rec.torques[:n]).max():.2g} N m ({np.abs(raw[:n, 2:5] - rec.raw[:n, 2:5]).max():.2g} rad) | "
+                  f"{np.abs(free - rec.torques).max():.2g} N m |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
