@@ -116,15 +116,15 @@ def test_bad_readings_and_scales_are_refused_and_leave_the_state(shipped):
     assert controller.step() == ccontroller.STATUS["EPISODE_OVER"]
 
 
-@pytest.mark.parametrize("base", ["computed-torque+disturbance", "none"])
-def test_a_one_hidden_layer_generalist_compiles_under_werror_and_agrees(tmp_path, base):
+@pytest.mark.parametrize("base, n_inputs", [("computed-torque+disturbance", 28), ("none", 25)], ids=["residual", "first-generation"])
+def test_a_one_hidden_layer_generalist_compiles_under_werror_and_agrees(tmp_path, base, n_inputs):
     from finger_rl import generalist as gen
 
     x = np.random.default_rng(0).normal(size=(64, len(INPUTS)))
-    gen.save(tmp_path / "one.pt", gen.Actor.fitted((8,), x, base=base), {"config": {}})
+    gen.save(tmp_path / "one.pt", gen.Actor.fitted((8,), x, n_inputs=n_inputs, base=base), {"config": {}})
     result = cexport.export_c(tmp_path / "one.pt", tmp_path / "c")  # compiles the harness and the controller with -Werror
     assert result.checked_by.startswith("compiled C") and result.max_abs_diff_nm <= TOL_NM
-    assert len(result.network.layers) == 2
+    assert len(result.network.layers) == 2 and result.network.obs_dim == n_inputs
     assert "finger_controller_step against the Python policy" in result.header.read_text()
 
 
