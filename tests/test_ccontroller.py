@@ -44,7 +44,7 @@ def shipped(tmp_path_factory):
 
 def test_header_declares_the_controller_and_documents_its_state(shipped):
     header = (shipped[2] / "finger_policy.h").read_text()
-    assert f"#define FINGER_POLICY_OBS_DIM {len(INPUTS)}" in header
+    assert f"#define FINGER_POLICY_OBS_DIM {len(INPUTS)}" in header and ccontroller.INPUTS == len(INPUTS)
     assert "void finger_policy(const float obs[FINGER_POLICY_OBS_DIM], float torque_Nm[3]);" in header
     for declaration in ("int finger_controller_reset(finger_controller_state *s, float scale);",
                         "int finger_controller_step(finger_controller_state *s, const float raw[FINGER_CONTROLLER_RAW_DIM], float torque_Nm[3]);"):

@@ -46,7 +46,6 @@ STEP_TRIG = 15  # cosf per step besides finger_policy's (6 in the reference, 9 i
 class ControllerParameters:
     """What the C step bakes in, from the policy file and finger_rl's constants."""
 
-    n_inputs: int  # the actor's network inputs (28; 25 for a first-generation file)
     launch_s: tuple  # the launch warp's time per joint
     edge_rad: tuple  # the reference's soft clip: the upper joint limits less the margins
     offset: tuple  # rad / (pi / 2) of each joint's path at rest
@@ -85,7 +84,7 @@ def parameters(policy) -> ControllerParameters:
     launch, margin = policy.reference
     margin = np.broadcast_to(np.asarray(margin, float), 3)
     space = observation_space(observe_scale=False)
-    return ControllerParameters(policy.actor.n_inputs, tuple(float(t) for t in launch), tuple((fg.JOINT_UPPER - margin).tolist()),
+    return ControllerParameters(tuple(float(t) for t in launch), tuple((fg.JOINT_UPPER - margin).tolist()),
                                 tuple(float(o) for o in OFFSET), float(BRAKE_BETA), float(gen.DISTURBANCE_GAIN),
                                 tuple(space.low.tolist()), tuple(space.high.tolist()), (float(fg.SCALE_MIN), float(fg.SCALE_MAX)),
                                 1.0 / tr.CONTROL_DT, int(tr.EPISODE_STEPS), float(TORQUE_SCALE))
