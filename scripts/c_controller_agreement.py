@@ -6,8 +6,10 @@ Usage: python scripts/c_controller_agreement.py [--seed 3]
 Per episode: max |C torque - Python torque| per step (N m) with each C step started from the
 Python policy's state on the same float32 readings; with the C driving its own finger (closed
 loop), and the largest angle gap between the two fingers; and with the C keeping its own state
-on the Python episode's readings. Needs a C compiler ($CC or cc); the export is built with the
-export's own -Werror flags (cbuild.C_FLAGS).
+on the Python episode's readings; and, for comparison, the Python input building around the C
+network (GeneralistControl's path, serve's with --backend onnx or torch and before the whole step
+moved to C) keeping its own float64 state on the same readings. Needs a C compiler ($CC or cc);
+the export is built with the export's own -Werror flags (cbuild.C_FLAGS).
 """
 
 from __future__ import annotations
@@ -21,8 +23,9 @@ import numpy as np
 
 import finger_rl
 from finger_rl import randomised as rd
-from finger_rl.deploy import cbuild, cexport, cstep
-from finger_rl.env import FingerTrajectoryEnv
+from finger_rl.deploy import backends, cbuild, cexport, cstep
+from finger_rl.deploy.torque_sources import _BackendActor
+from finger_rl.env import TORQUE_SCALE, FingerTrajectoryEnv
 
 PHYS = rd.PHYSIOLOGICAL
 RANDOMISED = dict(mass_factors=(1.1, 0.9, 1.2), inertia_factors=(0.8, 1.2, 1.1), damping=PHYS["damping"], stiffness=PHYS["stiffness"],
@@ -39,20 +42,25 @@ def main(argv=None) -> int:
         print("no C compiler: set $CC or put `cc` on PATH")
         return 1
     policy = finger_rl.load_policy("pretrained")
+    backend, python_input, _ = backends.make_backend("pretrained", "c")
+    python_input.actor, python_input.base = _BackendActor(backend), "none"  # as GeneralistControl: the C network's torque holds the base
     with tempfile.TemporaryDirectory(prefix="c-controller-") as tmp:
         cexport.export_c("pretrained", tmp, compile_check=False, policy=policy)
         controller = cstep.CController(cbuild.build_shared(Path(tmp), Path(tmp)))
-        print("| episode | steps | each C step from the policy's state | C driving its own finger (max angle gap) | C's own state on the policy's readings |")
-        print("|---|---|---|---|---|")
+        print("| episode | steps | each C step from the policy's state | C driving its own finger (max angle gap) | C's own state on the"
+              " policy's readings | Python input + C network, own state, same readings |")
+        print("|---|---|---|---|---|---|")
         for label, selector, scale, options in EPISODES:
             rec = cstep.recorded_episode(policy, FingerTrajectoryEnv(selector, scale, **options), scale, seed=args.seed)
             forced, _ = cstep.replayed(controller, rec, scale, forced=True)
             free, _ = cstep.replayed(controller, rec, scale, forced=False)
             raw, closed = cstep.driven_episode(controller, FingerTrajectoryEnv(selector, scale, **options), scale, seed=args.seed)
             n = min(len(raw), len(rec.raw))
+            python_input.reset(scale=scale)
+            mixed = np.array([TORQUE_SCALE * python_input(r.astype(float)) for r in rec.raw])
             print(f"| {label} | {len(rec.raw)} | {np.abs(forced - rec.torques).max():.2g} N m | "
                   f"{np.abs(closed[:n] - rec.torques[:n]).max():.2g} N m ({np.abs(raw[:n, 2:5] - rec.raw[:n, 2:5]).max():.2g} rad) | "
-                  f"{np.abs(free - rec.torques).max():.2g} N m |")
+                  f"{np.abs(free - rec.torques).max():.2g} N m | {np.abs(mixed - rec.torques).max():.2g} N m |")
     return 0
 
 
