@@ -17,7 +17,7 @@ import pytest
 import finger_rl
 from finger_rl import randomised as rd
 from finger_rl.deploy import cbuild, ccontroller, cexport, cstep
-from finger_rl.env import TORQUE_SCALE, FingerTrajectoryEnv
+from finger_rl.env import FingerTrajectoryEnv
 from finger_rl.errors import ScaleError
 from finger_rl.generalist import INPUTS
 
