@@ -41,31 +41,97 @@ def selector_label(selector) -> str:
     return selector if isinstance(selector, str) else tr.selector_name(tr.selector_weights(selector))
 
 
-def rollout(policy, selector=PAPER_SELECTORS[0], scale=1.0, env: FingerTrajectoryEnv | None = None, **env_kwargs):
+def rollout(policy, selector=PAPER_SELECTORS[0], scale=1.0, **env_kwargs):
     """Run one noiseless episode; returns per-step arrays (time, q, v, torque, fingertip, target,
-    reward) and the totals. `policy` maps an observation (8,) to an action (3,)."""
-    env = env or FingerTrajectoryEnv(selector=selector, scale=scale, **env_kwargs)
-    obs, _ = env.reset(options={"selector": selector, "scale": scale})
+    reward) and the totals. `policy` maps an observation (8,) to an action (3,). rollouts with
+    one episode: the same code as many fingers at once."""
+    return rollouts(policy, [(selector, scale)], **env_kwargs)[0]
+
+
+def rollouts(policy, episodes, threads=1, **env_kwargs) -> list:
+    """Noiseless episodes, one per (selector, scale) of `episodes`, as the fingers of one
+    FingerTrajectoryVectorEnv (one episode: FingerTrajectoryEnv, _OneFinger) with one policy
+    call per step for all of them (batch_form); a list of rollout dicts (see rollout) in their
+    order. The physics is the same to 1e-12 whatever the batch; a float32 actor's action may
+    differ in its last bits (about 1e-7 relative: the matrix product's blocking depends on the
+    number of rows), a float64 policy's not at all (tests/test_rollouts.py). env_kwargs
+    (inertia, finger, damping, stiffness, ...) describe every finger."""
+    episodes = [(sel, float(fg.validate_scale(s))) for sel, s in episodes]
+    act = batch_form(policy, [s for _, s in episodes])
+    if act is None:  # per-episode state and no batch form of its own: one finger at a time
+        return [_roll(_one_finger(policy, sel, s), [(sel, s)], threads, env_kwargs)[0] for sel, s in episodes]
+    return _roll(act, episodes, threads, env_kwargs)
+
+
+def batch_form(policy, scales):
+    """`policy` as one call per step for N fresh episodes of fingers of sizes `scales`: a
+    callable (N, 8) -> (N, 3). A policy with a `batched(scales)` method gives its own
+    (finger_rl.policy.Policy, finger_rl.generalist.GeneralistPolicy); a plain callable (no
+    reset) is called row by row; None for one that keeps per-episode state (it has reset) and
+    has no batch form, which rollouts then drives one finger at a time."""
+    if hasattr(policy, "batched"):
+        return policy.batched(np.asarray(scales, float))
     if hasattr(policy, "reset"):
-        policy.reset(selector=selector, scale=scale) if _takes_kwargs(policy.reset) else policy.reset()
-    rec = {k: [] for k in ("time", "q", "v", "torque", "fingertip", "target", "reward")}
-    failure = False
-    while True:
-        obs, reward, terminated, truncated, info = env.step(policy(obs))
-        rec["time"].append(info["time"])
-        rec["q"].append(obs[2:5])
-        rec["v"].append(obs[5:8])
-        rec["torque"].append(info["torque"])
-        rec["fingertip"].append(info["fingertip"])
-        rec["target"].append(info["target"])
-        rec["reward"].append(reward)
-        if terminated or truncated:
-            failure = bool(info["failure"])
+        return None
+    return lambda obs: np.array([policy(o) for o in obs], float)
+
+
+def _one_finger(policy, selector, scale):
+    """A stateful policy without a batch form, reset for one episode, as a batch of one."""
+    policy.reset(selector=selector, scale=scale) if _takes_kwargs(policy.reset) else policy.reset()
+    return lambda obs: np.asarray(policy(obs[0]), float)[None]
+
+
+class _OneFinger:
+    """FingerTrajectoryEnv as a batch of one, in the vector env's arrays: for one finger its step
+    is about 4x faster than the vector env's (31 against 141 us here), with the same numbers to
+    1e-12 (tests/test_env.py)."""
+
+    def __init__(self, selector, scale, **env_kwargs):
+        self.env = FingerTrajectoryEnv(selector=selector, scale=scale, **env_kwargs)
+        self.lengths = self.env.dynamics.lengths[None]
+
+    def reset(self):
+        return self.env.reset()[0][None]
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action[0])
+        return (obs[None], np.array([reward]), np.array([terminated]), np.array([truncated]),
+                {k: np.asarray(info[k])[None] for k in ("time", "torque", "fingertip", "target")})
+
+
+def _env(episodes, threads, env_kwargs):
+    """The env of `episodes`, reset, and its observations: the vector env, or for one episode _OneFinger."""
+    if len(episodes) == 1:
+        env = _OneFinger(*episodes[0], **env_kwargs)
+        return env, env.lengths, env.reset()
+    env = FingerTrajectoryVectorEnv(len(episodes), selectors=[sel for sel, _ in episodes], scales=[s for _, s in episodes],
+                                    threads=threads, **env_kwargs)
+    return env, env.dynamics.lengths, env.reset()[0]
+
+
+def _roll(act, episodes, threads, env_kwargs) -> list:
+    n = len(episodes)
+    env, lengths, obs = _env(episodes, threads, env_kwargs)
+    rec = {k: np.zeros((n, tr.EPISODE_STEPS, width)) for k, width in (("q", 3), ("v", 3), ("torque", 3), ("fingertip", 2), ("target", 2))}
+    rec.update(time=np.zeros((n, tr.EPISODE_STEPS)), reward=np.zeros((n, tr.EPISODE_STEPS)))
+    alive, failed = np.ones(n, bool), np.zeros(n, bool)
+    steps, ret = np.zeros(n, int), np.zeros(n)
+    for k in range(tr.EPISODE_STEPS):
+        action = np.where(alive[:, None], np.asarray(act(obs), float), 0.0)  # a finished finger's action is never used
+        obs, reward, terminated, truncated, info = env.step(action)
+        for key, value in (("time", info["time"]), ("q", obs[:, 2:5]), ("v", obs[:, 5:8]), ("torque", info["torque"]),
+                           ("fingertip", info["fingertip"]), ("target", info["target"]), ("reward", reward)):
+            rec[key][:, k] = value  # a finished finger's rows are cut off below
+        ret[alive] += reward[alive]
+        steps[alive] += 1
+        failed |= terminated & alive
+        alive &= ~(terminated | truncated)
+        if not alive.any():
             break
-    out = {k: np.array(v) for k, v in rec.items()}
-    out.update(selector=tr.selector_weights(selector), scale=float(scale), lengths=env.dynamics.lengths,
-               steps=len(out["time"]), failure=failure, ret=float(out["reward"].sum()))
-    return out
+    return [{**{key: value[i, :steps[i]] for key, value in rec.items()}, "selector": tr.selector_weights(sel), "scale": s,
+             "lengths": lengths[i], "steps": int(steps[i]), "failure": bool(failed[i]), "ret": float(ret[i])}
+            for i, (sel, s) in enumerate(episodes)]
 
 
 def _takes_kwargs(fn):
@@ -126,7 +192,8 @@ def noiseless_check(policy, scale=1.0, selectors=PAPER_SELECTORS, **env_kwargs) 
     """The check training runs at each evaluation: one noiseless episode per selector,
     {selector: {return, steps, completed, waypoint_mm}} (waypoint_mm: mean over the waypoints
     reached, nan if none)."""
-    return {selector_label(sel): _check_entry(rollout(policy, sel, scale, **env_kwargs)) for sel in selectors}
+    ros = rollouts(policy, [(sel, scale) for sel in selectors], **env_kwargs)
+    return {selector_label(sel): _check_entry(ro) for sel, ro in zip(selectors, ros)}
 
 
 def _check_entry(ro) -> dict:
@@ -146,38 +213,26 @@ def batched_check(policy, scales, selectors=PAPER_SELECTORS, threads=1, **env_kw
     rank_key() read it as they read noiseless_check's; `by_scale` holds each scale's own entry.
     """
     pairs = [(sel, float(s)) for sel in selectors for s in scales]
-    n = len(pairs)
-    row_scales = np.array([s for _, s in pairs])
-    env = FingerTrajectoryVectorEnv(n, selectors=[sel for sel, _ in pairs], scales=row_scales, threads=threads, **env_kwargs)
-    obs, _ = env.reset()
-    alive = np.ones(n, bool)
-    steps = np.zeros(n, int)
-    ret = np.zeros(n)
-    failed = np.zeros(n, bool)
-    tips = np.full((n, tr.EPISODE_STEPS, 2), np.nan)
-    for k in range(tr.EPISODE_STEPS):
-        action = np.asarray(policy(obs, row_scales), float)
-        action = np.where(alive[:, None], action, 0.0)  # a finished finger's action is never used
-        obs, reward, terminated, truncated, info = env.step(action)
-        ret[alive] += reward[alive]
-        steps[alive] += 1
-        tips[alive, k] = info["fingertip"][alive]
-        failed |= terminated & alive
-        alive &= ~(terminated | truncated)
-        if not alive.any():
-            break
-    lengths = env.dynamics.lengths
+    ros = rollouts(_ScaledCalls(policy), pairs, threads, **env_kwargs)
     res = {}
     for sel in selectors:
-        by_scale = {f"{s:g}": _check_entry({"selector": sel, "lengths": lengths[i], "fingertip": tips[i], "steps": steps[i],
-                                            "ret": ret[i], "failure": failed[i]})
-                    for i, (psel, s) in enumerate(pairs) if psel == sel}
+        by_scale = {f"{s:g}": _check_entry(ro) for (psel, s), ro in zip(pairs, ros) if psel == sel}
         rows = list(by_scale.values())
         res[selector_label(sel)] = {"return": min(r["return"] for r in rows), "steps": min(r["steps"] for r in rows),
                     "completed": all(r["completed"] for r in rows),
                     "waypoint_mm": _worst(r["waypoint_mm"] for r in rows),
                     "by_scale": by_scale}
     return res
+
+
+class _ScaledCalls:
+    """A batch policy given as policy(obs (N, 8), scales (N,)) -> (N, 3), in batch_form's terms."""
+
+    def __init__(self, policy):
+        self.policy = policy
+
+    def batched(self, scales):
+        return lambda obs: self.policy(obs, scales)
 
 
 def _worst(errors_mm) -> float:
@@ -200,11 +255,13 @@ def rank_key(check: dict) -> list:
             -error if math.isfinite(error) else -math.inf]
 
 
-def table2(policy, scale=1.0, rollouts=None) -> dict:
-    """Each mixture's fingertip path against its own mix and against each of the paper's paths."""
+def table2(policy, scale=1.0, mixture_rollouts=None) -> dict:
+    """Each mixture's fingertip path against its own mix and against each of the paper's paths
+    (mixture_rollouts: the mixtures' rollouts by name, else rolled out here, all at once)."""
+    ros = mixture_rollouts or dict(zip(MIXTURES, rollouts(policy, [(mix, scale) for mix in MIXTURES])))
     out = {}
     for mix in MIXTURES:
-        ro = rollouts[mix] if rollouts else rollout(policy, mix, scale)
+        ro = ros[mix]
         out[mix] = {"own": error_stats(waypoint_errors_mm(ro)), **{sel: error_stats(waypoint_errors_mm(ro, sel)) for sel in PAPER_SELECTORS},
                     "steps": ro["steps"]}
     return out
@@ -223,11 +280,12 @@ def evaluate_policy(policy, scales=fg.PAPER_SCALES, selectors=PAPER_SELECTORS, m
     """Everything the report needs: per scale and selector, and Table 2 at scale 1. env_kwargs
     (inertia, damping, stiffness) describe the finger; by default the paper's."""
     results = {"scales": {}, "table2": None, "finger": {k: _recorded(v) for k, v in env_kwargs.items() if v is not None}}
+    episodes = [(sel, s) for s in scales for sel in selectors] + ([(mix, 1.0) for mix in MIXTURES] if mixtures else [])
+    ros = iter(rollouts(policy, episodes, **env_kwargs))  # every episode at once, in this order
     for s in scales:
-        results["scales"][f"{s:g}"] = {tr.selector_name(tr.selector_weights(sel)): metrics(rollout(policy, sel, s, **env_kwargs))
-                                       for sel in selectors}
+        results["scales"][f"{s:g}"] = {tr.selector_name(tr.selector_weights(sel)): metrics(next(ros)) for sel in selectors}
     if mixtures:
-        results["table2"] = table2(policy, 1.0, rollouts={mix: rollout(policy, mix, 1.0, **env_kwargs) for mix in MIXTURES})
+        results["table2"] = table2(policy, 1.0, {mix: next(ros) for mix in MIXTURES})
     return results
 
 

@@ -89,7 +89,8 @@ def rollouts_for_figures(policy, scales=FIG10_SCALES, selectors=None) -> dict:
 
     pure = figure_selectors(policy) if selectors is None else tuple(selectors)
     keys = [(s, 1.0) for s in pure + MIXTURES] + [(s, float(k)) for k in scales for s in pure]
-    return {key: ev.rollout(policy, *key) for key in dict.fromkeys(keys)}
+    keys = list(dict.fromkeys(keys))
+    return dict(zip(keys, ev.rollouts(policy, keys)))  # all at once, one policy call per step
 
 
 def _desired_torque_nmm(selector, scale, t):

@@ -309,16 +309,45 @@ class GeneralistPolicy:
         x = np.asarray(obs, dtype=float)
         if x.shape != (8,):
             raise ActionError(f"the generalist takes one observation of the paper's 8 numbers (w_s, w_l, theta1-3, theta_dot1-3), got shape {x.shape}")
+        x = self._checked(x[None], self.step)
+        self.last_input = self.memory.inputs(x, self.step)[0]
+        a = self.memory.action(self.actor, self.last_input[None])
+        self.memory.advance(x, a)
+        self.step += 1
+        return a[0]
+
+    def _checked(self, x, step):
+        """Observations (N, 8) as the policy reads them: finite, clipped to the env's bounds (absurd
+        readings, as for every policy), within the episode's steps."""
         if not np.isfinite(x).all():
             raise ActionError("policy input holds NaN or inf")
-        x = np.clip(x, *self._bounds)  # absurd readings are clipped to the env's bounds, as for every policy
-        if self.step >= tr.EPISODE_STEPS:
+        if step >= tr.EPISODE_STEPS:
             raise ActionError(f"the episode has {tr.EPISODE_STEPS} steps; call reset(scale=...) to start another")
-        self.last_input = self.memory.inputs(x[None], self.step)[0]
-        a = self.memory.action(self.actor, self.last_input[None])[0]
-        self.memory.advance(x[None], a[None])
-        self.step += 1
-        return a
+        return np.clip(x, *self._bounds)
+
+    def batched(self, scales):
+        """The policy for N fresh episodes at once, of fingers of sizes `scales` (N,): a callable
+        (N, 8) -> (N, 3) that keeps each finger's history as reset() and the call do, and calls
+        the actor once for every finger (finger_rl.evaluate.rollouts). The history is the batch's
+        arrays (_Memory), for one finger the call's own (_Finger, lean): the same inputs to 1e-12.
+        This policy's own episode is left alone."""
+        scales = [fg.validate_scale(s) for s in np.atleast_1d(scales)]
+        lean = self.lean and len(scales) == 1
+        memory = _Finger(scales[0], self.reference, self.base) if lean else _Memory(scales, self.reference, self.base)
+        step = 0
+
+        def act(obs):
+            nonlocal step
+            x = np.asarray(obs, dtype=float)
+            if x.shape != (memory.scales.size, 8):
+                raise ActionError(f"this batch takes {memory.scales.size} observations of the paper's 8 numbers, got shape {x.shape}")
+            x = self._checked(x, step)
+            a = memory.action(self.actor, memory.inputs(x, step))
+            memory.advance(x, a)
+            step += 1
+            return a
+
+        return act
 
     def __repr__(self):
         return f"GeneralistPolicy({self.source!r})"

@@ -119,6 +119,12 @@ class Policy:
         with torch.no_grad():
             return self.actor(torch.as_tensor(x, dtype=torch.float32)).numpy().astype(float)
 
+    def batched(self, scales):
+        """The policy for N episodes at once, of fingers of sizes `scales` (N,): a callable
+        (N, 8) -> (N, 3), one actor call for every finger (finger_rl.evaluate.rollouts)."""
+        scales = np.asarray(scales, float)
+        return lambda obs: self(obs, scales)
+
     def __repr__(self):
         return f"Policy({self.source!r}, algo={self.config.get('algo', 'ddpg')!r})"
 

@@ -319,7 +319,8 @@ def write_replay(policy, out_path, selectors=("sinusoidal",), scales=(1.0,), tit
     check_writable_dir(out_path.parent)  # fail before the rollouts, not after
     chosen = {selector_label(s): s for s in selectors}  # label -> the selector as given (a name or weights)
     scales = list(dict.fromkeys(fg.validate_scale(s) for s in scales))
-    rollouts = {(label, s): ev.rollout(policy, sel, s) for s in scales for label, sel in chosen.items()}
+    keys = [(label, s) for s in scales for label in chosen]
+    rollouts = dict(zip(keys, ev.rollouts(policy, [(chosen[label], s) for label, s in keys])))  # all at once
     source = getattr(policy, "source", None) or type(policy).__name__
     page = replay_html(rollouts, list(chosen), scales, title or f"finger_rl replay: {source}", frames, server_command)
     return atomic_write_text(out_path, page)

@@ -37,7 +37,7 @@ import numpy as np
 from finger_rl import randomised as rd
 from finger_rl import trajectory as tr
 from finger_rl.demonstrator import nominal_reference
-from finger_rl.evaluate import PAPER_ERRORS_MM, PAPER_TABLE2_MM
+from finger_rl.evaluate import PAPER_ERRORS_MM, PAPER_TABLE2_MM, batch_form
 from finger_rl.io import atomic_write_bytes
 
 PHYS = rd.PHYSIOLOGICAL
@@ -115,8 +115,8 @@ def cases() -> list:
 
 
 class PerScale:
-    """A batch controller for a stateless policy that takes one scale at a time (the specialists,
-    finger_rl.policy.Policy): each step, reset(scale=s) then the call, per group of equal scale."""
+    """A batch controller for a stateless policy that takes one scale at a time and has no batch
+    form: each step, reset(scale=s) then the call, per group of equal scale."""
 
     def __init__(self, policy):
         self.policy = policy
@@ -133,11 +133,23 @@ class PerScale:
         return out
 
 
-def batch_controller(policy):
-    """The batch form of a policy: the generalist's own (same inputs) or PerScale."""
-    from finger_rl.generalist import BatchedStudent, GeneralistPolicy
+class Batched:
+    """A batch controller for a policy with a batch form (finger_rl.evaluate.batch_form: the
+    generalist, the specialists): one policy call per step for every finger of the batch."""
 
-    return BatchedStudent(policy.actor, *policy.reference) if isinstance(policy, GeneralistPolicy) else PerScale(policy)
+    def __init__(self, policy):
+        self.policy = policy
+
+    def start(self, episodes):
+        self.call = batch_form(self.policy, [c.scale for c in episodes.cases])
+
+    def act(self, episodes, obs):
+        return self.call(obs)
+
+
+def batch_controller(policy):
+    """The batch form of a policy: its own (Batched) or, for one without, PerScale."""
+    return Batched(policy) if hasattr(policy, "batched") else PerScale(policy)
 
 
 def _paper(row):
@@ -185,7 +197,7 @@ def beside_specialist(table, specialist, seed=0) -> list:
     """The paper's own rows with the specialist (e.g. finger_rl.policy.load_policy of the
     scale-1 policy) beside the generalist: adds row["specialist"] to the rows of group "paper"."""
     rows = [r for r in cases() if r["group"] == "paper"]
-    got = {row["case"]: _result(r) for row, r in zip(rows, rd.run([r["spec"] for r in rows], PerScale(specialist), seed=seed))}
+    got = {row["case"]: _result(r) for row, r in zip(rows, rd.run([r["spec"] for r in rows], batch_controller(specialist), seed=seed))}
     for r in table:
         if r["group"] == "paper" and r["case"] in got:
             r["specialist"] = got[r["case"]]

@@ -16,7 +16,6 @@ import torch
 
 import finger_rl
 from finger_rl import evaluate as ev
-from finger_rl.env import FingerTrajectoryEnv
 from finger_rl.hand import anthropometry as an
 
 
@@ -27,8 +26,7 @@ def main():
     for digit in an.LONG_FINGERS:
         for sel in ("sinusoidal", "linear"):
             for s in (0.9, 1.0, 1.1, 1.25):
-                env = FingerTrajectoryEnv(sel, s, finger=an.DIGIT_TEMPLATES[digit])
-                ro = ev.rollout(policy, sel, s, env=env)
+                ro = ev.rollout(policy, sel, s, finger=an.DIGIT_TEMPLATES[digit])
                 e = ev.waypoint_errors_mm(ro)
                 done = ro["steps"] == 1000 and not ro["failure"]
                 print(f"{digit:<7} {sel:<11} {s:5.2f} {ro['steps']:5d} {e.mean() if done else float('nan'):8.3f}")
