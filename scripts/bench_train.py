@@ -13,9 +13,7 @@ two give bit-identical parameters (tests/test_ddpg_parts.py). "env-steps/s" time
 step (policy, OU noise, vector env step, buffer insert, updates) per transition; with num_envs 8,
 8 fingers step together. The last column is each loop's ratio to the paper config's.
 
-Then the noiseless evaluation of configs/all_scales.toml (both trajectories at 8 scales, 16
-episodes): through the vector env (evaluate.batched_check) against the same 16 episodes one by
-one (evaluate.noiseless_check), on the shipped specialist.
+The noiseless evaluation together against one by one is timed by scripts/bench_eval.py.
 """
 
 from __future__ import annotations
@@ -31,13 +29,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from finger_rl import evaluate as ev
 from finger_rl.agents import base
 from finger_rl.config import load_config
-from finger_rl.policy import load_policy
 from finger_rl.train import Trainer
 
-ROOT = Path(__file__).resolve().parents[1]
 AGENT_MODULES = ("finger_rl.agents.ddpg", "finger_rl.agents.td3", "finger_rl.agents.sac")
 
 
@@ -117,18 +112,6 @@ def main(argv=None):
         ratio = sps / results[("paper", "ddpg", 1)]
         print(f"{name:<6} {algo:<5} {envs:4d} {config.batch_size:5d} {new:10.1f} {old:10.1f} {new / old:8.2f}x {sps:12.1f} {ratio:13.2f}x",
               flush=True)
-    scales = load_config(ROOT / "configs" / "all_scales.toml").eval_scales
-    policy = load_policy("specialist")  # batched: the stateless scale-1 policy
-    ev.batched_check(lambda obs, s: policy(obs), scales)  # build and cache the models first
-    t0 = time.perf_counter()
-    ev.batched_check(lambda obs, s: policy(obs), scales)
-    batched = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    for s in scales:
-        ev.noiseless_check(policy, s)
-    alone = time.perf_counter() - t0
-    print(f"noiseless evaluation, 2 trajectories x {len(scales)} scales: vector env {batched:.2f} s, "
-          f"one by one {alone:.2f} s, {alone / batched:.1f}x faster together")
     return 0
 
 
