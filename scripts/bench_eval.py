@@ -55,7 +55,8 @@ def line(what, together_s, alone_s, agree):
 
 def agreement(pairs) -> str:
     """pairs: (together, alone) of waypoint errors (mm, NaN past a failure) and end steps."""
-    diff = max((float(np.nanmax(np.abs(np.asarray(a, float) - np.asarray(b, float)), initial=0.0)) for (a, _), (b, _) in pairs), default=0.0)
+    d = np.concatenate([np.abs(np.asarray(a, float) - np.asarray(b, float)).ravel() for (a, _), (b, _) in pairs] or [np.zeros(0)])
+    diff = float(d[np.isfinite(d)].max(initial=0.0))  # NaN: no waypoint reached in either
     same = all(sa == sb for (_, sa), (_, sb) in pairs)
     return f"max diff {diff:.1e} mm over {len(pairs)} episodes, same end steps: {'yes' if same else 'NO'}"
 
