@@ -57,6 +57,8 @@ def rollouts(policy, episodes, threads=1, **env_kwargs) -> list:
     number of rows), a float64 policy's not at all (tests/test_rollouts.py). env_kwargs
     (inertia, finger, damping, stiffness, ...) describe every finger."""
     episodes = [(sel, float(fg.validate_scale(s))) for sel, s in episodes]
+    if not episodes:
+        return []
     act = batch_form(policy, [s for _, s in episodes])
     if act is None:  # per-episode state and no batch form of its own: one finger at a time
         return [_roll(_one_finger(policy, sel, s), [(sel, s)], threads, env_kwargs)[0] for sel, s in episodes]

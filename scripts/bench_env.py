@@ -17,14 +17,17 @@ Usage: python scripts/bench_env.py [--quick]
    >= 3x mujoco.rollout per finger at N = 1024.
 
 Every figure is the best of several interleaved rounds, so that other jobs on a shared machine
-slow all candidates alike. The actions replay one computed-torque episode on the sinusoidal path;
-episodes that end are reset (single) or autoreset (batched), and that cost is included.
+slow all candidates alike; the goal against the previous step is also given as the median
+ratio of many short back-to-back pairs (paired_ratio), which drifts least with the load. The
+actions replay one computed-torque episode on the sinusoidal path; episodes that end are reset
+(single) or autoreset (batched), and that cost is included.
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import statistics
 import sys
 import time
 from pathlib import Path
@@ -131,6 +134,22 @@ def best_of(candidates: dict, rounds: int, block_s: float) -> dict:
     return best
 
 
+def paired_ratio(slow, fast, pairs: int, block_s: float) -> tuple:
+    """Median and range over `pairs` of (seconds per call of slow) / (of fast), the two timed
+    back to back in each pair (which goes first alternates): both see the same load, so the
+    ratio holds on a shared machine where the best-of figures of each drift apart."""
+    ratios = []
+    for i in range(pairs):
+        sec = {}
+        for name, fn in ((("slow", slow), ("fast", fast)) if i % 2 == 0 else (("fast", fast), ("slow", slow))):
+            calls, start = 0, time.perf_counter()
+            while time.perf_counter() - start < block_s:
+                calls += fn()
+            sec[name] = (time.perf_counter() - start) / calls
+        ratios.append(sec["slow"] / sec["fast"])
+    return statistics.median(ratios), min(ratios), max(ratios)
+
+
 def env_runner(env, actions):
     """A function stepping `env` through the replayed episode, 100 steps a call."""
     state = {"k": 0, "steps": 0, "episodes": 1}
@@ -222,7 +241,9 @@ def single(actions, rounds, block_s):
         per_episode = f"{state['steps'] / state['episodes']:14.0f}" if state else ""
         print(f"   {name:<36} {sec * 1e6:9.1f} {1 / sec:9.0f} {sec / this:9.2f}x {per_episode}")
     print("   (the replayed actions are open loop: a changed finger leaves the range sooner, and its resets count)")
-    print(f"\n   goal >= 4x the previous step: {best['previous env.step'] / this:.2f}x")
+    median, low, high = paired_ratio(candidates["previous env.step"], candidates["this env.step"], 6 * rounds, block_s / 3)
+    print(f"\n   goal >= 4x the previous step: {best['previous env.step'] / this:.2f}x (best of each); "
+          f"{median:.2f}x (median of {6 * rounds} back-to-back pairs, range {low:.2f}-{high:.2f}x)")
     if "MuJoCo RK4, 2 substeps" in best:
         print(f"   goal >= 0.5x MuJoCo RK4-2:     {best['MuJoCo RK4, 2 substeps'] / this:.2f}x")
     print(f"   the ABA floor is {this / best['ABA floor (8 pin.aba)']:.2f}x faster than the step")
