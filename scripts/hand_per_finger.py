@@ -23,13 +23,12 @@ def main():
     torch.set_num_threads(1)
     policy = finger_rl.load_policy("specialist")
     print(f"{'digit':<7} {'selector':<11} {'scale':>5} {'steps':>5} {'mean mm':>8}")
-    for digit in an.LONG_FINGERS:
-        for sel in ("sinusoidal", "linear"):
-            for s in (0.9, 1.0, 1.1, 1.25):
-                ro = ev.rollout(policy, sel, s, finger=an.DIGIT_TEMPLATES[digit])
-                e = ev.waypoint_errors_mm(ro)
-                done = ro["steps"] == 1000 and not ro["failure"]
-                print(f"{digit:<7} {sel:<11} {s:5.2f} {ro['steps']:5d} {e.mean() if done else float('nan'):8.3f}")
+    episodes = [(sel, s) for sel in ("sinusoidal", "linear") for s in (0.9, 1.0, 1.1, 1.25)]
+    for digit in an.LONG_FINGERS:  # a digit's 8 episodes at once, one policy call per step
+        for (sel, s), ro in zip(episodes, ev.rollouts(policy, episodes, finger=an.DIGIT_TEMPLATES[digit])):
+            e = ev.waypoint_errors_mm(ro)
+            done = ro["steps"] == 1000 and not ro["failure"]
+            print(f"{digit:<7} {sel:<11} {s:5.2f} {ro['steps']:5d} {e.mean() if done else float('nan'):8.3f}")
 
 
 if __name__ == "__main__":
