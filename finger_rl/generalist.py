@@ -317,8 +317,7 @@ class GeneralistPolicy:
         return a[0]
 
     def _checked(self, x, step):
-        """Observations (N, 8) as the policy reads them: finite, clipped to the env's bounds (absurd
-        readings, as for every policy), within the episode's steps."""
+        """Observations (N, 8) as read: finite, within the episode, clipped to the env's bounds."""
         if not np.isfinite(x).all():
             raise ActionError("policy input holds NaN or inf")
         if step >= tr.EPISODE_STEPS:
@@ -326,25 +325,22 @@ class GeneralistPolicy:
         return np.clip(x, *self._bounds)
 
     def batched(self, scales):
-        """The policy for N fresh episodes at once, of fingers of sizes `scales` (N,): a callable
-        (N, 8) -> (N, 3) that keeps each finger's history as reset() and the call do, and calls
-        the actor once for every finger (finger_rl.evaluate.rollouts). The history is the batch's
-        arrays (_Memory), for one finger the call's own (_Finger, lean): the same inputs to 1e-12.
-        This policy's own episode is left alone."""
+        """The policy for N fresh episodes of fingers of sizes `scales` (N,) at once: a callable
+        (N, 8) -> (N, 3) keeping each finger's history as reset() and the call do, in the batch's
+        arrays (_Memory; one finger: the call's own lean _Finger, the same inputs to 1e-12), with
+        one actor call for every finger (finger_rl.evaluate.rollouts). Leaves self's episode alone."""
         scales = [fg.validate_scale(s) for s in np.atleast_1d(scales)]
-        lean = self.lean and len(scales) == 1
-        memory = _Finger(scales[0], self.reference, self.base) if lean else _Memory(scales, self.reference, self.base)
-        step = 0
+        memory = _Finger(scales[0], self.reference, self.base) if self.lean and len(scales) == 1 else _Memory(scales, self.reference, self.base)
+        clock = [0]
 
         def act(obs):
-            nonlocal step
             x = np.asarray(obs, dtype=float)
-            if x.shape != (memory.scales.size, 8):
-                raise ActionError(f"this batch takes {memory.scales.size} observations of the paper's 8 numbers, got shape {x.shape}")
-            x = self._checked(x, step)
-            a = memory.action(self.actor, memory.inputs(x, step))
+            if x.shape != (len(scales), 8):
+                raise ActionError(f"this batch takes {len(scales)} observations of the paper's 8 numbers, got shape {x.shape}")
+            x = self._checked(x, clock[0])
+            a = memory.action(self.actor, memory.inputs(x, clock[0]))
             memory.advance(x, a)
-            step += 1
+            clock[0] += 1
             return a
 
         return act
