@@ -65,6 +65,7 @@ from finger_rl.training.state import CHECKPOINT, finished
 LOCK_FILE = ".sweep.lock"
 INSTALL_HINT = "pip install '.[sweep]'"
 GRACE_S = 10.0  # how long a signalled sweep waits for running trials to checkpoint before killing them
+POLL_S = 0.25  # how long one wait for results lasts: a signal is acted on within it
 
 
 
@@ -247,7 +248,7 @@ def _run_on_ray(ray, todo, outcome, address, num_cpus, cpus_per_trial, log):
                 for ref in pending:
                     ray.cancel(ref, force=True)
             # every result that is ready, in one call: a stopping sweep never waits trial by trial
-            ready, _ = ray.wait(list(pending), num_returns=len(pending), timeout=1.0)
+            ready, _ = ray.wait(list(pending), num_returns=len(pending), timeout=POLL_S)
             for ref in ready:
                 t = pending.pop(ref)
                 result = _result_of(ray, ref, t)

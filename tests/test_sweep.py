@@ -32,7 +32,10 @@ from finger_rl.training.state import finished
 
 TINY = (Path(__file__).resolve().parents[1] / "configs" / "smoke.toml").read_text()  # the smoke-test config
 STEPS = 60
-SEEDS, SCALES = tuple(range(6)), (1.1,)  # 6 trials of about 1 s on 2 CPUs: when the first is reported, two still wait
+# 3 trials of about 1 s, one at a time on a Ray instance of 1 CPU (the sweep takes one core, not
+# the other test worker's too): when the first is reported, the second runs and the third waits
+SEEDS, SCALES = tuple(range(3)), (1.1,)
+NUM_CPUS = 1
 NAMES = [f"ddpg-scale{s:g}-s{seed}" for s in SCALES for seed in SEEDS]
 
 # CI installs the sweep extra (make test), so there a missing Ray fails instead of skipping
@@ -50,9 +53,9 @@ def _env():
     return env
 
 
-def _argv(config, out, seeds="0-5", scales="1.1", steps=STEPS):
+def _argv(config, out, seeds=f"0-{len(SEEDS) - 1}", scales="1.1", steps=STEPS):
     return [sys.executable, "-m", "finger_rl.cli", "sweep", "--config", str(config), "--seeds", seeds, "--scales", scales,
-            "--max-steps", str(steps), "--num-cpus", "2", "--out", str(out)]
+            "--max-steps", str(steps), "--num-cpus", str(NUM_CPUS), "--out", str(out)]
 
 
 def _digest(path):
@@ -84,7 +87,7 @@ def _group_gone(pgid, timeout=30.0):
 
 @pytest.fixture(scope="module")
 def swept(tmp_path_factory):
-    """Start the 6-trial sweep, SIGTERM it once a trial has finished, then re-run it to the end."""
+    """Start the 3-trial sweep, SIGTERM it once a trial has finished, then re-run it to the end."""
     root = tmp_path_factory.mktemp("sweep")
     config = root / "tiny.toml"
     config.write_text(TINY)
@@ -97,7 +100,8 @@ def swept(tmp_path_factory):
         for line in proc.stdout:
             lines.put(line)
 
-    threading.Thread(target=read, daemon=True).start()
+    reader = threading.Thread(target=read, daemon=True)
+    reader.start()
     first, deadline = [], time.monotonic() + 240
     try:
         while time.monotonic() < deadline:
@@ -128,7 +132,7 @@ def swept(tmp_path_factory):
         if not gone:  # never leave Ray processes of ours behind, whatever failed
             os.killpg(proc.pid, signal.SIGKILL)
     survivors = [f"{p.pid} {name}" for p, name in ray_procs if _alive(p)]
-    time.sleep(0.5)
+    reader.join(timeout=10)  # the output ends with the process group
     while not lines.empty():
         first.append(lines.get())
 
@@ -171,6 +175,7 @@ def test_a_killed_sweep_resumes_without_redoing_finished_trials(swept):
     assert swept["survivors"] == []  # ...and none of its processes outlived the signal
     assert swept["stop_s"] < sweep.GRACE_S + 20, swept["stop_s"]  # within seconds, not trial by trial
     assert "asking" in first and "re-run the same command to resume" in first
+    assert f"on local Ray: {NUM_CPUS} CPUs" in first  # --num-cpus sized the instance
     finished = swept["finished"]
     assert 1 <= len(finished) < len(NAMES), swept["loops"]
     text = swept["rerun"].stdout
@@ -237,9 +242,9 @@ def test_the_summary_means_are_those_of_the_trial_directories(swept):
 def test_a_different_spec_in_the_same_folder_is_refused(swept):
     out = swept["out"]
     before = (out / "sweep.json").read_text()
-    res = run_cli(*_argv(swept["config"], out, seeds="0-6")[3:])  # in-process: refused before Ray starts
+    res = run_cli(*_argv(swept["config"], out, seeds=f"0-{len(SEEDS)}")[3:])  # in-process: refused before Ray starts
     assert res.returncode == 2
-    assert res.stderr.count("\n") == 1 and "holds a different sweep" in res.stderr and "seeds [0, 1, 2, 3, 4, 5] here" in res.stderr
+    assert res.stderr.count("\n") == 1 and "holds a different sweep" in res.stderr and f"seeds {list(SEEDS)} here" in res.stderr
     assert (out / "sweep.json").read_text() == before
 
 
