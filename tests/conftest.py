@@ -6,10 +6,15 @@ never copied from the implementation. The helpers here restate those formulas on
 
 from __future__ import annotations
 
+import base64
+import io
+import json
 import math
 import os
+import select
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 if os.environ.get("PYTEST_XDIST_WORKER"):
@@ -122,25 +127,98 @@ def run_cli(*args):
     return subprocess.CompletedProcess([sys.executable, "-m", "finger_rl.cli", *argv], code, out.getvalue(), text)
 
 
-def chromium_screenshots(browser, flags, page, tmp, budgets_ms):
-    """Screenshots of an HTML file at each virtual time (ms), all browsers started at once (each
-    is mostly waiting on the software renderer); fails the test on a timeout or a crash."""
-    procs = []
-    for budget in budgets_ms:
-        cmd = [browser, *flags, f"--user-data-dir={tmp / f'profile-{budget}'}", f"--virtual-time-budget={budget}",
-               f"--screenshot={tmp / f'shot-{budget}.png'}", page.as_uri()]
-        procs.append(subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE))
-    for p in procs:
-        try:
-            _, err = p.communicate(timeout=120)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.communicate()
-            pytest.fail("chromium did not finish a screenshot within 120 s")
-        assert p.returncode == 0, err.decode(errors="replace")[-2000:]
+class _DevTools:
+    """The Chrome DevTools Protocol over --remote-debugging-pipe: JSON messages ended by a NUL;
+    the browser reads its fd 3 and writes its fd 4."""
+
+    def __init__(self, write_fd, read_fd, deadline):
+        self.w, self.r, self.deadline = write_fd, read_fd, deadline
+        self.buf, self.events, self.last_id = b"", [], 0
+
+    def _message(self):
+        while b"\0" not in self.buf:
+            left = self.deadline - time.monotonic()
+            if left <= 0 or not select.select([self.r], [], [], left)[0]:
+                raise TimeoutError("chromium did not finish the screenshots within 120 s")
+            chunk = os.read(self.r, 1 << 20)
+            if not chunk:
+                raise EOFError("chromium closed its DevTools pipe (it ended)")
+            self.buf += chunk
+        raw, _, self.buf = self.buf.partition(b"\0")
+        return json.loads(raw)
+
+    def call(self, method, session=None, **params):
+        self.last_id += 1
+        message = {"id": self.last_id, "method": method, "params": params, **({"sessionId": session} if session else {})}
+        os.write(self.w, json.dumps(message).encode() + b"\0")
+        while True:
+            m = self._message()
+            if m.get("id") == self.last_id:
+                if "error" in m:
+                    raise RuntimeError(f"{method}: {m['error']}")
+                return m.get("result", {})
+            self.events.append(m)
+
+    def wait_for(self, method):
+        while True:
+            for i, m in enumerate(self.events):
+                if m.get("method") == method:
+                    return self.events.pop(i)
+            self.events.append(self._message())
+
+
+def chromium_screenshots(browser, flags, page, tmp, budgets_ms, size=(800, 600)):
+    """Screenshots of an HTML file at each virtual time (ms after it starts loading), all from
+    one page in one browser: its clock is virtual, paused between shots, so the times are exact
+    and each browser start (and its software rendering of every frame from load on, which is
+    most of the work) is paid once. Fails the test on a timeout or a crash."""
     from PIL import Image
 
-    return [np.asarray(Image.open(tmp / f"shot-{b}.png").convert("RGB")) for b in budgets_ms]
+    theirs_r, ours_w = os.pipe()  # the browser reads theirs_r as fd 3, we write ours_w
+    ours_r, theirs_w = os.pipe()  # the browser writes theirs_w as fd 4, we read ours_r
+
+    def as_fds_3_and_4():
+        a, b = os.dup(theirs_r), os.dup(theirs_w)
+        os.dup2(a, 3)
+        os.dup2(b, 4)
+
+    cmd = [browser, *flags, f"--user-data-dir={tmp / 'profile'}", "--remote-debugging-pipe", "about:blank"]
+    log = tmp / "chromium.log"  # a file, not a pipe: a full pipe would stall the browser
+    with open(log, "wb") as err:
+        proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=err,
+                                preexec_fn=as_fds_3_and_4, pass_fds=(3, 4))
+    os.close(theirs_r)
+    os.close(theirs_w)
+    devtools, shots = _DevTools(ours_w, ours_r, time.monotonic() + 120), []
+    try:
+        target = devtools.call("Target.createTarget", url="about:blank")["targetId"]
+        tab = devtools.call("Target.attachToTarget", targetId=target, flatten=True)["sessionId"]
+        devtools.call("Page.enable", session=tab)
+        devtools.call("Emulation.setDeviceMetricsOverride", session=tab, width=size[0], height=size[1], deviceScaleFactor=1,
+                      mobile=False)
+        devtools.call("Emulation.setVirtualTimePolicy", session=tab, policy="pause")  # the clock starts with the load
+        devtools.call("Page.navigate", session=tab, url=page.as_uri())
+        now = 0
+        for budget in budgets_ms:
+            devtools.call("Emulation.setVirtualTimePolicy", session=tab, policy="pauseIfNetworkFetchesPending", budget=budget - now)
+            devtools.wait_for("Emulation.virtualTimeBudgetExpired")
+            now = budget
+            png = base64.b64decode(devtools.call("Page.captureScreenshot", session=tab, format="png")["data"])
+            (tmp / f"shot-{budget}.png").write_bytes(png)
+            shots.append(np.asarray(Image.open(io.BytesIO(png)).convert("RGB")))
+        devtools.call("Browser.close")
+        proc.wait(timeout=30)
+    except (OSError, EOFError, RuntimeError, subprocess.TimeoutExpired) as exc:  # TimeoutError is an OSError
+        proc.kill()
+        proc.wait()
+        pytest.fail(f"chromium: {exc}\n{log.read_text(errors='replace')[-2000:]}")
+    finally:
+        os.close(ours_w)
+        os.close(ours_r)
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    return shots
 
 
 @pytest.fixture

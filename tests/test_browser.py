@@ -6,9 +6,12 @@
   finger can reach. The expected pixels come from a pinhole projection of the scene summary
   the file carries (camera and the finger's model-to-world transform).
 - Screenshots at three virtual times a third of the 1 s loop apart are not all alike where the
-  finger is, so the motion really plays. Three, not two: each browser starts the loop at its
-  own moment (later under load), and the paths are symmetric in time, so two shots can land on
-  one pose by chance (a CI run saw 158 changed pixels where a quiet run sees 44,000).
+  finger is, so the motion really plays. Three, not two: the paths are symmetric in time, so
+  two shots can land on one pose by chance (a CI run saw 158 changed pixels where a quiet run
+  sees 44,000, when each shot was a browser of its own that started the loop at its own
+  moment). The three are now taken from one page on its virtual clock (conftest's
+  chromium_screenshots), paused between shots, so they are exactly a third of the loop apart
+  whatever the load, and the browser's start and software rendering are paid once.
 
 Skipped only when no Chromium can be found, which `make browser` reports when it cannot
 install one.
