@@ -80,7 +80,7 @@ def shots(tmp_path_factory):
     return {"images": images, "meta": replay.replay_metadata(path.read_text())}
 
 
-@pytest.mark.heavy(11)
+@pytest.mark.heavy(6)
 def test_finger_colour_where_the_finger_is(shots):
     meta = shots["meta"]
     (cell,) = meta["cells"]

@@ -31,7 +31,7 @@ def shots(tmp_path_factory):
     return {"images": images, "meta": replay.replay_metadata(path.read_text())}
 
 
-@pytest.mark.heavy(9)
+@pytest.mark.heavy(8)
 def test_skin_where_the_index_finger_starts(shots):
     (cell,) = shots["meta"]["cells"]
     T = np.array(cell["model_to_world"])

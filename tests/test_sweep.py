@@ -8,6 +8,7 @@ through sweep.run_trial and sweep_report.aggregate directly (no Ray)."""
 
 import csv
 import hashlib
+import importlib.util
 import math
 import os
 import queue
@@ -38,12 +39,10 @@ SEEDS, SCALES = tuple(range(3)), (1.1,)
 NUM_CPUS = 1
 NAMES = [f"ddpg-scale{s:g}-s{seed}" for s in SCALES for seed in SEEDS]
 
-# CI installs the sweep extra (make test), so there a missing Ray fails instead of skipping
-try:
-    import ray  # noqa: F401
-except ImportError:
-    if not os.environ.get("CI"):
-        pytest.skip("Ray is not installed (pip install '.[sweep]')", allow_module_level=True)
+# CI installs the sweep extra (make test), so there a missing Ray fails instead of skipping.
+# Looked up, not imported: a worker that collects this file but runs none of it never loads Ray.
+if importlib.util.find_spec("ray") is None and not os.environ.get("CI"):
+    pytest.skip("Ray is not installed (pip install '.[sweep]')", allow_module_level=True)
 
 
 def _env():
@@ -149,7 +148,7 @@ def _csv(path):
         return list(csv.DictReader(fh))
 
 
-@pytest.mark.heavy(40)
+@pytest.mark.heavy(28)
 def test_a_tiny_sweep_on_local_ray_completes(swept):
     rerun, out = swept["rerun"], swept["out"]
     assert rerun.returncode == 0, rerun.stdout + rerun.stderr
