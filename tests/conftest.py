@@ -177,16 +177,16 @@ def chromium_screenshots(browser, flags, page, tmp, budgets_ms, size=(800, 600))
     theirs_r, ours_w = os.pipe()  # the browser reads theirs_r as fd 3, we write ours_w
     ours_r, theirs_w = os.pipe()  # the browser writes theirs_w as fd 4, we read ours_r
 
-    def as_fds_3_and_4():
-        a, b = os.dup(theirs_r), os.dup(theirs_w)
-        os.dup2(a, 3)
-        os.dup2(b, 4)
-
-    cmd = [browser, *flags, f"--user-data-dir={tmp / 'profile'}", "--remote-debugging-pipe", "about:blank"]
+    # a small Python moves them to fds 3 and 4 and becomes the browser (a preexec_fn would be
+    # unsafe in a threaded test worker; a shell's redirections stop at fd 9)
+    as_3_and_4 = ("import fcntl, os, sys; a, b = (fcntl.fcntl(int(fd), fcntl.F_DUPFD, 10) for fd in sys.argv[1:3]); "
+                  "os.dup2(a, 3); os.dup2(b, 4); os.close(a); os.close(b); os.execv(sys.argv[3], sys.argv[3:])")
+    cmd = [sys.executable, "-c", as_3_and_4, str(theirs_r), str(theirs_w), browser, *flags, f"--user-data-dir={tmp / 'profile'}",
+           "--remote-debugging-pipe", "about:blank"]
     log = tmp / "chromium.log"  # a file, not a pipe: a full pipe would stall the browser
     with open(log, "wb") as err:
         proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=err,
-                                preexec_fn=as_fds_3_and_4, pass_fds=(3, 4))
+                                pass_fds=(theirs_r, theirs_w))
     os.close(theirs_r)
     os.close(theirs_w)
     devtools, shots = _DevTools(ours_w, ours_r, time.monotonic() + 120), []
