@@ -36,6 +36,19 @@ def cmd_main(args):
 
 def cmd_train(args):
     """Train (or --resume) a run; every stop leaves a checkpoint that resumes bit-identically."""
+    if args.config == "generalist" and not args.resume:  # imitation learning, not a Trainer run (finger_rl/mainjob.py)
+        from finger_rl import mainjob
+
+        return mainjob.train_command(args)
+    from finger_rl.training.loop import stop_signals
+
+    # SIGINT and SIGTERM are caught from here on, not only once the loop runs: the start checkpoint
+    # is written before it, and a signal in between must still end the run cleanly (exit 0)
+    with stop_signals() as caught:
+        return _train(args, caught)
+
+
+def _train(args, caught):
     from finger_rl.errors import ConfigError
     from finger_rl.training.config import load_config
     from finger_rl.training.trainer import Trainer
@@ -53,10 +66,6 @@ def cmd_train(args):
             raise ConfigError(f"{args.out} was started with algo {c.algo!r}; a resumed run keeps its algorithm")
         if args.scale is not None and args.scale != c.scale:
             raise ConfigError(f"{args.out} was started at scale {c.scale:g}; a resumed run keeps its finger")
-    elif args.config == "generalist":  # imitation learning, not a Trainer run (finger_rl/mainjob.py)
-        from finger_rl import mainjob
-
-        return mainjob.train_command(args)
     else:
         config = load_config(args.config or "fast")
         if args.scale is not None and (config.scale_range or config.eval_scales):
@@ -65,7 +74,7 @@ def cmd_train(args):
         out = args.out or Path("runs") / f"{config.name}-{config.algo}-s{config.seed}"
         trainer = Trainer(config, out)
     print(f"run {trainer.run_dir} (config {trainer.config.name}, algo {trainer.config.algo}, seed {trainer.config.seed})", file=sys.stderr)
-    trainer.run(max_steps=args.max_steps, max_minutes=args.max_minutes, progress=not args.no_progress)
+    trainer.run(max_steps=args.max_steps, max_minutes=args.max_minutes, progress=not args.no_progress, caught=caught)
     print(trainer.summary())
     return 0
 

@@ -161,6 +161,23 @@ def test_a_signal_during_pretraining_keeps_the_start_and_the_resume_is_exact(tmp
     _same_nets(load_checkpoint(out / CHECKPOINT), load_checkpoint(straight / CHECKPOINT))
 
 
+def test_a_signal_between_the_start_checkpoint_and_the_loop_still_stops_cleanly(tmp_path, monkeypatch):
+    """The start checkpoint is written while the Trainer is built, before the loop begins: a
+    SIGINT landing then (here sent by the process to itself right after the build) must stop the
+    run as one during pretraining, exit 0, not end it as an interrupt (exit 130)."""
+    built = Trainer.__init__
+
+    def build_then_signal(self, *args, **kwargs):
+        built(self, *args, **kwargs)
+        assert (self.run_dir / CHECKPOINT).exists()
+        signal.raise_signal(signal.SIGINT)
+
+    monkeypatch.setattr(Trainer, "__init__", build_then_signal)
+    out = tmp_path / "run"
+    assert _train(["--config", _toml(tmp_path), "--out", out, "--max-steps", 30]) == 0
+    assert load_checkpoint(out / CHECKPOINT)["loop"]["stop_reason"] == "signal SIGINT during pretraining"
+
+
 @pytest.fixture(scope="module")
 def saved_run(tmp_path_factory):
     root = tmp_path_factory.mktemp("saved")

@@ -39,9 +39,10 @@ from finger_rl.training.state import CHECKPOINT, LoopState, budget_stop, load_ch
 
 
 @contextlib.contextmanager
-def stop_signals():
-    """SIGINT and SIGTERM set caught[0] (their name) instead of stopping the process."""
-    caught = []
+def stop_signals(caught=None):
+    """SIGINT and SIGTERM append their name to `caught` (a new list, or one an outer
+    stop_signals already collects into) instead of stopping the process."""
+    caught = [] if caught is None else caught
     handlers = {sig: signal.signal(sig, lambda signum, frame: caught.append(signal.Signals(signum).name))
                 for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
@@ -51,15 +52,15 @@ def stop_signals():
             signal.signal(sig, h)
 
 
-def run(t, max_steps=None, max_minutes=None, progress=True) -> LoopState:
+def run(t, max_steps=None, max_minutes=None, progress=True, caught=None) -> LoopState:
     """Train `t` (a Trainer) until the threshold, a budget or a signal stops it; checkpoint and
-    return the loop state."""
+    return the loop state. `caught`: the signals an outer stop_signals has already caught."""
     c, s = t.config, t.state
     if s.done:
         return s
     t0 = time.perf_counter() - s.elapsed_s
     bar = Progress(progress, max_steps, s.env_steps)
-    with stop_signals() as caught:
+    with stop_signals(caught) as caught:
         def stop_now(steps=True) -> str:  # pretraining counts the minutes, not env steps (it takes none)
             s.elapsed_s = time.perf_counter() - t0
             return (f"signal {caught[0]}" if caught else "") or budget_stop(s.env_steps, s.elapsed_s, max_steps if steps else None,

@@ -69,8 +69,9 @@ class Trainer(loop.Stepping):
         self.save_checkpoint()
         return res
 
-    def run(self, max_steps: int | None = None, max_minutes: float | None = None, progress: bool = True) -> LoopState:
-        return loop.run(self, max_steps, max_minutes, progress)
+    def run(self, max_steps: int | None = None, max_minutes: float | None = None, progress: bool = True,
+            caught: list | None = None) -> LoopState:
+        return loop.run(self, max_steps, max_minutes, progress, caught)
 
     # -- checkpoints -------------------------------------------------------------------------------
     def checkpoint_dict(self) -> dict:
