@@ -12,7 +12,8 @@ and always on 1 or 2 cores, 1 thread. The thread count never changes the numbers
 Backends. backend="aba" (the default) steps every finger with Pinocchio's ABA, as the single
 env does, bit for bit. backend="lagrange" evaluates the paper's own Euler-Lagrange equations
 (Eq. 1-4, lagrange.BatchedChain) in closed form over all fingers at once, with the parameters
-read from the same Pinocchio model: 3-4x faster at N = 1024, agreeing with ABA to about 1e-15
+read from the same Pinocchio model: the env 2.5-3.7x faster at N = 1024 (bench_env.py --batched),
+slower below about 64 fingers (numpy's per-operation cost), agreeing with ABA to about 1e-15
 relative per call (so an episode's path differs from the "aba" one in the last digits, not bit
 for bit; tests/test_batched_lagrange.py). It needs the planar chain that urdf.py writes.
 """
@@ -105,10 +106,12 @@ class BatchedDynamics:
             raise FingerRLError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
         self.backend = backend
         self._chain = lagrange.BatchedChain.from_model(self.model, self.n) if backend == "lagrange" else None
-        self.threads = default_threads(self.n, self.model) if threads is None else int(threads)
+        if threads is None:  # the closed form is one thread of numpy: nothing to measure
+            threads = 1 if self._chain is not None else default_threads(self.n, self.model)
+        self.threads = int(threads)
         if self.threads < 1:
             raise FingerRLError(f"threads must be >= 1, got {threads!r}")
-        self.pool = pin.ModelPool(self.model, self.threads)
+        self.pool = pin.ModelPool(self.model, self.threads) if self._chain is None else None
         self.integrator = integrator
         self._method, self._substeps = parse_integrator(integrator)
         self.damping = np.tile(_passive(damping, "damping"), (self.n, 1))

@@ -86,7 +86,7 @@ def _one_finger(policy, selector, scale):
 
 class _OneFinger:
     """FingerTrajectoryEnv as a batch of one, in the vector env's arrays: for one finger its step
-    is about 4x faster than the vector env's (31 against 141 us here), with the same numbers to
+    is several times faster than the vector env's (scripts/bench_env.py), with the same numbers to
     1e-12 (tests/test_env.py)."""
 
     def __init__(self, selector, scale, **env_kwargs):

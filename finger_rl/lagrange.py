@@ -136,7 +136,7 @@ def forward_dynamics(theta, theta_dot, tau, p: ChainParameters) -> np.ndarray:
 
 class BatchedChain:
     """The equations above for N chains at once, each with its own masses and inertias: the
-    closed-form alternative to Pinocchio's ABA in batched.BatchedDynamics (dynamics="lagrange").
+    closed-form alternative to Pinocchio's ABA in batched.BatchedDynamics (backend="lagrange").
 
     D, C qd and g are written out per entry as arrays over the fingers, and D qdd = r is solved by
     its cofactors (D is symmetric positive definite). C qd is

@@ -101,7 +101,7 @@ class Policy:
         self.scale = float(config.get("scale", 1.0))
 
     def reset(self, selector=None, scale=None):
-        """Called by evaluate.rollout at each episode start; only the scale matters here."""
+        """An episode starts (the serve loop and callers stepping it by hand); only the scale matters here."""
         if scale is not None:
             self.scale = float(scale)
 

@@ -26,12 +26,14 @@ class FingerTrajectoryVectorEnv(VectorEnv):
     finger has its own selector (constant or stream) and scale. Arguments as the single env,
     with `selectors` and `scales` lists (or one value for all), plus `num_envs` and
     `autoreset_mode`. One (1000, 2) array is one stream for every finger; an (N, 1000, 2) array
-    or a list gives each finger its own.
+    or a list gives each finger its own (a list of N selectors is per finger, even 1000 weight
+    pairs for 1000 fingers).
 
     Also as the single env: failure_cost, discount and gravity_compensation (the learnable
     variant), observe_scale. num_envs must be a whole number >= 1. `backend="lagrange"` steps the
-    fingers with the paper's closed-form equations instead of ABA: 3-4x faster dynamics at N = 1024,
-    equal to the "aba" numbers to about 1e-12 over an episode rather than bit for bit (batched.py). The variation options of the single env (mass_factors, ..., action_delay) are one value or
+    fingers with the paper's closed-form equations instead of ABA: the env 2.5-3.7x faster at
+    N = 1024 (slower below about 64 fingers), equal to the "aba" numbers to 1e-10 over closed-loop
+    episodes rather than bit for bit (batched.py). The variation options of the single env (mass_factors, ..., action_delay) are one value or
     range for every finger; each finger draws its ranges from its own generator (finger i of a
     vector env reset with seed s draws as a single env reset with seed s + i). Per-finger
     values: `finger_options`, a list of N dicts of those options (and "scale"), e.g.
@@ -108,7 +110,11 @@ class FingerTrajectoryVectorEnv(VectorEnv):
         single = isinstance(value, (str, Path)) or not isinstance(value, (list, tuple, np.ndarray)) or (
             isinstance(value, np.ndarray) and value.ndim == 0)
         if what == "selector" and not single:
-            single = _one_selector(value)
+            # a list of num_envs selectors is per finger even when it is also a (1000, 2) stream's
+            # shape (1000 weight pairs for 1000 fingers); only an array of that shape is one stream
+            listed = isinstance(value, (list, tuple)) and len(value) == self.num_envs and all(
+                isinstance(v, (str, Path)) or np.ndim(v) > 0 for v in value)
+            single = not listed and _one_selector(value)
         if single:
             return [value] * self.num_envs
         value = list(value)

@@ -1,6 +1,6 @@
 """Benchmark of the environment's step, as ratios against references timed in the same run.
 
-Usage: python scripts/bench_env.py [--quick] [--batched N [N ...]]
+Usage: python scripts/bench_env.py [--quick] [--batched N [N ...]] [--split]
 
 1) Single env (FingerTrajectoryEnv.step, reward, observation and info included), against
    - the previous implementation: a frozen copy of the step before issue 16 (PreviousEnv below,
@@ -185,6 +185,47 @@ def check_previous(actions) -> float:
     return worst
 
 
+def split(actions, repeats=5):
+    """Where one env step's time goes: env.step on the replayed actions (resets included), its
+    dynamics.step_floats on the same torques, and 8 pin.aba calls, each the best of `repeats`."""
+    env = FingerTrajectoryEnv(selector="sinusoidal")
+    dyn = env.dynamics
+    torques = [tuple(0.1 * float(x) for x in a) for a in actions]
+
+    def steps():
+        env.reset(seed=0)
+        for a in actions:
+            if env.step(a)[2]:
+                env.reset(seed=0)
+
+    def dynamics_only():
+        q, v = list(fg.REST), [0.0, 0.0, 0.0]
+        for t in torques:
+            q, v = dyn.step_floats(q, v, t)
+
+    q, v, t = (np.array(x) for x in ([2.0, 0.5, 0.4], [1.0, -2.0, 3.0], [0.01, -0.005, 0.002]))
+
+    def abas():
+        for _ in torques:
+            for _ in range(8):
+                pin.aba(dyn.model, dyn.data, q, v, t)
+
+    per_step = {}
+    for name, fn in (("env.step", steps), ("its step_floats", dynamics_only), ("8 pin.aba", abas)):
+        fn()
+        best = min(_timed(fn) for _ in range(repeats))
+        per_step[name] = best / len(actions) * 1e6
+    print("\n   split of one step, us (best of %d passes over the %d actions):" % (repeats, len(actions)))
+    for name, us in per_step.items():
+        print(f"   {name:>16} {us:7.1f}  ({us / per_step['env.step']:.0%} of the step)")
+
+
+def _timed(fn):
+    start = time.perf_counter()
+    fn()
+    return time.perf_counter() - start
+
+
 def single(actions, rounds, block_s):
     print("1) single env step (reward, observation and info included), default integrator", repr(dy.DEFAULT_INTEGRATOR))
     print(f"   this step vs the previous one, same actions, scale 1.1: max |difference| {check_previous(actions):.1e}")
@@ -326,8 +367,12 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--quick", action="store_true", help="fewer, shorter rounds and N up to 64")
     parser.add_argument("--batched", type=int, nargs="+", metavar="N", help="only the batched table, at these N")
+    parser.add_argument("--split", action="store_true", help="only where one single-env step's time goes")
     args = parser.parse_args()
     actions = recorded_actions()
+    if args.split:
+        split(actions)
+        return
     rounds, block = (3, 0.1) if args.quick else (5, 0.3)
     if args.batched:
         batched(actions, args.batched, rounds, block)

@@ -114,6 +114,23 @@ def test_bad_readings_and_scales_are_refused_and_leave_the_state(shipped):
     controller.load_state(1.0, 1000, np.zeros(3), rest, np.zeros(3))
     controller.raw[:] = rest
     assert controller.step() == ccontroller.STATUS["EPISODE_OVER"]
+    for never_reset in (0.0, 7.5):  # a zeroed struct, or garbage: no size in range, so refused, not run at that size
+        controller.load_state(never_reset, 1, np.zeros(3), rest, np.zeros(3))
+        before = bytes(controller.state)
+        controller.raw[:] = rest
+        assert controller.step() == ccontroller.STATUS["BAD_INPUT"]
+        assert np.all(controller.out == 0.0) and bytes(controller.state) == before
+
+
+def test_the_export_check_refuses_a_controller_that_disagrees(shipped, monkeypatch):
+    """cstep.check's one-line ExportError (serve and export refuse with it, exit 2)."""
+    from finger_rl.export import ExportError
+
+    policy, controller, _ = shipped
+    assert cstep.check(controller, policy, steps=20) <= TOL_NM
+    monkeypatch.setattr(cstep, "TOLERANCE_NM", -1.0)
+    with pytest.raises(ExportError, match=r"disagrees with the Python generalist by .* over 20 steps"):
+        cstep.check(controller, policy, steps=20)
 
 
 @pytest.mark.parametrize("base, n_inputs", [("computed-torque+disturbance", 28), ("none", 25)], ids=["residual", "first-generation"])

@@ -575,3 +575,15 @@ def test_vector_env_streams_per_finger():
     assert isinstance(venv.selectors, list) and venv.selectors[0].shape == (1000, 2)
     one = fenv.FingerTrajectoryVectorEnv(num_envs=2, selectors=hand_swing())  # one stream for every finger
     np.testing.assert_array_equal(one.selectors[1], hand_swing())
+
+
+def test_a_list_of_1000_weight_pairs_for_1000_fingers_is_theirs_not_one_stream():
+    """A (1000, 2) list has a stream's shape; with 1000 fingers it is one pair per finger (the
+    rule evaluate.rollouts relies on), while an array of that shape stays one stream."""
+    pairs = [(1.0, 0.0)] * 500 + [(0.25, 0.75)] * 500
+    venv = fenv.FingerTrajectoryVectorEnv(num_envs=1000, selectors=pairs)
+    obs, _ = venv.reset(seed=0)
+    np.testing.assert_array_equal(obs[[0, 499, 500, 999], :2], [[1.0, 0.0], [1.0, 0.0], [0.25, 0.75], [0.25, 0.75]])
+    assert all(np.all(venv.selectors[i] == pairs[i]) for i in (0, 999))
+    stream = fenv.FingerTrajectoryVectorEnv(num_envs=3, selectors=pairs)  # not 1000 fingers: the list is one stream
+    np.testing.assert_array_equal(stream.selectors[2], np.array(pairs))

@@ -56,6 +56,35 @@ def test_the_specialist_is_called_once_per_step_for_every_finger(specialist, mon
         assert b["ret"] == pytest.approx(a["ret"], rel=1e-6)
 
 
+class _PushLinearOut:
+    """The specialist's batch form, but full torque on every linear finger: it leaves the range."""
+
+    def __init__(self, policy):
+        self.policy = policy
+
+    def batched(self, scales):
+        act = self.policy.batched(scales)
+
+        def call(obs):
+            action = np.array(act(obs), float)
+            action[np.asarray(obs)[:, 1] > 0.5] = 1.0
+            return action
+        return call
+
+
+def test_a_finger_that_leaves_the_range_mid_batch_ends_there_and_the_others_run_on(specialist):
+    """The pushed finger's episode ends at its failure step with its own arrays, return and
+    failure flag as alone, while the others complete, in one batch of three."""
+    alone, together = _alone_and_together(_PushLinearOut(specialist))
+    assert [ro["failure"] for ro in together] == [False, True, False]
+    assert together[1]["steps"] < 200 and together[0]["steps"] == together[2]["steps"] == 1000
+    for a, b in zip(alone, together):
+        assert a["steps"] == b["steps"] and a["failure"] == b["failure"]
+        assert all(len(b[key]) == b["steps"] for key in ARRAYS)
+        np.testing.assert_allclose(b["fingertip"], a["fingertip"], rtol=0, atol=1e-8)  # float32 actor, as above
+        assert b["ret"] == pytest.approx(a["ret"], rel=1e-6)
+
+
 def test_the_generalist_batched_keeps_each_fingers_history(monkeypatch):
     """GeneralistPolicy.batched: N episodes (their own sizes, clocks, past actions) in one actor
     call per step give the episodes the lean one-finger call gives one by one."""

@@ -107,13 +107,14 @@ def header_comment(p: ControllerParameters) -> str:
  *   typedef struct {{
 {fields}
  *   }} finger_controller_state;
- * Returns FINGER_CONTROLLER_OK (0); FINGER_CONTROLLER_BAD_INPUT (1) for a raw number that is not finite (or, from
- * reset, a scale outside [{p.scale_range[0]:g}, {p.scale_range[1]:g}]); FINGER_CONTROLLER_EPISODE_OVER (2) after {p.episode_steps} steps:
+ * Returns FINGER_CONTROLLER_OK (0); FINGER_CONTROLLER_BAD_INPUT (1) for a raw number that is not finite, or a scale
+ * outside [{p.scale_range[0]:g}, {p.scale_range[1]:g}] (from reset, or in a state never reset); FINGER_CONTROLLER_EPISODE_OVER (2) after {p.episode_steps} steps:
  * then torque_Nm is zero and *s unchanged, and the caller holds the finger (finger-rl serve: its safe hold).
  * Float32 throughout; libm's cosf and expf besides tanhf (log1p by its own series). Per step besides finger_policy:
  * about {STEP_FLOPS} FLOPs, {STEP_TRIG} cosf and 3 expf (counted by hand). It agrees with the Python policy (float64 inputs,
  * torch actor) to float32: each step from the policy's state on the same readings, and each driving its own finger,
- * within 1e-5 N m per step over whole episodes (tests/test_ccontroller.py; the export's own check below). Kept on
+ * within 1e-5 N m per step over whole episodes with float32 weights (tests/test_ccontroller.py; the export's own
+ * check); with int8 weights the network's own error (about 8e-3 N m) dominates. Kept on
  * another run's readings with its own state, its disturbance estimate integrates the float32 differences: up to ~5e-5 N m."""
 
 
@@ -213,6 +214,8 @@ static int ctrl_inputs(const finger_controller_state *s, const float raw[8], flo
     float w[2], dw[2];
     int j;
     if (s->step < 0 || s->step >= {p.episode_steps}) return FINGER_CONTROLLER_EPISODE_OVER;
+    /* a state never reset (zeroed, or stack garbage) has no size in range: refuse it */
+    if (!(s->scale >= CTRL_SCALE_RANGE[0] && s->scale <= CTRL_SCALE_RANGE[1])) return FINGER_CONTROLLER_BAD_INPUT;
     for (j = 0; j < 8; ++j) {{
         if (!isfinite(raw[j])) return FINGER_CONTROLLER_BAD_INPUT;
         o[j] = raw[j] < CTRL_LOW[j] ? CTRL_LOW[j] : (raw[j] > CTRL_HIGH[j] ? CTRL_HIGH[j] : raw[j]);

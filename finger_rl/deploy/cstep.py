@@ -170,5 +170,5 @@ def check(controller: CController, policy, scale: float = 1.0, steps: int = CHEC
     got, _ = replayed(controller, rec, scale)
     diff = float(np.abs(got - rec.torques).max())
     if not diff <= TOLERANCE_NM:
-        raise ExportError(f"the C controller disagrees with the Python generalist by {diff:.3g} N m (> {TOLERANCE_NM:g}) over {len(raw)} steps")
+        raise ExportError(f"the C controller disagrees with the Python generalist by {diff:.3g} N m (> {TOLERANCE_NM:g}) over {len(rec.raw)} steps")
     return diff
