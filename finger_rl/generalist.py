@@ -297,9 +297,12 @@ class GeneralistPolicy:
         """Start an episode (selector is accepted for evaluate.rollout and ignored: the policy
         reads the weights from each observation)."""
         self.scale = 1.0 if scale is None else fg.validate_scale(scale)
-        self.step = 0
-        self.memory = _Finger(self.scale, self.reference, self.base) if self.lean else _Memory([self.scale], self.reference, self.base)
-        self.last_input = None
+        self.episode = _Episodes(self, [self.scale])
+
+    # the episode's state, as the deployments read it (finger_rl.deploy.cstep)
+    step = property(lambda self: self.episode.step)
+    memory = property(lambda self: self.episode.memory)
+    last_input = property(lambda self: None if self.episode.last_input is None else self.episode.last_input[0])
 
     @property
     def previous_action(self):
@@ -309,12 +312,7 @@ class GeneralistPolicy:
         x = np.asarray(obs, dtype=float)
         if x.shape != (8,):
             raise ActionError(f"the generalist takes one observation of the paper's 8 numbers (w_s, w_l, theta1-3, theta_dot1-3), got shape {x.shape}")
-        x = self._checked(x[None], self.step)
-        self.last_input = self.memory.inputs(x, self.step)[0]
-        a = self.memory.action(self.actor, self.last_input[None])
-        self.memory.advance(x, a)
-        self.step += 1
-        return a[0]
+        return self.episode(x[None])[0]
 
     def _checked(self, x, step):
         """Observations (N, 8) as read: finite, within the episode, clipped to the env's bounds."""
@@ -326,27 +324,37 @@ class GeneralistPolicy:
 
     def batched(self, scales):
         """The policy for N fresh episodes of fingers of sizes `scales` (N,) at once: a callable
-        (N, 8) -> (N, 3) keeping each finger's history as reset() and the call do, in the batch's
-        arrays (_Memory; one finger: the call's own lean _Finger, the same inputs to 1e-12), with
-        one actor call for every finger (finger_rl.evaluate.rollouts). Leaves self's episode alone."""
-        scales = [fg.validate_scale(s) for s in np.atleast_1d(scales)]
-        memory = _Finger(scales[0], self.reference, self.base) if self.lean and len(scales) == 1 else _Memory(scales, self.reference, self.base)
-        clock = [0]
-
-        def act(obs):
-            x = np.asarray(obs, dtype=float)
-            if x.shape != (len(scales), 8):
-                raise ActionError(f"this batch takes {len(scales)} observations of the paper's 8 numbers, got shape {x.shape}")
-            x = self._checked(x, clock[0])
-            a = memory.action(self.actor, memory.inputs(x, clock[0]))
-            memory.advance(x, a)
-            clock[0] += 1
-            return a
-
-        return act
+        (N, 8) -> (N, 3) keeping each finger's history as reset() and the call do (_Episodes, the
+        call's own), with one actor call for every finger (finger_rl.evaluate.rollouts). Leaves
+        self's episode alone."""
+        return _Episodes(self, [fg.validate_scale(s) for s in np.atleast_1d(scales)])
 
     def __repr__(self):
         return f"GeneralistPolicy({self.source!r})"
+
+
+class _Episodes:
+    """N episodes of a GeneralistPolicy stepped together, one actor call per step for all: each
+    finger's history (_Memory; one finger: the lean _Finger, the same inputs to 1e-12), the clock
+    and the last network inputs. The policy's own call is a batch of one."""
+
+    def __init__(self, policy: GeneralistPolicy, scales):
+        self.policy, self.n = policy, len(scales)
+        lean = policy.lean and self.n == 1
+        self.memory = _Finger(scales[0], policy.reference, policy.base) if lean else _Memory(scales, policy.reference, policy.base)
+        self.step = 0
+        self.last_input = None
+
+    def __call__(self, obs) -> np.ndarray:
+        x = np.asarray(obs, dtype=float)
+        if x.shape != (self.n, 8):
+            raise ActionError(f"this batch takes {self.n} observations of the paper's 8 numbers, got shape {x.shape}")
+        x = self.policy._checked(x, self.step)
+        self.last_input = self.memory.inputs(x, self.step)
+        a = self.memory.action(self.policy.actor, self.last_input)  # the actor read each step: a deployment may stand in
+        self.memory.advance(x, a)
+        self.step += 1
+        return a
 
 
 class BatchedStudent:
