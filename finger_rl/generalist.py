@@ -359,13 +359,16 @@ class _Episodes:
 
 class BatchedStudent:
     """The policy for a batch of finger_rl.randomised.Episodes: start(episodes), act(episodes, obs).
-    Each finger's input is built exactly as GeneralistPolicy builds it (_Memory)."""
+    Each finger's input is built exactly as GeneralistPolicy builds it (_Memory). Without an actor
+    (actor None, `base` given) it only builds the inputs and the base, for a teacher that drives
+    (finger_rl.imitation)."""
 
-    def __init__(self, actor: Actor, launch=LAUNCH_S, margin=UPPER_MARGIN_RAD):
+    def __init__(self, actor: Actor | None, launch=LAUNCH_S, margin=UPPER_MARGIN_RAD, base: str | None = None):
         self.actor, self.reference = actor, (launch, margin)
+        self.base = actor.base if base is None else base
 
     def start(self, episodes):
-        self.memory = _Memory([c.scale for c in episodes.cases], self.reference, self.actor.base)
+        self.memory = _Memory([c.scale for c in episodes.cases], self.reference, self.base)
 
     def inputs(self, episodes, obs):
         return self.memory.inputs(obs, episodes.k)

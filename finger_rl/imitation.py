@@ -126,7 +126,7 @@ class _Recorder:
     def __init__(self, demonstrator, student_actor, noise_levels, rng, base="none"):
         self.demo, self.rng, self.levels = demonstrator, rng, noise_levels
         self.student = student_actor  # the actor only
-        self.inputs = BatchedStudent(_Base(base), demonstrator.launch, demonstrator.margin)
+        self.inputs = BatchedStudent(None, demonstrator.launch, demonstrator.margin, base)  # inputs and base only
         self.x, self.y = [], []
 
     def start(self, ep):
@@ -146,13 +146,6 @@ class _Recorder:
         a = np.clip(base + ramp * self.levels[:, None] * self.rng.standard_normal(base.shape) * DART_SCALE, -1, 1)
         self.inputs.advance(obs, a)
         return a
-
-
-@dataclass
-class _Base:
-    """Stands in for the actor while the teacher drives: only the student's base."""
-
-    base: str
 
 
 def collect(cases, demonstrator, rng, noise_levels, student_actor=None, horizon=tr.EPISODE_STEPS, base="none"):
