@@ -61,12 +61,19 @@ def braked_reference(selector, t, margin=1e-3, beta=2000.0):
     q, v, a = tr.desired_joints(selector, t)
     lower, upper = np.broadcast_to(np.asarray(margin, float), (2,))
     for edge, sign in ((fg.JOINT_UPPER - upper, 1.0), (fg.JOINT_LOWER + lower, -1.0)):
-        # upper: q <- edge - sp(edge - q); lower: q <- edge + sp(q - edge)
-        x = sign * (edge - q)
-        s = _sigmoid(beta * x)  # d softplus / dx
-        q = edge - sign * _softplus(x, beta)
-        a = s * a - beta * s * (1.0 - s) * v * v * sign
-        v = s * v
+        q, v, a = brake(q, v, a, edge, sign, beta)
+    return q, v, a
+
+
+def brake(q, v, a, edge, sign, beta, sigmoid=_sigmoid, softplus=_softplus):
+    """(q, v, a) softly clipped at `edge`, v and a by its slope: sign 1 below an upper edge,
+    q <- edge - sp(edge - q); sign -1 above a lower one, q <- edge + sp(q - edge). Arrays, or
+    one joint's floats with _sigmoid_1 and _softplus_1 (finger_rl.demonstrator)."""
+    gap = sign * (edge - q)
+    s = sigmoid(beta * gap)  # d softplus / dx
+    q = edge - sign * softplus(gap, beta)
+    a = s * a - beta * s * (1.0 - s) * v * v * sign
+    v = s * v
     return q, v, a
 
 

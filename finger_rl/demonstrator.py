@@ -30,7 +30,7 @@ import numpy as np
 
 from finger_rl import finger as fg
 from finger_rl import trajectory as tr
-from finger_rl.controllers import ComputedTorqueController, _sigmoid, _sigmoid_1, _softplus, _softplus_1
+from finger_rl.controllers import ComputedTorqueController, _sigmoid_1, _softplus_1, brake
 from finger_rl.env import TORQUE_SCALE
 from finger_rl.errors import FingerRLError
 from finger_rl.randomised import ChainBatch
@@ -40,7 +40,7 @@ LABEL_LIMIT = 0.9 * TORQUE_SCALE * ACTION_SCALE  # N m: labels stay inside the s
 LAUNCH_S = (0.05, 0.02, 0.005)
 UPPER_MARGIN_RAD = (1e-2, 1e-2, 1.5e-2)
 OMEGA_N = 250.0  # rad/s
-BRAKE_BETA = 2000.0  # 1/rad: the sharpness of the soft clip below the upper edge (_brake)
+BRAKE_BETA = 2000.0  # 1/rad: the sharpness of the soft clip below the upper edge (controllers.brake)
 OFFSET = (1.0, 0.0, 0.0)  # rad / (pi / 2): joint 1 starts at pi / 2
 _UPPER, _LOWER = tuple(fg.JOINT_UPPER.tolist()), tuple(fg.JOINT_LOWER.tolist())
 MODELS = ("true", "nominal", "nominal-masses")  # nominal-masses: Table 1 masses, the finger's damping and stiffness
@@ -86,13 +86,13 @@ def warped_reference(w, dw, t, launch=LAUNCH_S, margin=UPPER_MARGIN_RAD, beta=BR
     ws, wl, dws, dwl = (a[:, None] for a in (w[:, 0], w[:, 1], dw[:, 0], dw[:, 1]))
     q, v, a = _path(np.array(OFFSET), ws, wl, dws, dwl, sine, (te, np.ones(3), np.zeros(3)), d1, d2)
     for edge, sign in _edges(margin, lower_margin):
-        q, v, a = _brake(q, v, a, np.array(edge), sign, beta, _sigmoid, _softplus)
+        q, v, a = brake(q, v, a, np.array(edge), sign, beta)
     return q, v, a
 
 
 def warped_reference_1(w, dw, t, launch=LAUNCH_S, margin=UPPER_MARGIN_RAD, beta=BRAKE_BETA, lower_margin=None):
     """warped_reference for one finger (w, dw: 2 floats each), as three tuples of 3 floats: the
-    same formulas (_warp_1, _path, _brake) joint by joint in plain floats and math, for a single
+    same formulas (_warp_1, _path, controllers.brake) joint by joint in plain floats and math, for a single
     controller's step (finger_rl.generalist._Finger); math.tanh may differ from np.tanh in the
     last bit (tests hold the two to 1e-12)."""
     (ws, wl), (dws, dwl), h = w, dw, math.pi / 2
@@ -103,7 +103,7 @@ def warped_reference_1(w, dw, t, launch=LAUNCH_S, margin=UPPER_MARGIN_RAD, beta=
         sine = math.sin(h * te), h * math.cos(h * te), -h * h * math.sin(h * te)
         q, v, a = _path(OFFSET[j], ws, wl, dws, dwl, sine, (te, 1.0, 0.0), d1, d2)
         for edge, sign in edges:
-            q, v, a = _brake(q, v, a, edge[j], sign, beta, _sigmoid_1, _softplus_1)
+            q, v, a = brake(q, v, a, edge[j], sign, beta, _sigmoid_1, _softplus_1)
         rows.append((q, v, a))
     return tuple(zip(*rows))
 
@@ -131,16 +131,6 @@ def _edges(margin, lower_margin):
 def _per_joint(margin) -> tuple:
     """A margin (one number, or one per joint) as 3 floats."""
     return (float(margin),) * 3 if np.ndim(margin) == 0 else tuple(float(m) for m in margin)
-
-
-def _brake(q, v, a, edge, sign, beta, sigmoid, softplus):
-    """(q, v, a) softly clipped at `edge` (controllers._softplus), v and a by its slope."""
-    gap = sign * (edge - q)
-    s = sigmoid(beta * gap)
-    q = edge - sign * softplus(gap, beta)
-    a = s * a - beta * s * (1.0 - s) * v * v * sign
-    v = s * v
-    return q, v, a
 
 
 def computed_torque(model, q, v, reference, kp=OMEGA_N**2, kd=2.0 * OMEGA_N, limit=LABEL_LIMIT):
