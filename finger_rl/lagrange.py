@@ -155,7 +155,8 @@ class BatchedChain:
         self.lc = np.asarray(lc, float)  # (N, 3)
         self.m0, self.inertia0 = np.array(m, float), np.array(inertia, float)  # (N, 3), the nominal
         self.gravity = float(gravity)
-        self.set_factors(np.ones_like(self.m0), np.ones_like(self.m0))
+        self.m, self.inertia = self.m0.copy(), self.inertia0.copy()  # with the factors (set_factors)
+        self._stale = True  # the per-finger constants (_constants) are computed at the next call
 
     @classmethod
     def from_model(cls, model, n: int) -> "BatchedChain":
@@ -179,8 +180,6 @@ class BatchedChain:
     def set_factors(self, mass_factors, inertia_factors, rows=slice(None)):
         """Scale the phalanges' masses and their inertias about the COM (as dynamics.varied_inertia)
         of the fingers `rows`; the per-finger constants follow at the next call."""
-        if not hasattr(self, "m"):
-            self.m, self.inertia = self.m0.copy(), self.inertia0.copy()
         self.m[rows] = self.m0[rows] * mass_factors
         self.inertia[rows] = self.inertia0[rows] * inertia_factors
         self._stale = True
