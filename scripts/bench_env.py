@@ -128,11 +128,16 @@ def best_of(candidates: dict, rounds: int, block_s: float) -> dict:
     best = {name: math.inf for name in candidates}
     for _ in range(rounds):
         for name, fn in candidates.items():
-            calls, start = 0, time.perf_counter()
-            while time.perf_counter() - start < block_s:
-                calls += fn()
-            best[name] = min(best[name], (time.perf_counter() - start) / calls)
+            best[name] = min(best[name], seconds_per_call(fn, block_s))
     return best
+
+
+def seconds_per_call(fn, block_s: float) -> float:
+    """One block: fn called for about block_s seconds; seconds per call it counted."""
+    calls, start = 0, time.perf_counter()
+    while time.perf_counter() - start < block_s:
+        calls += fn()
+    return (time.perf_counter() - start) / calls
 
 
 def paired_ratio(slow, fast, pairs: int, block_s: float) -> tuple:
@@ -143,10 +148,7 @@ def paired_ratio(slow, fast, pairs: int, block_s: float) -> tuple:
     for i in range(pairs):
         sec = {}
         for name, fn in ((("slow", slow), ("fast", fast)) if i % 2 == 0 else (("fast", fast), ("slow", slow))):
-            calls, start = 0, time.perf_counter()
-            while time.perf_counter() - start < block_s:
-                calls += fn()
-            sec[name] = (time.perf_counter() - start) / calls
+            sec[name] = seconds_per_call(fn, block_s)
         ratios.append(sec["slow"] / sec["fast"])
     return statistics.median(ratios), min(ratios), max(ratios)
 
@@ -185,51 +187,31 @@ def check_previous(actions) -> float:
     return worst
 
 
-def split(actions, repeats=5):
+def split(actions, rounds=5, block_s=0.3):
     """Where one env step's time goes: env.step on the replayed actions (resets included), its
-    dynamics.step_floats on the same torques, and 8 pin.aba calls, each the best of `repeats`."""
+    dynamics.step_floats on the same torques, and its 8 pin.aba calls (aba_floor), per step."""
     env = FingerTrajectoryEnv(selector="sinusoidal")
     dyn = env.dynamics
     torques = [tuple(0.1 * float(x) for x in a) for a in actions]
-
-    def steps():
-        env.reset(seed=0)
-        for a in actions:
-            if env.step(a)[2]:
-                env.reset(seed=0)
+    state = {"k": 0}
 
     def dynamics_only():
-        q, v = list(fg.REST), [0.0, 0.0, 0.0]
-        for t in torques:
-            q, v = dyn.step_floats(q, v, t)
+        for _ in range(100):
+            if state["k"] % len(torques) == 0:  # the replayed episode starts again from rest
+                state["q"], state["v"] = list(fg.REST), [0.0, 0.0, 0.0]
+            state["q"], state["v"] = dyn.step_floats(state["q"], state["v"], torques[state["k"] % len(torques)])
+            state["k"] += 1
+        return 100
 
-    q, v, t = (np.array(x) for x in ([2.0, 0.5, 0.4], [1.0, -2.0, 3.0], [0.01, -0.005, 0.002]))
-
-    def abas():
-        for _ in torques:
-            for _ in range(8):
-                pin.aba(dyn.model, dyn.data, q, v, t)
-
-    per_step = {}
-    for name, fn in (("env.step", steps), ("its step_floats", dynamics_only), ("8 pin.aba", abas)):
-        fn()
-        best = min(_timed(fn) for _ in range(repeats))
-        per_step[name] = best / len(actions) * 1e6
-    print("\n   split of one step, us (best of %d passes over the %d actions):" % (repeats, len(actions)))
-    for name, us in per_step.items():
-        print(f"   {name:>16} {us:7.1f}  ({us / per_step['env.step']:.0%} of the step)")
+    best = best_of({"env.step": env_runner(env, actions), "its step_floats": dynamics_only, "8 pin.aba": aba_floor(dyn)},
+                   rounds, block_s)
+    print(f"\n   split of one step, us (best of {rounds} interleaved blocks of {block_s:g} s):")
+    for name, sec in best.items():
+        print(f"   {name:>16} {sec * 1e6:7.1f}  ({sec / best['env.step']:.0%} of the step)")
 
 
-def _timed(fn):
-    start = time.perf_counter()
-    fn()
-    return time.perf_counter() - start
-
-
-def single(actions, rounds, block_s):
-    print("1) single env step (reward, observation and info included), default integrator", repr(dy.DEFAULT_INTEGRATOR))
-    print(f"   this step vs the previous one, same actions, scale 1.1: max |difference| {check_previous(actions):.1e}")
-    dyn = dy.FingerDynamics()
+def aba_floor(dyn):
+    """A function making 100 steps' worth of a step's 8 pin.aba calls (the step's floor), 100 a call."""
     q, v, tau = np.array([2.0, 0.5, 0.4]), np.array([1.0, -2.0, 3.0]), np.array([0.01, -0.005, 0.002])
 
     def floor():
@@ -237,10 +219,17 @@ def single(actions, rounds, block_s):
             for _ in range(8):
                 pin.aba(dyn.model, dyn.data, q, v, tau, WORLD)
         return 100
+    return floor
 
+
+def single(actions, rounds, block_s):
+    print("1) single env step (reward, observation and info included), default integrator", repr(dy.DEFAULT_INTEGRATOR))
+    print(f"   this step vs the previous one, same actions, scale 1.1: max |difference| {check_previous(actions):.1e}")
+    dyn = dy.FingerDynamics()
+    q, v, tau = np.array([2.0, 0.5, 0.4]), np.array([1.0, -2.0, 3.0]), np.array([0.01, -0.005, 0.002])  # MuJoCo's state below
     candidates = {"this env.step": env_runner(FingerTrajectoryEnv(selector="sinusoidal"), actions),
                   "previous env.step": env_runner(PreviousEnv(selector="sinusoidal"), actions),
-                  "ABA floor (8 pin.aba)": floor}
+                  "ABA floor (8 pin.aba)": aba_floor(dyn)}
     loaded = mujoco_finger.load()
     if loaded is not None:
         mujoco, model = loaded
