@@ -13,6 +13,8 @@ $(STAMP): pyproject.toml
 	# exactly the CPU wheel on this disk first; the pyproject range then installs nothing more
 	$(PY) -m pip install --quiet torch==2.13.0
 	$(PY) -m pip install --quiet -e ".[test,sweep,sb3,export,demos,hand]"
+	# the control step in C++ around Pinocchio's ABA, built once into ~/.cache/finger_rl (the Python step runs without it)
+	$(PY) -m finger_rl.native_step
 	touch $(STAMP)
 
 install: $(STAMP)

@@ -27,7 +27,7 @@ import numpy as np
 import pinocchio as pin
 
 from finger_rl import finger as fg
-from finger_rl import urdf
+from finger_rl import native_step, urdf
 from finger_rl.errors import FingerRLError
 from finger_rl.variations import VariationError
 
@@ -165,7 +165,6 @@ class FingerDynamics:
         self.finger = finger
         self.inertia = finger.resolve_inertia(inertia)
         self.nominal_model, self.tip_frame = load_model(finger, self.inertia)
-        self.model, self.data = self.nominal_model, self.nominal_model.createData()
         self._own_model = None
         self.integrator = integrator
         self._method, self._substeps = parse_integrator(integrator)
@@ -174,19 +173,44 @@ class FingerDynamics:
         self.mass_factors, self.inertia_factors = np.ones(3), np.ones(3)
         self._qa, self._va, self._ta = np.empty(3), np.empty(3), np.empty(3)  # the lean step's ABA arguments
         self._qm, self._vm = memoryview(self._qa), memoryview(self._va)
-        self.set_factors(mass_factors, inertia_factors)
+        self._native, self._native_on = None, True
         self.set_scale(finger.scale)
+        self.set_factors(mass_factors, inertia_factors)
 
     def set_factors(self, mass_factors, inertia_factors):
         """Phalanx mass and inertia factors (three each); all 1 is the model itself."""
         mass, inertia = (_factors(x, what) for x, what in ((mass_factors, "mass_factors"), (inertia_factors, "inertia_factors")))
         self.mass_factors, self.inertia_factors = mass, inertia
         if np.all(mass == 1.0) and np.all(inertia == 1.0):
-            self.model = self.nominal_model
+            self.set_model(self.nominal_model)
         else:
             self._own_model = varied_model(self.nominal_model, mass, inertia, self._own_model)
-            self.model = self._own_model
-        self.data = self.model.createData()
+            self.set_model(self._own_model)
+
+    @property
+    def model(self):
+        """The Pinocchio model stepped (at scale 1): change it through set_model or set_factors."""
+        return self._model
+
+    @model.setter
+    def model(self, model):
+        # refused rather than taken: the C++ step copies the model when it is set, so an edit
+        # made after an assignment (as in `d.model = m; d.model.gravity...`) would not reach it
+        raise FingerRLError("FingerDynamics.model is set with set_model(model), after editing the model")
+
+    def set_model(self, model):
+        """Step `model` from now on: a pin.Model of this chain, such as a copy with gravity off.
+        Edit a model before passing it in, since the C++ step copies it here."""
+        self._model, self.data = model, model.createData()
+        self._native = native_step.chain_for(model) if self._native_on else None  # the same step in C++, or None
+        self._lean_constants()
+
+    def use_native(self, on: bool = True) -> bool:
+        """Step with the C++ step (on, where it is built: native_step) or the Python one; both give
+        the same numbers. Returns whether the C++ one is in use."""
+        self._native_on = bool(on)
+        self.set_model(self._model)
+        return self._native is not None and self._lean
 
     def set_passive(self, damping, stiffness):
         self.damping, self.stiffness = _passive(damping, "damping"), _passive(stiffness, "stiffness")
@@ -212,6 +236,14 @@ class FingerDynamics:
         self._b = (self.damping * (k.inv_s4 / k.sqrt_s)).tolist()  # passive torque in unit time, / s^4
         self._c = (self.stiffness * k.inv_s4).tolist()
         self._lean = self._method == "rk4"
+        native = self._native if self._lean else None
+        if native is not None:
+            # the C++ step takes this method's place on the instance: the same numbers, bit for
+            # bit (tests/test_native_step.py); FingerDynamics.step_floats(self, ...) is the Python one
+            native.set_constants(self._sqrt_s, self._inv_s4, self._h, self._substeps, self._passive_on, self._b, self._c, _REST)
+            self.step_floats = native.step
+        else:
+            self.__dict__.pop("step_floats", None)
 
     # -- the algorithms, at the finger's scale -------------------------------------------------
     def aba(self, q, v, tau):

@@ -5,7 +5,9 @@ Usage: python scripts/bench_env.py [--quick] [--batched N [N ...]] [--split]
 1) Single env (FingerTrajectoryEnv.step, reward, observation and info included), against
    - the previous implementation: a frozen copy of the step before issue 16 (PreviousEnv below,
      numpy arithmetic, a closure per step), checked to give the same numbers;
-   - its floor: the 8 pin.aba calls of an RK4-2 step from Python;
+   - the same env on the Python step (FingerDynamics.use_native(False)), and that step's floor,
+     the 8 pin.aba calls of an RK4-2 step from Python; the default steps in C++ around the same
+     compiled ABA where finger_rl.native_step is built (the first line says which);
    - MuJoCo's RK4 with 2 substeps on the same URDF (scripts/mujoco_finger.py; skipped with a
      note without MuJoCo: pip install -e ".[bench]").
    Goals (issue 16): >= 4x the previous step and >= 0.5x MuJoCo.
@@ -38,6 +40,7 @@ import pinocchio as pin
 
 from finger_rl import dynamics as dy
 from finger_rl import finger as fg
+from finger_rl import native_step
 from finger_rl import trajectory as tr
 from finger_rl.controllers import ComputedTorqueController
 from finger_rl.env import FingerTrajectoryEnv, failure_reward, range_excess, tracking_reward
@@ -189,7 +192,9 @@ def check_previous(actions) -> float:
 
 def split(actions, rounds=5, block_s=0.3):
     """Where one env step's time goes: env.step on the replayed actions (resets included), its
-    dynamics.step_floats on the same torques, and its 8 pin.aba calls (aba_floor), per step."""
+    dynamics.step_floats on the same torques (the C++ step where it is built), and the 8 pin.aba
+    calls from Python that the Python step makes (aba_floor), per step."""
+    print(f"\n   the C++ step (finger_rl.native_step): {native_step.status()}")
     env = FingerTrajectoryEnv(selector="sinusoidal")
     dyn = env.dynamics
     torques = [tuple(0.1 * float(x) for x in a) for a in actions]
@@ -203,11 +208,11 @@ def split(actions, rounds=5, block_s=0.3):
             state["k"] += 1
         return 100
 
-    best = best_of({"env.step": env_runner(env, actions), "its step_floats": dynamics_only, "8 pin.aba": aba_floor(dyn)},
+    best = best_of({"env.step": env_runner(env, actions), "its step_floats": dynamics_only, "8 pin.aba (Python)": aba_floor(dyn)},
                    rounds, block_s)
     print(f"\n   split of one step, us (best of {rounds} interleaved blocks of {block_s:g} s):")
     for name, sec in best.items():
-        print(f"   {name:>16} {sec * 1e6:7.1f}  ({sec / best['env.step']:.0%} of the step)")
+        print(f"   {name:>18} {sec * 1e6:7.1f}  ({sec / best['env.step']:.0%} of the step)")
 
 
 def aba_floor(dyn):
@@ -224,12 +229,16 @@ def aba_floor(dyn):
 
 def single(actions, rounds, block_s):
     print("1) single env step (reward, observation and info included), default integrator", repr(dy.DEFAULT_INTEGRATOR))
+    print(f"   the C++ step (finger_rl.native_step): {native_step.status()}")
     print(f"   this step vs the previous one, same actions, scale 1.1: max |difference| {check_previous(actions):.1e}")
     dyn = dy.FingerDynamics()
     q, v, tau = np.array([2.0, 0.5, 0.4]), np.array([1.0, -2.0, 3.0]), np.array([0.01, -0.005, 0.002])  # MuJoCo's state below
+    python_env = FingerTrajectoryEnv(selector="sinusoidal")
+    python_env.dynamics.use_native(False)
     candidates = {"this env.step": env_runner(FingerTrajectoryEnv(selector="sinusoidal"), actions),
                   "previous env.step": env_runner(PreviousEnv(selector="sinusoidal"), actions),
-                  "ABA floor (8 pin.aba)": aba_floor(dyn)}
+                  "env.step on the Python step": env_runner(python_env, actions),
+                  "8 pin.aba from Python": aba_floor(dyn)}
     loaded = mujoco_finger.load()
     if loaded is not None:
         mujoco, model = loaded
@@ -277,7 +286,8 @@ def single(actions, rounds, block_s):
           f"{median:.2f}x (median of {6 * rounds} back-to-back pairs, range {low:.2f}-{high:.2f}x)")
     if "MuJoCo RK4, 2 substeps" in best:
         print(f"   goal >= 0.5x MuJoCo RK4-2:     {best['MuJoCo RK4, 2 substeps'] / this:.2f}x")
-    print(f"   the ABA floor is {this / best['ABA floor (8 pin.aba)']:.2f}x faster than the step")
+    print(f"   the Python step's floor (8 pin.aba from Python) is {best['8 pin.aba from Python'] / this:.2f}x this step's time;"
+          f" the env on the Python step {best['env.step on the Python step'] / this:.2f}x")
 
 
 def batched(actions, sizes, rounds, block_s):

@@ -35,9 +35,9 @@ def random_states(rng, n):
 
 def zero_gravity(dyn: dy.FingerDynamics) -> dy.FingerDynamics:
     """Give `dyn` its own copy of the (cached, shared) model with gravity off."""
-    dyn.model = pin.Model(dyn.model)
-    dyn.model.gravity.linear = np.zeros(3)
-    dyn.data = dyn.model.createData()
+    model = pin.Model(dyn.model)
+    model.gravity.linear = np.zeros(3)
+    dyn.set_model(model)
     return dyn
 
 

@@ -30,7 +30,7 @@ def _patched(scale, mass, inertia, damping, stiffness):
     for j in range(1, 4):
         y = m.inertias[j]
         m.inertias[j] = pin.Inertia(y.mass * mass[j - 1], y.lever, y.inertia * inertia[j - 1])
-    d.model, d.data = m, m.createData()
+    d.set_model(m)
     return d
 
 

@@ -25,9 +25,9 @@ PHYSIOLOGICAL = fg.PASSIVE_PRESETS["physiological"]
 
 def zero_gravity(dyn):
     """`dyn` with its own copy of the (cached, shared) model, gravity off."""
-    dyn.model = pin.Model(dyn.model)
-    dyn.model.gravity.linear = np.zeros(3)
-    dyn.data = dyn.model.createData()
+    model = pin.Model(dyn.model)
+    model.gravity.linear = np.zeros(3)
+    dyn.set_model(model)
     return dyn
 
 

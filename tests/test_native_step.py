@@ -1,0 +1,131 @@
+"""The C++ control step (finger_rl.native_step) gives the Python step's numbers bit for bit, and
+the Python step runs, with the reason in status(), wherever the C++ one cannot be built."""
+
+import os
+import zlib
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from finger_rl import finger as fg
+from finger_rl import native_step
+from finger_rl.controllers import ComputedTorqueController
+from finger_rl.dynamics import FingerDynamics
+from finger_rl.env import FingerTrajectoryEnv
+from finger_rl.errors import FingerRLError
+
+# make install builds it, so under CI a missing build fails instead of skipping
+if native_step.library() is None and not os.environ.get("CI"):
+    pytest.skip(f"the C++ step is not built here: {native_step.status()}", allow_module_level=True)
+
+FINGERS = {
+    "nominal": {},
+    "passive": dict(damping="physiological", stiffness="physiological"),
+    "heavier": dict(mass_factors=(1.2, 0.9, 1.3), inertia_factors=(0.8, 1.0, 1.1)),
+}
+
+
+def test_it_is_built_and_in_use():
+    assert native_step.status().startswith("built")
+    dyn = FingerDynamics()
+    assert dyn.step_floats.__self__ is dyn._native
+
+
+@pytest.mark.parametrize("integrator", ["rk4-1", "rk4-2", "rk4-5"])
+@pytest.mark.parametrize("scale", [0.9, 1.0, 1.137, 1.25])
+@pytest.mark.parametrize("finger", list(FINGERS))
+def test_one_step_equals_the_python_step_bit_for_bit(finger, scale, integrator):
+    dyn = FingerDynamics(fg.paper_finger(scale), integrator=integrator, **FINGERS[finger])
+    rng = np.random.default_rng(zlib.crc32(repr((finger, scale, integrator)).encode()))
+    for _ in range(100):  # anywhere, in and out of range, fast and slow
+        q, v, tau = rng.uniform(-0.5, 3.5, 3).tolist(), rng.normal(0, 5, 3).tolist(), rng.normal(0, 0.1, 3).tolist()
+        assert dyn.step_floats(q, v, tau) == FingerDynamics.step_floats(dyn, q, v, tau)
+
+
+def test_episodes_equal_the_python_step_with_a_new_finger_drawn_at_each_reset():
+    kwargs = dict(selector="sinusoidal", scale=(0.9, 1.25), mass_factors=(0.8, 1.2), damping="physiological")
+    envs = [FingerTrajectoryEnv(**kwargs) for _ in range(2)]
+    assert envs[1].dynamics.use_native(False) is False
+    runs = []
+    for env in envs:
+        rows = []
+        for seed in range(3):  # each reset draws a size and masses: set_scale and set_factors
+            obs, _ = env.reset(seed=seed)
+            controller = ComputedTorqueController(damping="physiological")
+            controller.reset(selector=env.selector, variation=env.variation)
+            for _ in range(200):
+                obs, reward, term, trunc, info = env.step(controller(obs))
+                rows.append(np.r_[obs, reward, info["error"]])
+                if term or trunc:
+                    break
+        runs.append(np.array(rows))
+    assert envs[0].dynamics._native is not None and envs[1].dynamics._native is None
+    assert len(runs[0]) > 300 and np.array_equal(runs[0], runs[1])
+
+
+def test_a_model_set_later_is_the_one_stepped():
+    dyn = FingerDynamics()
+    q, v, tau = [2.0, 0.4, 0.3], [3.0, -5.0, 8.0], [0.0, 0.0, 0.0]
+    with_gravity = dyn.step_floats(q, v, tau)
+    model = pin.Model(dyn.model)
+    model.gravity.linear = np.zeros(3)
+    dyn.set_model(model)
+    without = dyn.step_floats(q, v, tau)
+    assert without != with_gravity
+    assert without == FingerDynamics.step_floats(dyn, q, v, tau)
+
+
+def test_a_model_that_is_not_the_finger_chain_gets_the_python_step():
+    model = pin.Model()
+    model.addJoint(0, pin.JointModelRY(), pin.SE3.Identity(), "j1")
+    assert native_step.chain_for(model) is None
+
+
+@pytest.fixture
+def fresh(monkeypatch, tmp_path):
+    """native_step with an empty cache of its own; the loaded library is restored afterwards."""
+    monkeypatch.setenv("FINGER_RL_CACHE", str(tmp_path))
+    native_step.library.cache_clear()
+    yield tmp_path
+    monkeypatch.undo()
+    native_step.library.cache_clear()
+    assert native_step.library() is not None
+
+
+def test_switched_off_by_the_environment(fresh, monkeypatch):
+    monkeypatch.setenv("FINGER_RL_NATIVE", "0")
+    assert native_step.chain_for(FingerDynamics().model) is None
+    assert native_step.status() == "off (FINGER_RL_NATIVE=0)"
+    dyn = FingerDynamics()
+    assert "step_floats" not in vars(dyn)  # the Python step
+    assert dyn.step_floats([2.0, 0.3, 0.2], [0.0] * 3, [0.0] * 3) == FingerDynamics.step_floats(dyn, [2.0, 0.3, 0.2], [0.0] * 3, [0.0] * 3)
+
+
+def test_without_a_compiler_the_python_step_runs_and_says_why(fresh, monkeypatch):
+    monkeypatch.setenv("CXX", "no-such-compiler-here")
+    assert native_step.library() is None
+    assert native_step.status() == "no C++ compiler (set $CXX or put c++ on PATH)"
+    assert list(fresh.iterdir()) == []
+
+
+def test_a_failed_build_is_kept_once_and_not_retried(fresh, monkeypatch, capsys):
+    broken = fresh / "broken.cpp"
+    broken.write_text("this is not C++\n")
+    monkeypatch.setattr(native_step, "SOURCE", broken)
+    assert native_step.library() is None
+    assert "its build failed (" in native_step.status()
+    assert "building the native control step" in capsys.readouterr().err
+    [marker] = fresh.glob("*.failed")
+    assert "error" in marker.read_text()
+    assert not list(fresh.glob("*.so*"))  # nothing half-written
+    native_step.library.cache_clear()
+    assert native_step.library() is None
+    assert "failed before" in native_step.status()
+    assert capsys.readouterr().err == ""  # no second build
+
+
+def test_assigning_the_model_is_refused_with_the_way_to_set_it():
+    dyn = FingerDynamics()
+    with pytest.raises(FingerRLError, match=r"set_model\(model\), after editing"):
+        dyn.model = pin.Model(dyn.model)
