@@ -23,6 +23,7 @@ import time
 import numpy as np
 import pytest
 
+from finger_rl import native_step
 from finger_rl.deploy import cbuild, servelog
 from finger_rl.deploy import selector_link as sl
 
@@ -37,10 +38,22 @@ def free_port():
 
 
 def serve(*args, tmp_path):
-    env = dict(os.environ, FINGER_RL_CACHE=str(tmp_path.parent / "cpolicy-cache"))
+    cache = tmp_path.parent / "cpolicy-cache"  # the C policy is built afresh, into a folder of the session's
+    _with_the_native_step(cache)
+    env = dict(os.environ, FINGER_RL_CACHE=str(cache))
     env.pop("PYTHONWARNINGS", None)
     return subprocess.Popen([sys.executable, "-m", "finger_rl.cli", "serve", *map(str, args)], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, env=env)
+
+
+def _with_the_native_step(cache):
+    """The C++ control step (finger_rl.native_step) is cached in the same folder as the C
+    policies: link in the one this process loaded, so that the command does not compile it
+    again (about 15 s of compiler) just because its cache is new."""
+    built = native_step.build(quiet=True)
+    if built is not None and not (cache / built.name).exists():
+        cache.mkdir(parents=True, exist_ok=True)
+        (cache / built.name).symlink_to(built)
 
 
 def wait_serving(proc):
