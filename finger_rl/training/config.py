@@ -13,6 +13,7 @@ force, with the `why` beside each fast deviation still in force.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 import tomllib
@@ -338,5 +339,8 @@ def _flatten(d: dict, prefix="") -> dict:
     return out
 
 
+@functools.cache
 def field_types(cls) -> dict:
+    """The fields' types of a config class, read once: get_type_hints evaluates every string
+    annotation anew, about 0.3 ms a field, and each config read or validated asks. Read-only."""
     return typing.get_type_hints(cls)
