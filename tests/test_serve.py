@@ -138,7 +138,7 @@ def sender(port, stop_after_s, bad_every=5):
     return thread, sent
 
 
-@pytest.mark.heavy(7)
+@pytest.mark.heavy(5)
 @pytest.mark.skipif(cbuild.find_compiler() is None, reason="no C compiler for the C backend: set $CC or put `cc` on PATH")
 def test_serve_pretrained_with_a_sender_bad_datagrams_and_a_dead_sender(tmp_path):
     port, log = free_port(), tmp_path / "serve.csv"
