@@ -14,6 +14,14 @@ step (policy, OU noise, vector env step, buffer insert, updates) per transition;
 8 fingers step together. The last column is each loop's ratio to the paper config's.
 
 The noiseless evaluation together against one by one is timed by scripts/bench_eval.py.
+
+    python scripts/bench_train.py --floor       # where fast's update goes, per batch size
+
+--floor profiles `fast`'s agent.update (torch.profiler, self time per op) at each batch size
+and prints the share of the matrix multiplies (aten::addmm, aten::mm). Whatever is done to the
+rest, an update of the same algorithm and batch cannot be faster than its multiplies, so
+1 / share is the ceiling of any same-algorithm speed-up; a larger one needs fewer multiplies
+(a smaller batch or fewer updates per env step, scripts/study_utd.py).
 """
 
 from __future__ import annotations
@@ -96,11 +104,51 @@ def measure(config, updates):
     return new, old, 1.0 / per_step
 
 
+def multiply_share(batch_size, updates=20):
+    """(ms per update unprofiled, ms per update profiled, ms of it in matrix multiplies) for
+    fast's DDPG agent at this batch size, on a filled buffer."""
+    from torch.profiler import ProfilerActivity, profile
+
+    config = load_config("fast").replace(batch_size=batch_size, bc_updates=0, bc_episodes=0, critic_warmup=0)
+    with tempfile.TemporaryDirectory() as tmp:
+        trainer = Trainer(config, Path(tmp) / "floor")
+        rng = np.random.default_rng(0)
+        for i in range(max(batch_size, 2000)):
+            trainer.buffer.add(rng.normal(size=8), rng.uniform(-1, 1, 3), -rng.uniform(), rng.normal(size=8), i % 7 == 0)
+        batches = [trainer.buffer.sample(rng, batch_size, config.failure_fraction) for _ in range(updates)]
+        for b in batches:  # warm-up
+            trainer.agent.update(b)
+        t0 = time.perf_counter()
+        for b in batches:
+            trainer.agent.update(b)
+        plain = (time.perf_counter() - t0) / updates
+        with profile(activities=[ProfilerActivity.CPU]) as prof:
+            for b in batches:
+                trainer.agent.update(b)
+        ops = prof.key_averages()
+        total = sum(e.self_cpu_time_total for e in ops) / updates
+        multiplies = sum(e.self_cpu_time_total for e in ops if e.key in ("aten::addmm", "aten::mm")) / updates
+    return plain * 1e3, total / 1e3, multiplies / 1e3
+
+
+def floor(batch_sizes):
+    print(f"{'batch':>5} {'ms/update':>10} {'profiled':>9} {'multiplies':>11} {'share':>6} {'ceiling':>8}")
+    for b in batch_sizes:
+        plain, total, multiplies = multiply_share(b)
+        print(f"{b:5d} {plain:10.2f} {total:9.2f} {multiplies:11.2f} {multiplies / total:6.0%} {total / multiplies:7.2f}x", flush=True)
+    print("ceiling: 1 / share, the most any same-algorithm saving could give this batch's update")
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--updates", type=int, default=100, help="updates per timed block")
+    p.add_argument("--floor", type=int, nargs="*", default=None, metavar="BATCH",
+                   help="only profile fast's update at these batch sizes (default 256 64 32)")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
+    if args.floor is not None:
+        floor(args.floor or [256, 64, 32])
+        return 0
     rows = [("paper", "ddpg", 1), ("fast", "ddpg", 1), ("fast", "td3", 1), ("fast", "sac", 1), ("fast", "ddpg", 8)]
     results = {}
     print(f"{'config':<6} {'algo':<5} {'envs':>4} {'batch':>5} {'updates/s':>10} {'old upd/s':>10} {'new / old':>9} "
