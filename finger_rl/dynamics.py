@@ -29,28 +29,12 @@ import pinocchio as pin
 from finger_rl import finger as fg
 from finger_rl import native_step, urdf
 from finger_rl.errors import FingerRLError
+from finger_rl.integrators import METHODS, CONTROL_DT, DEFAULT_INTEGRATOR, PAPER_DT, IntegratorError, parse_integrator  # noqa: F401 (this module's API as before)
 from finger_rl.variations import VariationError
 
-CONTROL_DT = 1e-3  # s
-PAPER_DT = 1e-5  # s
-DEFAULT_INTEGRATOR = "rk4-2"  # scripts/integrator_study.py: fastest within 1 um of paper
 # abaInParallel runs ABA in the WORLD convention; the single step uses it too, so both agree to the bit.
 _WORLD = pin.Convention.WORLD
 _REST = tuple(fg.REST.tolist())
-
-
-class IntegratorError(FingerRLError, ValueError):
-    """An unknown integrator name."""
-
-
-def parse_integrator(name: str):
-    """(method, substeps) for an integrator name."""
-    if name == "paper":
-        return "dopri5", int(round(CONTROL_DT / PAPER_DT))
-    method, _, n = str(name).partition("-")
-    if method in ("rk4", "euler", "dopri5") and n.isdigit() and int(n) >= 1:
-        return method, int(n)
-    raise IntegratorError(f"unknown integrator {name!r}; use 'paper', 'rk4-N', 'euler-N' or 'dopri5-N' (default {DEFAULT_INTEGRATOR})")
 
 
 @functools.lru_cache(maxsize=16)
@@ -91,62 +75,6 @@ class _Scaling:
         self.sqrt_s = np.sqrt(s)
         self.inv_s = 1.0 / s
         self.inv_s4 = 1.0 / (s * s * s * s)
-
-
-def _rk4(accel, q, v, h, n):
-    half, sixth = 0.5 * h, h / 6.0
-    for _ in range(n):
-        a1 = accel(q, v)
-        q2, v2 = q + half * v, v + half * a1
-        a2 = accel(q2, v2)
-        q3, v3 = q + half * v2, v + half * a2
-        a3 = accel(q3, v3)
-        q4, v4 = q + h * v3, v + h * a3
-        a4 = accel(q4, v4)
-        q = q + sixth * (v + 2.0 * (v2 + v3) + v4)
-        v = v + sixth * (a1 + 2.0 * (a2 + a3) + a4)
-    return q, v
-
-
-def _euler(accel, q, v, h, n):
-    for _ in range(n):
-        v = v + h * accel(q, v)
-        q = q + h * v
-    return q, v
-
-
-# Dormand-Prince 5(4) tableau; the 5th-order solution is propagated.
-_DP_C = (0.0, 1 / 5, 3 / 10, 4 / 5, 8 / 9, 1.0)
-_DP_A = (
-    (),
-    (1 / 5,),
-    (3 / 40, 9 / 40),
-    (44 / 45, -56 / 15, 32 / 9),
-    (19372 / 6561, -25360 / 2187, 64448 / 6561, -212 / 729),
-    (9017 / 3168, -355 / 33, 46732 / 5247, 49 / 176, -5103 / 18656),
-)
-_DP_B = (35 / 384, 0.0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84)
-
-
-def _dopri5(accel, q, v, h, n):
-    for _ in range(n):
-        kq, kv = [], []
-        for row in _DP_A:
-            qi, vi = q, v
-            for a, dq, dv in zip(row, kq, kv):
-                if a:
-                    qi = qi + (h * a) * dq
-                    vi = vi + (h * a) * dv
-            kq.append(vi)
-            kv.append(accel(qi, vi))
-        for b, dq, dv in zip(_DP_B, kq, kv):
-            if b:
-                q = q + (h * b) * dq
-                v = v + (h * b) * dv
-    return q, v
-
-
-_METHODS = {"rk4": _rk4, "euler": _euler, "dopri5": _dopri5}
 
 
 class FingerDynamics:
@@ -306,7 +234,7 @@ class FingerDynamics:
     def step_floats(self, q, v, tau):
         """The control step on plain floats: q, v, tau sequences of 3, returns (q, v) lists.
 
-        For "rk4-N" this is _rk4 of _control_step written out per component, the same
+        For "rk4-N" this is integrators.rk4 in _control_step written out per component, the same
         operations in the same order (so the same numbers), with Pinocchio's ABA reading three
         preallocated arrays: no numpy temporaries, no closures, one Python call per ABA. Other
         integrators go through generic_step."""
@@ -383,7 +311,7 @@ def _control_step(unit_aba, method, substeps, k, damping, stiffness, q, v, tau):
         def accel(qq, vv):
             return unit_aba(qq, vv, drive)
 
-    q, vs = _METHODS[method](accel, q, vs, h, substeps)
+    q, vs = METHODS[method](accel, q, vs, h, substeps)
     return q, vs / k.sqrt_s
 
 
