@@ -1,8 +1,10 @@
 """The task: fingertip trajectory tracking as a Gymnasium environment (the batched one is in
 finger_rl.vector_env).
 
-The reward (SPEC §5) and the range rule live here as functions that work on a scalar or on a
-batch, so the single env, the batched env, evaluation and tests all use the same ones.
+The reward (SPEC §5) and the range rule are functions in finger_rl.reward that work on a scalar
+or on a batch, so the single env, the batched env, evaluation and tests all use the same ones;
+they are importable from here as before. The observation space and the start state are here,
+for both envs; the target schedule (waypoint_targets) is in finger_rl.trajectory.
 """
 
 from __future__ import annotations
@@ -20,37 +22,13 @@ from finger_rl import variations as va
 from finger_rl.env_checks import (ANGLE_MARGIN, TORQUE_SCALE, VELOCITY_BOUND, action_floats, check_learnable, check_state,
                                   check_step_count, clip_torque, nonnegative)
 from finger_rl.errors import FingerRLError
+from finger_rl.reward import (FAIL_RATE, FAILURE_REWARD_RANGE, TRACK_RATE, WORST_TRACKING_REWARD, failure_charge,  # noqa: F401
+                              failure_reward, range_excess, tracking_reward)
+from finger_rl.trajectory import waypoint_targets  # noqa: F401 (importable from here as before)
 
-FAILURE_REWARD_RANGE = (-20.0, -10.0)
-_TRACK_RATE = math.log(0.001) / 0.2  # 1/m, Eq. 14
-_FAIL_RATE = math.log(0.001) / 0.5  # 1/rad, Eq. 11
 RESET_OPTIONS = ("selector", "init_noise") + va.OPTIONS
 _LOWER, _UPPER = tuple(fg.JOINT_LOWER.tolist()), tuple(fg.JOINT_UPPER.tolist())
 _STEPS, _DT = tr.EPISODE_STEPS, tr.CONTROL_DT
-WORST_TRACKING_REWARD = -5.0  # the in-range reward's infimum (Eq. 14)
-
-
-def tracking_reward(error_norm):
-    """Eq. 14, in range: R = 5 exp(ln(0.001)/0.2 |e|) - 5, |e| in m. In (-5, 0]."""
-    return 5.0 * np.exp(_TRACK_RATE * np.asarray(error_norm, float)) - 5.0
-
-
-def failure_reward(excess_norm):
-    """Eq. 11, out of range: R = 10 exp(ln(0.001)/0.5 |E|) - 20, |E| in rad. In [-20, -10]."""
-    return 10.0 * np.exp(_FAIL_RATE * np.asarray(excess_norm, float)) - 20.0
-
-
-def range_excess(q):
-    """E (SPEC §5): how far each joint is beyond its range, 0 inside; shape of q."""
-    q = np.asarray(q, float)
-    return np.maximum(fg.JOINT_LOWER - q, 0.0) + np.maximum(q - fg.JOINT_UPPER, 0.0)
-
-
-def waypoint_targets(selector, lengths) -> np.ndarray:
-    """The target during each step k = 1..1000, shape (1000, 2): the desired fingertip at
-    t_j = 40 ms ceil(k / 40)."""
-    steps = np.arange(1, tr.EPISODE_STEPS + 1)
-    return tr.desired_fingertip(selector, tr.waypoint_time(steps), lengths)
 
 
 def observation_space(observe_scale=False):
@@ -67,13 +45,6 @@ def start_state(rng, noise):
     if noise <= 0:
         return fg.REST.copy()
     return fg.REST + rng.uniform(0.0, np.minimum(noise, fg.JOINT_UPPER - fg.JOINT_LOWER), 3)
-
-
-def failure_charge(step_count, gamma):
-    """What steps_left adds to a failure's reward: the worst in-range reward for every step the
-    failure cut off, discounted, WORST_TRACKING_REWARD (1 - gamma^left) / (1 - gamma)."""
-    left = tr.EPISODE_STEPS - np.asarray(step_count)
-    return WORST_TRACKING_REWARD * (1.0 - gamma**left) / (1.0 - gamma)
 
 
 class FingerTrajectoryEnv(gym.Env):
@@ -370,13 +341,13 @@ class FingerTrajectoryEnv(gym.Env):
         (lo0, lo1, lo2), (hi0, hi1, hi2) = _LOWER, _UPPER
         if lo0 <= q0 <= hi0 and lo1 <= q1 <= hi1 and lo2 <= q2 <= hi2:
             failure, excess_norm = False, 0.0
-            reward = 5.0 * math.exp(_TRACK_RATE * error_norm) - 5.0  # Eq. 14
+            reward = 5.0 * math.exp(TRACK_RATE * error_norm) - 5.0  # Eq. 14
         else:  # E, as range_excess
             e0 = lo0 - q0 if q0 < lo0 else (q0 - hi0 if q0 > hi0 else 0.0)
             e1 = lo1 - q1 if q1 < lo1 else (q1 - hi1 if q1 > hi1 else 0.0)
             e2 = lo2 - q2 if q2 < lo2 else (q2 - hi2 if q2 > hi2 else 0.0)
             failure, excess_norm = True, math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
-            reward = 10.0 * math.exp(_FAIL_RATE * excess_norm) - 20.0  # Eq. 11
+            reward = 10.0 * math.exp(FAIL_RATE * excess_norm) - 20.0  # Eq. 11
             if self.failure_cost == "steps_left":
                 reward += float(failure_charge(k, self.discount))
         truncated = k >= _STEPS and not failure

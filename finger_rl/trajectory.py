@@ -261,3 +261,10 @@ def waypoint_time(step):
 def waypoints(selector, lengths):
     """The 25 desired fingertip waypoints (m), at 40, 80, ..., 1000 ms; shape (25, 2)."""
     return desired_fingertip(selector, WAYPOINT_STEPS * CONTROL_DT, lengths)
+
+
+def waypoint_targets(selector, lengths) -> np.ndarray:
+    """The target during each step k = 1..1000, shape (1000, 2): the desired fingertip at
+    t_j = 40 ms ceil(k / 40)."""
+    steps = np.arange(1, EPISODE_STEPS + 1)
+    return desired_fingertip(selector, waypoint_time(steps), lengths)

@@ -56,25 +56,16 @@ class FingerTrajectoryVectorEnv(VectorEnv):
                  autoreset_mode=AutoresetMode.NEXT_STEP, threads=None, selector=None, scale=None, finger_options=None,
                  observe_scale=False, failure_cost="paper", discount=0.99, gravity_compensation=False, render_mode=None,
                  max_episode_steps=None, backend="aba", **variation):
-        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
-            raise FingerRLError(f"num_envs must be a whole number >= 1, got {num_envs!r}")
-        self.num_envs = int(num_envs)
-        if render_mode is not None:
-            raise FingerRLError(f"the batched env does not render (render_mode={render_mode!r}); render a sub_env(i)")
+        self.num_envs, self.autoreset_mode = _checked(num_envs, render_mode, max_episode_steps, autoreset_mode)
         self.render_mode = None
-        if max_episode_steps not in (None, tr.EPISODE_STEPS):  # gymnasium.make_vec passes the spec's
-            raise FingerRLError(f"an episode is {tr.EPISODE_STEPS} steps; max_episode_steps={max_episode_steps!r} is not supported")
         self.failure_cost, self.discount = check_learnable(failure_cost, discount)
         self.gravity_compensation = bool(gravity_compensation)
-        self.autoreset_mode = AutoresetMode(autoreset_mode)
-        if self.autoreset_mode not in (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP):
-            raise FingerRLError(f"autoreset_mode must be NEXT_STEP or SAME_STEP, got {self.autoreset_mode}")
         self.metadata = {"autoreset_mode": self.autoreset_mode}
         selectors = selectors if selector is None else selector  # make_vec passes the single env's names
         scales = scales if scale is None else scale
         common = {"damping": damping, "stiffness": stiffness, **variation}
-        self._specs = [va.VariationSpec(**common).with_options(scale=s) for s in self._per_env(scales, "scale")]
-        self._specs = self._with_finger_options(range(self.num_envs), finger_options)
+        self._specs = [va.VariationSpec(**common).with_options(scale=s) for s in per_finger(scales, "scale", self.num_envs)]
+        self._specs = with_finger_options(self._specs, range(self.num_envs), finger_options)
         centers = [spec.center() for spec in self._specs]  # the finger before the first reset
         self.finger = fg.PAPER_FINGER if finger is None else finger
         self.dynamics = dy.BatchedDynamics(self.num_envs, self.finger, inertia, integrator, [c.scale for c in centers],
@@ -93,7 +84,7 @@ class FingerTrajectoryVectorEnv(VectorEnv):
         self._selectors = [None] * self.num_envs
         self._streams = np.empty((self.num_envs, tr.EPISODE_STEPS, 2))
         self._targets = np.empty((self.num_envs, tr.EPISODE_STEPS, 2))
-        self._set_selectors(np.arange(self.num_envs), self._per_env(selectors, "selector"))
+        self._set_selectors(np.arange(self.num_envs), per_finger(selectors, "selector", self.num_envs))
         self._refresh_targets(np.arange(self.num_envs))
         self._q = np.tile(fg.REST, (self.num_envs, 1))
         self._v = np.zeros((self.num_envs, 3))
@@ -102,37 +93,6 @@ class FingerTrajectoryVectorEnv(VectorEnv):
         self._sensors = [None] * self.num_envs
         self._sensed = np.zeros(self.num_envs, dtype=bool)  # fingers with noisy or delayed sensors
         self._rngs = None
-
-    def _per_env(self, value, what):
-        """One value for every finger, or a list of num_envs values. A selector is one value
-        when it is a name or a pair of numbers."""
-        # (no np.ndim on lists: a list mixing names and weight pairs is ragged)
-        single = isinstance(value, (str, Path)) or not isinstance(value, (list, tuple, np.ndarray)) or (
-            isinstance(value, np.ndarray) and value.ndim == 0)
-        if what == "selector" and not single:
-            # a list of num_envs selectors is per finger even when it is also a (1000, 2) stream's
-            # shape (1000 weight pairs for 1000 fingers); only an array of that shape is one stream
-            listed = isinstance(value, (list, tuple)) and len(value) == self.num_envs and all(
-                isinstance(v, (str, Path)) or np.ndim(v) > 0 for v in value)
-            single = not listed and _one_selector(value)
-        if single:
-            return [value] * self.num_envs
-        value = list(value)
-        if len(value) != self.num_envs:
-            raise FingerRLError(f"{what} must be one value or {self.num_envs} values, got {len(value)}")
-        return value
-
-    def _with_finger_options(self, idx, finger_options):
-        """The specs with finger i's own options (a list of N dicts) for i in idx."""
-        specs = list(self._specs)
-        if finger_options is None:
-            return specs
-        if not isinstance(finger_options, (list, tuple)) or len(finger_options) != self.num_envs or not all(
-                isinstance(d, dict) for d in finger_options):
-            raise va.VariationError(f"finger_options must be a list of {self.num_envs} dicts of variation options")
-        for i in idx:
-            specs[i] = specs[i].with_options(**finger_options[i])
-        return specs
 
     def _set_selectors(self, idx, selectors):
         for i in idx:
@@ -204,16 +164,16 @@ class FingerTrajectoryVectorEnv(VectorEnv):
         options = dict(options or {})
         resized = np.zeros(self.num_envs, dtype=bool)
         if "scale" in options:
-            scales = self._per_env(options.pop("scale"), "scale")
+            scales = per_finger(options.pop("scale"), "scale", self.num_envs)
             for i in idx:
                 self._specs[i] = self._specs[i].with_options(scale=scales[i])
         varied = {k: options[k] for k in va.OPTIONS if k in options}
         if varied:
             for i in idx:
                 self._specs[i] = self._specs[i].with_options(**varied)
-        self._specs = self._with_finger_options(idx, options.get("finger_options"))
+        self._specs = with_finger_options(self._specs, idx, options.get("finger_options"))
         if "selector" in options:
-            self._set_selectors(idx, self._per_env(options["selector"], "selector"))
+            self._set_selectors(idx, per_finger(options["selector"], "selector", self.num_envs))
             resized[idx] = True
         noise = nonnegative(options.get("init_noise", self.init_noise), "init_noise")
         drawn = []
@@ -297,6 +257,52 @@ class FingerTrajectoryVectorEnv(VectorEnv):
             info["final_info"] = {key: value.copy() for key, value in info.items() if isinstance(value, np.ndarray)}
             self._reset_envs(np.flatnonzero(done))
         return self._obs(), reward, terminated, truncated, info
+
+
+def per_finger(value, what, n):
+    """One value for every one of n fingers, or a list of n values. A selector is one value
+    when it is a name or a pair of numbers."""
+    # (no np.ndim on lists: a list mixing names and weight pairs is ragged)
+    single = isinstance(value, (str, Path)) or not isinstance(value, (list, tuple, np.ndarray)) or (
+        isinstance(value, np.ndarray) and value.ndim == 0)
+    if what == "selector" and not single:
+        # a list of n selectors is per finger even when it is also a (1000, 2) stream's shape
+        # (1000 weight pairs for 1000 fingers); only an array of that shape is one stream
+        listed = isinstance(value, (list, tuple)) and len(value) == n and all(isinstance(v, (str, Path)) or np.ndim(v) > 0 for v in value)
+        single = not listed and _one_selector(value)
+    if single:
+        return [value] * n
+    value = list(value)
+    if len(value) != n:
+        raise FingerRLError(f"{what} must be one value or {n} values, got {len(value)}")
+    return value
+
+
+def with_finger_options(specs, idx, finger_options):
+    """The specs with finger i's own options (finger_options, a list of one dict per finger) for i in idx."""
+    specs = list(specs)
+    if finger_options is None:
+        return specs
+    if not isinstance(finger_options, (list, tuple)) or len(finger_options) != len(specs) or not all(
+            isinstance(d, dict) for d in finger_options):
+        raise va.VariationError(f"finger_options must be a list of {len(specs)} dicts of variation options")
+    for i in idx:
+        specs[i] = specs[i].with_options(**finger_options[i])
+    return specs
+
+
+def _checked(num_envs, render_mode, max_episode_steps, autoreset_mode):
+    """(num_envs, autoreset_mode) of the vector env's constructor, or a one-line FingerRLError."""
+    if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
+        raise FingerRLError(f"num_envs must be a whole number >= 1, got {num_envs!r}")
+    if render_mode is not None:
+        raise FingerRLError(f"the batched env does not render (render_mode={render_mode!r}); render a sub_env(i)")
+    if max_episode_steps not in (None, tr.EPISODE_STEPS):  # gymnasium.make_vec passes the spec's
+        raise FingerRLError(f"an episode is {tr.EPISODE_STEPS} steps; max_episode_steps={max_episode_steps!r} is not supported")
+    mode = AutoresetMode(autoreset_mode)
+    if mode not in (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP):
+        raise FingerRLError(f"autoreset_mode must be NEXT_STEP or SAME_STEP, got {mode}")
+    return int(num_envs), mode
 
 
 def _one_selector(value) -> bool:
