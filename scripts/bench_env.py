@@ -40,6 +40,7 @@ import pinocchio as pin
 
 from finger_rl import dynamics as dy
 from finger_rl import finger as fg
+from finger_rl import integrators
 from finger_rl import native_step
 from finger_rl import trajectory as tr
 from finger_rl.controllers import ComputedTorqueController
@@ -69,17 +70,7 @@ class PreviousEnv(FingerTrajectoryEnv):
         def accel(qq, vv):
             return unit_aba(qq, vv, drive)
 
-        half, sixth = 0.5 * h, h / 6.0
-        for _ in range(dyn._substeps):
-            a1 = accel(q, vs)
-            q2, v2 = q + half * vs, vs + half * a1
-            a2 = accel(q2, v2)
-            q3, v3 = q + half * v2, vs + half * a2
-            a3 = accel(q3, v3)
-            q4, v4 = q + h * v3, vs + h * a3
-            a4 = accel(q4, v4)
-            q = q + sixth * (vs + 2.0 * (v2 + v3) + v4)
-            vs = vs + sixth * (a1 + 2.0 * (a2 + a3) + a4)
+        q, vs = integrators.rk4(accel, q, vs, h, dyn._substeps)  # then as now: RK4 on numpy arrays through closures
         return q, vs / k.sqrt_s
 
     def step(self, action):
