@@ -130,7 +130,11 @@ class FingerDynamics:
         """Step `model` from now on: a pin.Model of this chain, such as a copy with gravity off.
         Edit a model before passing it in, since the C++ step copies it here."""
         self._model, self.data = model, model.createData()
-        self._native = native_step.chain_for(model) if self._native_on else None  # the same step in C++, or None
+        # the same step in C++ (its model reloaded in place where it has one), or None
+        if not self._native_on:
+            self._native = None
+        elif self._native is None or not self._native.load(model):
+            self._native = native_step.chain_for(model)
         self._lean_constants()
 
     def use_native(self, on: bool = True) -> bool:

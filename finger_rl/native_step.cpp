@@ -35,32 +35,38 @@ inline const Eigen::VectorXd& accel(Chain& k, const double* drive) {
 
 extern "C" {
 
-// A chain of 3 revolute-Z joints, each the child of the one before. Per joint: placement = R
-// (row-major 3x3) then p (12 numbers), inertia = mass, lever (3), inertia about the centre of
-// mass (row-major 3x3) (13 numbers); armature (3); gravity = linear (3) then angular (3).
-// Returns 0 if it cannot allocate.
-void* finger_step_new(const double* placement, const double* inertia, const double* armature, const double* gravity) {
+// A chain of 3 revolute-Z joints, each the child of the one before, with zero inertias until
+// finger_step_load. Returns 0 if it cannot allocate.
+void* finger_step_new() {
   Chain* k = new (std::nothrow) Chain();
   if (k == nullptr) return nullptr;
-  pinocchio::Model& m = k->model;
-  for (int j = 0; j < 3; ++j) {
-    const double* p = placement + 12 * j;
-    Eigen::Matrix3d R;
-    R << p[0], p[1], p[2], p[3], p[4], p[5], p[6], p[7], p[8];
-    const pinocchio::JointIndex id = m.addJoint(j, pinocchio::JointModelRZ(), pinocchio::SE3(R, Eigen::Vector3d(p[9], p[10], p[11])), "joint" + std::to_string(j + 1));
-    const double* y = inertia + 13 * j;
-    Eigen::Matrix3d I;
-    I << y[4], y[5], y[6], y[7], y[8], y[9], y[10], y[11], y[12];
-    m.inertias[id] = pinocchio::Inertia(y[0], Eigen::Vector3d(y[1], y[2], y[3]), I);
-  }
-  for (int i = 0; i < 3; ++i) m.armature[i] = armature[i];
-  m.gravity.linear(Eigen::Vector3d(gravity[0], gravity[1], gravity[2]));
-  m.gravity.angular(Eigen::Vector3d(gravity[3], gravity[4], gravity[5]));
-  k->data = pinocchio::Data(m);
+  for (int j = 0; j < 3; ++j)
+    k->model.addJoint(j, pinocchio::JointModelRZ(), pinocchio::SE3::Identity(), "joint" + std::to_string(j + 1));
+  k->data = pinocchio::Data(k->model);
   k->q.setZero(3);
   k->v.setZero(3);
   k->tau.setZero(3);
   return k;
+}
+
+// The model's numbers, copied from the Python model. Per joint: placement = R (row-major 3x3)
+// then p (12 numbers), inertia = mass, lever (3), inertia about the centre of mass (row-major
+// 3x3) (13 numbers); then armature (3) and gravity = linear (3), angular (3): 84 numbers.
+void finger_step_load(void* chain, const double* x) {
+  pinocchio::Model& m = static_cast<Chain*>(chain)->model;
+  for (int j = 0; j < 3; ++j) {
+    const double* p = x + 12 * j;
+    Eigen::Matrix3d R;
+    R << p[0], p[1], p[2], p[3], p[4], p[5], p[6], p[7], p[8];
+    m.jointPlacements[j + 1] = pinocchio::SE3(R, Eigen::Vector3d(p[9], p[10], p[11]));
+    const double* y = x + 36 + 13 * j;
+    Eigen::Matrix3d I;
+    I << y[4], y[5], y[6], y[7], y[8], y[9], y[10], y[11], y[12];
+    m.inertias[j + 1] = pinocchio::Inertia(y[0], Eigen::Vector3d(y[1], y[2], y[3]), I);
+  }
+  for (int i = 0; i < 3; ++i) m.armature[i] = x[75 + i];
+  m.gravity.linear(Eigen::Vector3d(x[78], x[79], x[80]));
+  m.gravity.angular(Eigen::Vector3d(x[81], x[82], x[83]));
 }
 
 void finger_step_free(void* chain) { delete static_cast<Chain*>(chain); }

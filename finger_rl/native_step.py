@@ -141,7 +141,9 @@ def library():
         _Why.reason = f"{path} does not load: {e}"
         return None
     lib.finger_step_new.restype = _P
-    lib.finger_step_new.argtypes = [_P, _P, _P, _P]
+    lib.finger_step_new.argtypes = []
+    lib.finger_step_load.argtypes = [_P, _P]
+    lib.finger_step_load.restype = None
     lib.finger_step_free.argtypes = [_P]
     lib.finger_step_constants.argtypes = [_P, _D, _D, _D, ctypes.c_int, ctypes.c_int, _P, _P, _P]
     lib.finger_step.argtypes = [_P, _P]
@@ -154,9 +156,10 @@ def chain_for(model):
     """A NativeChain of `model`, or None where the library is not there or the model is not the
     finger's chain of three revolute-Z joints (then the Python step runs)."""
     lib = library()
-    if lib is None or not _is_finger_chain(model):
+    if lib is None:
         return None
-    return NativeChain(lib, model)
+    chain = NativeChain(lib)
+    return chain if chain.load(model) else None
 
 
 def _is_finger_chain(model) -> bool:
@@ -164,22 +167,39 @@ def _is_finger_chain(model) -> bool:
             and all(model.joints[j].shortname() == "JointModelRZ" for j in (1, 2, 3)))
 
 
+def _numbers(model) -> list:
+    """The 84 numbers of finger_step_load: placements, inertias, armature, gravity."""
+    out = []
+    for j in (1, 2, 3):
+        placement = model.jointPlacements[j]
+        out += placement.rotation.ravel().tolist() + placement.translation.tolist()
+    for j in (1, 2, 3):
+        body = model.inertias[j]
+        out += [body.mass, *body.lever.tolist(), *body.inertia.ravel().tolist()]
+    return out + np.asarray(model.armature, float).tolist() + model.gravity.linear.tolist() + model.gravity.angular.tolist()
+
+
 class NativeChain:
     """One finger's model in C++ and its control step (the arguments of step_floats)."""
 
-    def __init__(self, lib, model):
-        placement = np.array([np.r_[model.jointPlacements[j].rotation.ravel(), model.jointPlacements[j].translation] for j in (1, 2, 3)])
-        inertia = np.array([np.r_[model.inertias[j].mass, model.inertias[j].lever, model.inertias[j].inertia.ravel()] for j in (1, 2, 3)])
-        armature = np.array(model.armature, float)
-        gravity = np.r_[model.gravity.linear, model.gravity.angular]
-        handle = lib.finger_step_new(*(np.ascontiguousarray(a).ctypes.data for a in (placement, inertia, armature, gravity)))
+    def __init__(self, lib):
+        handle = lib.finger_step_new()
         if not handle:
             raise MemoryError("the native finger step could not allocate its model")
         self._lib, self._handle = lib, handle
         weakref.finalize(self, lib.finger_step_free, handle)
+        self._model = np.zeros(84)
         self._x = np.zeros(9)
         self._buffer, self._address = memoryview(self._x).cast("B"), self._x.ctypes.data
         self._step = lib.finger_step
+
+    def load(self, model) -> bool:
+        """Copy `model`'s numbers in; False (nothing copied) if it is not the finger's chain."""
+        if not _is_finger_chain(model):
+            return False
+        self._model[:] = _numbers(model)
+        self._lib.finger_step_load(self._handle, self._model.ctypes.data)
+        return True
 
     def set_constants(self, sqrt_s, inv_s4, h, substeps, passive, b, c, rest):
         arrays = [np.array(x, float) for x in (b, c, rest)]
