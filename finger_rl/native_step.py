@@ -9,7 +9,7 @@ are the Python step's bit for bit (tests/test_native_step.py), and every env, tr
 evaluation gets them unchanged, only sooner.
 
 The library is built once per machine with the C++ compiler ($CXX, else `c++` on PATH) against
-the pin wheel's headers and cmeel-eigen's (the `native` extra), and cached under
+the pin wheel's headers and cmeel-eigen's (a dependency), and cached under
 $FINGER_RL_CACHE (default ~/.cache/finger_rl), keyed by the source, the flags and the pin
 install. `python -m finger_rl.native_step` builds it (`make install` does); otherwise the first
 finger to need it builds it, with a one-line note. Where it cannot be built (no compiler, no
@@ -100,7 +100,7 @@ def build(quiet: bool = False) -> Path | None:
                            prefix / "lib" / "libpinocchio_default.so") if not p.is_file()]
     cxx = _compiler()
     if missing or cxx is None:
-        _Why.reason = (f"no {missing[0]} (pip install 'finger_rl[native]' gives Eigen's headers)" if missing
+        _Why.reason = (f"no {missing[0]} (Eigen's headers come with cmeel-eigen, a dependency: pip install cmeel-eigen)" if missing
                        else "no C++ compiler (set $CXX or put c++ on PATH)")
         return None
     try:
@@ -110,7 +110,7 @@ def build(quiet: bool = False) -> Path | None:
             if target.is_file():
                 return target
             if not quiet:
-                print("finger_rl: building the native control step once (about 15 s)...", file=sys.stderr)
+                print("finger_rl: building the native control step once (about 10 s)...", file=sys.stderr)
             fd, tmp = tempfile.mkstemp(dir=target.parent, suffix=".so.tmp")
             os.close(fd)
             try:
