@@ -5,9 +5,10 @@ Usage: python scripts/bench_dynamics.py [--quick]
 
 Targets (issue 2, this 2-core machine, the default integrator): >= 5,000 control steps/s single,
 >= 50,000 env-steps/s batched at N = 1024, within 1 um of `paper`. Section 1 also prints, timed
-in the same run (best of interleaved rounds), the default integrator's lean step against the
-generic numpy step it replaced (FingerDynamics.generic_step, the same numbers), the floor of its
-8 pin.aba calls, and MuJoCo's RK4 with 2 substeps on the same URDF (skipped without MuJoCo).
+in the same run (best of interleaved rounds), the default integrator's step (in C++ where
+finger_rl.native_step is built) against the Python lean step and the generic numpy step it
+replaced (FingerDynamics.step_floats and generic_step, the same numbers), the floor of the Python
+step's 8 pin.aba calls, and MuJoCo's RK4 with 2 substeps on the same URDF (skipped without MuJoCo).
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import numpy as np
 
 from finger_rl import dynamics as dy
 from finger_rl import finger as fg
+from finger_rl import native_step
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import mujoco_finger  # noqa: E402
@@ -87,7 +89,11 @@ def compare_single():
         return run100
 
     world = pin.Convention.WORLD
+    python = dy.FingerDynamics()
+    python.use_native(False)
+    print(f"the C++ step (finger_rl.native_step): {native_step.status()}")
     candidates = {"lean step (FingerDynamics.step)": repeat(lambda: dyn.step(q, v, tau)),
+                  "Python lean step": repeat(lambda: python.step(q, v, tau)),
                   "generic numpy step (before)": repeat(lambda: dyn.generic_step(q, v, tau)),
                   "floor: 8 pin.aba": repeat(lambda: [pin.aba(dyn.model, dyn.data, q, v, tau, world) for _ in range(8)])}
     loaded = mujoco_finger.load()
