@@ -3,16 +3,20 @@ PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
+# pip's find-links (this machine's wheels, torch's CPU build among them), for uv too
+FIND_LINKS ?= $(or $(PIP_FIND_LINKS),$(shell $(PYTHON) -m pip config get global.find-links 2>/dev/null))
+UV_INSTALL = $(VENV)/bin/uv pip install --python $(PY) --quiet --compile-bytecode --native-tls $(foreach d,$(FIND_LINKS),--find-links $(d))
 OUT ?= out
 
 .PHONY: install run test bench assets clean browser urdfdom
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install --quiet --upgrade pip
-	# exactly the CPU wheel on this disk first; the pyproject range then installs nothing more
-	$(PY) -m pip install --quiet torch==2.13.0
-	$(PY) -m pip install --quiet -e ".[test,sweep,sb3,export,demos,hand]"
+	# uv installs the same versions as pip in half its time here (it compiles the .pyc files on every core)
+	$(PY) -m pip install --quiet uv
+	# exactly torch 2.13.0's CPU wheel (on this disk), resolved with the rest; "+cpu" so that a machine
+	# without it stops here instead of downloading the multi-GB CUDA build
+	$(UV_INSTALL) "torch==2.13.0+cpu" -e ".[test,sweep,sb3,export,demos,hand]"
 	# the control step in C++ around Pinocchio's ABA, built once into ~/.cache/finger_rl (the Python step runs without it)
 	$(PY) -m finger_rl.native_step
 	touch $(STAMP)
