@@ -141,14 +141,16 @@ def _controller(args):
 
 
 def _rows(policy, args):
+    from finger_rl.hand import anthropometry as an
     from finger_rl.hand import evaluate as he
 
-    rows = []
-    for s in args.scale:
-        for name, sel in _hand_selectors(args):
-            ro = he.rollout(policy, sel, s, _finger_scales(args))
-            rows.append((_name(name), s, he.metrics(ro)))
-    return rows
+    cases = [(name, sel, s) for s in args.scale for name, sel in _hand_selectors(args)]
+    fingers = _finger_scales(args)
+    if hasattr(policy, "act"):  # the learned policy: every episode one hand of a vector env, one call per step for all
+        ros = he.batched_rollouts(policy.act, [an.Hand(s, fingers) for _, _, s in cases], [sel for _, sel, _ in cases])
+    else:  # the computed-torque controller keeps each episode's state: one episode at a time
+        ros = [he.rollout(policy, sel, s, fingers) for _, sel, s in cases]
+    return [(_name(name), s, he.metrics(ro)) for (name, _, s), ro in zip(cases, ros)]
 
 
 def _name(selector):
