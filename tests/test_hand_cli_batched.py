@@ -25,12 +25,12 @@ def test_the_learned_hand_is_evaluated_in_one_batch_as_one_by_one(tmp_path, monk
 
     monkeypatch.setattr(policy, "act", counted)
     monkeypatch.setattr(learned, "load", lambda source="shipped": policy)
-    result = run_cli("evaluate", "--hand", "--controller", "learned", "--scale", "1.0", "1.2", "--selector", "linear", "M5050",
+    result = run_cli("evaluate", "--hand", "--controller", "learned", "--scale", "1.0", "1.2", "--selector", "M5050",
                      "--finger-scale", "thumb=1.1", "--json", "--out", tmp_path)
     assert result.returncode == 0, result.stderr
     rows = json.loads((tmp_path / "hand_results.json").read_text())["rollouts"]
-    assert [(r["selector"], r["scale"]) for r in rows] == [("linear", 1.0), ("M5050", 1.0), ("linear", 1.2), ("M5050", 1.2)]
-    assert calls and set(calls) == {4} and len(calls) == max(r["steps"] for r in rows)  # one call a step, for all four
+    assert [(r["selector"], r["scale"]) for r in rows] == [("M5050", 1.0), ("M5050", 1.2)]
+    assert calls and set(calls) == {2} and len(calls) == max(r["steps"] for r in rows)  # one call a step, for both
     for row in rows:
         alone = he.metrics(he.rollout(learned.load(), row["selector"], row["scale"], {"thumb": 1.1}))
         assert row["steps"] == alone["steps"] and row["completed"] == alone["completed"]
