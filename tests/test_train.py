@@ -36,16 +36,21 @@ def tiny(tmp_path):
     return _toml(tmp_path)
 
 
-@pytest.fixture
-def rl_only(tmp_path):
-    """The smoke config without demonstrations: straight to RL (the tests of the RL loop). Its
-    untrained episodes end after a step or two, so it evaluates every 25 iterations, not 4: a
-    few evaluations per run, not one (and a checkpoint) every 8 env steps."""
+def _rl_only_toml(folder):
     from finger_rl.config import config_toml
 
-    path = tmp_path / "rl.toml"
-    path.write_text(config_toml(load_config(_toml(tmp_path)).replace(bc_episodes=0, bc_updates=0, eval_every_iterations=25)))
+    path = folder / "rl.toml"
+    path.write_text(config_toml(load_config(_toml(folder)).replace(bc_episodes=0, bc_updates=0, eval_every_iterations=25)))
     return path
+
+
+@pytest.fixture
+def rl_only(tmp_path):
+    """The smoke config without demonstrations: straight to RL (the tests of the RL loop, and
+    those for which any saved run will do). Its untrained episodes end after a step or two, so
+    it evaluates every 25 iterations, not 4: a few evaluations per run, not one (and a
+    checkpoint) every 8 env steps."""
+    return _rl_only_toml(tmp_path)
 
 
 def _train(argv):
@@ -181,7 +186,7 @@ def test_a_signal_between_the_start_checkpoint_and_the_loop_still_stops_cleanly(
 @pytest.fixture(scope="module")
 def saved_run(tmp_path_factory):
     root = tmp_path_factory.mktemp("saved")
-    tiny = _toml(root)
+    tiny = _rl_only_toml(root)  # any saved run will do: no demonstrations to record
     out = root / "run"
     assert _train(["--config", tiny, "--out", out, "--max-steps", 20]) == 0
     corrupt = root / "corrupt"
@@ -265,9 +270,9 @@ def test_the_minutes_budget_counts_pretraining(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("edit", ["edited", "broken", "deleted"])
-def test_resume_refuses_an_edited_config_toml(tiny, tmp_path, edit, capsys):
+def test_resume_refuses_an_edited_config_toml(rl_only, tmp_path, edit, capsys):
     out = tmp_path / "run"
-    assert _train(["--config", tiny, "--out", out, "--max-steps", 20]) == 0
+    assert _train(["--config", rl_only, "--out", out, "--max-steps", 20]) == 0
     path = out / "config.toml"
     text = path.read_text()
     if edit == "deleted":
