@@ -133,11 +133,11 @@ def _wait_for(predicate, proc, timeout=120):
 
 
 @pytest.mark.heavy(14)
-def test_sigterm_checkpoints_and_exits_cleanly(tiny, tmp_path):
+def test_sigterm_checkpoints_and_exits_cleanly(rl_only, tmp_path):
     out = tmp_path / "run"
-    proc = _start(tiny, out)
-    # wait until RL is under way: the evaluation after the clone is logged
-    _wait_for(lambda: (out / "evaluations.csv").exists() and len((out / "evaluations.csv").read_text().splitlines()) >= 2, proc)
+    proc = _start(rl_only, out)
+    # wait until RL is under way (straight to RL: no demonstrations to record first): episodes are logged
+    _wait_for(lambda: (out / "episodes.csv").exists() and len((out / "episodes.csv").read_text().splitlines()) >= 3, proc)
     time.sleep(0.5)
     proc.send_signal(signal.SIGTERM)
     stdout, stderr = proc.communicate(timeout=120)
