@@ -251,7 +251,8 @@ def test_a_failing_trial_is_reported_while_the_others_complete(tmp_path):
     config = tmp_path / "tiny.toml"
     config.write_text(TINY)
     out = tmp_path / "sw"
-    spec = sweep.SweepSpec.build(str(config), [0], [1.0, 1.1], None, 5, None)
+    rl_only = load_config(config).replace(bc_episodes=0, bc_updates=0)  # straight to RL: no demonstrations to record
+    spec = sweep.SweepSpec.build(rl_only, [0], [1.0, 1.1], None, 5, None)
     sweep.save_or_check_spec(spec, out)
     good, broken = spec.trials(out)
     Path(broken.dir).mkdir(parents=True)
