@@ -3,9 +3,11 @@ PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
-# pip's find-links (this machine's wheels, torch's CPU build among them), for uv too
+# pip's find-links (this machine's wheels, torch's CPU build among them), for uv too; where pip
+# has none, torch's CPU wheels come from PyTorch's own index
 FIND_LINKS ?= $(or $(PIP_FIND_LINKS),$(shell $(PYTHON) -m pip config get global.find-links 2>/dev/null))
-UV_INSTALL = $(VENV)/bin/uv pip install --python $(PY) --quiet --compile-bytecode --native-tls $(foreach d,$(FIND_LINKS),--find-links $(d))
+TORCH_INDEX ?= $(if $(FIND_LINKS),,--extra-index-url https://download.pytorch.org/whl/cpu --index-strategy unsafe-best-match)
+UV_INSTALL = $(VENV)/bin/uv pip install --python $(PY) --quiet --compile-bytecode --native-tls $(foreach d,$(FIND_LINKS),--find-links $(d)) $(TORCH_INDEX)
 OUT ?= out
 
 .PHONY: install run test bench assets clean browser urdfdom
@@ -13,7 +15,7 @@ OUT ?= out
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	# uv installs the same versions as pip in half its time here (it compiles the .pyc files on every core)
-	$(PY) -m pip install --quiet uv
+	$(PY) -m pip install --quiet "uv>=0.13,<0.14"
 	# exactly torch 2.13.0's CPU wheel (on this disk), resolved with the rest; "+cpu" so that a machine
 	# without it stops here instead of downloading the multi-GB CUDA build
 	$(UV_INSTALL) "torch==2.13.0+cpu" -e ".[test,sweep,sb3,export,demos,hand]"

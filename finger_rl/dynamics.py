@@ -117,7 +117,9 @@ class FingerDynamics:
 
     @property
     def model(self):
-        """The Pinocchio model stepped (at scale 1): change it through set_model or set_factors."""
+        """The Pinocchio model stepped (at scale 1): change it through set_model or set_factors.
+        Do not edit it in place: the nominal model is shared by every finger of its geometry,
+        and the C++ step keeps its own copy, read when the model is set."""
         return self._model
 
     @model.setter
@@ -131,7 +133,7 @@ class FingerDynamics:
         Edit a model before passing it in, since the C++ step copies it here."""
         self._model, self.data = model, model.createData()
         # the same step in C++ (its model reloaded in place where it has one), or None
-        if not self._native_on:
+        if not (self._native_on and self._method == "rk4"):
             self._native = None
         elif self._native is None or not self._native.load(model):
             self._native = native_step.chain_for(model)
@@ -169,7 +171,7 @@ class FingerDynamics:
         self._c = (self.stiffness * k.inv_s4).tolist()
         self._lean = self._method == "rk4"
         native = self._native if self._lean else None
-        if native is not None:
+        if native is not None and type(self).step_floats is FingerDynamics.step_floats:  # (a subclass's own stays)
             # the C++ step takes this method's place on the instance: the same numbers, bit for
             # bit (tests/test_native_step.py); FingerDynamics.step_floats(self, ...) is the Python one
             native.set_constants(self._sqrt_s, self._inv_s4, self._h, self._substeps, self._passive_on, self._b, self._c, _REST)

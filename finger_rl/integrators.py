@@ -52,7 +52,7 @@ def euler(accel, q, v, h, n):
 
 
 # Dormand-Prince 5(4) tableau; the 5th-order solution is propagated.
-_DP_C = (0.0, 1 / 5, 3 / 10, 4 / 5, 8 / 9, 1.0)
+_DP_C = (0.0, 1 / 5, 3 / 10, 4 / 5, 8 / 9, 1.0)  # the stages' times: unused, the finger's equations do not depend on t
 _DP_A = (
     (),
     (1 / 5,),

@@ -2,9 +2,10 @@
 //
 // finger_rl/native_step.py builds and loads this file; read its docstring first. The step is
 // FingerDynamics.step_floats (finger_rl/dynamics.py) written again: the same operations in
-// the same order, on the same model, through the same compiled pinocchio::aba (the explicit
-// instantiation in libpinocchio_default, which pin.aba also runs). So it gives the Python
-// step's numbers bit for bit; tests/test_native_step.py checks that.
+// the same order, on the same model, through pinocchio::aba from the same wheel (its explicit
+// instantiation in libpinocchio_default; pin.aba runs its own instantiation of the same
+// template). So it gives the Python step's numbers bit for bit here: native_step.library()
+// checks the ABA when it loads, and tests/test_native_step.py the whole step.
 #include <new>
 
 #include <pinocchio/algorithm/aba.hpp>
@@ -40,12 +41,17 @@ extern "C" {
 void* finger_step_new() {
   Chain* k = new (std::nothrow) Chain();
   if (k == nullptr) return nullptr;
-  for (int j = 0; j < 3; ++j)
-    k->model.addJoint(j, pinocchio::JointModelRZ(), pinocchio::SE3::Identity(), "joint" + std::to_string(j + 1));
-  k->data = pinocchio::Data(k->model);
-  k->q.setZero(3);
-  k->v.setZero(3);
-  k->tau.setZero(3);
+  try {  // nothing may throw across extern "C"
+    for (int j = 0; j < 3; ++j)
+      k->model.addJoint(j, pinocchio::JointModelRZ(), pinocchio::SE3::Identity(), "joint" + std::to_string(j + 1));
+    k->data = pinocchio::Data(k->model);
+    k->q.setZero(3);
+    k->v.setZero(3);
+    k->tau.setZero(3);
+  } catch (...) {
+    delete k;
+    return nullptr;
+  }
   return k;
 }
 
@@ -70,6 +76,15 @@ void finger_step_load(void* chain, const double* x) {
 }
 
 void finger_step_free(void* chain) { delete static_cast<Chain*>(chain); }
+
+// One ABA, as pin.aba(model, data, q, v, tau, WORLD): x = q (3), v (3), tau (3); out = qdd (3).
+// native_step.library() compares it with pin.aba when it loads the library.
+void finger_step_aba(void* chain, const double* x, double* out) {
+  Chain& k = *static_cast<Chain*>(chain);
+  for (int i = 0; i < 3; ++i) k.q[i] = x[i], k.v[i] = x[3 + i], k.tau[i] = x[6 + i];
+  const Eigen::VectorXd& a = pinocchio::aba(k.model, k.data, Arg(k.q), Arg(k.v), Arg(k.tau), pinocchio::Convention::WORLD);
+  for (int i = 0; i < 3; ++i) out[i] = a[i];
+}
 
 // The constants of FingerDynamics._lean_constants: sqrt(s), 1/s^4, the substep in unit time,
 // the substeps, and (passive != 0) the passive torque's b, c (unit time, / s^4) and rest angles.

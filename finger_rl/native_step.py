@@ -1,20 +1,21 @@
-"""The finger's control step in C++, with Pinocchio's own ABA inside: one call per 1 ms step.
+"""The finger's control step in C++, with Pinocchio's ABA inside: one call per 1 ms step.
 
 Why: FingerDynamics.step_floats is already lean Python, but half of its time is Python around
 its eight pin.aba calls (bench_env.py --split). native_step.cpp is that step written again in
 C++: the same RK4 operations in the same order, on a pinocchio::Model with the same joints,
-placements, inertias, armature and gravity, calling the same compiled pinocchio::aba (the
-instantiation in the pin wheel's libpinocchio_default, which pin.aba runs too). So the numbers
-are the Python step's bit for bit (tests/test_native_step.py), and every env, training run and
-evaluation gets them unchanged, only sooner.
+placements, inertias, armature and gravity, calling pinocchio::aba from the same pin wheel (its
+instantiation in libpinocchio_default; pin.aba runs its own instantiation of the same template).
+The numbers are the Python step's bit for bit: library() compares its ABA with pin.aba when it
+loads it and refuses it otherwise, and tests/test_native_step.py compares whole steps and
+episodes. So every env, training run and evaluation gets the same numbers, only sooner.
 
 The library is built once per machine with the C++ compiler ($CXX, else `c++` on PATH) against
-the pin wheel's headers and cmeel-eigen's (a dependency), and cached under
-$FINGER_RL_CACHE (default ~/.cache/finger_rl), keyed by the source, the flags and the pin
-install. `python -m finger_rl.native_step` builds it (`make install` does); otherwise the first
-finger to need it builds it, with a one-line note. Where it cannot be built (no compiler, no
-headers, a failed build, FINGER_RL_NATIVE=0) FingerDynamics runs the Python step, and
-`status()` says why.
+the pin wheel's headers and cmeel-eigen's (a dependency), and cached under $FINGER_RL_CACHE
+(default $XDG_CACHE_HOME/finger_rl, else ~/.cache/finger_rl), keyed by the source, the flags
+and the pin install. `python -m finger_rl.native_step` builds it (`make install` does);
+otherwise the first finger to need it builds it, with a one-line note. Where it cannot be built
+(no compiler, no headers, a failed build, FINGER_RL_NATIVE=0) FingerDynamics runs the Python
+step, and `status()` says why. Only the "rk4-N" integrators have it.
 """
 
 from __future__ import annotations
@@ -35,10 +36,13 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
+from finger_rl.io import first_line
+
 SOURCE = Path(__file__).with_name("native_step.cpp")
 # the pin wheel's compile definitions (lib/cmake/pinocchio/pinocchioTargets.cmake); no -march and
-# no contraction, so that every operation rounds as the Python step's does
-FLAGS = ("-std=c++17", "-O2", "-fPIC", "-shared", "-ffp-contract=off", "-DPINOCCHIO_ENABLE_TEMPLATE_INSTANTIATION",
+# no contraction, so that every operation rounds as the Python step's does; NDEBUG, so that no
+# Eigen assert can abort the Python process
+FLAGS = ("-std=c++17", "-O2", "-fPIC", "-shared", "-ffp-contract=off", "-DNDEBUG", "-DPINOCCHIO_ENABLE_TEMPLATE_INSTANTIATION",
          "-DBOOST_MPL_LIMIT_LIST_SIZE=30", "-DBOOST_MPL_LIMIT_VECTOR_SIZE=30", "-DBOOST_MPL_CFG_NO_PREPROCESSED_HEADERS",
          "-DBOOST_FUSION_INVOKE_MAX_ARITY=12")
 BUILD_TIMEOUT_S = 600
@@ -63,8 +67,13 @@ def _prefix() -> Path:
 
 
 def _cache_dir() -> Path:
-    root = os.environ.get("FINGER_RL_CACHE") or os.path.join(os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "finger_rl")
-    return Path(root)
+    """$FINGER_RL_CACHE, else $XDG_CACHE_HOME/finger_rl, else ~/.cache/finger_rl (a temporary
+    folder's where there is no home), as an absolute path."""
+    root = os.environ.get("FINGER_RL_CACHE")
+    if not root:
+        base = os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache")
+        root = os.path.join(tempfile.gettempdir(), "finger_rl-cache") if base.startswith("~") else os.path.join(base, "finger_rl")
+    return Path(root).resolve()
 
 
 def _compiler() -> list | None:
@@ -83,73 +92,135 @@ def _target(prefix: Path) -> Path:
     return _cache_dir() / f"native_step-{key}.so"
 
 
+def _missing(prefix: Path) -> str | None:
+    """Why the build cannot start here, or None."""
+    needs = ((prefix / "include" / "pinocchio" / "algorithm" / "aba.hpp", "Pinocchio's headers (the pin wheel has them)"),
+             (prefix / "lib" / "libpinocchio_default.so", "Pinocchio's library (the pin wheel has it)"),
+             (prefix / "include" / "eigen3" / "Eigen" / "Core", "Eigen's headers (cmeel-eigen, a dependency: pip install cmeel-eigen)"))
+    for path, what in needs:
+        if not path.is_file():
+            return f"no {path}: {what}"
+    return None if _compiler() else "no C++ compiler (set $CXX or put c++ on PATH)"
+
+
 def build(quiet: bool = False) -> Path | None:
-    """The built library's path (building it now if it is not cached), or None with status() set."""
+    """The built library's path (building it now if it is not cached), or None with the reason in
+    status(). Nothing raises: wherever it cannot be built or found, the Python step runs."""
     if os.environ.get("FINGER_RL_NATIVE", "1") == "0":
         _Why.reason = "off (FINGER_RL_NATIVE=0)"
         return None
+    try:
+        return _build(quiet)
+    except (OSError, subprocess.SubprocessError, UnicodeError) as e:
+        _Why.reason = f"it could not be built: {first_line(e)}"
+        return None
+
+
+def _build(quiet):
     prefix = _prefix()
     target = _target(prefix)
     failed = target.with_suffix(".failed")
-    if target.is_file():
-        return target
-    if failed.is_file():
-        _Why.reason = f"its build failed before ({failed}); delete that file to try again"
+
+    def known():
+        """True: built; False: its build failed before; None: neither yet."""
+        if target.is_file():
+            _Why.reason = f"built ({target})"
+            return True
+        if failed.is_file():
+            _Why.reason = f"its build failed before ({failed} has the compiler's output; delete it to try again)"
+            return False
         return None
-    missing = [p for p in (prefix / "include" / "pinocchio" / "algorithm" / "aba.hpp", prefix / "include" / "eigen3" / "Eigen" / "Core",
-                           prefix / "lib" / "libpinocchio_default.so") if not p.is_file()]
-    cxx = _compiler()
-    if missing or cxx is None:
-        _Why.reason = (f"no {missing[0]} (Eigen's headers come with cmeel-eigen, a dependency: pip install cmeel-eigen)" if missing
-                       else "no C++ compiler (set $CXX or put c++ on PATH)")
+
+    verdict = known()
+    if verdict is not None:
+        return target if verdict else None
+    why = _missing(prefix)
+    if why:
+        _Why.reason = why
         return None
-    try:
-        target.parent.mkdir(parents=True, exist_ok=True)
-        with open(target.parent / ".native_step.lock", "w") as lock:
-            fcntl.flock(lock, fcntl.LOCK_EX)  # one build at a time; the others then find it built
-            if target.is_file():
-                return target
-            if not quiet:
-                print("finger_rl: building the native control step once (about 10 s)...", file=sys.stderr)
-            fd, tmp = tempfile.mkstemp(dir=target.parent, suffix=".so.tmp")
-            os.close(fd)
-            try:
-                run = subprocess.run(_command(cxx, prefix, Path(tmp)), capture_output=True, text=True, timeout=BUILD_TIMEOUT_S)
-                if run.returncode != 0:
-                    failed.write_text(run.stderr)
-                    _Why.reason = f"its build failed ({failed} has the compiler's output)"
-                    return None
-                os.replace(tmp, target)
-            finally:
-                if os.path.exists(tmp):
-                    os.unlink(tmp)
-    except (OSError, subprocess.SubprocessError) as e:
-        _Why.reason = f"it could not be built: {e}"
-        return None
+    target.parent.mkdir(parents=True, exist_ok=True)
+    with open(target.parent / ".native_step.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # one build at a time: the others then find it built, or failed
+        verdict = known()
+        if verdict is not None:
+            return target if verdict else None
+        if not quiet:
+            print("finger_rl: building the native control step once (about 10 s)...", file=sys.stderr)
+        fd, tmp = tempfile.mkstemp(dir=target.parent, suffix=".so.tmp")
+        os.close(fd)
+        try:
+            run = subprocess.run(_command(_compiler(), prefix, Path(tmp)), capture_output=True, text=True, errors="replace",
+                                 timeout=BUILD_TIMEOUT_S)
+            if run.returncode != 0:
+                if run.returncode > 0:  # the compiler's own verdict; a kill (OOM, signal) is tried again next time
+                    failed.write_text(f"exit {run.returncode}: {' '.join(run.args)}\n{run.stderr}")
+                _Why.reason = f"its build failed (exit {run.returncode}" + (f"; {failed} has the compiler's output)" if run.returncode > 0 else ")")
+                return None
+            os.replace(tmp, target)
+        finally:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+    _Why.reason = f"built ({target})"
     return target
 
 
 @functools.lru_cache(maxsize=1)
 def library():
-    """The loaded library (ctypes), or None; built once per machine."""
+    """The loaded library (ctypes), or None; built once per machine. On loading, its ABA is
+    compared with pin.aba on random states of a random chain: pin.aba runs its own instantiation
+    of the same template, so equal bits are a property of this machine's builds, checked here."""
     path = build()
     if path is None:
         return None
     try:
         lib = ctypes.CDLL(str(path))
     except OSError as e:
-        _Why.reason = f"{path} does not load: {e}"
+        _Why.reason = f"{path} does not load: {first_line(e)}"
         return None
     lib.finger_step_new.restype = _P
     lib.finger_step_new.argtypes = []
     lib.finger_step_load.argtypes = [_P, _P]
     lib.finger_step_load.restype = None
     lib.finger_step_free.argtypes = [_P]
+    lib.finger_step_free.restype = None
     lib.finger_step_constants.argtypes = [_P, _D, _D, _D, ctypes.c_int, ctypes.c_int, _P, _P, _P]
+    lib.finger_step_constants.restype = None
     lib.finger_step.argtypes = [_P, _P]
     lib.finger_step.restype = None
+    lib.finger_step_aba.argtypes = [_P, _P, _P]
+    lib.finger_step_aba.restype = None
+    differs = _aba_differs(lib)
+    if differs:
+        _Why.reason = f"{path} loads, but its ABA differs from pin.aba here ({differs}): the Python step keeps the numbers"
+        return None
     _Why.reason = f"built ({path})"
     return lib
+
+
+def _aba_differs(lib, states=50) -> str | None:
+    """Where the library's ABA and pin.aba part (bit for bit), on a random chain of three revolute-Z
+    joints (placements, inertias, armature, gravity all random), or None."""
+    rng = np.random.default_rng(0)
+    model = pin.Model()
+    for j in range(3):
+        placement = pin.SE3(pin.exp3(rng.normal(size=3)), rng.normal(size=3))
+        joint = model.addJoint(j, pin.JointModelRZ(), placement, f"j{j}")
+        root = rng.normal(size=(3, 3))
+        model.appendBodyToJoint(joint, pin.Inertia(rng.uniform(0.01, 1.0), rng.normal(size=3), root @ root.T + 1e-3 * np.eye(3)),
+                                pin.SE3.Identity())
+    model.armature = rng.uniform(0.0, 0.1, 3)
+    model.gravity.linear = rng.normal(size=3)
+    data = model.createData()
+    chain = NativeChain(lib)
+    chain.load(model)
+    x, out = np.zeros(9), np.zeros(3)
+    for _ in range(states):
+        x[:] = rng.normal(size=9) * (1.0, 1.0, 1.0, 10.0, 10.0, 10.0, 0.1, 0.1, 0.1)
+        lib.finger_step_aba(chain._handle, x.ctypes.data, out.ctypes.data)
+        expected = pin.aba(model, data, x[:3], x[3:6], x[6:], pin.Convention.WORLD)
+        if not np.array_equal(out, expected):
+            return f"at q, v, tau = {x.tolist()}: {out.tolist()} against {expected.tolist()}"
+    return None
 
 
 def chain_for(model):
@@ -215,7 +286,7 @@ class NativeChain:
 
 
 if __name__ == "__main__":
-    # `python -m finger_rl.native_step`: build it now (make install does), and say where it is
-    # (exit 0 either way: without it the Python step runs, so an install does not fail here)
+    # `python -m finger_rl.native_step`: build it now (make install does), load and check it, and
+    # say where it is (exit 0 either way: without it the Python step runs, so an install goes on)
     build(quiet=True)
     print(f"finger_rl native step: {status()}")

@@ -299,9 +299,12 @@ def _checked(num_envs, render_mode, max_episode_steps, autoreset_mode):
         raise FingerRLError(f"the batched env does not render (render_mode={render_mode!r}); render a sub_env(i)")
     if max_episode_steps not in (None, tr.EPISODE_STEPS):  # gymnasium.make_vec passes the spec's
         raise FingerRLError(f"an episode is {tr.EPISODE_STEPS} steps; max_episode_steps={max_episode_steps!r} is not supported")
-    mode = AutoresetMode(autoreset_mode)
+    try:
+        mode = AutoresetMode(autoreset_mode)
+    except ValueError:
+        mode = None
     if mode not in (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP):
-        raise FingerRLError(f"autoreset_mode must be NEXT_STEP or SAME_STEP, got {mode}")
+        raise FingerRLError(f"autoreset_mode must be NEXT_STEP or SAME_STEP, got {autoreset_mode!r}")
     return int(num_envs), mode
 
 

@@ -18,10 +18,11 @@ The noiseless evaluation together against one by one is timed by scripts/bench_e
     python scripts/bench_train.py --floor       # where fast's update goes, per batch size
 
 --floor profiles `fast`'s agent.update (torch.profiler, self time per op) at each batch size
-and prints the share of the matrix multiplies (aten::addmm, aten::mm). Whatever is done to the
-rest, an update of the same algorithm and batch cannot be faster than its multiplies, so
-1 / share is the ceiling of any same-algorithm speed-up; a larger one needs fewer multiplies
-(a smaller batch or fewer updates per env step, scripts/study_utd.py).
+and prints the time in its matrix multiplies (aten::addmm, aten::mm). Whatever is done to the
+rest, an update of the same algorithm and batch cannot take less than its multiplies, so the
+update's unprofiled time over that is an estimate of the most any same-algorithm saving could
+give (the profiled multiplies are the same kernels, timed in the same process); a larger one
+needs fewer multiplies (a smaller batch or fewer updates per env step, scripts/study_utd.py).
 """
 
 from __future__ import annotations
@@ -135,8 +136,9 @@ def floor(batch_sizes):
     print(f"{'batch':>5} {'ms/update':>10} {'profiled':>9} {'multiplies':>11} {'share':>6} {'ceiling':>8}")
     for b in batch_sizes:
         plain, total, multiplies = multiply_share(b)
-        print(f"{b:5d} {plain:10.2f} {total:9.2f} {multiplies:11.2f} {multiplies / total:6.0%} {total / multiplies:7.2f}x", flush=True)
-    print("ceiling: 1 / share, the most any same-algorithm saving could give this batch's update")
+        print(f"{b:5d} {plain:10.2f} {total:9.2f} {multiplies:11.2f} {multiplies / total:6.0%} {plain / multiplies:7.2f}x", flush=True)
+    print("share: of the profiled ops' self time; ceiling: the update's unprofiled ms over its multiplies' ms, an estimate\n"
+          "of the most any same-algorithm saving could give this batch's update")
 
 
 def main(argv=None):

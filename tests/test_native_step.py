@@ -37,6 +37,7 @@ def test_it_is_built_and_in_use():
 @pytest.mark.parametrize("finger", list(FINGERS))
 def test_one_step_equals_the_python_step_bit_for_bit(finger, scale, integrator):
     dyn = FingerDynamics(fg.paper_finger(scale), integrator=integrator, **FINGERS[finger])
+    assert dyn.step_floats.__self__ is dyn._native  # the C++ step, against the Python one below
     rng = np.random.default_rng(zlib.crc32(repr((finger, scale, integrator)).encode()))
     for _ in range(100):  # anywhere, in and out of range, fast and slow
         q, v, tau = rng.uniform(-0.5, 3.5, 3).tolist(), rng.normal(0, 5, 3).tolist(), rng.normal(0, 0.1, 3).tolist()
@@ -71,6 +72,7 @@ def test_a_model_set_later_is_the_one_stepped():
     model = pin.Model(dyn.model)
     model.gravity.linear = np.zeros(3)
     dyn.set_model(model)
+    assert dyn.step_floats.__self__ is dyn._native
     without = dyn.step_floats(q, v, tau)
     assert without != with_gravity
     assert without == FingerDynamics.step_floats(dyn, q, v, tau)
@@ -80,6 +82,30 @@ def test_a_model_that_is_not_the_finger_chain_gets_the_python_step():
     model = pin.Model()
     model.addJoint(0, pin.JointModelRY(), pin.SE3.Identity(), "j1")
     assert native_step.chain_for(model) is None
+
+
+def test_only_rk4_has_it():
+    assert FingerDynamics(integrator="paper")._native is None
+    assert FingerDynamics(integrator="rk4-3")._native is not None
+
+
+@pytest.fixture
+def reloaded():
+    """native_step loads its (cached) library afresh in the test, and again afterwards."""
+    native_step.library.cache_clear()
+    yield
+    native_step.library.cache_clear()
+    assert native_step.library() is not None
+
+
+def test_a_library_whose_aba_is_not_pins_to_the_bit_is_refused(reloaded, monkeypatch):
+    aba = pin.aba
+    monkeypatch.setattr(pin, "aba", lambda *args: aba(*args) * (1.0 + 2**-50))
+    assert native_step.library() is None
+    assert "its ABA differs from pin.aba here" in native_step.status()
+    monkeypatch.undo()
+    native_step.library.cache_clear()
+    assert native_step.library() is not None
 
 
 @pytest.fixture
@@ -107,6 +133,24 @@ def test_without_a_compiler_the_python_step_runs_and_says_why(fresh, monkeypatch
     assert native_step.library() is None
     assert native_step.status() == "no C++ compiler (set $CXX or put c++ on PATH)"
     assert list(fresh.iterdir()) == []
+
+
+def test_a_cache_that_cannot_be_made_leaves_the_python_step(reloaded, monkeypatch, tmp_path):
+    (tmp_path / "a-file").write_text("")
+    monkeypatch.setenv("FINGER_RL_CACHE", str(tmp_path / "a-file" / "cache"))
+    dyn = FingerDynamics()
+    assert dyn._native is None and native_step.status().startswith("it could not be built: ")
+    assert "\n" not in native_step.status()
+
+
+def test_a_killed_build_is_tried_again_next_time(fresh, monkeypatch):
+    killer = fresh / "killed-compiler"
+    killer.write_text("#!/bin/sh\nkill -9 $$\n")
+    killer.chmod(0o755)
+    monkeypatch.setenv("CXX", str(killer))
+    assert native_step.library() is None
+    assert native_step.status() == "its build failed (exit -9)"
+    assert not list(fresh.glob("*.failed")) and not list(fresh.glob("*.so*"))
 
 
 def test_a_failed_build_is_kept_once_and_not_retried(fresh, monkeypatch, capsys):
