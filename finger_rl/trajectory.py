@@ -121,6 +121,10 @@ def read_stream_csv(path) -> np.ndarray:
 
 def _check_weights(w: np.ndarray, what: str) -> np.ndarray:
     """w of shape (2,) or (1000, 2): finite, >= 0, each pair summing to 1 (SelectorError)."""
+    if w.shape == (2,):  # the common case, checked on floats (a controller checks its selector every step)
+        ws, wl = float(w[0]), float(w[1])
+        if math.isfinite(ws) and math.isfinite(wl) and ws >= 0.0 and wl >= 0.0 and abs(ws + wl - 1.0) <= SUM_TOLERANCE:
+            return w
     rows = w.reshape(-1, 2)
     pair = lambda i: f"({rows[i, 0]:g}, {rows[i, 1]:g})"  # noqa: E731
     where = (lambda i: "") if w.ndim == 1 else (lambda i: f" at step {i + 1}")
