@@ -132,7 +132,7 @@ def _wait_for(predicate, proc, timeout=120):
     assert predicate()
 
 
-@pytest.mark.heavy(14)
+@pytest.mark.heavy(6)
 def test_sigterm_checkpoints_and_exits_cleanly(rl_only, tmp_path):
     out = tmp_path / "run"
     proc = _start(rl_only, out)
