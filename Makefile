@@ -16,8 +16,9 @@ $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	# uv installs the same versions as pip in half its time here (it compiles the .pyc files on every core)
 	$(PY) -m pip install --quiet "uv>=0.13,<0.14"
-	# exactly torch 2.13.0's CPU wheel (on this disk), resolved with the rest; "+cpu" so that a machine
-	# without it stops here instead of downloading the multi-GB CUDA build
+	# exactly torch 2.13.0's CPU wheel (on this disk) first, and pinned again with the rest; "+cpu" so
+	# that a machine without it stops here instead of downloading the multi-GB CUDA build
+	$(UV_INSTALL) "torch==2.13.0+cpu"
 	$(UV_INSTALL) "torch==2.13.0+cpu" -e ".[test,sweep,sb3,export,demos,hand]"
 	# the control step in C++ around Pinocchio's ABA, built once into ~/.cache/finger_rl (the Python step runs without it)
 	$(PY) -m finger_rl.native_step
