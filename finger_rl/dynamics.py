@@ -96,6 +96,7 @@ class FingerDynamics:
         self._own_model = None
         self.integrator = integrator
         self._method, self._substeps = parse_integrator(integrator)
+        self._lean = self._method == "rk4"  # step_floats' own RK4 (and the C++ step's); else generic_step
         self.damping = _passive(damping, "damping")
         self.stiffness = _passive(stiffness, "stiffness")
         self.mass_factors, self.inertia_factors = np.ones(3), np.ones(3)
@@ -133,7 +134,7 @@ class FingerDynamics:
         Edit a model before passing it in, since the C++ step copies it here."""
         self._model, self.data = model, model.createData()
         # the same step in C++ (its model reloaded in place where it has one), or None
-        if not (self._native_on and self._method == "rk4"):
+        if not (self._native_on and self._lean):
             self._native = None
         elif self._native is None or not self._native.load(model):
             self._native = native_step.chain_for(model)
@@ -144,7 +145,7 @@ class FingerDynamics:
         the same numbers. Returns whether the C++ one is in use."""
         self._native_on = bool(on)
         self.set_model(self._model)
-        return self._native is not None and self._lean
+        return self._native is not None
 
     def set_passive(self, damping, stiffness):
         self.damping, self.stiffness = _passive(damping, "damping"), _passive(stiffness, "stiffness")
@@ -169,8 +170,7 @@ class FingerDynamics:
         self._passive_on = bool(self.damping.any() or self.stiffness.any())
         self._b = (self.damping * (k.inv_s4 / k.sqrt_s)).tolist()  # passive torque in unit time, / s^4
         self._c = (self.stiffness * k.inv_s4).tolist()
-        self._lean = self._method == "rk4"
-        native = self._native if self._lean else None
+        native = self._native  # (None unless the integrator is RK4)
         if native is not None and type(self).step_floats is FingerDynamics.step_floats:  # (a subclass's own stays)
             # the C++ step takes this method's place on the instance: the same numbers, bit for
             # bit (tests/test_native_step.py); FingerDynamics.step_floats(self, ...) is the Python one

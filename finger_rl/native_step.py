@@ -25,7 +25,6 @@ import fcntl
 import functools
 import hashlib
 import os
-import shutil
 import struct
 import subprocess
 import sys
@@ -37,6 +36,7 @@ import numpy as np
 import pinocchio as pin
 
 from finger_rl.io import first_line
+from finger_rl.toolchain import cache_root, find_compiler
 
 SOURCE = Path(__file__).with_name("native_step.cpp")
 # the pin wheel's compile definitions (lib/cmake/pinocchio/pinocchioTargets.cmake); no -march and
@@ -66,22 +66,6 @@ def _prefix() -> Path:
     return Path(pin.__file__).resolve().parents[4]
 
 
-def _cache_dir() -> Path:
-    """$FINGER_RL_CACHE, else $XDG_CACHE_HOME/finger_rl, else ~/.cache/finger_rl (a temporary
-    folder's where there is no home), as an absolute path."""
-    root = os.environ.get("FINGER_RL_CACHE")
-    if not root:
-        base = os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache")
-        root = os.path.join(tempfile.gettempdir(), "finger_rl-cache") if base.startswith("~") else os.path.join(base, "finger_rl")
-    return Path(root).resolve()
-
-
-def _compiler() -> list | None:
-    cxx = os.environ.get("CXX", "").split()
-    found = shutil.which(cxx[0]) if cxx else shutil.which("c++")
-    return [found, *cxx[1:]] if found else None
-
-
 def _command(cxx, prefix: Path, out: Path) -> list:
     return [*cxx, *FLAGS, f"-I{prefix / 'include'}", f"-I{prefix / 'include' / 'eigen3'}", str(SOURCE), "-o", str(out),
             f"-L{prefix / 'lib'}", "-lpinocchio_default", f"-Wl,-rpath,{prefix / 'lib'}"]
@@ -89,7 +73,7 @@ def _command(cxx, prefix: Path, out: Path) -> list:
 
 def _target(prefix: Path) -> Path:
     key = hashlib.sha256(SOURCE.read_bytes() + repr((FLAGS, pin.__version__, str(prefix))).encode()).hexdigest()[:16]
-    return _cache_dir() / f"native_step-{key}.so"
+    return cache_root() / f"native_step-{key}.so"
 
 
 def _missing(prefix: Path) -> str | None:
@@ -100,7 +84,7 @@ def _missing(prefix: Path) -> str | None:
     for path, what in needs:
         if not path.is_file():
             return f"no {path}: {what}"
-    return None if _compiler() else "no C++ compiler (set $CXX or put c++ on PATH)"
+    return None if find_compiler("CXX", "c++") else "no C++ compiler (set $CXX or put c++ on PATH)"
 
 
 def build(quiet: bool = False) -> Path | None:
@@ -149,7 +133,7 @@ def _build(quiet):
         fd, tmp = tempfile.mkstemp(dir=target.parent, suffix=".so.tmp")
         os.close(fd)
         try:
-            run = subprocess.run(_command(_compiler(), prefix, Path(tmp)), capture_output=True, text=True, errors="replace",
+            run = subprocess.run(_command(find_compiler("CXX", "c++"), prefix, Path(tmp)), capture_output=True, text=True, errors="replace",
                                  timeout=BUILD_TIMEOUT_S)
             if run.returncode != 0:
                 if run.returncode > 0:  # the compiler's own verdict; a kill (OOM, signal) is tried again next time

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from finger_rl.io import first_line
+from finger_rl.toolchain import cache_root
 
 BACKENDS = ("auto", "c", "onnx", "torch")
 FAST_FLAGS = ("-std=c99", "-O3", "-march=native")
@@ -42,8 +43,8 @@ class PolicyBackend:
 
 
 def cache_dir() -> Path:
-    """Where built C policies are kept between runs: $FINGER_RL_CACHE, else ~/.cache/finger_rl."""
-    return Path(os.environ.get("FINGER_RL_CACHE") or Path.home() / ".cache" / "finger_rl") / "cpolicy"
+    """Where built C policies are kept between runs: the cpolicy folder of toolchain.cache_root()."""
+    return cache_root() / "cpolicy"
 
 
 def _cached_shared(src_dir: Path, flags) -> Path:

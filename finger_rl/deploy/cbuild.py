@@ -10,13 +10,13 @@ from __future__ import annotations
 
 import ctypes
 import os
-import shlex
 import shutil
 import subprocess
 from pathlib import Path
 
 import numpy as np
 
+from finger_rl import toolchain
 from finger_rl.deploy.csource import FUNCTION, HEADER, SOURCE
 from finger_rl.export import ExportError
 
@@ -43,13 +43,7 @@ int main(void)
 
 def find_compiler() -> list | None:
     """The C compiler command (a list, $CC may carry flags), or None if there is none."""
-    cc = os.environ.get("CC", "").strip()
-    if cc:
-        words = shlex.split(cc)
-        found = shutil.which(words[0])
-        return [found, *words[1:]] if found else None
-    found = shutil.which("cc")
-    return [found] if found else None
+    return toolchain.find_compiler("CC", "cc")
 
 
 def _compile(args, what):
