@@ -25,11 +25,16 @@ struct Chain {
   double b[3] = {0, 0, 0}, c[3] = {0, 0, 0}, rest[3] = {0, 0, 0};
 };
 
+// ABA on the arguments as they are
+inline const Eigen::VectorXd& aba(Chain& k) {
+  return pinocchio::aba(k.model, k.data, Arg(k.q), Arg(k.v), Arg(k.tau), pinocchio::Convention::WORLD);
+}
+
 // q, v are already in the arguments; with the passive joints, the torque is drive - b v - c (q - rest)
 inline const Eigen::VectorXd& accel(Chain& k, const double* drive) {
   if (k.passive)
     for (int i = 0; i < 3; ++i) k.tau[i] = drive[i] - k.b[i] * k.v[i] - k.c[i] * (k.q[i] - k.rest[i]);
-  return pinocchio::aba(k.model, k.data, Arg(k.q), Arg(k.v), Arg(k.tau), pinocchio::Convention::WORLD);
+  return aba(k);
 }
 
 }  // namespace
@@ -82,7 +87,7 @@ void finger_step_free(void* chain) { delete static_cast<Chain*>(chain); }
 void finger_step_aba(void* chain, const double* x, double* out) {
   Chain& k = *static_cast<Chain*>(chain);
   for (int i = 0; i < 3; ++i) k.q[i] = x[i], k.v[i] = x[3 + i], k.tau[i] = x[6 + i];
-  const Eigen::VectorXd& a = pinocchio::aba(k.model, k.data, Arg(k.q), Arg(k.v), Arg(k.tau), pinocchio::Convention::WORLD);
+  const Eigen::VectorXd& a = aba(k);
   for (int i = 0; i < 3; ++i) out[i] = a[i];
 }
 
