@@ -35,3 +35,7 @@ class CheckpointError(FingerRLError, ValueError):
 
 class OutputError(FingerRLError, OSError):
     """An output path that cannot be written."""
+
+
+class ExportError(FingerRLError, ValueError):
+    """An unknown export format, a missing exporter, or an export that disagrees with torch."""

@@ -27,22 +27,13 @@ CHECK_OBSERVATIONS observations; it must agree with the torch policy (its action
 TOLERANCE_NM. The file is then written atomically. Where it came from (source, config, algo)
 is stored in the file: TorchScript's extra file META_FILE, ONNX's metadata_props.
 
-TorchScript is traced, then frozen and optimised by torch.jit.optimize_for_inference (plain aten
-ops, loadable by any torch). torch 2.13 marks torch.jit deprecated but supports it; the
-deprecation warning is silenced here. ONNX uses torch.onnx.export with a dynamic batch axis:
-the torch.export-based exporter when onnxscript is installed, else the TorchScript-based one.
+How each format is written and loaded back (TorchScript traced and frozen, ONNX through either
+torch.onnx exporter) is in finger_rl.export_formats; its names are importable from here as before.
 """
 
 from __future__ import annotations
 
-import contextlib
 import copy
-import importlib
-import io
-import json
-import logging
-import tempfile
-import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -51,22 +42,17 @@ import torch
 from torch import nn
 
 from finger_rl import finger as fg
-from finger_rl.errors import FingerRLError
+from finger_rl.errors import ExportError
+from finger_rl.export_formats import (INPUT_NAME, OUTPUT_NAME, onnx_bytes, onnx_exporter, onnx_runner, require, torchscript_bytes,
+                                      torchscript_runner)
+from finger_rl.export_formats import INSTALL_HINT, META_FILE, ONNX_OPSET, load_exported, onnx_session, read_metadata  # noqa: F401 (as before)
 from finger_rl.io import atomic_write_bytes, first_line
 
 FORMATS = ("torchscript", "onnx")
 EXPORT_FORMAT = "finger_rl/exported-policy-v1"
-INPUT_NAME, OUTPUT_NAME = "observation", "torque"
-META_FILE = "finger_rl.json"  # TorchScript extra file with the metadata
-ONNX_OPSET = 18
 TOLERANCE_NM = 1e-6
 CHECK_OBSERVATIONS = 512
 CHECK_SCALES = (0.9, 1.0, 1.1, 1.25)  # the 9th input of the check observations, for observe_scale policies
-INSTALL_HINT = "pip install .[export]"
-
-
-class ExportError(FingerRLError, ValueError):
-    """An unknown export format, a missing exporter, or an export that disagrees with torch."""
 
 
 class TorquePolicy(nn.Module):
@@ -197,134 +183,6 @@ def _policy_torque(policy, obs) -> np.ndarray:
     return TORQUE_SCALE * np.clip(policy(obs[:, :8], scale=scale), -1.0, 1.0)
 
 
-def onnx_exporter() -> str:
-    """Which torch.onnx exporter export_policy uses here: "dynamo" if onnxscript is installed,
-    else "torchscript"."""
-    try:
-        importlib.import_module("onnxscript")
-    except ImportError:
-        return "torchscript"
-    return "dynamo"
-
-
-def _require(module: str, what: str):
-    try:
-        return importlib.import_module(module)
-    except ImportError:
-        raise ExportError(f"{what} needs the {module} package, which is not installed: {INSTALL_HINT}") from None
-
-
-# -- the two formats: bytes of the file, and a numpy callable loaded back from them ---------------------
-def _torchscript_bytes(module, example, metadata) -> bytes:
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", DeprecationWarning)
-        # optimize_for_inference freezes the traced module and pre-transposes the Linear weights
-        frozen = torch.jit.optimize_for_inference(torch.jit.trace(module, example))
-        buffer = io.BytesIO()
-        torch.jit.save(frozen, buffer, _extra_files={META_FILE: json.dumps(metadata)})
-    return buffer.getvalue()
-
-
-def _torchscript_runner(data: bytes):
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", DeprecationWarning)
-        module = torch.jit.load(io.BytesIO(data))
-
-    def run(obs):
-        with torch.inference_mode():
-            return module(torch.from_numpy(np.ascontiguousarray(obs, np.float32))).numpy()
-
-    return run
-
-
-def onnx_bytes(module, example, metadata: dict, exporter: str) -> bytes:
-    """`module` (any torch module taking one (N, inputs) float32 tensor) as a serialized,
-    checked ONNX model with a dynamic batch axis, `metadata` stored as JSON model properties.
-    export_policy uses it on FoldedTorquePolicy; scripts/bench_policy.py on TorquePolicy."""
-    onnx = _require("onnx", "ONNX export")
-    with tempfile.TemporaryDirectory() as tmp, warnings.catch_warnings(), _quiet_torch_onnx():
-        warnings.simplefilter("ignore")
-        path = Path(tmp) / "policy.onnx"
-        if exporter == "dynamo":
-            program = torch.onnx.export(module, (example,), dynamo=True, input_names=[INPUT_NAME], output_names=[OUTPUT_NAME],
-                                        dynamic_shapes=({0: torch.export.Dim("batch")},), opset_version=ONNX_OPSET, verbose=False)
-            program.save(path, external_data=False)
-        else:
-            torch.onnx.export(module, (example,), path, dynamo=False, input_names=[INPUT_NAME], output_names=[OUTPUT_NAME],
-                              dynamic_axes={INPUT_NAME: {0: "batch"}, OUTPUT_NAME: {0: "batch"}}, opset_version=ONNX_OPSET)
-        model = onnx.load(path)
-    onnx.helper.set_model_props(model, {key: json.dumps(value) for key, value in metadata.items()})
-    onnx.checker.check_model(model)
-    return model.SerializeToString()
-
-
-@contextlib.contextmanager
-def _quiet_torch_onnx():
-    """The exporters print progress to stdout and log notes (e.g. about torchvision) to stderr."""
-    logger = logging.getLogger("torch.onnx")
-    level = logger.level
-    logger.setLevel(logging.ERROR)
-    try:
-        with contextlib.redirect_stdout(io.StringIO()):
-            yield
-    finally:
-        logger.setLevel(level)
-
-
-def onnx_session(data, threads: int = 1):
-    """An onnxruntime CPU session for ONNX bytes or a path, on `threads` intra- and inter-op threads."""
-    ort = _require("onnxruntime", "Running an ONNX export")
-    if not isinstance(data, bytes):
-        data = Path(data).read_bytes()
-    options = ort.SessionOptions()
-    options.intra_op_num_threads = threads
-    options.inter_op_num_threads = threads
-    return ort.InferenceSession(data, options, providers=["CPUExecutionProvider"])
-
-
-def _onnx_runner(data: bytes, threads: int = 1):
-    session = onnx_session(data, threads)
-
-    def run(obs):
-        return session.run(None, {INPUT_NAME: np.ascontiguousarray(obs, np.float32)})[0]
-
-    return run
-
-
-def load_exported(path, threads: int = 1):
-    """A numpy callable (N, 8) float32 -> (N, 3) torque in N m for an exported file (TorchScript
-    if it is a zip archive, else ONNX); for tests, benchmarks and tools."""
-    data = Path(path).read_bytes()
-    if _is_onnx(data):
-        return _onnx_runner(data, threads)
-    return _torchscript_runner(data)
-
-
-def read_metadata(path) -> dict:
-    """The metadata an export carries (source, config, algo, units ...)."""
-    data = Path(path).read_bytes()
-    if _is_onnx(data):
-        onnx = _require("onnx", "Reading an ONNX export")
-        model = onnx.load_from_string(data)
-        return {p.key: _json_or_text(p.value) for p in model.metadata_props}
-    extra = {META_FILE: ""}
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", DeprecationWarning)
-        torch.jit.load(io.BytesIO(data), _extra_files=extra)
-    return json.loads(extra[META_FILE])
-
-
-def _json_or_text(text):
-    try:
-        return json.loads(text)
-    except ValueError:
-        return text
-
-
-def _is_onnx(data: bytes) -> bool:
-    return not data.startswith(b"PK")  # TorchScript files are zip archives; ONNX is a protobuf
-
-
 # -- the export ---------------------------------------------------------------------------------------------
 def export_policy(source, fmt: str, out, exporter: str | None = None, policy=None) -> ExportResult:
     """Export the policy of `source` (a run directory, a checkpoint or policy file, or
@@ -339,13 +197,13 @@ def export_policy(source, fmt: str, out, exporter: str | None = None, policy=Non
     if fmt not in FORMATS:
         raise ExportError(f"unknown export format {fmt!r}; use one of {', '.join(FORMATS)}")
     if fmt == "onnx":
-        _require("onnx", "ONNX export")
-        _require("onnxruntime", "Checking an ONNX export")
+        require("onnx", "ONNX export")
+        require("onnxruntime", "Checking an ONNX export")
         exporter = exporter or onnx_exporter()
         if exporter not in ("dynamo", "torchscript"):
             raise ExportError(f"unknown ONNX exporter {exporter!r}; use dynamo or torchscript")
         if exporter == "dynamo":
-            _require("onnxscript", "The dynamo ONNX exporter")
+            require("onnxscript", "The dynamo ONNX exporter")
     else:
         exporter = "torch.jit.trace+optimize_for_inference"
     from finger_rl.deploy import network as nw
@@ -387,8 +245,8 @@ def export_policy(source, fmt: str, out, exporter: str | None = None, policy=Non
     example = torch.from_numpy(np.ascontiguousarray(obs[:2], np.float32))
     try:
         with torch.no_grad():
-            data = _torchscript_bytes(module, example, metadata) if fmt == "torchscript" else onnx_bytes(module, example, metadata, exporter)
-        run = _torchscript_runner(data) if fmt == "torchscript" else _onnx_runner(data)
+            data = torchscript_bytes(module, example, metadata) if fmt == "torchscript" else onnx_bytes(module, example, metadata, exporter)
+        run = torchscript_runner(data) if fmt == "torchscript" else onnx_runner(data)
     except ExportError:
         raise
     except Exception as exc:  # the exporters raise many types; say which one failed, in one line
