@@ -1,10 +1,139 @@
-"""The task: fingertip trajectory tracking as a Gymnasium environment (the batched one is in
-finger_rl.vector_env).
+"""The task: fingertip trajectory tracking as a Gymnasium environment, FingerTrajectoryEnv (the
+batched one is in finger_rl.vector_env). This docstring is its manual, in Gymnasium's form.
 
+An agent drives the three joint torques of an index finger so its tip follows a desired path.
+
+The planar three-phalanx finger of Rubio et al. (Robotics 2025) starts fully extended and
+must flex along a sinusoidal or a linear joint path, or a blend of them, in 1 s. Every
+40 ms the fingertip is given a new target, the desired position at the end of that window.
+
+## Selector and selector streams
+The selector weights (w_s, w_l) >= 0, w_s + w_l = 1, blend the two paths. They may move: a
+stream gives w(k) for each step k = 1..1000 (t_k = k ms), and the desired angles are the
+blend in force then, theta_d(t_k) = w_s(k) theta_sin(t_k) + w_l(k) theta_lin(t_k). The
+target during step k is the desired fingertip at t_j = 40 ms ceil(k / 40), blended with the
+weights w(j) of that instant. A stream is a (1000, 2) array (row k-1 = w(k)), a named stream
+of finger_rl.trajectory.STREAMS ("ramp", "swing", "step", with ends and time, e.g.
+"swing:linear->M5050@0.25"), or a CSV file path (1000 rows "w_s,w_l", optional header line
+and '#' comments). A constant selector is the stream w(k) = w. Weights that are negative,
+non-finite or do not sum to 1 (within 1e-6), and streams of another shape, raise
+SelectorError (a ValueError) at construction or reset.
+
+## Action space
+Box(-1, 1, (3,), float32). Joint torque tau = 0.1 a N m, held for one 1 ms step.
+Out-of-range actions are clipped to [-1, 1]; NaN or inf raises ValueError.
+
+| index | action            | torque       |
+|-------|-------------------|--------------|
+| 0     | joint 1 (MCP)     | 0.1 a0 N m   |
+| 1     | joint 2 (PIP)     | 0.1 a1 N m   |
+| 2     | joint 3 (DIP)     | 0.1 a2 N m   |
+
+## Observation space
+Box(8), float64: exactly the paper's network inputs, unnormalized; Box(9) with
+observe_scale=True.
+
+| index | observation                               | range        | unit  |
+|-------|-------------------------------------------|--------------|-------|
+| 0     | w_s, selector weight of the sinusoidal path | [0, 1]      | -     |
+| 1     | w_l, selector weight of the linear path   | [0, 1]       | -     |
+| 2     | theta1, phalanx 1 from x0 (rest pi/2)     | [pi/2, pi]*  | rad   |
+| 3     | theta2, relative to phalanx 1             | [0, pi/2]*   | rad   |
+| 4     | theta3, relative to phalanx 2             | [0, pi/2]*   | rad   |
+| 5-7   | theta_dot 1-3                             | +-2e4**      | rad/s |
+| 8     | the finger's scale (observe_scale=True)   | [0.5, 2]     | -     |
+
+(*) the joint range; leaving it ends the episode. The space's bounds are the range +-20 rad,
+since the failing step is observed: one 1 ms step at under 2e4 rad/s moves less than that.
+(**) VELOCITY_BOUND, a physical bound: no finger within the 0.1 N m effort limit came near
+it (the fastest found, bang-bang at scale 0.5, reached 8.9e3 rad/s). The weights are those of the current
+step, the one the next action is held for: w(k+1) after k steps, w(1) at reset and w(1000)
+after the last step. Angles and velocities are what the sensors read (below).
+
+## A finger that is not quite the model
+Options (constructor arguments and reset options) for a finger and sensors unlike Table 1;
+each is a fixed value or a range (lo, hi) drawn from `self.np_random` at every reset. The
+table, the units and the forms are in finger_rl.variations. In short:
+- mass_factors, inertia_factors: per phalanx (proximal, medial, distal), e.g. (1, 1, 1.2)
+  for a distal phalanx 20 % heavier, or (0.8, 1.2) for U(0.8, 1.2) per phalanx;
+- damping, stiffness: as below, or a range such as ("none", "physiological");
+- angle_noise (rad), velocity_noise (rad/s): the std of Gaussian noise on each observed
+  angle and velocity, drawn at every step;
+- observation_delay: the observed angles and velocities are those of that many steps ago
+  (the start before the episode); action_delay: an action acts that many steps later (the
+  first action acts until then), in whole steps;
+- scale: also a range, e.g. (0.9, 1.25).
+The episode's values are `env.variation` (a variations.Variation) and `info["variation"]`
+at reset: a computed-torque demonstrator for the true finger is
+`ComputedTorqueController(...).reset(selector=env.selector, variation=env.variation)`.
+Before the first reset the finger has the middle of each range.
+
+## Rewards
+In range (SPEC Eq. 14): r = 5 exp(ln(0.001)/0.2 |e|) - 5, e = target - fingertip in m, so
+r = 0 at zero error and r -> -5 far away. When any joint leaves its range (Eq. 11):
+r = 10 exp(ln(0.001)/0.5 |E|) - 20, E the per-joint excess in rad, in [-20, -10], and the
+episode terminates. `info` carries the terms. The reward uses the true state.
+
+With failure_cost="steps_left" (the learnable variant) a failure also costs the worst
+in-range reward for each step it cut off, discounted: r = Eq. 11 - 5 (1 - gamma^left) /
+(1 - gamma), left = 1000 - k, gamma = `discount` (0.99). Leaving the range on purpose then
+never pays, even for an agent that masks the value of terminal states (SPEC §7).
+
+## Starting state
+theta = (pi/2, 0, 0), theta_dot = 0: at rest, on the lower edge of all three ranges. With
+`init_noise` > 0, each angle is raised by U(0, min(init_noise, w)) rad, w the width of its
+range, so it stays in range (at most on the upper edge).
+
+## Episode end
+terminated: a joint left its range (`info["failure"]` is True).
+truncated: 1000 steps (1 s) completed.
+step() after either raises FingerRLError until reset().
+
+## Rendering
+render_mode="rgb_array": render() returns a 320x320 RGB frame of the finger, its desired
+fingertip path and the current target (matplotlib, no window). metadata["render_fps"] is 50,
+so a video of every 1 ms step (gymnasium.wrappers.RecordVideo) plays 20x slowed down.
+
+## Arguments
+- selector: "sinusoidal", "linear", "M2575", "M5050", "M7525", weights (w_s, w_l) >= 0
+  summing to 1, or a stream (above) (default "sinusoidal").
+- scale: uniform finger scale, 0.5-2.0 (default 1.0; the paper used 0.9-1.25).
+- inertia: "paper" (Table 1) or "mesh" (trimesh), default the finger's own.
+- integrator: finger_rl.dynamics.DEFAULT_INTEGRATOR or "paper" (RK 5(4) at 1e-5 s).
+- finger: a finger_rl.finger.Finger (default the paper preset).
+- damping, stiffness: the passive joint torque -b theta_dot - k (theta - rest). Each is three
+  values (MCP, PIP, DIP), in N m s/rad and N m/rad about rest, one value for all joints, or a
+  preset name from finger_rl.finger.PASSIVE_PRESETS: "none" (0, the paper's setting and the
+  default) or "physiological" (the relaxed human index finger; sources in finger.py), e.g.
+  `damping="physiological", stiffness="physiological"`. Negative or non-finite values raise
+  finger_rl.finger.PassiveError.
+- init_noise: rad, default 0.
+- mass_factors, inertia_factors, angle_noise, velocity_noise, observation_delay,
+  action_delay: above (defaults 1, 1, 0, 0, 0, 0: the model itself, ideal sensors).
+- observe_scale: append the scale to the observation (default False).
+- failure_cost: "paper" (Eq. 11, default) or "steps_left" (above); discount: its gamma.
+- gravity_compensation: add the finger's own gravity torque g(q) (N m, the current
+  episode's finger) to the action's 0.1 a N m; the sum is clipped to +-0.1 N m. Zero action
+  then holds the finger still (default False).
+- render_mode: None or "rgb_array".
+The registered id finger_rl/FingerTrajectoryLearnable-v0 is this env with
+failure_cost="steps_left" and gravity_compensation=True, for standard RL libraries.
+`reset(options={...})` takes selector, init_noise and any of the variation options; they
+replace the constructor's from then on.
+
+## Version history
+- v0: the paper's task (Rubio et al. 2025), 8-number observation, waypoints every 40 ms.
+  Later additions keep the default task's numbers: selector streams; mass and inertia
+  factors, sensor noise, delays and ranges of them (domain randomisation); observe_scale;
+  set_state(q, v, step_count); step() after termination raises; init_noise clipped to the
+  range; finite observation bounds; rgb_array rendering; the learnable variant's options.
+
+## Where the parts are
 The reward (SPEC §5) and the range rule are functions in finger_rl.reward that work on a scalar
 or on a batch, so the single env, the batched env, evaluation and tests all use the same ones;
-they are importable from here as before. The observation space and the start state are here,
-for both envs; the target schedule (waypoint_targets) is in finger_rl.trajectory.
+they are importable from here as before. The observation space, the start state and the checks
+of what both envs are given are in finger_rl.env_checks (also importable from here); the target
+schedule (waypoint_targets) is in finger_rl.trajectory.
 """
 
 from __future__ import annotations
@@ -19,161 +148,23 @@ from finger_rl import dynamics as dy
 from finger_rl import finger as fg
 from finger_rl import trajectory as tr
 from finger_rl import variations as va
-from finger_rl.env_checks import (ANGLE_MARGIN, TORQUE_SCALE, VELOCITY_BOUND, action_floats, check_learnable, check_state,
-                                  check_step_count, clip_torque, nonnegative)
+from finger_rl.env_checks import (ANGLE_MARGIN, TORQUE_SCALE, VELOCITY_BOUND, action_floats, check_learnable, check_state,  # noqa: F401
+                                  check_step_count, clip_torque, nonnegative, observation_space, start_state)
 from finger_rl.errors import FingerRLError
 from finger_rl.reward import (FAIL_RATE, FAILURE_REWARD_RANGE, TRACK_RATE, WORST_TRACKING_REWARD, failure_charge,  # noqa: F401
-                              failure_reward, range_excess, tracking_reward)
+                              failure_reward, range_excess, reward_1, tracking_reward)
 from finger_rl.trajectory import waypoint_targets  # noqa: F401 (importable from here as before)
 
 RESET_OPTIONS = ("selector", "init_noise") + va.OPTIONS
-_LOWER, _UPPER = tuple(fg.JOINT_LOWER.tolist()), tuple(fg.JOINT_UPPER.tolist())
 _STEPS, _DT = tr.EPISODE_STEPS, tr.CONTROL_DT
-
-
-def observation_space(observe_scale=False):
-    low = np.concatenate([[0.0, 0.0], fg.JOINT_LOWER - ANGLE_MARGIN, np.full(3, -VELOCITY_BOUND)])
-    high = np.concatenate([[1.0, 1.0], fg.JOINT_UPPER + ANGLE_MARGIN, np.full(3, VELOCITY_BOUND)])
-    if observe_scale:
-        low, high = np.append(low, fg.SCALE_MIN), np.append(high, fg.SCALE_MAX)
-    return spaces.Box(low, high, dtype=np.float64)
-
-
-def start_state(rng, noise):
-    """The start: rest, each angle raised by U(0, min(noise, its range's width)) rad when
-    noise > 0, so it stays in range (on the upper edge at most)."""
-    if noise <= 0:
-        return fg.REST.copy()
-    return fg.REST + rng.uniform(0.0, np.minimum(noise, fg.JOINT_UPPER - fg.JOINT_LOWER), 3)
 
 
 class FingerTrajectoryEnv(gym.Env):
     """Drive the three joint torques of an index finger so its tip follows a desired path.
 
-    The planar three-phalanx finger of Rubio et al. (Robotics 2025) starts fully extended and
-    must flex along a sinusoidal or a linear joint path, or a blend of them, in 1 s. Every
-    40 ms the fingertip is given a new target, the desired position at the end of that window.
-
-    ## Selector and selector streams
-    The selector weights (w_s, w_l) >= 0, w_s + w_l = 1, blend the two paths. They may move: a
-    stream gives w(k) for each step k = 1..1000 (t_k = k ms), and the desired angles are the
-    blend in force then, theta_d(t_k) = w_s(k) theta_sin(t_k) + w_l(k) theta_lin(t_k). The
-    target during step k is the desired fingertip at t_j = 40 ms ceil(k / 40), blended with the
-    weights w(j) of that instant. A stream is a (1000, 2) array (row k-1 = w(k)), a named stream
-    of finger_rl.trajectory.STREAMS ("ramp", "swing", "step", with ends and time, e.g.
-    "swing:linear->M5050@0.25"), or a CSV file path (1000 rows "w_s,w_l", optional header line
-    and '#' comments). A constant selector is the stream w(k) = w. Weights that are negative,
-    non-finite or do not sum to 1 (within 1e-6), and streams of another shape, raise
-    SelectorError (a ValueError) at construction or reset.
-
-    ## Action space
-    Box(-1, 1, (3,), float32). Joint torque tau = 0.1 a N m, held for one 1 ms step.
-    Out-of-range actions are clipped to [-1, 1]; NaN or inf raises ValueError.
-
-    | index | action            | torque       |
-    |-------|-------------------|--------------|
-    | 0     | joint 1 (MCP)     | 0.1 a0 N m   |
-    | 1     | joint 2 (PIP)     | 0.1 a1 N m   |
-    | 2     | joint 3 (DIP)     | 0.1 a2 N m   |
-
-    ## Observation space
-    Box(8), float64: exactly the paper's network inputs, unnormalized; Box(9) with
-    observe_scale=True.
-
-    | index | observation                               | range        | unit  |
-    |-------|-------------------------------------------|--------------|-------|
-    | 0     | w_s, selector weight of the sinusoidal path | [0, 1]      | -     |
-    | 1     | w_l, selector weight of the linear path   | [0, 1]       | -     |
-    | 2     | theta1, phalanx 1 from x0 (rest pi/2)     | [pi/2, pi]*  | rad   |
-    | 3     | theta2, relative to phalanx 1             | [0, pi/2]*   | rad   |
-    | 4     | theta3, relative to phalanx 2             | [0, pi/2]*   | rad   |
-    | 5-7   | theta_dot 1-3                             | +-2e4**      | rad/s |
-    | 8     | the finger's scale (observe_scale=True)   | [0.5, 2]     | -     |
-
-    (*) the joint range; leaving it ends the episode. The space's bounds are the range +-20 rad,
-    since the failing step is observed: one 1 ms step at under 2e4 rad/s moves less than that.
-    (**) VELOCITY_BOUND, a physical bound: no finger within the 0.1 N m effort limit came near
-    it (the fastest found, bang-bang at scale 0.5, reached 8.9e3 rad/s). The weights are those of the current
-    step, the one the next action is held for: w(k+1) after k steps, w(1) at reset and w(1000)
-    after the last step. Angles and velocities are what the sensors read (below).
-
-    ## A finger that is not quite the model
-    Options (constructor arguments and reset options) for a finger and sensors unlike Table 1;
-    each is a fixed value or a range (lo, hi) drawn from `self.np_random` at every reset. The
-    table, the units and the forms are in finger_rl.variations. In short:
-    - mass_factors, inertia_factors: per phalanx (proximal, medial, distal), e.g. (1, 1, 1.2)
-      for a distal phalanx 20 % heavier, or (0.8, 1.2) for U(0.8, 1.2) per phalanx;
-    - damping, stiffness: as below, or a range such as ("none", "physiological");
-    - angle_noise (rad), velocity_noise (rad/s): the std of Gaussian noise on each observed
-      angle and velocity, drawn at every step;
-    - observation_delay: the observed angles and velocities are those of that many steps ago
-      (the start before the episode); action_delay: an action acts that many steps later (the
-      first action acts until then), in whole steps;
-    - scale: also a range, e.g. (0.9, 1.25).
-    The episode's values are `env.variation` (a variations.Variation) and `info["variation"]`
-    at reset: a computed-torque demonstrator for the true finger is
-    `ComputedTorqueController(...).reset(selector=env.selector, variation=env.variation)`.
-    Before the first reset the finger has the middle of each range.
-
-    ## Rewards
-    In range (SPEC Eq. 14): r = 5 exp(ln(0.001)/0.2 |e|) - 5, e = target - fingertip in m, so
-    r = 0 at zero error and r -> -5 far away. When any joint leaves its range (Eq. 11):
-    r = 10 exp(ln(0.001)/0.5 |E|) - 20, E the per-joint excess in rad, in [-20, -10], and the
-    episode terminates. `info` carries the terms. The reward uses the true state.
-
-    With failure_cost="steps_left" (the learnable variant) a failure also costs the worst
-    in-range reward for each step it cut off, discounted: r = Eq. 11 - 5 (1 - gamma^left) /
-    (1 - gamma), left = 1000 - k, gamma = `discount` (0.99). Leaving the range on purpose then
-    never pays, even for an agent that masks the value of terminal states (SPEC §7).
-
-    ## Starting state
-    theta = (pi/2, 0, 0), theta_dot = 0: at rest, on the lower edge of all three ranges. With
-    `init_noise` > 0, each angle is raised by U(0, min(init_noise, w)) rad, w the width of its
-    range, so it stays in range (at most on the upper edge).
-
-    ## Episode end
-    terminated: a joint left its range (`info["failure"]` is True).
-    truncated: 1000 steps (1 s) completed.
-    step() after either raises FingerRLError until reset().
-
-    ## Rendering
-    render_mode="rgb_array": render() returns a 320x320 RGB frame of the finger, its desired
-    fingertip path and the current target (matplotlib, no window). metadata["render_fps"] is 50,
-    so a video of every 1 ms step (gymnasium.wrappers.RecordVideo) plays 20x slowed down.
-
-    ## Arguments
-    - selector: "sinusoidal", "linear", "M2575", "M5050", "M7525", weights (w_s, w_l) >= 0
-      summing to 1, or a stream (above) (default "sinusoidal").
-    - scale: uniform finger scale, 0.5-2.0 (default 1.0; the paper used 0.9-1.25).
-    - inertia: "paper" (Table 1) or "mesh" (trimesh), default the finger's own.
-    - integrator: finger_rl.dynamics.DEFAULT_INTEGRATOR or "paper" (RK 5(4) at 1e-5 s).
-    - finger: a finger_rl.finger.Finger (default the paper preset).
-    - damping, stiffness: the passive joint torque -b theta_dot - k (theta - rest). Each is three
-      values (MCP, PIP, DIP), in N m s/rad and N m/rad about rest, one value for all joints, or a
-      preset name from finger_rl.finger.PASSIVE_PRESETS: "none" (0, the paper's setting and the
-      default) or "physiological" (the relaxed human index finger; sources in finger.py), e.g.
-      `damping="physiological", stiffness="physiological"`. Negative or non-finite values raise
-      finger_rl.finger.PassiveError.
-    - init_noise: rad, default 0.
-    - mass_factors, inertia_factors, angle_noise, velocity_noise, observation_delay,
-      action_delay: above (defaults 1, 1, 0, 0, 0, 0: the model itself, ideal sensors).
-    - observe_scale: append the scale to the observation (default False).
-    - failure_cost: "paper" (Eq. 11, default) or "steps_left" (above); discount: its gamma.
-    - gravity_compensation: add the finger's own gravity torque g(q) (N m, the current
-      episode's finger) to the action's 0.1 a N m; the sum is clipped to +-0.1 N m. Zero action
-      then holds the finger still (default False).
-    - render_mode: None or "rgb_array".
-    The registered id finger_rl/FingerTrajectoryLearnable-v0 is this env with
-    failure_cost="steps_left" and gravity_compensation=True, for standard RL libraries.
-    `reset(options={...})` takes selector, init_noise and any of the variation options; they
-    replace the constructor's from then on.
-
-    ## Version history
-    - v0: the paper's task (Rubio et al. 2025), 8-number observation, waypoints every 40 ms.
-      Later additions keep the default task's numbers: selector streams; mass and inertia
-      factors, sensor noise, delays and ranges of them (domain randomisation); observe_scale;
-      set_state(q, v, step_count); step() after termination raises; init_noise clipped to the
-      range; finite observation bounds; rgb_array rendering; the learnable variant's options.
+    The manual (selector streams, the spaces, the finger's variations, rewards, start, episode
+    end, rendering, arguments and version history) is this module's docstring, which is also
+    this class's at run time (set below the class), so help() shows it on either.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 50}
@@ -327,48 +318,20 @@ class FingerTrajectoryEnv(gym.Env):
         self._qf, self._vf = self.dynamics.step_floats(self._qf, self._vf, (t0, t1, t2))
         (q0, q1, q2), (v0, v1, v2) = self._qf, self._vf
         self._k = k = self._k + 1
-        # fingertip (SPEC §2) and the error against this step's target
-        l0, l1, l2 = self._lengths
-        p2 = q0 + q1
-        p3 = p2 + q2
-        x = l0 * math.cos(q0) + l1 * math.cos(p2) + l2 * math.cos(p3)
-        y = l0 * math.sin(q0) + l1 * math.sin(p2) + l2 * math.sin(p3)
+        x, y = fg.fingertip_1(q0, q1, q2, self._lengths)  # SPEC §2, and the error against this step's target
         j = 2 * k - 2
         tx, ty = self._target_flat[j], self._target_flat[j + 1]
         ex, ey = tx - x, ty - y
         error_norm = math.hypot(ex, ey)
-        # the range rule (SPEC §5) and the reward
-        (lo0, lo1, lo2), (hi0, hi1, hi2) = _LOWER, _UPPER
-        if lo0 <= q0 <= hi0 and lo1 <= q1 <= hi1 and lo2 <= q2 <= hi2:
-            failure, excess_norm = False, 0.0
-            reward = 5.0 * math.exp(TRACK_RATE * error_norm) - 5.0  # Eq. 14
-        else:  # E, as range_excess
-            e0 = lo0 - q0 if q0 < lo0 else (q0 - hi0 if q0 > hi0 else 0.0)
-            e1 = lo1 - q1 if q1 < lo1 else (q1 - hi1 if q1 > hi1 else 0.0)
-            e2 = lo2 - q2 if q2 < lo2 else (q2 - hi2 if q2 > hi2 else 0.0)
-            failure, excess_norm = True, math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
-            reward = 10.0 * math.exp(FAIL_RATE * excess_norm) - 20.0  # Eq. 11
-            if self.failure_cost == "steps_left":
-                reward += float(failure_charge(k, self.discount))
+        failure, excess_norm, reward = reward_1(q0, q1, q2, error_norm)  # the range rule and Eq. 14 or 11 (SPEC §5)
+        if failure and self.failure_cost == "steps_left":
+            reward += float(failure_charge(k, self.discount))
         truncated = k >= _STEPS and not failure
         self._ended = failure or truncated
         j = 3 * k - 3
         desired = self._desired_flat
-        dq0, dq1, dq2 = desired[j], desired[j + 1], desired[j + 2]
-        vectors = np.array((x, y, tx, ty, ex, ey, t0, t1, t2, dq0, dq1, dq2))  # one allocation; each step has its own
-        info = {
-            "time": k * _DT,
-            "fingertip": vectors[0:2],
-            "target": vectors[2:4],
-            "error": error_norm,
-            "error_vector": vectors[4:6],
-            "desired_angles": vectors[9:12],
-            "torque": vectors[6:9],
-            "failure": failure,
-            "range_excess": excess_norm,
-            "reward_tracking": 0.0 if failure else reward,
-            "reward_failure": reward if failure else 0.0,
-        }
+        vectors = np.array((x, y, tx, ty, ex, ey, t0, t1, t2, desired[j], desired[j + 1], desired[j + 2]))
+        info = _step_info(k * _DT, vectors, error_norm, failure, excess_norm, reward)
         if sensors is None and not self.observe_scale:
             j = 2 * k if k < _STEPS else 2 * _STEPS - 2
             w0, w1 = self._stream_flat[j], self._stream_flat[j + 1]
@@ -390,6 +353,28 @@ class FingerTrajectoryEnv(gym.Env):
             self._path_key = key
         target = self._targets[min(self._k, tr.EPISODE_STEPS - 1)]
         return self._renderer.draw(self._q, self.dynamics.lengths, self._path, target, self._k * tr.CONTROL_DT)
+
+
+FingerTrajectoryEnv.__doc__ = __doc__  # the manual, as a Gymnasium env's docstring is (see the class's own above)
+
+
+def _step_info(time_s, vectors, error_norm, failure, excess_norm, reward) -> dict:
+    """FingerTrajectoryEnv.step's info. `vectors` holds the step's fingertip, target, error
+    vector, torque and desired angles (x, y, tx, ty, ex, ey, tau0-2, theta_d1-3): one allocation
+    per step, of which the entries are views, so each step's info has arrays of its own."""
+    return {
+        "time": time_s,
+        "fingertip": vectors[0:2],
+        "target": vectors[2:4],
+        "error": error_norm,
+        "error_vector": vectors[4:6],
+        "desired_angles": vectors[9:12],
+        "torque": vectors[6:9],
+        "failure": failure,
+        "range_excess": excess_norm,
+        "reward_tracking": 0.0 if failure else reward,
+        "reward_failure": reward if failure else 0.0,
+    }
 
 
 def __getattr__(name):

@@ -1,11 +1,13 @@
-"""Checks of what the envs are given (actions, states, step counts, options), shared by the
-single and the batched env, and the state bounds they accept and emit."""
+"""What the single and the batched env share: checks of what they are given (actions, states,
+step counts, options), the state bounds they accept and emit (observation_space), and the start
+state."""
 
 from __future__ import annotations
 
 import math
 
 import numpy as np
+from gymnasium import spaces
 
 from finger_rl import finger as fg
 from finger_rl import trajectory as tr
@@ -81,3 +83,21 @@ def check_step_count(k):
     if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or not 0 <= k <= tr.EPISODE_STEPS:
         raise FingerRLError(f"step_count must be a whole number in [0, {tr.EPISODE_STEPS}], got {k!r}")
     return int(k)
+
+
+def observation_space(observe_scale=False):
+    """The envs' observation Box (the manual's table, finger_rl.env): the weights in [0, 1], the
+    joint ranges widened by ANGLE_MARGIN, |theta_dot| <= VELOCITY_BOUND, and the scale range."""
+    low = np.concatenate([[0.0, 0.0], fg.JOINT_LOWER - ANGLE_MARGIN, np.full(3, -VELOCITY_BOUND)])
+    high = np.concatenate([[1.0, 1.0], fg.JOINT_UPPER + ANGLE_MARGIN, np.full(3, VELOCITY_BOUND)])
+    if observe_scale:
+        low, high = np.append(low, fg.SCALE_MIN), np.append(high, fg.SCALE_MAX)
+    return spaces.Box(low, high, dtype=np.float64)
+
+
+def start_state(rng, noise):
+    """The start: rest, each angle raised by U(0, min(noise, its range's width)) rad when
+    noise > 0, so it stays in range (on the upper edge at most)."""
+    if noise <= 0:
+        return fg.REST.copy()
+    return fg.REST + rng.uniform(0.0, np.minimum(noise, fg.JOINT_UPPER - fg.JOINT_LOWER), 3)

@@ -253,6 +253,16 @@ def fingertip(theta, lengths) -> np.ndarray:
     return np.stack([(lengths * np.cos(phi)).sum(-1), (lengths * np.sin(phi)).sum(-1)], axis=-1)
 
 
+def fingertip_1(q0, q1, q2, lengths) -> tuple:
+    """fingertip for one finger's angles on plain floats, (x, y) in m: the single env's step,
+    where numpy's per-call cost on three components is most of the time."""
+    l0, l1, l2 = lengths
+    p2 = q0 + q1
+    p3 = p2 + q2
+    return (l0 * math.cos(q0) + l1 * math.cos(p2) + l2 * math.cos(p3),
+            l0 * math.sin(q0) + l1 * math.sin(p2) + l2 * math.sin(p3))
+
+
 _ANTHRO_KEYS = {"name", "density", "phalanx"}
 _PHALANX_KEYS = {"name", "length_mm", "proximal_semi_axes_mm", "distal_semi_axes_mm"}
 

@@ -1,7 +1,7 @@
 """The paper's reward and range rule (SPEC §5), on a scalar or on a batch.
 
-The single env (finger_rl.env) writes the same formulas out on floats in its step, with these
-constants; the batched env, the generalist's simulator, the hand and the tests call these.
+The single env (finger_rl.env) calls reward_1, the same formulas written out on one finger's
+floats; the batched env, the generalist's simulator, the hand and the tests call the others.
 """
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ FAILURE_REWARD_RANGE = (-20.0, -10.0)
 TRACK_RATE = math.log(0.001) / 0.2  # 1/m, Eq. 14
 FAIL_RATE = math.log(0.001) / 0.5  # 1/rad, Eq. 11
 WORST_TRACKING_REWARD = -5.0  # the in-range reward's infimum (Eq. 14)
+_LOWER, _UPPER = tuple(fg.JOINT_LOWER.tolist()), tuple(fg.JOINT_UPPER.tolist())
 
 
 def tracking_reward(error_norm):
@@ -40,3 +41,18 @@ def failure_charge(step_count, gamma):
     failure cut off, discounted, WORST_TRACKING_REWARD (1 - gamma^left) / (1 - gamma)."""
     left = tr.EPISODE_STEPS - np.asarray(step_count)
     return WORST_TRACKING_REWARD * (1.0 - gamma**left) / (1.0 - gamma)
+
+
+def reward_1(q0, q1, q2, error_norm):
+    """One finger's range rule and reward on plain floats, for the single env's step (at three
+    components numpy's per-call cost is most of a step): (failure, |E|, reward), the reward
+    Eq. 14 of error_norm (m) in range, else Eq. 11 of |E| (rad, E as range_excess), without
+    steps_left's failure_charge."""
+    (lo0, lo1, lo2), (hi0, hi1, hi2) = _LOWER, _UPPER
+    if lo0 <= q0 <= hi0 and lo1 <= q1 <= hi1 and lo2 <= q2 <= hi2:
+        return False, 0.0, 5.0 * math.exp(TRACK_RATE * error_norm) - 5.0  # Eq. 14
+    e0 = lo0 - q0 if q0 < lo0 else (q0 - hi0 if q0 > hi0 else 0.0)
+    e1 = lo1 - q1 if q1 < lo1 else (q1 - hi1 if q1 > hi1 else 0.0)
+    e2 = lo2 - q2 if q2 < lo2 else (q2 - hi2 if q2 > hi2 else 0.0)
+    excess_norm = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+    return True, excess_norm, 10.0 * math.exp(FAIL_RATE * excess_norm) - 20.0  # Eq. 11
