@@ -1,7 +1,8 @@
 """The paper's reward and range rule (SPEC §5), on a scalar or on a batch.
 
 The single env (finger_rl.env) calls reward_1, the same formulas written out on one finger's
-floats; the batched env, the generalist's simulator, the hand and the tests call the others.
+floats, and the batched env batch_reward; the generalist's simulator, the hand and the tests
+call the others.
 """
 
 from __future__ import annotations
@@ -41,6 +42,19 @@ def failure_charge(step_count, gamma):
     failure cut off, discounted, WORST_TRACKING_REWARD (1 - gamma^left) / (1 - gamma)."""
     left = tr.EPISODE_STEPS - np.asarray(step_count)
     return WORST_TRACKING_REWARD * (1.0 - gamma**left) / (1.0 - gamma)
+
+
+def batch_reward(q, error_norm, active, step_counts, failure_cost, gamma):
+    """N fingers' range rule and reward after a step, for the batched env: (failure, |E|,
+    reward), each (N,). q (N, 3) rad, error_norm (N,) m; a finger not `active` (resetting) does
+    not fail. With failure_cost "steps_left" a failure also pays failure_charge(step_counts)."""
+    excess = range_excess(q)
+    excess_norm = np.linalg.norm(excess, axis=1)
+    failure = excess.any(axis=1) & active
+    reward = np.where(failure, failure_reward(excess_norm), tracking_reward(error_norm))
+    if failure_cost == "steps_left":
+        reward = np.where(failure, reward + failure_charge(step_counts, gamma), reward)
+    return failure, excess_norm, reward
 
 
 def reward_1(q0, q1, q2, error_norm):

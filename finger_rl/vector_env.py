@@ -1,4 +1,35 @@
-"""The batched task: N fingers of FingerTrajectoryEnv stepped together."""
+"""The batched task, FingerTrajectoryVectorEnv: N fingers of FingerTrajectoryEnv stepped together
+by the batched Pinocchio step (pin.abaInParallel). This docstring is its manual (and the class's
+docstring at run time).
+
+The same task as FingerTrajectoryEnv, and the same numbers to 1e-12 (tests check): each
+finger has its own selector (constant or stream) and scale. Arguments as the single env,
+with `selectors` and `scales` lists (or one value for all), plus `num_envs` and
+`autoreset_mode`. One (1000, 2) array is one stream for every finger; an (N, 1000, 2) array
+or a list gives each finger its own (a list of N selectors is per finger, even 1000 weight
+pairs for 1000 fingers).
+
+Also as the single env: failure_cost, discount and gravity_compensation (the learnable
+variant), observe_scale. num_envs must be a whole number >= 1. `backend="lagrange"` steps the
+fingers with the paper's closed-form equations instead of ABA: the env 2.5-3.7x faster at
+N = 1024 (slower below about 64 fingers), equal to the "aba" numbers to 1e-10 over closed-loop
+episodes rather than bit for bit (batched.py).
+
+The variation options of the single env (mass_factors, ..., action_delay) are one value or
+range for every finger; each finger draws its ranges from its own generator (finger i of a
+vector env reset with seed s draws as a single env reset with seed s + i). Per-finger
+values: `finger_options`, a list of N dicts of those options (and "scale"), e.g.
+`finger_options=[{"mass_factors": (1, 1, 1.2)}, {}, {"action_delay": 1}]`. The episode's
+values are `variations` (a list) and `info["variation"]` at reset.
+
+Autoreset follows Gymnasium 1.x. The default is AutoresetMode.NEXT_STEP, as SyncVectorEnv:
+the step after a sub-env ends resets it and returns its first observation with reward 0 and
+terminated = truncated = False. With AutoresetMode.SAME_STEP the reset happens in the step
+that ends the episode: the returned observation is the new episode's first, and
+info["final_obs"] / info["final_info"] (masked by info["_final_obs"]) hold the last one.
+`reset(options={"selector": [...], "scale": [...], "reset_mask": [...], ...})` reconfigures
+the fingers (the variation options and finger_options too).
+"""
 
 from __future__ import annotations
 
@@ -13,40 +44,16 @@ from finger_rl import dynamics as dy
 from finger_rl import finger as fg
 from finger_rl import trajectory as tr
 from finger_rl import variations as va
-from finger_rl.env import (RESET_OPTIONS, FingerTrajectoryEnv, failure_charge, failure_reward, observation_space, range_excess,
-                           start_state, tracking_reward, waypoint_targets)
+from finger_rl.env import RESET_OPTIONS, FingerTrajectoryEnv, observation_space, start_state, waypoint_targets
+from finger_rl.reward import batch_reward
 from finger_rl.env_checks import TORQUE_SCALE, check_action, check_learnable, check_state, check_step_count, nonnegative
 from finger_rl.errors import FingerRLError
 
 
 class FingerTrajectoryVectorEnv(VectorEnv):
-    """N fingers stepped together by the batched Pinocchio step (pin.abaInParallel).
-
-    The same task as FingerTrajectoryEnv, and the same numbers to 1e-12 (tests check): each
-    finger has its own selector (constant or stream) and scale. Arguments as the single env,
-    with `selectors` and `scales` lists (or one value for all), plus `num_envs` and
-    `autoreset_mode`. One (1000, 2) array is one stream for every finger; an (N, 1000, 2) array
-    or a list gives each finger its own (a list of N selectors is per finger, even 1000 weight
-    pairs for 1000 fingers).
-
-    Also as the single env: failure_cost, discount and gravity_compensation (the learnable
-    variant), observe_scale. num_envs must be a whole number >= 1. `backend="lagrange"` steps the
-    fingers with the paper's closed-form equations instead of ABA: the env 2.5-3.7x faster at
-    N = 1024 (slower below about 64 fingers), equal to the "aba" numbers to 1e-10 over closed-loop
-    episodes rather than bit for bit (batched.py). The variation options of the single env (mass_factors, ..., action_delay) are one value or
-    range for every finger; each finger draws its ranges from its own generator (finger i of a
-    vector env reset with seed s draws as a single env reset with seed s + i). Per-finger
-    values: `finger_options`, a list of N dicts of those options (and "scale"), e.g.
-    `finger_options=[{"mass_factors": (1, 1, 1.2)}, {}, {"action_delay": 1}]`. The episode's
-    values are `variations` (a list) and `info["variation"]` at reset.
-
-    Autoreset follows Gymnasium 1.x. The default is AutoresetMode.NEXT_STEP, as SyncVectorEnv:
-    the step after a sub-env ends resets it and returns its first observation with reward 0 and
-    terminated = truncated = False. With AutoresetMode.SAME_STEP the reset happens in the step
-    that ends the episode: the returned observation is the new episode's first, and
-    info["final_obs"] / info["final_info"] (masked by info["_final_obs"]) hold the last one.
-    `reset(options={"selector": [...], "scale": [...], "reset_mask": [...], ...})` reconfigures
-    the fingers (the variation options and finger_options too).
+    """N fingers stepped together by the batched Pinocchio step (pin.abaInParallel), the same
+    task and numbers as FingerTrajectoryEnv. The manual is this module's docstring, which is
+    also this class's at run time (set below the class).
     """
 
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP}
@@ -63,9 +70,8 @@ class FingerTrajectoryVectorEnv(VectorEnv):
         self.metadata = {"autoreset_mode": self.autoreset_mode}
         selectors = selectors if selector is None else selector  # make_vec passes the single env's names
         scales = scales if scale is None else scale
-        common = {"damping": damping, "stiffness": stiffness, **variation}
-        self._specs = [va.VariationSpec(**common).with_options(scale=s) for s in per_finger(scales, "scale", self.num_envs)]
-        self._specs = with_finger_options(self._specs, range(self.num_envs), finger_options)
+        common = [va.VariationSpec(damping=damping, stiffness=stiffness, **variation)] * self.num_envs
+        self._specs = reconfigured(common, range(self.num_envs), {"scale": scales, "finger_options": finger_options})
         centers = [spec.center() for spec in self._specs]  # the finger before the first reset
         self.finger = fg.PAPER_FINGER if finger is None else finger
         self.dynamics = dy.BatchedDynamics(self.num_envs, self.finger, inertia, integrator, [c.scale for c in centers],
@@ -163,15 +169,7 @@ class FingerTrajectoryVectorEnv(VectorEnv):
     def _reset_envs(self, idx, options=None):
         options = dict(options or {})
         resized = np.zeros(self.num_envs, dtype=bool)
-        if "scale" in options:
-            scales = per_finger(options.pop("scale"), "scale", self.num_envs)
-            for i in idx:
-                self._specs[i] = self._specs[i].with_options(scale=scales[i])
-        varied = {k: options[k] for k in va.OPTIONS if k in options}
-        if varied:
-            for i in idx:
-                self._specs[i] = self._specs[i].with_options(**varied)
-        self._specs = with_finger_options(self._specs, idx, options.get("finger_options"))
+        self._specs = reconfigured(self._specs, idx, options)
         if "selector" in options:
             self._set_selectors(idx, per_finger(options["selector"], "selector", self.num_envs))
             resized[idx] = True
@@ -195,8 +193,7 @@ class FingerTrajectoryVectorEnv(VectorEnv):
         if unknown:
             raise FingerRLError(f"unknown reset options {sorted(unknown)}; use {', '.join(RESET_OPTIONS)}, finger_options, reset_mask")
         if seed is not None or self._rngs is None:
-            seeds = [None] * self.num_envs if seed is None else (list(seed) if np.ndim(seed) else [seed + i for i in range(self.num_envs)])
-            self._rngs = [np.random.default_rng(s) for s in seeds]
+            self._rngs = generators(seed, self.num_envs)
             self._np_random = self._rngs[0]
         mask = options.pop("reset_mask", None)
         idx = np.arange(self.num_envs) if mask is None else np.flatnonzero(np.asarray(mask, bool))
@@ -223,12 +220,7 @@ class FingerTrajectoryVectorEnv(VectorEnv):
         target = self._targets[np.arange(self.num_envs), k - 1]
         error = target - tip
         error_norm = np.hypot(error[:, 0], error[:, 1])
-        excess = range_excess(self._q)
-        excess_norm = np.linalg.norm(excess, axis=1)
-        failure = excess.any(axis=1) & active
-        reward = np.where(failure, failure_reward(excess_norm), tracking_reward(error_norm))
-        if self.failure_cost == "steps_left":
-            reward = np.where(failure, reward + failure_charge(self._k, self.discount), reward)
+        failure, excess_norm, reward = batch_reward(self._q, error_norm, active, self._k, self.failure_cost, self.discount)
         terminated = failure.copy()
         truncated = (self._k >= tr.EPISODE_STEPS) & ~terminated & active
         t = self._k * tr.CONTROL_DT
@@ -257,6 +249,31 @@ class FingerTrajectoryVectorEnv(VectorEnv):
             info["final_info"] = {key: value.copy() for key, value in info.items() if isinstance(value, np.ndarray)}
             self._reset_envs(np.flatnonzero(done))
         return self._obs(), reward, terminated, truncated, info
+
+
+FingerTrajectoryVectorEnv.__doc__ = __doc__  # the manual, as FingerTrajectoryEnv's (see the class's own above)
+
+
+def generators(seed, n):
+    """Each finger's random generator for a reset with `seed`: None (fresh entropy), one whole
+    number s (finger i draws as a single env reset with seed s + i), or a list of n seeds."""
+    seeds = [None] * n if seed is None else (list(seed) if np.ndim(seed) else [seed + i for i in range(n)])
+    return [np.random.default_rng(s) for s in seeds]
+
+
+def reconfigured(specs, idx, options):
+    """The specs with a reset's options in force for the fingers idx: "scale" (one or N values),
+    the other variation options (one value for every finger) and finger_options (one dict each)."""
+    specs, options = list(specs), dict(options)
+    if "scale" in options:
+        scales = per_finger(options.pop("scale"), "scale", len(specs))
+        for i in idx:
+            specs[i] = specs[i].with_options(scale=scales[i])
+    varied = {k: options[k] for k in va.OPTIONS if k in options}
+    if varied:
+        for i in idx:
+            specs[i] = specs[i].with_options(**varied)
+    return with_finger_options(specs, idx, options.get("finger_options"))
 
 
 def per_finger(value, what, n):
