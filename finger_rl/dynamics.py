@@ -100,8 +100,7 @@ class FingerDynamics:
         self.damping = _passive(damping, "damping")
         self.stiffness = _passive(stiffness, "stiffness")
         self.mass_factors, self.inertia_factors = np.ones(3), np.ones(3)
-        self._qa, self._va, self._ta = np.empty(3), np.empty(3), np.empty(3)  # the lean step's ABA arguments
-        self._qm, self._vm = memoryview(self._qa), memoryview(self._va)
+        self._python_step = _LeanStep()  # step_floats' own RK4 on plain floats
         self._native, self._native_on = None, True
         self.set_scale(finger.scale)
         self.set_factors(mass_factors, inertia_factors)
@@ -163,18 +162,15 @@ class FingerDynamics:
         self._lean_constants()
 
     def _lean_constants(self):
-        """Plain-float constants of the lean step (step_floats) for this scale and passive torque."""
-        k = self._k
-        self._sqrt_s, self._inv_s4 = float(k.sqrt_s), float(k.inv_s4)
-        self._h = float((CONTROL_DT / self._substeps) / k.sqrt_s)
-        self._passive_on = bool(self.damping.any() or self.stiffness.any())
-        self._b = (self.damping * (k.inv_s4 / k.sqrt_s)).tolist()  # passive torque in unit time, / s^4
-        self._c = (self.stiffness * k.inv_s4).tolist()
+        """The lean step's plain-float constants for this scale and passive torque, given to the
+        C++ step too where it is in use."""
+        lean = self._python_step
+        lean.set_constants(self._k, self._substeps, self.damping, self.stiffness)
         native = self._native  # (None unless the integrator is RK4)
         if native is not None and type(self).step_floats is FingerDynamics.step_floats:  # (a subclass's own stays)
             # the C++ step takes this method's place on the instance: the same numbers, bit for
             # bit (tests/test_native_step.py); FingerDynamics.step_floats(self, ...) is the Python one
-            native.set_constants(self._sqrt_s, self._inv_s4, self._h, self._substeps, self._passive_on, self._b, self._c, _REST)
+            native.set_constants(lean.sqrt_s, lean.inv_s4, lean.h, self._substeps, lean.passive_on, lean.b, lean.c, _REST)
             self.step_floats = native.step
         else:
             self.__dict__.pop("step_floats", None)
@@ -240,23 +236,48 @@ class FingerDynamics:
     def step_floats(self, q, v, tau):
         """The control step on plain floats: q, v, tau sequences of 3, returns (q, v) lists.
 
-        For "rk4-N" this is integrators.rk4 in _control_step written out per component, the same
-        operations in the same order (so the same numbers), with Pinocchio's ABA reading three
-        preallocated arrays: no numpy temporaries, no closures, one Python call per ABA. Other
-        integrators go through generic_step."""
+        For "rk4-N" this is _LeanStep's RK4, the numbers of generic_step written out per
+        component (its docstring says how); the C++ step takes this method's place where it is
+        built (_lean_constants). Other integrators go through generic_step."""
         if not self._lean:
             q, v = self.generic_step(q, v, tau)
             return q.tolist(), v.tolist()
-        s, inv_s4, h = self._sqrt_s, self._inv_s4, self._h
+        return self._python_step.step(self.model, self.data, q, v, tau)
+
+
+class _LeanStep:
+    """FingerDynamics.step_floats' RK4 for "rk4-N" on plain floats: integrators.rk4 in
+    _control_step written out per component, the same operations in the same order (so the
+    same numbers), with Pinocchio's ABA reading three preallocated arrays: no numpy
+    temporaries, no closures, one Python call per ABA. native_step.NativeChain is the same step
+    in C++, with the same set_constants arguments."""
+
+    def __init__(self):
+        self.qa, self.va, self.ta = np.empty(3), np.empty(3), np.empty(3)  # the ABA arguments
+        self.qm, self.vm = memoryview(self.qa), memoryview(self.va)
+
+    def set_constants(self, k: _Scaling, substeps, damping, stiffness):
+        """The constants for the scaling k, substeps and the passive torque (N m s/rad, N m/rad)."""
+        self.sqrt_s, self.inv_s4 = float(k.sqrt_s), float(k.inv_s4)
+        self.h = float((CONTROL_DT / substeps) / k.sqrt_s)
+        self.substeps = substeps
+        self.passive_on = bool(damping.any() or stiffness.any())
+        self.b = (damping * (k.inv_s4 / k.sqrt_s)).tolist()  # passive torque in unit time, / s^4
+        self.c = (stiffness * k.inv_s4).tolist()
+
+    def step(self, model, data, q, v, tau):
+        """One control step of `model` (at scale 1, with its data) for the finger at the set
+        scale: q, v, tau sequences of 3 (rad, rad/s, N m); returns (q, v) lists."""
+        s, inv_s4, h = self.sqrt_s, self.inv_s4, self.h
         half, sixth = 0.5 * h, h / 6.0
-        aba, model, data, qa, va, ta = pin.aba, self.model, self.data, self._qa, self._va, self._ta
-        qm, vm = self._qm, self._vm  # memoryviews of qa, va: setting an element costs half numpy's
-        passive = self._passive_torque if self._passive_on else None
+        aba, qa, va, ta = pin.aba, self.qa, self.va, self.ta
+        qm, vm = self.qm, self.vm  # memoryviews of qa, va: setting an element costs half numpy's
+        passive = self._passive_torque if self.passive_on else None
         d0, d1, d2 = tau[0] * inv_s4, tau[1] * inv_s4, tau[2] * inv_s4
         ta[0], ta[1], ta[2] = d0, d1, d2
         q0, q1, q2 = q
         v0, v1, v2 = s * v[0], s * v[1], s * v[2]  # unit time: v' = sqrt(s) v
-        for _ in range(self._substeps):
+        for _ in range(self.substeps):
             # the four stages: set the ABA arguments (with the passive torque), then combine
             qm[0], qm[1], qm[2] = q0, q1, q2
             vm[0], vm[1], vm[2] = v0, v1, v2
@@ -289,9 +310,9 @@ class FingerDynamics:
     def _passive_torque(self, d0, d1, d2):
         """The ABA torque of a lean stage with the passive joints: drive - b v - c (q - rest), in
         unit time, as _control_step's accel, from the stage's (q, v) already in the arguments."""
-        (q0, q1, q2), (v0, v1, v2) = self._qa.tolist(), self._va.tolist()
-        (b0, b1, b2), (c0, c1, c2), (r0, r1, r2) = self._b, self._c, _REST
-        ta = self._ta
+        (q0, q1, q2), (v0, v1, v2) = self.qa.tolist(), self.va.tolist()
+        (b0, b1, b2), (c0, c1, c2), (r0, r1, r2) = self.b, self.c, _REST
+        ta = self.ta
         ta[0] = d0 - b0 * v0 - c0 * (q0 - r0)
         ta[1] = d1 - b1 * v1 - c1 * (q1 - r1)
         ta[2] = d2 - b2 * v2 - c2 * (q2 - r2)
