@@ -50,13 +50,14 @@ def cmd_train(args):
 
 def _train(args, caught):
     from finger_rl.errors import ConfigError
+    from finger_rl.mainjob import note
     from finger_rl.training.config import load_config
     from finger_rl.training.trainer import Trainer
 
     if args.resume:
         if args.out is None:
             raise ConfigError("--resume needs --out RUN_DIR, the run to continue")
-        trainer = Trainer.resume(args.out, say=_note)
+        trainer = Trainer.resume(args.out, say=note)
         c = trainer.config
         if args.config is not None:
             raise ConfigError(f"a resumed run keeps the config it started with ({args.out}/config.toml); drop --config")
@@ -77,10 +78,6 @@ def _train(args, caught):
     trainer.run(max_steps=args.max_steps, max_minutes=args.max_minutes, progress=not args.no_progress, caught=caught)
     print(trainer.summary())
     return 0
-
-
-def _note(text):
-    print(text, file=sys.stderr)
 
 
 def _one_torch_thread(policy):
@@ -118,11 +115,7 @@ def cmd_evaluate(args):
     from finger_rl.io import check_writable_dir
 
     check_writable_dir(out)
-    from finger_rl.generalist import GeneralistPolicy
-    from finger_rl.training.config import config_from_dict
-
-    trained_on = None if isinstance(policy, GeneralistPolicy) else config_from_dict(policy.config).finger()  # None: the paper's
-    finger = {"inertia": policy.config.get("inertia", "paper"), "finger": trained_on,
+    finger = {"inertia": policy.config.get("inertia", "paper"), "finger": policy.trained_finger(),  # None: the paper's
               "damping": args.damping if args.damping is not None else policy.config.get("damping", "none"),
               "stiffness": args.stiffness if args.stiffness is not None else policy.config.get("stiffness", "none")}
     selectors = args.selector or policy.config.get("selectors") or ev.PAPER_SELECTORS  # the policy's own trajectories by default

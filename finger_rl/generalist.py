@@ -166,6 +166,16 @@ class GeneralistPolicy:
     last_input = property(lambda self: None if self.episode.last_input is None else self.episode.last_input[0])
 
     @property
+    def input_names(self) -> list:
+        """The names of its network inputs, INPUTS: what its export and C build read, and what
+        tells a deployment that it builds them itself each step (finger_rl.deploy)."""
+        return list(INPUTS)
+
+    def trained_finger(self):
+        """None: it was trained around the paper's finger (at every size), as Policy's says."""
+        return None
+
+    @property
     def previous_action(self):
         return self.memory.previous[0]
 

@@ -96,11 +96,12 @@ def train_command(args) -> int:
                           "(a finished best.pt in --out is kept)")
     seed = 0 if args.seed is None else args.seed  # as `train` of any config
     out = args.out or Path("runs") / f"generalist-s{seed}"
-    train_generalist(out, seed, args.max_minutes, say=_note)
+    train_generalist(out, seed, args.max_minutes, say=note)
     return 0
 
 
-def _note(text):
+def note(text):
+    """A progress line on stderr (a command's `say`): stdout keeps only its results."""
     print(text, file=sys.stderr, flush=True)
 
 

@@ -119,6 +119,15 @@ class Policy:
         with torch.no_grad():
             return self.actor(torch.as_tensor(x, dtype=torch.float32)).numpy().astype(float)
 
+    input_names = None  # it reads the env's observation (deploy.network.OBS_NAMES), no network input of its own
+
+    def trained_finger(self):
+        """The unscaled finger it was trained around: its config's anthropometry file's, or None
+        for the paper's (finger_rl.training.config.TrainConfig.finger)."""
+        from finger_rl.training.config import config_from_dict
+
+        return config_from_dict(self.config).finger()
+
     def batched(self, scales):
         """The policy for N episodes at once, of fingers of sizes `scales` (N,): a callable
         (N, 8) -> (N, 3), one actor call for every finger (finger_rl.evaluate.rollouts)."""

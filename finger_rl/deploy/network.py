@@ -145,10 +145,8 @@ def _dense_layers(module, where):
 
 def input_names(policy):
     """The names of a generalist policy's network inputs (finger_rl.generalist.INPUTS), else None
-    (the env's observation, OBS_NAMES)."""
-    from finger_rl import generalist
-
-    return list(generalist.INPUTS) if isinstance(policy, generalist.GeneralistPolicy) else None
+    (the env's observation, OBS_NAMES): the policy's own input_names."""
+    return getattr(policy, "input_names", None)
 
 
 def read_generalist(actor: nn.Module, torque_scale: float, input_names=None) -> ActorNetwork:

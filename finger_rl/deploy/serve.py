@@ -319,10 +319,9 @@ def run(args) -> int:
     if args.controller:
         control = ReferenceControl(selector, scale)
     else:
-        from finger_rl.generalist import GeneralistPolicy
-
         backend, policy, note = backends.make_backend("pretrained" if args.pretrained else args.source, args.backend)
-        control = generalist_control(backend, policy, scale) if isinstance(policy, GeneralistPolicy) else PolicyControl(backend, scale)
+        own_inputs = policy.input_names is not None  # a generalist, which builds its network input each step
+        control = generalist_control(backend, policy, scale) if own_inputs else PolicyControl(backend, scale)
         if note:
             print(f"backends skipped: {note}", file=sys.stderr)
     receiver = SelectorReceiver(args.udp_port, args.max_age_ms / 1e3)
