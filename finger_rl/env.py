@@ -159,6 +159,20 @@ RESET_OPTIONS = ("selector", "init_noise") + va.OPTIONS
 _STEPS, _DT = tr.EPISODE_STEPS, tr.CONTROL_DT
 
 
+class _FloatsAsArray:
+    """An attribute read and written as an array (3,) that is kept as the list of floats named
+    `floats` on the instance."""
+
+    def __init__(self, floats: str):
+        self.floats = floats
+
+    def __get__(self, env, owner=None):
+        return self if env is None else np.array(getattr(env, self.floats))
+
+    def __set__(self, env, value):
+        setattr(env, self.floats, np.asarray(value, float).tolist())
+
+
 class FingerTrajectoryEnv(gym.Env):
     """Drive the three joint torques of an index finger so its tip follows a desired path.
 
@@ -239,21 +253,7 @@ class FingerTrajectoryEnv(gym.Env):
 
     # -- state access for tests, analysis and checkpoints --------------------------------------
     # The state is kept as plain floats (step() works on them); _q and _v are array views of it.
-    @property
-    def _q(self):
-        return np.array(self._qf)
-
-    @_q.setter
-    def _q(self, q):
-        self._qf = np.asarray(q, float).tolist()
-
-    @property
-    def _v(self):
-        return np.array(self._vf)
-
-    @_v.setter
-    def _v(self, v):
-        self._vf = np.asarray(v, float).tolist()
+    _q, _v = _FloatsAsArray("_qf"), _FloatsAsArray("_vf")
 
     def get_state(self):
         return self._q, self._v
