@@ -59,7 +59,7 @@ def _warp(t, T):
 
 def _warp_1(t, T):
     """_warp for one joint's T (a float), in plain floats: warped_reference_1's, where the (3,)
-    arrays' overhead is most of a single finger's step (finger_rl.generalist._Finger)."""
+    arrays' overhead is most of a single finger's step (finger_rl.generalist_step._Finger)."""
     T = max(float(T), 1e-12)
     if not t < T:
         return t, 1.0, 0.0
@@ -93,7 +93,7 @@ def warped_reference(w, dw, t, launch=LAUNCH_S, margin=UPPER_MARGIN_RAD, beta=BR
 def warped_reference_1(w, dw, t, launch=LAUNCH_S, margin=UPPER_MARGIN_RAD, beta=BRAKE_BETA, lower_margin=None):
     """warped_reference for one finger (w, dw: 2 floats each), as three tuples of 3 floats: the
     same formulas (_warp_1, _path, controllers.brake) joint by joint in plain floats and math, for a single
-    controller's step (finger_rl.generalist._Finger); math.tanh may differ from np.tanh in the
+    controller's step (finger_rl.generalist_step._Finger); math.tanh may differ from np.tanh in the
     last bit (tests hold the two to 1e-12)."""
     (ws, wl), (dws, dwl), h = w, dw, math.pi / 2
     edges = _edges(margin, lower_margin)

@@ -115,7 +115,7 @@ class ChainBatch:
     def mass_matrix_1(self, q):
         """mass_matrix of a one-finger batch at q (3 floats), as three rows of floats: the same
         formula (_mass_entries) on plain Python floats and math.cos, for a controller's single
-        step, where the (1, 3) arrays' overhead is most of the time (finger_rl.generalist._Finger)."""
+        step, where the (1, 3) arrays' overhead is most of the time (finger_rl.generalist_step._Finger)."""
         c = self._one  # the batch's only finger's constants, as floats
         d11, d12, d13, d22, d23, d33 = self._mass_entries(math.cos(q[1]), math.cos(q[2]), math.cos(q[1] + q[2]), c)
         return (d11, d12, d13), (d12, d22, d23), (d13, d23, d33)

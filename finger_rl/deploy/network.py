@@ -254,7 +254,7 @@ def torque(net: ActorNetwork, obs) -> np.ndarray:
 def torch_torque(actor: nn.Module, obs, torque_scale: float) -> np.ndarray:
     """The reference: torque_scale x clip(action, -1, 1) for the actor's own input (N, obs_dim),
     the action being actor(obs), plus the base in float64 for a residual generalist (the policy's
-    own arithmetic, finger_rl.generalist.base_action)."""
+    own arithmetic, finger_rl.generalist_step.base_action)."""
     with torch.no_grad():
         action = actor(torch.as_tensor(np.asarray(obs, np.float32))).double().numpy()
     kind = getattr(actor, "base", "none")

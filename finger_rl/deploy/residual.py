@@ -62,7 +62,7 @@ class BaseParameters:
 
 def base_parameters(kind: str) -> BaseParameters | None:
     """The parameters of base `kind` (generalist.BASES), None for "none": the ones
-    generalist.base_action uses (computed_torque's default gains and limit, ChainBatch at size 1)."""
+    generalist_step.base_action uses (computed_torque's default gains and limit, ChainBatch at size 1)."""
     from finger_rl.demonstrator import LABEL_LIMIT, OMEGA_N
     from finger_rl.env import TORQUE_SCALE
     from finger_rl.randomised import ChainBatch
@@ -82,9 +82,9 @@ def actor_base(actor) -> BaseParameters | None:
 
 
 def reference_base(x, kind: str) -> np.ndarray:
-    """The policy's own base action (N, 3) for inputs x, in float64: generalist.base_action on the
+    """The policy's own base action (N, 3) for inputs x, in float64: generalist_step.base_action on the
     nominal chains at the rows' sizes x[:, 8]."""
-    from finger_rl.generalist import base_action
+    from finger_rl.generalist_step import base_action
     from finger_rl.randomised import ChainBatch
 
     x = np.asarray(x, float)
