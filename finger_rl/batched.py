@@ -27,10 +27,10 @@ import numpy as np
 import pinocchio as pin
 
 from finger_rl import finger as fg
-from finger_rl import lagrange
+from finger_rl import lagrange, native_step
 from finger_rl.errors import FingerRLError
-from finger_rl.dynamics import (_WORLD, DEFAULT_INTEGRATOR, _control_step, _factors, _passive, _Scaling, load_model,
-                                parse_integrator, varied_inertia)
+from finger_rl.dynamics import (_WORLD, CONTROL_DT, DEFAULT_INTEGRATOR, _control_step, _factors, _passive, _Scaling,
+                                load_model, parse_integrator, varied_inertia)
 
 
 BACKENDS = ("aba", "lagrange")  # Pinocchio's ABA (the default), or the paper's Eq. 1-4 in closed form
@@ -64,6 +64,7 @@ def default_threads(n: int, model) -> int:
     return _chosen_threads[n]
 
 
+_REST = np.ascontiguousarray(fg.REST, dtype=float)
 FOREST_FINGERS = 16  # fingers per forest model: faster per finger than 8, and its Data is 8 MB (32: 55 MB)
 
 
@@ -85,9 +86,11 @@ def forest_model(nominal, n: int):
 class BatchedDynamics:
     """N fingers of one geometry, each with its own scale, stepped together.
 
-    States are (N, 3) arrays. ABA runs through pin.ModelPool and pin.abaInParallel on Pinocchio's
-    (3, N) column layout. The arithmetic is the same as FingerDynamics', element by element, so a
-    batched step equals N single steps (tests check 1e-12). Damping and stiffness are per finger,
+    States are (N, 3) arrays. The step is the C++ one (finger_rl.native_step), one call for all N
+    fingers, wherever it is built, the integrator is RK4 and the step runs on one thread. Else ABA
+    runs through pin.ModelPool and pin.abaInParallel on Pinocchio's (3, N) column layout. Either
+    way the arithmetic is FingerDynamics', element by element, so a batched step equals N single
+    steps bit for bit (tests/test_native_step.py). Damping and stiffness are per finger,
     (N, 3). While any finger has mass or inertia factors (set_factors), ABA runs instead on
     forest models of FOREST_FINGERS fingers each (forest_model), the fingers' bodies carrying
     their own inertias: 1.1x abaInParallel's time per finger at one thread, half that of a loop
@@ -119,7 +122,25 @@ class BatchedDynamics:
         self.mass_factors, self.inertia_factors = np.ones((self.n, 3)), np.ones((self.n, 3))
         self._varied = np.zeros(self.n, dtype=bool)  # fingers with factors other than 1
         self._forests = None  # [(start, stop, model, data)], built when a finger first varies
+        self._native = None
+        self.use_native(True)
         self.set_scales(np.full(self.n, finger.scale) if scales is None else scales)
+
+    def use_native(self, on: bool = True) -> bool:
+        """Step with the C++ step (on, where it serves: class docstring) or numpy and ABA; both give
+        the same numbers. Returns whether the C++ step is in use."""
+        if not (on and self._chain is None and self._method == "rk4" and self.threads == 1):
+            self._native = None
+        elif self._native is None:
+            self._native = native_step.batch_for(self.model, self.n)
+            for i in np.flatnonzero(self._varied) if self._native is not None else ():
+                self._native.set_bodies(i, self._bodies(i))
+        return self._native is not None
+
+    def _bodies(self, i):
+        """Finger i's three unit bodies (pin.Inertia) with its mass and inertia factors."""
+        return [varied_inertia(self.model.inertias[j], fm, fi)
+                for j, (fm, fi) in enumerate(zip(self.mass_factors[i].tolist(), self.inertia_factors[i].tolist()), start=1)]
 
     def set_factors(self, i, mass_factors, inertia_factors):
         """Finger i's phalanx mass and inertia factors (three each)."""
@@ -137,14 +158,17 @@ class BatchedDynamics:
             self._chain.set_factors(mass, inertia, rows=i)
             return
         self._varied[i] = not (np.all(mass == 1.0) and np.all(inertia == 1.0))
+        bodies = self._bodies(i) if self._varied[i] or self._forests is not None else None
+        if self._native is not None:
+            self._native.set_bodies(i, bodies if self._varied[i] else None)
         if self._forests is None:
             if not self._varied[i]:
                 return
             self._forests = self._build_forests()
         i = int(i)
         start, _, forest, _ = self._forests[i // FOREST_FINGERS]
-        for j, (fm, fi) in enumerate(zip(mass.tolist(), inertia.tolist()), start=1):
-            forest.inertias[(i - start) * (self.model.njoints - 1) + j] = varied_inertia(self.model.inertias[j], fm, fi)
+        for j, body in enumerate(bodies, start=1):
+            forest.inertias[(i - start) * (self.model.njoints - 1) + j] = body
 
     def _build_forests(self):
         forests, datas = [], {}
@@ -161,6 +185,11 @@ class BatchedDynamics:
         self.scales = scales
         k = _Scaling(scales[:, None])
         self._k = k
+        # the C++ step's per-finger constants, as _control_step computes them: sqrt(s), 1/s^4, the
+        # substep in unit time; and the passive torque's factors of b and c
+        self._constants = np.ascontiguousarray(np.hstack([k.sqrt_s, k.inv_s4, (CONTROL_DT / self._substeps) / k.sqrt_s]))
+        self._passive_factors = (k.inv_s4 / k.sqrt_s, k.inv_s4)
+        self._bc = np.zeros((self.n, 6))
         self.lengths = np.array([p.length for p in self.finger.at_scale(1.0).scaled_phalanges])[None, :] * scales[:, None]
 
     def aba(self, q, v, tau):
@@ -195,6 +224,12 @@ class BatchedDynamics:
 
     def step(self, q, v, tau):
         """Hold tau (N, 3) for one 1 ms control step; returns the new (q, v), each (N, 3)."""
+        if self._native is not None:
+            passive = bool(self.damping.any() or self.stiffness.any())
+            if passive:  # b and c as _control_step's: damping (1/s^4 / sqrt(s)), stiffness / s^4
+                self._bc[:, :3] = self.damping * self._passive_factors[0]
+                self._bc[:, 3:] = self.stiffness * self._passive_factors[1]
+            return self._native.step(q, v, tau, self._substeps, passive, self._constants, self._bc, _REST)
         return _control_step(self._unit_aba, self._method, self._substeps, self._k, self.damping, self.stiffness,
                              np.asarray(q, float), np.asarray(v, float), np.asarray(tau, float))
 

@@ -138,4 +138,26 @@ void finger_step(void* chain, double* x) {
   for (int i = 0; i < 3; ++i) x[i] = q[i], x[3 + i] = v[i] / s;
 }
 
+// N fingers' control steps, as N calls of finger_step (BatchedDynamics.step): finger i steps on
+// chains[i] (fingers of one model share a chain) with its own constants, k = sqrt(s), 1/s^4 and
+// the substep (n x 3), bc = the passive torque's b and c (n x 6; used where passive != 0), in
+// place on x = q, v, tau (n x 9) as finger_step's.
+void finger_step_batch(void* const* chains, int n, int substeps, int passive, const double* k, const double* bc,
+                       const double* rest, double* x) {
+  for (int f = 0; f < n; ++f) {
+    Chain& c = *static_cast<Chain*>(chains[f]);
+    c.sqrt_s = k[3 * f];
+    c.inv_s4 = k[3 * f + 1];
+    c.h = k[3 * f + 2];
+    c.substeps = substeps;
+    c.passive = passive != 0;
+    for (int i = 0; i < 3; ++i) {
+      c.b[i] = bc[6 * f + i];
+      c.c[i] = bc[6 * f + 3 + i];
+      c.rest[i] = rest[i];
+    }
+    finger_step(&c, x + 9 * f);
+  }
+}
+
 }  // extern "C"

@@ -173,6 +173,8 @@ def library():
     lib.finger_step.restype = None
     lib.finger_step_aba.argtypes = [_P, _P, _P]
     lib.finger_step_aba.restype = None
+    lib.finger_step_batch.argtypes = [_P, ctypes.c_int, ctypes.c_int, ctypes.c_int, _P, _P, _P, _P]
+    lib.finger_step_batch.restype = None
     differs = _aba_differs(lib)
     if differs:
         _Why.reason = f"{path} loads, but its ABA differs from pin.aba here ({differs}): the Python step keeps the numbers"
@@ -252,9 +254,13 @@ class NativeChain:
         """Copy `model`'s numbers in; False (nothing copied) if it is not the finger's chain."""
         if not _is_finger_chain(model):
             return False
-        self._model[:] = _numbers(model)
-        self._lib.finger_step_load(self._handle, self._model.ctypes.data)
+        self.load_numbers(_numbers(model))
         return True
+
+    def load_numbers(self, numbers) -> None:
+        """Copy finger_step_load's 84 numbers in (_numbers)."""
+        self._model[:] = numbers
+        self._lib.finger_step_load(self._handle, self._model.ctypes.data)
 
     def set_constants(self, sqrt_s, inv_s4, h, substeps, passive, b, c, rest):
         arrays = [np.array(x, float) for x in (b, c, rest)]
@@ -267,6 +273,55 @@ class NativeChain:
         self._step(self._handle, self._address)
         q0, q1, q2, v0, v1, v2 = _OUT.unpack_from(buffer)
         return [q0, q1, q2], [v0, v1, v2]
+
+
+def batch_for(model, n: int):
+    """A NativeBatch of n fingers of `model`, or None (as chain_for)."""
+    lib = library()
+    if lib is None or not _is_finger_chain(model):
+        return None
+    return NativeBatch(lib, model, n)
+
+
+class NativeBatch:
+    """N fingers' control steps in one call (BatchedDynamics.step): finger_step for each finger
+    with its own constants, on one chain shared by the fingers of the model it was made with,
+    and on a chain of its own for a finger with bodies of its own (its own masses: set_bodies)."""
+
+    def __init__(self, lib, model, n: int):
+        self._lib, self.n = lib, int(n)
+        self._shared = NativeChain(lib)
+        self._shared.load(model)
+        self._numbers = np.array(_numbers(model))
+        self._own = {}  # finger -> its NativeChain, while it has a model of its own
+        self._chains = (_P * self.n)(*([self._shared._handle] * self.n))
+        self._x = np.zeros((self.n, 9))
+
+    def set_bodies(self, i: int, inertias=None) -> None:
+        """Finger i steps on the shared model with these three bodies' pin.Inertia (its own
+        masses), or (None) on the shared model itself again."""
+        i = int(i)
+        if inertias is None:
+            self._own.pop(i, None)
+            self._chains[i] = self._shared._handle
+            return
+        numbers = self._numbers.copy()
+        for j, body in enumerate(inertias):  # mass, lever (3), inertia about the centre of mass (9)
+            at = 36 + 13 * j
+            numbers[at], numbers[at + 1:at + 4], numbers[at + 4:at + 13] = body.mass, body.lever, body.inertia.ravel()
+        chain = self._own.get(i) or NativeChain(self._lib)
+        chain.load_numbers(numbers)
+        self._own[i] = chain
+        self._chains[i] = chain._handle
+
+    def step(self, q, v, tau, substeps: int, passive: bool, k, bc, rest):
+        """(q, v), each (n, 3), after one control step; k (n, 3) = sqrt(s), 1/s^4, the substep in
+        unit time; bc (n, 6) = the passive torque's b and c (read where passive); rest (3,)."""
+        x = self._x
+        x[:, 0:3], x[:, 3:6], x[:, 6:9] = q, v, tau
+        self._lib.finger_step_batch(self._chains, self.n, int(substeps), int(bool(passive)), k.ctypes.data, bc.ctypes.data,
+                                    rest.ctypes.data, x.ctypes.data)
+        return x[:, 0:3].copy(), x[:, 3:6].copy()
 
 
 if __name__ == "__main__":

@@ -285,7 +285,7 @@ def batched(actions, sizes, rounds, block_s):
     print("\n2) batched env step, env-steps/s (thousands)")
     loaded = mujoco_finger.load()
     header = (f"   {'N':>5} {'1 thread':>9} {'2 threads':>10} {'default':>8} ({'thr':>3}) {'floor':>8} {'mj.rollout':>10} "
-              f"{'default/1thr':>12} {'/rollout':>9} {'own masses':>10} {'lagrange':>9} {'lg/rollout':>10}")
+              f"{'default/1thr':>12} {'/rollout':>9} {'own masses':>10} {'lagrange':>9} {'lg/rollout':>10} {'C++/numpy':>9}")
     print(header)
     for n in sizes:
         rng = np.random.default_rng(0)
@@ -297,6 +297,9 @@ def batched(actions, sizes, rounds, block_s):
         envs["own"] = FingerTrajectoryVectorEnv(num_envs=n, selectors=selectors, scales=scales, mass_factors=(0.8, 1.2),
                                                 inertia_factors=(0.8, 1.2))
         envs["lagrange"] = FingerTrajectoryVectorEnv(num_envs=n, selectors=selectors, scales=scales, backend="lagrange")
+        # the default's step without the C++ step: numpy around pin.abaInParallel (the same numbers)
+        envs["numpy"] = FingerTrajectoryVectorEnv(num_envs=n, selectors=selectors, scales=scales, threads=1)
+        envs["numpy"].dynamics.use_native(False)
 
         def runner(venv):
             venv.reset(seed=0)
@@ -329,9 +332,12 @@ def batched(actions, sizes, rounds, block_s):
         vs_mj = f"{rate[None] / rate['rollout']:8.2f}x" if "rollout" in rate else f"{'-':>9}"
         lg_mj = f"{rate['lagrange'] / rate['rollout']:9.2f}x" if "rollout" in rate else f"{'-':>10}"
         print(f"   {n:5d} {rate[1]:9.1f} {rate[2]:10.1f} {rate[None]:8.1f} ({envs[None].dynamics.threads:3d}) {rate['floor']:8.1f} "
-              f"{mj} {rate[None] / rate[1]:11.2f}x {vs_mj} {rate['own'] / rate[None]:9.2f}x {rate['lagrange']:9.1f} {lg_mj}")
+              f"{mj} {rate[None] / rate[1]:11.2f}x {vs_mj} {rate['own'] / rate[None]:9.2f}x {rate['lagrange']:9.1f} {lg_mj} "
+              f"{rate[1] / rate['numpy']:8.2f}x")
     print("   goals: default/1thr >= 1 at every N (within timing noise); /rollout >= 3 at N = 1024 (lg/rollout: with backend=\"lagrange\")")
     print("   own masses: the default env with mass and inertia factors drawn per finger, U(0.8, 1.2), against nominal")
+    print("   C++/numpy: the 1-thread env on the C++ step (finger_rl.native_step, one call for all N) against its numpy")
+    print("   and abaInParallel step (use_native(False)), which gives the same numbers")
 
 
 def rollout_runner(mujoco, model, n, actions, steps=50):

@@ -10,6 +10,7 @@ import pytest
 
 from finger_rl import finger as fg
 from finger_rl import native_step
+from finger_rl.batched import BatchedDynamics
 from finger_rl.controllers import ComputedTorqueController
 from finger_rl.dynamics import FingerDynamics
 from finger_rl.env import FingerTrajectoryEnv
@@ -87,6 +88,44 @@ def test_a_model_that_is_not_the_finger_chain_gets_the_python_step():
 def test_only_rk4_has_it():
     assert FingerDynamics(integrator="paper")._native is None
     assert FingerDynamics(integrator="rk4-3")._native is not None
+
+
+@pytest.mark.parametrize("integrator", ["rk4-1", "rk4-2"])
+@pytest.mark.parametrize("passive", [False, True], ids=["", "passive"])
+@pytest.mark.parametrize("n", [1, 7])
+def test_a_batch_equals_the_numpy_batch_bit_for_bit_as_fingers_change_masses(n, passive, integrator):
+    """N fingers of their own sizes in one C++ call, against BatchedDynamics' numpy and ABA path:
+    some fingers get masses of their own, then one returns to the nominal, then one gets others."""
+    kwargs = dict(damping="physiological", stiffness=(0.002, 0.0, 0.001)) if passive else {}
+    rng = np.random.default_rng(zlib.crc32(repr((n, passive, integrator)).encode()))
+    scales = rng.uniform(0.9, 1.25, n)
+    native, numpy_ = (BatchedDynamics(n, scales=scales, integrator=integrator, threads=1, **kwargs) for _ in range(2))
+    assert native._native is not None and numpy_.use_native(False) is False
+    changes = {0: {i: rng.uniform(0.8, 1.2, (2, 3)) for i in range(0, n, 2)}, 40: {0: np.ones((2, 3))},
+               80: {n - 1: rng.uniform(0.8, 1.2, (2, 3))}}
+    q, v = rng.uniform(0.0, 1.6, (n, 3)), rng.normal(0, 3, (n, 3))
+    for k in range(120):
+        for i, (mass, inertia) in changes.get(k, {}).items():
+            native.set_factors(i, mass, inertia)
+            numpy_.set_factors(i, mass, inertia)
+        tau = rng.normal(0, 0.05, (n, 3))
+        (qa, va), (qb, vb) = native.step(q, v, tau), numpy_.step(q, v, tau)
+        assert np.array_equal(qa, qb) and np.array_equal(va, vb), f"step {k}"
+        q, v = np.clip(qa, -0.5, 3.5), np.clip(va, -30, 30)
+
+
+def test_the_batch_is_n_single_steps_and_keeps_its_threads_and_backends():
+    scales = (0.9, 1.0, 1.25)
+    batch = BatchedDynamics(3, scales=scales)
+    singles = [FingerDynamics(fg.paper_finger(s)) for s in scales]
+    q, v, tau = np.full((3, 3), 0.6), np.full((3, 3), -1.5), np.full((3, 3), 0.02)
+    qb, vb = batch.step(q, v, tau)
+    for i, dyn in enumerate(singles):
+        assert (qb[i].tolist(), vb[i].tolist()) == dyn.step_floats(q[i].tolist(), v[i].tolist(), tau[i].tolist())
+    # abaInParallel's threads, the closed form and other integrators keep their own paths
+    assert BatchedDynamics(3, threads=2)._native is None
+    assert BatchedDynamics(3, backend="lagrange")._native is None
+    assert BatchedDynamics(3, integrator="paper")._native is None
 
 
 @pytest.fixture
