@@ -30,6 +30,24 @@ from finger_rl import trajectory as tr
 from finger_rl.env import TORQUE_SCALE
 
 
+# braked_reference at the middle of each control step, per (selector, margin, beta): computed once,
+# and shared by the controllers that follow it (a selector's demonstrations at several noise
+# levels and sizes, the DAgger rounds); the most recent SHARED_REFERENCES of them are kept
+SHARED_REFERENCES = 16
+_shared = {}
+
+
+def step_references(selector, margin, beta):
+    """(references (EPISODE_STEPS, 3, 3), computed (EPISODE_STEPS,) bool) for these settings:
+    row k is braked_reference at (k + 0.5) CONTROL_DT once computed[k] (ComputedTorqueController)."""
+    key = (selector.shape, selector.tobytes(), np.asarray(margin, float).tobytes(), float(beta))
+    table = _shared.pop(key, None) or (np.zeros((tr.EPISODE_STEPS, 3, 3)), np.zeros(tr.EPISODE_STEPS, bool))
+    _shared[key] = table  # the most recent last
+    while len(_shared) > SHARED_REFERENCES:
+        del _shared[next(iter(_shared))]
+    return table
+
+
 def _softplus(x, beta):
     return np.logaddexp(0.0, beta * x) / beta
 
@@ -100,6 +118,7 @@ class ComputedTorqueController:
         self.margin, self.beta = margin, beta
         self.limit = np.broadcast_to(np.asarray(torque_limit, float), (3,)).copy()  # N m per joint
         self._k = 0
+        self._settings = (None, None, None, None)  # what _reference's table is for
 
     def reset(self, selector=None, scale=None, variation=None):
         """Restart the clock; optionally a new selector, scale, or the whole finger of a
@@ -114,8 +133,9 @@ class ComputedTorqueController:
             self.dynamics.set_scale(scale)
         self._k = 0
 
-    def torque(self, q, v, t):
-        qr, vr, ar = braked_reference(self.selector, t, self.margin, self.beta)
+    def torque(self, q, v, t, reference=None):
+        """The torque (N m) at state (q, v) and time t; reference: braked_reference at t, if known."""
+        qr, vr, ar = braked_reference(self.selector, t, self.margin, self.beta) if reference is None else reference
         a_ref = ar + self.kd * (vr - v) + self.kp * (qr - q)
         # Saturate in acceleration space: tau(alpha) = bias + alpha D a_ref, with the largest
         # alpha in [0, 1] that keeps every joint within 0.1 N m. Clipping each torque instead
@@ -131,6 +151,20 @@ class ComputedTorqueController:
     def __call__(self, obs):
         obs = np.asarray(obs, float)
         q, v = obs[2:5], obs[5:8]
-        t = (self._k + 0.5) * tr.CONTROL_DT  # the middle of the step this torque is held for
+        k = self._k
+        t = (k + 0.5) * tr.CONTROL_DT  # the middle of the step this torque is held for
         self._k += 1
-        return self.torque(q, v, t) / TORQUE_SCALE
+        return self.torque(q, v, t, self._reference(k, t)) / TORQUE_SCALE
+
+    def _reference(self, k, t):
+        """braked_reference at step k's t, from the table shared by these settings (step_references)."""
+        if k >= tr.EPISODE_STEPS:
+            return None
+        settings = self._settings
+        if not (settings[0] is self.selector and settings[1] is self.margin and settings[2] == self.beta):
+            self._settings = settings = (self.selector, self.margin, self.beta, step_references(self.selector, self.margin, self.beta))
+        references, computed = settings[3]
+        if not computed[k]:
+            references[k] = braked_reference(self.selector, t, self.margin, self.beta)
+            computed[k] = True
+        return references[k]

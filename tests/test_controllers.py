@@ -102,3 +102,25 @@ def test_controller_follows_a_stream(stream):
     desired = spec_fingertip(ws * spec_desired_joints(1, 0, t)[0] + wl * spec_desired_joints(0, 1, t)[0], SPEC_L)
     errors = np.linalg.norm(np.array(tips)[WAYPOINT_MS - 1] - desired, axis=1)
     assert errors.max() < 0.5e-3, f"max waypoint error {errors.max() * 1e3:.3f} mm"
+
+
+def test_controllers_of_the_same_settings_share_each_steps_reference_and_act_as_if_alone():
+    """The reference at each step is computed once per (selector, margin, beta) and shared; what
+    a controller does is what torque(q, v, t) computes afresh, whatever changed in between."""
+    rng = np.random.default_rng(3)
+    margin = (1.2e-3, 1.3e-3)  # settings of this test's own: their table starts empty
+    first, second = (ct.ComputedTorqueController("sinusoidal", scale=s, margin=margin) for s in (1.0, 1.2))
+    computed = ct.step_references(first.selector, margin, first.beta)[1]
+    assert not computed.any()
+    for controller, changes in ((first, {}), (second, {}), (first, {"selector": "linear"}), (first, {"margin": 0.01})):
+        controller.reset(selector=changes.get("selector"))
+        controller.margin = changes.get("margin", controller.margin)
+        for k in range(60):
+            obs = np.r_[0.5, 0.5, rng.uniform(0.0, 1.5, 3), rng.normal(0, 2, 3)]
+            expected = controller.torque(obs[2:5], obs[5:8], (k + 0.5) * tr.CONTROL_DT) / fenv.TORQUE_SCALE
+            assert np.array_equal(controller(obs), expected), (changes, k)
+    assert computed[:60].all() and not computed[60:].any()  # the sinusoidal rows: filled once, by the first
+    for i in range(ct.SHARED_REFERENCES + 1):  # only the most recent settings are kept
+        ct.step_references(first.selector, first.margin, 1000.0 + i)
+    assert not ct.step_references(first.selector, margin, first.beta)[1].any()
+    assert len(ct._shared) == ct.SHARED_REFERENCES
