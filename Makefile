@@ -9,8 +9,6 @@ FIND_LINKS ?= $(or $(PIP_FIND_LINKS),$(shell $(PYTHON) -m pip config get global.
 TORCH_INDEX ?= $(if $(FIND_LINKS),,--extra-index-url https://download.pytorch.org/whl/cpu --index-strategy unsafe-best-match)
 UV_INSTALL = $(VENV)/bin/uv pip install --python $(PY) --quiet --compile-bytecode --native-tls $(foreach d,$(FIND_LINKS),--find-links $(d)) $(TORCH_INDEX)
 OUT ?= out
-# pyproject's requirements of the packages that `python -m finger_rl.native_step` imports
-BUILD_DEPS := $(shell $(PYTHON) -c 'import re, tomllib; deps = tomllib.load(open("pyproject.toml", "rb"))["project"]["dependencies"]; print(" ".join(chr(39) + d + chr(39) for d in deps if re.split(r"[<>=!~ ;\[]", d)[0] in ("numpy", "pin", "cmeel-eigen", "gymnasium")))')
 
 .PHONY: install run test bench assets clean browser urdfdom
 
@@ -20,13 +18,10 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet "uv>=0.13,<0.14"
 	# exactly torch 2.13.0's CPU wheel (on this disk) first, and pinned again with the rest; "+cpu" so
 	# that a machine without it stops here instead of downloading the multi-GB CUDA build
-	# with what the control step's C++ build needs (numpy, pin, Eigen, gymnasium: pyproject's ranges)
-	$(UV_INSTALL) "torch==2.13.0+cpu" $(BUILD_DEPS)
-	# the control step in C++ around Pinocchio's ABA, built once into ~/.cache/finger_rl (the Python
-	# step runs without it), from the source tree on one core while the rest installs
-	$(PY) -m finger_rl.native_step & build=$$!; \
-	$(UV_INSTALL) "torch==2.13.0+cpu" -e ".[test,sweep,sb3,export,demos,hand]"; installed=$$?; \
-	wait $$build; built=$$?; test $$installed -eq 0 -a $$built -eq 0
+	$(UV_INSTALL) "torch==2.13.0+cpu"
+	$(UV_INSTALL) "torch==2.13.0+cpu" -e ".[test,sweep,sb3,export,demos,hand]"
+	# the control step in C++ around Pinocchio's ABA, built once into ~/.cache/finger_rl (the Python step runs without it)
+	$(PY) -m finger_rl.native_step
 	touch $(STAMP)
 
 install: $(STAMP)
