@@ -10,7 +10,10 @@ least PARALLEL_GAIN times smaller; the choice is remembered per N for the proces
 and always on 1 or 2 cores, 1 thread. The thread count never changes the numbers.
 
 Backends. backend="aba" (the default) steps every finger with Pinocchio's ABA, as the single
-env does, bit for bit. backend="lagrange" evaluates the paper's own Euler-Lagrange equations
+env does, bit for bit: on one thread through the C++ step (finger_rl.native_step, one call for
+all N fingers) where it is built and the integrator is RK4, else numpy around abaInParallel
+(also when abaInParallel's threads are chosen: they beat one thread by PARALLEL_GAIN, and the C++
+step runs at about one thread's speed, 5.3 against 5.6 us a finger at N = 1024). backend="lagrange" evaluates the paper's own Euler-Lagrange equations
 (Eq. 1-4, lagrange.BatchedChain) in closed form over all fingers at once, with the parameters
 read from the same Pinocchio model: the env 2.5-3.7x faster at N = 1024 (bench_env.py --batched),
 slower below about 64 fingers (numpy's per-operation cost), agreeing with ABA to about 1e-15
@@ -87,9 +90,9 @@ class BatchedDynamics:
     """N fingers of one geometry, each with its own scale, stepped together.
 
     States are (N, 3) arrays. The step is the C++ one (finger_rl.native_step), one call for all N
-    fingers, wherever it is built, the integrator is RK4 and the step runs on one thread. Else ABA
-    runs through pin.ModelPool and pin.abaInParallel on Pinocchio's (3, N) column layout. Either
-    way the arithmetic is FingerDynamics', element by element, so a batched step equals N single
+    fingers, where it is built, for "rk4-N" integrators and at threads == 1; otherwise ABA runs
+    through pin.ModelPool and pin.abaInParallel on Pinocchio's (3, N) column layout. Either way
+    the arithmetic is FingerDynamics', element by element, so a batched step equals N single
     steps bit for bit (tests/test_native_step.py). Damping and stiffness are per finger,
     (N, 3). While any finger has mass or inertia factors (set_factors), ABA runs instead on
     forest models of FOREST_FINGERS fingers each (forest_model), the fingers' bodies carrying

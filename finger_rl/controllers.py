@@ -21,6 +21,7 @@ is then a 1 ms spike in the velocity reference; the torque limit bounds what it 
 from __future__ import annotations
 
 import math
+import threading
 
 import numpy as np
 
@@ -35,17 +36,30 @@ from finger_rl.env import TORQUE_SCALE
 # levels and sizes, the DAgger rounds); the most recent SHARED_REFERENCES of them are kept
 SHARED_REFERENCES = 16
 _shared = {}
+_shared_lock = threading.Lock()
 
 
 def step_references(selector, margin, beta):
     """(references (EPISODE_STEPS, 3, 3), computed (EPISODE_STEPS,) bool) for these settings:
     row k is braked_reference at (k + 0.5) CONTROL_DT once computed[k] (ComputedTorqueController)."""
-    key = (selector.shape, selector.tobytes(), np.asarray(margin, float).tobytes(), float(beta))
-    table = _shared.pop(key, None) or (np.zeros((tr.EPISODE_STEPS, 3, 3)), np.zeros(tr.EPISODE_STEPS, bool))
-    _shared[key] = table  # the most recent last
-    while len(_shared) > SHARED_REFERENCES:
-        del _shared[next(iter(_shared))]
+    key = (np.shape(selector), np.asarray(selector, float).tobytes(), _margin_key(margin), float(beta))
+    with _shared_lock:
+        table = _shared.pop(key, None) or (np.zeros((tr.EPISODE_STEPS, 3, 3)), np.zeros(tr.EPISODE_STEPS, bool))
+        _shared[key] = table  # the most recent last
+        while len(_shared) > SHARED_REFERENCES:
+            del _shared[next(iter(_shared))]
     return table
+
+
+def _margin_key(margin) -> tuple:
+    return tuple(np.atleast_1d(np.asarray(margin, float)).tolist())
+
+
+def _frozen(weights):
+    """A read-only copy of selector weights: a controller's reference table is keyed by them."""
+    weights = np.array(weights, float)
+    weights.setflags(write=False)
+    return weights
 
 
 def _softplus(x, beta):
@@ -102,7 +116,9 @@ class ComputedTorqueController:
     Its model is the finger it is told: scale, mass and inertia factors, damping and stiffness
     (defaults the nominal finger). For the true finger of a randomised env episode, call
     `reset(selector=env.selector, variation=env.variation)` after env.reset(). It acts on the
-    observation it is given, noisy or delayed as that may be.
+    observation it is given, noisy or delayed as that may be. The reference at each step of its
+    clock is computed once per (selector, margin, beta) and shared by the controllers with those
+    settings (step_references), so it keeps its selector as a read-only copy.
     """
 
     def __init__(self, selector="sinusoidal", scale=1.0, finger: fg.Finger | None = None, inertia=None,
@@ -119,6 +135,15 @@ class ComputedTorqueController:
         self.limit = np.broadcast_to(np.asarray(torque_limit, float), (3,)).copy()  # N m per joint
         self._k = 0
         self._settings = (None, None, None, None)  # what _reference's table is for
+
+    @property
+    def selector(self):
+        """The selector weights (w_s, w_l) or stream, read-only: assigning one keeps a copy."""
+        return self._selector
+
+    @selector.setter
+    def selector(self, weights):
+        self._selector = _frozen(weights)
 
     def reset(self, selector=None, scale=None, variation=None):
         """Restart the clock; optionally a new selector, scale, or the whole finger of a
@@ -160,9 +185,9 @@ class ComputedTorqueController:
         """braked_reference at step k's t, from the table shared by these settings (step_references)."""
         if k >= tr.EPISODE_STEPS:
             return None
-        settings = self._settings
-        if not (settings[0] is self.selector and settings[1] is self.margin and settings[2] == self.beta):
-            self._settings = settings = (self.selector, self.margin, self.beta, step_references(self.selector, self.margin, self.beta))
+        settings, margin = self._settings, _margin_key(self.margin)
+        if not (settings[0] is self.selector and settings[1] == margin and settings[2] == self.beta):
+            self._settings = settings = (self.selector, margin, self.beta, step_references(self.selector, margin, self.beta))
         references, computed = settings[3]
         if not computed[k]:
             references[k] = braked_reference(self.selector, t, self.margin, self.beta)

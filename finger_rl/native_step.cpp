@@ -145,18 +145,8 @@ void finger_step(void* chain, double* x) {
 void finger_step_batch(void* const* chains, int n, int substeps, int passive, const double* k, const double* bc,
                        const double* rest, double* x) {
   for (int f = 0; f < n; ++f) {
-    Chain& c = *static_cast<Chain*>(chains[f]);
-    c.sqrt_s = k[3 * f];
-    c.inv_s4 = k[3 * f + 1];
-    c.h = k[3 * f + 2];
-    c.substeps = substeps;
-    c.passive = passive != 0;
-    for (int i = 0; i < 3; ++i) {
-      c.b[i] = bc[6 * f + i];
-      c.c[i] = bc[6 * f + 3 + i];
-      c.rest[i] = rest[i];
-    }
-    finger_step(&c, x + 9 * f);
+    finger_step_constants(chains[f], k[3 * f], k[3 * f + 1], k[3 * f + 2], substeps, passive, bc + 6 * f, bc + 6 * f + 3, rest);
+    finger_step(chains[f], x + 9 * f);
   }
 }
 

@@ -224,6 +224,14 @@ def _is_finger_chain(model) -> bool:
             and all(model.joints[j].shortname() == "JointModelRZ" for j in (1, 2, 3)))
 
 
+_BODIES_AT = 36  # where the three bodies' 13 numbers each start in _numbers
+
+
+def _body_numbers(body) -> list:
+    """A body's 13 numbers in _numbers: mass, lever (3), inertia about the centre of mass (9)."""
+    return [body.mass, *body.lever.tolist(), *body.inertia.ravel().tolist()]
+
+
 def _numbers(model) -> list:
     """The 84 numbers of finger_step_load: placements, inertias, armature, gravity."""
     out = []
@@ -231,8 +239,7 @@ def _numbers(model) -> list:
         placement = model.jointPlacements[j]
         out += placement.rotation.ravel().tolist() + placement.translation.tolist()
     for j in (1, 2, 3):
-        body = model.inertias[j]
-        out += [body.mass, *body.lever.tolist(), *body.inertia.ravel().tolist()]
+        out += _body_numbers(model.inertias[j])
     return out + np.asarray(model.armature, float).tolist() + model.gravity.linear.tolist() + model.gravity.angular.tolist()
 
 
@@ -306,9 +313,7 @@ class NativeBatch:
             self._chains[i] = self._shared._handle
             return
         numbers = self._numbers.copy()
-        for j, body in enumerate(inertias):  # mass, lever (3), inertia about the centre of mass (9)
-            at = 36 + 13 * j
-            numbers[at], numbers[at + 1:at + 4], numbers[at + 4:at + 13] = body.mass, body.lever, body.inertia.ravel()
+        numbers[_BODIES_AT:_BODIES_AT + 39] = [x for body in inertias for x in _body_numbers(body)]
         chain = self._own.get(i) or NativeChain(self._lib)
         chain.load_numbers(numbers)
         self._own[i] = chain
@@ -317,6 +322,10 @@ class NativeBatch:
     def step(self, q, v, tau, substeps: int, passive: bool, k, bc, rest):
         """(q, v), each (n, 3), after one control step; k (n, 3) = sqrt(s), 1/s^4, the substep in
         unit time; bc (n, 6) = the passive torque's b and c (read where passive); rest (3,)."""
+        k, bc, rest = (np.ascontiguousarray(a, dtype=float) for a in (k, bc, rest))
+        if k.shape != (self.n, 3) or bc.shape != (self.n, 6) or rest.shape != (3,):
+            raise ValueError(f"the batch step of {self.n} fingers takes k ({self.n}, 3), bc ({self.n}, 6) and rest (3,), "
+                             f"got {k.shape}, {bc.shape} and {rest.shape}")
         x = self._x
         x[:, 0:3], x[:, 3:6], x[:, 6:9] = q, v, tau
         self._lib.finger_step_batch(self._chains, self.n, int(substeps), int(bool(passive)), k.ctypes.data, bc.ctypes.data,

@@ -1,6 +1,7 @@
 """The batched task, FingerTrajectoryVectorEnv: N fingers of FingerTrajectoryEnv stepped together
-by the batched Pinocchio step (pin.abaInParallel). This docstring is its manual (and the class's
-docstring at run time).
+by the batched step (batched.BatchedDynamics: the C++ step for all N in one call where it is
+built, else pin.abaInParallel). This docstring is its manual (and the class's docstring at run
+time).
 
 The same task as FingerTrajectoryEnv, and the same numbers to 1e-12 (tests check): each
 finger has its own selector (constant or stream) and scale. Arguments as the single env,
@@ -51,7 +52,7 @@ from finger_rl.errors import FingerRLError
 
 
 class FingerTrajectoryVectorEnv(VectorEnv):
-    """N fingers stepped together by the batched Pinocchio step (pin.abaInParallel), the same
+    """N fingers stepped together by the batched step (batched.BatchedDynamics), the same
     task and numbers as FingerTrajectoryEnv. The manual is this module's docstring, which is
     also this class's at run time (set below the class).
     """

@@ -337,7 +337,8 @@ def batched(actions, sizes, rounds, block_s):
     print("   goals: default/1thr >= 1 at every N (within timing noise); /rollout >= 3 at N = 1024 (lg/rollout: with backend=\"lagrange\")")
     print("   own masses: the default env with mass and inertia factors drawn per finger, U(0.8, 1.2), against nominal")
     print("   C++/numpy: the 1-thread env on the C++ step (finger_rl.native_step, one call for all N) against its numpy")
-    print("   and abaInParallel step (use_native(False)), which gives the same numbers")
+    print("   and abaInParallel step (use_native(False)), which gives the same numbers; '1 thread', 'default' (at 1")
+    print("   thread) and 'own masses' run on the C++ step where it is built, '2 threads' and 'floor' on abaInParallel")
 
 
 def rollout_runner(mujoco, model, n, actions, steps=50):

@@ -120,6 +120,14 @@ def test_controllers_of_the_same_settings_share_each_steps_reference_and_act_as_
             expected = controller.torque(obs[2:5], obs[5:8], (k + 0.5) * tr.CONTROL_DT) / fenv.TORQUE_SCALE
             assert np.array_equal(controller(obs), expected), (changes, k)
     assert computed[:60].all() and not computed[60:].any()  # the sinusoidal rows: filled once, by the first
+    with pytest.raises(ValueError):  # in place, an edit would change what others sharing the table read
+        second.selector[0] = 0.5
+    mine = np.array([0.5, 0.5])
+    second.selector = mine  # assigned: the controller follows a read-only copy of it
+    second.reset()
+    expected = second.torque(np.full(3, 0.4), np.zeros(3), 0.5 * tr.CONTROL_DT) / fenv.TORQUE_SCALE
+    mine[:] = (0.0, 1.0)
+    assert np.array_equal(second(np.r_[0.5, 0.5, np.full(3, 0.4), np.zeros(3)]), expected)
     for i in range(ct.SHARED_REFERENCES + 1):  # only the most recent settings are kept
         ct.step_references(first.selector, first.margin, 1000.0 + i)
     assert not ct.step_references(first.selector, margin, first.beta)[1].any()

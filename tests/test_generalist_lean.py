@@ -1,4 +1,4 @@
-"""The generalist's lean single-finger path (generalist._Finger: plain floats and math) against the
+"""The generalist's lean single-finger path (generalist_step._Finger: plain floats and math) against the
 batch arrays it stands in for: ChainBatch.mass_matrix_1 / bias_1, demonstrator.warped_reference_1,
 and whole episodes of GeneralistPolicy (lean) against lean = False, to 1e-12."""
 

@@ -128,7 +128,7 @@ def generalist_control(backend, policy, scale: float):
 
 class _BackendActor:
     """Stands in for a generalist's torch actor: its input (1, n), numpy -> the backend's action
-    (1, 3), numpy (finger_rl.generalist.act passes a stand-in numpy, no torch)."""
+    (1, 3), numpy (finger_rl.generalist_step.act passes a stand-in numpy, no torch)."""
 
     def __init__(self, backend):
         from finger_rl.env import TORQUE_SCALE
