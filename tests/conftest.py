@@ -89,6 +89,19 @@ def rel_err(a, b):
     return float(np.linalg.norm(a - b) / np.linalg.norm(b))
 
 
+def anthropometry_toml(name, phalanges, density=None, last_name=None):
+    """An anthropometry file's text (finger.load_anthropometry): phalanges as (length_mm,
+    proximal semi-axes mm, distal semi-axes mm), one [[phalanx]] table each, the last one named
+    last_name if given. Tests edit the text with str.replace for their bad cases."""
+    lines = [f'name = "{name}"'] + ([f"density = {density!r}"] if density is not None else [])
+    for i, (length, proximal, distal) in enumerate(phalanges):
+        lines.append("[[phalanx]]")
+        if last_name and i == len(phalanges) - 1:
+            lines.append(f'name = "{last_name}"')
+        lines += [f"length_mm = {length!r}", f"proximal_semi_axes_mm = {list(proximal)!r}", f"distal_semi_axes_mm = {list(distal)!r}"]
+    return "\n".join(lines) + "\n"
+
+
 def run_cli_process(*args, timeout=120):
     """Run `python -m finger_rl.cli ARGS` in a fresh process; returns CompletedProcess. For the
     tests of the process itself; the others use run_cli, which saves the 2-3 s of imports."""

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from conftest import SCALES, SPEC_DENSITY, SPEC_I, SPEC_L, SPEC_LC, SPEC_LOWER, SPEC_M, SPEC_UPPER, spec_fingertip
+from conftest import SCALES, SPEC_DENSITY, SPEC_I, SPEC_L, SPEC_LC, SPEC_LOWER, SPEC_M, SPEC_UPPER, anthropometry_toml, spec_fingertip
 from finger_rl import finger as fg
 from finger_rl import frustum
 from finger_rl.errors import AnthropometryError, InertiaSourceError, ScaleError
@@ -214,23 +214,8 @@ def test_finger_needs_three_phalanges():
 
 
 # -- anthropometry files -----------------------------------------------------------------------------
-GOOD_TOML = """
-name = "test finger"
-density = 1100.0
-[[phalanx]]
-length_mm = 44.0
-proximal_semi_axes_mm = [6.0, 5.5]
-distal_semi_axes_mm = [9.0, 8.0]
-[[phalanx]]
-length_mm = 26.0
-proximal_semi_axes_mm = [5.0, 4.5]
-distal_semi_axes_mm = [7.0, 6.0]
-[[phalanx]]
-name = "tip"
-length_mm = 22.0
-proximal_semi_axes_mm = [4.0, 4.0]
-distal_semi_axes_mm = [5.0, 4.5]
-"""
+GOOD_TOML = anthropometry_toml("test finger", [(44.0, (6.0, 5.5), (9.0, 8.0)), (26.0, (5.0, 4.5), (7.0, 6.0)),
+                                                (22.0, (4.0, 4.0), (5.0, 4.5))], density=1100.0, last_name="tip")
 
 
 def test_load_anthropometry_valid(tmp_path):

@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import tqdm
+from conftest import anthropometry_toml
 
 from finger_rl import cli
 from finger_rl import evaluate as ev
@@ -16,20 +17,8 @@ from finger_rl.training.config import load_config
 from finger_rl.training.trainer import Trainer
 
 SMOKE = (Path(__file__).resolve().parents[1] / "configs" / "smoke.toml").read_text()
-FINGER = """name = "a longer finger"
-[[phalanx]]
-length_mm = 50.0
-proximal_semi_axes_mm = [6.0, 5.5]
-distal_semi_axes_mm = [5.5, 5.0]
-[[phalanx]]
-length_mm = 30.0
-proximal_semi_axes_mm = [5.5, 5.0]
-distal_semi_axes_mm = [5.0, 4.5]
-[[phalanx]]
-length_mm = 22.0
-proximal_semi_axes_mm = [5.0, 4.5]
-distal_semi_axes_mm = [4.0, 3.5]
-"""
+FINGER = anthropometry_toml("a longer finger", [(50.0, (6.0, 5.5), (5.5, 5.0)), (30.0, (5.5, 5.0), (5.0, 4.5)),
+                                                (22.0, (5.0, 4.5), (4.0, 3.5))])
 
 
 @pytest.fixture
