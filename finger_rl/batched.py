@@ -13,8 +13,9 @@ Backends. backend="aba" (the default) steps every finger with Pinocchio's ABA, a
 env does, bit for bit: on one thread through the C++ step (finger_rl.native_step, one call for
 all N fingers) where it is built and the integrator is RK4, else numpy around abaInParallel
 (also when abaInParallel's threads are chosen: they beat one thread by PARALLEL_GAIN, and the C++
-step runs at about one thread's speed, 5.3 against 5.6 us a finger at N = 1024). backend="lagrange" evaluates the paper's own Euler-Lagrange equations
-(Eq. 1-4, lagrange.BatchedChain) in closed form over all fingers at once, with the parameters
+step runs at about one thread's speed, 5.3 against 5.6 us a finger at N = 1024).
+
+backend="lagrange" evaluates the paper's own Euler-Lagrange equations (Eq. 1-4, lagrange.BatchedChain) in closed form over all fingers at once, with the parameters
 read from the same Pinocchio model: the env 2.5-3.7x faster at N = 1024 (bench_env.py --batched),
 slower below about 64 fingers (numpy's per-operation cost), agreeing with ABA to about 1e-15
 relative per call (so an episode's path differs from the "aba" one in the last digits, not bit
@@ -32,8 +33,8 @@ import pinocchio as pin
 from finger_rl import finger as fg
 from finger_rl import lagrange, native_step
 from finger_rl.errors import FingerRLError
-from finger_rl.dynamics import (_WORLD, CONTROL_DT, DEFAULT_INTEGRATOR, _control_step, _factors, _passive, _Scaling,
-                                load_model, parse_integrator, varied_inertia)
+from finger_rl.dynamics import (_WORLD, DEFAULT_INTEGRATOR, _control_step, _factors, _passive, _Scaling, load_model,
+                                parse_integrator, varied_inertia)
 
 
 BACKENDS = ("aba", "lagrange")  # Pinocchio's ABA (the default), or the paper's Eq. 1-4 in closed form
@@ -126,8 +127,8 @@ class BatchedDynamics:
         self._varied = np.zeros(self.n, dtype=bool)  # fingers with factors other than 1
         self._forests = None  # [(start, stop, model, data)], built when a finger first varies
         self._native = None
-        self.use_native(True)
         self.set_scales(np.full(self.n, finger.scale) if scales is None else scales)
+        self.use_native(True)
 
     def use_native(self, on: bool = True) -> bool:
         """Step with the C++ step (on, where it serves: class docstring) or numpy and ABA; both give
@@ -136,8 +137,10 @@ class BatchedDynamics:
             self._native = None
         elif self._native is None:
             self._native = native_step.batch_for(self.model, self.n)
-            for i in np.flatnonzero(self._varied) if self._native is not None else ():
-                self._native.set_bodies(i, self._bodies(i))
+            if self._native is not None:
+                self._native.set_constants(self._constants, self._substeps, _REST)
+                for i in np.flatnonzero(self._varied):
+                    self._native.set_bodies(i, self._bodies(i))
         return self._native is not None
 
     def _bodies(self, i):
@@ -188,11 +191,10 @@ class BatchedDynamics:
         self.scales = scales
         k = _Scaling(scales[:, None])
         self._k = k
-        # the C++ step's per-finger constants, as _control_step computes them: sqrt(s), 1/s^4, the
-        # substep in unit time; and the passive torque's factors of b and c
-        self._constants = np.ascontiguousarray(np.hstack([k.sqrt_s, k.inv_s4, (CONTROL_DT / self._substeps) / k.sqrt_s]))
-        self._passive_factors = (k.inv_s4 / k.sqrt_s, k.inv_s4)
-        self._bc = np.zeros((self.n, 6))
+        # the C++ step's per-finger constants, as _control_step's: sqrt(s), 1/s^4, the substep in unit time
+        self._constants = np.hstack([k.sqrt_s, k.inv_s4, k.substep(self._substeps)])
+        if self._native is not None:
+            self._native.set_constants(self._constants, self._substeps, _REST)
         self.lengths = np.array([p.length for p in self.finger.at_scale(1.0).scaled_phalanges])[None, :] * scales[:, None]
 
     def aba(self, q, v, tau):
@@ -228,11 +230,9 @@ class BatchedDynamics:
     def step(self, q, v, tau):
         """Hold tau (N, 3) for one 1 ms control step; returns the new (q, v), each (N, 3)."""
         if self._native is not None:
-            passive = bool(self.damping.any() or self.stiffness.any())
-            if passive:  # b and c as _control_step's: damping (1/s^4 / sqrt(s)), stiffness / s^4
-                self._bc[:, :3] = self.damping * self._passive_factors[0]
-                self._bc[:, 3:] = self.stiffness * self._passive_factors[1]
-            return self._native.step(q, v, tau, self._substeps, passive, self._constants, self._bc, _REST)
+            if self.damping.any() or self.stiffness.any():  # the passive torque as _control_step's
+                return self._native.step(q, v, tau, *self._k.passive(self.damping, self.stiffness))
+            return self._native.step(q, v, tau)
         return _control_step(self._unit_aba, self._method, self._substeps, self._k, self.damping, self.stiffness,
                              np.asarray(q, float), np.asarray(v, float), np.asarray(tau, float))
 

@@ -76,6 +76,15 @@ class _Scaling:
         self.inv_s = 1.0 / s
         self.inv_s4 = 1.0 / (s * s * s * s)
 
+    def substep(self, substeps):
+        """The integrator's substep in unit time, (CONTROL_DT / substeps) / sqrt(s) s."""
+        return (CONTROL_DT / substeps) / self.sqrt_s
+
+    def passive(self, damping, stiffness):
+        """The passive torque's factors in unit time, / s^4: b = damping / (s^4 sqrt(s)) on v',
+        c = stiffness / s^4 on q - rest. Every step (numpy, plain floats, C++) takes these."""
+        return damping * (self.inv_s4 / self.sqrt_s), stiffness * self.inv_s4
+
 
 class FingerDynamics:
     """One finger: its Pinocchio model and data, and the 1 ms control step.
@@ -259,11 +268,11 @@ class _LeanStep:
     def set_constants(self, k: _Scaling, substeps, damping, stiffness):
         """The constants for the scaling k, substeps and the passive torque (N m s/rad, N m/rad)."""
         self.sqrt_s, self.inv_s4 = float(k.sqrt_s), float(k.inv_s4)
-        self.h = float((CONTROL_DT / substeps) / k.sqrt_s)
+        self.h = float(k.substep(substeps))
         self.substeps = substeps
         self.passive_on = bool(damping.any() or stiffness.any())
-        self.b = (damping * (k.inv_s4 / k.sqrt_s)).tolist()  # passive torque in unit time, / s^4
-        self.c = (stiffness * k.inv_s4).tolist()
+        b, c = k.passive(damping, stiffness)
+        self.b, self.c = b.tolist(), c.tolist()
 
     def step(self, model, data, q, v, tau):
         """One control step of `model` (at scale 1, with its data) for the finger at the set
@@ -325,12 +334,11 @@ def _control_step(unit_aba, method, substeps, k, damping, stiffness, q, v, tau):
     reproduces the scale-s finger exactly. The same code serves one finger (arrays of shape (3,))
     and a batch (shape (N, 3), with per-finger constants of shape (N, 1))."""
     vs = k.sqrt_s * v
-    h = (CONTROL_DT / substeps) / k.sqrt_s
+    h = k.substep(substeps)
     drive = tau * k.inv_s4
     if damping.any() or stiffness.any():
         # passive torque -b v - c (q - rest) in unit time: -b v' / sqrt(s) - c (q - rest), / s^4
-        b = damping * (k.inv_s4 / k.sqrt_s)
-        c = stiffness * k.inv_s4
+        b, c = k.passive(damping, stiffness)
 
         def accel(qq, vv):
             return unit_aba(qq, vv, drive - b * vv - c * (qq - fg.REST))

@@ -300,9 +300,17 @@ class NativeBatch:
         self._shared = NativeChain(lib)
         self._shared.load(model)
         self._numbers = np.array(_numbers(model))
-        self._own = {}  # finger -> its NativeChain, while it has a model of its own
+        self._own = {}  # finger -> its NativeChain, while it has bodies of its own
         self._chains = (_P * self.n)(*([self._shared._handle] * self.n))
-        self._x = np.zeros((self.n, 9))
+        self._x = np.zeros((self.n, 9))  # q, v, tau in; q, v out
+        self._k, self._bc = np.zeros((self.n, 3)), np.zeros((self.n, 6))
+        self._substeps, self._rest = 1, np.zeros(3)
+
+    def set_constants(self, k, substeps: int, rest) -> None:
+        """Each finger's sqrt(s), 1/s^4 and substep in unit time (k, shape (n, 3)), the substeps
+        and the passive torque's rest angles (3,): copied in, for every step until set again."""
+        self._k[:] = k
+        self._substeps, self._rest[:] = int(substeps), rest
 
     def set_bodies(self, i: int, inertias=None) -> None:
         """Finger i steps on the shared model with these three bodies' pin.Inertia (its own
@@ -319,17 +327,16 @@ class NativeBatch:
         self._own[i] = chain
         self._chains[i] = chain._handle
 
-    def step(self, q, v, tau, substeps: int, passive: bool, k, bc, rest):
-        """(q, v), each (n, 3), after one control step; k (n, 3) = sqrt(s), 1/s^4, the substep in
-        unit time; bc (n, 6) = the passive torque's b and c (read where passive); rest (3,)."""
-        k, bc, rest = (np.ascontiguousarray(a, dtype=float) for a in (k, bc, rest))
-        if k.shape != (self.n, 3) or bc.shape != (self.n, 6) or rest.shape != (3,):
-            raise ValueError(f"the batch step of {self.n} fingers takes k ({self.n}, 3), bc ({self.n}, 6) and rest (3,), "
-                             f"got {k.shape}, {bc.shape} and {rest.shape}")
-        x = self._x
+    def step(self, q, v, tau, b=None, c=None):
+        """(q, v), each (n, 3), after one control step from q, v under tau (N m), each (n, 3);
+        with the passive joints, b and c (n, 3) are the passive torque's factors (_Scaling.passive)."""
+        x, bc = self._x, self._bc
         x[:, 0:3], x[:, 3:6], x[:, 6:9] = q, v, tau
-        self._lib.finger_step_batch(self._chains, self.n, int(substeps), int(bool(passive)), k.ctypes.data, bc.ctypes.data,
-                                    rest.ctypes.data, x.ctypes.data)
+        passive = b is not None
+        if passive:
+            bc[:, 0:3], bc[:, 3:6] = b, c
+        self._lib.finger_step_batch(self._chains, self.n, self._substeps, int(passive), self._k.ctypes.data, bc.ctypes.data,
+                                    self._rest.ctypes.data, x.ctypes.data)
         return x[:, 0:3].copy(), x[:, 3:6].copy()
 
 
