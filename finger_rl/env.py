@@ -73,6 +73,9 @@ In range (SPEC Eq. 14): r = 5 exp(ln(0.001)/0.2 |e|) - 5, e = target - fingertip
 r = 0 at zero error and r -> -5 far away. When any joint leaves its range (Eq. 11):
 r = 10 exp(ln(0.001)/0.5 |E|) - 20, E the per-joint excess in rad, in [-20, -10], and the
 episode terminates. `info` carries the terms. The reward uses the true state.
+A joint has left its range when it is beyond an edge by more than reward.RANGE_TOLERANCE
+(1e-9 rad), the same in every env, the batched path, the hand and the robustness table: rest
+lies on the lower edges, so a zero action there lands a round-off (about 4e-21 rad) beyond.
 
 With failure_cost="steps_left" (the learnable variant) a failure also costs the worst
 in-range reward for each step it cut off, discounted: r = Eq. 11 - 5 (1 - gamma^left) /

@@ -27,6 +27,7 @@ from finger_rl import lagrange as lg
 from finger_rl import trajectory as tr
 from finger_rl.env import TORQUE_SCALE, range_excess, waypoint_targets
 from finger_rl.errors import FingerRLError
+from finger_rl.reward import beyond_tolerance
 
 SUBSTEPS = 2  # the env's default integrator, rk4-2
 PHYSIOLOGICAL = fg.PASSIVE_PRESETS["physiological"]
@@ -246,7 +247,7 @@ class Episodes:
         self.k += 1
         self.tips[alive, self.k - 1] = self.chain.fingertip(self.q)[alive]
         excess = range_excess(self.q)
-        out = np.any(excess > 0, 1) & alive
+        out = beyond_tolerance(excess).any(1) & alive
         self.failure_step[out] = self.k
         self.excess[out] = np.linalg.norm(excess[out], axis=1)
         self.alive = alive & ~out

@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from finger_rl import trajectory as tr
+from finger_rl import reward
 from finger_rl.env import failure_reward, tracking_reward
 from finger_rl.errors import SelectorError
 from finger_rl.hand import anthropometry as an
@@ -108,8 +109,7 @@ def waypoint_targets(selectors, bases, lengths) -> np.ndarray:
 
 def range_excess(q):
     """How far each joint is beyond its range, 0 inside; shape of q (..., 16)."""
-    q = np.asarray(q, float)
-    return np.maximum(an.LOWER - q, 0.0) + np.maximum(q - an.UPPER, 0.0)
+    return reward.range_excess(q, an.LOWER, an.UPPER)
 
 
 def per_digit_norm(x):
@@ -125,5 +125,5 @@ def digit_rewards(error_norm, excess):
     """(..., 5) rewards: the paper's per fingertip; a digit out of range gets the failure term.
     Returns (rewards, failed digits (..., 5) bool, excess norms (..., 5))."""
     excess_norm = per_digit_norm(excess)
-    failed = excess_norm > 0
+    failed = per_digit_norm(reward.beyond_tolerance(excess)) > 0  # the finger's range rule
     return np.where(failed, failure_reward(excess_norm), tracking_reward(error_norm)), failed, excess_norm
