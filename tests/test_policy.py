@@ -114,6 +114,7 @@ def test_the_shipped_evaluation_is_what_the_env_gives(tmp_path, capsys):
         assert m["steps"] == stored[sel]["steps"] == 1000
         assert m["return"] == pytest.approx(stored[sel]["return"], abs=1e-3)
         assert m["waypoint_error_mm"]["mean"] == pytest.approx(stored[sel]["waypoint_mm"], abs=1e-5)
+        assert m["return"] >= -650 and m["waypoint_error_mm"]["mean"] < 0.5  # what the shipped file must do
 
 
 def test_results_json_is_strict_json_with_null_for_nan(tmp_path, capsys):

@@ -1,6 +1,6 @@
 """The training loop and the train CLI: resume is bit-identical, budgets are totals and count
 pretraining, signals checkpoint, an edited config.toml is refused, bad input exits 2 with one
-line and leaves what was saved intact, and `train --seed 1` reproduces the shipped specialist."""
+line and leaves what was saved intact, and `train --seed 1` meets the specialist's goal."""
 
 import csv
 import signal
@@ -449,12 +449,16 @@ def test_clone_selection_spans_the_dagger_rounds(tiny, tmp_path):
 
 
 @pytest.mark.heavy(27)
-def test_train_seed_1_reproduces_the_shipped_specialist(tmp_path):
-    """`finger-rl train --seed 1` (fast) passes at its first evaluation, after pretraining; its
-    best.pt is the shipped specialist, weight for weight."""
+def test_train_seed_1_meets_the_specialists_goal(tmp_path):
+    """`finger-rl train --seed 1` (fast) passes at its first evaluation, after pretraining: its
+    best.pt completes both paper paths at scale 1 above the -650 threshold, far inside the
+    paper's 3.2-4.0 mm. Its weights are not compared with the shipped file's: torch's kernels
+    differ between CPU kinds, so a retrain is bit-identical only on one machine (the same-seed
+    tests above) and the shipped file is checked by what it does (tests/test_policy.py)."""
     out = tmp_path / "run"
     assert _train(["--seed", 1, "--out", out, "--max-steps", 0]) == 0
-    ours, shipped = load_safe(out / "best.pt")["actor"], load_safe(load_policy("specialist").source)["actor"]
-    assert ours.keys() == shipped.keys()
-    for k in shipped:
-        assert torch.equal(ours[k], shipped[k]), k
+    ours = load_policy(out / "best.pt")
+    for selector in ("sinusoidal", "linear"):
+        m = ev.metrics(ev.rollout(ours, selector, 1.0))
+        assert m["steps"] == 1000 and m["return"] >= -650, (selector, m["return"])
+        assert m["waypoint_error_mm"]["mean"] < 1.0, (selector, m["waypoint_error_mm"])
