@@ -1,6 +1,6 @@
 """The computed-torque controller's call, with and without the shared reference.
 
-Usage: python scripts/bench_controller.py [--rounds R]
+Usage: python scripts/bench/bench_controller.py [--rounds R]
 
 A selector's demonstrations (several noise levels and sizes, then the DAgger rounds) are
 controllers of the same (selector, margin, beta) stepping through the same clock, so
@@ -57,4 +57,7 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    main()
+    import record  # scripts/bench/record.py: writes results/bench/NAME.txt
+
+    with record.recorded(__file__):
+        main()

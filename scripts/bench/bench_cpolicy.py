@@ -1,13 +1,13 @@
 """Benchmark: one call of the exported C policy against ONNX Runtime, in the same run.
 
-Usage: python scripts/bench_cpolicy.py [specialist|RUN_DIR|CHECKPOINT] [--calls N] [--repeats R] [--rollouts]
+Usage: python scripts/bench/bench_cpolicy.py [specialist|RUN_DIR|CHECKPOINT] [--calls N] [--repeats R] [--rollouts]
 
 Each backend gets the same one observation and returns the (3,) torque in N m:
   - C via ctypes: `finger-rl export --format c` built as a shared library in a temp folder
     (cc -O2, the export's flags; and -O3 -march=native, what serve builds), called through
     CPolicy.step() on buffers bound once, as the serve loop calls it; float32 and int8 weights;
   - C timing loop: the same -O2 build timed in C (clock_gettime around N calls), no Python;
-  - ONNX Runtime through an IOBinding bound once (scripts/bench_policy.py's bound_session), on
+  - ONNX Runtime through an IOBinding bound once (scripts/bench/bench_policy.py's bound_session), on
     one thread, the `--format onnx` export.
 Figures: median over R repeats of N calls after a warm-up, the backends taking turns within
 each repeat, with the ratio C / ONNX Runtime
@@ -159,4 +159,7 @@ def closed_loop(source):
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    import record  # scripts/bench/record.py: writes results/bench/NAME.txt
+
+    with record.recorded(__file__):
+        sys.exit(main())

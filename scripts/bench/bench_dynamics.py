@@ -1,7 +1,7 @@
 """Benchmark of the dynamics: time per 1 ms control step for each integrator, batched throughput,
 and each integrator's fingertip deviation from `paper` over a 1 s episode.
 
-Usage: python scripts/bench_dynamics.py [--quick]
+Usage: python scripts/bench/bench_dynamics.py [--quick]
 
 Targets (issue 2, this 2-core machine, the default integrator): >= 5,000 control steps/s single,
 >= 50,000 env-steps/s batched at N = 1024, within 1 um of `paper`. Section 1 also prints, timed
@@ -25,6 +25,7 @@ from finger_rl import finger as fg
 from finger_rl import native_step
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(1, str(Path(__file__).resolve().parents[1] / "studies"))  # integrator_study.py
 import mujoco_finger  # noqa: E402
 from bench_env import best_of  # noqa: E402
 from integrator_study import run  # noqa: E402  (the convergence study's closed-loop sequences)
@@ -144,7 +145,7 @@ def main():
           f"({batched[1024] / BATCH_TARGET:.2f}x target)")
 
     print(f"\n3) max fingertip deviation from 'paper' over a {steps} ms episode (um), closed loop")
-    print("   sequences from scripts/integrator_study.py: " + ", ".join(SEQUENCES))
+    print("   sequences from scripts/studies/integrator_study.py: " + ", ".join(SEQUENCES))
     reference = {kind: run(kind, "paper", steps)[0] for kind in SEQUENCES}
     print(f"{'integrator':<10} " + " ".join(f"{k:>10}" for k in SEQUENCES) + "   within 1 um")
     for name in integrators:
@@ -157,4 +158,7 @@ def main():
 
 
 if __name__ == "__main__":
-    main()
+    import record  # scripts/bench/record.py: writes results/bench/NAME.txt
+
+    with record.recorded(__file__):
+        main()

@@ -1,6 +1,6 @@
 """Benchmark of the environment's step, as ratios against references timed in the same run.
 
-Usage: python scripts/bench_env.py [--quick] [--batched N [N ...]] [--split]
+Usage: python scripts/bench/bench_env.py [--quick] [--batched N [N ...]] [--split]
 
 1) Single env (FingerTrajectoryEnv.step, reward, observation and info included), against
    - the previous implementation: a frozen copy of the step before issue 16 (PreviousEnv below,
@@ -8,7 +8,7 @@ Usage: python scripts/bench_env.py [--quick] [--batched N [N ...]] [--split]
    - the same env on the Python step (FingerDynamics.use_native(False)), and that step's floor,
      the 8 pin.aba calls of an RK4-2 step from Python; the default steps in C++ around the same
      compiled ABA where finger_rl.native_step is built (the first line says which);
-   - MuJoCo's RK4 with 2 substeps on the same URDF (scripts/mujoco_finger.py; skipped with a
+   - MuJoCo's RK4 with 2 substeps on the same URDF (scripts/bench/mujoco_finger.py; skipped with a
      note without MuJoCo: pip install -e ".[bench]").
    Goals (issue 16): >= 4x the previous step and >= 0.5x MuJoCo.
    Then the same step with each option on (streams, finger variations, noisy and delayed
@@ -379,4 +379,7 @@ def main():
 
 
 if __name__ == "__main__":
-    main()
+    import record  # scripts/bench/record.py: writes results/bench/NAME.txt
+
+    with record.recorded(__file__):
+        main()

@@ -2,7 +2,7 @@
 clone checks, every episode as a finger of one env with one policy call per step, against the
 same episodes one by one (the same code with one finger), in the same run.
 
-Usage: PYTHONPATH=. python scripts/bench_eval.py [--skip-robustness]
+Usage: PYTHONPATH=. python scripts/bench/bench_eval.py [--skip-robustness]
 
   1. `finger-rl evaluate --pretrained` (the generalist) and the specialist's paper tables:
      evaluate.evaluate_policy's 11 episodes (4 scales x 2 paths, Table 2's 3 mixtures);
@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
 from finger_rl import evaluate as ev  # noqa: E402
@@ -127,4 +127,7 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    import record  # scripts/bench/record.py: writes results/bench/NAME.txt
+
+    with record.recorded(__file__):
+        sys.exit(main())

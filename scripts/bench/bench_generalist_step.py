@@ -3,7 +3,7 @@ building on the batch arrays with N = 1 (lean = False), the lean single-finger i
 (GeneralistPolicy.lean, generalist_step._Finger), and the whole step in C (finger_controller_step,
 torque_sources.CGeneralistControl: what `finger-rl serve --pretrained` runs when cc is found).
 
-Usage: python scripts/bench_generalist_step.py [--steps 1000] [--repeats 7] [--backend c]
+Usage: python scripts/bench/bench_generalist_step.py [--steps 1000] [--repeats 7] [--backend c]
 
 Each times its control's torque() (finger_rl.deploy.torque_sources), what the serve loop calls
 each millisecond; the first two around the backend's network (the C export by default). A
@@ -67,4 +67,7 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    main()
+    import record  # scripts/bench/record.py: writes results/bench/NAME.txt
+
+    with record.recorded(__file__):
+        main()

@@ -1,6 +1,6 @@
 """The hand env's step against the finger env's, timed in the same process (ratios first).
 
-    PYTHONPATH=. python scripts/bench_hand.py [--steps 3000] [--repeats 5]
+    PYTHONPATH=. python scripts/bench/bench_hand.py [--steps 3000] [--repeats 5]
 
 Goal (issue 18): a hand env step (16 joints, one ABA over the tree per RK stage) at most 3x a
 single finger env step. Both are stepped with zero torque after set_state to a mid-range pose,
@@ -62,4 +62,7 @@ def main():
 
 
 if __name__ == "__main__":
-    main()
+    import record  # scripts/bench/record.py: writes results/bench/NAME.txt
+
+    with record.recorded(__file__):
+        main()

@@ -1,6 +1,6 @@
 """Benchmark of policy inference: microseconds per action for one observation on one CPU thread.
 
-Usage: python scripts/bench_policy.py [RUN_DIR|CHECKPOINT|pretrained] [--calls N] [--repeats R]
+Usage: python scripts/bench/bench_policy.py [RUN_DIR|CHECKPOINT|pretrained] [--calls N] [--repeats R]
 
 Without a source it times a freshly initialised actor of the `fast` config: latency does not
 depend on the weights, only on the network's shape. Each backend gets the same (1, 8) float32
@@ -150,4 +150,7 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    import record  # scripts/bench/record.py: writes results/bench/NAME.txt
+
+    with record.recorded(__file__):
+        sys.exit(main())

@@ -2,7 +2,7 @@
 workers, against the same 4 trials run one after another in this process, plus Ray's start-up
 overhead (ray.init to the first task's result).
 
-Usage: python scripts/bench_sweep.py [--steps 1000] [--keep DIR]
+Usage: python scripts/bench/bench_sweep.py [--steps 1000] [--keep DIR]
 
 The trials use a small config (TINY below: few demonstrations, a small buffer) so the whole
 benchmark takes a few minutes; --steps sets each trial's env-step budget. The Ray figure is end
@@ -21,7 +21,7 @@ from pathlib import Path
 
 from finger_rl import sweep
 
-TINY = (Path(__file__).resolve().parents[1] / "configs" / "smoke.toml").read_text()  # the smoke-test config
+TINY = (Path(__file__).resolve().parents[2] / "configs" / "smoke.toml").read_text()  # the smoke-test config
 WORKERS = 2
 
 
@@ -92,4 +92,7 @@ def main():
 
 
 if __name__ == "__main__":
-    main()
+    import record  # scripts/bench/record.py: writes results/bench/NAME.txt
+
+    with record.recorded(__file__):
+        main()

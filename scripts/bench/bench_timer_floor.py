@@ -1,7 +1,7 @@
 """The machine's own floor for a 1 kHz loop: what any control loop here can reach, measured by a
 C program that does no work at all, beside `finger-rl serve` in the same run.
 
-Usage: python scripts/bench_timer_floor.py [--seconds 60] [--serve [--policy NAME]]
+Usage: python scripts/bench/bench_timer_floor.py [--seconds 60] [--serve [--policy NAME]]
 
 The C loop (compiled with the project's `cc`, as the C policy export is) runs under SCHED_FIFO
 (when the kernel grants it) with its memory locked. Each millisecond it sleeps with
@@ -30,9 +30,10 @@ from pathlib import Path
 
 import numpy as np
 
-from bench_serve import cpu_stat  # scripts/ is on sys.path when a script in it runs
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # scripts/: bench_serve.py
+from bench_serve import cpu_stat  # noqa: E402
 
-from finger_rl.deploy.cbuild import find_compiler
+from finger_rl.deploy.cbuild import find_compiler  # noqa: E402
 
 PERIOD_NS = 1_000_000
 C_SOURCE = r"""
@@ -113,7 +114,7 @@ def main(argv=None) -> int:
               f"on {os.cpu_count()} CPUs")
     if args.serve:
         print("\nfinger-rl serve, same length, right after:", flush=True)
-        bench = Path(__file__).with_name("bench_serve.py")
+        bench = Path(__file__).resolve().parents[1] / "bench_serve.py"
         done = subprocess.run([sys.executable, str(bench), "--seconds", str(args.seconds), "--policy", args.policy], capture_output=True, text=True)
         print(done.stdout, end="")
         for line in done.stdout.splitlines():
@@ -127,4 +128,7 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    import record  # scripts/bench/record.py: writes results/bench/NAME.txt
+
+    with record.recorded(__file__):
+        sys.exit(main())

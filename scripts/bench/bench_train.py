@@ -1,8 +1,8 @@
 """Training throughput: agent updates per second, and env steps per second of the RL loop, per
 config and algorithm, in one process (one torch thread).
 
-    python scripts/bench_train.py                 # paper and fast, ddpg; td3 and sac on fast
-    python scripts/bench_train.py --updates 300
+    python scripts/bench/bench_train.py                 # paper and fast, ddpg; td3 and sac on fast
+    python scripts/bench/bench_train.py --updates 300
 
 "updates/s" times agent.update alone on a filled buffer, twice on the same batches: as it is now
 (the critics frozen during the actor's backward, one foreach soft update over every target) and
@@ -13,16 +13,16 @@ two give bit-identical parameters (tests/test_ddpg_parts.py). "env-steps/s" time
 step (policy, OU noise, vector env step, buffer insert, updates) per transition; with num_envs 8,
 8 fingers step together. The last column is each loop's ratio to the paper config's.
 
-The noiseless evaluation together against one by one is timed by scripts/bench_eval.py.
+The noiseless evaluation together against one by one is timed by scripts/bench/bench_eval.py.
 
-    python scripts/bench_train.py --floor       # where fast's update goes, per batch size
+    python scripts/bench/bench_train.py --floor       # where fast's update goes, per batch size
 
 --floor profiles `fast`'s agent.update (torch.profiler, self time per op) at each batch size
 and prints the time in its matrix multiplies (aten::addmm, aten::mm). Whatever is done to the
 rest, an update of the same algorithm and batch cannot take less than its multiplies, so the
 update's unprofiled time over that is an estimate of the most any same-algorithm saving could
 give (the profiled multiplies are the same kernels, timed in the same process); a larger one
-needs fewer multiplies (a smaller batch or fewer updates per env step, scripts/study_utd.py).
+needs fewer multiplies (a smaller batch or fewer updates per env step, scripts/studies/study_utd.py).
 """
 
 from __future__ import annotations
@@ -166,4 +166,7 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    import record  # scripts/bench/record.py: writes results/bench/NAME.txt
+
+    with record.recorded(__file__):
+        sys.exit(main())

@@ -1,7 +1,7 @@
 """Each of the `fast` config's deviations from `paper`, reverted one at a time.
 
-    python scripts/ablate_fast.py --seeds 0 1 2 --minutes 0      # pretraining only (about 1 min a trial)
-    python scripts/ablate_fast.py --seeds 0 1 2 --minutes 10     # plus 10 minutes of RL per trial
+    python scripts/studies/ablate_fast.py --seeds 0 1 2 --minutes 0      # pretraining only (about 1 min a trial)
+    python scripts/studies/ablate_fast.py --seeds 0 1 2 --minutes 10     # plus 10 minutes of RL per trial
 
 A trial trains `fast` with one field set back to the paper's value (bc_episodes, bc_noise and
 bc_updates go back together, as "no demonstrations", since each needs the others) and reports

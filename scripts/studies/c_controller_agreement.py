@@ -1,7 +1,7 @@
 """The generalist's C step (finger_controller_step) against the Python/torch generalist over
 whole 1000-step episodes, three ways (finger_rl.deploy.cstep's docstring), as a table.
 
-Usage: python scripts/c_controller_agreement.py [--seed 3]
+Usage: python scripts/studies/c_controller_agreement.py [--seed 3]
 
 Per episode: max |C torque - Python torque| per step (N m) with each C step started from the
 Python policy's state on the same float32 readings; with the C driving its own finger (closed

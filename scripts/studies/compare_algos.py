@@ -1,6 +1,6 @@
 """DDPG, TD3 and SAC (ours) and Stable-Baselines3's TD3 at equal wall-clock budgets.
 
-    python scripts/compare_algos.py --minutes 10 60 --seeds 0 1 2 --jobs 2 --out runs/compare
+    python scripts/studies/compare_algos.py --minutes 10 60 --seeds 0 1 2 --jobs 2 --out runs/compare
 
 Each (algorithm, seed) is one trial, trained once up to the largest budget and measured at each
 budget on the way ("marks"), so the 10-minute figures are those of the 60-minute run at its 10th

@@ -1,6 +1,6 @@
 """The other learned option of issue 18: the single finger's shipped policy on each long finger.
 
-    PYTHONPATH=. python scripts/hand_per_finger.py
+    PYTHONPATH=. python scripts/studies/hand_per_finger.py
 
 Each long finger of the hand is an independent planar chain on a fixed palm, so the shipped
 finger policy (finger_rl/pretrained/specialist.pt, the paper's 8 inputs, trained on the index at scale 1)

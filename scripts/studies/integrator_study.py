@@ -9,7 +9,7 @@ run in closed loop with every candidate and with `paper` (Dormand-Prince 5(4) at
   smooth     computed torque along the path + gentle PD, clipped to 0.1 N m
 
 The default is the fastest candidate whose fingertip stays within 1 um of `paper` at every step
-of every sequence. Usage: python scripts/integrator_study.py [--quick]
+of every sequence. Usage: python scripts/studies/integrator_study.py [--quick]
 """
 
 from __future__ import annotations

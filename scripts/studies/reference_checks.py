@@ -1,7 +1,7 @@
 """The computed-torque reference on selector streams and on fingers heavier or lighter than the
 model: completed or the failure step, and the waypoint error (mm) at the 25 waypoints.
 
-Usage: python scripts/reference_checks.py     (about 30 s; the README's Task tables)
+Usage: python scripts/studies/reference_checks.py     (about 30 s; the tables of docs/env.md)
 """
 
 from __future__ import annotations

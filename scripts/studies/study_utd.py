@@ -1,8 +1,8 @@
 """Update-to-data ratio and batch of `fast`, by measurement: the speed of each setting beside
 its learning result.
 
-    python scripts/study_utd.py                                    # the grid below, 3 RL seeds
-    python scripts/study_utd.py --grid 1:256 8:256 --rl-seeds 1 --max-minutes 4
+    python scripts/studies/study_utd.py                                    # the grid below, 3 RL seeds
+    python scripts/studies/study_utd.py --grid 1:256 8:256 --rl-seeds 1 --max-minutes 4
 
 A setting K:B is env_steps_per_update = K (one update per K transitions, UTD 1/K) with
 batch_size = B; 1:256 is today's `fast`, the reference.
@@ -48,7 +48,7 @@ from finger_rl.training.config import config_toml
 from finger_rl.training.rundir import CONFIG
 from finger_rl.training.state import CHECKPOINT, LoopState, finished, load_checkpoint
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 REF = (1, 256)
 
 
@@ -194,7 +194,7 @@ def verdict(grid, runs, sps, seeds):
 
 
 def table(grid, sps, runs, seeds, skipped, args) -> str:
-    lines = [f"# scripts/study_utd.py {' '.join(sys.argv[1:])}".rstrip(),
+    lines = [f"# scripts/studies/study_utd.py {' '.join(sys.argv[1:])}".rstrip(),
              f"# speed: loop env-steps/s, median of {args.blocks} alternating blocks of {args.steps} steps, seed {seeds[0] if seeds else '-'}'s clone",
              *([f"# note: {args.note}"] if args.note else []),
              f"# seeds skipped, their clone passing at the evaluation after pretraining (0 RL steps for every setting; --skip: known so): {skipped or 'none'}",
