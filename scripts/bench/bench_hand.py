@@ -31,16 +31,19 @@ def _best(fn, steps, repeats):
 
 
 def _stepper(env, q, action, batched):
-    """Step `env` with `action`, put back to the mid-range pose q every 900 steps (no episode ends)."""
+    """Step `env` with `action`, put back to the mid-range pose q every 900 steps, and where a
+    single env's episode ended (the finger falls out of its range under gravity)."""
     def run(steps):
+        ended = False
         for k in range(steps):
-            if k % 900 == 0:
+            if k % 900 == 0 or ended:
                 env.reset()
                 if batched:
                     env._q[:] = q
                 else:
                     env.set_state(q, np.zeros_like(q))
-            env.step(action)
+            _, _, terminated, truncated, _ = env.step(action)
+            ended = not batched and (terminated or truncated)
     return run
 
 
