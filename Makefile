@@ -1,4 +1,5 @@
 # `make run`: set up .venv and run the main job. `make test`: set up .venv and run the tests.
+# `make docs`: set up .venv and build the docs site (mkdocs, --strict) into site/.
 PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
@@ -10,7 +11,7 @@ TORCH_INDEX ?= $(if $(FIND_LINKS),,--extra-index-url https://download.pytorch.or
 UV_INSTALL = $(VENV)/bin/uv pip install --python $(PY) --quiet --compile-bytecode --native-tls $(foreach d,$(FIND_LINKS),--find-links $(d)) $(TORCH_INDEX)
 OUT ?= out
 
-.PHONY: install run test bench assets clean browser urdfdom
+.PHONY: install run test docs bench assets clean browser urdfdom
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -19,7 +20,7 @@ $(STAMP): pyproject.toml
 	# exactly torch 2.13.0's CPU wheel (on this disk) first, and pinned again with the rest; "+cpu" so
 	# that a machine without it stops here instead of downloading the multi-GB CUDA build
 	$(UV_INSTALL) "torch==2.13.0+cpu"
-	$(UV_INSTALL) "torch==2.13.0+cpu" -e ".[test,sweep,sb3,export,demos,hand]"
+	$(UV_INSTALL) "torch==2.13.0+cpu" -e ".[test,sweep,sb3,export,demos,hand,docs]"
 	# the control step in C++ around Pinocchio's ABA, built once into ~/.cache/finger_rl (the Python step runs without it)
 	$(PY) -m finger_rl.native_step
 	touch $(STAMP)
@@ -40,15 +41,24 @@ run: install
 test: install browser urdfdom
 	$(PY) -m pytest -q
 
+# the quick benchmarks (a few minutes in all); each prints its table and writes results/bench/NAME.txt.
+# The others, and what each measures: scripts/README.md
 bench: install
-	$(PY) scripts/bench_dynamics.py
-	$(PY) scripts/bench_env.py
-	$(PY) scripts/bench_train.py
-	$(PY) scripts/bench_policy.py
+	$(PY) scripts/bench/bench_controller.py
+	$(PY) scripts/bench/bench_dynamics.py --quick
+	$(PY) scripts/bench/bench_env.py --quick
+	$(PY) scripts/bench/bench_generalist_step.py
+	$(PY) scripts/bench/bench_hand.py
+	$(PY) scripts/bench/bench_policy.py
+	$(PY) scripts/bench/bench_train.py
+
+# the docs site (mkdocs-material, API pages by mkdocstrings): warnings are errors
+docs: install
+	NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build --strict --quiet --site-dir site
 
 # regenerate the committed urdf/finger.urdf and meshes/ (scale 1.0, paper preset)
 assets: install
 	$(VENV)/bin/finger-rl urdf --scale 1.0 --out urdf --mesh-dir meshes
 
 clean:
-	rm -rf $(VENV) $(OUT)
+	rm -rf $(VENV) $(OUT) site
