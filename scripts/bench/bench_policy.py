@@ -1,6 +1,6 @@
 """Benchmark of policy inference: microseconds per action for one observation on one CPU thread.
 
-Usage: python scripts/bench_policy.py [RUN_DIR|CHECKPOINT|pretrained] [--calls N] [--repeats R]
+Usage: python scripts/bench/bench_policy.py [RUN_DIR|CHECKPOINT|pretrained] [--calls N] [--repeats R]
 
 Without a source it times a freshly initialised actor of the `fast` config: latency does not
 depend on the weights, only on the network's shape. Each backend gets the same (1, 8) float32
@@ -12,7 +12,7 @@ observation and returns the (1, 3) joint torque in N m:
   - ONNX: the `--format onnx` file in onnxruntime, intra_op_num_threads = inter_op_num_threads = 1,
     through session.run() and through an IOBinding whose buffers are bound once per call site.
 torch runs with torch.set_num_threads(1). Each figure is the median over R repeats of N calls
-after a warm-up; target (issue 6): <= 20 us per action.
+after a warm-up; target: <= 20 us per action.
 """
 
 from __future__ import annotations
@@ -150,4 +150,7 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    import record  # scripts/bench/record.py: writes results/bench/NAME.txt
+
+    with record.recorded(__file__):
+        sys.exit(main())

@@ -1,8 +1,8 @@
 """The hand env's step against the finger env's, timed in the same process (ratios first).
 
-    PYTHONPATH=. python scripts/bench_hand.py [--steps 3000] [--repeats 5]
+    PYTHONPATH=. python scripts/bench/bench_hand.py [--steps 3000] [--repeats 5]
 
-Goal (issue 18): a hand env step (16 joints, one ABA over the tree per RK stage) at most 3x a
+Goal: a hand env step (16 joints, one ABA over the tree per RK stage) at most 3x a
 single finger env step. Both are stepped with zero torque after set_state to a mid-range pose,
 so no episode ends; each figure is the best of --repeats runs (the machine is shared), in us.
 Also: N hands through HandTrajectoryVectorEnv against N fingers through the finger's vector env.
@@ -31,16 +31,19 @@ def _best(fn, steps, repeats):
 
 
 def _stepper(env, q, action, batched):
-    """Step `env` with `action`, put back to the mid-range pose q every 900 steps (no episode ends)."""
+    """Step `env` with `action`, put back to the mid-range pose q every 900 steps, and where a
+    single env's episode ended (the finger falls out of its range under gravity)."""
     def run(steps):
+        ended = False
         for k in range(steps):
-            if k % 900 == 0:
+            if k % 900 == 0 or ended:
                 env.reset()
                 if batched:
                     env._q[:] = q
                 else:
                     env.set_state(q, np.zeros_like(q))
-            env.step(action)
+            _, _, terminated, truncated, _ = env.step(action)
+            ended = not batched and (terminated or truncated)
     return run
 
 
@@ -62,4 +65,7 @@ def main():
 
 
 if __name__ == "__main__":
-    main()
+    import record  # scripts/bench/record.py: writes results/bench/NAME.txt
+
+    with record.recorded(__file__):
+        main()
