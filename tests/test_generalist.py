@@ -9,6 +9,7 @@ import pinocchio as pin
 import pytest
 import torch
 
+import finger_rl
 from finger_rl import dynamics as dy
 from finger_rl import finger as fg
 from finger_rl import generalist as gen
@@ -346,3 +347,12 @@ def test_the_goal_skips_the_waypoint_after_a_selector_jump_only():
         assert rb.settling_waypoints(rd.Case(smooth).stream).size == 0
     r = {"completed": True, "waypoint_errors_mm": np.r_[np.ones(12), 30.0, np.ones(12)]}
     assert rb.goal_mean(r, [12]) == 1.0
+
+
+@pytest.mark.heavy(15)
+def test_the_shipped_generalist_meets_every_row_of_its_table():
+    """What the shipped file must do, on any CPU: complete every row of the robustness table and
+    meet each row's goal (its weights are not compared with a retrain; docs/reproducibility.md)."""
+    table = rb.robustness_table(finger_rl.load_policy("generalist"), reference=False)
+    missed = [(r["case"], r["policy"]) for r in table if not r["meets_goal"]]
+    assert len(table) == len(rb.cases()) and missed == []
