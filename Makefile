@@ -1,4 +1,5 @@
 # `make run`: set up .venv and run the main job. `make test`: set up .venv and run the tests.
+# `make lint`: set up .venv and check the tree with ruff.
 PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
@@ -10,7 +11,7 @@ TORCH_INDEX ?= $(if $(FIND_LINKS),,--extra-index-url https://download.pytorch.or
 UV_INSTALL = $(VENV)/bin/uv pip install --python $(PY) --quiet --compile-bytecode --native-tls $(foreach d,$(FIND_LINKS),--find-links $(d)) $(TORCH_INDEX)
 OUT ?= out
 
-.PHONY: install run test bench assets clean browser urdfdom
+.PHONY: install run test lint bench assets clean browser urdfdom
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -19,7 +20,7 @@ $(STAMP): pyproject.toml
 	# exactly torch 2.13.0's CPU wheel (on this disk) first, and pinned again with the rest; "+cpu" so
 	# that a machine without it stops here instead of downloading the multi-GB CUDA build
 	$(UV_INSTALL) "torch==2.13.0+cpu"
-	$(UV_INSTALL) "torch==2.13.0+cpu" -e ".[test,sweep,sb3,export,demos,hand]"
+	$(UV_INSTALL) "torch==2.13.0+cpu" -e ".[test,sweep,sb3,export,demos,hand,lint]"
 	# the control step in C++ around Pinocchio's ABA, built once into ~/.cache/finger_rl (the Python step runs without it)
 	$(PY) -m finger_rl.native_step
 	touch $(STAMP)
@@ -39,6 +40,11 @@ run: install
 
 test: install browser urdfdom
 	$(PY) -m pytest -q
+
+# ruff's lint rules and formatter over the tree (configured in pyproject.toml)
+lint: install
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
 
 bench: install
 	$(PY) scripts/bench_dynamics.py
