@@ -13,7 +13,10 @@ ENV_ID = "finger_rl/FingerTrajectory-v0"
 # compensation, so that standard RL libraries (masked bootstrapping, zero-mean exploration) learn
 LEARNABLE_ENV_ID = "finger_rl/FingerTrajectoryLearnable-v0"
 
-for _id, _kwargs in ((ENV_ID, {}), (LEARNABLE_ENV_ID, {"failure_cost": "steps_left", "gravity_compensation": True})):
+for _id, _kwargs in (
+    (ENV_ID, {}),
+    (LEARNABLE_ENV_ID, {"failure_cost": "steps_left", "gravity_compensation": True}),
+):
     if _id not in registry:
         register(
             id=_id,
@@ -26,8 +29,12 @@ for _id, _kwargs in ((ENV_ID, {}), (LEARNABLE_ENV_ID, {"failure_cost": "steps_le
         )
 HAND_ENV_ID = "finger_rl/HandTrajectory-v0"  # the whole hand (finger_rl.hand)
 if HAND_ENV_ID not in registry:
-    register(id=HAND_ENV_ID, entry_point="finger_rl.hand.env:HandTrajectoryEnv",
-             vector_entry_point="finger_rl.hand.env:HandTrajectoryVectorEnv", disable_env_checker=False)
+    register(
+        id=HAND_ENV_ID,
+        entry_point="finger_rl.hand.env:HandTrajectoryEnv",
+        vector_entry_point="finger_rl.hand.env:HandTrajectoryVectorEnv",
+        disable_env_checker=False,
+    )
 
 __version__ = "0.1.0"
 

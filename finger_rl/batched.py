@@ -32,10 +32,18 @@ import pinocchio as pin
 
 from finger_rl import finger as fg
 from finger_rl import lagrange, native_step
+from finger_rl.dynamics import (
+    _WORLD,
+    DEFAULT_INTEGRATOR,
+    _control_step,
+    _factors,
+    _passive,
+    _Scaling,
+    load_model,
+    parse_integrator,
+    varied_inertia,
+)
 from finger_rl.errors import FingerRLError
-from finger_rl.dynamics import (_WORLD, DEFAULT_INTEGRATOR, _control_step, _factors, _passive, _Scaling, load_model,
-                                parse_integrator, varied_inertia)
-
 
 BACKENDS = ("aba", "lagrange")  # Pinocchio's ABA (the default), or the paper's Eq. 1-4 in closed form
 MIN_PARALLEL_N = 64
@@ -82,7 +90,9 @@ def forest_model(nominal, n: int):
     for f in range(n):
         parent = 0
         for j in range(1, nominal.njoints):
-            parent = forest.addJoint(parent, nominal.joints[j], nominal.jointPlacements[j], f"finger{f}_{nominal.names[j]}")
+            parent = forest.addJoint(
+                parent, nominal.joints[j], nominal.jointPlacements[j], f"finger{f}_{nominal.names[j]}"
+            )
             forest.appendBodyToJoint(parent, nominal.inertias[j], pin.SE3.Identity())
     return forest
 
@@ -102,9 +112,18 @@ class BatchedDynamics:
     form takes each finger's factors directly (module docstring).
     """
 
-    def __init__(self, n: int, finger: fg.Finger = fg.PAPER_FINGER, inertia: str | None = None,
-                 integrator: str = DEFAULT_INTEGRATOR, scales=None, damping=(0.0, 0.0, 0.0),
-                 stiffness=(0.0, 0.0, 0.0), threads: int | None = None, backend: str = "aba"):
+    def __init__(
+        self,
+        n: int,
+        finger: fg.Finger = fg.PAPER_FINGER,
+        inertia: str | None = None,
+        integrator: str = DEFAULT_INTEGRATOR,
+        scales=None,
+        damping=(0.0, 0.0, 0.0),
+        stiffness=(0.0, 0.0, 0.0),
+        threads: int | None = None,
+        backend: str = "aba",
+    ):
         self.n = int(n)
         self.finger = finger
         self.inertia = finger.resolve_inertia(inertia)
@@ -145,12 +164,18 @@ class BatchedDynamics:
 
     def _bodies(self, i):
         """Finger i's three unit bodies (pin.Inertia) with its mass and inertia factors."""
-        return [varied_inertia(self.model.inertias[j], fm, fi)
-                for j, (fm, fi) in enumerate(zip(self.mass_factors[i].tolist(), self.inertia_factors[i].tolist()), start=1)]
+        return [
+            varied_inertia(self.model.inertias[j], fm, fi)
+            for j, (fm, fi) in enumerate(
+                zip(self.mass_factors[i].tolist(), self.inertia_factors[i].tolist()), start=1
+            )
+        ]
 
     def set_factors(self, i, mass_factors, inertia_factors):
         """Finger i's phalanx mass and inertia factors (three each)."""
-        self.set_finger(i, _factors(mass_factors, "mass_factors"), _factors(inertia_factors, "inertia_factors"))
+        self.set_finger(
+            i, _factors(mass_factors, "mass_factors"), _factors(inertia_factors, "inertia_factors")
+        )
 
     def set_finger(self, i, mass, inertia, damping=None, stiffness=None):
         """Finger i's factors (and passive joints), already validated arrays of 3 (a reset's
@@ -195,7 +220,10 @@ class BatchedDynamics:
         self._constants = np.hstack([k.sqrt_s, k.inv_s4, k.substep(self._substeps)])
         if self._native is not None:
             self._native.set_constants(self._constants, self._substeps, _REST)
-        self.lengths = np.array([p.length for p in self.finger.at_scale(1.0).scaled_phalanges])[None, :] * scales[:, None]
+        self.lengths = (
+            np.array([p.length for p in self.finger.at_scale(1.0).scaled_phalanges])[None, :]
+            * scales[:, None]
+        )
 
     def aba(self, q, v, tau):
         """Forward dynamics of every finger, (N, 3) arrays."""
@@ -208,10 +236,18 @@ class BatchedDynamics:
         if self._varied.any():
             out = np.empty((self.n, 3))
             for start, stop, forest, data in self._forests:
-                out[start:stop] = pin.aba(forest, data, q[start:stop].ravel(), v[start:stop].ravel(), tau[start:stop].ravel(),
-                                          _WORLD).reshape(-1, 3)
+                out[start:stop] = pin.aba(
+                    forest,
+                    data,
+                    q[start:stop].ravel(),
+                    v[start:stop].ravel(),
+                    tau[start:stop].ravel(),
+                    _WORLD,
+                ).reshape(-1, 3)
             return out
-        out = pin.abaInParallel(self.threads, self.pool, np.asfortranarray(q.T), np.asfortranarray(v.T), np.asfortranarray(tau.T))
+        out = pin.abaInParallel(
+            self.threads, self.pool, np.asfortranarray(q.T), np.asfortranarray(v.T), np.asfortranarray(tau.T)
+        )
         return out.T
 
     def gravity(self, q):
@@ -221,7 +257,9 @@ class BatchedDynamics:
         elif self._varied.any():
             out = np.empty((self.n, 3))
             for start, stop, forest, data in self._forests:
-                out[start:stop] = pin.computeGeneralizedGravity(forest, data, np.ascontiguousarray(q[start:stop]).ravel()).reshape(-1, 3)
+                out[start:stop] = pin.computeGeneralizedGravity(
+                    forest, data, np.ascontiguousarray(q[start:stop]).ravel()
+                ).reshape(-1, 3)
         else:
             zero = np.zeros((3, self.n), order="F")
             out = pin.rneaInParallel(self.threads, self.pool, np.asfortranarray(q.T), zero, zero).T
@@ -233,8 +271,17 @@ class BatchedDynamics:
             if self.damping.any() or self.stiffness.any():  # the passive torque as _control_step's
                 return self._native.step(q, v, tau, *self._k.passive(self.damping, self.stiffness))
             return self._native.step(q, v, tau)
-        return _control_step(self._unit_aba, self._method, self._substeps, self._k, self.damping, self.stiffness,
-                             np.asarray(q, float), np.asarray(v, float), np.asarray(tau, float))
+        return _control_step(
+            self._unit_aba,
+            self._method,
+            self._substeps,
+            self._k,
+            self.damping,
+            self.stiffness,
+            np.asarray(q, float),
+            np.asarray(v, float),
+            np.asarray(tau, float),
+        )
 
     def fingertip(self, q):
         return fg.fingertip(q, self.lengths)

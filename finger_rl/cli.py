@@ -36,7 +36,9 @@ def cmd_main(args):
 
 def cmd_train(args):
     """Train (or --resume) a run; every stop leaves a checkpoint that resumes bit-identically."""
-    if args.config == "generalist" and not args.resume:  # imitation learning, not a Trainer run (finger_rl/mainjob.py)
+    if (
+        args.config == "generalist" and not args.resume
+    ):  # imitation learning, not a Trainer run (finger_rl/mainjob.py)
         from finger_rl import mainjob
 
         return mainjob.train_command(args)
@@ -60,22 +62,39 @@ def _train(args, caught):
         trainer = Trainer.resume(args.out, say=note)
         c = trainer.config
         if args.config is not None:
-            raise ConfigError(f"a resumed run keeps the config it started with ({args.out}/config.toml); drop --config")
+            raise ConfigError(
+                f"a resumed run keeps the config it started with ({args.out}/config.toml); drop --config"
+            )
         if args.seed is not None and args.seed != c.seed:
             raise ConfigError(f"{args.out} was started with seed {c.seed}; a resumed run keeps its seed")
         if args.algo is not None and args.algo != c.algo:
-            raise ConfigError(f"{args.out} was started with algo {c.algo!r}; a resumed run keeps its algorithm")
+            raise ConfigError(
+                f"{args.out} was started with algo {c.algo!r}; a resumed run keeps its algorithm"
+            )
         if args.scale is not None and args.scale != c.scale:
             raise ConfigError(f"{args.out} was started at scale {c.scale:g}; a resumed run keeps its finger")
     else:
         config = load_config(args.config or "fast")
         if args.scale is not None and (config.scale_range or config.eval_scales):
-            raise ConfigError("--scale trains and evaluates at one scale; this config sets scale_range or eval_scales (set them to [])")
-        config = config.replace(**{k: v for k, v in (("seed", args.seed), ("algo", args.algo), ("scale", args.scale)) if v is not None})
+            raise ConfigError(
+                "--scale trains and evaluates at one scale; this config sets scale_range or eval_scales (set them to [])"
+            )
+        config = config.replace(
+            **{
+                k: v
+                for k, v in (("seed", args.seed), ("algo", args.algo), ("scale", args.scale))
+                if v is not None
+            }
+        )
         out = args.out or Path("runs") / f"{config.name}-{config.algo}-s{config.seed}"
         trainer = Trainer(config, out)
-    print(f"run {trainer.run_dir} (config {trainer.config.name}, algo {trainer.config.algo}, seed {trainer.config.seed})", file=sys.stderr)
-    trainer.run(max_steps=args.max_steps, max_minutes=args.max_minutes, progress=not args.no_progress, caught=caught)
+    print(
+        f"run {trainer.run_dir} (config {trainer.config.name}, algo {trainer.config.algo}, seed {trainer.config.seed})",
+        file=sys.stderr,
+    )
+    trainer.run(
+        max_steps=args.max_steps, max_minutes=args.max_minutes, progress=not args.no_progress, caught=caught
+    )
     print(trainer.summary())
     return 0
 
@@ -115,11 +134,18 @@ def cmd_evaluate(args):
     from finger_rl.io import check_writable_dir
 
     check_writable_dir(out)
-    finger = {"inertia": policy.config.get("inertia", "paper"), "finger": policy.trained_finger(),  # None: the paper's
-              "damping": args.damping if args.damping is not None else policy.config.get("damping", "none"),
-              "stiffness": args.stiffness if args.stiffness is not None else policy.config.get("stiffness", "none")}
-    selectors = args.selector or policy.config.get("selectors") or ev.PAPER_SELECTORS  # the policy's own trajectories by default
-    results = ev.evaluate_policy(policy, scales=args.scale, selectors=selectors, mixtures=not args.no_mixtures, **finger)
+    finger = {
+        "inertia": policy.config.get("inertia", "paper"),
+        "finger": policy.trained_finger(),  # None: the paper's
+        "damping": args.damping if args.damping is not None else policy.config.get("damping", "none"),
+        "stiffness": args.stiffness if args.stiffness is not None else policy.config.get("stiffness", "none"),
+    }
+    selectors = (
+        args.selector or policy.config.get("selectors") or ev.PAPER_SELECTORS
+    )  # the policy's own trajectories by default
+    results = ev.evaluate_policy(
+        policy, scales=args.scale, selectors=selectors, mixtures=not args.no_mixtures, **finger
+    )
     results["policy"] = policy.source
     json_path, report_path = ev.write_results(results, out, "finger_rl evaluation", policy.source)
     if args.json:
@@ -153,7 +179,9 @@ def _shown_policy(args):
 
     given = [x for x in (args.source, args.pretrained or None, args.controller) if x is not None]
     if len(given) != 1:
-        raise ConfigError("give exactly one of RUN_DIR|CHECKPOINT, --pretrained or --controller computed-torque")
+        raise ConfigError(
+            "give exactly one of RUN_DIR|CHECKPOINT, --pretrained or --controller computed-torque"
+        )
     if args.controller is not None:
         from finger_rl.controllers import ComputedTorqueController
 
@@ -188,9 +216,13 @@ def cmd_replay(args):
     check_writable_dir(args.out.parent)
     policy, label, _ = _shown_policy(args)
     start = time.perf_counter()
-    path = replay.write_replay(policy, args.out, selectors=args.selector, scales=args.scale, title=f"finger_rl replay: {label}")
-    print(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB, {time.perf_counter() - start:.1f} s): "
-          f"{len(args.selector)} selector(s) x {len(args.scale)} scale(s), side by side")
+    path = replay.write_replay(
+        policy, args.out, selectors=args.selector, scales=args.scale, title=f"finger_rl replay: {label}"
+    )
+    print(
+        f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB, {time.perf_counter() - start:.1f} s): "
+        f"{len(args.selector)} selector(s) x {len(args.scale)} scale(s), side by side"
+    )
     return 0
 
 
@@ -209,9 +241,20 @@ def cmd_figures(args):
 
 
 def _shown_policy_arguments(p, verb):
-    p.add_argument("source", nargs="?", default=None, metavar="RUN_DIR|CHECKPOINT", help="a run directory (its best policy) or a .pt file")
+    p.add_argument(
+        "source",
+        nargs="?",
+        default=None,
+        metavar="RUN_DIR|CHECKPOINT",
+        help="a run directory (its best policy) or a .pt file",
+    )
     p.add_argument("--pretrained", action="store_true", help=f"{verb} the policy shipped with finger_rl")
-    p.add_argument("--controller", choices=("computed-torque",), default=None, help=f"{verb} the model-based reference instead of a policy")
+    p.add_argument(
+        "--controller",
+        choices=("computed-torque",),
+        default=None,
+        help=f"{verb} the model-based reference instead of a policy",
+    )
 
 
 def cmd_convert(args):
@@ -232,55 +275,143 @@ class _Parser(argparse.ArgumentParser):
 def build_parser() -> argparse.ArgumentParser:
     from finger_rl import __version__, mainjob  # mainjob is light: the standard library and finger_rl.errors
 
-    parser = _Parser(prog="finger-rl", description="Deep-RL control of a prosthetic index finger (Rubio et al., Robotics 2025).")
-    parser.add_argument("--version", action="version", version=f"finger-rl {__version__}", help="print the version and exit")
+    parser = _Parser(
+        prog="finger-rl",
+        description="Deep-RL control of a prosthetic index finger (Rubio et al., Robotics 2025).",
+    )
+    parser.add_argument(
+        "--version", action="version", version=f"finger-rl {__version__}", help="print the version and exit"
+    )
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     p = sub.add_parser("urdf", help="write a finger URDF and its frustum meshes")
-    p.add_argument("--scale", type=arg.scale, default=1.0, help="uniform finger scale, 0.5-2.0 (the paper used 0.9-1.25)")
-    p.add_argument("--inertia", default=None, help="inertia source: paper (Table 1, the paper preset's default) or mesh (trimesh)")
-    p.add_argument("--anthropometry", type=Path, default=None, help="TOML file describing your own finger (see finger_rl/finger.py)")
+    p.add_argument(
+        "--scale", type=arg.scale, default=1.0, help="uniform finger scale, 0.5-2.0 (the paper used 0.9-1.25)"
+    )
+    p.add_argument(
+        "--inertia",
+        default=None,
+        help="inertia source: paper (Table 1, the paper preset's default) or mesh (trimesh)",
+    )
+    p.add_argument(
+        "--anthropometry",
+        type=Path,
+        default=None,
+        help="TOML file describing your own finger (see finger_rl/finger.py)",
+    )
     p.add_argument("--out", type=Path, required=True, help="output folder; gets finger.urdf and meshes/")
     p.add_argument("--mesh-dir", type=Path, default=None, help="mesh folder (default OUT/meshes)")
-    p.add_argument("--damping", type=arg.damping, default="none",
-                   help="joint damping written to <dynamics>: none (default), physiological, or B1,B2,B3 in N m s/rad")
+    p.add_argument(
+        "--damping",
+        type=arg.damping,
+        default="none",
+        help="joint damping written to <dynamics>: none (default), physiological, or B1,B2,B3 in N m s/rad",
+    )
     p.set_defaults(func=cmd_urdf)
 
-    p = sub.add_parser("train", help="train a policy (DDPG as in the paper, the fast default, or the generalist)")
-    p.add_argument("--config", default=None,
-                   help=f"fast (default; seed 1 is the shipped specialist), paper, generalist (imitation, finger_rl/mainjob.py; "
-                        f"seed {mainjob.SHIPPED_SEED} is the shipped generalist), or a TOML file (see finger_rl/config.py)")
+    p = sub.add_parser(
+        "train", help="train a policy (DDPG as in the paper, the fast default, or the generalist)"
+    )
+    p.add_argument(
+        "--config",
+        default=None,
+        help=f"fast (default; seed 1 is the shipped specialist), paper, generalist (imitation, finger_rl/mainjob.py; "
+        f"seed {mainjob.SHIPPED_SEED} is the shipped generalist), or a TOML file (see finger_rl/config.py)",
+    )
     p.add_argument("--algo", default=None, help="learning algorithm (default: the config's, ddpg)")
-    p.add_argument("--seed", type=arg.seed, default=None, help="seed of torch, numpy and the envs, 0 to 2**32 - 1 (default: the config's, 0)")
-    p.add_argument("--scale", type=arg.scale, default=None,
-                   help="finger scale of the whole run: demonstrations, training and evaluation (default: the config's, 1)")
+    p.add_argument(
+        "--seed",
+        type=arg.seed,
+        default=None,
+        help="seed of torch, numpy and the envs, 0 to 2**32 - 1 (default: the config's, 0)",
+    )
+    p.add_argument(
+        "--scale",
+        type=arg.scale,
+        default=None,
+        help="finger scale of the whole run: demonstrations, training and evaluation (default: the config's, 1)",
+    )
     p.add_argument("--out", type=Path, default=None, help="run directory (default runs/CONFIG-ALGO-sSEED)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
-    p.add_argument("--max-minutes", type=arg.minutes, default=None, help="wall-time budget in minutes, in total over all resumes")
-    p.add_argument("--max-steps", type=arg.count, default=None, help="env-step budget, in total over all resumes")
+    p.add_argument(
+        "--max-minutes",
+        type=arg.minutes,
+        default=None,
+        help="wall-time budget in minutes, in total over all resumes",
+    )
+    p.add_argument(
+        "--max-steps", type=arg.count, default=None, help="env-step budget, in total over all resumes"
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("evaluate", help="evaluate a policy: the paper's metrics, results.json and report.md")
-    p.add_argument("source", nargs="?", default=None, metavar="RUN_DIR|CHECKPOINT", help="a run directory (its best policy) or a .pt file")
+    p.add_argument(
+        "source",
+        nargs="?",
+        default=None,
+        metavar="RUN_DIR|CHECKPOINT",
+        help="a run directory (its best policy) or a .pt file",
+    )
     p.add_argument("--pretrained", action="store_true", help="evaluate the policy shipped with finger_rl")
-    p.add_argument("--scale", type=arg.scale, nargs="+", default=[0.9, 1.0, 1.1, 1.25], help="finger scales (default the paper's four)")
-    p.add_argument("--selector", type=arg.selector, nargs="+", default=None,
-                   help="trajectories: names (sinusoidal, linear, M2575, M5050, M7525) or weights w_s,w_l (default: those the policy trained on)")
+    p.add_argument(
+        "--scale",
+        type=arg.scale,
+        nargs="+",
+        default=[0.9, 1.0, 1.1, 1.25],
+        help="finger scales (default the paper's four)",
+    )
+    p.add_argument(
+        "--selector",
+        type=arg.selector,
+        nargs="+",
+        default=None,
+        help="trajectories: names (sinusoidal, linear, M2575, M5050, M7525) or weights w_s,w_l (default: those the policy trained on)",
+    )
     p.add_argument("--no-mixtures", action="store_true", help="skip the Table 2 mixtures")
-    p.add_argument("--damping", type=arg.damping, default=None, help="joint damping of the evaluated finger (default: what the policy trained with)")
-    p.add_argument("--stiffness", type=arg.stiffness, default=None, help="joint stiffness of the evaluated finger (default: what the policy trained with)")
+    p.add_argument(
+        "--damping",
+        type=arg.damping,
+        default=None,
+        help="joint damping of the evaluated finger (default: what the policy trained with)",
+    )
+    p.add_argument(
+        "--stiffness",
+        type=arg.stiffness,
+        default=None,
+        help="joint stiffness of the evaluated finger (default: what the policy trained with)",
+    )
     p.add_argument("--json", action="store_true", help="print the results as JSON")
-    p.add_argument("--robustness", action="store_true",
-                   help="print the robustness table instead: scales, blends, streams, mass mismatch, damping, noise, delay")
-    p.add_argument("--out", type=Path, default=None, help="where results.json and report.md go (default: the run directory)")
+    p.add_argument(
+        "--robustness",
+        action="store_true",
+        help="print the robustness table instead: scales, blends, streams, mass mismatch, damping, noise, delay",
+    )
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="where results.json and report.md go (default: the run directory)",
+    )
     p.set_defaults(func=cmd_evaluate)
 
-    p = sub.add_parser("export", help="export a policy as a standalone TorchScript or ONNX actor (torque in N m)")
-    p.add_argument("source", nargs="?", default=None, metavar="RUN_DIR|CHECKPOINT", help="a run directory (its best policy) or a .pt file")
+    p = sub.add_parser(
+        "export", help="export a policy as a standalone TorchScript or ONNX actor (torque in N m)"
+    )
+    p.add_argument(
+        "source",
+        nargs="?",
+        default=None,
+        metavar="RUN_DIR|CHECKPOINT",
+        help="a run directory (its best policy) or a .pt file",
+    )
     p.add_argument("--pretrained", action="store_true", help="export the policy shipped with finger_rl")
-    p.add_argument("--format", choices=("torchscript", "onnx", "c"), default="torchscript",
-                   help="torchscript (default), onnx (needs pip install .[export]) or c (C99 finger_policy.h/.c into the --out folder)")
+    p.add_argument(
+        "--format",
+        choices=("torchscript", "onnx", "c"),
+        default="torchscript",
+        help="torchscript (default), onnx (needs pip install .[export]) or c (C99 finger_policy.h/.c into the --out folder)",
+    )
     p.add_argument("--out", type=Path, required=True, help="the file to write (the folder, with --format c)")
     from finger_rl.deploy import cexport
 
@@ -289,49 +420,99 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("replay", help="a self-contained meshcat HTML replay of a policy's rollouts")
     _shown_policy_arguments(p, "replay")
-    p.add_argument("--selector", type=arg.selector, nargs="+", default=["sinusoidal"],
-                   help="trajectories (default sinusoidal): names or weights w_s,w_l; several become fingers side by side")
-    p.add_argument("--scale", type=arg.scale, nargs="+", default=[1.0], help="finger scales (default 1); several become rows of fingers")
+    p.add_argument(
+        "--selector",
+        type=arg.selector,
+        nargs="+",
+        default=["sinusoidal"],
+        help="trajectories (default sinusoidal): names or weights w_s,w_l; several become fingers side by side",
+    )
+    p.add_argument(
+        "--scale",
+        type=arg.scale,
+        nargs="+",
+        default=[1.0],
+        help="finger scales (default 1); several become rows of fingers",
+    )
     p.add_argument("--out", type=Path, required=True, help="the HTML file to write")
     from finger_rl.deploy import servelog
 
     servelog.add_replay_arguments(p)
     p.set_defaults(func=cmd_replay)
 
-    p = sub.add_parser("serve", help="the policy or the reference in a real-time 1 kHz loop on the simulated finger, selector over UDP")
+    p = sub.add_parser(
+        "serve",
+        help="the policy or the reference in a real-time 1 kHz loop on the simulated finger, selector over UDP",
+    )
     from finger_rl.deploy import serve
 
     serve.add_arguments(p)  # finger_rl/deploy/serve.py
     p.set_defaults(func=serve.run)
 
-    p = sub.add_parser("figures", help="PNGs of the paper's Figs. 2-10 (fingertip paths, torques, angles, velocities, mixtures, scales)")
+    p = sub.add_parser(
+        "figures",
+        help="PNGs of the paper's Figs. 2-10 (fingertip paths, torques, angles, velocities, mixtures, scales)",
+    )
     _shown_policy_arguments(p, "draw")
-    p.add_argument("--scale", type=arg.scale, nargs="+", default=[0.9, 1.1, 1.25], help="finger scales of Fig. 10 (default 0.9 1.1 1.25)")
-    p.add_argument("--out", type=Path, default=None,
-                   help="output folder (default: the run directory; results/pretrained or results/computed-torque)")
+    p.add_argument(
+        "--scale",
+        type=arg.scale,
+        nargs="+",
+        default=[0.9, 1.1, 1.25],
+        help="finger scales of Fig. 10 (default 0.9 1.1 1.25)",
+    )
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="output folder (default: the run directory; results/pretrained or results/computed-torque)",
+    )
     p.set_defaults(func=cmd_figures)
 
-    p = sub.add_parser("sweep", help="seeds x scales x algorithms: many train runs as Ray tasks, then a summary table and plots")
+    p = sub.add_parser(
+        "sweep",
+        help="seeds x scales x algorithms: many train runs as Ray tasks, then a summary table and plots",
+    )
     from finger_rl import sweep
 
     sweep.add_arguments(p)  # finger_rl/sweep.py
 
-    p = sub.add_parser("convert", help="rewrite a checkpoint or policy file of an earlier finger_rl in today's layout")
+    p = sub.add_parser(
+        "convert", help="rewrite a checkpoint or policy file of an earlier finger_rl in today's layout"
+    )
     p.add_argument("source", type=Path, help="the .pt file to read (it is read without executing code)")
     p.add_argument("--out", type=Path, required=True, help="the file to write")
     p.set_defaults(func=cmd_convert)
 
-    p = sub.add_parser("demos", help="computed-torque demonstrations as a Minari dataset (pip install '.[demos]')")
+    p = sub.add_parser(
+        "demos", help="computed-torque demonstrations as a Minari dataset (pip install '.[demos]')"
+    )
     from finger_rl import demos
 
     demos.add_arguments(p)  # finger_rl/demos.py
 
-    p = sub.add_parser("main", help="the main job of `make run`: URDFs, the reference controller, the generalist's training and its report")
-    p.add_argument("--out", type=Path, default=Path("out"), help="output folder (the generalist and its report in OUT/generalist)")
-    p.add_argument("--minutes", type=arg.minutes_or_zero, default=15.0,
-                   help="wall-time limit of the generalist's training: past it, it stops and writes nothing (0: no training)")
-    p.add_argument("--seed", type=arg.seed, default=mainjob.SHIPPED_SEED,
-                   help=f"training seed ({mainjob.SHIPPED_SEED} gave the shipped generalist)")
+    p = sub.add_parser(
+        "main",
+        help="the main job of `make run`: URDFs, the reference controller, the generalist's training and its report",
+    )
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=Path("out"),
+        help="output folder (the generalist and its report in OUT/generalist)",
+    )
+    p.add_argument(
+        "--minutes",
+        type=arg.minutes_or_zero,
+        default=15.0,
+        help="wall-time limit of the generalist's training: past it, it stops and writes nothing (0: no training)",
+    )
+    p.add_argument(
+        "--seed",
+        type=arg.seed,
+        default=mainjob.SHIPPED_SEED,
+        help=f"training seed ({mainjob.SHIPPED_SEED} gave the shipped generalist)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_main)
 

@@ -30,7 +30,6 @@ from finger_rl import finger as fg
 from finger_rl import trajectory as tr
 from finger_rl.env import TORQUE_SCALE
 
-
 # braked_reference at the middle of each control step, per (selector, margin, beta): computed once,
 # and shared by the controllers that follow it (a selector's demonstrations at several noise
 # levels and sizes, the DAgger rounds); the most recent SHARED_REFERENCES of them are kept
@@ -44,7 +43,10 @@ def step_references(selector, margin, beta):
     row k is braked_reference at (k + 0.5) CONTROL_DT once computed[k] (ComputedTorqueController)."""
     key = (np.shape(selector), np.asarray(selector, float).tobytes(), _margin_key(margin), float(beta))
     with _shared_lock:
-        table = _shared.pop(key, None) or (np.zeros((tr.EPISODE_STEPS, 3, 3)), np.zeros(tr.EPISODE_STEPS, bool))
+        table = _shared.pop(key, None) or (
+            np.zeros((tr.EPISODE_STEPS, 3, 3)),
+            np.zeros(tr.EPISODE_STEPS, bool),
+        )
         _shared[key] = table  # the most recent last
         while len(_shared) > SHARED_REFERENCES:
             del _shared[next(iter(_shared))]
@@ -121,14 +123,30 @@ class ComputedTorqueController:
     settings (step_references), so it keeps its selector as a read-only copy.
     """
 
-    def __init__(self, selector="sinusoidal", scale=1.0, finger: fg.Finger | None = None, inertia=None,
-                 omega_n: float = 150.0, margin=1e-3, beta: float = 2000.0, torque_limit=fg.EFFORT_LIMIT,
-                 damping="none", stiffness="none", mass_factors=1.0, inertia_factors=1.0):
+    def __init__(
+        self,
+        selector="sinusoidal",
+        scale=1.0,
+        finger: fg.Finger | None = None,
+        inertia=None,
+        omega_n: float = 150.0,
+        margin=1e-3,
+        beta: float = 2000.0,
+        torque_limit=fg.EFFORT_LIMIT,
+        damping="none",
+        stiffness="none",
+        mass_factors=1.0,
+        inertia_factors=1.0,
+    ):
         base = fg.PAPER_FINGER if finger is None else finger
-        self.dynamics = dy.FingerDynamics(base.at_scale(scale), inertia, mass_factors=mass_factors,
-                                          inertia_factors=inertia_factors)
+        self.dynamics = dy.FingerDynamics(
+            base.at_scale(scale), inertia, mass_factors=mass_factors, inertia_factors=inertia_factors
+        )
         # the joints' passive torque -b v - k (q - rest), which the controller cancels
-        self.damping, self.stiffness = fg.passive_values(damping, "damping"), fg.passive_values(stiffness, "stiffness")
+        self.damping, self.stiffness = (
+            fg.passive_values(damping, "damping"),
+            fg.passive_values(stiffness, "stiffness"),
+        )
         self.selector = tr.selector_weights(selector)
         self.kp, self.kd = omega_n**2, 2.0 * omega_n
         self.margin, self.beta = margin, beta
@@ -153,14 +171,19 @@ class ComputedTorqueController:
         if variation is not None:
             self.dynamics.set_scale(variation.scale)
             self.dynamics.set_factors(variation.mass_factors, variation.inertia_factors)
-            self.damping, self.stiffness = np.array(variation.damping, float), np.array(variation.stiffness, float)
+            self.damping, self.stiffness = (
+                np.array(variation.damping, float),
+                np.array(variation.stiffness, float),
+            )
         if scale is not None:
             self.dynamics.set_scale(scale)
         self._k = 0
 
     def torque(self, q, v, t, reference=None):
         """The torque (N m) at state (q, v) and time t; reference: braked_reference at t, if known."""
-        qr, vr, ar = braked_reference(self.selector, t, self.margin, self.beta) if reference is None else reference
+        qr, vr, ar = (
+            braked_reference(self.selector, t, self.margin, self.beta) if reference is None else reference
+        )
         a_ref = ar + self.kd * (vr - v) + self.kp * (qr - q)
         # Saturate in acceleration space: tau(alpha) = bias + alpha D a_ref, with the largest
         # alpha in [0, 1] that keeps every joint within 0.1 N m. Clipping each torque instead
@@ -169,7 +192,9 @@ class ComputedTorqueController:
         push = self.dynamics.mass_matrix(q) @ a_ref
         limit = self.limit
         with np.errstate(divide="ignore", invalid="ignore"):
-            room = np.where(push > 0, (limit - bias) / push, np.where(push < 0, (-limit - bias) / push, np.inf))
+            room = np.where(
+                push > 0, (limit - bias) / push, np.where(push < 0, (-limit - bias) / push, np.inf)
+            )
         alpha = float(np.clip(np.min(room), 0.0, 1.0))
         return np.clip(bias + alpha * push, -limit, limit)
 
@@ -187,7 +212,12 @@ class ComputedTorqueController:
             return None
         settings, margin = self._settings, _margin_key(self.margin)
         if not (settings[0] is self.selector and settings[1] == margin and settings[2] == self.beta):
-            self._settings = settings = (self.selector, margin, self.beta, step_references(self.selector, margin, self.beta))
+            self._settings = settings = (
+                self.selector,
+                margin,
+                self.beta,
+                step_references(self.selector, margin, self.beta),
+            )
         references, computed = settings[3]
         if not computed[k]:
             references[k] = braked_reference(self.selector, t, self.margin, self.beta)

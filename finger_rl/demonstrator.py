@@ -35,7 +35,9 @@ from finger_rl.env import TORQUE_SCALE
 from finger_rl.errors import FingerRLError
 from finger_rl.randomised import ChainBatch
 
-ACTION_SCALE = np.array([1.0, 0.6, 0.35])  # the student's tanh range per joint: the distal torques are small, but the physiological stiffness needs ~0.47 and ~0.26 of 0.1 N m
+ACTION_SCALE = np.array(
+    [1.0, 0.6, 0.35]
+)  # the student's tanh range per joint: the distal torques are small, but the physiological stiffness needs ~0.47 and ~0.26 of 0.1 N m
 LABEL_LIMIT = 0.9 * TORQUE_SCALE * ACTION_SCALE  # N m: labels stay inside the student's range
 LAUNCH_S = (0.05, 0.02, 0.005)
 UPPER_MARGIN_RAD = (1e-2, 1e-2, 1.5e-2)
@@ -43,7 +45,11 @@ OMEGA_N = 250.0  # rad/s
 BRAKE_BETA = 2000.0  # 1/rad: the sharpness of the soft clip below the upper edge (controllers.brake)
 OFFSET = (1.0, 0.0, 0.0)  # rad / (pi / 2): joint 1 starts at pi / 2
 _UPPER, _LOWER = tuple(fg.JOINT_UPPER.tolist()), tuple(fg.JOINT_LOWER.tolist())
-MODELS = ("true", "nominal", "nominal-masses")  # nominal-masses: Table 1 masses, the finger's damping and stiffness
+MODELS = (
+    "true",
+    "nominal",
+    "nominal-masses",
+)  # nominal-masses: Table 1 masses, the finger's damping and stiffness
 
 
 def _warp(t, T):
@@ -90,7 +96,9 @@ def warped_reference(w, dw, t, launch=LAUNCH_S, margin=UPPER_MARGIN_RAD, beta=BR
     return q, v, a
 
 
-def warped_reference_1(w, dw, t, launch=LAUNCH_S, margin=UPPER_MARGIN_RAD, beta=BRAKE_BETA, lower_margin=None):
+def warped_reference_1(
+    w, dw, t, launch=LAUNCH_S, margin=UPPER_MARGIN_RAD, beta=BRAKE_BETA, lower_margin=None
+):
     """warped_reference for one finger (w, dw: 2 floats each), as three tuples of 3 floats: the
     same formulas (_warp_1, _path, controllers.brake) joint by joint in plain floats and math, for a single
     controller's step (finger_rl.generalist_step._Finger); math.tanh may differ from np.tanh in the
@@ -116,7 +124,9 @@ def _path(offset, ws, wl, dws, dwl, sine, linear, d1, d2):
     (us, dus, ddus), (ul, dul, ddul) = sine, linear
     q = h * (offset * (ws + wl) + ws * us + wl * ul)
     v = h * (offset * (dws + dwl) + dws * us + dwl * ul + (ws * dus + wl * dul) * d1)
-    a = h * (2 * (dws * dus + dwl * dul) * d1 + ws * (ddus * d1**2 + dus * d2) + wl * (ddul * d1**2 + dul * d2))
+    a = h * (
+        2 * (dws * dus + dwl * dul) * d1 + ws * (ddus * d1**2 + dus * d2) + wl * (ddul * d1**2 + dul * d2)
+    )
     return q, v, a
 
 
@@ -153,8 +163,16 @@ class Demonstrator:
     """Robust computed torque for a batch (finger_rl.randomised.Episodes): start(episodes), then
     act(episodes, obs) -> (N, 3) actions from the true state; label(q, v, k) for any state."""
 
-    def __init__(self, model="true", omega_n=OMEGA_N, launch=LAUNCH_S, margin=UPPER_MARGIN_RAD, limit=LABEL_LIMIT,
-                 lower_margin=None, observed=False):
+    def __init__(
+        self,
+        model="true",
+        omega_n=OMEGA_N,
+        launch=LAUNCH_S,
+        margin=UPPER_MARGIN_RAD,
+        limit=LABEL_LIMIT,
+        lower_margin=None,
+        observed=False,
+    ):
         if model not in MODELS:
             raise FingerRLError(f"demonstrator model must be one of {', '.join(MODELS)}, got {model!r}")
         self.model_kind = model
@@ -170,7 +188,9 @@ class Demonstrator:
     def label(self, q, v, k):
         """Actions for states (N, 3) at step k (the torque is held from t_k to t_k+1)."""
         w, dw = stream_weights(self.streams, k)
-        ref = warped_reference(w, dw, (k + 0.5) * tr.CONTROL_DT, self.launch, self.margin, lower_margin=self.lower_margin)
+        ref = warped_reference(
+            w, dw, (k + 0.5) * tr.CONTROL_DT, self.launch, self.margin, lower_margin=self.lower_margin
+        )
         return computed_torque(self.model, q, v, ref, self.kp, self.kd, self.limit)
 
     def act(self, episodes, obs):
@@ -183,5 +203,12 @@ def nominal_reference():
     model at the finger's scale, omega_n 150, 1 mrad margins at both edges, 0.1 N m), for a
     batch and acting on what the sensors emit; tests hold the two to 1e-9."""
     ct = ComputedTorqueController()
-    return Demonstrator("nominal", omega_n=150.0, launch=(0.0, 0.0, 0.0), margin=ct.margin, limit=ct.limit,
-                        lower_margin=ct.margin, observed=True)
+    return Demonstrator(
+        "nominal",
+        omega_n=150.0,
+        launch=(0.0, 0.0, 0.0),
+        margin=ct.margin,
+        limit=ct.limit,
+        lower_margin=ct.margin,
+        observed=True,
+    )

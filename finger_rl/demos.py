@@ -54,8 +54,15 @@ def _minari():
     return minari
 
 
-def record_dataset(out_dir, selectors=("sinusoidal", "linear"), scales=(1.0,), episodes: int = 1, noise: float = 0.0,
-                   seed: int = 0, dataset_id: str = DATASET_ID):
+def record_dataset(
+    out_dir,
+    selectors=("sinusoidal", "linear"),
+    scales=(1.0,),
+    episodes: int = 1,
+    noise: float = 0.0,
+    seed: int = 0,
+    dataset_id: str = DATASET_ID,
+):
     """Record `episodes` demonstrations per (selector, scale) and write them as a Minari dataset
     under out_dir. Returns (the dataset's folder, number of episodes, total steps)."""
     minari = _minari()
@@ -72,7 +79,9 @@ def record_dataset(out_dir, selectors=("sinusoidal", "linear"), scales=(1.0,), e
     if target.exists():
         raise OutputError(f"{target} already holds a dataset; choose another --out or remove it")
     out_dir.mkdir(parents=True, exist_ok=True)
-    from minari.data_collector.episode_buffer import EpisodeBuffer  # built by hand: minari's collector needs jax
+    from minari.data_collector.episode_buffer import (
+        EpisodeBuffer,
+    )  # built by hand: minari's collector needs jax
 
     rng = np.random.default_rng(seed)
     env = gym.make(ENV_ID)
@@ -98,19 +107,40 @@ def record_dataset(out_dir, selectors=("sinusoidal", "linear"), scales=(1.0,), e
                     rewards.append(float(reward))
                     terminations.append(bool(terminated))
                     truncations.append(bool(truncated))
-                episodes_out.append(EpisodeBuffer(id=len(episodes_out), seed=episode_seed, observations=np.array(observations),
-                                                  actions=np.array(actions), rewards=rewards, terminations=terminations,
-                                                  truncations=truncations, infos={}))
+                episodes_out.append(
+                    EpisodeBuffer(
+                        id=len(episodes_out),
+                        seed=episode_seed,
+                        observations=np.array(observations),
+                        actions=np.array(actions),
+                        rewards=rewards,
+                        terminations=terminations,
+                        truncations=truncations,
+                        infos={},
+                    )
+                )
     env.close()
     n = len(episodes_out)
-    description = (f"{n} episodes of the computed-torque reference: selectors {[str(s) for s in selectors]}, "
-                   f"scales {scales}, action noise {noise:g}, seed {seed}")
-    with tempfile.TemporaryDirectory(dir=out_dir, prefix=".demos-") as tmp, _datasets_root(tmp), warnings.catch_warnings():
+    description = (
+        f"{n} episodes of the computed-torque reference: selectors {[str(s) for s in selectors]}, "
+        f"scales {scales}, action noise {noise:g}, seed {seed}"
+    )
+    with (
+        tempfile.TemporaryDirectory(dir=out_dir, prefix=".demos-") as tmp,
+        _datasets_root(tmp),
+        warnings.catch_warnings(),
+    ):
         warnings.filterwarnings("ignore", message=".*author_email.*")  # the description says who made it
         dataset = minari.create_dataset_from_buffers(
-            dataset_id=dataset_id, buffer=episodes_out, env=ENV_ID, eval_env=ENV_ID, code_permalink=f"finger_rl {_version()}",
-            algorithm_name="computed torque (finger_rl.controllers.ComputedTorqueController)", author="finger_rl",
-            description=description)
+            dataset_id=dataset_id,
+            buffer=episodes_out,
+            env=ENV_ID,
+            eval_env=ENV_ID,
+            code_permalink=f"finger_rl {_version()}",
+            algorithm_name="computed torque (finger_rl.controllers.ComputedTorqueController)",
+            author="finger_rl",
+            description=description,
+        )
         steps = int(dataset.total_steps)
         target.parent.mkdir(parents=True, exist_ok=True)
         shutil.move(str(Path(tmp) / dataset_id), str(target))  # one rename on the same file system
@@ -142,18 +172,33 @@ def add_arguments(p):
     """`finger-rl demos`'s flags (the parser lives here, beside what it drives)."""
     from finger_rl import cli_args as arg
 
-    p.add_argument("--out", type=Path, required=True, help="datasets root: the dataset goes to OUT/" + DATASET_ID)
-    p.add_argument("--selector", type=arg.selector, nargs="+", default=["sinusoidal", "linear"],
-                   help="trajectories (default sinusoidal linear): names, weights w_s,w_l or streams")
+    p.add_argument(
+        "--out", type=Path, required=True, help="datasets root: the dataset goes to OUT/" + DATASET_ID
+    )
+    p.add_argument(
+        "--selector",
+        type=arg.selector,
+        nargs="+",
+        default=["sinusoidal", "linear"],
+        help="trajectories (default sinusoidal linear): names, weights w_s,w_l or streams",
+    )
     p.add_argument("--scale", type=arg.scale, nargs="+", default=[1.0], help="finger scales (default 1)")
-    p.add_argument("--episodes", type=arg.positive_count, default=1, help="episodes per selector and scale (default 1)")
-    p.add_argument("--noise", type=arg.noise_level, default=0.0, help="Gaussian action noise, action units (default 0)")
-    p.add_argument("--seed", type=arg.seed, default=0, help="seed of the noise and the episode seeds (default 0)")
+    p.add_argument(
+        "--episodes", type=arg.positive_count, default=1, help="episodes per selector and scale (default 1)"
+    )
+    p.add_argument(
+        "--noise", type=arg.noise_level, default=0.0, help="Gaussian action noise, action units (default 0)"
+    )
+    p.add_argument(
+        "--seed", type=arg.seed, default=0, help="seed of the noise and the episode seeds (default 0)"
+    )
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
     path, n, steps = record_dataset(args.out, args.selector, args.scale, args.episodes, args.noise, args.seed)
     print(f"wrote {n} episodes, {steps} steps: {path}")
-    print(f"load it with MINARI_DATASETS_PATH={Path(args.out).resolve()} and minari.load_dataset({DATASET_ID!r})")
+    print(
+        f"load it with MINARI_DATASETS_PATH={Path(args.out).resolve()} and minari.load_dataset({DATASET_ID!r})"
+    )
     return 0

@@ -29,7 +29,14 @@ import pinocchio as pin
 from finger_rl import finger as fg
 from finger_rl import native_step, urdf
 from finger_rl.errors import FingerRLError
-from finger_rl.integrators import METHODS, CONTROL_DT, DEFAULT_INTEGRATOR, PAPER_DT, IntegratorError, parse_integrator  # noqa: F401 (this module's API as before)
+from finger_rl.integrators import (
+    CONTROL_DT,
+    DEFAULT_INTEGRATOR,
+    METHODS,
+    PAPER_DT,
+    IntegratorError,
+    parse_integrator,
+)  # noqa: F401 (this module's API as before)
 from finger_rl.variations import VariationError
 
 # abaInParallel runs ABA in the WORLD convention; the single step uses it too, so both agree to the bit.
@@ -96,9 +103,16 @@ class FingerDynamics:
     lighter than the model (varied_model); the finger then has its own copy of the model.
     """
 
-    def __init__(self, finger: fg.Finger = fg.PAPER_FINGER, inertia: str | None = None,
-                 integrator: str = DEFAULT_INTEGRATOR, damping=(0.0, 0.0, 0.0), stiffness=(0.0, 0.0, 0.0),
-                 mass_factors=(1.0, 1.0, 1.0), inertia_factors=(1.0, 1.0, 1.0)):
+    def __init__(
+        self,
+        finger: fg.Finger = fg.PAPER_FINGER,
+        inertia: str | None = None,
+        integrator: str = DEFAULT_INTEGRATOR,
+        damping=(0.0, 0.0, 0.0),
+        stiffness=(0.0, 0.0, 0.0),
+        mass_factors=(1.0, 1.0, 1.0),
+        inertia_factors=(1.0, 1.0, 1.0),
+    ):
         self.finger = finger
         self.inertia = finger.resolve_inertia(inertia)
         self.nominal_model, self.tip_frame = load_model(finger, self.inertia)
@@ -116,7 +130,10 @@ class FingerDynamics:
 
     def set_factors(self, mass_factors, inertia_factors):
         """Phalanx mass and inertia factors (three each); all 1 is the model itself."""
-        mass, inertia = (_factors(x, what) for x, what in ((mass_factors, "mass_factors"), (inertia_factors, "inertia_factors")))
+        mass, inertia = (
+            _factors(x, what)
+            for x, what in ((mass_factors, "mass_factors"), (inertia_factors, "inertia_factors"))
+        )
         self.mass_factors, self.inertia_factors = mass, inertia
         if np.all(mass == 1.0) and np.all(inertia == 1.0):
             self.set_model(self.nominal_model)
@@ -176,10 +193,14 @@ class FingerDynamics:
         lean = self._python_step
         lean.set_constants(self._k, self._substeps, self.damping, self.stiffness)
         native = self._native  # (None unless the integrator is RK4)
-        if native is not None and type(self).step_floats is FingerDynamics.step_floats:  # (a subclass's own stays)
+        if (
+            native is not None and type(self).step_floats is FingerDynamics.step_floats
+        ):  # (a subclass's own stays)
             # the C++ step takes this method's place on the instance: the same numbers, bit for
             # bit (tests/test_native_step.py); FingerDynamics.step_floats(self, ...) is the Python one
-            native.set_constants(lean.sqrt_s, lean.inv_s4, lean.h, self._substeps, lean.passive_on, lean.b, lean.c, _REST)
+            native.set_constants(
+                lean.sqrt_s, lean.inv_s4, lean.h, self._substeps, lean.passive_on, lean.b, lean.c, _REST
+            )
             self.step_floats = native.step
         else:
             self.__dict__.pop("step_floats", None)
@@ -227,7 +248,9 @@ class FingerDynamics:
     def step(self, q, v, tau):
         """Hold tau (N m) for one 1 ms control step and integrate; returns the new (q, v)."""
         if self._lean:
-            q, v = self.step_floats(np.asarray(q, float).tolist(), np.asarray(v, float).tolist(), np.asarray(tau, float).tolist())
+            q, v = self.step_floats(
+                np.asarray(q, float).tolist(), np.asarray(v, float).tolist(), np.asarray(tau, float).tolist()
+            )
             return np.array(q), np.array(v)
         return self.generic_step(q, v, tau)
 
@@ -239,8 +262,17 @@ class FingerDynamics:
         def unit_aba(qq, vv, tt):
             return pin.aba(model, data, qq, vv, tt, _WORLD)
 
-        return _control_step(unit_aba, self._method, self._substeps, self._k, self.damping, self.stiffness,
-                             np.asarray(q, float), np.asarray(v, float), np.asarray(tau, float))
+        return _control_step(
+            unit_aba,
+            self._method,
+            self._substeps,
+            self._k,
+            self.damping,
+            self.stiffness,
+            np.asarray(q, float),
+            np.asarray(v, float),
+            np.asarray(tau, float),
+        )
 
     def step_floats(self, q, v, tau):
         """The control step on plain floats: q, v, tau sequences of 3, returns (q, v) lists.
@@ -343,6 +375,7 @@ def _control_step(unit_aba, method, substeps, k, damping, stiffness, q, v, tau):
         def accel(qq, vv):
             return unit_aba(qq, vv, drive - b * vv - c * (qq - fg.REST))
     else:
+
         def accel(qq, vv):
             return unit_aba(qq, vv, drive)
 

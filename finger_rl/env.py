@@ -148,11 +148,31 @@ from finger_rl import dynamics as dy
 from finger_rl import finger as fg
 from finger_rl import trajectory as tr
 from finger_rl import variations as va
-from finger_rl.env_checks import (ANGLE_MARGIN, TORQUE_SCALE, VELOCITY_BOUND, action_floats, check_learnable, check_state,  # noqa: F401
-                                  check_step_count, clip_torque, nonnegative, observation_space, start_state)
+from finger_rl.env_checks import (
+    ANGLE_MARGIN,
+    TORQUE_SCALE,
+    VELOCITY_BOUND,
+    action_floats,
+    check_learnable,
+    check_state,  # noqa: F401
+    check_step_count,
+    clip_torque,
+    nonnegative,
+    observation_space,
+    start_state,
+)
 from finger_rl.errors import FingerRLError
-from finger_rl.reward import (FAIL_RATE, FAILURE_REWARD_RANGE, TRACK_RATE, WORST_TRACKING_REWARD, failure_charge,  # noqa: F401
-                              failure_reward, range_excess, reward_1, tracking_reward)
+from finger_rl.reward import (
+    FAIL_RATE,
+    FAILURE_REWARD_RANGE,
+    TRACK_RATE,
+    WORST_TRACKING_REWARD,
+    failure_charge,  # noqa: F401
+    failure_reward,
+    range_excess,
+    reward_1,
+    tracking_reward,
+)
 from finger_rl.trajectory import waypoint_targets  # noqa: F401 (importable from here as before)
 
 RESET_OPTIONS = ("selector", "init_noise") + va.OPTIONS
@@ -183,26 +203,59 @@ class FingerTrajectoryEnv(gym.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 50}
 
-    def __init__(self, selector="sinusoidal", scale=1.0, inertia=None, integrator=dy.DEFAULT_INTEGRATOR,
-                 finger: fg.Finger | None = None, damping=(0.0, 0.0, 0.0), stiffness=(0.0, 0.0, 0.0), init_noise=0.0,
-                 mass_factors=1.0, inertia_factors=1.0, angle_noise=0.0, velocity_noise=0.0, observation_delay=0,
-                 action_delay=0, observe_scale=False, failure_cost="paper", discount=0.99, gravity_compensation=False,
-                 render_mode=None):
+    def __init__(
+        self,
+        selector="sinusoidal",
+        scale=1.0,
+        inertia=None,
+        integrator=dy.DEFAULT_INTEGRATOR,
+        finger: fg.Finger | None = None,
+        damping=(0.0, 0.0, 0.0),
+        stiffness=(0.0, 0.0, 0.0),
+        init_noise=0.0,
+        mass_factors=1.0,
+        inertia_factors=1.0,
+        angle_noise=0.0,
+        velocity_noise=0.0,
+        observation_delay=0,
+        action_delay=0,
+        observe_scale=False,
+        failure_cost="paper",
+        discount=0.99,
+        gravity_compensation=False,
+        render_mode=None,
+    ):
         if render_mode not in (None, *self.metadata["render_modes"]):
-            raise FingerRLError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
+            raise FingerRLError(
+                f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}"
+            )
         self.render_mode = render_mode
         self._renderer = None
         self.failure_cost, self.discount = check_learnable(failure_cost, discount)
         self.gravity_compensation = bool(gravity_compensation)
-        self._spec = va.VariationSpec(scale=scale, mass_factors=mass_factors, inertia_factors=inertia_factors,
-                                      damping=damping, stiffness=stiffness, angle_noise=angle_noise,
-                                      velocity_noise=velocity_noise, observation_delay=observation_delay,
-                                      action_delay=action_delay)
+        self._spec = va.VariationSpec(
+            scale=scale,
+            mass_factors=mass_factors,
+            inertia_factors=inertia_factors,
+            damping=damping,
+            stiffness=stiffness,
+            angle_noise=angle_noise,
+            velocity_noise=velocity_noise,
+            observation_delay=observation_delay,
+            action_delay=action_delay,
+        )
         self.variation = self._spec.center()
         v = self.variation
         base = fg.PAPER_FINGER if finger is None else finger
-        self.dynamics = dy.FingerDynamics(base.at_scale(v.scale), inertia, integrator, v.damping, v.stiffness,
-                                          v.mass_factors, v.inertia_factors)
+        self.dynamics = dy.FingerDynamics(
+            base.at_scale(v.scale),
+            inertia,
+            integrator,
+            v.damping,
+            v.stiffness,
+            v.mass_factors,
+            v.inertia_factors,
+        )
         self.init_noise = nonnegative(init_noise, "init_noise")
         self.observe_scale = bool(observe_scale)
         self.action_space = spaces.Box(-1.0, 1.0, (3,), dtype=np.float32)
@@ -234,7 +287,9 @@ class FingerTrajectoryEnv(gym.Env):
         self._targets = waypoint_targets(self._selector, self.dynamics.lengths)
         self._target_flat = self._targets.ravel().tolist()
         self._lengths = tuple(self.dynamics.lengths.tolist())
-        self._desired = tr.desired_joints(self._selector, np.arange(1, tr.EPISODE_STEPS + 1) * tr.CONTROL_DT)[0]
+        self._desired = tr.desired_joints(self._selector, np.arange(1, tr.EPISODE_STEPS + 1) * tr.CONTROL_DT)[
+            0
+        ]
         self._desired_flat = self._desired.ravel().tolist()
 
     def _apply(self, variation: va.Variation) -> bool:
@@ -244,8 +299,10 @@ class FingerTrajectoryEnv(gym.Env):
         resized = variation.scale != self.dynamics.scale
         if resized:
             self.dynamics.set_scale(variation.scale)
-        if not (np.array_equal(variation.mass_factors, self.dynamics.mass_factors)
-                and np.array_equal(variation.inertia_factors, self.dynamics.inertia_factors)):
+        if not (
+            np.array_equal(variation.mass_factors, self.dynamics.mass_factors)
+            and np.array_equal(variation.inertia_factors, self.dynamics.inertia_factors)
+        ):
             self.dynamics.set_factors(variation.mass_factors, variation.inertia_factors)
         self.dynamics.set_passive(variation.damping, variation.stiffness)
         self.variation = variation
@@ -276,7 +333,7 @@ class FingerTrajectoryEnv(gym.Env):
         reading = self._qf + self._vf if self._sensors is None else self._sensors.reading
         extra = (self.dynamics.scale,) if self.observe_scale else ()
         j = 2 * min(self._k, _STEPS - 1)
-        return np.array((*self._stream_flat[j:j + 2], *reading, *extra))
+        return np.array((*self._stream_flat[j : j + 2], *reading, *extra))
 
     # -- the Gymnasium API ----------------------------------------------------------------------
     def reset(self, *, seed=None, options=None):
@@ -299,8 +356,16 @@ class FingerTrajectoryEnv(gym.Env):
         self._v = np.zeros(3)
         self._k = 0
         self._ended = False
-        self._sensors = None if self.variation.ideal_sensors else va.Sensors(self.variation, self.np_random, self._q, self._v)
-        info = {"fingertip": self.dynamics.fingertip(self._q), "time": 0.0, "variation": self.variation.as_dict()}
+        self._sensors = (
+            None
+            if self.variation.ideal_sensors
+            else va.Sensors(self.variation, self.np_random, self._q, self._v)
+        )
+        info = {
+            "fingertip": self.dynamics.fingertip(self._q),
+            "time": 0.0,
+            "variation": self.variation.as_dict(),
+        }
         return self._obs(), info
 
     def step(self, action):
@@ -323,7 +388,9 @@ class FingerTrajectoryEnv(gym.Env):
         tx, ty = self._target_flat[j], self._target_flat[j + 1]
         ex, ey = tx - x, ty - y
         error_norm = math.hypot(ex, ey)
-        failure, excess_norm, reward = reward_1(q0, q1, q2, error_norm)  # the range rule and Eq. 14 or 11 (SPEC §5)
+        failure, excess_norm, reward = reward_1(
+            q0, q1, q2, error_norm
+        )  # the range rule and Eq. 14 or 11 (SPEC §5)
         if failure and self.failure_cost == "steps_left":
             reward += float(failure_charge(k, self.discount))
         truncated = k >= _STEPS and not failure
@@ -349,13 +416,19 @@ class FingerTrajectoryEnv(gym.Env):
             self._renderer = FingerRenderer()
         key = (id(self._selector), self.dynamics.scale)
         if getattr(self, "_path_key", None) != key:  # the desired path, once per selector and size
-            self._path = tr.desired_fingertip(self._selector, np.linspace(0.0, tr.DURATION, 201), self.dynamics.lengths)
+            self._path = tr.desired_fingertip(
+                self._selector, np.linspace(0.0, tr.DURATION, 201), self.dynamics.lengths
+            )
             self._path_key = key
         target = self._targets[min(self._k, tr.EPISODE_STEPS - 1)]
-        return self._renderer.draw(self._q, self.dynamics.lengths, self._path, target, self._k * tr.CONTROL_DT)
+        return self._renderer.draw(
+            self._q, self.dynamics.lengths, self._path, target, self._k * tr.CONTROL_DT
+        )
 
 
-FingerTrajectoryEnv.__doc__ = __doc__  # the manual, as a Gymnasium env's docstring is (see the class's own above)
+FingerTrajectoryEnv.__doc__ = (
+    __doc__  # the manual, as a Gymnasium env's docstring is (see the class's own above)
+)
 
 
 def _step_info(time_s, vectors, error_norm, failure, excess_norm, reward) -> dict:

@@ -33,8 +33,11 @@ def action_floats(action):
     a0, a1, a2 = a.tolist()  # exact: float32 values are float64 values
     if (a0 - a0) + (a1 - a1) + (a2 - a2) != 0.0:  # NaN or inf in any of them (x - x is NaN then)
         raise ActionError(f"action must be finite, got {np.array2string(a, precision=4)} (NaN or inf)")
-    return (-1.0 if a0 < -1.0 else 1.0 if a0 > 1.0 else float(a0), -1.0 if a1 < -1.0 else 1.0 if a1 > 1.0 else float(a1),
-            -1.0 if a2 < -1.0 else 1.0 if a2 > 1.0 else float(a2))
+    return (
+        -1.0 if a0 < -1.0 else 1.0 if a0 > 1.0 else float(a0),
+        -1.0 if a1 < -1.0 else 1.0 if a1 > 1.0 else float(a1),
+        -1.0 if a2 < -1.0 else 1.0 if a2 > 1.0 else float(a2),
+    )
 
 
 def clip_torque(tau):
@@ -74,8 +77,14 @@ def check_state(q, v, shape):
     q, v = np.array(q, float), np.array(v, float)
     if q.shape != shape or v.shape != shape or not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
         raise FingerRLError(f"set_state needs finite q and v of shape {shape}")
-    if np.any(np.abs(v) > VELOCITY_BOUND) or np.any(q < fg.JOINT_LOWER - ANGLE_MARGIN) or np.any(q > fg.JOINT_UPPER + ANGLE_MARGIN):
-        raise FingerRLError(f"set_state: q must be within {ANGLE_MARGIN:g} rad of the joint range and |v| <= {VELOCITY_BOUND:g} rad/s")
+    if (
+        np.any(np.abs(v) > VELOCITY_BOUND)
+        or np.any(q < fg.JOINT_LOWER - ANGLE_MARGIN)
+        or np.any(q > fg.JOINT_UPPER + ANGLE_MARGIN)
+    ):
+        raise FingerRLError(
+            f"set_state: q must be within {ANGLE_MARGIN:g} rad of the joint range and |v| <= {VELOCITY_BOUND:g} rad/s"
+        )
     return q, v
 
 

@@ -33,7 +33,9 @@ PAPER_TABLE2_MM = {
     "M7525": {"own": (5.001, 3.100), "linear": (22.40, 12.43), "sinusoidal": (4.330, 2.429)},
 }
 MIXTURES = tuple(PAPER_TABLE2_MM)  # Table 2's blends, the one definition (figures use it too)
-PAPER_SELECTORS = tuple(PAPER_MAX_MIN_MM)  # the paper's two trajectories, the default selectors of every report
+PAPER_SELECTORS = tuple(
+    PAPER_MAX_MIN_MM
+)  # the paper's two trajectories, the default selectors of every report
 
 
 def selector_label(selector) -> str:
@@ -98,8 +100,13 @@ class _OneFinger:
 
     def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(action[0])
-        return (obs[None], np.array([reward]), np.array([terminated]), np.array([truncated]),
-                {k: np.asarray(info[k])[None] for k in ("time", "torque", "fingertip", "target")})
+        return (
+            obs[None],
+            np.array([reward]),
+            np.array([terminated]),
+            np.array([truncated]),
+            {k: np.asarray(info[k])[None] for k in ("time", "torque", "fingertip", "target")},
+        )
 
 
 def _env(episodes, threads, env_kwargs):
@@ -107,23 +114,40 @@ def _env(episodes, threads, env_kwargs):
     if len(episodes) == 1:
         env = _OneFinger(*episodes[0], **env_kwargs)
         return env, env.lengths, env.reset()
-    env = FingerTrajectoryVectorEnv(len(episodes), selectors=[sel for sel, _ in episodes], scales=[s for _, s in episodes],
-                                    threads=threads, **env_kwargs)
+    env = FingerTrajectoryVectorEnv(
+        len(episodes),
+        selectors=[sel for sel, _ in episodes],
+        scales=[s for _, s in episodes],
+        threads=threads,
+        **env_kwargs,
+    )
     return env, env.dynamics.lengths, env.reset()[0]
 
 
 def _roll(act, episodes, threads, env_kwargs) -> list:
     n = len(episodes)
     env, lengths, obs = _env(episodes, threads, env_kwargs)
-    rec = {k: np.zeros((n, tr.EPISODE_STEPS, width)) for k, width in (("q", 3), ("v", 3), ("torque", 3), ("fingertip", 2), ("target", 2))}
+    rec = {
+        k: np.zeros((n, tr.EPISODE_STEPS, width))
+        for k, width in (("q", 3), ("v", 3), ("torque", 3), ("fingertip", 2), ("target", 2))
+    }
     rec.update(time=np.zeros((n, tr.EPISODE_STEPS)), reward=np.zeros((n, tr.EPISODE_STEPS)))
     alive, failed = np.ones(n, bool), np.zeros(n, bool)
     steps, ret = np.zeros(n, int), np.zeros(n)
     for k in range(tr.EPISODE_STEPS):
-        action = np.where(alive[:, None], np.asarray(act(obs), float), 0.0)  # a finished finger's action is never used
+        action = np.where(
+            alive[:, None], np.asarray(act(obs), float), 0.0
+        )  # a finished finger's action is never used
         obs, reward, terminated, truncated, info = env.step(action)
-        for key, value in (("time", info["time"]), ("q", obs[:, 2:5]), ("v", obs[:, 5:8]), ("torque", info["torque"]),
-                           ("fingertip", info["fingertip"]), ("target", info["target"]), ("reward", reward)):
+        for key, value in (
+            ("time", info["time"]),
+            ("q", obs[:, 2:5]),
+            ("v", obs[:, 5:8]),
+            ("torque", info["torque"]),
+            ("fingertip", info["fingertip"]),
+            ("target", info["target"]),
+            ("reward", reward),
+        ):
             rec[key][:, k] = value  # a finished finger's rows are cut off below
         ret[alive] += reward[alive]
         steps[alive] += 1
@@ -131,9 +155,18 @@ def _roll(act, episodes, threads, env_kwargs) -> list:
         alive &= ~(terminated | truncated)
         if not alive.any():
             break
-    return [{**{key: value[i, :steps[i]] for key, value in rec.items()}, "selector": tr.selector_weights(sel), "scale": s,
-             "lengths": lengths[i], "steps": int(steps[i]), "failure": bool(failed[i]), "ret": float(ret[i])}
-            for i, (sel, s) in enumerate(episodes)]
+    return [
+        {
+            **{key: value[i, : steps[i]] for key, value in rec.items()},
+            "selector": tr.selector_weights(sel),
+            "scale": s,
+            "lengths": lengths[i],
+            "steps": int(steps[i]),
+            "failure": bool(failed[i]),
+            "ret": float(ret[i]),
+        }
+        for i, (sel, s) in enumerate(episodes)
+    ]
 
 
 def _takes_kwargs(fn):
@@ -151,7 +184,13 @@ def error_stats(errors_mm):
     e = np.asarray(errors_mm, float)
     if e.size == 0:
         return {"mean": math.nan, "std": math.nan, "max": math.nan, "min": math.nan, "n": 0}
-    return {"mean": float(e.mean()), "std": float(e.std()), "max": float(e.max()), "min": float(e.min()), "n": int(e.size)}
+    return {
+        "mean": float(e.mean()),
+        "std": float(e.std()),
+        "max": float(e.max()),
+        "min": float(e.min()),
+        "n": int(e.size),
+    }
 
 
 def waypoint_errors_mm(ro, against=None):
@@ -184,7 +223,9 @@ def metrics(ro) -> dict:
         "waypoint_error_mm": error_stats(waypoint_errors_mm(ro)),
         "dense_error_mm": error_stats(dense_errors_mm(ro)),
         "final_point_mm": final.tolist(),
-        "final_error_mm": float(np.linalg.norm(final - final_desired)) if ro["steps"] == tr.EPISODE_STEPS else math.nan,
+        "final_error_mm": float(np.linalg.norm(final - final_desired))
+        if ro["steps"] == tr.EPISODE_STEPS
+        else math.nan,
         "peak_torque_nmm": np.abs(torque_nmm).max(axis=0).tolist(),
         "first_step_torque_nmm": torque_nmm[0].tolist(),
     }
@@ -201,8 +242,12 @@ def noiseless_check(policy, scale=1.0, selectors=PAPER_SELECTORS, **env_kwargs) 
 def _check_entry(ro) -> dict:
     """One episode's entry in a check, from its rollout (or the same keys of a batched one)."""
     err = waypoint_errors_mm(ro)
-    return {"return": float(ro["ret"]), "steps": int(ro["steps"]), "completed": bool(ro["steps"] == tr.EPISODE_STEPS and not ro["failure"]),
-            "waypoint_mm": float(err.mean()) if err.size else float("nan")}
+    return {
+        "return": float(ro["ret"]),
+        "steps": int(ro["steps"]),
+        "completed": bool(ro["steps"] == tr.EPISODE_STEPS and not ro["failure"]),
+        "waypoint_mm": float(err.mean()) if err.size else float("nan"),
+    }
 
 
 def batched_check(policy, scales, selectors=PAPER_SELECTORS, threads=1, **env_kwargs) -> dict:
@@ -220,10 +265,13 @@ def batched_check(policy, scales, selectors=PAPER_SELECTORS, threads=1, **env_kw
     for sel in selectors:
         by_scale = {f"{s:g}": _check_entry(ro) for (psel, s), ro in zip(pairs, ros) if psel == sel}
         rows = list(by_scale.values())
-        res[selector_label(sel)] = {"return": min(r["return"] for r in rows), "steps": min(r["steps"] for r in rows),
-                    "completed": all(r["completed"] for r in rows),
-                    "waypoint_mm": _worst(r["waypoint_mm"] for r in rows),
-                    "by_scale": by_scale}
+        res[selector_label(sel)] = {
+            "return": min(r["return"] for r in rows),
+            "steps": min(r["steps"] for r in rows),
+            "completed": all(r["completed"] for r in rows),
+            "waypoint_mm": _worst(r["waypoint_mm"] for r in rows),
+            "by_scale": by_scale,
+        }
     return res
 
 
@@ -253,8 +301,11 @@ def rank_key(check: dict) -> list:
     completed, then most steps survived, then the lowest worst-case waypoint error, so a best
     policy exists from the first check on."""
     error = _worst(r["waypoint_mm"] for r in check.values())
-    return [sum(r["completed"] for r in check.values()), sum(r["steps"] for r in check.values()),
-            -error if math.isfinite(error) else -math.inf]
+    return [
+        sum(r["completed"] for r in check.values()),
+        sum(r["steps"] for r in check.values()),
+        -error if math.isfinite(error) else -math.inf,
+    ]
 
 
 def table2(policy, scale=1.0, mixture_rollouts=None) -> dict:
@@ -264,8 +315,11 @@ def table2(policy, scale=1.0, mixture_rollouts=None) -> dict:
     out = {}
     for mix in MIXTURES:
         ro = ros[mix]
-        out[mix] = {"own": error_stats(waypoint_errors_mm(ro)), **{sel: error_stats(waypoint_errors_mm(ro, sel)) for sel in PAPER_SELECTORS},
-                    "steps": ro["steps"]}
+        out[mix] = {
+            "own": error_stats(waypoint_errors_mm(ro)),
+            **{sel: error_stats(waypoint_errors_mm(ro, sel)) for sel in PAPER_SELECTORS},
+            "steps": ro["steps"],
+        }
     return out
 
 
@@ -278,14 +332,24 @@ def _recorded(value):
     return list(map(float, value))
 
 
-def evaluate_policy(policy, scales=fg.PAPER_SCALES, selectors=PAPER_SELECTORS, mixtures=True, **env_kwargs) -> dict:
+def evaluate_policy(
+    policy, scales=fg.PAPER_SCALES, selectors=PAPER_SELECTORS, mixtures=True, **env_kwargs
+) -> dict:
     """Everything the report needs: per scale and selector, and Table 2 at scale 1. env_kwargs
     (inertia, damping, stiffness) describe the finger; by default the paper's."""
-    results = {"scales": {}, "table2": None, "finger": {k: _recorded(v) for k, v in env_kwargs.items() if v is not None}}
-    episodes = [(sel, s) for s in scales for sel in selectors] + ([(mix, 1.0) for mix in MIXTURES] if mixtures else [])
+    results = {
+        "scales": {},
+        "table2": None,
+        "finger": {k: _recorded(v) for k, v in env_kwargs.items() if v is not None},
+    }
+    episodes = [(sel, s) for s in scales for sel in selectors] + (
+        [(mix, 1.0) for mix in MIXTURES] if mixtures else []
+    )
     ros = iter(rollouts(policy, episodes, **env_kwargs))  # every episode at once, in this order
     for s in scales:
-        results["scales"][f"{s:g}"] = {tr.selector_name(tr.selector_weights(sel)): metrics(next(ros)) for sel in selectors}
+        results["scales"][f"{s:g}"] = {
+            tr.selector_name(tr.selector_weights(sel)): metrics(next(ros)) for sel in selectors
+        }
     if mixtures:
         results["table2"] = table2(policy, 1.0, {mix: next(ros) for mix in MIXTURES})
     return results
@@ -293,15 +357,21 @@ def evaluate_policy(policy, scales=fg.PAPER_SCALES, selectors=PAPER_SELECTORS, m
 
 def summary_table(results: dict) -> str:
     """A terminal table of the waypoint errors by scale and selector, beside the paper's."""
-    lines = [f"{'scale':>5} {'selector':<11} {'steps':>5} {'return':>8} {'waypoint error (mm)':>20} {'paper (mm)':>16}"]
+    lines = [
+        f"{'scale':>5} {'selector':<11} {'steps':>5} {'return':>8} {'waypoint error (mm)':>20} {'paper (mm)':>16}"
+    ]
     for s, per in results["scales"].items():
         for sel, m in per.items():
             paper = PAPER_ERRORS_MM.get(float(s), {}).get(sel)
             paper_txt = f"{paper[0]:.3f} ± {paper[1]:.3f}" if paper else "-"
-            lines.append(f"{s:>5} {sel:<11} {m['steps']:5d} {m['return']:8.1f} {_pm(m['waypoint_error_mm']):>20} {paper_txt:>16}")
+            lines.append(
+                f"{s:>5} {sel:<11} {m['steps']:5d} {m['return']:8.1f} {_pm(m['waypoint_error_mm']):>20} {paper_txt:>16}"
+            )
     for mix, row in (results.get("table2") or {}).items():
         p = PAPER_TABLE2_MM[mix]["own"]
-        lines.append(f"{'1':>5} {mix:<11} {row['steps']:5d} {'':>8} {_pm(row['own']):>20} {p[0]:.3f} ± {p[1]:.3f}".rstrip())
+        lines.append(
+            f"{'1':>5} {mix:<11} {row['steps']:5d} {'':>8} {_pm(row['own']):>20} {p[0]:.3f} ± {p[1]:.3f}".rstrip()
+        )
     return "\n".join(lines)
 
 
@@ -312,11 +382,19 @@ def _pm(stats):
 def report_markdown(results: dict, title: str, source: str, figures=(), sections=()) -> str:
     """The report: the paper's metrics, then `sections` (markdown blocks, e.g. the main job's
     robustness table), then the figures."""
-    lines = [f"# {title}", "", f"Policy: `{source}`. Deterministic rollouts; errors in mm at the 25 waypoint instants "
-             "(40, 80, ..., 1000 ms) against the desired fingertip there (SPEC §8). Paper values from Rubio et al. 2025.", ""]
-    lines += ["## Waypoint error by finger scale", "",
-              "| scale | selector | steps | return | waypoint error (mm) | paper (mm) | dense error (mm) | max / min (mm) | final point (mm) | final error (mm) | peak torque J1, J2, J3 (N mm) |",
-              "|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        f"# {title}",
+        "",
+        f"Policy: `{source}`. Deterministic rollouts; errors in mm at the 25 waypoint instants "
+        "(40, 80, ..., 1000 ms) against the desired fingertip there (SPEC §8). Paper values from Rubio et al. 2025.",
+        "",
+    ]
+    lines += [
+        "## Waypoint error by finger scale",
+        "",
+        "| scale | selector | steps | return | waypoint error (mm) | paper (mm) | dense error (mm) | max / min (mm) | final point (mm) | final error (mm) | peak torque J1, J2, J3 (N mm) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for s, per in results["scales"].items():
         for sel, m in per.items():
             paper = PAPER_ERRORS_MM.get(float(s), {}).get(sel)
@@ -325,28 +403,54 @@ def report_markdown(results: dict, title: str, source: str, figures=(), sections
             lines.append(
                 f"| {s} | {sel} | {m['steps']} | {m['return']:.1f} | {_pm(w)} | {paper_txt} | {_pm(m['dense_error_mm'])} | "
                 f"{w['max']:.3f} / {w['min']:.3f} | ({m['final_point_mm'][0]:.3f}, {m['final_point_mm'][1]:.3f}) | {m['final_error_mm']:.3f} | "
-                + ", ".join(f"{t:.2f}" for t in m["peak_torque_nmm"]) + " |")
+                + ", ".join(f"{t:.2f}" for t in m["peak_torque_nmm"])
+                + " |"
+            )
     one = results["scales"].get("1")
     if one:
-        lines += ["", "## Scale 1.0 against the paper's other figures", "", "| selector | figure | ours | paper |", "|---|---|---|---|"]
+        lines += [
+            "",
+            "## Scale 1.0 against the paper's other figures",
+            "",
+            "| selector | figure | ours | paper |",
+            "|---|---|---|---|",
+        ]
         for sel in PAPER_FINAL_POINT_MM:
             if sel not in one:
                 continue
             m = one[sel]
             (px, py), perr = PAPER_FINAL_POINT_MM[sel]
             pmax, pmin = PAPER_MAX_MIN_MM[sel]
-            lines.append(f"| {sel} | final point (mm) | ({m['final_point_mm'][0]:.3f}, {m['final_point_mm'][1]:.3f}) | ({px}, {py}) |")
+            lines.append(
+                f"| {sel} | final point (mm) | ({m['final_point_mm'][0]:.3f}, {m['final_point_mm'][1]:.3f}) | ({px}, {py}) |"
+            )
             lines.append(f"| {sel} | final-point error (mm) | {m['final_error_mm']:.3f} | {perr} |")
-            lines.append(f"| {sel} | max / min waypoint error (mm) | {m['waypoint_error_mm']['max']:.3f} / {m['waypoint_error_mm']['min']:.3f} | {pmax} / {pmin} |")
-            lines.append(f"| {sel} | joint-1 torque at step 1 (N mm) | {m['first_step_torque_nmm'][0]:.3f} | {PAPER_PEAK_TORQUE_J1_NMM[sel]} |")
+            lines.append(
+                f"| {sel} | max / min waypoint error (mm) | {m['waypoint_error_mm']['max']:.3f} / {m['waypoint_error_mm']['min']:.3f} | {pmax} / {pmin} |"
+            )
+            lines.append(
+                f"| {sel} | joint-1 torque at step 1 (N mm) | {m['first_step_torque_nmm'][0]:.3f} | {PAPER_PEAK_TORQUE_J1_NMM[sel]} |"
+            )
     if results.get("table2"):
-        against = ("own",) + tuple(k for k in PAPER_TABLE2_MM[MIXTURES[0]] if k != "own")  # the paper's column order
-        lines += ["", "## Table 2: mixtures (scale 1.0)", "",
-                  "| input | steps | " + " | ".join(f"vs {'its own mix' if a == 'own' else a} | paper" for a in against) + " |",
-                  "|---|---|" + "---|---|" * len(against)]
+        against = ("own",) + tuple(
+            k for k in PAPER_TABLE2_MM[MIXTURES[0]] if k != "own"
+        )  # the paper's column order
+        lines += [
+            "",
+            "## Table 2: mixtures (scale 1.0)",
+            "",
+            "| input | steps | "
+            + " | ".join(f"vs {'its own mix' if a == 'own' else a} | paper" for a in against)
+            + " |",
+            "|---|---|" + "---|---|" * len(against),
+        ]
         for mix, row in results["table2"].items():
             p = PAPER_TABLE2_MM[mix]
-            lines.append(f"| {mix} | {row['steps']} | " + " | ".join(f"{_pm(row[a])} | {p[a][0]} ± {p[a][1]}" for a in against) + " |")
+            lines.append(
+                f"| {mix} | {row['steps']} | "
+                + " | ".join(f"{_pm(row[a])} | {p[a][0]} ± {p[a][1]}" for a in against)
+                + " |"
+            )
     for section in sections:
         lines += ["", section]
     if figures:

@@ -43,9 +43,22 @@ from torch import nn
 
 from finger_rl import finger as fg
 from finger_rl.errors import ExportError
-from finger_rl.export_formats import (INPUT_NAME, OUTPUT_NAME, onnx_bytes, onnx_exporter, onnx_runner, require, torchscript_bytes,
-                                      torchscript_runner)
-from finger_rl.export_formats import INSTALL_HINT, META_FILE, ONNX_OPSET, load_exported, onnx_session, read_metadata  # noqa: F401 (as before)
+from finger_rl.export_formats import (
+    INPUT_NAME,
+    INSTALL_HINT,
+    META_FILE,
+    ONNX_OPSET,
+    OUTPUT_NAME,
+    load_exported,
+    onnx_bytes,
+    onnx_exporter,
+    onnx_runner,
+    onnx_session,
+    read_metadata,
+    require,
+    torchscript_bytes,
+    torchscript_runner,
+)  # noqa: F401 (as before)
 from finger_rl.io import atomic_write_bytes, first_line
 
 FORMATS = ("torchscript", "onnx")
@@ -93,7 +106,9 @@ class FoldedTorquePolicy(nn.Module):
         actor = copy.deepcopy(actor).eval()
         scale = actor.action_scale.detach().double()
         if not bool((scale <= 1.0).all()):
-            raise ExportError(f"action_scale {scale.tolist()} has an entry above 1; the folded export assumes the clip is the identity")
+            raise ExportError(
+                f"action_scale {scale.tolist()} has an entry above 1; the folded export assumes the clip is the identity"
+            )
         self.leak = LEAK
         norm = actor.norm
         center = norm.center.double() if norm.enabled else torch.zeros_like(norm.center, dtype=torch.float64)
@@ -115,7 +130,9 @@ class FoldedTorquePolicy(nn.Module):
             return w, bias.double() - w[:, columns] @ center[columns]
 
         first_sel = fold(selector[0].weight.detach(), selector[0].bias.detach(), slice(0, SELECTOR_DIM))
-        self.selector = nn.ModuleList([linear(*first_sel)] + [linear(m.weight.detach(), m.bias.detach()) for m in selector[1:]])
+        self.selector = nn.ModuleList(
+            [linear(*first_sel)] + [linear(m.weight.detach(), m.bias.detach()) for m in selector[1:]]
+        )
         w0, b0 = trunk[0].weight.detach(), trunk[0].bias.detach()
         h_width = selector[-1].out_features
         self.trunk_h = nn.Linear(h_width, w0.shape[0], bias=False)
@@ -132,7 +149,9 @@ class FoldedTorquePolicy(nn.Module):
         h = observation
         for layer in self.selector:
             h = torch.nn.functional.leaky_relu(layer(h), self.leak)
-        z = torch.nn.functional.leaky_relu(torch.addmm(self.trunk_obs(observation), h, self.trunk_h.weight.t()), self.leak)  # one Gemm
+        z = torch.nn.functional.leaky_relu(
+            torch.addmm(self.trunk_obs(observation), h, self.trunk_h.weight.t()), self.leak
+        )  # one Gemm
         for layer in self.trunk[:-1]:
             z = torch.nn.functional.leaky_relu(layer(z), self.leak)
         return torch.tanh(self.trunk[-1](z)) * self.out_scale
@@ -149,9 +168,11 @@ class ExportResult:
     metadata: dict
 
     def summary(self) -> str:
-        return (f"wrote {self.path} ({self.format} via {self.exporter}, {self.bytes / 1024:.1f} KiB): "
-                f"{self.metadata['input'].split(':')[0]} -> {OUTPUT_NAME} (N, 3) float32 in N m; "
-                f"max |export - torch policy x 0.1| = {self.max_abs_diff_nm:.2e} N m on {self.observations} observations")
+        return (
+            f"wrote {self.path} ({self.format} via {self.exporter}, {self.bytes / 1024:.1f} KiB): "
+            f"{self.metadata['input'].split(':')[0]} -> {OUTPUT_NAME} (N, 3) float32 in N m; "
+            f"max |export - torch policy x 0.1| = {self.max_abs_diff_nm:.2e} N m on {self.observations} observations"
+        )
 
 
 def check_observations(n: int = CHECK_OBSERVATIONS, seed: int = 0, with_scale: bool = False) -> np.ndarray:
@@ -211,21 +232,28 @@ def export_policy(source, fmt: str, out, exporter: str | None = None, policy=Non
     policy = load_policy(source) if policy is None else policy
     names = nw.input_names(policy)
     base = None
-    if names is not None:  # a generalist: its actor (and a residual's base) over its own network input, unfolded
+    if (
+        names is not None
+    ):  # a generalist: its actor (and a residual's base) over its own network input, unfolded
         from finger_rl.deploy import residual
 
         module = residual.GeneralistTorque(policy.actor, TORQUE_SCALE).eval()
         obs = nw.check_observations(nw.read_actor(policy.actor, TORQUE_SCALE, names), CHECK_OBSERVATIONS)
         reference = nw.torch_torque(policy.actor, obs, TORQUE_SCALE)
-        inputs = (f"{INPUT_NAME} (N, {len(names)}) float32: the generalist's network input in the order of input_names, "
-                  "built each step by finger_rl.generalist.network_input from the observation and the policy's own history")
+        inputs = (
+            f"{INPUT_NAME} (N, {len(names)}) float32: the generalist's network input in the order of input_names, "
+            "built each step by finger_rl.generalist.network_input from the observation and the policy's own history"
+        )
         base = residual.actor_base(policy.actor)
     else:
         module = FoldedTorquePolicy(policy.actor).eval()
         with_scale = bool(getattr(policy, "observe_scale", False))
         obs = check_observations(with_scale=with_scale)
         reference = _policy_torque(policy, obs)
-        inputs = f"{INPUT_NAME} (N, {8 + with_scale}) float32: w_s, w_l, theta1-3 (rad), theta_dot1-3 (rad/s)" + (", finger scale" if with_scale else "")
+        inputs = (
+            f"{INPUT_NAME} (N, {8 + with_scale}) float32: w_s, w_l, theta1-3 (rad), theta_dot1-3 (rad/s)"
+            + (", finger scale" if with_scale else "")
+        )
     metadata = {
         "format": EXPORT_FORMAT,
         "source": str(policy.source),
@@ -239,13 +267,25 @@ def export_policy(source, fmt: str, out, exporter: str | None = None, policy=Non
         "torch_version": torch.__version__,
         "exporter": exporter,
         **({"input_names": names} if names is not None else {}),
-        **({"base": base.kind, "torque": f"{TORQUE_SCALE:g} x clip(actor(x) + base(x), -1, 1)", "base_formula": base.formula(),
-            "base_sizes": "any: the chain constants scale with x[8] (s^5, s^4), exact for Table 1"} if base is not None else {}),
+        **(
+            {
+                "base": base.kind,
+                "torque": f"{TORQUE_SCALE:g} x clip(actor(x) + base(x), -1, 1)",
+                "base_formula": base.formula(),
+                "base_sizes": "any: the chain constants scale with x[8] (s^5, s^4), exact for Table 1",
+            }
+            if base is not None
+            else {}
+        ),
     }
     example = torch.from_numpy(np.ascontiguousarray(obs[:2], np.float32))
     try:
         with torch.no_grad():
-            data = torchscript_bytes(module, example, metadata) if fmt == "torchscript" else onnx_bytes(module, example, metadata, exporter)
+            data = (
+                torchscript_bytes(module, example, metadata)
+                if fmt == "torchscript"
+                else onnx_bytes(module, example, metadata, exporter)
+            )
         run = torchscript_runner(data) if fmt == "torchscript" else onnx_runner(data)
     except ExportError:
         raise
@@ -254,9 +294,13 @@ def export_policy(source, fmt: str, out, exporter: str | None = None, policy=Non
         raise ExportError(f"the {fmt} export ({exporter}) failed: {type(exc).__name__}: {first}") from None
     got = np.asarray(run(obs), dtype=float)
     if got.shape != reference.shape:
-        raise ExportError(f"the {fmt} export returned shape {got.shape} for {obs.shape} observations; expected {reference.shape}")
+        raise ExportError(
+            f"the {fmt} export returned shape {got.shape} for {obs.shape} observations; expected {reference.shape}"
+        )
     diff = float(np.abs(got - reference).max())
     if not diff <= TOLERANCE_NM:
-        raise ExportError(f"the {fmt} export disagrees with the torch policy by {diff:.3g} N m (> {TOLERANCE_NM:g}); nothing written")
+        raise ExportError(
+            f"the {fmt} export disagrees with the torch policy by {diff:.3g} N m (> {TOLERANCE_NM:g}); nothing written"
+        )
     path = atomic_write_bytes(out, data)
     return ExportResult(Path(path), fmt, exporter, len(data), diff, len(obs), metadata)

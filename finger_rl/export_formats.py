@@ -46,7 +46,9 @@ def require(module: str, what: str):
     try:
         return importlib.import_module(module)
     except ImportError:
-        raise ExportError(f"{what} needs the {module} package, which is not installed: {INSTALL_HINT}") from None
+        raise ExportError(
+            f"{what} needs the {module} package, which is not installed: {INSTALL_HINT}"
+        ) from None
 
 
 def torchscript_bytes(module, example, metadata) -> bytes:
@@ -82,12 +84,28 @@ def onnx_bytes(module, example, metadata: dict, exporter: str) -> bytes:
         warnings.simplefilter("ignore")
         path = Path(tmp) / "policy.onnx"
         if exporter == "dynamo":
-            program = torch.onnx.export(module, (example,), dynamo=True, input_names=[INPUT_NAME], output_names=[OUTPUT_NAME],
-                                        dynamic_shapes=({0: torch.export.Dim("batch")},), opset_version=ONNX_OPSET, verbose=False)
+            program = torch.onnx.export(
+                module,
+                (example,),
+                dynamo=True,
+                input_names=[INPUT_NAME],
+                output_names=[OUTPUT_NAME],
+                dynamic_shapes=({0: torch.export.Dim("batch")},),
+                opset_version=ONNX_OPSET,
+                verbose=False,
+            )
             program.save(path, external_data=False)
         else:
-            torch.onnx.export(module, (example,), path, dynamo=False, input_names=[INPUT_NAME], output_names=[OUTPUT_NAME],
-                              dynamic_axes={INPUT_NAME: {0: "batch"}, OUTPUT_NAME: {0: "batch"}}, opset_version=ONNX_OPSET)
+            torch.onnx.export(
+                module,
+                (example,),
+                path,
+                dynamo=False,
+                input_names=[INPUT_NAME],
+                output_names=[OUTPUT_NAME],
+                dynamic_axes={INPUT_NAME: {0: "batch"}, OUTPUT_NAME: {0: "batch"}},
+                opset_version=ONNX_OPSET,
+            )
         model = onnx.load(path)
     onnx.helper.set_model_props(model, {key: json.dumps(value) for key, value in metadata.items()})
     onnx.checker.check_model(model)

@@ -134,18 +134,36 @@ def _joint_panels(ro, selector, which, unit, label):
     desired = tr.desired_joints(selector, td)[which]
     achieved = ro["q" if which == 0 else "v"]
     loc = "lower right" if which == 0 else "lower left"  # the angles rise; the velocities start high
-    return [Panel(f"{selector}: {JOINTS[j]}", "time (s)", f"{label} ({unit})",
-                  [Series("desired", td, desired[:, j], "desired"), Series("achieved", t, achieved[:, j], "achieved")], legend_loc=loc)
-            for j in range(3)]
+    return [
+        Panel(
+            f"{selector}: {JOINTS[j]}",
+            "time (s)",
+            f"{label} ({unit})",
+            [
+                Series("desired", td, desired[:, j], "desired"),
+                Series("achieved", t, achieved[:, j], "achieved"),
+            ],
+            legend_loc=loc,
+        )
+        for j in range(3)
+    ]
 
 
 def _torque_panels(ro, selector):
     t, td = _time(ro), _desired_t()
     desired = _desired_torque_nmm(selector, ro["scale"], td)
-    return [Panel(f"{selector}: {JOINTS[j]}", "time (s)", "torque (N mm)",
-                  [Series("inverse dynamics on the desired path", td, desired[:, j], "desired"),
-                   Series("achieved", t, ro["torque"][:, j] * NM_TO_NMM, "achieved")])
-            for j in range(3)]
+    return [
+        Panel(
+            f"{selector}: {JOINTS[j]}",
+            "time (s)",
+            "torque (N mm)",
+            [
+                Series("inverse dynamics on the desired path", td, desired[:, j], "desired"),
+                Series("achieved", t, ro["torque"][:, j] * NM_TO_NMM, "achieved"),
+            ],
+        )
+        for j in range(3)
+    ]
 
 
 def figure_data(rollouts, selectors=None) -> list:
@@ -159,14 +177,37 @@ def figure_data(rollouts, selectors=None) -> list:
     one = {s: rollouts[(s, 1.0)] for s in tuple(selectors) + MIXTURES if (s, 1.0) in rollouts}
     pure = [s for s in selectors if s in one]
     if pure:
-        figs.append(FigureData("fig02_fingertip_paths", "Fig. 2: fingertip paths against the desired points (scale 1)",
-                               [_path_panel(one[s], s, s) for s in pure]))
-        figs.append(FigureData("fig03_joint_torques", "Fig. 3: joint torques (scale 1)",
-                               [p for s in pure for p in _torque_panels(one[s], s)], columns=3))
-        figs.append(FigureData("fig04_joint_angles", "Fig. 4: relative joint angles (scale 1)",
-                               [p for s in pure for p in _joint_panels(one[s], s, 0, "rad", "angle")], columns=3))
-        figs.append(FigureData("fig05_joint_velocities", "Fig. 5: joint velocities (scale 1)",
-                               [p for s in pure for p in _joint_panels(one[s], s, 1, "rad/s", "velocity")], columns=3))
+        figs.append(
+            FigureData(
+                "fig02_fingertip_paths",
+                "Fig. 2: fingertip paths against the desired points (scale 1)",
+                [_path_panel(one[s], s, s) for s in pure],
+            )
+        )
+        figs.append(
+            FigureData(
+                "fig03_joint_torques",
+                "Fig. 3: joint torques (scale 1)",
+                [p for s in pure for p in _torque_panels(one[s], s)],
+                columns=3,
+            )
+        )
+        figs.append(
+            FigureData(
+                "fig04_joint_angles",
+                "Fig. 4: relative joint angles (scale 1)",
+                [p for s in pure for p in _joint_panels(one[s], s, 0, "rad", "angle")],
+                columns=3,
+            )
+        )
+        figs.append(
+            FigureData(
+                "fig05_joint_velocities",
+                "Fig. 5: joint velocities (scale 1)",
+                [p for s in pure for p in _joint_panels(one[s], s, 1, "rad/s", "velocity")],
+                columns=3,
+            )
+        )
     for number, mix in zip((6, 7, 8), MIXTURES):
         if mix not in one:
             continue
@@ -174,7 +215,9 @@ def figure_data(rollouts, selectors=None) -> list:
         ws, wl = tr.selector_weights(mix)
         panels = [_path_panel(ro, mix, f"{mix} (w_s {ws:g}, w_l {wl:g}): fingertip", against=PAPER_SELECTORS)]
         panels += _joint_panels(ro, mix, 0, "rad", "angle")
-        figs.append(FigureData(f"fig{number:02d}_mixture_{mix}", f"Fig. {number}: mixture {mix} (scale 1)", panels))
+        figs.append(
+            FigureData(f"fig{number:02d}_mixture_{mix}", f"Fig. {number}: mixture {mix} (scale 1)", panels)
+        )
     if pure:
         panels = []
         for s in pure:
@@ -182,9 +225,18 @@ def figure_data(rollouts, selectors=None) -> list:
             desired = tr.desired_fingertip(s, td, ro["lengths"]) * M_TO_MM
             tip = ro["fingertip"] * M_TO_MM
             for axis, name in enumerate("xy"):
-                panels.append(Panel(f"{s}: fingertip {name}", "time (s)", f"{name} (mm)",
-                                    [Series("desired", td, desired[:, axis], "desired"), Series("achieved", _time(ro), tip[:, axis], "achieved")],
-                                    legend_loc="best" if name == "x" else "upper right"))
+                panels.append(
+                    Panel(
+                        f"{s}: fingertip {name}",
+                        "time (s)",
+                        f"{name} (mm)",
+                        [
+                            Series("desired", td, desired[:, axis], "desired"),
+                            Series("achieved", _time(ro), tip[:, axis], "achieved"),
+                        ],
+                        legend_loc="best" if name == "x" else "upper right",
+                    )
+                )
         figs.append(FigureData("fig09_fingertip_xy", "Fig. 9: fingertip x and y over time (scale 1)", panels))
     scales = sorted({k for (s, k) in rollouts if s in pure and k != 1.0})
     if scales:
@@ -195,11 +247,27 @@ def figure_data(rollouts, selectors=None) -> list:
                 if (s, k) not in rollouts:
                     continue
                 ro, td = rollouts[(s, k)], _desired_t()
-                series.append(Series(f"scale {k:g}, inverse dynamics", td, _desired_torque_nmm(s, k, td)[:, 0], "desired", f"{k:g}"))
-                series.append(Series(f"scale {k:g}", _time(ro), ro["torque"][:, 0] * NM_TO_NMM, "achieved", f"{k:g}"))
+                series.append(
+                    Series(
+                        f"scale {k:g}, inverse dynamics",
+                        td,
+                        _desired_torque_nmm(s, k, td)[:, 0],
+                        "desired",
+                        f"{k:g}",
+                    )
+                )
+                series.append(
+                    Series(f"scale {k:g}", _time(ro), ro["torque"][:, 0] * NM_TO_NMM, "achieved", f"{k:g}")
+                )
             if series:
                 panels.append(Panel(f"{s}: joint 1 (MCP)", "time (s)", "torque (N mm)", series))
-        figs.append(FigureData("fig10_torque_j1_scales", "Fig. 10: joint-1 torque at scales " + ", ".join(f"{k:g}" for k in scales), panels))
+        figs.append(
+            FigureData(
+                "fig10_torque_j1_scales",
+                "Fig. 10: joint-1 torque at scales " + ", ".join(f"{k:g}" for k in scales),
+                panels,
+            )
+        )
     return figs
 
 

@@ -74,7 +74,9 @@ def passive_values(value, what: str) -> np.ndarray:
     unit = _PASSIVE_UNITS[what]
     if isinstance(value, str):
         if value not in PASSIVE_PRESETS:
-            raise PassiveError(f"unknown joint {what} preset {value!r}; use one of {', '.join(PASSIVE_PRESETS)} or three values in {unit}")
+            raise PassiveError(
+                f"unknown joint {what} preset {value!r}; use one of {', '.join(PASSIVE_PRESETS)} or three values in {unit}"
+            )
         return np.array(PASSIVE_PRESETS[value][what], dtype=float)
     try:
         arr = np.asarray(value, dtype=float)
@@ -83,7 +85,9 @@ def passive_values(value, what: str) -> np.ndarray:
     if arr is not None and arr.shape == ():
         arr = np.full(3, float(arr))
     if arr is None or arr.shape != (3,) or not np.all(np.isfinite(arr)) or np.any(arr < 0):
-        raise PassiveError(f"joint {what} must be a preset ({', '.join(PASSIVE_PRESETS)}) or three finite values >= 0 in {unit}, got {value!r}")
+        raise PassiveError(
+            f"joint {what} must be a preset ({', '.join(PASSIVE_PRESETS)}) or three finite values >= 0 in {unit}, got {value!r}"
+        )
     return arr
 
 
@@ -124,8 +128,14 @@ class Phalanx:
     def dimensions(self):
         return (self.length, self.a_proximal, self.b_proximal, self.a_distal, self.b_distal)
 
-    def scaled(self, s: float) -> "Phalanx":
-        return replace(self, **{k: getattr(self, k) * s for k in ("length", "a_proximal", "b_proximal", "a_distal", "b_distal")})
+    def scaled(self, s: float) -> Phalanx:
+        return replace(
+            self,
+            **{
+                k: getattr(self, k) * s
+                for k in ("length", "a_proximal", "b_proximal", "a_distal", "b_distal")
+            },
+        )
 
     def analytic_mass_properties(self, density: float = DENSITY) -> frustum.MassProperties:
         return frustum.analytic_mass_properties(*self.dimensions, density)
@@ -169,7 +179,7 @@ class Finger:
         if len(self.phalanges) != 3:
             raise AnthropometryError(f"a finger has 3 phalanges, got {len(self.phalanges)}")
 
-    def at_scale(self, scale) -> "Finger":
+    def at_scale(self, scale) -> Finger:
         return replace(self, scale=validate_scale(scale))
 
     @property
@@ -183,9 +193,13 @@ class Finger:
     def resolve_inertia(self, source: str | None) -> str:
         source = self.default_inertia if source is None else source
         if source not in INERTIA_SOURCES:
-            raise InertiaSourceError(f"unknown inertia source {source!r}; choose one of {', '.join(INERTIA_SOURCES)}")
+            raise InertiaSourceError(
+                f"unknown inertia source {source!r}; choose one of {', '.join(INERTIA_SOURCES)}"
+            )
         if source == "paper" and self.reference is None:
-            raise InertiaSourceError(f"inertia source 'paper' needs the paper preset's Table 1; finger {self.name!r} has only its meshes ('mesh')")
+            raise InertiaSourceError(
+                f"inertia source 'paper' needs the paper preset's Table 1; finger {self.name!r} has only its meshes ('mesh')"
+            )
         return source
 
     def mesh_mass_properties(self):
@@ -211,10 +225,14 @@ class Finger:
                 mass, izz = row.mass * s**3, row.izz * s**5
                 ixx = m.inertia[0, 0] * mass / m.mass
                 iyy = m.inertia[1, 1] * izz / m.inertia[2, 2]
-                props.append(frustum.MassProperties(mass, np.array([row.lc * s, 0.0, 0.0]), np.diag([ixx, iyy, izz])))
+                props.append(
+                    frustum.MassProperties(mass, np.array([row.lc * s, 0.0, 0.0]), np.diag([ixx, iyy, izz]))
+                )
         for name, p in zip(PHALANX_NAMES, props):
             if not p.is_physical():
-                raise InertiaSourceError(f"{name} phalanx inertia is not physically valid: {np.diag(p.inertia)}")
+                raise InertiaSourceError(
+                    f"{name} phalanx inertia is not physically valid: {np.diag(p.inertia)}"
+                )
         return props
 
     def table1_scaled(self):
@@ -222,7 +240,9 @@ class Finger:
         if self.reference is None:
             return None
         s = self.scale
-        return [Table1Row(r.name, r.length * s, r.lc * s, r.mass * s**3, r.izz * s**5) for r in self.reference]
+        return [
+            Table1Row(r.name, r.length * s, r.lc * s, r.mass * s**3, r.izz * s**5) for r in self.reference
+        ]
 
 
 # The paper preset: frusta fitted to Table 1 by frustum.fit_to_targets within the FIT_* bounds
@@ -259,8 +279,10 @@ def fingertip_1(q0, q1, q2, lengths) -> tuple:
     l0, l1, l2 = lengths
     p2 = q0 + q1
     p3 = p2 + q2
-    return (l0 * math.cos(q0) + l1 * math.cos(p2) + l2 * math.cos(p3),
-            l0 * math.sin(q0) + l1 * math.sin(p2) + l2 * math.sin(p3))
+    return (
+        l0 * math.cos(q0) + l1 * math.cos(p2) + l2 * math.cos(p3),
+        l0 * math.sin(q0) + l1 * math.sin(p2) + l2 * math.sin(p3),
+    )
 
 
 _ANTHRO_KEYS = {"name", "density", "phalanx"}
@@ -300,7 +322,9 @@ def load_anthropometry(path) -> Finger:
             raise AnthropometryError(f"{where} must be a table")
         unknown = set(row) - _PHALANX_KEYS
         if unknown:
-            raise AnthropometryError(f"{where}: unknown keys {sorted(unknown)}; allowed: {sorted(_PHALANX_KEYS)}")
+            raise AnthropometryError(
+                f"{where}: unknown keys {sorted(unknown)}; allowed: {sorted(_PHALANX_KEYS)}"
+            )
         missing = _PHALANX_KEYS - {"name"} - set(row)
         if missing:
             raise AnthropometryError(f"{where}: missing {sorted(missing)}")
@@ -313,7 +337,12 @@ def load_anthropometry(path) -> Finger:
             axes += [_positive(v, f"{where} {key}", 0.5, 30.0) for v in pair]
         name = str(row.get("name", PHALANX_NAMES[i]))
         phalanges.append(Phalanx(name, length * 1e-3, *(a * 1e-3 for a in axes)))
-    return Finger(phalanges=tuple(phalanges), density=density, name=str(data.get("name", path.stem)), default_inertia="mesh")
+    return Finger(
+        phalanges=tuple(phalanges),
+        density=density,
+        name=str(data.get("name", path.stem)),
+        default_inertia="mesh",
+    )
 
 
 def _positive(value, what, lo, hi) -> float:

@@ -48,20 +48,55 @@ from finger_rl import finger as fg
 from finger_rl import trajectory as tr
 from finger_rl.demonstrator import ACTION_SCALE, LAUNCH_S, UPPER_MARGIN_RAD
 from finger_rl.errors import ActionError, CheckpointError
-from finger_rl.generalist_step import _Finger, _Memory
-from finger_rl.generalist_step import (DISTURBANCE_GAIN, act, base_action, disturbance_update, network_input,  # noqa: F401 (as before)
-                                       reference_features)
+from finger_rl.generalist_step import (
+    DISTURBANCE_GAIN,
+    _Finger,
+    _Memory,
+    act,
+    base_action,
+    disturbance_update,
+    network_input,  # noqa: F401 (as before)
+    reference_features,
+)
 from finger_rl.io import atomic_torch_save, first_line
 
 FORMAT = "finger_rl/generalist-v1"
-INPUTS = ("w_s", "w_l", "theta1", "theta2", "theta3", "theta_dot1", "theta_dot2", "theta_dot3",
-          "scale", "time_s", "previous_action1", "previous_action2", "previous_action3",
-          "theta_ref1", "theta_ref2", "theta_ref3", "theta_dot_ref1", "theta_dot_ref2", "theta_dot_ref3",
-          "theta_ddot_ref1", "theta_ddot_ref2", "theta_ddot_ref3",
-          "previous_theta_dot1", "previous_theta_dot2", "previous_theta_dot3",
-          "disturbance1", "disturbance2", "disturbance3")
+INPUTS = (
+    "w_s",
+    "w_l",
+    "theta1",
+    "theta2",
+    "theta3",
+    "theta_dot1",
+    "theta_dot2",
+    "theta_dot3",
+    "scale",
+    "time_s",
+    "previous_action1",
+    "previous_action2",
+    "previous_action3",
+    "theta_ref1",
+    "theta_ref2",
+    "theta_ref3",
+    "theta_dot_ref1",
+    "theta_dot_ref2",
+    "theta_dot_ref3",
+    "theta_ddot_ref1",
+    "theta_ddot_ref2",
+    "theta_ddot_ref3",
+    "previous_theta_dot1",
+    "previous_theta_dot2",
+    "previous_theta_dot3",
+    "disturbance1",
+    "disturbance2",
+    "disturbance3",
+)
 INPUTS_V1 = INPUTS[:25]  # the first generalist's layout (no disturbance estimate); its files still load
-BASES = ("none", "computed-torque", "computed-torque+disturbance")  # what a residual actor's output is added to
+BASES = (
+    "none",
+    "computed-torque",
+    "computed-torque+disturbance",
+)  # what a residual actor's output is added to
 PRETRAINED = Path(__file__).parent / "pretrained" / "generalist.pt"
 LEAK = 0.01
 
@@ -74,8 +109,11 @@ def _expansion(n_inputs=len(INPUTS)) -> torch.Tensor:
     difference of two large ones."""
     n = n_inputs
     rows = [np.eye(n)]
-    for a, b, gain in (("theta_ref", "theta", 1.0), ("theta_dot_ref", "theta_dot", 1.0),
-                       ("theta_dot", "previous_theta_dot", 1.0 / tr.CONTROL_DT)):
+    for a, b, gain in (
+        ("theta_ref", "theta", 1.0),
+        ("theta_dot_ref", "theta_dot", 1.0),
+        ("theta_dot", "previous_theta_dot", 1.0 / tr.CONTROL_DT),
+    ):
         e = np.zeros((3, n))
         for j in range(3):
             e[j, INPUTS.index(f"{a}{j + 1}")], e[j, INPUTS.index(f"{b}{j + 1}")] = gain, -gain
@@ -91,11 +129,17 @@ class Actor(nn.Module):
         super().__init__()
         if base not in BASES:
             raise CheckpointError(f"unknown base {base!r}; use one of {', '.join(BASES)}")
-        self.base = base  # what its output is added to (_Memory.base): nothing, or the policy's own computed torque
+        self.base = (
+            base  # what its output is added to (_Memory.base): nothing, or the policy's own computed torque
+        )
         self.register_buffer("expand", _expansion(n_inputs))
         n = self.expand.shape[0]
-        self.register_buffer("mean", torch.zeros(n) if mean is None else torch.as_tensor(mean, dtype=torch.float32))
-        self.register_buffer("std", torch.ones(n) if std is None else torch.as_tensor(std, dtype=torch.float32))
+        self.register_buffer(
+            "mean", torch.zeros(n) if mean is None else torch.as_tensor(mean, dtype=torch.float32)
+        )
+        self.register_buffer(
+            "std", torch.ones(n) if std is None else torch.as_tensor(std, dtype=torch.float32)
+        )
         self.register_buffer("action_scale", torch.as_tensor(ACTION_SCALE, dtype=torch.float32))
         layers, width = [], n
         for h in hidden:
@@ -126,7 +170,6 @@ class Actor(nn.Module):
         return torch.tanh(self.net((x @ self.expand.T - self.mean) / self.std)) * self.action_scale
 
 
-
 class GeneralistPolicy:
     """The paper's 8 numbers in, one step at a time; the action (3,) in [-1, 1] out.
 
@@ -145,8 +188,14 @@ class GeneralistPolicy:
         self.source = source
         self.observe_scale = True
         # what finger_rl.cli's evaluate reads from a policy: the finger it was trained around
-        self.config = {"name": "generalist", "algo": "imitation", "inertia": "paper", "damping": "none", "stiffness": "none",
-                       "observe_scale": True}
+        self.config = {
+            "name": "generalist",
+            "algo": "imitation",
+            "inertia": "paper",
+            "damping": "none",
+            "stiffness": "none",
+            "observe_scale": True,
+        }
         self.reference = reference_of(self.metadata)
         self.base = actor.base  # kept: a deployment may stand its backend in for self.actor
         from finger_rl.policy import input_bounds  # here, not at the top: policy imports this module
@@ -163,7 +212,9 @@ class GeneralistPolicy:
     # the episode's state, as the deployments read it (finger_rl.deploy.cstep)
     step = property(lambda self: self.episode.step)
     memory = property(lambda self: self.episode.memory)
-    last_input = property(lambda self: None if self.episode.last_input is None else self.episode.last_input[0])
+    last_input = property(
+        lambda self: None if self.episode.last_input is None else self.episode.last_input[0]
+    )
 
     @property
     def input_names(self) -> list:
@@ -182,7 +233,9 @@ class GeneralistPolicy:
     def __call__(self, obs) -> np.ndarray:
         x = np.asarray(obs, dtype=float)
         if x.shape != (8,):
-            raise ActionError(f"the generalist takes one observation of the paper's 8 numbers (w_s, w_l, theta1-3, theta_dot1-3), got shape {x.shape}")
+            raise ActionError(
+                f"the generalist takes one observation of the paper's 8 numbers (w_s, w_l, theta1-3, theta_dot1-3), got shape {x.shape}"
+            )
         return self.episode(x[None])[0]
 
     def _checked(self, x, step):
@@ -190,7 +243,9 @@ class GeneralistPolicy:
         if not np.isfinite(x).all():
             raise ActionError("policy input holds NaN or inf")
         if step >= tr.EPISODE_STEPS:
-            raise ActionError(f"the episode has {tr.EPISODE_STEPS} steps; call reset(scale=...) to start another")
+            raise ActionError(
+                f"the episode has {tr.EPISODE_STEPS} steps; call reset(scale=...) to start another"
+            )
         return np.clip(x, *self._bounds)
 
     def batched(self, scales):
@@ -212,17 +267,25 @@ class _Episodes:
     def __init__(self, policy: GeneralistPolicy, scales):
         self.policy, self.n = policy, len(scales)
         lean = policy.lean and self.n == 1
-        self.memory = _Finger(scales[0], policy.reference, policy.base) if lean else _Memory(scales, policy.reference, policy.base)
+        self.memory = (
+            _Finger(scales[0], policy.reference, policy.base)
+            if lean
+            else _Memory(scales, policy.reference, policy.base)
+        )
         self.step = 0
         self.last_input = None
 
     def __call__(self, obs) -> np.ndarray:
         x = np.asarray(obs, dtype=float)
         if x.shape != (self.n, 8):
-            raise ActionError(f"this batch takes {self.n} observations of the paper's 8 numbers, got shape {x.shape}")
+            raise ActionError(
+                f"this batch takes {self.n} observations of the paper's 8 numbers, got shape {x.shape}"
+            )
         x = self.policy._checked(x, self.step)
         self.last_input = self.memory.inputs(x, self.step)
-        a = self.memory.action(self.policy.actor, self.last_input)  # the actor read each step: a deployment may stand in
+        a = self.memory.action(
+            self.policy.actor, self.last_input
+        )  # the actor read each step: a deployment may stand in
         self.memory.advance(x, a)
         self.step += 1
         return a
@@ -234,7 +297,9 @@ class BatchedStudent:
     (actor None, `base` given) it only builds the inputs and the base, for a teacher that drives
     (finger_rl.imitation)."""
 
-    def __init__(self, actor: Actor | None, launch=LAUNCH_S, margin=UPPER_MARGIN_RAD, base: str | None = None):
+    def __init__(
+        self, actor: Actor | None, launch=LAUNCH_S, margin=UPPER_MARGIN_RAD, base: str | None = None
+    ):
         self.actor, self.reference = actor, (launch, margin)
         self.base = actor.base if base is None else base
 
@@ -264,8 +329,17 @@ def save(path, actor: Actor, metadata: dict):
     """Write the policy file atomically: tensors and JSON-able metadata only."""
     json.dumps(metadata)  # fails loudly on anything not JSON-able
     state = {k: v.detach().clone() for k, v in actor.state_dict().items()}
-    atomic_torch_save(path, {"format": FORMAT, "hidden": list(actor.hidden), "inputs": list(INPUTS[:actor.n_inputs]), "base": actor.base,
-                             "actor": state, "metadata": metadata})
+    atomic_torch_save(
+        path,
+        {
+            "format": FORMAT,
+            "hidden": list(actor.hidden),
+            "inputs": list(INPUTS[: actor.n_inputs]),
+            "base": actor.base,
+            "actor": state,
+            "metadata": metadata,
+        },
+    )
 
 
 def is_generalist_data(data) -> bool:
@@ -293,5 +367,7 @@ def from_data(data: dict, path) -> GeneralistPolicy:
         actor = Actor(tuple(data["hidden"]), n_inputs=len(inputs), base=base)
         actor.load_state_dict(data["actor"])
     except Exception as exc:
-        raise CheckpointError(f"{path} does not hold a usable actor ({type(exc).__name__}: {first_line(exc)})") from None
+        raise CheckpointError(
+            f"{path} does not hold a usable actor ({type(exc).__name__}: {first_line(exc)})"
+        ) from None
     return GeneralistPolicy(actor, data.get("metadata", {}), str(path))

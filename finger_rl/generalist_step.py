@@ -17,7 +17,13 @@ import torch
 from torch import nn
 
 from finger_rl import trajectory as tr
-from finger_rl.demonstrator import LAUNCH_S, UPPER_MARGIN_RAD, computed_torque, warped_reference, warped_reference_1
+from finger_rl.demonstrator import (
+    LAUNCH_S,
+    UPPER_MARGIN_RAD,
+    computed_torque,
+    warped_reference,
+    warped_reference_1,
+)
 from finger_rl.env_checks import TORQUE_SCALE
 from finger_rl.randomised import ChainBatch
 
@@ -37,8 +43,9 @@ def reference_features(weights, previous_weights, step, launch=LAUNCH_S, margin=
     return np.concatenate(warped_reference(mid, rate, (step + 0.5) * tr.CONTROL_DT, launch, margin), axis=1)
 
 
-def network_input(obs, scale, step, previous_action, previous_obs, reference=(LAUNCH_S, UPPER_MARGIN_RAD),
-                  disturbance=None) -> np.ndarray:
+def network_input(
+    obs, scale, step, previous_action, previous_obs, reference=(LAUNCH_S, UPPER_MARGIN_RAD), disturbance=None
+) -> np.ndarray:
     """The INPUTS vector(s), (N, 28): the env's observation (N, 8), then size, clock, last action,
     the reference features, the previous observation's velocities (previous_obs None at the
     start: the current ones) and the disturbance estimate (None: zeros)."""
@@ -46,12 +53,23 @@ def network_input(obs, scale, step, previous_action, previous_obs, reference=(LA
     n = obs.shape[0]
     prev = obs if previous_obs is None else np.atleast_2d(np.asarray(previous_obs, float))
     dist = np.zeros((n, 3)) if disturbance is None else np.broadcast_to(disturbance, (n, 3))
-    return np.concatenate([obs, np.broadcast_to(np.asarray(scale, float).reshape(-1, 1), (n, 1)),
-                           np.full((n, 1), step * tr.CONTROL_DT), np.broadcast_to(previous_action, (n, 3)),
-                           reference_features(obs[:, :2], prev[:, :2], step, *reference), prev[:, 5:8], dist], axis=1)
+    return np.concatenate(
+        [
+            obs,
+            np.broadcast_to(np.asarray(scale, float).reshape(-1, 1), (n, 1)),
+            np.full((n, 1), step * tr.CONTROL_DT),
+            np.broadcast_to(previous_action, (n, 3)),
+            reference_features(obs[:, :2], prev[:, :2], step, *reference),
+            prev[:, 5:8],
+            dist,
+        ],
+        axis=1,
+    )
 
 
-def disturbance_update(model, disturbance, obs, previous_obs, previous_action, gain=DISTURBANCE_GAIN) -> np.ndarray:
+def disturbance_update(
+    model, disturbance, obs, previous_obs, previous_action, gain=DISTURBANCE_GAIN
+) -> np.ndarray:
     """The policy's estimate of the torque its nominal model does not explain (N, 3), in action
     units (torque / TORQUE_SCALE), after observing obs: the last applied action minus what the
     nominal Table 1 finger at the policy's size (model, a randomised.ChainBatch) needs for the
@@ -110,7 +128,9 @@ class _Memory:
         robust computed torque of finger_rl.demonstrator on the nominal model, from the observed
         state and the reference inputs (the nominal teacher's action, had it these sensors)."""
         self.pending = disturbance_update(self.model, self.disturbance, obs, self.previous_obs, self.previous)
-        x = network_input(obs, self.scales, step, self.previous, self.previous_obs, self.reference, self.pending)
+        x = network_input(
+            obs, self.scales, step, self.previous, self.previous_obs, self.reference, self.pending
+        )
         if self.residual:
             self.base = base_action(self.model, x, self.base_kind)
         return x
@@ -142,9 +162,14 @@ class _Finger(_Memory):
         if step == 0:
             mid, rate = o[:2], (0.0, 0.0)
         else:
-            mid, rate = [0.5 * (lo + w) for lo, w in zip(p[:2], o[:2])], [(w - lo) / tr.CONTROL_DT for lo, w in zip(p[:2], o[:2])]
+            mid, rate = (
+                [0.5 * (lo + w) for lo, w in zip(p[:2], o[:2])],
+                [(w - lo) / tr.CONTROL_DT for lo, w in zip(p[:2], o[:2])],
+            )
         q, v, a = warped_reference_1(mid, rate, (step + 0.5) * tr.CONTROL_DT, *self.reference)
-        x = np.array([o + [self.scale, step * tr.CONTROL_DT, *self.previous_1, *q, *v, *a, *p[5:8], *self.pending_1]])
+        x = np.array(
+            [o + [self.scale, step * tr.CONTROL_DT, *self.previous_1, *q, *v, *a, *p[5:8], *self.pending_1]]
+        )
         if self.residual:
             self.base = base_action(self.model, x, self.base_kind)
         return x
@@ -156,7 +181,10 @@ class _Finger(_Memory):
         accel = [(a - b) / tr.CONTROL_DT for a, b in zip(o[5:8], p[5:8])]
         rows, bias = self.model.mass_matrix_1(q), self.model.bias_1(q, v)
         needed = [m[0] * accel[0] + m[1] * accel[1] + m[2] * accel[2] + b for m, b in zip(rows, bias)]
-        return tuple(d + gain * ((u - n / TORQUE_SCALE) - d) for d, u, n in zip(self.disturbance_1, self.previous_1, needed))
+        return tuple(
+            d + gain * ((u - n / TORQUE_SCALE) - d)
+            for d, u, n in zip(self.disturbance_1, self.previous_1, needed)
+        )
 
     def advance(self, obs, applied):
         a = np.minimum(np.maximum(applied, -1.0), 1.0)  # np.clip's, without its overhead

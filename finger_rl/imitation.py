@@ -73,7 +73,9 @@ class GeneralistConfig:
         names = {f.name for f in dataclasses.fields(cls)}
         unknown = set(d) - names
         if unknown:
-            raise ConfigError(f"unknown generalist config keys {sorted(unknown)}; use {', '.join(sorted(names))}")
+            raise ConfigError(
+                f"unknown generalist config keys {sorted(unknown)}; use {', '.join(sorted(names))}"
+            )
         out = cls(**{**d, **{k: tuple(d[k]) for k in ("hidden", "upper_margin", "launch") if k in d}})
         if out.demonstrator not in MODELS:
             raise ConfigError(f"demonstrator must be one of {', '.join(MODELS)}, got {out.demonstrator!r}")
@@ -108,10 +110,17 @@ def draw_case(rng, nominal_fraction=0.25) -> rd.Case:
     stream, scale = draw_stream(rng), float(rng.uniform(0.9, 1.25))
     if rng.uniform() < nominal_fraction:
         return rd.Case(stream, scale)
-    return rd.Case(stream, scale, tuple(rng.uniform(0.75, 1.25, 3)), tuple(rng.uniform(0.75, 1.25, 3)),
-                   tuple(rng.uniform() * np.array(PHYS["damping"])), tuple(rng.uniform() * np.array(PHYS["stiffness"])),
-                   noise_rad=float(rng.uniform(0, 1.5e-3)), noise_rad_s=float(rng.uniform(0, 0.03)),
-                   delay=int(rng.integers(0, 2)))
+    return rd.Case(
+        stream,
+        scale,
+        tuple(rng.uniform(0.75, 1.25, 3)),
+        tuple(rng.uniform(0.75, 1.25, 3)),
+        tuple(rng.uniform() * np.array(PHYS["damping"])),
+        tuple(rng.uniform() * np.array(PHYS["stiffness"])),
+        noise_rad=float(rng.uniform(0, 1.5e-3)),
+        noise_rad_s=float(rng.uniform(0, 0.03)),
+        delay=int(rng.integers(0, 2)),
+    )
 
 
 def validation_cases(n) -> list:
@@ -126,7 +135,9 @@ class _Recorder:
     def __init__(self, demonstrator, student_actor, noise_levels, rng, base="none"):
         self.demo, self.rng, self.levels = demonstrator, rng, noise_levels
         self.student = student_actor  # the actor only
-        self.inputs = BatchedStudent(None, demonstrator.launch, demonstrator.margin, base)  # inputs and base only
+        self.inputs = BatchedStudent(
+            None, demonstrator.launch, demonstrator.margin, base
+        )  # inputs and base only
         self.x, self.y = [], []
 
     def start(self, ep):
@@ -142,13 +153,19 @@ class _Recorder:
         self.y.append(((label - own)[ep.alive] / ACTION_SCALE).astype(np.float32))
         base = label if self.student is None else self.inputs.memory.action(self.student, x)
         k = ep.k
-        ramp = min(1.0, max(0.0, (k - 20) / 20), (tr.EPISODE_STEPS - k) / 100) if self.student is None else 1.0
-        a = np.clip(base + ramp * self.levels[:, None] * self.rng.standard_normal(base.shape) * DART_SCALE, -1, 1)
+        ramp = (
+            min(1.0, max(0.0, (k - 20) / 20), (tr.EPISODE_STEPS - k) / 100) if self.student is None else 1.0
+        )
+        a = np.clip(
+            base + ramp * self.levels[:, None] * self.rng.standard_normal(base.shape) * DART_SCALE, -1, 1
+        )
         self.inputs.advance(obs, a)
         return a
 
 
-def collect(cases, demonstrator, rng, noise_levels, student_actor=None, horizon=tr.EPISODE_STEPS, base="none"):
+def collect(
+    cases, demonstrator, rng, noise_levels, student_actor=None, horizon=tr.EPISODE_STEPS, base="none"
+):
     """Data of every alive step of every case (inputs, labels in units of the action scale,
     step index) and the episodes' metrics; residual: labels minus the student's own base."""
     rec = _Recorder(demonstrator, student_actor, noise_levels, rng, base)
@@ -164,7 +181,9 @@ class Data:
     steps: np.ndarray
 
     def __add__(self, other):
-        return Data(*(np.concatenate([a, b]) for a, b in zip(dataclasses.astuple(self), dataclasses.astuple(other))))
+        return Data(
+            *(np.concatenate([a, b]) for a, b in zip(dataclasses.astuple(self), dataclasses.astuple(other)))
+        )
 
     def __len__(self):
         return len(self.x)
@@ -178,7 +197,13 @@ def check(actor, cases, horizon=tr.EPISODE_STEPS, reference=(LAUNCH_S, UPPER_MAR
     mean = float(np.mean([r["mean_mm"] for r in done])) if done else float("inf")
     final = float(np.mean([r["final_mm"] for r in done])) if done else float("inf")
     steps = sorted(r["failure_step"] for r in m if r["failure_step"] is not None)
-    return {"failures": fails, "failure_steps": steps, "mean_mm": mean, "final_mm": final, "score": [fails, mean + 0.5 * final]}
+    return {
+        "failures": fails,
+        "failure_steps": steps,
+        "mean_mm": mean,
+        "final_mm": final,
+        "score": [fails, mean + 0.5 * final],
+    }
 
 
 def _pool(steps):
@@ -191,7 +216,7 @@ def _pool(steps):
 
 def fit(actor, opt, data, updates, cfg, rng, on_check=None):
     """Adam on the squared action error in units of the action scale."""
-    Xt, Yt = torch.from_numpy(np.ascontiguousarray(data.x[:, :actor.n_inputs])), torch.from_numpy(data.y)
+    Xt, Yt = torch.from_numpy(np.ascontiguousarray(data.x[:, : actor.n_inputs])), torch.from_numpy(data.y)
     pool = _pool(data.steps)
     scale = actor.action_scale
     for u in range(1, updates + 1):
@@ -213,9 +238,13 @@ def train(cfg: GeneralistConfig, log=print):
     demo = Demonstrator(cfg.demonstrator, launch=cfg.launch, margin=cfg.upper_margin)
     val = validation_cases(cfg.validation)
     cases = [draw_case(rng, cfg.nominal_fraction) for _ in range(cfg.demos)]
-    data, m = collect(cases, demo, rng, rng.uniform(0, cfg.dart, len(cases)), horizon=cfg.horizon, base=cfg.base)
+    data, m = collect(
+        cases, demo, rng, rng.uniform(0, cfg.dart, len(cases)), horizon=cfg.horizon, base=cfg.base
+    )
     fails = [q["failure_step"] for q in m if q["failure_step"] is not None]
-    log(f"demonstrations: {len(cases)} episodes ({len(fails)} failed, at steps {sorted(fails)[:8]}), {len(data)} steps, {time.perf_counter() - t0:.0f} s")
+    log(
+        f"demonstrations: {len(cases)} episodes ({len(fails)} failed, at steps {sorted(fails)[:8]}), {len(data)} steps, {time.perf_counter() - t0:.0f} s"
+    )
     n_inputs = len(INPUTS if cfg.disturbance else INPUTS_V1)
     actor = Actor.fitted(cfg.hidden, data.x, n_inputs, cfg.base)
     opt = torch.optim.Adam(actor.parameters(), lr=cfg.lr)
@@ -227,7 +256,9 @@ def train(cfg: GeneralistConfig, log=print):
         c = check(actor, val, cfg.horizon, (cfg.launch, cfg.upper_margin))
         c.update(loss=loss, wall_s=round(time.perf_counter() - t0, 1), round=len(rounds) - 1)
         checks.append(c)
-        log(f"  check: {c['failures']} failures {c['failure_steps'][:8]}, {c['mean_mm']:.3f} mm, final {c['final_mm']:.3f} mm, loss {loss:.4f}, {c['wall_s']} s")
+        log(
+            f"  check: {c['failures']} failures {c['failure_steps'][:8]}, {c['mean_mm']:.3f} mm, final {c['final_mm']:.3f} mm, loss {loss:.4f}, {c['wall_s']} s"
+        )
         if tuple(c["score"]) < tuple(best["score"]):
             best = {**c, "state": {k: v.clone() for k, v in actor.state_dict().items()}}
 
@@ -238,15 +269,23 @@ def train(cfg: GeneralistConfig, log=print):
         student = Actor(cfg.hidden, n_inputs=n_inputs, base=cfg.base)
         student.load_state_dict(best["state"])
         new = [draw_case(rng, cfg.nominal_fraction) for _ in range(cfg.dagger_episodes)]
-        more, m = collect(new, demo, rng, rng.uniform(0, cfg.dart / 2, len(new)), student.eval(), cfg.horizon, cfg.base)
+        more, m = collect(
+            new, demo, rng, rng.uniform(0, cfg.dart / 2, len(new)), student.eval(), cfg.horizon, cfg.base
+        )
         data = data + more
         fails = sum(q["failure_step"] is not None for q in m)
-        log(f"DAgger round {r}: {len(new)} episodes driven by the student ({fails} failed), {len(data)} steps")
+        log(
+            f"DAgger round {r}: {len(new)} episodes driven by the student ({fails} failed), {len(data)} steps"
+        )
         fit(actor, opt, data, cfg.round_updates, cfg, rng, on_check)
     actor.load_state_dict(best["state"])
-    summary = {"config": recorded_config(cfg), "wall_s": round(time.perf_counter() - t0, 1),
-               "samples": int(len(data)), "best_check": {k: v for k, v in best.items() if k != "state"},
-               "checks": checks}
+    summary = {
+        "config": recorded_config(cfg),
+        "wall_s": round(time.perf_counter() - t0, 1),
+        "samples": int(len(data)),
+        "best_check": {k: v for k, v in best.items() if k != "state"},
+        "checks": checks,
+    }
     return actor.eval(), summary
 
 
@@ -271,10 +310,16 @@ def train_policy(cfg: GeneralistConfig, out, log=print, command: str | None = No
 
 
 def main(argv=None):
-    p = argparse.ArgumentParser(prog="finger-rl-generalist", description="Train the generalist policy (issue 15).")
+    p = argparse.ArgumentParser(
+        prog="finger-rl-generalist", description="Train the generalist policy (issue 15)."
+    )
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", required=True, help="policy file to write (e.g. finger_rl/pretrained/generalist.pt)")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=JSON", help="override a GeneralistConfig field")
+    p.add_argument(
+        "--out", required=True, help="policy file to write (e.g. finger_rl/pretrained/generalist.pt)"
+    )
+    p.add_argument(
+        "--set", action="append", default=[], metavar="KEY=JSON", help="override a GeneralistConfig field"
+    )
     args = p.parse_args(argv)
     try:
         over = {}
@@ -285,13 +330,20 @@ def main(argv=None):
                 over[key] = value if text_field else json.loads(value)
             except json.JSONDecodeError:
                 over[key] = value
-        command = " ".join(["python -m finger_rl.imitation", "--seed", str(args.seed), "--out", args.out] + [f"--set {item}" for item in args.set])
-        summary = train_policy(config_for(args.seed, over), args.out, log=lambda s: print(s, flush=True), command=command)
+        command = " ".join(
+            ["python -m finger_rl.imitation", "--seed", str(args.seed), "--out", args.out]
+            + [f"--set {item}" for item in args.set]
+        )
+        summary = train_policy(
+            config_for(args.seed, over), args.out, log=lambda s: print(s, flush=True), command=command
+        )
     except FingerRLError as exc:
         print(f"finger-rl-generalist: error: {exc}", file=sys.stderr)
         return 2
     b = summary["best_check"]
-    print(f"wrote {args.out}: {summary['wall_s']} s, best check {b['failures']} failures, {b['mean_mm']:.3f} mm, final {b['final_mm']:.3f} mm")
+    print(
+        f"wrote {args.out}: {summary['wall_s']} s, best check {b['failures']} failures, {b['mean_mm']:.3f} mm, final {b['final_mm']:.3f} mm"
+    )
     return 0
 
 

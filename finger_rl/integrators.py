@@ -26,7 +26,9 @@ def parse_integrator(name: str):
     method, _, n = str(name).partition("-")
     if method in ("rk4", "euler", "dopri5") and n.isdigit() and int(n) >= 1:
         return method, int(n)
-    raise IntegratorError(f"unknown integrator {name!r}; use 'paper', 'rk4-N', 'euler-N' or 'dopri5-N' (default {DEFAULT_INTEGRATOR})")
+    raise IntegratorError(
+        f"unknown integrator {name!r}; use 'paper', 'rk4-N', 'euler-N' or 'dopri5-N' (default {DEFAULT_INTEGRATOR})"
+    )
 
 
 def rk4(accel, q, v, h, n):
@@ -52,7 +54,14 @@ def euler(accel, q, v, h, n):
 
 
 # Dormand-Prince 5(4) tableau; the 5th-order solution is propagated.
-_DP_C = (0.0, 1 / 5, 3 / 10, 4 / 5, 8 / 9, 1.0)  # the stages' times: unused, the finger's equations do not depend on t
+_DP_C = (
+    0.0,
+    1 / 5,
+    3 / 10,
+    4 / 5,
+    8 / 9,
+    1.0,
+)  # the stages' times: unused, the finger's equations do not depend on t
 _DP_A = (
     (),
     (1 / 5,),
@@ -82,4 +91,8 @@ def dopri5(accel, q, v, h, n):
     return q, v
 
 
-METHODS = {"rk4": rk4, "euler": euler, "dopri5": dopri5}  # name in an integrator spec -> (accel, q, v, h, n) -> (q, v)
+METHODS = {
+    "rk4": rk4,
+    "euler": euler,
+    "dopri5": dopri5,
+}  # name in an integrator spec -> (accel, q, v, h, n) -> (q, v)

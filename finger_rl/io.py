@@ -119,7 +119,9 @@ def _legacy_numpy_globals():
         multiarray = np._core.multiarray
     except AttributeError:  # numpy < 2
         multiarray = np.core.multiarray
-    dtypes = [type(np.dtype(t)) for t in (np.float64, np.float32, np.int64, np.int32, np.uint8, np.bool_)]  # plain numbers only
+    dtypes = [
+        type(np.dtype(t)) for t in (np.float64, np.float32, np.int64, np.int32, np.uint8, np.bool_)
+    ]  # plain numbers only
     return [multiarray._reconstruct, multiarray.scalar, np.ndarray, np.dtype, bytes] + dtypes
 
 
@@ -133,10 +135,14 @@ def exported_kind(path) -> str | None:
             names = zipfile.ZipFile(path).namelist()
         except (zipfile.BadZipFile, OSError):
             return None
-        return "TorchScript" if any("/code/" in n or n.endswith("extra/finger_rl.json") for n in names) else None
+        return (
+            "TorchScript" if any("/code/" in n or n.endswith("extra/finger_rl.json") for n in names) else None
+        )
     with open(path, "rb") as fh:
         head = fh.read(2)
-    return "ONNX" if head[:1] == b"\x08" else None  # ONNX's ModelProto starts with ir_version (field 1, varint)
+    return (
+        "ONNX" if head[:1] == b"\x08" else None
+    )  # ONNX's ModelProto starts with ir_version (field 1, varint)
 
 
 def load_safe(path, what="checkpoint") -> object:
@@ -153,8 +159,10 @@ def load_safe(path, what="checkpoint") -> object:
         raise CheckpointError(f"no {what} at {path}")
     kind = exported_kind(path)
     if kind:
-        raise CheckpointError(f"{path} is an exported {kind} policy (for controllers, not for finger-rl); give the run directory or "
-                              f"checkpoint it was exported from, or read it with finger_rl.export.load_exported")
+        raise CheckpointError(
+            f"{path} is an exported {kind} policy (for controllers, not for finger-rl); give the run directory or "
+            f"checkpoint it was exported from, or read it with finger_rl.export.load_exported"
+        )
     try:
         with torch.serialization.safe_globals(_legacy_numpy_globals()):
             data = torch.load(path, map_location="cpu", weights_only=True)
@@ -163,8 +171,10 @@ def load_safe(path, what="checkpoint") -> object:
         marker = "Unsupported global: GLOBAL "
         if marker in text:
             name = text.split(marker, 1)[1].split()[0]
-            raise CheckpointError(f"{path} is not a finger_rl {what}: loading it would call {name}, which finger_rl never saves "
-                                  f"and will not run") from None
+            raise CheckpointError(
+                f"{path} is not a finger_rl {what}: loading it would call {name}, which finger_rl never saves "
+                f"and will not run"
+            ) from None
         first = first_line(text)
         raise CheckpointError(f"{path} is not a readable {what} (UnpicklingError: {first})") from None
     except Exception as exc:  # torch raises many types for a truncated or foreign file

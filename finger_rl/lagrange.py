@@ -49,7 +49,9 @@ class ChainParameters:
     gravity: float = fg.GRAVITY
 
     @classmethod
-    def of(cls, finger: fg.Finger, inertia: str | None = None, gravity: float = fg.GRAVITY) -> "ChainParameters":
+    def of(
+        cls, finger: fg.Finger, inertia: str | None = None, gravity: float = fg.GRAVITY
+    ) -> ChainParameters:
         props = finger.mass_properties(inertia)
         return cls(
             l=finger.lengths,
@@ -75,8 +77,17 @@ def mass_matrix(theta, p: ChainParameters) -> np.ndarray:
     d13 = d33 + b * c23 + e * c3
     d22 = i2 + i3 + m2 * lc2**2 + m3 * (l2**2 + lc3**2) + 2 * e * c3
     d12 = i2 + i3 + m2 * lc2**2 + m3 * (l2**2 + lc3**2) + a * c2 + b * c23 + 2 * e * c3
-    d11 = (i1 + i2 + i3 + m1 * lc1**2 + m2 * (l1**2 + lc2**2) + m3 * (l1**2 + l2**2 + lc3**2)
-           + 2 * a * c2 + 2 * b * c23 + 2 * e * c3)
+    d11 = (
+        i1
+        + i2
+        + i3
+        + m1 * lc1**2
+        + m2 * (l1**2 + lc2**2)
+        + m3 * (l1**2 + l2**2 + lc3**2)
+        + 2 * a * c2
+        + 2 * b * c23
+        + 2 * e * c3
+    )
     return np.array([[d11, d12, d13], [d12, d22, d23], [d13, d23, d33]])
 
 
@@ -87,13 +98,17 @@ def mass_matrix_partials(theta, p: ChainParameters) -> np.ndarray:
     s2, s3, s23 = np.sin(t2), np.sin(t3), np.sin(t2 + t3)
     dd = np.zeros((3, 3, 3))
     # d/d theta2
-    dd[1] = [[-2 * a * s2 - 2 * b * s23, -a * s2 - b * s23, -b * s23],
-             [-a * s2 - b * s23, 0.0, 0.0],
-             [-b * s23, 0.0, 0.0]]
+    dd[1] = [
+        [-2 * a * s2 - 2 * b * s23, -a * s2 - b * s23, -b * s23],
+        [-a * s2 - b * s23, 0.0, 0.0],
+        [-b * s23, 0.0, 0.0],
+    ]
     # d/d theta3
-    dd[2] = [[-2 * b * s23 - 2 * e * s3, -b * s23 - 2 * e * s3, -b * s23 - e * s3],
-             [-b * s23 - 2 * e * s3, -2 * e * s3, -e * s3],
-             [-b * s23 - e * s3, -e * s3, 0.0]]
+    dd[2] = [
+        [-2 * b * s23 - 2 * e * s3, -b * s23 - 2 * e * s3, -b * s23 - e * s3],
+        [-b * s23 - 2 * e * s3, -2 * e * s3, -e * s3],
+        [-b * s23 - e * s3, -e * s3, 0.0],
+    ]
     return dd
 
 
@@ -159,7 +174,7 @@ class BatchedChain:
         self._stale = True  # the per-finger constants (_constants) are computed at the next call
 
     @classmethod
-    def from_model(cls, model, n: int) -> "BatchedChain":
+    def from_model(cls, model, n: int) -> BatchedChain:
         """n copies of a planar 3R Pinocchio model: revolute z joints placed along x, COMs on x,
         gravity along -y (what urdf.py writes). Anything else is refused, but for COM offsets off
         the x axis below 1e-12 m (a mesh's integration noise, about 1e-19 m). Only I_zz enters:
@@ -169,13 +184,31 @@ class BatchedChain:
             raise FingerRLError("the closed-form dynamics need a chain of three revolute z joints")
         placements = [model.jointPlacements[j] for j in range(1, 4)]
         levers = [model.inertias[j].lever for j in range(1, 4)]
-        if (any(not np.allclose(p.rotation, np.eye(3), atol=0) or np.any(p.translation[1:]) for p in placements)
-                or any(np.any(np.abs(c[1:]) > 1e-12) for c in levers) or np.any(model.gravity.linear[[0, 2]]) or np.any(model.gravity.angular)):
-            raise FingerRLError("the closed-form dynamics need joints placed along x, COMs on x and gravity along -y")
-        l = [placements[1].translation[0], placements[2].translation[0], 0.0]  # l3 does not enter the dynamics
+        if (
+            any(
+                not np.allclose(p.rotation, np.eye(3), atol=0) or np.any(p.translation[1:])
+                for p in placements
+            )
+            or any(np.any(np.abs(c[1:]) > 1e-12) for c in levers)
+            or np.any(model.gravity.linear[[0, 2]])
+            or np.any(model.gravity.angular)
+        ):
+            raise FingerRLError(
+                "the closed-form dynamics need joints placed along x, COMs on x and gravity along -y"
+            )
+        l = [
+            placements[1].translation[0],
+            placements[2].translation[0],
+            0.0,
+        ]  # l3 does not enter the dynamics
         row = lambda values: np.tile(np.asarray(values, float), (int(n), 1))  # noqa: E731
-        return cls(l, row([c[0] for c in levers]), row([model.inertias[j].mass for j in range(1, 4)]),
-                   row([model.inertias[j].inertia[2, 2] for j in range(1, 4)]), -model.gravity.linear[1])
+        return cls(
+            l,
+            row([c[0] for c in levers]),
+            row([model.inertias[j].mass for j in range(1, 4)]),
+            row([model.inertias[j].inertia[2, 2] for j in range(1, 4)]),
+            -model.gravity.linear[1],
+        )
 
     def set_factors(self, mass_factors, inertia_factors, rows=slice(None)):
         """Scale the phalanges' masses and their inertias about the COM (as dynamics.varied_inertia)
@@ -212,7 +245,11 @@ class BatchedChain:
         """theta_ddot of every chain, (N, 3) arrays in and out."""
         if self._stale:
             self._constants()
-        (t1, t2, t3), (w1, w2, w3), (u1, u2, u3) = np.asarray(q, float).T, np.asarray(v, float).T, np.asarray(tau, float).T
+        (t1, t2, t3), (w1, w2, w3), (u1, u2, u3) = (
+            np.asarray(q, float).T,
+            np.asarray(v, float).T,
+            np.asarray(tau, float).T,
+        )
         t23, t12 = t2 + t3, t1 + t2
         ac2, bc23, ec3 = self.a * np.cos(t2), self.b * np.cos(t23), self.e * np.cos(t3)
         d23 = self.k33 + ec3

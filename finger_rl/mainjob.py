@@ -50,14 +50,17 @@ def _budget_log(minutes, say):
         say(text)
         elapsed = time.perf_counter() - start
         if minutes is not None and elapsed > 60 * minutes:
-            raise BudgetExceeded(f"the generalist's training passed its {minutes:g}-minute budget after {elapsed:.0f} s; "
-                                 "nothing was written (give it more minutes; README, `make run`, says how long it took)")
+            raise BudgetExceeded(
+                f"the generalist's training passed its {minutes:g}-minute budget after {elapsed:.0f} s; "
+                "nothing was written (give it more minutes; README, `make run`, says how long it took)"
+            )
 
     return log
 
 
-def train_generalist(run_dir, seed: int = SHIPPED_SEED, minutes: float | None = None, overrides: dict | None = None,
-                     say=print) -> tuple[Path, dict, bool]:
+def train_generalist(
+    run_dir, seed: int = SHIPPED_SEED, minutes: float | None = None, overrides: dict | None = None, say=print
+) -> tuple[Path, dict, bool]:
     """(policy file, its training summary, whether it was trained now) for RUN_DIR/best.pt:
     trained by finger_rl.imitation.train_policy, or kept when it already holds this config."""
     from finger_rl import generalist, imitation
@@ -73,16 +76,23 @@ def train_generalist(run_dir, seed: int = SHIPPED_SEED, minutes: float | None = 
         have = data.get("metadata", {}).get("config", {})
         if have != want:
             differ = sorted(k for k in set(have) | set(want) if have.get(k) != want.get(k))
-            raise ConfigError(f"{path} was trained with another config (differs in {', '.join(differ)}); "
-                              "delete it or give another --out")
+            raise ConfigError(
+                f"{path} was trained with another config (differs in {', '.join(differ)}); "
+                "delete it or give another --out"
+            )
         say(f"kept {path}: a finished generalist of seed {seed} (delete it to train again)")
         return path, data["metadata"], False
     check_writable_dir(path.parent)
-    say(f"training the generalist, seed {seed}, into {path}" + (f", at most {minutes:g} min" if minutes is not None else ""))
+    say(
+        f"training the generalist, seed {seed}, into {path}"
+        + (f", at most {minutes:g} min" if minutes is not None else "")
+    )
     summary = imitation.train_policy(cfg, path, log=_budget_log(minutes, say))
     b = summary["best_check"]
-    say(f"wrote {path}: {summary['wall_s']} s, best clone check {b['failures']} failures, "
-        f"{b['mean_mm']:.3f} mm, final {b['final_mm']:.3f} mm")
+    say(
+        f"wrote {path}: {summary['wall_s']} s, best clone check {b['failures']} failures, "
+        f"{b['mean_mm']:.3f} mm, final {b['final_mm']:.3f} mm"
+    )
     return path, summary, True
 
 
@@ -90,10 +100,14 @@ def train_command(args) -> int:
     """`finger-rl train --config generalist [--seed S] [--out DIR] [--max-minutes M]`."""
     for flag, value in (("--algo", args.algo), ("--scale", args.scale), ("--max-steps", args.max_steps)):
         if value is not None:
-            raise ConfigError(f"{flag} does not apply to the generalist (imitation learning over scales 0.9-1.25)")
+            raise ConfigError(
+                f"{flag} does not apply to the generalist (imitation learning over scales 0.9-1.25)"
+            )
     if args.resume:
-        raise ConfigError("the generalist's training keeps no checkpoint; run the same command again "
-                          "(a finished best.pt in --out is kept)")
+        raise ConfigError(
+            "the generalist's training keeps no checkpoint; run the same command again "
+            "(a finished best.pt in --out is kept)"
+        )
     seed = 0 if args.seed is None else args.seed  # as `train` of any config
     out = args.out or Path("runs") / f"generalist-s{seed}"
     train_generalist(out, seed, args.max_minutes, say=note)
@@ -123,7 +137,9 @@ def reference_rollouts(out: Path):
         for s in fg.PAPER_SCALES:
             ro = ev.rollout(ComputedTorqueController(sel, s), sel, s)
             e = ev.waypoint_errors_mm(ro)
-            print(f"{sel:<11} {s:5.2f} {ro['steps']:5d} {ro['ret']:8.1f} {e.mean():7.3f} {e.std():7.3f} {e.max():7.3f}")
+            print(
+                f"{sel:<11} {s:5.2f} {ro['steps']:5d} {ro['ret']:8.1f} {e.mean():7.3f} {e.std():7.3f} {e.max():7.3f}"
+            )
 
 
 def robustness_section(table) -> str:
@@ -131,15 +147,26 @@ def robustness_section(table) -> str:
     from finger_rl import robustness as rb
 
     s = rb.summary(table)
-    return "\n".join([
-        "## Robustness (issue 15)", "",
-        f"{s['completed']}/{s['rows']} cases completed, {s['meet_goal']}/{s['rows']} meet their goal "
-        f"(all goals met: {'yes' if s['all_goals_met'] else 'no'}). CT nominal: the computed-torque reference with the "
-        "nominal Table 1 model. Also in robustness.txt and robustness.json; "
-        "`finger-rl evaluate POLICY --robustness [--json]` prints it.", "",
-        "```", rb.format_table(table), "```", "",
-        "## The paper's rows: generalist beside the scale-1 specialist", "",
-        "```", rb.format_paper_rows(table), "```"])
+    return "\n".join(
+        [
+            "## Robustness (issue 15)",
+            "",
+            f"{s['completed']}/{s['rows']} cases completed, {s['meet_goal']}/{s['rows']} meet their goal "
+            f"(all goals met: {'yes' if s['all_goals_met'] else 'no'}). CT nominal: the computed-torque reference with the "
+            "nominal Table 1 model. Also in robustness.txt and robustness.json; "
+            "`finger-rl evaluate POLICY --robustness [--json]` prints it.",
+            "",
+            "```",
+            rb.format_table(table),
+            "```",
+            "",
+            "## The paper's rows: generalist beside the scale-1 specialist",
+            "",
+            "```",
+            rb.format_paper_rows(table),
+            "```",
+        ]
+    )
 
 
 def robustness_files(policy, run_dir: Path, rows=None, reference=True) -> list:
@@ -151,7 +178,9 @@ def robustness_files(policy, run_dir: Path, rows=None, reference=True) -> list:
     from finger_rl.policy import load_policy
 
     table = rb.beside_specialist(rb.robustness_table(policy, reference, rows), load_policy("specialist"))
-    atomic_write_text(run_dir / "robustness.txt", rb.format_table(table) + "\n\n" + rb.format_paper_rows(table) + "\n")
+    atomic_write_text(
+        run_dir / "robustness.txt", rb.format_table(table) + "\n\n" + rb.format_paper_rows(table) + "\n"
+    )
     atomic_write_text(run_dir / "robustness.json", rb.to_json(table) + "\n")
     return table
 
@@ -171,7 +200,9 @@ def evaluate_and_report(policy, run_dir: Path, title: str):
     paths.append(rb.stream_figure(policy, run_dir / "stream_swing.png"))
     html = replay.write_replay(policy, run_dir / "replay.html", selectors=figures.figure_selectors(policy))
     print(f"wrote {len(paths)} figures and {html}")
-    json_path, report_path = ev.write_results(results, run_dir, title, policy.source, paths, sections=[robustness_section(table)])
+    json_path, report_path = ev.write_results(
+        results, run_dir, title, policy.source, paths, sections=[robustness_section(table)]
+    )
     print(ev.summary_table(results))
     print()
     print(rb.format_table(table))

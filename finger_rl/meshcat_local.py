@@ -34,8 +34,12 @@ def _die_with_parent(parent: int) -> None:
 def main(argv=None) -> int:
     import warnings
 
-    parser = argparse.ArgumentParser(description="meshcat's server on 127.0.0.1, ending with its parent process")
-    parser.add_argument("--parent", type=int, required=True, help="pid of the process whose life this server shares")
+    parser = argparse.ArgumentParser(
+        description="meshcat's server on 127.0.0.1, ending with its parent process"
+    )
+    parser.add_argument(
+        "--parent", type=int, required=True, help="pid of the process whose life this server shares"
+    )
     args = parser.parse_args(argv)
     _die_with_parent(args.parent)
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))

@@ -117,17 +117,25 @@ def _served(meshcat, zmq, command, timeout_s):
                 code = proc.poll()
                 log.seek(0)
                 tail = log.read().decode("utf-8", "replace").strip().splitlines()[-1:]
-                why = f"it exited with code {code}" if code is not None else f"it did not answer within {timeout_s:g} s"
-                raise MeshcatServerError(f"could not start the meshcat server: {why}" + (f" ({tail[0][:160]})" if tail else ""))
+                why = (
+                    f"it exited with code {code}"
+                    if code is not None
+                    else f"it did not answer within {timeout_s:g} s"
+                )
+                raise MeshcatServerError(
+                    f"could not start the meshcat server: {why}" + (f" ({tail[0][:160]})" if tail else "")
+                )
             if line.startswith("zmq_url="):
-                zmq_url = line[len("zmq_url="):]
+                zmq_url = line[len("zmq_url=") :]
         with contextlib.redirect_stdout(io.StringIO()):  # Visualizer prints the web URL
             window = _Window(zmq_url)
             vis = meshcat.Visualizer(window=window)
         try:
             yield vis, proc
         except zmq.error.Again:
-            raise MeshcatServerError(f"the meshcat server stopped answering (no reply within {SERVER_REPLY_TIMEOUT_MS / 1000:g} s)") from None
+            raise MeshcatServerError(
+                f"the meshcat server stopped answering (no reply within {SERVER_REPLY_TIMEOUT_MS / 1000:g} s)"
+            ) from None
         finally:
             window.zmq_socket.close(linger=0)
     finally:
@@ -140,7 +148,6 @@ class _Window:
 
     def __init__(self, zmq_url):
         import zmq
-
         from meshcat.visualizer import ViewerWindow
 
         self._base = ViewerWindow

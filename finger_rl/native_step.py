@@ -42,9 +42,19 @@ SOURCE = Path(__file__).with_name("native_step.cpp")
 # the pin wheel's compile definitions (lib/cmake/pinocchio/pinocchioTargets.cmake); no -march and
 # no contraction, so that every operation rounds as the Python step's does; NDEBUG, so that no
 # Eigen assert can abort the Python process
-FLAGS = ("-std=c++17", "-O2", "-fPIC", "-shared", "-ffp-contract=off", "-DNDEBUG", "-DPINOCCHIO_ENABLE_TEMPLATE_INSTANTIATION",
-         "-DBOOST_MPL_LIMIT_LIST_SIZE=30", "-DBOOST_MPL_LIMIT_VECTOR_SIZE=30", "-DBOOST_MPL_CFG_NO_PREPROCESSED_HEADERS",
-         "-DBOOST_FUSION_INVOKE_MAX_ARITY=12")
+FLAGS = (
+    "-std=c++17",
+    "-O2",
+    "-fPIC",
+    "-shared",
+    "-ffp-contract=off",
+    "-DNDEBUG",
+    "-DPINOCCHIO_ENABLE_TEMPLATE_INSTANTIATION",
+    "-DBOOST_MPL_LIMIT_LIST_SIZE=30",
+    "-DBOOST_MPL_LIMIT_VECTOR_SIZE=30",
+    "-DBOOST_MPL_CFG_NO_PREPROCESSED_HEADERS",
+    "-DBOOST_FUSION_INVOKE_MAX_ARITY=12",
+)
 BUILD_TIMEOUT_S = 600
 _STATE = struct.Struct("9d")  # q, v, tau in; q, v out
 _OUT = struct.Struct("6d")
@@ -67,20 +77,40 @@ def _prefix() -> Path:
 
 
 def _command(cxx, prefix: Path, out: Path) -> list:
-    return [*cxx, *FLAGS, f"-I{prefix / 'include'}", f"-I{prefix / 'include' / 'eigen3'}", str(SOURCE), "-o", str(out),
-            f"-L{prefix / 'lib'}", "-lpinocchio_default", f"-Wl,-rpath,{prefix / 'lib'}"]
+    return [
+        *cxx,
+        *FLAGS,
+        f"-I{prefix / 'include'}",
+        f"-I{prefix / 'include' / 'eigen3'}",
+        str(SOURCE),
+        "-o",
+        str(out),
+        f"-L{prefix / 'lib'}",
+        "-lpinocchio_default",
+        f"-Wl,-rpath,{prefix / 'lib'}",
+    ]
 
 
 def _target(prefix: Path) -> Path:
-    key = hashlib.sha256(SOURCE.read_bytes() + repr((FLAGS, pin.__version__, str(prefix))).encode()).hexdigest()[:16]
+    key = hashlib.sha256(
+        SOURCE.read_bytes() + repr((FLAGS, pin.__version__, str(prefix))).encode()
+    ).hexdigest()[:16]
     return cache_root() / f"native_step-{key}.so"
 
 
 def _missing(prefix: Path) -> str | None:
     """Why the build cannot start here, or None."""
-    needs = ((prefix / "include" / "pinocchio" / "algorithm" / "aba.hpp", "Pinocchio's headers (the pin wheel has them)"),
-             (prefix / "lib" / "libpinocchio_default.so", "Pinocchio's library (the pin wheel has it)"),
-             (prefix / "include" / "eigen3" / "Eigen" / "Core", "Eigen's headers (cmeel-eigen, a dependency: pip install cmeel-eigen)"))
+    needs = (
+        (
+            prefix / "include" / "pinocchio" / "algorithm" / "aba.hpp",
+            "Pinocchio's headers (the pin wheel has them)",
+        ),
+        (prefix / "lib" / "libpinocchio_default.so", "Pinocchio's library (the pin wheel has it)"),
+        (
+            prefix / "include" / "eigen3" / "Eigen" / "Core",
+            "Eigen's headers (cmeel-eigen, a dependency: pip install cmeel-eigen)",
+        ),
+    )
     for path, what in needs:
         if not path.is_file():
             return f"no {path}: {what}"
@@ -111,7 +141,9 @@ def _build(quiet):
             _Why.reason = f"built ({target})"
             return True
         if failed.is_file():
-            _Why.reason = f"its build failed before ({failed} has the compiler's output; delete it to try again)"
+            _Why.reason = (
+                f"its build failed before ({failed} has the compiler's output; delete it to try again)"
+            )
             return False
         return None
 
@@ -133,12 +165,21 @@ def _build(quiet):
         fd, tmp = tempfile.mkstemp(dir=target.parent, suffix=".so.tmp")
         os.close(fd)
         try:
-            run = subprocess.run(_command(find_compiler("CXX", "c++"), prefix, Path(tmp)), capture_output=True, text=True, errors="replace",
-                                 timeout=BUILD_TIMEOUT_S)
+            run = subprocess.run(
+                _command(find_compiler("CXX", "c++"), prefix, Path(tmp)),
+                capture_output=True,
+                text=True,
+                errors="replace",
+                timeout=BUILD_TIMEOUT_S,
+            )
             if run.returncode != 0:
-                if run.returncode > 0:  # the compiler's own verdict; a kill (OOM, signal) is tried again next time
+                if (
+                    run.returncode > 0
+                ):  # the compiler's own verdict; a kill (OOM, signal) is tried again next time
                     failed.write_text(f"exit {run.returncode}: {' '.join(run.args)}\n{run.stderr}")
-                _Why.reason = f"its build failed (exit {run.returncode}" + (f"; {failed} has the compiler's output)" if run.returncode > 0 else ")")
+                _Why.reason = f"its build failed (exit {run.returncode}" + (
+                    f"; {failed} has the compiler's output)" if run.returncode > 0 else ")"
+                )
                 return None
             os.replace(tmp, target)
         finally:
@@ -192,8 +233,11 @@ def _aba_differs(lib, states=50) -> str | None:
         placement = pin.SE3(pin.exp3(rng.normal(size=3)), rng.normal(size=3))
         joint = model.addJoint(j, pin.JointModelRZ(), placement, f"j{j}")
         root = rng.normal(size=(3, 3))
-        model.appendBodyToJoint(joint, pin.Inertia(rng.uniform(0.01, 1.0), rng.normal(size=3), root @ root.T + 1e-3 * np.eye(3)),
-                                pin.SE3.Identity())
+        model.appendBodyToJoint(
+            joint,
+            pin.Inertia(rng.uniform(0.01, 1.0), rng.normal(size=3), root @ root.T + 1e-3 * np.eye(3)),
+            pin.SE3.Identity(),
+        )
     model.armature = rng.uniform(0.0, 0.1, 3)
     model.gravity.linear = rng.normal(size=3)
     data = model.createData()
@@ -220,8 +264,12 @@ def chain_for(model):
 
 
 def _is_finger_chain(model) -> bool:
-    return (model.njoints == 4 and model.nq == model.nv == 3 and list(model.parents) == [0, 0, 1, 2]
-            and all(model.joints[j].shortname() == "JointModelRZ" for j in (1, 2, 3)))
+    return (
+        model.njoints == 4
+        and model.nq == model.nv == 3
+        and list(model.parents) == [0, 0, 1, 2]
+        and all(model.joints[j].shortname() == "JointModelRZ" for j in (1, 2, 3))
+    )
 
 
 _BODIES_AT = 36  # where the three bodies' 13 numbers each start in _numbers
@@ -240,7 +288,12 @@ def _numbers(model) -> list:
         out += placement.rotation.ravel().tolist() + placement.translation.tolist()
     for j in (1, 2, 3):
         out += _body_numbers(model.inertias[j])
-    return out + np.asarray(model.armature, float).tolist() + model.gravity.linear.tolist() + model.gravity.angular.tolist()
+    return (
+        out
+        + np.asarray(model.armature, float).tolist()
+        + model.gravity.linear.tolist()
+        + model.gravity.angular.tolist()
+    )
 
 
 class NativeChain:
@@ -271,7 +324,15 @@ class NativeChain:
 
     def set_constants(self, sqrt_s, inv_s4, h, substeps, passive, b, c, rest):
         arrays = [np.array(x, float) for x in (b, c, rest)]
-        self._lib.finger_step_constants(self._handle, sqrt_s, inv_s4, h, int(substeps), int(bool(passive)), *(a.ctypes.data for a in arrays))
+        self._lib.finger_step_constants(
+            self._handle,
+            sqrt_s,
+            inv_s4,
+            h,
+            int(substeps),
+            int(bool(passive)),
+            *(a.ctypes.data for a in arrays),
+        )
 
     def step(self, q, v, tau):
         """(q, v) lists after one control step from q, v (sequences of 3) under tau (N m)."""
@@ -321,7 +382,7 @@ class NativeBatch:
             self._chains[i] = self._shared._handle
             return
         numbers = self._numbers.copy()
-        numbers[_BODIES_AT:_BODIES_AT + 39] = [x for body in inertias for x in _body_numbers(body)]
+        numbers[_BODIES_AT : _BODIES_AT + 39] = [x for body in inertias for x in _body_numbers(body)]
         chain = self._own.get(i) or NativeChain(self._lib)
         chain.load_numbers(numbers)
         self._own[i] = chain
@@ -335,8 +396,16 @@ class NativeBatch:
         passive = b is not None
         if passive:
             bc[:, 0:3], bc[:, 3:6] = b, c
-        self._lib.finger_step_batch(self._chains, self.n, self._substeps, int(passive), self._k.ctypes.data, bc.ctypes.data,
-                                    self._rest.ctypes.data, x.ctypes.data)
+        self._lib.finger_step_batch(
+            self._chains,
+            self.n,
+            self._substeps,
+            int(passive),
+            self._k.ctypes.data,
+            bc.ctypes.data,
+            self._rest.ctypes.data,
+            x.ctypes.data,
+        )
         return x[:, 0:3].copy(), x[:, 3:6].copy()
 
 

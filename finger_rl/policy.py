@@ -75,7 +75,9 @@ def resolve(source) -> Path:
                 return path / name
         raise CheckpointError(f"{path} holds no best.pt or checkpoint.pt; is it a run directory?")
     if not path.exists():
-        raise CheckpointError(f"no run directory or checkpoint at {path} (shipped policies: {', '.join(shipped_names())})")
+        raise CheckpointError(
+            f"no run directory or checkpoint at {path} (shipped policies: {', '.join(shipped_names())})"
+        )
     return path
 
 
@@ -109,7 +111,9 @@ class Policy:
         from finger_rl.agents.networks import network_input
 
         x = np.asarray(obs, dtype=float)
-        width = 9 if self.observe_scale and x.shape[-1:] == (9,) else 8  # an env built with observe_scale appends the scale
+        width = (
+            9 if self.observe_scale and x.shape[-1:] == (9,) else 8
+        )  # an env built with observe_scale appends the scale
         if x.shape[-1:] != (width,) or x.ndim > 2:
             raise ActionError(f"policy input must be an observation of shape (8,) or (N, 8), got {x.shape}")
         if not np.all(np.isfinite(x)):
@@ -119,7 +123,9 @@ class Policy:
         with torch.no_grad():
             return self.actor(torch.as_tensor(x, dtype=torch.float32)).numpy().astype(float)
 
-    input_names = None  # it reads the env's observation (deploy.network.OBS_NAMES), no network input of its own
+    input_names = (
+        None  # it reads the env's observation (deploy.network.OBS_NAMES), no network input of its own
+    )
 
     def trained_finger(self):
         """The unscaled finger it was trained around: its config's anthropometry file's, or None
@@ -138,7 +144,7 @@ class Policy:
         return f"Policy({self.source!r}, algo={self.config.get('algo', 'ddpg')!r})"
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def input_bounds(width):
     """(low, high) of an observation of `width` entries: env.observation_space's bounds (built
     once per width: the policies clip every call's input to them)."""
@@ -173,6 +179,8 @@ def load_policy(source="pretrained", threads: int | None = 1) -> Policy:
     except CheckpointError:
         raise
     except Exception as exc:
-        raise CheckpointError(f"{path} does not hold a usable actor ({type(exc).__name__}: {first_line(exc)})") from None
+        raise CheckpointError(
+            f"{path} does not hold a usable actor ({type(exc).__name__}: {first_line(exc)})"
+        ) from None
     info = {k: data[k] for k in ("evaluation", "env_steps", "wall_s") if k in data}
     return Policy(actor, config.to_dict(), str(path), info)

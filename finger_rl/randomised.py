@@ -53,7 +53,9 @@ class Case:
         for what in ("mass", "inertia"):
             v = np.asarray(getattr(self, what), float)
             if v.shape != (3,) or not np.all(np.isfinite(v)) or np.any(v <= 0):
-                raise FingerRLError(f"{what} factors must be three finite numbers > 0, got {getattr(self, what)!r}")
+                raise FingerRLError(
+                    f"{what} factors must be three finite numbers > 0, got {getattr(self, what)!r}"
+                )
         self.damping = tuple(fg.passive_values(self.damping, "damping"))
         self.stiffness = tuple(fg.passive_values(self.stiffness, "stiffness"))
         for what in ("noise_rad", "noise_rad_s"):
@@ -64,7 +66,7 @@ class Case:
             raise FingerRLError(f"delay must be a whole number of steps in 0..10, got {self.delay!r}")
         self.delay = int(self.delay)
 
-    def nominal(self) -> "Case":
+    def nominal(self) -> Case:
         """The same task on the Table 1 finger the model-based reference believes in."""
         return Case(self.stream, self.scale)
 
@@ -87,7 +89,9 @@ class ChainBatch:
         self.l = np.array([p.l for p in params])
         self.lc = np.array([p.lc for p in params])
         self.m = np.array([p.m for p in params]) * (ones if mass is None else np.asarray(mass, float))
-        self.i = np.array([p.inertia for p in params]) * (ones if inertia is None else np.asarray(inertia, float))
+        self.i = np.array([p.inertia for p in params]) * (
+            ones if inertia is None else np.asarray(inertia, float)
+        )
         self.b = np.zeros((n, 3)) if damping is None else np.asarray(damping, float)
         self.k = np.zeros((n, 3)) if stiffness is None else np.asarray(stiffness, float)
         self.g = fg.GRAVITY
@@ -101,15 +105,32 @@ class ChainBatch:
         self.g1 = (m1 * lc1 + (m2 + m3) * l1, m2 * lc2 + m3 * l2, m3 * lc3)
 
     def mass_matrix(self, q):
-        d11, d12, d13, d22, d23, d33 = self._mass_entries(np.cos(q[:, 1]), np.cos(q[:, 2]), np.cos(q[:, 1] + q[:, 2]))
-        return np.stack([np.stack([d11, d12, d13], -1), np.stack([d12, d22, d23], -1),
-                         np.stack([d13, d23, np.broadcast_to(d33, d11.shape)], -1)], -2)
+        d11, d12, d13, d22, d23, d33 = self._mass_entries(
+            np.cos(q[:, 1]), np.cos(q[:, 2]), np.cos(q[:, 1] + q[:, 2])
+        )
+        return np.stack(
+            [
+                np.stack([d11, d12, d13], -1),
+                np.stack([d12, d22, d23], -1),
+                np.stack([d13, d23, np.broadcast_to(d33, d11.shape)], -1),
+            ],
+            -2,
+        )
 
     def bias(self, q, v):
         """C(q, v) v + g(q) + the passive torque b v + k (q - rest)."""
         v1, v2, v3 = v.T
-        active = self._active_bias(np.sin(q[:, 1]), np.sin(q[:, 2]), np.sin(q[:, 1] + q[:, 2]),
-                                   np.cos(q[:, 0]), np.cos(q[:, 0] + q[:, 1]), np.cos(q.sum(1)), v1, v2, v3)
+        active = self._active_bias(
+            np.sin(q[:, 1]),
+            np.sin(q[:, 2]),
+            np.sin(q[:, 1] + q[:, 2]),
+            np.cos(q[:, 0]),
+            np.cos(q[:, 0] + q[:, 1]),
+            np.cos(q.sum(1)),
+            v1,
+            v2,
+            v3,
+        )
         return np.stack(active, -1) + self.b * v + self.k * (q - fg.REST)
 
     def mass_matrix_1(self, q):
@@ -117,32 +138,54 @@ class ChainBatch:
         formula (_mass_entries) on plain Python floats and math.cos, for a controller's single
         step, where the (1, 3) arrays' overhead is most of the time (finger_rl.generalist_step._Finger)."""
         c = self._one  # the batch's only finger's constants, as floats
-        d11, d12, d13, d22, d23, d33 = self._mass_entries(math.cos(q[1]), math.cos(q[2]), math.cos(q[1] + q[2]), c)
+        d11, d12, d13, d22, d23, d33 = self._mass_entries(
+            math.cos(q[1]), math.cos(q[2]), math.cos(q[1] + q[2]), c
+        )
         return (d11, d12, d13), (d12, d22, d23), (d13, d23, d33)
 
     def bias_1(self, q, v):
         """bias of a one-finger batch at q, v (3 floats each), as 3 floats: the same formula
         (_active_bias) on plain floats and math (see mass_matrix_1)."""
         c = self._one
-        active = self._active_bias(math.sin(q[1]), math.sin(q[2]), math.sin(q[1] + q[2]), math.cos(q[0]),
-                                   math.cos(q[0] + q[1]), math.cos(q[0] + q[1] + q[2]), *v, c)
-        return tuple(t + b * vj + k * (qj - r) for t, b, k, vj, qj, r in zip(active, c["b"], c["k"], v, q, c["rest"]))
+        active = self._active_bias(
+            math.sin(q[1]),
+            math.sin(q[2]),
+            math.sin(q[1] + q[2]),
+            math.cos(q[0]),
+            math.cos(q[0] + q[1]),
+            math.cos(q[0] + q[1] + q[2]),
+            *v,
+            c,
+        )
+        return tuple(
+            t + b * vj + k * (qj - r) for t, b, k, vj, qj, r in zip(active, c["b"], c["k"], v, q, c["rest"])
+        )
 
     @functools.cached_property
     def _one(self) -> dict:
         if self.l.shape[0] != 1:
-            raise FingerRLError(f"the single-finger dynamics (mass_matrix_1, bias_1) need a batch of one, got {self.l.shape[0]}")
+            raise FingerRLError(
+                f"the single-finger dynamics (mass_matrix_1, bias_1) need a batch of one, got {self.l.shape[0]}"
+            )
         names = ("A", "B", "E", "d33", "d22c", "d11c")
         one = {n: float(getattr(self, n)[0]) for n in names}
-        one.update(g1=tuple(float(k[0]) for k in self.g1), b=tuple(self.b[0].tolist()), k=tuple(self.k[0].tolist()),
-                   rest=tuple(fg.REST.tolist()), g=self.g)
+        one.update(
+            g1=tuple(float(k[0]) for k in self.g1),
+            b=tuple(self.b[0].tolist()),
+            k=tuple(self.k[0].tolist()),
+            rest=tuple(fg.REST.tolist()),
+            g=self.g,
+        )
         return one
 
     def _mass_entries(self, c2, c3, c23, c=None):
         """M's entries (11, 12, 13, 22, 23, 33) from cos(theta2), cos(theta3), cos(theta2 + theta3):
         arrays (N,) with the batch's constants, or floats with a one-finger batch's (c = _one)."""
-        A, B, E, d33, d22c, d11c = (self.A, self.B, self.E, self.d33, self.d22c, self.d11c) if c is None else \
-            (c["A"], c["B"], c["E"], c["d33"], c["d22c"], c["d11c"])
+        A, B, E, d33, d22c, d11c = (
+            (self.A, self.B, self.E, self.d33, self.d22c, self.d11c)
+            if c is None
+            else (c["A"], c["B"], c["E"], c["d33"], c["d22c"], c["d11c"])
+        )
         d23 = d33 + E * c3
         d13 = d23 + B * c23
         d22 = d22c + 2 * E * c3
@@ -153,10 +196,21 @@ class ChainBatch:
     def _active_bias(self, s2, s3, s23, c1, c12, c123, v1, v2, v3, c=None):
         """C(q, v) v + g(q), per joint, from the sines and cosines bias needs: arrays (N,) with the
         batch's constants, or floats with a one-finger batch's (c = _one)."""
-        A, B, E, (k1, k2, k3), g = (self.A, self.B, self.E, self.g1, self.g) if c is None else (c["A"], c["B"], c["E"], c["g1"], c["g"])
+        A, B, E, (k1, k2, k3), g = (
+            (self.A, self.B, self.E, self.g1, self.g)
+            if c is None
+            else (c["A"], c["B"], c["E"], c["g1"], c["g"])
+        )
         # dD/dtheta2 and dD/dtheta3 (D does not depend on theta1), entries (11, 12, 13, 22, 23, 33)
         p2 = (-2 * A * s2 - 2 * B * s23, -A * s2 - B * s23, -B * s23, 0 * s2, 0 * s2, 0 * s2)
-        p3 = (-2 * B * s23 - 2 * E * s3, -B * s23 - 2 * E * s3, -B * s23 - E * s3, -2 * E * s3, -E * s3, 0 * s3)
+        p3 = (
+            -2 * B * s23 - 2 * E * s3,
+            -B * s23 - 2 * E * s3,
+            -B * s23 - E * s3,
+            -2 * E * s3,
+            -E * s3,
+            0 * s3,
+        )
         # C v = Ddot v - 1/2 (v^T dD/dq_k v)_k, Ddot = p2 v2 + p3 v3
         dd = [a * v2 + b * v3 for a, b in zip(p2, p3)]
         d11, d12, d13, d22, d23, d33 = dd
@@ -164,11 +218,20 @@ class ChainBatch:
 
         def quad(p):
             a11, a12, a13, a22, a23, a33 = p
-            return a11 * v1 * v1 + a22 * v2 * v2 + a33 * v3 * v3 + 2 * (a12 * v1 * v2 + a13 * v1 * v3 + a23 * v2 * v3)
+            return (
+                a11 * v1 * v1
+                + a22 * v2 * v2
+                + a33 * v3 * v3
+                + 2 * (a12 * v1 * v2 + a13 * v1 * v3 + a23 * v2 * v3)
+            )
 
         g3 = k3 * c123
         g2 = k2 * c12 + g3
-        return (ddv[0] - 0.5 * (0 * v1) + g * (k1 * c1 + g2), ddv[1] - 0.5 * quad(p2) + g * g2, ddv[2] - 0.5 * quad(p3) + g * g3)
+        return (
+            ddv[0] - 0.5 * (0 * v1) + g * (k1 * c1 + g2),
+            ddv[1] - 0.5 * quad(p2) + g * g2,
+            ddv[2] - 0.5 * quad(p3) + g * g3,
+        )
 
     def accel(self, q, v, tau):
         return np.linalg.solve(self.mass_matrix(q), (tau - self.bias(q, v))[..., None])[..., 0]
@@ -213,7 +276,9 @@ class Episodes:
         self.n = len(self.cases)
         self.chain = ChainBatch.of(self.cases)
         self.streams = np.stack([c.stream for c in self.cases])
-        self.targets = np.stack([waypoint_targets(c.stream, self.chain.l[i]) for i, c in enumerate(self.cases)])
+        self.targets = np.stack(
+            [waypoint_targets(c.stream, self.chain.l[i]) for i, c in enumerate(self.cases)]
+        )
         self.delay = np.array([c.delay for c in self.cases])
         self.noise = np.array([[c.noise_rad] * 3 + [c.noise_rad_s] * 3 for c in self.cases])
         self.rng = np.random.default_rng(seed)
@@ -264,10 +329,16 @@ class Episodes:
         for i in range(self.n):
             e = err[i][np.isfinite(err[i])]
             fail = int(self.failure_step[i]) or None
-            rows.append({"failure_step": fail, "completed": fail is None and self.k >= tr.EPISODE_STEPS,
-                         "waypoint_errors_mm": err[i], "mean_mm": float(e.mean()) if e.size else float("nan"),
-                         "std_mm": float(e.std()) if e.size else float("nan"),
-                         "final_mm": float(err[i, -1]) if fail is None else float("nan")})
+            rows.append(
+                {
+                    "failure_step": fail,
+                    "completed": fail is None and self.k >= tr.EPISODE_STEPS,
+                    "waypoint_errors_mm": err[i],
+                    "mean_mm": float(e.mean()) if e.size else float("nan"),
+                    "std_mm": float(e.std()) if e.size else float("nan"),
+                    "final_mm": float(err[i, -1]) if fail is None else float("nan"),
+                }
+            )
         return rows
 
 

@@ -49,7 +49,12 @@ class FingerRenderer:
         else:
             self.canvas.restore_region(self._background)
         phi = np.cumsum(q)
-        joints = np.concatenate([[[0.0, 0.0]], np.cumsum(lengths[:, None] * np.stack([np.cos(phi), np.sin(phi)], 1), 0)]) * M_TO_MM
+        joints = (
+            np.concatenate(
+                [[[0.0, 0.0]], np.cumsum(lengths[:, None] * np.stack([np.cos(phi), np.sin(phi)], 1), 0)]
+            )
+            * M_TO_MM
+        )
         self._finger.set_data(joints[:, 0], joints[:, 1])
         self._target.set_data([target[0] * M_TO_MM], [target[1] * M_TO_MM])
         self._time.set_text(f"t = {time_s * 1e3:.0f} ms")

@@ -60,11 +60,13 @@ VIEW_MARGIN = 1.15  # room around the fitted scene
 
 # Model -> meshcat world: model x (horizontal) to the camera's right (+y), model y (up) to the
 # camera's up, model z (out of the page) toward the camera.
-VIEW_ROTATION = np.column_stack([
-    [0.0, 1.0, 0.0],
-    np.array([-1.0, 0.0, 3.0]) / math.sqrt(10.0),
-    CAMERA_WORLD_DIRECTION,
-])
+VIEW_ROTATION = np.column_stack(
+    [
+        [0.0, 1.0, 0.0],
+        np.array([-1.0, 0.0, 3.0]) / math.sqrt(10.0),
+        CAMERA_WORLD_DIRECTION,
+    ]
+)
 
 PATH_COLOR = 0x1F77B4  # desired path, blue
 WAYPOINT_COLOR = 0x0B3D91  # desired waypoints, dark blue
@@ -118,8 +120,9 @@ class _Kinematics:
         from finger_rl import urdf
 
         path = urdf.write_urdf(fg.paper_finger(scale), Path(work_dir) / f"scale_{scale:g}")
-        self.model, self.visual = pin.buildModelsFromUrdf(str(path), package_dirs=[str(path.parent)],
-                                                          geometry_types=pin.GeometryType.VISUAL)
+        self.model, self.visual = pin.buildModelsFromUrdf(
+            str(path), package_dirs=[str(path.parent)], geometry_types=pin.GeometryType.VISUAL
+        )
         self.data, self.visual_data = self.model.createData(), pin.GeometryData(self.visual)
 
     def placements(self, q):
@@ -195,14 +198,18 @@ def build_scene(vis, cells, frames=FRAMES):
             k = kin[scale]
             q = joint_frames(ro, steps)
             placements = [k.placements(qi) for qi in q]
-            tip = np.vstack([fg.fingertip(fg.REST, ro["lengths"]), ro["fingertip"]])[np.minimum(steps, ro["steps"])]
+            tip = np.vstack([fg.fingertip(fg.REST, ro["lengths"]), ro["fingertip"]])[
+                np.minimum(steps, ro["steps"])
+            ]
             desired = tr.desired_fingertip(ro["selector"], np.linspace(0.0, tr.DURATION, 201), ro["lengths"])
             waypoints = tr.waypoints(ro["selector"], ro["lengths"])
             joints = np.array([[P[:2, 3] for P in frame] for frame in placements]).reshape(-1, 2)
             lo, hi = _bbox(np.vstack([joints, tip, desired, waypoints]))
             pad = MESH_HALF_WIDTH * scale
             extents.append((lo - pad, hi + pad))
-            meshes = [(geom.name, geom.meshPath, rgb_int(geom.meshColor)) for geom in k.visual.geometryObjects]
+            meshes = [
+                (geom.name, geom.meshPath, rgb_int(geom.meshColor)) for geom in k.visual.geometryObjects
+            ]
             per_cell.append((c, placements, tip, desired, waypoints, meshes))
         transforms, distance = layout(cells, extents)
 
@@ -210,9 +217,13 @@ def build_scene(vis, cells, frames=FRAMES):
             base = vis[f"{ROOT}/{c.name}"]
             base.set_transform(T)
             for name, mesh_path, color in meshes:
-                base[f"finger/{name}"].set_object(g.StlMeshGeometry.from_file(mesh_path), g.MeshPhongMaterial(color=color))
+                base[f"finger/{name}"].set_object(
+                    g.StlMeshGeometry.from_file(mesh_path), g.MeshPhongMaterial(color=color)
+                )
             path = np.c_[desired, np.zeros(len(desired))].astype(np.float32).T
-            base["desired_path"].set_object(g.Line(g.PointsGeometry(path), g.LineBasicMaterial(color=PATH_COLOR)))
+            base["desired_path"].set_object(
+                g.Line(g.PointsGeometry(path), g.LineBasicMaterial(color=PATH_COLOR))
+            )
             for j, w in enumerate(waypoints):
                 node = base[f"waypoints/{j:02d}"]
                 node.set_object(g.Sphere(WAYPOINT_RADIUS), g.MeshLambertMaterial(color=WAYPOINT_COLOR))
@@ -241,16 +252,33 @@ def build_scene(vis, cells, frames=FRAMES):
     vis["/Axes"].set_property("visible", False)
     vis["/Background"].set_property("top_color", [1.0, 1.0, 1.0])
     vis["/Background"].set_property("bottom_color", [0.86, 0.89, 0.93])
-    vis["/Cameras/default/rotated/<object>"].set_property("position", (distance * CAMERA_LOCAL_DIRECTION).tolist())
+    vis["/Cameras/default/rotated/<object>"].set_property(
+        "position", (distance * CAMERA_LOCAL_DIRECTION).tolist()
+    )
     vis.set_animation(anim, play=True, repetitions=math.inf)  # LoopRepeat, forever
     return {
         "frames": len(steps),
         "fps": fps,
         "duration_s": tr.DURATION,
-        "camera": {"fov_deg": CAMERA_FOV_DEG, "position": (distance * CAMERA_WORLD_DIRECTION).tolist(), "target": [0.0, 0.0, 0.0]},
-        "cells": [{"name": c.name, "selector": tr.selector_name(c.rollout["selector"]), "weights": [float(w) for w in c.rollout["selector"]],
-                   "scale": c.rollout["scale"], "steps": int(c.rollout["steps"]), "failure": bool(c.rollout["failure"]),
-                   "column": c.column, "row": c.row, "model_to_world": T.tolist()} for c, T in zip(cells, transforms)],
+        "camera": {
+            "fov_deg": CAMERA_FOV_DEG,
+            "position": (distance * CAMERA_WORLD_DIRECTION).tolist(),
+            "target": [0.0, 0.0, 0.0],
+        },
+        "cells": [
+            {
+                "name": c.name,
+                "selector": tr.selector_name(c.rollout["selector"]),
+                "weights": [float(w) for w in c.rollout["selector"]],
+                "scale": c.rollout["scale"],
+                "steps": int(c.rollout["steps"]),
+                "failure": bool(c.rollout["failure"]),
+                "column": c.column,
+                "row": c.row,
+                "model_to_world": T.tolist(),
+            }
+            for c, T in zip(cells, transforms)
+        ],
     }
 
 
@@ -264,20 +292,38 @@ def _legend(cells, labels, scales, title):
     sel_names = list(labels)
     lines = []
     if len(cells) > 1:
-        lines.append("columns: " + html.escape(" | ".join(sel_names)) + "; rows (top down): scale " + html.escape(" | ".join(f"{s:g}" for s in scales)))
+        lines.append(
+            "columns: "
+            + html.escape(" | ".join(sel_names))
+            + "; rows (top down): scale "
+            + html.escape(" | ".join(f"{s:g}" for s in scales))
+        )
     from finger_rl import evaluate as ev
 
     for c in cells:
         ro = c.rollout
         e = ev.waypoint_errors_mm(ro)
-        status = "completed" if ro["steps"] == tr.EPISODE_STEPS and not ro["failure"] else f"failed at step {ro['steps']}"
+        status = (
+            "completed"
+            if ro["steps"] == tr.EPISODE_STEPS and not ro["failure"]
+            else f"failed at step {ro['steps']}"
+        )
         err = f"waypoint error {e.mean():.2f} ± {e.std():.2f} mm" if e.size else "no waypoint reached"
-        lines.append(html.escape(f"{tr.selector_name(ro['selector'])}, scale {ro['scale']:g}: {status}, {err}"))
-    lines.append("blue: desired path and its 25 waypoints; red: fingertip trace; the 1 s episode loops in real time")
-    style = ("position:absolute;left:8px;top:8px;z-index:10;font:11px sans-serif;color:#222;"
-             "background:rgba(255,255,255,0.85);padding:4px 8px;border-radius:4px;max-width:45vw")
-    return (f'<details open id="finger-rl-legend" style="{style}"><summary><b>{html.escape(title)}</b></summary>'
-            + "<br>".join(lines) + "</details>")
+        lines.append(
+            html.escape(f"{tr.selector_name(ro['selector'])}, scale {ro['scale']:g}: {status}, {err}")
+        )
+    lines.append(
+        "blue: desired path and its 25 waypoints; red: fingertip trace; the 1 s episode loops in real time"
+    )
+    style = (
+        "position:absolute;left:8px;top:8px;z-index:10;font:11px sans-serif;color:#222;"
+        "background:rgba(255,255,255,0.85);padding:4px 8px;border-radius:4px;max-width:45vw"
+    )
+    return (
+        f'<details open id="finger-rl-legend" style="{style}"><summary><b>{html.escape(title)}</b></summary>'
+        + "<br>".join(lines)
+        + "</details>"
+    )
 
 
 def replay_html(rollouts, labels, scales, title="finger_rl replay", frames=FRAMES, server_command=None):
@@ -294,9 +340,14 @@ def replay_html(rollouts, labels, scales, title="finger_rl replay", frames=FRAME
     # what the file shows, for tools and tests: frames, camera, each finger's model->world map
     meta = json.dumps(summary).replace("</", "<\\/")
     page = page.replace("<title>MeshCat</title>", f"<title>{html.escape(title)}</title>", 1)
-    page = page.replace('<div id="meshcat-pane">', _legend(cells, labels, scales, title) + '\n<div id="meshcat-pane">', 1)
-    return page.replace('<script id="embedded-json"></script>',
-                        f'<script id="embedded-json"></script>\n<script id="{META_ID}" type="application/json">{meta}</script>', 1)
+    page = page.replace(
+        '<div id="meshcat-pane">', _legend(cells, labels, scales, title) + '\n<div id="meshcat-pane">', 1
+    )
+    return page.replace(
+        '<script id="embedded-json"></script>',
+        f'<script id="embedded-json"></script>\n<script id="{META_ID}" type="application/json">{meta}</script>',
+        1,
+    )
 
 
 def replay_metadata(page: str) -> dict:
@@ -307,7 +358,9 @@ def replay_metadata(page: str) -> dict:
     return json.loads(m.group(1))  # JSON reads the escaped <\/ back as </
 
 
-def write_replay(policy, out_path, selectors=("sinusoidal",), scales=(1.0,), title=None, frames=FRAMES, server_command=None) -> Path:
+def write_replay(
+    policy, out_path, selectors=("sinusoidal",), scales=(1.0,), title=None, frames=FRAMES, server_command=None
+) -> Path:
     """Roll out `policy` (deterministic, 1 s) for each selector and scale and write one HTML
     replay to out_path (atomically). Several selectors and scales become a grid of fingers,
     one column per selector and one row per scale. Returns the path."""
@@ -322,5 +375,7 @@ def write_replay(policy, out_path, selectors=("sinusoidal",), scales=(1.0,), tit
     keys = [(label, s) for s in scales for label in chosen]
     rollouts = dict(zip(keys, ev.rollouts(policy, [(chosen[label], s) for label, s in keys])))  # all at once
     source = getattr(policy, "source", None) or type(policy).__name__
-    page = replay_html(rollouts, list(chosen), scales, title or f"finger_rl replay: {source}", frames, server_command)
+    page = replay_html(
+        rollouts, list(chosen), scales, title or f"finger_rl replay: {source}", frames, server_command
+    )
     return atomic_write_text(out_path, page)

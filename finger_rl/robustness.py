@@ -51,7 +51,11 @@ SETTLE_MS = 40  # the goal's mean skips the waypoints within this long after a j
 def settling_waypoints(stream) -> np.ndarray:
     """Indices (into the 25 waypoints) that lie within SETTLE_MS after a jump of the selector.
     stream[i] is in force at step i + 1, so a jump between rows i - 1 and i lands at t = i ms."""
-    jumps_ms = (np.flatnonzero(np.abs(np.diff(np.asarray(stream, float), axis=0)).max(axis=1) > JUMP) + 1) * tr.CONTROL_DT * 1e3
+    jumps_ms = (
+        (np.flatnonzero(np.abs(np.diff(np.asarray(stream, float), axis=0)).max(axis=1) > JUMP) + 1)
+        * tr.CONTROL_DT
+        * 1e3
+    )
     t_ms = tr.WAYPOINT_STEPS * tr.CONTROL_DT * 1e3
     return np.flatnonzero([np.any((t > jumps_ms) & (t <= jumps_ms + SETTLE_MS)) for t in t_ms])
 
@@ -87,30 +91,73 @@ def cases() -> list:
     for sel in ("ramp", "swing", "step", "ramp:linear->sinusoidal", "swing@0.25"):
         for s in (0.9, 1.25):
             rows.append(_row("stream", f"{sel} @ {s:g}", "nominal", selector=sel, scale=s))
-    for name, sel in (("swing:M2575->M7525@0.8", "swing:M2575->M7525@0.8"), ("step:M7525->M2575@0.3", "step:M7525->M2575@0.3"), ("chirp", _chirp())):
+    for name, sel in (
+        ("swing:M2575->M7525@0.8", "swing:M2575->M7525@0.8"),
+        ("step:M7525->M2575@0.3", "step:M7525->M2575@0.3"),
+        ("chirp", _chirp()),
+    ):
         rows.append(_row("stream", name, "nominal", True, selector=sel, scale=1.1))
-    for f in ((1, 1, 1.2), (1, 1, 0.8), (1.2, 1, 1), (0.8, 1.2, 1.2), (1.2, 0.8, 1.2), (1.2, 1.2, 1.2), (0.8, 0.8, 0.8)):
+    for f in (
+        (1, 1, 1.2),
+        (1, 1, 0.8),
+        (1.2, 1, 1),
+        (0.8, 1.2, 1.2),
+        (1.2, 0.8, 1.2),
+        (1.2, 1.2, 1.2),
+        (0.8, 0.8, 0.8),
+    ):
         for sel in ("sinusoidal", "linear"):
             rows.append(_row("mass", f"{sel} m,I x{f}", "mismatch", selector=sel, mass=f, inertia=f))
-    for what, kw in (("damping+stiffness", dict(damping=PHYS["damping"], stiffness=PHYS["stiffness"])),
-                     ("damping", dict(damping=PHYS["damping"])), ("stiffness", dict(stiffness=PHYS["stiffness"]))):
+    for what, kw in (
+        ("damping+stiffness", dict(damping=PHYS["damping"], stiffness=PHYS["stiffness"])),
+        ("damping", dict(damping=PHYS["damping"])),
+        ("stiffness", dict(stiffness=PHYS["stiffness"])),
+    ):
         for sel in ("sinusoidal", "linear"):
             rows.append(_row("passive", f"{sel} physiological {what}", "mismatch", selector=sel, **kw))
     for sel in ("sinusoidal", "linear", "swing"):
         rows.append(_row("noise", f"{sel} 1 mrad, 0.02 rad/s", "mismatch", selector=sel, **NOISE))
         rows.append(_row("delay", f"{sel} 1-step delay", "mismatch", selector=sel, delay=1))
     every = dict(damping=PHYS["damping"], stiffness=PHYS["stiffness"], delay=1, **NOISE)
-    for sel, s, f in (("sinusoidal", 1.25, (1.2, 0.8, 1.2)), ("linear", 0.9, (0.8, 1.2, 1.2)), ("swing", 1.1, (1.2, 1.2, 1.2)),
-                      ("step", 1.0, (0.8, 0.8, 1.2)), ("M5050", 1.25, (1.2, 1.2, 0.8))):
-        rows.append(_row("combined", f"{sel} @ {s:g} m,I x{f} + all", "mismatch", selector=sel, scale=s, mass=f, inertia=f, **every))
+    for sel, s, f in (
+        ("sinusoidal", 1.25, (1.2, 0.8, 1.2)),
+        ("linear", 0.9, (0.8, 1.2, 1.2)),
+        ("swing", 1.1, (1.2, 1.2, 1.2)),
+        ("step", 1.0, (0.8, 0.8, 1.2)),
+        ("M5050", 1.25, (1.2, 1.2, 0.8)),
+    ):
+        rows.append(
+            _row(
+                "combined",
+                f"{sel} @ {s:g} m,I x{f} + all",
+                "mismatch",
+                selector=sel,
+                scale=s,
+                mass=f,
+                inertia=f,
+                **every,
+            )
+        )
     rng = np.random.default_rng(HELD_OUT_SEED)
     for i in range(8):
         ws = float(rng.uniform(0, 1))
         sel = (ws, 1 - ws) if i % 2 else "swing:sinusoidal->M5050@0.4"
-        rows.append(_row("held-out draw", f"draw {i}: {'w_s=%.2f' % ws if i % 2 else 'swing S->M5050'}", "mismatch", True,
-                         selector=sel, scale=float(rng.uniform(0.9, 1.25)), mass=tuple(rng.uniform(0.8, 1.2, 3)),
-                         inertia=tuple(rng.uniform(0.8, 1.2, 3)), damping=tuple(rng.uniform() * np.array(PHYS["damping"])),
-                         stiffness=tuple(rng.uniform() * np.array(PHYS["stiffness"])), delay=int(rng.integers(0, 2)), **NOISE))
+        rows.append(
+            _row(
+                "held-out draw",
+                f"draw {i}: {'w_s=%.2f' % ws if i % 2 else 'swing S->M5050'}",
+                "mismatch",
+                True,
+                selector=sel,
+                scale=float(rng.uniform(0.9, 1.25)),
+                mass=tuple(rng.uniform(0.8, 1.2, 3)),
+                inertia=tuple(rng.uniform(0.8, 1.2, 3)),
+                damping=tuple(rng.uniform() * np.array(PHYS["damping"])),
+                stiffness=tuple(rng.uniform() * np.array(PHYS["stiffness"])),
+                delay=int(rng.integers(0, 2)),
+                **NOISE,
+            )
+        )
     return rows
 
 
@@ -171,8 +218,13 @@ def _meets(r, row, skip):
 
 
 def _result(r):
-    return {"completed": r["completed"], "failure_step": r["failure_step"], "mean_mm": r["mean_mm"],
-            "std_mm": r["std_mm"], "final_mm": r["final_mm"]}
+    return {
+        "completed": r["completed"],
+        "failure_step": r["failure_step"],
+        "mean_mm": r["mean_mm"],
+        "std_mm": r["std_mm"],
+        "final_mm": r["final_mm"],
+    }
 
 
 def robustness_table(policy, reference=True, rows=None, seed=0) -> list:
@@ -184,12 +236,28 @@ def robustness_table(policy, reference=True, rows=None, seed=0) -> list:
     out = []
     for row, r, c in zip(rows, mine, ref):
         skip = settling_waypoints(row["spec"].stream)
-        settle = None if skip.size == 0 else {"skipped_waypoints_ms": [int(tr.WAYPOINT_STEPS[i]) for i in skip],
-                                              "policy_mean_mm": goal_mean(r, skip),
-                                              "reference_mean_mm": None if c is None else goal_mean(c, skip)}
-        out.append({"group": row["group"], "case": row["case"], "held_out": row["held_out"], "goal": row["goal"],
-                    "policy": _result(r), "meets_goal": _meets(r, row, skip), "paper_mean_mm": _paper(row) if row["group"] == "paper" else None,
-                    "reference": None if c is None else _result(c), "settling": settle})
+        settle = (
+            None
+            if skip.size == 0
+            else {
+                "skipped_waypoints_ms": [int(tr.WAYPOINT_STEPS[i]) for i in skip],
+                "policy_mean_mm": goal_mean(r, skip),
+                "reference_mean_mm": None if c is None else goal_mean(c, skip),
+            }
+        )
+        out.append(
+            {
+                "group": row["group"],
+                "case": row["case"],
+                "held_out": row["held_out"],
+                "goal": row["goal"],
+                "policy": _result(r),
+                "meets_goal": _meets(r, row, skip),
+                "paper_mean_mm": _paper(row) if row["group"] == "paper" else None,
+                "reference": None if c is None else _result(c),
+                "settling": settle,
+            }
+        )
     return out
 
 
@@ -197,7 +265,10 @@ def beside_specialist(table, specialist, seed=0) -> list:
     """The paper's own rows with the specialist (e.g. finger_rl.policy.load_policy of the
     scale-1 policy) beside the generalist: adds row["specialist"] to the rows of group "paper"."""
     rows = [r for r in cases() if r["group"] == "paper"]
-    got = {row["case"]: _result(r) for row, r in zip(rows, rd.run([r["spec"] for r in rows], batch_controller(specialist), seed=seed))}
+    got = {
+        row["case"]: _result(r)
+        for row, r in zip(rows, rd.run([r["spec"] for r in rows], batch_controller(specialist), seed=seed))
+    }
     for r in table:
         if r["group"] == "paper" and r["case"] in got:
             r["specialist"] = got[r["case"]]
@@ -209,14 +280,20 @@ def format_paper_rows(table) -> str:
     lines = [f"{'paper row':<18}{'paper mm':>9} | {'generalist':>29} | {'specialist':>29}"]
     for r in table:
         if r["group"] == "paper":
-            lines.append(f"{r['case']:<18}{r['paper_mean_mm']:9.3f} | {_cell(r['policy'])} | {_cell(r.get('specialist'))}")
+            lines.append(
+                f"{r['case']:<18}{r['paper_mean_mm']:9.3f} | {_cell(r['policy'])} | {_cell(r.get('specialist'))}"
+            )
     return "\n".join(lines)
 
 
 def summary(table) -> dict:
-    return {"rows": len(table), "completed": sum(r["policy"]["completed"] for r in table),
-            "meet_goal": sum(r["meets_goal"] for r in table), "all_goals_met": all(r["meets_goal"] for r in table),
-            "reference_completed": sum(bool(r["reference"] and r["reference"]["completed"]) for r in table)}
+    return {
+        "rows": len(table),
+        "completed": sum(r["policy"]["completed"] for r in table),
+        "meet_goal": sum(r["meets_goal"] for r in table),
+        "all_goals_met": all(r["meets_goal"] for r in table),
+        "reference_completed": sum(bool(r["reference"] and r["reference"]["completed"]) for r in table),
+    }
 
 
 def _cell(r):
@@ -230,24 +307,40 @@ def _cell(r):
 
 
 def format_table(table) -> str:
-    head = (f"{'group':<14}{'case':<44}{'goal':>5} | {'policy: status':>9} {'mean+-std mm':>11} {'final':>7} "
-            f"| {'CT nominal':>9} {'mean+-std mm':>11} {'final':>7}")
+    head = (
+        f"{'group':<14}{'case':<44}{'goal':>5} | {'policy: status':>9} {'mean+-std mm':>11} {'final':>7} "
+        f"| {'CT nominal':>9} {'mean+-std mm':>11} {'final':>7}"
+    )
     lines = [head, "-" * len(head)]
     for r in table:
         name = r["case"] + (" (held out)" if r["held_out"] else "")
         paper = f" [paper {r['paper_mean_mm']:.2f}]" if r["paper_mean_mm"] is not None else ""
         mark = ("met" if r["meets_goal"] else "NO") + ("*" if r.get("settling") else "")
-        lines.append(f"{r['group']:<14}{(name + paper)[:43]:<44}{mark:>5} | {_cell(r['policy'])} | {_cell(r['reference'])}")
+        lines.append(
+            f"{r['group']:<14}{(name + paper)[:43]:<44}{mark:>5} | {_cell(r['policy'])} | {_cell(r['reference'])}"
+        )
     for r in table:
         if r.get("settling"):
             st = r["settling"]
             ref_mm = st["reference_mean_mm"]
-            ref = "" if ref_mm is None else (", CT nominal left the range" if not math.isfinite(ref_mm) else f", CT nominal {ref_mm:.3f} mm")
-            lines.append(f"* {r['case']}: the selector jumps; mean without the waypoint(s) at {st['skipped_waypoints_ms']} ms "
-                         f"(within {SETTLE_MS} ms after it): policy {st['policy_mean_mm']:.3f} mm{ref}")
+            ref = (
+                ""
+                if ref_mm is None
+                else (
+                    ", CT nominal left the range"
+                    if not math.isfinite(ref_mm)
+                    else f", CT nominal {ref_mm:.3f} mm"
+                )
+            )
+            lines.append(
+                f"* {r['case']}: the selector jumps; mean without the waypoint(s) at {st['skipped_waypoints_ms']} ms "
+                f"(within {SETTLE_MS} ms after it): policy {st['policy_mean_mm']:.3f} mm{ref}"
+            )
     s = summary(table)
-    lines.append(f"{s['completed']}/{s['rows']} completed, {s['meet_goal']}/{s['rows']} meet their goal; "
-                 f"computed-torque reference (nominal model) completes {s['reference_completed']}/{s['rows']}")
+    lines.append(
+        f"{s['completed']}/{s['rows']} completed, {s['meet_goal']}/{s['rows']} meet their goal; "
+        f"computed-torque reference (nominal model) completes {s['reference_completed']}/{s['rows']}"
+    )
     return "\n".join(lines)
 
 
@@ -292,7 +385,9 @@ def stream_figure(policy, path, selector="swing", scale=1.0):
         ax[i + 1].set_ylabel(f"fingertip {axis} (mm)")
         ax[i + 1].legend(loc="best")
     ax[2].set_xlabel("time (s)")
-    ax[0].set_title(f"stream {tr.selector_name(case.stream) if isinstance(selector, np.ndarray) else selector}, scale {scale:g}")
+    ax[0].set_title(
+        f"stream {tr.selector_name(case.stream) if isinstance(selector, np.ndarray) else selector}, scale {scale:g}"
+    )
     import io as _io
 
     buf = _io.BytesIO()
@@ -317,7 +412,9 @@ def main(argv=None):
     p.add_argument("--json", action="store_true")
     p.add_argument("--no-reference", action="store_true")
     p.add_argument("--figure", default=None, help="also write the stream figure to this PNG")
-    p.add_argument("--specialist", default=None, help="a policy source run on the paper's rows beside the generalist")
+    p.add_argument(
+        "--specialist", default=None, help="a policy source run on the paper's rows beside the generalist"
+    )
     args = p.parse_args(argv)
     try:
         print(run_cli(args.policy, args.json, not args.no_reference, args.figure, args.specialist))

@@ -58,15 +58,24 @@ from pathlib import Path
 from finger_rl import sweep_report
 from finger_rl.errors import CheckpointError, FingerRLError
 from finger_rl.io import atomic_write_text, check_writable_dir
-from finger_rl.sweep_spec import (ERROR_FILE, SPEC_FILE, TRIALS, SweepError, SweepSpec, Trial, load_spec,  # noqa: F401
-                                  last_line, save_or_check_spec, trial_status)
+from finger_rl.sweep_spec import (
+    ERROR_FILE,
+    SPEC_FILE,
+    TRIALS,
+    SweepError,
+    SweepSpec,
+    Trial,
+    last_line,
+    load_spec,  # noqa: F401
+    save_or_check_spec,
+    trial_status,
+)
 from finger_rl.training.state import CHECKPOINT, finished
 
 LOCK_FILE = ".sweep.lock"
 INSTALL_HINT = "pip install '.[sweep]'"
 GRACE_S = 10.0  # how long a signalled sweep waits for running trials to checkpoint before killing them
 POLL_S = 0.25  # how long one wait for results lasts: a signal is acted on within it
-
 
 
 def run_trial(trial: Trial | dict) -> dict:
@@ -79,8 +88,17 @@ def run_trial(trial: Trial | dict) -> dict:
     trial = trial if isinstance(trial, Trial) else Trial(**trial)
     run_dir = Path(trial.dir)
     error_path = run_dir / ERROR_FILE
-    result = {"trial": trial.name, "status": "failed", "resumed": False, "stop_reason": "", "env_steps": 0, "elapsed_s": 0.0,
-              "error": "", "host": os.uname().nodename, "pid": os.getpid()}
+    result = {
+        "trial": trial.name,
+        "status": "failed",
+        "resumed": False,
+        "stop_reason": "",
+        "env_steps": 0,
+        "elapsed_s": 0.0,
+        "error": "",
+        "host": os.uname().nodename,
+        "pid": os.getpid(),
+    }
     try:
         run_dir.mkdir(parents=True, exist_ok=True)
         error_path.unlink(missing_ok=True)
@@ -89,7 +107,9 @@ def run_trial(trial: Trial | dict) -> dict:
             trainer = Trainer.resume(run_dir)
             result["resumed"] = True
             if trainer.config.to_dict() != config.to_dict():
-                raise CheckpointError(f"{run_dir / CHECKPOINT} was started with another config than this sweep's trial")
+                raise CheckpointError(
+                    f"{run_dir / CHECKPOINT} was started with another config than this sweep's trial"
+                )
         else:
             trainer = Trainer(config, run_dir)
         state = trainer.run(max_steps=trial.max_steps, max_minutes=trial.max_minutes, progress=False)
@@ -102,8 +122,12 @@ def run_trial(trial: Trial | dict) -> dict:
         result["error"] = f"{type(exc).__name__}: {last_line(str(exc)) or 'no message'}"
         return result
     loop = vars(state)
-    result.update(status="finished" if finished(loop, trial.max_steps, trial.max_minutes) else "interrupted",
-                  stop_reason=state.stop_reason, env_steps=state.env_steps, elapsed_s=state.elapsed_s)
+    result.update(
+        status="finished" if finished(loop, trial.max_steps, trial.max_minutes) else "interrupted",
+        stop_reason=state.stop_reason,
+        env_steps=state.env_steps,
+        elapsed_s=state.elapsed_s,
+    )
     return result
 
 
@@ -151,11 +175,19 @@ class _Lock:
         self.fh.close()
 
 
-def run_sweep(spec: SweepSpec, out, address: str | None = None, num_cpus: int | None = None, cpus_per_trial: float = 1.0,
-              log=print) -> SweepOutcome:
+def run_sweep(
+    spec: SweepSpec,
+    out,
+    address: str | None = None,
+    num_cpus: int | None = None,
+    cpus_per_trial: float = 1.0,
+    log=print,
+) -> SweepOutcome:
     """Run (or resume) the sweep into `out` on Ray, then aggregate it. See the module doc."""
     ray = require_ray()
-    if not (isinstance(cpus_per_trial, (int, float)) and math.isfinite(cpus_per_trial) and cpus_per_trial > 0):
+    if not (
+        isinstance(cpus_per_trial, (int, float)) and math.isfinite(cpus_per_trial) and cpus_per_trial > 0
+    ):
         raise SweepError(f"--cpus-per-trial must be a number > 0, got {cpus_per_trial!r}")
     if address is not None and num_cpus is not None:
         raise SweepError("--num-cpus sizes the local Ray instance; a cluster (--address) has its own CPUs")
@@ -175,8 +207,10 @@ def run_sweep(spec: SweepSpec, out, address: str | None = None, num_cpus: int | 
                 continue
             todo.append(t)
             if loop is not None:
-                notes.append(f"  {t.name}: resumes from its checkpoint at {loop.get('env_steps', 0)} env steps "
-                             f"(stopped by {loop.get('stop_reason') or 'a kill'})")
+                notes.append(
+                    f"  {t.name}: resumes from its checkpoint at {loop.get('env_steps', 0)} env steps "
+                    f"(stopped by {loop.get('stop_reason') or 'a kill'})"
+                )
         log(f"  {len(outcome.skipped)} finished already (skipped), {len(todo)} to run")
         for line in notes:
             log(line)
@@ -205,15 +239,22 @@ def _run_on_ray(ray, todo, outcome, address, num_cpus, cpus_per_trial, log):
     catch()
     try:
         if address is None:
-            ray.init(address="local", num_cpus=num_cpus or len(os.sched_getaffinity(0)), include_dashboard=False, log_to_driver=False,
-                     logging_level=logging.WARNING)
+            ray.init(
+                address="local",
+                num_cpus=num_cpus or len(os.sched_getaffinity(0)),
+                include_dashboard=False,
+                log_to_driver=False,
+                logging_level=logging.WARNING,
+            )
         else:
             ray.init(address=address, log_to_driver=False, logging_level=logging.WARNING)
     except (ConnectionError, RuntimeError, ValueError) as exc:
         _restore(handlers)
         ray.shutdown()
-        raise SweepError(f"cannot {'start a local Ray instance' if address is None else f'join the Ray cluster at {address}'}: "
-                         f"{last_line(str(exc))}") from None
+        raise SweepError(
+            f"cannot {'start a local Ray instance' if address is None else f'join the Ray cluster at {address}'}: "
+            f"{last_line(str(exc))}"
+        ) from None
     except BaseException:
         _restore(handlers)
         ray.shutdown()
@@ -223,7 +264,9 @@ def _run_on_ray(ray, todo, outcome, address, num_cpus, cpus_per_trial, log):
         catch()
         cpus = ray.cluster_resources().get("CPU", 0)
         where = "local Ray" if address is None else f"Ray cluster {address}"
-        log(f"  on {where}: {cpus:g} CPUs, {cpus_per_trial:g} per trial (started in {outcome.ray_init_s:.1f} s)")
+        log(
+            f"  on {where}: {cpus:g} CPUs, {cpus_per_trial:g} per trial (started in {outcome.ray_init_s:.1f} s)"
+        )
         if cpus < cpus_per_trial:
             raise SweepError(f"a trial needs {cpus_per_trial:g} CPUs but the {where} has {cpus:g}")
         remote = ray.remote(run_trial).options(num_cpus=cpus_per_trial, max_retries=0)
@@ -232,14 +275,18 @@ def _run_on_ray(ray, todo, outcome, address, num_cpus, cpus_per_trial, log):
         pending = {} if signals else {remote.remote(dataclasses.asdict(t)): t for t in todo}
         outcome.interrupted = bool(signals)
         if signals:
-            log(f"  {signal.Signals(signals[0]).name} while Ray started: no trial submitted; re-run the same command to start")
+            log(
+                f"  {signal.Signals(signals[0]).name} while Ray started: no trial submitted; re-run the same command to start"
+            )
         done_count, stage, deadline, cancelled = 0, "running", 0.0, 0
         while pending:
             if signals and stage == "running":
                 # a cancelled running task gets SIGINT, on which Trainer.run checkpoints and
                 # returns; a queued one is dropped at once (no folder: it never started)
-                log(f"  {signal.Signals(signals[0]).name}: asking {len(pending)} trial(s) to checkpoint and stop, for at most "
-                    f"{GRACE_S:g} s (signal again to stop them at once); re-run the same command to resume")
+                log(
+                    f"  {signal.Signals(signals[0]).name}: asking {len(pending)} trial(s) to checkpoint and stop, for at most "
+                    f"{GRACE_S:g} s (signal again to stop them at once); re-run the same command to resume"
+                )
                 outcome.interrupted, stage, deadline = True, "stopping", time.monotonic() + GRACE_S
                 for ref in pending:
                     ray.cancel(ref)
@@ -290,14 +337,26 @@ def _result_of(ray, ref, trial: Trial) -> dict:
     try:
         return ray.get(ref)
     except ray.exceptions.TaskCancelledError:
-        return {"trial": trial.name, "status": "interrupted", "stop_reason": "cancelled", "env_steps": None, "error": ""}
+        return {
+            "trial": trial.name,
+            "status": "interrupted",
+            "stop_reason": "cancelled",
+            "env_steps": None,
+            "error": "",
+        }
     except ray.exceptions.RayError as exc:  # the worker died (killed, out of memory, segfault)
         text = f"{type(exc).__name__}: {exc}"
         try:
             atomic_write_text(Path(trial.dir) / ERROR_FILE, text + "\n")
         except FingerRLError:
             pass
-        return {"trial": trial.name, "status": "failed", "stop_reason": "", "env_steps": None, "error": last_line(text)}
+        return {
+            "trial": trial.name,
+            "status": "failed",
+            "stop_reason": "",
+            "env_steps": None,
+            "error": last_line(text),
+        }
 
 
 def _result_line(r: dict, t: Trial) -> str:
@@ -314,31 +373,88 @@ def add_arguments(p) -> None:
     from finger_rl import cli_args as arg
     from finger_rl.sweep_spec import MAX_TRIALS
 
-    p.add_argument("--config", default="fast", help="fast (default), paper, or a TOML file, shared by every trial")
-    p.add_argument("--seeds", type=arg.seeds, required=True, help="seeds: a range 0-4, a list 0,2,5, or both (0-2,7)")
-    p.add_argument("--scales", type=arg.scales, default=None, help="finger scales, comma-separated, e.g. 0.9,1.0,1.1,1.25 (default: the config's)")
-    p.add_argument("--algos", type=arg.algos, default=None, help="algorithms, comma-separated, e.g. ddpg,td3,sac (default: the config's, ddpg)")
+    p.add_argument(
+        "--config", default="fast", help="fast (default), paper, or a TOML file, shared by every trial"
+    )
+    p.add_argument(
+        "--seeds", type=arg.seeds, required=True, help="seeds: a range 0-4, a list 0,2,5, or both (0-2,7)"
+    )
+    p.add_argument(
+        "--scales",
+        type=arg.scales,
+        default=None,
+        help="finger scales, comma-separated, e.g. 0.9,1.0,1.1,1.25 (default: the config's)",
+    )
+    p.add_argument(
+        "--algos",
+        type=arg.algos,
+        default=None,
+        help="algorithms, comma-separated, e.g. ddpg,td3,sac (default: the config's, ddpg)",
+    )
     budget = p.add_mutually_exclusive_group()
-    budget.add_argument("--minutes", "--max-minutes", dest="max_minutes", type=arg.minutes, default=None,
-                        help="wall-time budget of each trial in minutes, in total over all resumes")
-    budget.add_argument("--max-steps", type=arg.count, default=None, help="env-step budget of each trial, in total over all resumes")
-    p.add_argument("--address", default=None,
-                   help="join the Ray cluster at ADDR (HOST:PORT or auto); default: start a Ray instance of its own on this machine")
-    p.add_argument("--num-cpus", type=arg.positive_count, default=None, help="CPUs of the local Ray instance (default: this machine's cores)")
-    p.add_argument("--cpus-per-trial", type=arg.positive_number, default=1.0, help="CPUs each trial reserves (default 1)")
-    p.add_argument("--out", type=Path, required=True, help="sweep folder, e.g. sweeps/NAME; re-run the same command to resume")
-    p.add_argument("--max-trials", type=arg.positive_count, default=MAX_TRIALS,
-                   help=f"refuse a sweep of more trials (algos x scales x seeds) than this before starting (default {MAX_TRIALS})")
+    budget.add_argument(
+        "--minutes",
+        "--max-minutes",
+        dest="max_minutes",
+        type=arg.minutes,
+        default=None,
+        help="wall-time budget of each trial in minutes, in total over all resumes",
+    )
+    budget.add_argument(
+        "--max-steps",
+        type=arg.count,
+        default=None,
+        help="env-step budget of each trial, in total over all resumes",
+    )
+    p.add_argument(
+        "--address",
+        default=None,
+        help="join the Ray cluster at ADDR (HOST:PORT or auto); default: start a Ray instance of its own on this machine",
+    )
+    p.add_argument(
+        "--num-cpus",
+        type=arg.positive_count,
+        default=None,
+        help="CPUs of the local Ray instance (default: this machine's cores)",
+    )
+    p.add_argument(
+        "--cpus-per-trial", type=arg.positive_number, default=1.0, help="CPUs each trial reserves (default 1)"
+    )
+    p.add_argument(
+        "--out",
+        type=Path,
+        required=True,
+        help="sweep folder, e.g. sweeps/NAME; re-run the same command to resume",
+    )
+    p.add_argument(
+        "--max-trials",
+        type=arg.positive_count,
+        default=MAX_TRIALS,
+        help=f"refuse a sweep of more trials (algos x scales x seeds) than this before starting (default {MAX_TRIALS})",
+    )
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
     """Seeds x scales x algorithms as train runs on Ray, resumable, then sweep.csv, summary.md and plots."""
     require_ray()  # before anything is written: without Ray, say how to install it
-    spec = SweepSpec.build(args.config, args.seeds, args.scales, args.algos, args.max_steps, args.max_minutes,
-                           max_trials=args.max_trials)
-    outcome = run_sweep(spec, args.out, address=args.address, num_cpus=args.num_cpus, cpus_per_trial=args.cpus_per_trial,
-                        log=lambda line: print(line, flush=True))
+    spec = SweepSpec.build(
+        args.config,
+        args.seeds,
+        args.scales,
+        args.algos,
+        args.max_steps,
+        args.max_minutes,
+        max_trials=args.max_trials,
+    )
+    outcome = run_sweep(
+        spec,
+        args.out,
+        address=args.address,
+        num_cpus=args.num_cpus,
+        cpus_per_trial=args.cpus_per_trial,
+        log=lambda line: print(line, flush=True),
+    )
     print(sweep_report.report(outcome), flush=True)
     if outcome.interrupted:
         return 130

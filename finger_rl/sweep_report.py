@@ -33,9 +33,27 @@ def selectors(spec: SweepSpec) -> list[str]:
 
 def sweep_fields(selectors) -> list[str]:
     """sweep.csv's columns: per trial, and the last evaluation's figures per selector."""
-    per = [f"{s}_{fig}" for fig in ("return", "steps") for s in selectors] + [f"{s}_waypoint_mm" for s in selectors]
-    return (["trial", "algo", "scale", "seed", "status", "stop_reason", "env_steps", "iterations", "wall_s", "evaluations",
-             "threshold_env_steps", "threshold_wall_s"] + per + ["completed", "best_error_mm", "error"])
+    per = [f"{s}_{fig}" for fig in ("return", "steps") for s in selectors] + [
+        f"{s}_waypoint_mm" for s in selectors
+    ]
+    return (
+        [
+            "trial",
+            "algo",
+            "scale",
+            "seed",
+            "status",
+            "stop_reason",
+            "env_steps",
+            "iterations",
+            "wall_s",
+            "evaluations",
+            "threshold_env_steps",
+            "threshold_wall_s",
+        ]
+        + per
+        + ["completed", "best_error_mm", "error"]
+    )
 
 
 def _csv_rows(path, limit=None) -> list[dict]:
@@ -61,12 +79,20 @@ def trial_record(trial: Trial, selectors) -> dict:
     row.update(trial=trial.name, algo=c["algo"], scale=c["scale"], seed=c["seed"], status=status, error=error)
     evals = []
     if loop is not None:
-        evals = _csv_rows(Path(trial.dir) / EVAL_LOG, loop.get("log_rows", {}).get(EVAL_LOG))  # rows the checkpoint knows
+        evals = _csv_rows(
+            Path(trial.dir) / EVAL_LOG, loop.get("log_rows", {}).get(EVAL_LOG)
+        )  # rows the checkpoint knows
         last = loop.get("last_eval") or {}
-        row.update(stop_reason=loop.get("stop_reason", ""), env_steps=loop.get("env_steps", 0), iterations=loop.get("iteration", 0),
-                   wall_s=round(loop.get("elapsed_s", 0.0), 3), evaluations=len(evals),
-                   threshold_env_steps=_blank(loop.get("threshold_env_steps")), threshold_wall_s=_blank(loop.get("threshold_wall_s")),
-                   best_error_mm=_blank(loop.get("best_error_mm")))
+        row.update(
+            stop_reason=loop.get("stop_reason", ""),
+            env_steps=loop.get("env_steps", 0),
+            iterations=loop.get("iteration", 0),
+            wall_s=round(loop.get("elapsed_s", 0.0), 3),
+            evaluations=len(evals),
+            threshold_env_steps=_blank(loop.get("threshold_env_steps")),
+            threshold_wall_s=_blank(loop.get("threshold_wall_s")),
+            best_error_mm=_blank(loop.get("best_error_mm")),
+        )
         if all(s in last for s in selectors):
             for s in selectors:
                 row[f"{s}_return"] = last[s]["return"]
@@ -106,12 +132,17 @@ def group_stats(rows: list[dict], spec: SweepSpec) -> list[dict]:
         for s in spec.scales:
             members = [r for r in rows if r["algo"] == a and float(r["scale"]) == s]
             fin = [r for r in members if r["status"] == "finished"]
-            g = {"algo": a, "scale": s, "trials": len(members), "finished": len(fin),
-                 "failed": sum(r["status"] == "failed" for r in members),
-                 "completed": sum(r["completed"] is True for r in fin),
-                 "threshold": sum(r["threshold_env_steps"] != "" for r in fin),
-                 "threshold_env_steps": mean_std(r["threshold_env_steps"] for r in fin),
-                 "threshold_wall_s": mean_std(r["threshold_wall_s"] for r in fin)}
+            g = {
+                "algo": a,
+                "scale": s,
+                "trials": len(members),
+                "finished": len(fin),
+                "failed": sum(r["status"] == "failed" for r in members),
+                "completed": sum(r["completed"] is True for r in fin),
+                "threshold": sum(r["threshold_env_steps"] != "" for r in fin),
+                "threshold_env_steps": mean_std(r["threshold_env_steps"] for r in fin),
+                "threshold_wall_s": mean_std(r["threshold_wall_s"] for r in fin),
+            }
             for sel in selectors(spec):
                 g[f"{sel}_waypoint_mm"] = mean_std(r[f"{sel}_waypoint_mm"] for r in fin)
                 g[f"{sel}_return"] = mean_std(r[f"{sel}_return"] for r in fin)
@@ -121,40 +152,71 @@ def group_stats(rows: list[dict], spec: SweepSpec) -> list[dict]:
 
 def summary_markdown(spec: SweepSpec, out, rows: list[dict]) -> str:
     groups, sels = group_stats(rows, spec), selectors(spec)
-    counts = {k: sum(r["status"] == k for r in rows) for k in ("finished", "interrupted", "failed", "pending", "unreadable")}
-    lines = [f"# Sweep {Path(out).name}", "",
-             f"{spec.describe()}.", f"Seeds {', '.join(map(str, spec.seeds))}; scales {', '.join(f'{s:g}' for s in spec.scales)}; "
-             f"algorithms {', '.join(spec.algos)}.", "",
-             "Trials: " + ", ".join(f"{n} {k}" for k, n in counts.items() if n) + ".", "",
-             "## Waypoint error at the last noiseless evaluation (mm)", "",
-             "Mean ± sample std over the finished seeds of each trial's mean error at the waypoints it reached "
-             "(a seed that reached none is left out). *Complete* counts seeds whose last evaluation ran every "
-             "trajectory for all 1000 steps; a mean over incomplete episodes covers only their first waypoints. "
-             "The paper's ± is the std over the 25 waypoints of its one policy.", "",
-             "| algo | scale | finished | complete | " + " | ".join(f"{s} | paper {s}" for s in sels) + " |",
-             "|---|---:|---:|---:|" + "---:|---:|" * len(sels)]
+    counts = {
+        k: sum(r["status"] == k for r in rows)
+        for k in ("finished", "interrupted", "failed", "pending", "unreadable")
+    }
+    lines = [
+        f"# Sweep {Path(out).name}",
+        "",
+        f"{spec.describe()}.",
+        f"Seeds {', '.join(map(str, spec.seeds))}; scales {', '.join(f'{s:g}' for s in spec.scales)}; "
+        f"algorithms {', '.join(spec.algos)}.",
+        "",
+        "Trials: " + ", ".join(f"{n} {k}" for k, n in counts.items() if n) + ".",
+        "",
+        "## Waypoint error at the last noiseless evaluation (mm)",
+        "",
+        "Mean ± sample std over the finished seeds of each trial's mean error at the waypoints it reached "
+        "(a seed that reached none is left out). *Complete* counts seeds whose last evaluation ran every "
+        "trajectory for all 1000 steps; a mean over incomplete episodes covers only their first waypoints. "
+        "The paper's ± is the std over the 25 waypoints of its one policy.",
+        "",
+        "| algo | scale | finished | complete | " + " | ".join(f"{s} | paper {s}" for s in sels) + " |",
+        "|---|---:|---:|---:|" + "---:|---:|" * len(sels),
+    ]
     for g in groups:
         paper = ev.PAPER_ERRORS_MM.get(g["scale"], {})
-        cells = [g["algo"], f"{g['scale']:g}", f"{g['finished']}/{g['trials']}", f"{g['completed']}/{g['finished']}"]
+        cells = [
+            g["algo"],
+            f"{g['scale']:g}",
+            f"{g['finished']}/{g['trials']}",
+            f"{g['completed']}/{g['finished']}",
+        ]
         for sel in sels:
             cells.append(_pm(g[f"{sel}_waypoint_mm"]))
             cells.append(f"{paper[sel][0]:.3f} ± {paper[sel][1]:.3f}" if sel in paper else "—")
         lines.append("| " + " | ".join(cells) + " |")
-    lines += ["", "## Learning", "",
-              "Returns of the last noiseless evaluation, and when every noiseless episode first passed the threshold "
-              "(mean ± std over the seeds that reached it).", "",
-              "| algo | scale | " + " | ".join(f"{s} return" for s in sels) + " | threshold reached | env steps to threshold | training s to threshold |",
-              "|---|---:|" + "---:|" * len(sels) + "---:|---:|---:|"]
+    lines += [
+        "",
+        "## Learning",
+        "",
+        "Returns of the last noiseless evaluation, and when every noiseless episode first passed the threshold "
+        "(mean ± std over the seeds that reached it).",
+        "",
+        "| algo | scale | "
+        + " | ".join(f"{s} return" for s in sels)
+        + " | threshold reached | env steps to threshold | training s to threshold |",
+        "|---|---:|" + "---:|" * len(sels) + "---:|---:|---:|",
+    ]
     for g in groups:
-        lines.append(f"| {g['algo']} | {g['scale']:g} | " + " | ".join(_pm(g[f"{s}_return"], 1) for s in sels) + " | "
-                     f"{g['threshold']}/{g['finished']} | {_pm(g['threshold_env_steps'], 0)} | {_pm(g['threshold_wall_s'], 1)} |")
+        lines.append(
+            f"| {g['algo']} | {g['scale']:g} | " + " | ".join(_pm(g[f"{s}_return"], 1) for s in sels) + " | "
+            f"{g['threshold']}/{g['finished']} | {_pm(g['threshold_env_steps'], 0)} | {_pm(g['threshold_wall_s'], 1)} |"
+        )
     bad = [r for r in rows if r["status"] in ("failed", "unreadable")]
     if bad:
         lines += ["", "## Failed trials", ""]
-        lines += [f"- `{r['trial']}`: {r['error'] or r['status']} (`{TRIALS}/{r['trial']}/{ERROR_FILE}`)" for r in bad]
+        lines += [
+            f"- `{r['trial']}`: {r['error'] or r['status']} (`{TRIALS}/{r['trial']}/{ERROR_FILE}`)"
+            for r in bad
+        ]
     others = [r for r in rows if r["status"] in ("interrupted", "pending")]
     if others:
-        lines += ["", f"{len(others)} trial(s) not finished: {', '.join(r['trial'] for r in others)}; re-run the sweep to finish them."]
+        lines += [
+            "",
+            f"{len(others)} trial(s) not finished: {', '.join(r['trial'] for r in others)}; re-run the sweep to finish them.",
+        ]
     lines += ["", f"Per trial: `{SWEEP_CSV}`. Plots: `{CURVES_PNG}`, `{SCALE_PNG}`.", ""]
     return "\n".join(lines)
 
@@ -172,10 +234,16 @@ def curve_bands(rows, spec, key):
     bands = []
     for a in spec.algos:
         for s in spec.scales:
-            members = [r for r in rows if r["algo"] == a and float(r["scale"]) == s and r["status"] != "failed" and r["_evaluations"]]
+            members = [
+                r
+                for r in rows
+                if r["algo"] == a and float(r["scale"]) == s and r["status"] != "failed" and r["_evaluations"]
+            ]
             if not members:
                 continue
-            grid = np.unique(np.concatenate([[_float(e["env_steps"]) for e in r["_evaluations"]] for r in members]))
+            grid = np.unique(
+                np.concatenate([[_float(e["env_steps"]) for e in r["_evaluations"]] for r in members])
+            )
             ys = np.array([_curve(r["_evaluations"], key, grid) for r in members])
             with warnings.catch_warnings():  # grid points where fewer than two seeds have a value
                 warnings.simplefilter("ignore", RuntimeWarning)
@@ -202,7 +270,9 @@ def plot_learning_curves(rows, spec, path) -> Path:
     fig.suptitle("Noiseless evaluations during training: mean over seeds, band ± 1 std")
     axes = fig.subplots(2, len(sels), squeeze=False)
     for j, sel in enumerate(sels):
-        for i, (key, ylabel) in enumerate(((f"{sel}_return", "return"), (f"{sel}_waypoint_mm", "waypoint error (mm)"))):
+        for i, (key, ylabel) in enumerate(
+            ((f"{sel}_return", "return"), (f"{sel}_waypoint_mm", "waypoint error (mm)"))
+        ):
             ax = axes[i, j]
             for k, (label, x, m, s) in enumerate(curve_bands(rows, spec, key)):
                 ax.step(x, m, where="post", color=f"C{k}", label=label)
@@ -231,15 +301,39 @@ def plot_error_vs_scale(rows, spec, path) -> Path:
         for k, a in enumerate(spec.algos):
             gs = [g for g in groups if g["algo"] == a and g[f"{sel}_waypoint_mm"][2] > 0]
             fin = [r for r in rows if r["algo"] == a and r["status"] == "finished"]
-            ax.plot([float(r["scale"]) for r in fin], [_float(r[f"{sel}_waypoint_mm"]) for r in fin], "o", color=f"C{k}",
-                    alpha=0.35, markersize=4)
+            ax.plot(
+                [float(r["scale"]) for r in fin],
+                [_float(r[f"{sel}_waypoint_mm"]) for r in fin],
+                "o",
+                color=f"C{k}",
+                alpha=0.35,
+                markersize=4,
+            )
             if gs:
-                ax.errorbar([g["scale"] for g in gs], [g[f"{sel}_waypoint_mm"][0] for g in gs],
-                            yerr=[np.nan_to_num(g[f"{sel}_waypoint_mm"][1]) for g in gs], color=f"C{k}", marker="s", capsize=3, label=a)
-        paper = sorted((s, p[sel]) for s, p in ev.PAPER_ERRORS_MM.items() if sel in p)  # the paper's trajectories only
+                ax.errorbar(
+                    [g["scale"] for g in gs],
+                    [g[f"{sel}_waypoint_mm"][0] for g in gs],
+                    yerr=[np.nan_to_num(g[f"{sel}_waypoint_mm"][1]) for g in gs],
+                    color=f"C{k}",
+                    marker="s",
+                    capsize=3,
+                    label=a,
+                )
+        paper = sorted(
+            (s, p[sel]) for s, p in ev.PAPER_ERRORS_MM.items() if sel in p
+        )  # the paper's trajectories only
         if paper:
-            ax.errorbar([s for s, _ in paper], [m for _, (m, _) in paper], yerr=[d for _, (_, d) in paper], color="k",
-                        marker="D", linestyle="--", capsize=3, alpha=0.6, label="paper (± over waypoints)")
+            ax.errorbar(
+                [s for s, _ in paper],
+                [m for _, (m, _) in paper],
+                yerr=[d for _, (_, d) in paper],
+                color="k",
+                marker="D",
+                linestyle="--",
+                capsize=3,
+                alpha=0.6,
+                label="paper (± over waypoints)",
+            )
         ax.set_title(sel, fontsize=10)
         ax.set_xlabel("finger scale")
         ax.set_ylabel("waypoint error (mm)")
@@ -256,11 +350,17 @@ def aggregate(out) -> tuple[list[dict], list[Path]]:
     spec = load_spec(out)
     rows = [trial_record(t, selectors(spec)) for t in spec.trials(out)]
     buf = io.StringIO()
-    writer = csv.DictWriter(buf, fieldnames=sweep_fields(selectors(spec)), extrasaction="ignore", lineterminator="\n")
+    writer = csv.DictWriter(
+        buf, fieldnames=sweep_fields(selectors(spec)), extrasaction="ignore", lineterminator="\n"
+    )
     writer.writeheader()
     writer.writerows(rows)
-    paths = [atomic_write_text(out / SWEEP_CSV, buf.getvalue()), atomic_write_text(out / SUMMARY, summary_markdown(spec, out, rows)),
-             plot_learning_curves(rows, spec, out / CURVES_PNG), plot_error_vs_scale(rows, spec, out / SCALE_PNG)]
+    paths = [
+        atomic_write_text(out / SWEEP_CSV, buf.getvalue()),
+        atomic_write_text(out / SUMMARY, summary_markdown(spec, out, rows)),
+        plot_learning_curves(rows, spec, out / CURVES_PNG),
+        plot_error_vs_scale(rows, spec, out / SCALE_PNG),
+    ]
     return rows, paths
 
 
@@ -276,4 +376,3 @@ def report(outcome) -> str:
         lines.append("interrupted: re-run the same command to resume")
     lines += [f"wrote {p}" for p in outcome.paths]
     return "\n".join(lines)
-

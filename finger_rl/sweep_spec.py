@@ -7,9 +7,8 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
-from finger_rl.errors import FingerRLError
+from finger_rl.errors import CheckpointError, FingerRLError
 from finger_rl.io import atomic_write_text
-from finger_rl.errors import CheckpointError
 from finger_rl.training.config import TrainConfig, config_from_dict, load_config
 from finger_rl.training.state import CHECKPOINT, finished, load_checkpoint
 
@@ -40,8 +39,16 @@ class SweepSpec:
     config_source: str = ""  # the preset name or TOML path it came from (for the reader only)
 
     @classmethod
-    def build(cls, config="fast", seeds=(0,), scales=None, algos=None, max_steps=None, max_minutes=None,
-              max_trials=MAX_TRIALS) -> "SweepSpec":
+    def build(
+        cls,
+        config="fast",
+        seeds=(0,),
+        scales=None,
+        algos=None,
+        max_steps=None,
+        max_minutes=None,
+        max_trials=MAX_TRIALS,
+    ) -> SweepSpec:
         """From a config (preset, TOML path or TrainConfig) and lists (the CLI parses its strings:
         cli_args.seeds, scales, algos); scales and algos default to the config's own. More than
         max_trials trials is a SweepError."""
@@ -53,46 +60,83 @@ class SweepSpec:
             raise SweepError("a sweep needs at least one seed, scale and algo")
         n = len(algos) * len(scales) * len(seeds)
         if n > max_trials:
-            raise SweepError(f"{n} trials ({len(algos)} algo(s) x {len(scales)} scale(s) x {len(seeds)} seed(s)) is more than the "
-                             f"limit of {max_trials}; give fewer seeds or scales, or raise the limit with --max-trials {n}")
+            raise SweepError(
+                f"{n} trials ({len(algos)} algo(s) x {len(scales)} scale(s) x {len(seeds)} seed(s)) is more than the "
+                f"limit of {max_trials}; give fewer seeds or scales, or raise the limit with --max-trials {n}"
+            )
         if max_steps is not None and max_minutes is not None:
             raise SweepError("give at most one budget: --max-steps or --minutes")
         if base.eval_scales and (len(scales) > 1 or float(scales[0]) != base.scale):
-            raise SweepError("the config evaluates at its eval_scales, not at each trial's scale; sweep scales with eval_scales = [] or drop --scales")
-        spec = cls(base, seeds, [float(s) for s in scales], algos, max_steps, max_minutes,
-                   config_source="" if isinstance(config, TrainConfig) else str(config))
+            raise SweepError(
+                "the config evaluates at its eval_scales, not at each trial's scale; sweep scales with eval_scales = [] or drop --scales"
+            )
+        spec = cls(
+            base,
+            seeds,
+            [float(s) for s in scales],
+            algos,
+            max_steps,
+            max_minutes,
+            config_source="" if isinstance(config, TrainConfig) else str(config),
+        )
         trials = spec.trials(Path("."))
         for t in trials:  # every trial's config must be valid before any runs
             t.train_config()
         if len({t.name for t in trials}) != len(trials):
-            raise SweepError("two scales give the same trial name; use scales that differ in their first 6 digits")
+            raise SweepError(
+                "two scales give the same trial name; use scales that differ in their first 6 digits"
+            )
         return spec
 
     def to_dict(self) -> dict:
         shared = {k: v for k, v in self.config.to_dict().items() if k not in SWEPT}
-        return {"format": SPEC_FORMAT, "config": shared, "config_source": self.config_source, "seeds": list(self.seeds),
-                "scales": list(self.scales), "algos": list(self.algos),
-                "budget": {"max_steps": self.max_steps, "max_minutes": self.max_minutes}}
+        return {
+            "format": SPEC_FORMAT,
+            "config": shared,
+            "config_source": self.config_source,
+            "seeds": list(self.seeds),
+            "scales": list(self.scales),
+            "algos": list(self.algos),
+            "budget": {"max_steps": self.max_steps, "max_minutes": self.max_minutes},
+        }
 
     @classmethod
-    def from_dict(cls, d: dict, where="sweep.json") -> "SweepSpec":
+    def from_dict(cls, d: dict, where="sweep.json") -> SweepSpec:
         if d.get("format") != SPEC_FORMAT:
             raise SweepError(f"{where} is not a finger_rl sweep spec ({SPEC_FORMAT})")
         config = config_from_dict(d["config"], where=where)
-        return cls(config, list(d["seeds"]), [float(s) for s in d["scales"]], list(d["algos"]), d["budget"]["max_steps"],
-                   d["budget"]["max_minutes"], d.get("config_source", ""))
+        return cls(
+            config,
+            list(d["seeds"]),
+            [float(s) for s in d["scales"]],
+            list(d["algos"]),
+            d["budget"]["max_steps"],
+            d["budget"]["max_minutes"],
+            d.get("config_source", ""),
+        )
 
-    def trials(self, out) -> list["Trial"]:
+    def trials(self, out) -> list[Trial]:
         root = Path(out) / TRIALS
-        return [Trial(f"{a}-scale{s:g}-s{seed}", str(root / f"{a}-scale{s:g}-s{seed}"),
-                      {**self.config.to_dict(), "seed": seed, "scale": s, "algo": a}, self.max_steps, self.max_minutes)
-                for a in self.algos for s in self.scales for seed in self.seeds]
+        return [
+            Trial(
+                f"{a}-scale{s:g}-s{seed}",
+                str(root / f"{a}-scale{s:g}-s{seed}"),
+                {**self.config.to_dict(), "seed": seed, "scale": s, "algo": a},
+                self.max_steps,
+                self.max_minutes,
+            )
+            for a in self.algos
+            for s in self.scales
+            for seed in self.seeds
+        ]
 
     def describe(self) -> str:
         n = len(self.seeds) * len(self.scales) * len(self.algos)
-        return (f"{n} trials: {len(self.seeds)} seed(s) x {len(self.scales)} scale(s) x {len(self.algos)} algo(s), "
-                f"config {self.config.name}{f' ({self.config_source})' if self.config_source not in ('', self.config.name) else ''}, "
-                f"{budget_text(self.max_steps, self.max_minutes)}")
+        return (
+            f"{n} trials: {len(self.seeds)} seed(s) x {len(self.scales)} scale(s) x {len(self.algos)} algo(s), "
+            f"config {self.config.name}{f' ({self.config_source})' if self.config_source not in ('', self.config.name) else ''}, "
+            f"{budget_text(self.max_steps, self.max_minutes)}"
+        )
 
 
 def budget_text(max_steps, max_minutes) -> str:
@@ -122,15 +166,19 @@ def save_or_check_spec(spec: SweepSpec, out) -> None:
     if path.exists():
         try:
             # read back through TrainConfig, so fields added to it since fill in with their defaults
-            stored = json.loads(json.dumps(SweepSpec.from_dict(json.loads(path.read_text()), where=str(path)).to_dict()))
+            stored = json.loads(
+                json.dumps(SweepSpec.from_dict(json.loads(path.read_text()), where=str(path)).to_dict())
+            )
         except (json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError, AttributeError) as exc:
             raise SweepError(f"{path} is damaged ({type(exc).__name__}: {exc})") from None
         except FingerRLError as exc:
             raise SweepError(f"{path} is not a sweep this finger_rl can resume: {exc}") from None
         diffs = _spec_differences(stored, given)
         if diffs:
-            raise SweepError(f"{out} holds a different sweep ({'; '.join(diffs)}); re-run it with the options it "
-                             f"was started with, or choose another --out")
+            raise SweepError(
+                f"{out} holds a different sweep ({'; '.join(diffs)}); re-run it with the options it "
+                f"was started with, or choose another --out"
+            )
         return
     atomic_write_text(path, json.dumps(given, indent=2) + "\n")
 

@@ -25,5 +25,9 @@ def cache_root() -> Path:
     root = os.environ.get("FINGER_RL_CACHE")
     if not root:
         base = os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache")
-        root = os.path.join(tempfile.gettempdir(), "finger_rl-cache") if base.startswith("~") else os.path.join(base, "finger_rl")
+        root = (
+            os.path.join(tempfile.gettempdir(), "finger_rl-cache")
+            if base.startswith("~")
+            else os.path.join(base, "finger_rl")
+        )
     return Path(root).resolve()

@@ -36,7 +36,9 @@ DURATION = 1.0  # s
 CONTROL_DT = 1e-3  # s, one env step
 EPISODE_STEPS = 1000
 WAYPOINT_PERIOD_STEPS = 40  # 40 ms, one sEMG window
-WAYPOINT_STEPS = np.arange(WAYPOINT_PERIOD_STEPS, EPISODE_STEPS + 1, WAYPOINT_PERIOD_STEPS)  # 40, 80, ..., 1000
+WAYPOINT_STEPS = np.arange(
+    WAYPOINT_PERIOD_STEPS, EPISODE_STEPS + 1, WAYPOINT_PERIOD_STEPS
+)  # 40, 80, ..., 1000
 SUM_TOLERANCE = 1e-6  # |w_s + w_l - 1| accepted
 
 SELECTORS = {
@@ -68,7 +70,9 @@ def named_stream(text: str) -> np.ndarray:
     if colon:
         a_name, arrow, b_name = ends.partition("->")
         if not arrow or not a_name or not b_name:
-            raise SelectorError(f"selector stream {text!r}: write the ends as NAME:A->B, e.g. {name}:sinusoidal->linear")
+            raise SelectorError(
+                f"selector stream {text!r}: write the ends as NAME:A->B, e.g. {name}:sinusoidal->linear"
+            )
     a, b = parse_selector(a_name.strip()), parse_selector(b_name.strip())
     if a.ndim != 1 or b.ndim != 1:
         raise SelectorError(f"selector stream {text!r}: its ends must be constant selectors")
@@ -77,9 +81,14 @@ def named_stream(text: str) -> np.ndarray:
         try:
             T = float(period)
         except ValueError:
-            raise SelectorError(f"selector stream {text!r}: the time after '@' must be a number of seconds") from None
+            raise SelectorError(
+                f"selector stream {text!r}: the time after '@' must be a number of seconds"
+            ) from None
         if not math.isfinite(T) or T <= 0 or (name != "swing" and T > DURATION):
-            raise SelectorError(f"selector stream {text!r}: T must be in (0, {DURATION:g}] s" + (" (any T > 0 for swing)" if name == "swing" else ""))
+            raise SelectorError(
+                f"selector stream {text!r}: T must be in (0, {DURATION:g}] s"
+                + (" (any T > 0 for swing)" if name == "swing" else "")
+            )
     t = np.arange(1, EPISODE_STEPS + 1) * CONTROL_DT
     if name == "ramp":
         c = np.minimum(t / T, 1.0)
@@ -115,7 +124,9 @@ def read_stream_csv(path) -> np.ndarray:
             raise SelectorError(f"{path} line {n}: need two weights w_s,w_l, got {len(values)}")
         rows.append(values)
     if len(rows) != EPISODE_STEPS:
-        raise SelectorError(f"{path}: a selector stream needs {EPISODE_STEPS} rows w_s,w_l (one per step), got {len(rows)}")
+        raise SelectorError(
+            f"{path}: a selector stream needs {EPISODE_STEPS} rows w_s,w_l (one per step), got {len(rows)}"
+        )
     return np.array(rows)
 
 
@@ -123,7 +134,13 @@ def _check_weights(w: np.ndarray, what: str) -> np.ndarray:
     """w of shape (2,) or (1000, 2): finite, >= 0, each pair summing to 1 (SelectorError)."""
     if w.shape == (2,):  # the common case, checked on floats (a controller checks its selector every step)
         ws, wl = float(w[0]), float(w[1])
-        if math.isfinite(ws) and math.isfinite(wl) and ws >= 0.0 and wl >= 0.0 and abs(ws + wl - 1.0) <= SUM_TOLERANCE:
+        if (
+            math.isfinite(ws)
+            and math.isfinite(wl)
+            and ws >= 0.0
+            and wl >= 0.0
+            and abs(ws + wl - 1.0) <= SUM_TOLERANCE
+        ):
             return w
     rows = w.reshape(-1, 2)
     pair = lambda i: f"({rows[i, 0]:g}, {rows[i, 1]:g})"  # noqa: E731
@@ -136,7 +153,9 @@ def _check_weights(w: np.ndarray, what: str) -> np.ndarray:
         raise SelectorError(f"{what} weights must be >= 0, got {pair(bad[0])}{where(bad[0])}")
     bad = np.flatnonzero(np.abs(rows.sum(axis=1) - 1.0) > SUM_TOLERANCE)
     if bad.size:
-        raise SelectorError(f"{what} weights must sum to 1, got {pair(bad[0])} (sum {rows[bad[0]].sum():g}){where(bad[0])}")
+        raise SelectorError(
+            f"{what} weights must sum to 1, got {pair(bad[0])} (sum {rows[bad[0]].sum():g}){where(bad[0])}"
+        )
     return w
 
 
@@ -150,19 +169,27 @@ def selector_weights(selector) -> np.ndarray:
             return np.array(SELECTORS[selector])
         if selector.partition("@")[0].partition(":")[0] in STREAMS:
             return _check_weights(named_stream(selector), f"selector stream {selector!r}")
-        raise SelectorError(f"unknown selector {selector!r}; use one of {', '.join(SELECTORS)}, weights (w_s, w_l), "
-                            f"a stream ({', '.join(STREAMS)}, a (1000, 2) array or a .csv file)")
+        raise SelectorError(
+            f"unknown selector {selector!r}; use one of {', '.join(SELECTORS)}, weights (w_s, w_l), "
+            f"a stream ({', '.join(STREAMS)}, a (1000, 2) array or a .csv file)"
+        )
     try:
         w = np.array(selector, dtype=float)
     except (TypeError, ValueError):
-        raise SelectorError(f"selector must be a name, two weights (w_s, w_l) or a (1000, 2) stream, got {selector!r}") from None
+        raise SelectorError(
+            f"selector must be a name, two weights (w_s, w_l) or a (1000, 2) stream, got {selector!r}"
+        ) from None
     if w.shape == (2,):
         return _check_weights(w, "selector")
     if w.shape == (EPISODE_STEPS, 2):
         return _check_weights(w, "selector stream")
     if w.ndim == 2 and w.shape[1] == 2:
-        raise SelectorError(f"a selector stream needs {EPISODE_STEPS} rows (one per step), got shape {w.shape}")
-    raise SelectorError(f"selector weights must be two numbers (w_s, w_l) or a ({EPISODE_STEPS}, 2) stream, got shape {w.shape}")
+        raise SelectorError(
+            f"a selector stream needs {EPISODE_STEPS} rows (one per step), got shape {w.shape}"
+        )
+    raise SelectorError(
+        f"selector weights must be two numbers (w_s, w_l) or a ({EPISODE_STEPS}, 2) stream, got shape {w.shape}"
+    )
 
 
 def is_stream(weights) -> bool:

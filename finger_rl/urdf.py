@@ -41,8 +41,16 @@ class Inertial:
         ET.SubElement(el, "origin", xyz=_fmt(self.com), rpy="0 0 0")
         ET.SubElement(el, "mass", value=repr(float(self.mass)))
         i = self.inertia
-        ET.SubElement(el, "inertia", ixx=repr(float(i[0, 0])), ixy=repr(float(i[0, 1])), ixz=repr(float(i[0, 2])),
-                      iyy=repr(float(i[1, 1])), iyz=repr(float(i[1, 2])), izz=repr(float(i[2, 2])))
+        ET.SubElement(
+            el,
+            "inertia",
+            ixx=repr(float(i[0, 0])),
+            ixy=repr(float(i[0, 1])),
+            ixz=repr(float(i[0, 2])),
+            iyy=repr(float(i[1, 1])),
+            iyz=repr(float(i[1, 2])),
+            izz=repr(float(i[2, 2])),
+        )
         return el
 
 
@@ -85,8 +93,14 @@ class Joint:
         ET.SubElement(el, "child", link=self.child)
         if self.kind == "revolute":
             ET.SubElement(el, "axis", xyz="0 0 1")
-            ET.SubElement(el, "limit", lower=repr(self.lower), upper=repr(self.upper),
-                          effort=repr(fg.EFFORT_LIMIT), velocity=repr(fg.VELOCITY_LIMIT))
+            ET.SubElement(
+                el,
+                "limit",
+                lower=repr(self.lower),
+                upper=repr(self.upper),
+                effort=repr(fg.EFFORT_LIMIT),
+                velocity=repr(fg.VELOCITY_LIMIT),
+            )
             ET.SubElement(el, "dynamics", damping=repr(float(self.damping)), friction="0.0")
         return el
 
@@ -115,8 +129,9 @@ def mesh_filename(phalanx_name: str) -> str:
     return f"{phalanx_name}.stl"
 
 
-def build_robot(finger: fg.Finger, inertia: str | None = None, mesh_prefix: str | None = "meshes",
-                damping=(0.0, 0.0, 0.0)) -> Robot:
+def build_robot(
+    finger: fg.Finger, inertia: str | None = None, mesh_prefix: str | None = "meshes", damping=(0.0, 0.0, 0.0)
+) -> Robot:
     """The finger as a Robot at its scale. `mesh_prefix` is the mesh folder relative to the URDF
     (None leaves out visual geometry, for dynamics-only use). `damping` (N m s/rad per joint, or
     a finger.PASSIVE_PRESETS name such as "physiological") goes into each joint's <dynamics>."""
@@ -128,19 +143,33 @@ def build_robot(finger: fg.Finger, inertia: str | None = None, mesh_prefix: str 
     for i, (phalanx, p) in enumerate(zip(phalanges, props)):
         mesh = None if mesh_prefix is None else f"{mesh_prefix}/{mesh_filename(phalanx.name)}"
         robot.links.append(Link(phalanx.name, Inertial(p.mass, p.com, p.inertia), mesh))
-        robot.joints.append(Joint(JOINT_NAMES[i], "revolute", parent, phalanx.name, origin,
-                                  float(fg.JOINT_LOWER[i]), float(fg.JOINT_UPPER[i]), float(damping[i])))
+        robot.joints.append(
+            Joint(
+                JOINT_NAMES[i],
+                "revolute",
+                parent,
+                phalanx.name,
+                origin,
+                float(fg.JOINT_LOWER[i]),
+                float(fg.JOINT_UPPER[i]),
+                float(damping[i]),
+            )
+        )
         parent, origin = phalanx.name, np.array([phalanx.length, 0.0, 0.0])
     robot.links.append(Link(FINGERTIP_FRAME))
     robot.joints.append(Joint("fingertip_joint", "fixed", parent, FINGERTIP_FRAME, origin))
     return robot
 
 
-def urdf_string(finger: fg.Finger, inertia: str | None = None, mesh_prefix: str | None = "meshes", damping=(0.0, 0.0, 0.0)) -> str:
+def urdf_string(
+    finger: fg.Finger, inertia: str | None = None, mesh_prefix: str | None = "meshes", damping=(0.0, 0.0, 0.0)
+) -> str:
     return build_robot(finger, inertia, mesh_prefix, damping).to_xml()
 
 
-def write_urdf(finger: fg.Finger, out_dir, inertia: str | None = None, mesh_dir=None, damping=(0.0, 0.0, 0.0)) -> Path:
+def write_urdf(
+    finger: fg.Finger, out_dir, inertia: str | None = None, mesh_dir=None, damping=(0.0, 0.0, 0.0)
+) -> Path:
     """Write out_dir/finger.urdf and its meshes (default out_dir/meshes). Returns the URDF path.
 
     Everything is first written to a temporary folder beside the target and then moved into
@@ -179,13 +208,19 @@ def mass_property_table(finger: fg.Finger, inertia: str | None = None) -> str:
     source = finger.resolve_inertia(inertia)
     props = finger.mass_properties(source)
     reference = finger.table1_scaled()
-    range_note = "inside the paper's range 0.9-1.25" if fg.in_paper_range(finger.scale) else "outside the paper's range 0.9-1.25"
+    range_note = (
+        "inside the paper's range 0.9-1.25"
+        if fg.in_paper_range(finger.scale)
+        else "outside the paper's range 0.9-1.25"
+    )
     lines = [f"finger {finger.name!r} at scale {finger.scale:g} ({range_note}), inertia source {source!r}"]
     header = f"{'phalanx':<9} {'l (mm)':>8} {'l_c (mm)':>9} {'m (g)':>8} {'I_zz (kg m2)':>13}"
     if reference is None:
         lines.append(header)
         for p, ph in zip(props, finger.scaled_phalanges):
-            lines.append(f"{ph.name:<9} {ph.length * 1e3:8.3f} {p.com[0] * 1e3:9.3f} {p.mass * 1e3:8.4f} {p.inertia[2, 2]:13.4e}")
+            lines.append(
+                f"{ph.name:<9} {ph.length * 1e3:8.3f} {p.com[0] * 1e3:9.3f} {p.mass * 1e3:8.4f} {p.inertia[2, 2]:13.4e}"
+            )
         lines.append("(no Table 1 reference for a custom anthropometry)")
         return "\n".join(lines)
 
@@ -200,7 +235,11 @@ def mass_property_table(finger: fg.Finger, inertia: str | None = None) -> str:
         )
     if source == "paper":
         mesh = finger.mesh_mass_properties()
-        lines.append("mesh residual against Table 1 (the dynamics use Table 1; the meshes are what is drawn):")
+        lines.append(
+            "mesh residual against Table 1 (the dynamics use Table 1; the meshes are what is drawn):"
+        )
         for m, r in zip(mesh, reference):
-            lines.append(f"  {r.name:<9} m {rel(m.mass, r.mass)}  l_c {rel(m.com[0], r.lc)}  I_zz {rel(m.inertia[2, 2], r.izz)}")
+            lines.append(
+                f"  {r.name:<9} m {rel(m.mass, r.mass)}  l_c {rel(m.com[0], r.lc)}  I_zz {rel(m.inertia[2, 2], r.izz)}"
+            )
     return "\n".join(lines)

@@ -39,9 +39,21 @@ from finger_rl.errors import FingerRLError
 
 FACTOR_MAX = 10.0  # mass and inertia factors in (0, FACTOR_MAX]
 DELAY_MAX = 100  # steps
-NOISE_MAX = {"angle_noise": 0.1, "velocity_noise": 100.0}  # std, rad and rad/s: far inside the observation bounds
-OPTIONS = ("scale", "mass_factors", "inertia_factors", "damping", "stiffness", "angle_noise", "velocity_noise",
-           "observation_delay", "action_delay")
+NOISE_MAX = {
+    "angle_noise": 0.1,
+    "velocity_noise": 100.0,
+}  # std, rad and rad/s: far inside the observation bounds
+OPTIONS = (
+    "scale",
+    "mass_factors",
+    "inertia_factors",
+    "damping",
+    "stiffness",
+    "angle_noise",
+    "velocity_noise",
+    "observation_delay",
+    "action_delay",
+)
 
 
 class VariationError(FingerRLError, ValueError):
@@ -65,12 +77,23 @@ class Variation:
     @property
     def ideal_sensors(self) -> bool:
         """No noise and no delay: the env can skip its sensor model."""
-        return self.angle_noise == 0 and self.velocity_noise == 0 and self.observation_delay == 0 and self.action_delay == 0
+        return (
+            self.angle_noise == 0
+            and self.velocity_noise == 0
+            and self.observation_delay == 0
+            and self.action_delay == 0
+        )
 
     def as_dict(self) -> dict:
         """Plain numbers and lists (for info, logs and JSON)."""
-        return {f.name: (getattr(self, f.name).tolist() if isinstance(getattr(self, f.name), np.ndarray) else getattr(self, f.name))
-                for f in fields(self)}
+        return {
+            f.name: (
+                getattr(self, f.name).tolist()
+                if isinstance(getattr(self, f.name), np.ndarray)
+                else getattr(self, f.name)
+            )
+            for f in fields(self)
+        }
 
 
 def _array(value, what):
@@ -83,12 +106,18 @@ def _array(value, what):
 def _factor_option(value, what):
     arr = _array(value, what)
     if arr.shape not in ((), (3,), (2,), (3, 2)):
-        raise VariationError(f"{what} must be one factor, three (per phalanx), a range (lo, hi) or three ranges, got shape {arr.shape}")
+        raise VariationError(
+            f"{what} must be one factor, three (per phalanx), a range (lo, hi) or three ranges, got shape {arr.shape}"
+        )
     if not np.all(np.isfinite(arr)) or np.any(arr <= 0) or np.any(arr > FACTOR_MAX):
         raise VariationError(f"{what} must be finite factors in (0, {FACTOR_MAX:g}], got {value!r}")
     if arr.shape in ((), (3,)):
         return np.broadcast_to(arr, (3,)).copy()
-    lo, hi = (np.full(3, arr[0]), np.full(3, arr[1])) if arr.shape == (2,) else (arr[:, 0].copy(), arr[:, 1].copy())
+    lo, hi = (
+        (np.full(3, arr[0]), np.full(3, arr[1]))
+        if arr.shape == (2,)
+        else (arr[:, 0].copy(), arr[:, 1].copy())
+    )
     return _range(lo, hi, what, value)
 
 
@@ -108,16 +137,25 @@ def _passive_option(value, what):
 
 def _noise_option(value, what, unit):
     arr = _array(value, what)
-    if arr.shape not in ((), (2,)) or not np.all(np.isfinite(arr)) or np.any(arr < 0) or np.any(arr > NOISE_MAX[what]):
-        raise VariationError(f"{what} must be a std in [0, {NOISE_MAX[what]:g}] {unit} or a range (lo, hi) of them, got {value!r}")
+    if (
+        arr.shape not in ((), (2,))
+        or not np.all(np.isfinite(arr))
+        or np.any(arr < 0)
+        or np.any(arr > NOISE_MAX[what])
+    ):
+        raise VariationError(
+            f"{what} must be a std in [0, {NOISE_MAX[what]:g}] {unit} or a range (lo, hi) of them, got {value!r}"
+        )
     return float(arr) if arr.shape == () else _range(float(arr[0]), float(arr[1]), what, value)
 
 
 def _delay_option(value, what):
     ends = value if isinstance(value, (list, tuple)) and len(value) == 2 else None
-    for x in (ends or (value,)):
+    for x in ends or (value,):
         if isinstance(x, bool) or not isinstance(x, (int, np.integer)) or not 0 <= x <= DELAY_MAX:
-            raise VariationError(f"{what} must be whole steps in [0, {DELAY_MAX}] or a range (lo, hi) of them, got {value!r}")
+            raise VariationError(
+                f"{what} must be whole steps in [0, {DELAY_MAX}] or a range (lo, hi) of them, got {value!r}"
+            )
     return int(value) if ends is None else _range(int(ends[0]), int(ends[1]), what, value)
 
 
@@ -153,7 +191,7 @@ class VariationSpec:
         self.randomized = any(isinstance(v, tuple) for v in self._parsed.values())
         self._fixed = None if self.randomized else self.center()
 
-    def with_options(self, **options) -> "VariationSpec":
+    def with_options(self, **options) -> VariationSpec:
         """A copy with some options replaced."""
         return VariationSpec(**{**self._given, **options})
 
@@ -201,7 +239,9 @@ class Sensors:
         self.rng = rng
         self.angle_noise, self.velocity_noise = variation.angle_noise, variation.velocity_noise
         first = self.measure(q, v)
-        self._readings = deque([first] * (variation.observation_delay + 1), maxlen=variation.observation_delay + 1)
+        self._readings = deque(
+            [first] * (variation.observation_delay + 1), maxlen=variation.observation_delay + 1
+        )
         self._action_delay = variation.action_delay
         self._actions = None  # filled at the first action
 

@@ -46,9 +46,16 @@ from finger_rl import finger as fg
 from finger_rl import trajectory as tr
 from finger_rl import variations as va
 from finger_rl.env import RESET_OPTIONS, FingerTrajectoryEnv, observation_space, start_state, waypoint_targets
-from finger_rl.reward import batch_reward
-from finger_rl.env_checks import TORQUE_SCALE, check_action, check_learnable, check_state, check_step_count, nonnegative
+from finger_rl.env_checks import (
+    TORQUE_SCALE,
+    check_action,
+    check_learnable,
+    check_state,
+    check_step_count,
+    nonnegative,
+)
 from finger_rl.errors import FingerRLError
+from finger_rl.reward import batch_reward
 
 
 class FingerTrajectoryVectorEnv(VectorEnv):
@@ -59,12 +66,34 @@ class FingerTrajectoryVectorEnv(VectorEnv):
 
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP}
 
-    def __init__(self, num_envs=1, selectors="sinusoidal", scales=1.0, inertia=None, integrator=dy.DEFAULT_INTEGRATOR,
-                 finger: fg.Finger | None = None, damping=(0.0, 0.0, 0.0), stiffness=(0.0, 0.0, 0.0), init_noise=0.0,
-                 autoreset_mode=AutoresetMode.NEXT_STEP, threads=None, selector=None, scale=None, finger_options=None,
-                 observe_scale=False, failure_cost="paper", discount=0.99, gravity_compensation=False, render_mode=None,
-                 max_episode_steps=None, backend="aba", **variation):
-        self.num_envs, self.autoreset_mode = _checked(num_envs, render_mode, max_episode_steps, autoreset_mode)
+    def __init__(
+        self,
+        num_envs=1,
+        selectors="sinusoidal",
+        scales=1.0,
+        inertia=None,
+        integrator=dy.DEFAULT_INTEGRATOR,
+        finger: fg.Finger | None = None,
+        damping=(0.0, 0.0, 0.0),
+        stiffness=(0.0, 0.0, 0.0),
+        init_noise=0.0,
+        autoreset_mode=AutoresetMode.NEXT_STEP,
+        threads=None,
+        selector=None,
+        scale=None,
+        finger_options=None,
+        observe_scale=False,
+        failure_cost="paper",
+        discount=0.99,
+        gravity_compensation=False,
+        render_mode=None,
+        max_episode_steps=None,
+        backend="aba",
+        **variation,
+    ):
+        self.num_envs, self.autoreset_mode = _checked(
+            num_envs, render_mode, max_episode_steps, autoreset_mode
+        )
         self.render_mode = None
         self.failure_cost, self.discount = check_learnable(failure_cost, discount)
         self.gravity_compensation = bool(gravity_compensation)
@@ -72,18 +101,34 @@ class FingerTrajectoryVectorEnv(VectorEnv):
         selectors = selectors if selector is None else selector  # make_vec passes the single env's names
         scales = scales if scale is None else scale
         common = [va.VariationSpec(damping=damping, stiffness=stiffness, **variation)] * self.num_envs
-        self._specs = reconfigured(common, range(self.num_envs), {"scale": scales, "finger_options": finger_options})
+        self._specs = reconfigured(
+            common, range(self.num_envs), {"scale": scales, "finger_options": finger_options}
+        )
         centers = [spec.center() for spec in self._specs]  # the finger before the first reset
         self.finger = fg.PAPER_FINGER if finger is None else finger
-        self.dynamics = dy.BatchedDynamics(self.num_envs, self.finger, inertia, integrator, [c.scale for c in centers],
-                                           threads=threads, backend=backend)
+        self.dynamics = dy.BatchedDynamics(
+            self.num_envs,
+            self.finger,
+            inertia,
+            integrator,
+            [c.scale for c in centers],
+            threads=threads,
+            backend=backend,
+        )
         self.variations = [None] * self.num_envs
         self._apply(range(self.num_envs), centers)
         self.init_noise = nonnegative(init_noise, "init_noise")
         self.observe_scale = bool(observe_scale)
-        self._env_kwargs = dict(inertia=inertia, integrator=integrator, finger=self.finger, init_noise=init_noise,
-                                observe_scale=self.observe_scale, failure_cost=failure_cost, discount=discount,
-                                gravity_compensation=gravity_compensation)
+        self._env_kwargs = dict(
+            inertia=inertia,
+            integrator=integrator,
+            finger=self.finger,
+            init_noise=init_noise,
+            observe_scale=self.observe_scale,
+            failure_cost=failure_cost,
+            discount=discount,
+            gravity_compensation=gravity_compensation,
+        )
         self.single_action_space = spaces.Box(-1.0, 1.0, (3,), dtype=np.float32)
         self.single_observation_space = observation_space(self.observe_scale)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
@@ -117,7 +162,9 @@ class FingerTrajectoryVectorEnv(VectorEnv):
             if variation is self.variations[i]:
                 continue  # the same fixed finger again
             scales[i] = variation.scale
-            self.dynamics.set_finger(i, variation.mass_factors, variation.inertia_factors, variation.damping, variation.stiffness)
+            self.dynamics.set_finger(
+                i, variation.mass_factors, variation.inertia_factors, variation.damping, variation.stiffness
+            )
             self.variations[i] = variation
         resized = scales != self.dynamics.scales
         if resized.any():
@@ -138,7 +185,9 @@ class FingerTrajectoryVectorEnv(VectorEnv):
 
     def sub_env(self, i) -> FingerTrajectoryEnv:
         """A single env configured like finger i (for the env checker and for comparisons)."""
-        return FingerTrajectoryEnv(selector=self._selectors[i], **self._specs[i].given_options(), **self._env_kwargs)
+        return FingerTrajectoryEnv(
+            selector=self._selectors[i], **self._specs[i].given_options(), **self._env_kwargs
+        )
 
     def get_state(self):
         return self._q.copy(), self._v.copy()
@@ -146,7 +195,9 @@ class FingerTrajectoryVectorEnv(VectorEnv):
     def set_state(self, q, v, step_count=None):
         """Put the fingers at (q, v), each (N, 3), and with step_count (one or N whole numbers)
         at those steps of their episodes."""
-        self._q, self._v = check_state(np.reshape(q, (self.num_envs, 3)), np.reshape(v, (self.num_envs, 3)), (self.num_envs, 3))
+        self._q, self._v = check_state(
+            np.reshape(q, (self.num_envs, 3)), np.reshape(v, (self.num_envs, 3)), (self.num_envs, 3)
+        )
         if step_count is not None:
             counts = np.broadcast_to(np.asarray(step_count, dtype=object), (self.num_envs,))
             self._k = np.array([check_step_count(k) for k in counts], dtype=np.int64)
@@ -180,7 +231,9 @@ class FingerTrajectoryVectorEnv(VectorEnv):
             rng = self._rngs[i]
             drawn.append(self._specs[i].draw(rng))
             self._q[i] = start_state(rng, noise)
-            self._sensors[i] = None if drawn[-1].ideal_sensors else va.Sensors(drawn[-1], rng, self._q[i], np.zeros(3))
+            self._sensors[i] = (
+                None if drawn[-1].ideal_sensors else va.Sensors(drawn[-1], rng, self._q[i], np.zeros(3))
+            )
             self._sensed[i] = self._sensors[i] is not None
         resized |= self._apply(idx, drawn)
         self._v[idx] = 0.0
@@ -192,7 +245,9 @@ class FingerTrajectoryVectorEnv(VectorEnv):
         options = dict(options or {})
         unknown = set(options) - set(RESET_OPTIONS) - {"reset_mask", "finger_options"}
         if unknown:
-            raise FingerRLError(f"unknown reset options {sorted(unknown)}; use {', '.join(RESET_OPTIONS)}, finger_options, reset_mask")
+            raise FingerRLError(
+                f"unknown reset options {sorted(unknown)}; use {', '.join(RESET_OPTIONS)}, finger_options, reset_mask"
+            )
         if seed is not None or self._rngs is None:
             self._rngs = generators(seed, self.num_envs)
             self._np_random = self._rngs[0]
@@ -221,7 +276,9 @@ class FingerTrajectoryVectorEnv(VectorEnv):
         target = self._targets[np.arange(self.num_envs), k - 1]
         error = target - tip
         error_norm = np.hypot(error[:, 0], error[:, 1])
-        failure, excess_norm, reward = batch_reward(self._q, error_norm, active, self._k, self.failure_cost, self.discount)
+        failure, excess_norm, reward = batch_reward(
+            self._q, error_norm, active, self._k, self.failure_cost, self.discount
+        )
         terminated = failure.copy()
         truncated = (self._k >= tr.EPISODE_STEPS) & ~terminated & active
         t = self._k * tr.CONTROL_DT
@@ -247,12 +304,16 @@ class FingerTrajectoryVectorEnv(VectorEnv):
             final_obs = self._obs()
             info["final_obs"] = final_obs
             info["_final_obs"] = done
-            info["final_info"] = {key: value.copy() for key, value in info.items() if isinstance(value, np.ndarray)}
+            info["final_info"] = {
+                key: value.copy() for key, value in info.items() if isinstance(value, np.ndarray)
+            }
             self._reset_envs(np.flatnonzero(done))
         return self._obs(), reward, terminated, truncated, info
 
 
-FingerTrajectoryVectorEnv.__doc__ = __doc__  # the manual, as FingerTrajectoryEnv's (see the class's own above)
+FingerTrajectoryVectorEnv.__doc__ = (
+    __doc__  # the manual, as FingerTrajectoryEnv's (see the class's own above)
+)
 
 
 def generators(seed, n):
@@ -281,12 +342,19 @@ def per_finger(value, what, n):
     """One value for every one of n fingers, or a list of n values. A selector is one value
     when it is a name or a pair of numbers."""
     # (no np.ndim on lists: a list mixing names and weight pairs is ragged)
-    single = isinstance(value, (str, Path)) or not isinstance(value, (list, tuple, np.ndarray)) or (
-        isinstance(value, np.ndarray) and value.ndim == 0)
+    single = (
+        isinstance(value, (str, Path))
+        or not isinstance(value, (list, tuple, np.ndarray))
+        or (isinstance(value, np.ndarray) and value.ndim == 0)
+    )
     if what == "selector" and not single:
         # a list of n selectors is per finger even when it is also a (1000, 2) stream's shape
         # (1000 weight pairs for 1000 fingers); only an array of that shape is one stream
-        listed = isinstance(value, (list, tuple)) and len(value) == n and all(isinstance(v, (str, Path)) or np.ndim(v) > 0 for v in value)
+        listed = (
+            isinstance(value, (list, tuple))
+            and len(value) == n
+            and all(isinstance(v, (str, Path)) or np.ndim(v) > 0 for v in value)
+        )
         single = not listed and _one_selector(value)
     if single:
         return [value] * n
@@ -301,8 +369,11 @@ def with_finger_options(specs, idx, finger_options):
     specs = list(specs)
     if finger_options is None:
         return specs
-    if not isinstance(finger_options, (list, tuple)) or len(finger_options) != len(specs) or not all(
-            isinstance(d, dict) for d in finger_options):
+    if (
+        not isinstance(finger_options, (list, tuple))
+        or len(finger_options) != len(specs)
+        or not all(isinstance(d, dict) for d in finger_options)
+    ):
         raise va.VariationError(f"finger_options must be a list of {len(specs)} dicts of variation options")
     for i in idx:
         specs[i] = specs[i].with_options(**finger_options[i])
@@ -314,9 +385,13 @@ def _checked(num_envs, render_mode, max_episode_steps, autoreset_mode):
     if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
         raise FingerRLError(f"num_envs must be a whole number >= 1, got {num_envs!r}")
     if render_mode is not None:
-        raise FingerRLError(f"the batched env does not render (render_mode={render_mode!r}); render a sub_env(i)")
+        raise FingerRLError(
+            f"the batched env does not render (render_mode={render_mode!r}); render a sub_env(i)"
+        )
     if max_episode_steps not in (None, tr.EPISODE_STEPS):  # gymnasium.make_vec passes the spec's
-        raise FingerRLError(f"an episode is {tr.EPISODE_STEPS} steps; max_episode_steps={max_episode_steps!r} is not supported")
+        raise FingerRLError(
+            f"an episode is {tr.EPISODE_STEPS} steps; max_episode_steps={max_episode_steps!r} is not supported"
+        )
     try:
         mode = AutoresetMode(autoreset_mode)
     except ValueError:

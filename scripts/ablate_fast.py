@@ -22,9 +22,9 @@ import time
 from pathlib import Path
 
 from finger_rl.config import FAST, FAST_DEVIATIONS, PAPER
-from finger_rl.training.config import get
 from finger_rl.io import atomic_write_text
 from finger_rl.train import Trainer
+from finger_rl.training.config import get
 
 GROUPS = {"demonstrations": ("bc.episodes", "bc.noise", "bc.updates", "bc.weight", "bc.margin")}
 
@@ -51,8 +51,12 @@ def trial(overrides, seed, minutes):
         if not trainer.state.last_eval:
             trainer.evaluate()
         ev_ = trainer.state.last_eval
-        return {"seed": seed, "passed": trainer.state.threshold_wall_s is not None, "wall_s": round(time.perf_counter() - t0, 1),
-                **{f"{sel}_{k}": ev_[sel][k] for sel in ev_ for k in ("return", "steps", "waypoint_mm")}}
+        return {
+            "seed": seed,
+            "passed": trainer.state.threshold_wall_s is not None,
+            "wall_s": round(time.perf_counter() - t0, 1),
+            **{f"{sel}_{k}": ev_[sel][k] for sel in ev_ for k in ("return", "steps", "waypoint_mm")},
+        }
 
 
 def main(argv=None):
@@ -75,15 +79,20 @@ def main(argv=None):
         w = csv.DictWriter(fh, list(rows[0]))
         w.writeheader()
         w.writerows(rows)
-    lines = [f"RL budget per trial: {args.minutes:g} min; seeds {args.seeds}", "",
-             "| variant | passed | sinusoidal steps | linear steps | sinusoidal return | linear return | sinusoidal mm | linear mm |",
-             "|---|---|---|---|---|---|---|---|"]
+    lines = [
+        f"RL budget per trial: {args.minutes:g} min; seeds {args.seeds}",
+        "",
+        "| variant | passed | sinusoidal steps | linear steps | sinusoidal return | linear return | sinusoidal mm | linear mm |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for name in dict.fromkeys(r["variant"] for r in rows):
         rs = [r for r in rows if r["variant"] == name]
         col = lambda k, f: " / ".join(f.format(r[k]) for r in rs)
-        lines.append(f"| {name} | {sum(r['passed'] for r in rs)}/{len(rs)} | {col('sinusoidal_steps', '{}')} | {col('linear_steps', '{}')} | "
-                     f"{col('sinusoidal_return', '{:.0f}')} | {col('linear_return', '{:.0f}')} | {col('sinusoidal_waypoint_mm', '{:.2f}')} | "
-                     f"{col('linear_waypoint_mm', '{:.2f}')} |")
+        lines.append(
+            f"| {name} | {sum(r['passed'] for r in rs)}/{len(rs)} | {col('sinusoidal_steps', '{}')} | {col('linear_steps', '{}')} | "
+            f"{col('sinusoidal_return', '{:.0f}')} | {col('linear_return', '{:.0f}')} | {col('sinusoidal_waypoint_mm', '{:.2f}')} | "
+            f"{col('linear_waypoint_mm', '{:.2f}')} |"
+        )
     atomic_write_text(args.out / "ablation.md", "\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0

@@ -47,10 +47,16 @@ def main(argv=None):
     best = {"afresh": np.inf, "first": np.inf, "shared": np.inf}
     for r in range(args.rounds):
         beta = 2000.0 + r  # new settings each round: an empty table for `first`
-        best["afresh"] = min(best["afresh"], episode(ct.ComputedTorqueController("sinusoidal", beta=beta), obs, afresh=True))
+        best["afresh"] = min(
+            best["afresh"], episode(ct.ComputedTorqueController("sinusoidal", beta=beta), obs, afresh=True)
+        )
         best["first"] = min(best["first"], episode(ct.ComputedTorqueController("sinusoidal", beta=beta), obs))
-        best["shared"] = min(best["shared"], episode(ct.ComputedTorqueController("sinusoidal", scale=1.1, beta=beta), obs))
-    print(f"ComputedTorqueController, one call per step of a {tr.EPISODE_STEPS}-step episode (best of {args.rounds})")
+        best["shared"] = min(
+            best["shared"], episode(ct.ComputedTorqueController("sinusoidal", scale=1.1, beta=beta), obs)
+        )
+    print(
+        f"ComputedTorqueController, one call per step of a {tr.EPISODE_STEPS}-step episode (best of {args.rounds})"
+    )
     print(f"   {'':8} {'us/call':>8} {'/ shared':>9}")
     for name, sec in best.items():
         print(f"   {name:8} {sec * 1e6:8.1f} {sec / best['shared']:8.2f}x")

@@ -79,19 +79,47 @@ def c_loop_us(src_dir: Path, build: Path, obs, calls: int, repeats: int) -> floa
     (build / "loop.c").write_text(C_LOOP)
     exe = build / "loop"
     cc = cbuild.find_compiler()
-    subprocess.run([*cc, *cbuild.C_FLAGS, "-I", str(src_dir), str(build / "loop.c"), str(src_dir / SOURCE), "-o", str(exe), "-lm"],
-                   check=True, capture_output=True)
-    runs = [float(subprocess.run([str(exe), str(calls), *map(str, obs)], check=True, capture_output=True, text=True).stdout.split()[0])
-            for _ in range(repeats)]
+    subprocess.run(
+        [
+            *cc,
+            *cbuild.C_FLAGS,
+            "-I",
+            str(src_dir),
+            str(build / "loop.c"),
+            str(src_dir / SOURCE),
+            "-o",
+            str(exe),
+            "-lm",
+        ],
+        check=True,
+        capture_output=True,
+    )
+    runs = [
+        float(
+            subprocess.run(
+                [str(exe), str(calls), *map(str, obs)], check=True, capture_output=True, text=True
+            ).stdout.split()[0]
+        )
+        for _ in range(repeats)
+    ]
     return float(np.median(runs))
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("source", nargs="?", default="specialist", help="a run directory, checkpoint, policy file or shipped name (default specialist)")
+    parser.add_argument(
+        "source",
+        nargs="?",
+        default="specialist",
+        help="a run directory, checkpoint, policy file or shipped name (default specialist)",
+    )
     parser.add_argument("--calls", type=int, default=20_000, help="calls per repeat")
     parser.add_argument("--repeats", type=int, default=7, help="repeats; the median is reported")
-    parser.add_argument("--rollouts", action="store_true", help="also the closed-loop waypoint errors of float32 and int8 weights")
+    parser.add_argument(
+        "--rollouts",
+        action="store_true",
+        help="also the closed-loop waypoint errors of float32 and int8 weights",
+    )
     args = parser.parse_args(argv)
     if cbuild.find_compiler() is None:
         print("no C compiler ($CC or cc on PATH): nothing to time")
@@ -116,8 +144,10 @@ def main(argv=None) -> int:
         onnx = ex.export_policy(args.source, "onnx", tmp / "policy.onnx")
         obs1 = obs[None, :].copy()
         rows.append(("ONNX Runtime IOBinding", bound_session(ex.onnx_session(onnx.path, threads=1), obs1)))
-        print(f"policy: {result.network.kind}, obs dim {result.network.obs_dim}; one observation per call; "
-              f"median of {args.repeats} x {args.calls} calls")
+        print(
+            f"policy: {result.network.kind}, obs dim {result.network.obs_dim}; one observation per call; "
+            f"median of {args.repeats} x {args.calls} calls"
+        )
         print(f"{'backend':<40} {'us/call':>9} {'best':>8} {'/ ONNX RT':>10}")
         before = cpu_times()
         medians = time_interleaved(rows, obs1, args.calls, args.repeats)
@@ -127,12 +157,18 @@ def main(argv=None) -> int:
         for name, (median, best) in medians.items():
             print(f"{name:<40} {median:9.2f} {best:8.2f} {median / ort:9.2f}x")
         print(f"{'C float32 timing loop in C (-O2)':<40} {loop:9.2f} {'':>8} {loop / ort:9.2f}x")
-        for name in c_rows[:2]:  # float32, as exported (-O2, portable) and as serve builds it (-O3 -march=native)
+        for name in c_rows[
+            :2
+        ]:  # float32, as exported (-O2, portable) and as serve builds it (-O3 -march=native)
             ratio = medians[name][0] / ort
-            print(f"{name} / ONNX Runtime: {ratio:.2f} (goal <= {GOAL_RATIO:g}: {'met' if ratio <= GOAL_RATIO else 'not met'})")
+            print(
+                f"{name} / ONNX Runtime: {ratio:.2f} (goal <= {GOAL_RATIO:g}: {'met' if ratio <= GOAL_RATIO else 'not met'})"
+            )
         if before and after and after[1] > before[1]:
-            print(f"CPU steal during the runs: {100 * (after[0] - before[0]) / (after[1] - before[1]):.1f} %; "
-                  f"load average {Path('/proc/loadavg').read_text().split()[0]}")
+            print(
+                f"CPU steal during the runs: {100 * (after[0] - before[0]) / (after[1] - before[1]):.1f} %; "
+                f"load average {Path('/proc/loadavg').read_text().split()[0]}"
+            )
         ref = ex.load_exported(onnx.path)(obs1)[0]
         print(f"max |C float32 - ONNX| on this observation: {np.abs(rows[0][1](obs1) - ref).max():.2e} N m")
     if args.rollouts:
@@ -149,13 +185,16 @@ def closed_loop(source):
     actor = load_policy(source).actor
     net = nw.read_actor(actor, TORQUE_SCALE)
     for net in (net, nw.quantise_int8(net)):
+
         def policy(obs, net=net):
             return nw.torque(net, np.asarray(obs, np.float32)[None])[0] / TORQUE_SCALE
 
         for selector in ("sinusoidal", "linear"):
             ro = ev.rollout(policy, selector, 1.0)
             e = ev.waypoint_errors_mm(ro)
-            print(f"closed loop, {net.weights} weights, {selector}: {ro['steps']} steps, waypoint error {e.mean():.3f} +- {e.std():.3f} mm")
+            print(
+                f"closed loop, {net.weights} weights, {selector}: {ro['steps']} steps, waypoint error {e.mean():.3f} +- {e.std():.3f} mm"
+            )
 
 
 if __name__ == "__main__":

@@ -86,16 +86,21 @@ def compare_single():
             for _ in range(100):
                 fn()
             return 100
+
         return run100
 
     world = pin.Convention.WORLD
     python = dy.FingerDynamics()
     python.use_native(False)
     print(f"the C++ step (finger_rl.native_step): {native_step.status()}")
-    candidates = {"lean step (FingerDynamics.step)": repeat(lambda: dyn.step(q, v, tau)),
-                  "Python lean step": repeat(lambda: python.step(q, v, tau)),
-                  "generic numpy step (before)": repeat(lambda: dyn.generic_step(q, v, tau)),
-                  "floor: 8 pin.aba": repeat(lambda: [pin.aba(dyn.model, dyn.data, q, v, tau, world) for _ in range(8)])}
+    candidates = {
+        "lean step (FingerDynamics.step)": repeat(lambda: dyn.step(q, v, tau)),
+        "Python lean step": repeat(lambda: python.step(q, v, tau)),
+        "generic numpy step (before)": repeat(lambda: dyn.generic_step(q, v, tau)),
+        "floor: 8 pin.aba": repeat(
+            lambda: [pin.aba(dyn.model, dyn.data, q, v, tau, world) for _ in range(8)]
+        ),
+    }
     loaded = mujoco_finger.load()
     if loaded is not None:
         mujoco, model = loaded
@@ -104,6 +109,7 @@ def compare_single():
         def mj():
             data.qpos[:], data.qvel[:], data.qfrc_applied[:] = q, v, tau
             mujoco.mj_step(model, data, nstep=mujoco_finger.SUBSTEPS)
+
         candidates["MuJoCo RK4, 2 substeps"] = repeat(mj)
     else:
         print("(MuJoCo not installed: pip install -e '.[bench]'; its reference is skipped)")
@@ -115,7 +121,9 @@ def compare_single():
 
 
 def main():
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--quick", action="store_true", help="200-step episodes for the deviation study")
     args = parser.parse_args()
     steps = 200 if args.quick else 1000
@@ -127,11 +135,15 @@ def main():
     print(f"{'integrator':<10} {'us/step':>10} {'steps/s':>10}")
     per_step = {}
     for name in integrators:
-        per_step[name] = time_single(name, min_time=0.3 if name == "paper" else 0.5, max_steps=60 if name == "paper" else 20000)
+        per_step[name] = time_single(
+            name, min_time=0.3 if name == "paper" else 0.5, max_steps=60 if name == "paper" else 20000
+        )
         mark = "  <- default" if name == default else ""
         print(f"{name:<10} {per_step[name] * 1e6:10.1f} {1 / per_step[name]:10.0f}{mark}")
     rate = 1 / per_step[default]
-    print(f"target >= {SINGLE_TARGET} steps/s single: measured {rate:.0f} ({rate / SINGLE_TARGET:.2f}x target)")
+    print(
+        f"target >= {SINGLE_TARGET} steps/s single: measured {rate:.0f} ({rate / SINGLE_TARGET:.2f}x target)"
+    )
     compare_single()
 
     print(f"\n2) batched throughput (BatchedDynamics.step, {default!r}, pin.abaInParallel)")
@@ -140,8 +152,10 @@ def main():
     for n in (1, 64, 1024):
         batched[n], threads = time_batched(n)
         print(f"{n:6d} {threads:8d} {batched[n]:12.0f}")
-    print(f"target >= {BATCH_TARGET} env-steps/s at N = 1024: measured {batched[1024]:.0f} "
-          f"({batched[1024] / BATCH_TARGET:.2f}x target)")
+    print(
+        f"target >= {BATCH_TARGET} env-steps/s at N = 1024: measured {batched[1024]:.0f} "
+        f"({batched[1024] / BATCH_TARGET:.2f}x target)"
+    )
 
     print(f"\n3) max fingertip deviation from 'paper' over a {steps} ms episode (um), closed loop")
     print("   sequences from scripts/integrator_study.py: " + ", ".join(SEQUENCES))
@@ -150,7 +164,10 @@ def main():
     for name in integrators:
         if name == "paper":
             continue
-        devs = [float(np.linalg.norm(run(kind, name, steps)[0] - reference[kind], axis=1).max()) for kind in SEQUENCES]
+        devs = [
+            float(np.linalg.norm(run(kind, name, steps)[0] - reference[kind], axis=1).max())
+            for kind in SEQUENCES
+        ]
         ok = "yes" if max(devs) <= DEVIATION_TARGET else "no"
         mark = "  <- default" if name == default else ""
         print(f"{name:<10} " + " ".join(f"{d * 1e6:10.2e}" for d in devs) + f"   {ok}{mark}")

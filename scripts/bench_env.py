@@ -40,8 +40,7 @@ import pinocchio as pin
 
 from finger_rl import dynamics as dy
 from finger_rl import finger as fg
-from finger_rl import integrators
-from finger_rl import native_step
+from finger_rl import integrators, native_step
 from finger_rl import trajectory as tr
 from finger_rl.controllers import ComputedTorqueController
 from finger_rl.env import FingerTrajectoryEnv, failure_reward, range_excess, tracking_reward
@@ -70,7 +69,9 @@ class PreviousEnv(FingerTrajectoryEnv):
         def accel(qq, vv):
             return unit_aba(qq, vv, drive)
 
-        q, vs = integrators.rk4(accel, q, vs, h, dyn._substeps)  # then as now: RK4 on numpy arrays through closures
+        q, vs = integrators.rk4(
+            accel, q, vs, h, dyn._substeps
+        )  # then as now: RK4 on numpy arrays through closures
         return q, vs / k.sqrt_s
 
     def step(self, action):
@@ -78,7 +79,9 @@ class PreviousEnv(FingerTrajectoryEnv):
         if a.shape != (3,) or not np.all(np.isfinite(a)):
             raise ValueError("bad action")
         tau = fg.EFFORT_LIMIT * a
-        self._q, self._v = self._previous_dynamics_step(np.asarray(self._q, float), np.asarray(self._v, float), tau)
+        self._q, self._v = self._previous_dynamics_step(
+            np.asarray(self._q, float), np.asarray(self._v, float), tau
+        )
         self._k += 1
         k, q = self._k, self._q
         tip = fg.fingertip(q, self.dynamics.lengths)
@@ -94,10 +97,19 @@ class PreviousEnv(FingerTrajectoryEnv):
             excess_norm = 0.0
             reward = float(tracking_reward(error_norm))
         truncated = (k >= tr.EPISODE_STEPS) and not failure
-        info = {"time": k * tr.CONTROL_DT, "fingertip": tip, "target": target.copy(), "error": error_norm,
-                "error_vector": error, "desired_angles": self._desired[k - 1].copy(), "torque": tau, "failure": failure,
-                "range_excess": excess_norm, "reward_tracking": 0.0 if failure else reward,
-                "reward_failure": reward if failure else 0.0}
+        info = {
+            "time": k * tr.CONTROL_DT,
+            "fingertip": tip,
+            "target": target.copy(),
+            "error": error_norm,
+            "error_vector": error,
+            "desired_angles": self._desired[k - 1].copy(),
+            "torque": tau,
+            "failure": failure,
+            "range_excess": excess_norm,
+            "reward_tracking": 0.0 if failure else reward,
+            "reward_failure": reward if failure else 0.0,
+        }
         obs = np.concatenate([self._stream[min(k, tr.EPISODE_STEPS - 1)], self._q, self._v])
         return obs, reward, failure, truncated, info
 
@@ -141,7 +153,7 @@ def paired_ratio(slow, fast, pairs: int, block_s: float) -> tuple:
     ratios = []
     for i in range(pairs):
         sec = {}
-        for name, fn in ((("slow", slow), ("fast", fast)) if i % 2 == 0 else (("fast", fast), ("slow", slow))):
+        for name, fn in (("slow", slow), ("fast", fast)) if i % 2 == 0 else (("fast", fast), ("slow", slow)):
             sec[name] = seconds_per_call(fn, block_s)
         ratios.append(sec["slow"] / sec["fast"])
     return statistics.median(ratios), min(ratios), max(ratios)
@@ -162,13 +174,17 @@ def env_runner(env, actions):
                 state["episodes"] += 1
         state["steps"] += 100
         return 100
+
     run.state = state
     return run
 
 
 def check_previous(actions) -> float:
     """Largest difference of observation and reward between PreviousEnv and the env's step."""
-    new, old = FingerTrajectoryEnv(selector="sinusoidal", scale=1.1), PreviousEnv(selector="sinusoidal", scale=1.1)
+    new, old = (
+        FingerTrajectoryEnv(selector="sinusoidal", scale=1.1),
+        PreviousEnv(selector="sinusoidal", scale=1.1),
+    )
     new.reset()
     old.reset()
     worst = 0.0
@@ -195,12 +211,21 @@ def split(actions, rounds=5, block_s=0.3):
         for _ in range(100):
             if state["k"] % len(torques) == 0:  # the replayed episode starts again from rest
                 state["q"], state["v"] = list(fg.REST), [0.0, 0.0, 0.0]
-            state["q"], state["v"] = dyn.step_floats(state["q"], state["v"], torques[state["k"] % len(torques)])
+            state["q"], state["v"] = dyn.step_floats(
+                state["q"], state["v"], torques[state["k"] % len(torques)]
+            )
             state["k"] += 1
         return 100
 
-    best = best_of({"env.step": env_runner(env, actions), "its step_floats": dynamics_only, "8 pin.aba (Python)": aba_floor(dyn)},
-                   rounds, block_s)
+    best = best_of(
+        {
+            "env.step": env_runner(env, actions),
+            "its step_floats": dynamics_only,
+            "8 pin.aba (Python)": aba_floor(dyn),
+        },
+        rounds,
+        block_s,
+    )
     print(f"\n   split of one step, us (best of {rounds} interleaved blocks of {block_s:g} s):")
     for name, sec in best.items():
         print(f"   {name:>18} {sec * 1e6:7.1f}  ({sec / best['env.step']:.0%} of the step)")
@@ -215,27 +240,41 @@ def aba_floor(dyn):
             for _ in range(8):
                 pin.aba(dyn.model, dyn.data, q, v, tau, WORLD)
         return 100
+
     return floor
 
 
 def single(actions, rounds, block_s):
-    print("1) single env step (reward, observation and info included), default integrator", repr(dy.DEFAULT_INTEGRATOR))
+    print(
+        "1) single env step (reward, observation and info included), default integrator",
+        repr(dy.DEFAULT_INTEGRATOR),
+    )
     print(f"   the C++ step (finger_rl.native_step): {native_step.status()}")
-    print(f"   this step vs the previous one, same actions, scale 1.1: max |difference| {check_previous(actions):.1e}")
+    print(
+        f"   this step vs the previous one, same actions, scale 1.1: max |difference| {check_previous(actions):.1e}"
+    )
     dyn = dy.FingerDynamics()
-    q, v, tau = np.array([2.0, 0.5, 0.4]), np.array([1.0, -2.0, 3.0]), np.array([0.01, -0.005, 0.002])  # MuJoCo's state below
+    q, v, tau = (
+        np.array([2.0, 0.5, 0.4]),
+        np.array([1.0, -2.0, 3.0]),
+        np.array([0.01, -0.005, 0.002]),
+    )  # MuJoCo's state below
     python_env = FingerTrajectoryEnv(selector="sinusoidal")
     python_env.dynamics.use_native(False)
-    candidates = {"this env.step": env_runner(FingerTrajectoryEnv(selector="sinusoidal"), actions),
-                  "previous env.step": env_runner(PreviousEnv(selector="sinusoidal"), actions),
-                  "env.step on the Python step": env_runner(python_env, actions),
-                  "8 pin.aba from Python": aba_floor(dyn)}
+    candidates = {
+        "this env.step": env_runner(FingerTrajectoryEnv(selector="sinusoidal"), actions),
+        "previous env.step": env_runner(PreviousEnv(selector="sinusoidal"), actions),
+        "env.step on the Python step": env_runner(python_env, actions),
+        "8 pin.aba from Python": aba_floor(dyn),
+    }
     loaded = mujoco_finger.load()
     if loaded is not None:
         mujoco, model = loaded
         data = mujoco.MjData(model)
-        print(f"   MuJoCo {mujoco.__version__} on the same URDF: one control step differs by "
-              f"{mujoco_finger.check_agreement(mujoco, model, dyn, np.random.default_rng(0)):.1e} (rad, rad/s)")
+        print(
+            f"   MuJoCo {mujoco.__version__} on the same URDF: one control step differs by "
+            f"{mujoco_finger.check_agreement(mujoco, model, dyn, np.random.default_rng(0)):.1e} (rad, rad/s)"
+        )
 
         def mj():
             for _ in range(100):
@@ -243,19 +282,26 @@ def single(actions, rounds, block_s):
                 mujoco.mj_step(model, data, nstep=mujoco_finger.SUBSTEPS)
             data.qpos[:], data.qvel[:] = q, v
             return 100
+
         candidates["MuJoCo RK4, 2 substeps"] = mj
     else:
         print("   (MuJoCo not installed: pip install -e '.[bench]'; its reference is skipped)")
     options = {
         "stream 'swing'": dict(selector="swing"),
-        "mass/inertia factors + damping": dict(mass_factors=(1, 1, 1.2), inertia_factors=(0.9, 1, 1), damping="physiological"),
+        "mass/inertia factors + damping": dict(
+            mass_factors=(1, 1, 1.2), inertia_factors=(0.9, 1, 1), damping="physiological"
+        ),
         "ranges drawn at reset": dict(mass_factors=(0.8, 1.2), scale=(0.9, 1.25)),
-        "noise 1 mrad + 1-step delays": dict(angle_noise=1e-3, velocity_noise=1e-2, observation_delay=1, action_delay=1),
+        "noise 1 mrad + 1-step delays": dict(
+            angle_noise=1e-3, velocity_noise=1e-2, observation_delay=1, action_delay=1
+        ),
         "observe_scale": dict(observe_scale=True),
         "learnable variant": dict(failure_cost="steps_left", gravity_compensation=True),
     }
     for name, kwargs in options.items():
-        candidates["  with " + name] = env_runner(FingerTrajectoryEnv(**{"selector": "sinusoidal", **kwargs}), actions)
+        candidates["  with " + name] = env_runner(
+            FingerTrajectoryEnv(**{"selector": "sinusoidal", **kwargs}), actions
+        )
     reset_env = FingerTrajectoryEnv(selector="sinusoidal")
     reset_env.reset(seed=0)
 
@@ -263,6 +309,7 @@ def single(actions, rounds, block_s):
         for _ in range(20):
             reset_env.reset()
         return 20
+
     candidates["env.reset() (default)"] = resets
     best = best_of(candidates, rounds, block_s)
     this = best["this env.step"]
@@ -271,32 +318,52 @@ def single(actions, rounds, block_s):
         state = getattr(candidates[name], "state", None)
         per_episode = f"{state['steps'] / state['episodes']:14.0f}" if state else ""
         print(f"   {name:<36} {sec * 1e6:9.1f} {1 / sec:9.0f} {sec / this:9.2f}x {per_episode}")
-    print("   (the replayed actions are open loop: a changed finger leaves the range sooner, and its resets count)")
-    median, low, high = paired_ratio(candidates["previous env.step"], candidates["this env.step"], 6 * rounds, block_s / 3)
-    print(f"\n   goal >= 4x the previous step: {best['previous env.step'] / this:.2f}x (best of each); "
-          f"{median:.2f}x (median of {6 * rounds} back-to-back pairs, range {low:.2f}-{high:.2f}x)")
+    print(
+        "   (the replayed actions are open loop: a changed finger leaves the range sooner, and its resets count)"
+    )
+    median, low, high = paired_ratio(
+        candidates["previous env.step"], candidates["this env.step"], 6 * rounds, block_s / 3
+    )
+    print(
+        f"\n   goal >= 4x the previous step: {best['previous env.step'] / this:.2f}x (best of each); "
+        f"{median:.2f}x (median of {6 * rounds} back-to-back pairs, range {low:.2f}-{high:.2f}x)"
+    )
     if "MuJoCo RK4, 2 substeps" in best:
         print(f"   goal >= 0.5x MuJoCo RK4-2:     {best['MuJoCo RK4, 2 substeps'] / this:.2f}x")
-    print(f"   the Python step's floor (8 pin.aba from Python) is {best['8 pin.aba from Python'] / this:.2f}x this step's time;"
-          f" the env on the Python step {best['env.step on the Python step'] / this:.2f}x")
+    print(
+        f"   the Python step's floor (8 pin.aba from Python) is {best['8 pin.aba from Python'] / this:.2f}x this step's time;"
+        f" the env on the Python step {best['env.step on the Python step'] / this:.2f}x"
+    )
 
 
 def batched(actions, sizes, rounds, block_s):
     print("\n2) batched env step, env-steps/s (thousands)")
     loaded = mujoco_finger.load()
-    header = (f"   {'N':>5} {'1 thread':>9} {'2 threads':>10} {'default':>8} ({'thr':>3}) {'floor':>8} {'mj.rollout':>10} "
-              f"{'default/1thr':>12} {'/rollout':>9} {'own masses':>10} {'lagrange':>9} {'lg/rollout':>10} {'C++/numpy':>9}")
+    header = (
+        f"   {'N':>5} {'1 thread':>9} {'2 threads':>10} {'default':>8} ({'thr':>3}) {'floor':>8} {'mj.rollout':>10} "
+        f"{'default/1thr':>12} {'/rollout':>9} {'own masses':>10} {'lagrange':>9} {'lg/rollout':>10} {'C++/numpy':>9}"
+    )
     print(header)
     for n in sizes:
         rng = np.random.default_rng(0)
         selectors = [("sinusoidal", "linear", "M2575", "M5050", "M7525")[i % 5] for i in range(n)]
         scales = rng.uniform(0.9, 1.25, n)
         batch = np.repeat(actions[:, None, :], n, axis=1)
-        envs = {t: FingerTrajectoryVectorEnv(num_envs=n, selectors=selectors, scales=scales, threads=t) for t in (1, 2, None)}
+        envs = {
+            t: FingerTrajectoryVectorEnv(num_envs=n, selectors=selectors, scales=scales, threads=t)
+            for t in (1, 2, None)
+        }
         # every finger with its own masses and inertias, drawn at each reset (forest models)
-        envs["own"] = FingerTrajectoryVectorEnv(num_envs=n, selectors=selectors, scales=scales, mass_factors=(0.8, 1.2),
-                                                inertia_factors=(0.8, 1.2))
-        envs["lagrange"] = FingerTrajectoryVectorEnv(num_envs=n, selectors=selectors, scales=scales, backend="lagrange")
+        envs["own"] = FingerTrajectoryVectorEnv(
+            num_envs=n,
+            selectors=selectors,
+            scales=scales,
+            mass_factors=(0.8, 1.2),
+            inertia_factors=(0.8, 1.2),
+        )
+        envs["lagrange"] = FingerTrajectoryVectorEnv(
+            num_envs=n, selectors=selectors, scales=scales, backend="lagrange"
+        )
         # the default's step without the C++ step: numpy around pin.abaInParallel (the same numbers)
         envs["numpy"] = FingerTrajectoryVectorEnv(num_envs=n, selectors=selectors, scales=scales, threads=1)
         envs["numpy"].dynamics.use_native(False)
@@ -310,6 +377,7 @@ def batched(actions, sizes, rounds, block_s):
                     venv.step(batch[state["k"] % len(batch)])
                     state["k"] += 1
                 return 5 * n
+
             return run
 
         candidates = {t: runner(venv) for t, venv in envs.items()}
@@ -321,24 +389,39 @@ def batched(actions, sizes, rounds, block_s):
             for _ in range(8):
                 pin.abaInParallel(1, pool, qT, vT, tT)
             return n
+
         candidates["floor"] = floor
         if loaded is not None:
             candidates["rollout"] = rollout_runner(*loaded, n, actions)
-        two = candidates.pop(2)  # 2 threads last: their OpenMP threads spin and slow whatever runs beside them
+        two = candidates.pop(
+            2
+        )  # 2 threads last: their OpenMP threads spin and slow whatever runs beside them
         best = best_of(candidates, rounds, block_s)
         best.update(best_of({2: two}, rounds, block_s))
         rate = {key: 1e-3 / sec for key, sec in best.items()}
         mj = f"{rate['rollout']:10.1f}" if "rollout" in rate else f"{'-':>10}"
         vs_mj = f"{rate[None] / rate['rollout']:8.2f}x" if "rollout" in rate else f"{'-':>9}"
         lg_mj = f"{rate['lagrange'] / rate['rollout']:9.2f}x" if "rollout" in rate else f"{'-':>10}"
-        print(f"   {n:5d} {rate[1]:9.1f} {rate[2]:10.1f} {rate[None]:8.1f} ({envs[None].dynamics.threads:3d}) {rate['floor']:8.1f} "
-              f"{mj} {rate[None] / rate[1]:11.2f}x {vs_mj} {rate['own'] / rate[None]:9.2f}x {rate['lagrange']:9.1f} {lg_mj} "
-              f"{rate[1] / rate['numpy']:8.2f}x")
-    print("   goals: default/1thr >= 1 at every N (within timing noise); /rollout >= 3 at N = 1024 (lg/rollout: with backend=\"lagrange\")")
-    print("   own masses: the default env with mass and inertia factors drawn per finger, U(0.8, 1.2), against nominal")
-    print("   C++/numpy: the 1-thread env on the C++ step (finger_rl.native_step, one call for all N) against its numpy")
-    print("   and abaInParallel step (use_native(False)), which gives the same numbers; '1 thread', 'default' (at 1")
-    print("   thread) and 'own masses' run on the C++ step where it is built, '2 threads' and 'floor' on abaInParallel")
+        print(
+            f"   {n:5d} {rate[1]:9.1f} {rate[2]:10.1f} {rate[None]:8.1f} ({envs[None].dynamics.threads:3d}) {rate['floor']:8.1f} "
+            f"{mj} {rate[None] / rate[1]:11.2f}x {vs_mj} {rate['own'] / rate[None]:9.2f}x {rate['lagrange']:9.1f} {lg_mj} "
+            f"{rate[1] / rate['numpy']:8.2f}x"
+        )
+    print(
+        '   goals: default/1thr >= 1 at every N (within timing noise); /rollout >= 3 at N = 1024 (lg/rollout: with backend="lagrange")'
+    )
+    print(
+        "   own masses: the default env with mass and inertia factors drawn per finger, U(0.8, 1.2), against nominal"
+    )
+    print(
+        "   C++/numpy: the 1-thread env on the C++ step (finger_rl.native_step, one call for all N) against its numpy"
+    )
+    print(
+        "   and abaInParallel step (use_native(False)), which gives the same numbers; '1 thread', 'default' (at 1"
+    )
+    print(
+        "   thread) and 'own masses' run on the C++ step where it is built, '2 threads' and 'floor' on abaInParallel"
+    )
 
 
 def rollout_runner(mujoco, model, n, actions, steps=50):
@@ -357,13 +440,18 @@ def rollout_runner(mujoco, model, n, actions, steps=50):
     def run():
         rollout.rollout(model, data, state0, control, control_spec=spec)
         return n * steps
+
     return run
 
 
 def main():
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--quick", action="store_true", help="fewer, shorter rounds and N up to 64")
-    parser.add_argument("--batched", type=int, nargs="+", metavar="N", help="only the batched table, at these N")
+    parser.add_argument(
+        "--batched", type=int, nargs="+", metavar="N", help="only the batched table, at these N"
+    )
     parser.add_argument("--split", action="store_true", help="only where one single-env step's time goes")
     args = parser.parse_args()
     actions = recorded_actions()

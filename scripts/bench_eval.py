@@ -55,18 +55,26 @@ def line(what, together_s, alone_s, agree):
 
 def agreement(pairs) -> str:
     """pairs: (together, alone) of waypoint errors (mm, NaN past a failure) and end steps."""
-    d = np.concatenate([np.abs(np.asarray(a, float) - np.asarray(b, float)).ravel() for (a, _), (b, _) in pairs] or [np.zeros(0)])
+    d = np.concatenate(
+        [np.abs(np.asarray(a, float) - np.asarray(b, float)).ravel() for (a, _), (b, _) in pairs]
+        or [np.zeros(0)]
+    )
     diff = float(d[np.isfinite(d)].max(initial=0.0))  # NaN: no waypoint reached in either
     same = all(sa == sb for (_, sa), (_, sb) in pairs)
     return f"max diff {diff:.1e} mm over {len(pairs)} episodes, same end steps: {'yes' if same else 'NO'}"
 
 
 def evaluation(policy, name):
-    episodes = ([(sel, s) for s in fg.PAPER_SCALES for sel in ev.PAPER_SELECTORS] + [(mix, 1.0) for mix in ev.MIXTURES])
+    episodes = [(sel, s) for s in fg.PAPER_SCALES for sel in ev.PAPER_SELECTORS] + [
+        (mix, 1.0) for mix in ev.MIXTURES
+    ]
     together_s, together = timed(lambda: ev.rollouts(policy, episodes))
     alone_s, alone = timed(lambda: [ev.rollout(policy, *e) for e in episodes])
     full_s, _ = timed(lambda: ev.evaluate_policy(policy))
-    pairs = [((ev.waypoint_errors_mm(a), a["steps"]), (ev.waypoint_errors_mm(b), b["steps"])) for a, b in zip(together, alone)]
+    pairs = [
+        ((ev.waypoint_errors_mm(a), a["steps"]), (ev.waypoint_errors_mm(b), b["steps"]))
+        for a, b in zip(together, alone)
+    ]
     line(f"evaluate, {name} ({len(episodes)} episodes)", together_s, alone_s, agreement(pairs))
     print(f"{'':<4}(evaluate_policy, metrics included: {full_s:.2f} s)")
 
@@ -79,13 +87,20 @@ def robustness(policy, specialist):
     rows = rb.cases()
     together_s, table = timed(lambda: rb.robustness_table(policy))
     alone_s, alone = timed(lambda: [rb.robustness_table(policy, rows=[row])[0] for row in rows])
-    pairs = [((t[who]["mean_mm"], t[who]["failure_step"]), (a[who]["mean_mm"], a[who]["failure_step"]))
-             for row, t, a in zip(rows, table, alone) if _noise_free(row["spec"]) for who in ("policy", "reference")]
+    pairs = [
+        ((t[who]["mean_mm"], t[who]["failure_step"]), (a[who]["mean_mm"], a[who]["failure_step"]))
+        for row, t, a in zip(rows, table, alone)
+        if _noise_free(row["spec"])
+        for who in ("policy", "reference")
+    ]
     line(f"robustness table ({len(rows)} rows x policy, reference)", together_s, alone_s, agreement(pairs))
     paper = [r["spec"] for r in rows if r["group"] == "paper"]
     s_together, got = timed(lambda: rd.run(paper, rb.batch_controller(specialist)))
     s_alone, one = timed(lambda: [rd.run([c], rb.batch_controller(specialist))[0] for c in paper])
-    pairs = [((g["waypoint_errors_mm"], g["failure_step"]), (o["waypoint_errors_mm"], o["failure_step"])) for g, o in zip(got, one)]
+    pairs = [
+        ((g["waypoint_errors_mm"], g["failure_step"]), (o["waypoint_errors_mm"], o["failure_step"]))
+        for g, o in zip(got, one)
+    ]
     line(f"  + the specialist on the {len(paper)} paper rows", s_together, s_alone, agreement(pairs))
     return together_s + s_together, alone_s + s_alone
 
@@ -95,28 +110,52 @@ def clone_checks(policy, specialist):
     student = lambda: BatchedStudent(policy.actor, *policy.reference)  # noqa: E731
     together_s, got = timed(lambda: rd.run(cases, student(), seed=im.VALIDATION_SEED))
     alone_s, one = timed(lambda: [rd.run([c], student(), seed=im.VALIDATION_SEED)[0] for c in cases])
-    pairs = [((g["waypoint_errors_mm"], g["failure_step"]), (o["waypoint_errors_mm"], o["failure_step"]))
-             for c, g, o in zip(cases, got, one) if _noise_free(c)]
+    pairs = [
+        ((g["waypoint_errors_mm"], g["failure_step"]), (o["waypoint_errors_mm"], o["failure_step"]))
+        for c, g, o in zip(cases, got, one)
+        if _noise_free(c)
+    ]
     line(f"generalist clone check ({len(cases)} fingers)", together_s, alone_s, agreement(pairs))
     scales = load_config(ROOT / "configs" / "all_scales.toml").eval_scales
     act = lambda obs, s: specialist(obs, s)  # noqa: E731  (the evaluator's agent.act on network_input)
     together_s2, res = timed(lambda: ev.batched_check(act, scales))
-    alone_s2, one = timed(lambda: {(sel, s): ev.batched_check(act, (s,), selectors=(sel,))[sel] for sel in ev.PAPER_SELECTORS for s in scales})
-    pairs = [((res[sel]["by_scale"][f"{s:g}"]["waypoint_mm"], res[sel]["by_scale"][f"{s:g}"]["steps"]), (r["waypoint_mm"], r["steps"]))
-             for (sel, s), r in one.items()]
+    alone_s2, one = timed(
+        lambda: {
+            (sel, s): ev.batched_check(act, (s,), selectors=(sel,))[sel]
+            for sel in ev.PAPER_SELECTORS
+            for s in scales
+        }
+    )
+    pairs = [
+        (
+            (res[sel]["by_scale"][f"{s:g}"]["waypoint_mm"], res[sel]["by_scale"][f"{s:g}"]["steps"]),
+            (r["waypoint_mm"], r["steps"]),
+        )
+        for (sel, s), r in one.items()
+    ]
     line(f"specialist training check ({len(pairs)} episodes)", together_s2, alone_s2, agreement(pairs))
     return together_s + together_s2, alone_s + alone_s2
 
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--skip-robustness", action="store_true", help="leave out the robustness table (about a minute one by one)")
+    p.add_argument(
+        "--skip-robustness",
+        action="store_true",
+        help="leave out the robustness table (about a minute one by one)",
+    )
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     generalist, specialist = load_policy("pretrained"), load_policy("specialist")
-    ev.rollouts(specialist, [("sinusoidal", s) for s in fg.PAPER_SCALES])  # warm-up: the models of each scale are cached
-    print(f"load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}, torch threads {torch.get_num_threads()}")
-    print(f"{'':<46} {'batched':>8} {'one by one':>9} {'ratio':>8}  agreement (episodes without sensor noise)")
+    ev.rollouts(
+        specialist, [("sinusoidal", s) for s in fg.PAPER_SCALES]
+    )  # warm-up: the models of each scale are cached
+    print(
+        f"load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}, torch threads {torch.get_num_threads()}"
+    )
+    print(
+        f"{'':<46} {'batched':>8} {'one by one':>9} {'ratio':>8}  agreement (episodes without sensor noise)"
+    )
     evaluation(generalist, "generalist (--pretrained)")
     evaluation(specialist, "specialist")
     if not args.skip_robustness:

@@ -32,7 +32,9 @@ def run(control, steps):
     out = np.empty((steps, 3))
     start = time.perf_counter()
     for k in range(steps):
-        out[k] = control.torque(fg.REST + 1e-3 * np.sin(k), np.full(3, 1e-3 * np.cos(k)), (0.5, 0.5), (k % 999) * 1e-3)
+        out[k] = control.torque(
+            fg.REST + 1e-3 * np.sin(k), np.full(3, 1e-3 * np.cos(k)), (0.5, 0.5), (k % 999) * 1e-3
+        )
     return (time.perf_counter() - start) / steps * 1e6, out
 
 
@@ -43,12 +45,17 @@ def main(argv=None):
     ap.add_argument("--backend", default="c")
     args = ap.parse_args(argv)
     backend, policy, note = backends.make_backend("pretrained", args.backend)
-    c_backend = backend if backend.controller_library is not None else backends.make_backend("pretrained", "c")[0]
+    c_backend = (
+        backend if backend.controller_library is not None else backends.make_backend("pretrained", "c")[0]
+    )
     whole_c = ts.generalist_control(c_backend, load_policy("pretrained"), 1.0)
     arrays = load_policy("pretrained")
     arrays.lean = False
-    controls = {"arrays (N = 1)": ts.GeneralistControl(backend, arrays, 1.0), "lean": ts.GeneralistControl(backend, policy, 1.0),
-                "whole step in C": whole_c}
+    controls = {
+        "arrays (N = 1)": ts.GeneralistControl(backend, arrays, 1.0),
+        "lean": ts.GeneralistControl(backend, policy, 1.0),
+        "whole step in C": whole_c,
+    }
     times = {name: [] for name in controls}
     worst = {"arrays (N = 1)": 0.0, "whole step in C": 0.0}
     for _ in range(args.repeats + 1):  # the first is a warm-up
@@ -59,7 +66,9 @@ def main(argv=None):
         for name in worst:
             worst[name] = max(worst[name], float(np.abs(torques[name] - torques["lean"]).max()))
     med = {name: statistics.median(t[1:]) for name, t in times.items()}
-    print(f"backend {backend.name}{' (' + note + ')' if note else ''}; {args.steps} steps x {args.repeats} repeats, median")
+    print(
+        f"backend {backend.name}{' (' + note + ')' if note else ''}; {args.steps} steps x {args.repeats} repeats, median"
+    )
     for name, us in med.items():
         print(f"  {name:16s} {us:8.1f} us per step, {us / med['arrays (N = 1)']:6.3f} x the arrays'")
     for name, diff in worst.items():

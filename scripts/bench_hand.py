@@ -32,6 +32,7 @@ def _best(fn, steps, repeats):
 
 def _stepper(env, q, action, batched):
     """Step `env` with `action`, put back to the mid-range pose q every 900 steps (no episode ends)."""
+
     def run(steps):
         for k in range(steps):
             if k % 900 == 0:
@@ -41,6 +42,7 @@ def _stepper(env, q, action, batched):
                 else:
                     env.set_state(q, np.zeros_like(q))
             env.step(action)
+
     return run
 
 
@@ -55,10 +57,28 @@ def main():
     finger = _best(_stepper(FingerTrajectoryEnv(), mid_finger, np.zeros(3), False), args.steps, args.repeats)
     hand = _best(_stepper(HandTrajectoryEnv(), mid_hand, np.zeros(an.NQ), False), args.steps, args.repeats)
     n = args.batch
-    fvec = _best(_stepper(FingerTrajectoryVectorEnv(n, threads=1), mid_finger, np.zeros((n, 3)), True), args.steps // 5, args.repeats) / n
-    hvec = _best(_stepper(HandTrajectoryVectorEnv(n), mid_hand, np.zeros((n, an.NQ)), True), args.steps // 5, args.repeats) / n
-    print(f"single env step: hand / finger = {hand / finger:.2f}x  (hand {hand:.1f} us, finger {finger:.1f} us; goal <= 3x)")
-    print(f"batched, {n} at once, per env: hand / finger = {hvec / fvec:.2f}x  (hand {hvec:.1f} us, finger {fvec:.1f} us)")
+    fvec = (
+        _best(
+            _stepper(FingerTrajectoryVectorEnv(n, threads=1), mid_finger, np.zeros((n, 3)), True),
+            args.steps // 5,
+            args.repeats,
+        )
+        / n
+    )
+    hvec = (
+        _best(
+            _stepper(HandTrajectoryVectorEnv(n), mid_hand, np.zeros((n, an.NQ)), True),
+            args.steps // 5,
+            args.repeats,
+        )
+        / n
+    )
+    print(
+        f"single env step: hand / finger = {hand / finger:.2f}x  (hand {hand:.1f} us, finger {finger:.1f} us; goal <= 3x)"
+    )
+    print(
+        f"batched, {n} at once, per env: hand / finger = {hvec / fvec:.2f}x  (hand {hvec:.1f} us, finger {fvec:.1f} us)"
+    )
 
 
 if __name__ == "__main__":

@@ -80,13 +80,25 @@ def fresh_policy_file(folder: Path) -> Path:
     torch.manual_seed(0)
     config = load_config("fast")
     path = folder / "fresh-policy.pt"
-    torch.save({"format": "finger_rl/policy-v1", "actor": make_actor(config).state_dict(), "config": config.to_dict()}, path)
+    torch.save(
+        {
+            "format": "finger_rl/policy-v1",
+            "actor": make_actor(config).state_dict(),
+            "config": config.to_dict(),
+        },
+        path,
+    )
     return path
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("source", nargs="?", default=None, help="a run directory, checkpoint, policy file or 'pretrained' (default: a fresh fast-config actor)")
+    parser.add_argument(
+        "source",
+        nargs="?",
+        default=None,
+        help="a run directory, checkpoint, policy file or 'pretrained' (default: a fresh fast-config actor)",
+    )
     parser.add_argument("--calls", type=int, default=20_000, help="calls per repeat")
     parser.add_argument("--repeats", type=int, default=7, help="repeats; the median is reported")
     args = parser.parse_args(argv)
@@ -97,7 +109,9 @@ def main(argv=None) -> int:
         source = args.source or fresh_policy_file(tmp)
         policy = load_policy(source)
         with_scale = bool(getattr(policy, "observe_scale", False))
-        obs = ex.check_observations(8, with_scale=with_scale)[3:4]  # one observation, (1, 8) float32 ((1, 9) with the scale)
+        obs = ex.check_observations(8, with_scale=with_scale)[
+            3:4
+        ]  # one observation, (1, 8) float32 ((1, 9) with the scale)
         module = ex.TorquePolicy(policy.actor).eval()
         folded = ex.FoldedTorquePolicy(policy.actor).eval()
 
@@ -105,16 +119,22 @@ def main(argv=None) -> int:
             def run(x):
                 with torch.inference_mode():
                     return m(torch.from_numpy(x))
+
             return run
 
-        rows = [("eager torch (TorquePolicy)", eager(module)), ("eager torch (FoldedTorquePolicy)", eager(folded)),
-                ("Policy API (numpy, eager)", lambda x: policy(x[0, :8]))]
+        rows = [
+            ("eager torch (TorquePolicy)", eager(module)),
+            ("eager torch (FoldedTorquePolicy)", eager(folded)),
+            ("Policy API (numpy, eager)", lambda x: policy(x[0, :8])),
+        ]
         ts = ex.export_policy(source, "torchscript", tmp / "policy.pt")
         rows.append(("TorchScript (trace, frozen)", ex.load_exported(ts.path)))
         onnx_note = None
         try:
             onnx_path = ex.export_policy(source, "onnx", tmp / "policy.onnx")
-            rows.append((f"ONNX Runtime run() ({onnx_path.exporter})", ex.load_exported(onnx_path.path, threads=1)))
+            rows.append(
+                (f"ONNX Runtime run() ({onnx_path.exporter})", ex.load_exported(onnx_path.path, threads=1))
+            )
             rows.append((BOUND, bound_session(ex.onnx_session(onnx_path.path, threads=1), obs)))
             # the same network exported without folding (TorquePolicy as written): the reference
             # the folded export is measured against, in this process
@@ -124,9 +144,13 @@ def main(argv=None) -> int:
         except ex.ExportError as exc:
             onnx_note = str(exc)
 
-        print(f"policy: {policy.source}  |  torch {torch.__version__}, {torch.get_num_threads()} thread, "
-              f"python {platform.python_version()}, {platform.machine()}")
-        print(f"one {tuple(obs.shape)} float32 observation per call; median of {args.repeats} x {args.calls} calls; target {TARGET_US:g} us")
+        print(
+            f"policy: {policy.source}  |  torch {torch.__version__}, {torch.get_num_threads()} thread, "
+            f"python {platform.python_version()}, {platform.machine()}"
+        )
+        print(
+            f"one {tuple(obs.shape)} float32 observation per call; median of {args.repeats} x {args.calls} calls; target {TARGET_US:g} us"
+        )
         print(f"{'backend':<34} {'us/action':>10} {'best':>8} {'/ target':>9}")
         before = cpu_times()
         medians = {}
@@ -136,9 +160,13 @@ def main(argv=None) -> int:
             print(f"{name:<34} {median:10.2f} {best:8.2f} {median / TARGET_US:8.2f}x")
         after = cpu_times()
         if before and after and after[1] > before[1]:
-            print(f"CPU steal during the runs: {100 * (after[0] - before[0]) / (after[1] - before[1]):.1f} % (time the hypervisor took; 0 on a dedicated machine)")
+            print(
+                f"CPU steal during the runs: {100 * (after[0] - before[0]) / (after[1] - before[1]):.1f} % (time the hypervisor took; 0 on a dedicated machine)"
+            )
         if UNFOLDED in medians:
-            print(f"folded / unfolded ONNX (IOBinding): {medians[BOUND] / medians[UNFOLDED]:.2f} (below 1: the folded export is faster)")
+            print(
+                f"folded / unfolded ONNX (IOBinding): {medians[BOUND] / medians[UNFOLDED]:.2f} (below 1: the folded export is faster)"
+            )
         if onnx_note:
             print(f"ONNX Runtime: skipped ({onnx_note})")
         reference = ex.TorquePolicy(policy.actor)(torch.from_numpy(obs)).detach().numpy()

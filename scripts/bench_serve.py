@@ -47,20 +47,50 @@ def free_port() -> int:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=60.0)
-    parser.add_argument("--rate-hz", type=float, default=50.0, help="datagrams per second (default 50, one per 20 ms)")
+    parser.add_argument(
+        "--rate-hz", type=float, default=50.0, help="datagrams per second (default 50, one per 20 ms)"
+    )
     parser.add_argument("--controller", choices=("computed-torque",), default=None)
     parser.add_argument("--backend", default="auto")
-    parser.add_argument("--policy", default="pretrained", help="the policy served: a shipped name (pretrained, specialist) or a path")
-    parser.add_argument("--no-realtime", action="store_true", help="pass --no-realtime to serve (no SCHED_FIFO)")
-    parser.add_argument("--spin-us", type=float, default=None, help="pass --spin-us to serve (1000: busy-wait the whole period)")
+    parser.add_argument(
+        "--policy",
+        default="pretrained",
+        help="the policy served: a shipped name (pretrained, specialist) or a path",
+    )
+    parser.add_argument(
+        "--no-realtime", action="store_true", help="pass --no-realtime to serve (no SCHED_FIFO)"
+    )
+    parser.add_argument(
+        "--spin-us",
+        type=float,
+        default=None,
+        help="pass --spin-us to serve (1000: busy-wait the whole period)",
+    )
     args = parser.parse_args(argv)
     port = free_port()
     with tempfile.TemporaryDirectory(prefix="bench-serve-") as tmp:
         log = Path(tmp) / "serve.csv"
-        what = ["--controller", args.controller] if args.controller else [args.policy, "--backend", args.backend]
-        cmd = [sys.executable, "-m", "finger_rl.cli", "serve", *what, "--udp-port", str(port), "--seconds", str(args.seconds),
-               "--log", str(log), "--quiet"] + (["--no-realtime"] if args.no_realtime else []) + \
-            ([] if args.spin_us is None else ["--spin-us", str(args.spin_us)])
+        what = (
+            ["--controller", args.controller] if args.controller else [args.policy, "--backend", args.backend]
+        )
+        cmd = (
+            [
+                sys.executable,
+                "-m",
+                "finger_rl.cli",
+                "serve",
+                *what,
+                "--udp-port",
+                str(port),
+                "--seconds",
+                str(args.seconds),
+                "--log",
+                str(log),
+                "--quiet",
+            ]
+            + (["--no-realtime"] if args.no_realtime else [])
+            + ([] if args.spin_us is None else ["--spin-us", str(args.spin_us)])
+        )
         child = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         first = child.stdout.readline()  # "serving ..." once the loop is about to start
         if not first.startswith("serving"):
@@ -85,21 +115,38 @@ def main(argv=None) -> int:
         s = json.loads((Path(tmp) / "serve.summary.json").read_text())
     steal = 100 * (after[0] - before[0]) / max(after[2] - before[2], 1)
     busy = 100 * (1 - (after[1] - before[1]) / max(after[2] - before[2], 1))
-    print(f"finger-rl serve, {s['controller']}, {s['steps']} steps; {sent} LibEMG datagrams sent at {args.rate_hz:g} Hz; realtime {first.split('(realtime ')[1].split(')')[0]}")
-    print(f"machine during the run: CPU steal {steal:.1f} %, all CPUs busy {busy:.0f} %, load average {load[0]:.2f} "
-          f"(1 min) on {os.cpu_count()} CPUs")
-    p, lat = s["period_us"], s["datagram_to_torque_us"] or {"p50": math.nan, "p99": math.nan, "max": math.nan, "n": 0}
+    print(
+        f"finger-rl serve, {s['controller']}, {s['steps']} steps; {sent} LibEMG datagrams sent at {args.rate_hz:g} Hz; realtime {first.split('(realtime ')[1].split(')')[0]}"
+    )
+    print(
+        f"machine during the run: CPU steal {steal:.1f} %, all CPUs busy {busy:.0f} %, load average {load[0]:.2f} "
+        f"(1 min) on {os.cpu_count()} CPUs"
+    )
+    p, lat = (
+        s["period_us"],
+        s["datagram_to_torque_us"] or {"p50": math.nan, "p99": math.nan, "max": math.nan, "n": 0},
+    )
     print("| figure | p50 | p99 | max |")
     print("|---|---|---|---|")
     print(f"| period (us) | {p['p50']:.0f} | {p['p99']:.0f} | {p['max']:.0f} |")
-    print(f"| datagram arrival to torque (us), {lat['n']} datagrams | {lat['p50']:.0f} | {lat['p99']:.0f} | {lat['max']:.0f} |")
+    print(
+        f"| datagram arrival to torque (us), {lat['n']} datagrams | {lat['p50']:.0f} | {lat['p99']:.0f} | {lat['max']:.0f} |"
+    )
     w, late = s["work_us"], s["wake_late_us"]
     print(f"| step work (us) | {w['p50']:.0f} | {w['p99']:.0f} | {w['max']:.0f} |")
     print(f"| wake-up after the deadline (us) | {late['p50']:.0f} | {late['p99']:.0f} | {late['max']:.0f} |")
-    print(f"missed deadlines: {s['missed_deadlines']} of {s['steps']} ({s['missed_pct']:.3f} %), schedule restarts {s['reanchors']}")
-    measured = {"p99 period (us)": p["p99"], "missed deadlines (%)": s["missed_pct"], "p99 datagram to torque (us)": lat["p99"]}
+    print(
+        f"missed deadlines: {s['missed_deadlines']} of {s['steps']} ({s['missed_pct']:.3f} %), schedule restarts {s['reanchors']}"
+    )
+    measured = {
+        "p99 period (us)": p["p99"],
+        "missed deadlines (%)": s["missed_pct"],
+        "p99 datagram to torque (us)": lat["p99"],
+    }
     for name, goal in GOALS.items():
-        print(f"{name}: {measured[name]:.3g} / goal {goal:g} = {measured[name] / goal:.2f} ({'met' if measured[name] <= goal else 'NOT met'})")
+        print(
+            f"{name}: {measured[name]:.3g} / goal {goal:g} = {measured[name] / goal:.2f} ({'met' if measured[name] <= goal else 'NOT met'})"
+        )
     print(f"datagrams: {s['datagrams']}; safe holds {s['safe_holds']}")
     return 0
 

@@ -36,7 +36,13 @@ def ray_startup():
     import ray
 
     t0 = time.perf_counter()
-    ray.init(address="local", num_cpus=WORKERS, include_dashboard=False, log_to_driver=False, logging_level=logging.WARNING)
+    ray.init(
+        address="local",
+        num_cpus=WORKERS,
+        include_dashboard=False,
+        log_to_driver=False,
+        logging_level=logging.WARNING,
+    )
     t1 = time.perf_counter()
     ray.get(ray.remote(lambda: 1).remote())
     t2 = time.perf_counter()
@@ -59,9 +65,11 @@ def main():
     print(f"bench_sweep: {spec.describe()}; {os.cpu_count()} CPUs, load average {load()} before")
 
     init_s, first_s, import_s, shutdown_s = ray_startup()
-    print(f"Ray start-up: ray.init {init_s:.2f} s, first task result {first_s:.2f} s after it "
-          f"(start-up overhead {init_s + first_s:.2f} s); a first task that imports the trainer {import_s:.2f} s more; "
-          f"ray.shutdown {shutdown_s:.2f} s")
+    print(
+        f"Ray start-up: ray.init {init_s:.2f} s, first task result {first_s:.2f} s after it "
+        f"(start-up overhead {init_s + first_s:.2f} s); a first task that imports the trainer {import_s:.2f} s more; "
+        f"ray.shutdown {shutdown_s:.2f} s"
+    )
 
     out = root / "ray"
     shutil.rmtree(out, ignore_errors=True)
@@ -70,8 +78,10 @@ def main():
     total_s = time.perf_counter() - t0
     assert not outcome.failed, outcome.failed
     driver_s = total_s - outcome.ray_s
-    print(f"Ray, {WORKERS} workers: {outcome.ray_s:.1f} s from ray.init to ray.shutdown (ray.init {outcome.ray_init_s:.1f} s, "
-          f"trials {outcome.trials_s:.1f} s); the driver's status checks, aggregation and plots {driver_s:.1f} s more")
+    print(
+        f"Ray, {WORKERS} workers: {outcome.ray_s:.1f} s from ray.init to ray.shutdown (ray.init {outcome.ray_init_s:.1f} s, "
+        f"trials {outcome.trials_s:.1f} s); the driver's status checks, aggregation and plots {driver_s:.1f} s more"
+    )
 
     seq = root / "sequential"
     shutil.rmtree(seq, ignore_errors=True)
@@ -85,8 +95,10 @@ def main():
         each.append(time.perf_counter() - t1)
     seq_s = time.perf_counter() - t0
     print(f"in sequence, in-process: {seq_s:.1f} s ({', '.join(f'{x:.1f}' for x in each)} s per trial)")
-    print(f"speed-up with {WORKERS} Ray workers: {seq_s / outcome.ray_s:.2f}x end to end (ray.init to shutdown), "
-          f"{seq_s / outcome.trials_s:.2f}x on the trials alone; load average {load()} after")
+    print(
+        f"speed-up with {WORKERS} Ray workers: {seq_s / outcome.ray_s:.2f}x end to end (ray.init to shutdown), "
+        f"{seq_s / outcome.trials_s:.2f}x on the trials alone; load average {load()} after"
+    )
     if not args.keep:
         shutil.rmtree(root, ignore_errors=True)
 

@@ -29,7 +29,6 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
-
 from bench_serve import cpu_stat  # scripts/ is on sys.path when a script in it runs
 
 from finger_rl.deploy.cbuild import find_compiler
@@ -88,7 +87,9 @@ def run(exe: Path, seconds: float):
     """(how it ran, periods, each wake-up's lateness in ns, steal % of all CPU time, load average)."""
     periods = int(seconds * 1e9 / PERIOD_NS)
     before = cpu_stat()
-    done = subprocess.run([str(exe), str(periods), str(PERIOD_NS)], capture_output=True, text=True, check=True)
+    done = subprocess.run(
+        [str(exe), str(periods), str(PERIOD_NS)], capture_output=True, text=True, check=True
+    )
     after = cpu_stat()
     late = np.array([int(x) for x in done.stdout.split()], dtype=np.int64)
     steal = 100 * (after[0] - before[0]) / max(after[2] - before[2], 1)
@@ -98,8 +99,14 @@ def run(exe: Path, seconds: float):
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=60.0)
-    parser.add_argument("--serve", action="store_true", help="then run scripts/bench_serve.py for as long, and compare")
-    parser.add_argument("--policy", default="pretrained", help="the policy bench_serve serves (pretrained, specialist or a path)")
+    parser.add_argument(
+        "--serve", action="store_true", help="then run scripts/bench_serve.py for as long, and compare"
+    )
+    parser.add_argument(
+        "--policy",
+        default="pretrained",
+        help="the policy bench_serve serves (pretrained, specialist or a path)",
+    )
     args = parser.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="timer-floor-") as tmp:
         exe = build(Path(tmp))
@@ -108,13 +115,21 @@ def main(argv=None) -> int:
         p50, p99, worst = np.percentile(late, 50) / 1e3, np.percentile(late, 99) / 1e3, late.max() / 1e3
         print(f"C 1 kHz sleep loop, no work, {periods} periods ({how}):")
         print(f"  wake-up after the deadline (us): p50 {p50:.0f}, p99 {p99:.0f}, max {worst:.0f}")
-        print(f"  missed deadlines (woke more than one period late): {missed} ({100 * missed / periods:.3f} %)")
-        print(f"  machine during the run: CPU steal {steal:.2f} % of all CPU time, load average {load:.2f} (1 min) "
-              f"on {os.cpu_count()} CPUs")
+        print(
+            f"  missed deadlines (woke more than one period late): {missed} ({100 * missed / periods:.3f} %)"
+        )
+        print(
+            f"  machine during the run: CPU steal {steal:.2f} % of all CPU time, load average {load:.2f} (1 min) "
+            f"on {os.cpu_count()} CPUs"
+        )
     if args.serve:
         print("\nfinger-rl serve, same length, right after:", flush=True)
         bench = Path(__file__).with_name("bench_serve.py")
-        done = subprocess.run([sys.executable, str(bench), "--seconds", str(args.seconds), "--policy", args.policy], capture_output=True, text=True)
+        done = subprocess.run(
+            [sys.executable, str(bench), "--seconds", str(args.seconds), "--policy", args.policy],
+            capture_output=True,
+            text=True,
+        )
         print(done.stdout, end="")
         for line in done.stdout.splitlines():
             if line.startswith("missed deadlines:"):

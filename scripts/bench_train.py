@@ -55,7 +55,9 @@ def _plain_soft_update(pairs, tau):
 @contextlib.contextmanager
 def previous_update():
     """The update as it was before the savings: nothing frozen, per-parameter soft updates."""
-    saved = [(base, "frozen", base.frozen)] + [(sys.modules[m], "soft_update", sys.modules[m].soft_update) for m in AGENT_MODULES]
+    saved = [(base, "frozen", base.frozen)] + [
+        (sys.modules[m], "soft_update", sys.modules[m].soft_update) for m in AGENT_MODULES
+    ]
     base.frozen = lambda modules: contextlib.nullcontext()
     for m in AGENT_MODULES:
         sys.modules[m].soft_update = _plain_soft_update
@@ -85,15 +87,21 @@ def updates_per_s(old_agent, new_agent, batches, blocks=5):
 
 
 def measure(config, updates):
-    import finger_rl.agents.ddpg, finger_rl.agents.sac, finger_rl.agents.td3  # noqa: E401,F401  (modules the switch patches)
+    import finger_rl.agents.ddpg  # noqa: E401,F401  (modules the switch patches)
+    import finger_rl.agents.sac
+    import finger_rl.agents.td3
 
     with tempfile.TemporaryDirectory() as tmp:
         config = config.replace(bc_updates=0, bc_episodes=0, critic_warmup=0)
         rng = np.random.default_rng(0)
         fill = Trainer(config, Path(tmp) / "fill")
         for i in range(max(config.batch_size, 2000)):
-            fill.buffer.add(rng.normal(size=8), rng.uniform(-1, 1, 3), -rng.uniform(), rng.normal(size=8), i % 7 == 0)
-        batches = [fill.buffer.sample(rng, config.batch_size, config.failure_fraction) for _ in range(updates)]
+            fill.buffer.add(
+                rng.normal(size=8), rng.uniform(-1, 1, 3), -rng.uniform(), rng.normal(size=8), i % 7 == 0
+            )
+        batches = [
+            fill.buffer.sample(rng, config.batch_size, config.failure_fraction) for _ in range(updates)
+        ]
         trainer = Trainer(config, Path(tmp) / "new")
         new, old = updates_per_s(Trainer(config, Path(tmp) / "old").agent, trainer.agent, batches)
         trainer.buffer = fill.buffer
@@ -115,7 +123,9 @@ def multiply_share(batch_size, updates=20):
         trainer = Trainer(config, Path(tmp) / "floor")
         rng = np.random.default_rng(0)
         for i in range(max(batch_size, 2000)):
-            trainer.buffer.add(rng.normal(size=8), rng.uniform(-1, 1, 3), -rng.uniform(), rng.normal(size=8), i % 7 == 0)
+            trainer.buffer.add(
+                rng.normal(size=8), rng.uniform(-1, 1, 3), -rng.uniform(), rng.normal(size=8), i % 7 == 0
+            )
         batches = [trainer.buffer.sample(rng, batch_size, config.failure_fraction) for _ in range(updates)]
         for b in batches:  # warm-up
             trainer.agent.update(b)
@@ -136,32 +146,53 @@ def floor(batch_sizes):
     print(f"{'batch':>5} {'ms/update':>10} {'profiled':>9} {'multiplies':>11} {'share':>6} {'ceiling':>8}")
     for b in batch_sizes:
         plain, total, multiplies = multiply_share(b)
-        print(f"{b:5d} {plain:10.2f} {total:9.2f} {multiplies:11.2f} {multiplies / total:6.0%} {plain / multiplies:7.2f}x", flush=True)
-    print("share: of the profiled ops' self time; ceiling: the update's unprofiled ms over its multiplies' ms, an estimate\n"
-          "of the most any same-algorithm saving could give this batch's update")
+        print(
+            f"{b:5d} {plain:10.2f} {total:9.2f} {multiplies:11.2f} {multiplies / total:6.0%} {plain / multiplies:7.2f}x",
+            flush=True,
+        )
+    print(
+        "share: of the profiled ops' self time; ceiling: the update's unprofiled ms over its multiplies' ms, an estimate\n"
+        "of the most any same-algorithm saving could give this batch's update"
+    )
 
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--updates", type=int, default=100, help="updates per timed block")
-    p.add_argument("--floor", type=int, nargs="*", default=None, metavar="BATCH",
-                   help="only profile fast's update at these batch sizes (default 256 64 32)")
+    p.add_argument(
+        "--floor",
+        type=int,
+        nargs="*",
+        default=None,
+        metavar="BATCH",
+        help="only profile fast's update at these batch sizes (default 256 64 32)",
+    )
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     if args.floor is not None:
         floor(args.floor or [256, 64, 32])
         return 0
-    rows = [("paper", "ddpg", 1), ("fast", "ddpg", 1), ("fast", "td3", 1), ("fast", "sac", 1), ("fast", "ddpg", 8)]
+    rows = [
+        ("paper", "ddpg", 1),
+        ("fast", "ddpg", 1),
+        ("fast", "td3", 1),
+        ("fast", "sac", 1),
+        ("fast", "ddpg", 8),
+    ]
     results = {}
-    print(f"{'config':<6} {'algo':<5} {'envs':>4} {'batch':>5} {'updates/s':>10} {'old upd/s':>10} {'new / old':>9} "
-          f"{'env-steps/s':>12} {'loop vs paper':>14}")
+    print(
+        f"{'config':<6} {'algo':<5} {'envs':>4} {'batch':>5} {'updates/s':>10} {'old upd/s':>10} {'new / old':>9} "
+        f"{'env-steps/s':>12} {'loop vs paper':>14}"
+    )
     for name, algo, envs in rows:
         config = load_config(name).replace(algo=algo, num_envs=envs)
         new, old, sps = measure(config, args.updates)
         results[(name, algo, envs)] = sps
         ratio = sps / results[("paper", "ddpg", 1)]
-        print(f"{name:<6} {algo:<5} {envs:4d} {config.batch_size:5d} {new:10.1f} {old:10.1f} {new / old:8.2f}x {sps:12.1f} {ratio:13.2f}x",
-              flush=True)
+        print(
+            f"{name:<6} {algo:<5} {envs:4d} {config.batch_size:5d} {new:10.1f} {old:10.1f} {new / old:8.2f}x {sps:12.1f} {ratio:13.2f}x",
+            flush=True,
+        )
     return 0
 
 

@@ -28,10 +28,22 @@ from finger_rl.deploy.torque_sources import _BackendActor
 from finger_rl.env import TORQUE_SCALE, FingerTrajectoryEnv
 
 PHYS = rd.PHYSIOLOGICAL
-RANDOMISED = dict(mass_factors=(1.1, 0.9, 1.2), inertia_factors=(0.8, 1.2, 1.1), damping=PHYS["damping"], stiffness=PHYS["stiffness"],
-                  angle_noise=1e-3, velocity_noise=0.02, observation_delay=1)
-EPISODES = [("sinusoidal, size 1", "sinusoidal", 1.0, {}), ("linear, 0.9", "linear", 0.9, {}), ("swing stream, 1.1", "swing", 1.1, {}),
-            ("ramp stream, 1", "ramp", 1.0, {}), ("step stream, 1.25, randomised", "step", 1.25, RANDOMISED)]
+RANDOMISED = dict(
+    mass_factors=(1.1, 0.9, 1.2),
+    inertia_factors=(0.8, 1.2, 1.1),
+    damping=PHYS["damping"],
+    stiffness=PHYS["stiffness"],
+    angle_noise=1e-3,
+    velocity_noise=0.02,
+    observation_delay=1,
+)
+EPISODES = [
+    ("sinusoidal, size 1", "sinusoidal", 1.0, {}),
+    ("linear, 0.9", "linear", 0.9, {}),
+    ("swing stream, 1.1", "swing", 1.1, {}),
+    ("ramp stream, 1", "ramp", 1.0, {}),
+    ("step stream, 1.25, randomised", "step", 1.25, RANDOMISED),
+]
 
 
 def main(argv=None) -> int:
@@ -43,24 +55,35 @@ def main(argv=None) -> int:
         return 1
     policy = finger_rl.load_policy("pretrained")
     backend, python_input, _ = backends.make_backend("pretrained", "c")
-    python_input.actor, python_input.base = _BackendActor(backend), "none"  # as GeneralistControl: the C network's torque holds the base
+    python_input.actor, python_input.base = (
+        _BackendActor(backend),
+        "none",
+    )  # as GeneralistControl: the C network's torque holds the base
     with tempfile.TemporaryDirectory(prefix="c-controller-") as tmp:
         cexport.export_c("pretrained", tmp, compile_check=False, policy=policy)
         controller = cstep.CController(cbuild.build_shared(Path(tmp), Path(tmp)))
-        print("| episode | steps | each C step from the policy's state | C driving its own finger (max angle gap) | C's own state on the"
-              " policy's readings | Python input + C network, own state, same readings |")
+        print(
+            "| episode | steps | each C step from the policy's state | C driving its own finger (max angle gap) | C's own state on the"
+            " policy's readings | Python input + C network, own state, same readings |"
+        )
         print("|---|---|---|---|---|---|")
         for label, selector, scale, options in EPISODES:
-            rec = cstep.recorded_episode(policy, FingerTrajectoryEnv(selector, scale, **options), scale, seed=args.seed)
+            rec = cstep.recorded_episode(
+                policy, FingerTrajectoryEnv(selector, scale, **options), scale, seed=args.seed
+            )
             forced, _ = cstep.replayed(controller, rec, scale, forced=True)
             free, _ = cstep.replayed(controller, rec, scale, forced=False)
-            raw, closed = cstep.driven_episode(controller, FingerTrajectoryEnv(selector, scale, **options), scale, seed=args.seed)
+            raw, closed = cstep.driven_episode(
+                controller, FingerTrajectoryEnv(selector, scale, **options), scale, seed=args.seed
+            )
             n = min(len(raw), len(rec.raw))
             python_input.reset(scale=scale)
             mixed = np.array([TORQUE_SCALE * python_input(r.astype(float)) for r in rec.raw])
-            print(f"| {label} | {len(rec.raw)} | {np.abs(forced - rec.torques).max():.2g} N m | "
-                  f"{np.abs(closed[:n] - rec.torques[:n]).max():.2g} N m ({np.abs(raw[:n, 2:5] - rec.raw[:n, 2:5]).max():.2g} rad) | "
-                  f"{np.abs(free - rec.torques).max():.2g} N m | {np.abs(mixed - rec.torques).max():.2g} N m |")
+            print(
+                f"| {label} | {len(rec.raw)} | {np.abs(forced - rec.torques).max():.2g} N m | "
+                f"{np.abs(closed[:n] - rec.torques[:n]).max():.2g} N m ({np.abs(raw[:n, 2:5] - rec.raw[:n, 2:5]).max():.2g} rad) | "
+                f"{np.abs(free - rec.torques).max():.2g} N m | {np.abs(mixed - rec.torques).max():.2g} N m |"
+            )
     return 0
 
 

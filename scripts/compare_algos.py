@@ -45,9 +45,21 @@ from finger_rl.config import load_config
 from finger_rl.io import atomic_write_text, load_safe
 
 SELECTORS = ev.PAPER_SELECTORS
-FIELDS = ["algo", "seed", "minutes", "threshold_s", "env_steps",
-          "best_sinusoidal_mm", "best_linear_mm", "best_sinusoidal_steps", "best_linear_steps",
-          "last_sinusoidal_mm", "last_linear_mm", "last_sinusoidal_steps", "last_linear_steps"]
+FIELDS = [
+    "algo",
+    "seed",
+    "minutes",
+    "threshold_s",
+    "env_steps",
+    "best_sinusoidal_mm",
+    "best_linear_mm",
+    "best_sinusoidal_steps",
+    "best_linear_steps",
+    "last_sinusoidal_mm",
+    "last_linear_mm",
+    "last_sinusoidal_steps",
+    "last_linear_steps",
+]
 PAPER_THRESHOLD = load_config("paper").reward_threshold  # -650, the one our trainers use
 
 
@@ -92,7 +104,11 @@ def run_sb3_td3(seed, marks, trial_dir: Path, check_every=2000):
 
     torch.set_num_threads(1)
     env = DummyVecEnv([lambda sel=sel: gym.make(finger_rl.ENV_ID, selector=sel) for sel in SELECTORS])
-    state_file, model_file, buffer_file = trial_dir / "state.json", trial_dir / "model.zip", trial_dir / "replay.pkl"
+    state_file, model_file, buffer_file = (
+        trial_dir / "state.json",
+        trial_dir / "model.zip",
+        trial_dir / "replay.pkl",
+    )
     if state_file.exists():
         state = json.loads(state_file.read_text())
         model = TD3.load(str(model_file), env=env, device="cpu")
@@ -130,7 +146,9 @@ def run_sb3_td3(seed, marks, trial_dir: Path, check_every=2000):
             model.learn(total_timesteps=10**9, callback=Budget(), reset_num_timesteps=False)
         last = check()
         save()
-        row = _row("sb3-td3", seed, minutes, state["threshold_s"], int(model.num_timesteps), state["best"], last)
+        row = _row(
+            "sb3-td3", seed, minutes, state["threshold_s"], int(model.num_timesteps), state["best"], last
+        )
         atomic_write_text(mark_path(trial_dir, minutes), json.dumps(row, indent=1))
 
 
@@ -147,17 +165,34 @@ def table(rows) -> str:
     completed; the `completed` columns count them (so "n/a, 0/3" means none completed). The env
     steps a trial reached within its budget show the compute it got: fewer than the same
     algorithm's other seeds at the same budget may mean it shared its core."""
-    lines = ["| algo | budget (min) | seeds | reached the threshold | time to it (s) | env steps (thousands) | best: sinusoidal (mm) | best: linear (mm) "
-             "| best completed (sin / lin) | last: sinusoidal (mm) | last: linear (mm) | last completed (sin / lin) |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
-    keys = sorted({(float(r["minutes"]), r["algo"]) for r in rows}, key=lambda k: (k[0], ALGOS.index(k[1]) if k[1] in ALGOS else 99))
+    lines = [
+        "| algo | budget (min) | seeds | reached the threshold | time to it (s) | env steps (thousands) | best: sinusoidal (mm) | best: linear (mm) "
+        "| best completed (sin / lin) | last: sinusoidal (mm) | last: linear (mm) | last completed (sin / lin) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    keys = sorted(
+        {(float(r["minutes"]), r["algo"]) for r in rows},
+        key=lambda k: (k[0], ALGOS.index(k[1]) if k[1] in ALGOS else 99),
+    )
     for minutes, algo in keys:
-        rs = sorted((r for r in rows if r["algo"] == algo and float(r["minutes"]) == minutes), key=lambda r: int(r["seed"]))
+        rs = sorted(
+            (r for r in rows if r["algo"] == algo and float(r["minutes"]) == minutes),
+            key=lambda r: int(r["seed"]),
+        )
         reached = [float(r["threshold_s"]) for r in rs if r["threshold_s"] not in (None, "")]
         steps = " / ".join(f"{int(r['env_steps']) / 1e3:.1f}" for r in rs)  # per seed, in the seeds' order
-        cells = [algo, f"{minutes:g}", ",".join(str(r["seed"]) for r in rs), f"{len(reached)}/{len(rs)}", _pm(reached), steps]
+        cells = [
+            algo,
+            f"{minutes:g}",
+            ",".join(str(r["seed"]) for r in rs),
+            f"{len(reached)}/{len(rs)}",
+            _pm(reached),
+            steps,
+        ]
         for tag in ("best", "last"):
-            done = {sel: [r for r in rs if int(r[f"{tag}_{sel}_steps"]) == tr.EPISODE_STEPS] for sel in SELECTORS}
+            done = {
+                sel: [r for r in rs if int(r[f"{tag}_{sel}_steps"]) == tr.EPISODE_STEPS] for sel in SELECTORS
+            }
             cells += [_pm([float(r[f"{tag}_{sel}_mm"]) for r in done[sel]]) for sel in SELECTORS]
             cells.append(f"{len(done['sinusoidal'])}/{len(rs)} / {len(done['linear'])}/{len(rs)}")
         lines.append("| " + " | ".join(cells) + " |")
@@ -200,13 +235,17 @@ def run_trial(job) -> str:
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--minutes", type=float, nargs="+", default=[10.0, 60.0], help="budgets (marks) in minutes")
+    p.add_argument(
+        "--minutes", type=float, nargs="+", default=[10.0, 60.0], help="budgets (marks) in minutes"
+    )
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     p.add_argument("--algos", nargs="+", default=ALGOS, choices=ALGOS)
     p.add_argument("--config", default="fast")
     p.add_argument("--jobs", type=int, default=1, help="trials at once (one core each)")
     p.add_argument("--out", type=Path, required=True)
-    p.add_argument("--table-only", action="store_true", help="rebuild compare.csv/md from the mark files and stop")
+    p.add_argument(
+        "--table-only", action="store_true", help="rebuild compare.csv/md from the mark files and stop"
+    )
     args = p.parse_args(argv)
     if any(not (m > 0 and math.isfinite(m)) for m in args.minutes) or args.jobs < 1:
         p.error("--minutes must be positive and --jobs at least 1")

@@ -67,18 +67,27 @@ def run(kind: str, integrator: str, steps: int, seed: int = 0):
 
 
 def main():
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--quick", action="store_true", help="200 steps instead of the full 1000")
     args = parser.parse_args()
     steps = 200 if args.quick else tr.EPISODE_STEPS
     kinds = ("bang-bang", "random", "random-2", "smooth")
     reference = {kind: run(kind, "paper", steps)[0] for kind in kinds}
-    floor = [np.linalg.norm(run(kind, "dopri5-200", steps)[0] - reference[kind], axis=1).max() for kind in kinds]
-    print("noise floor: 'paper' against itself at half the step (um): " + " ".join(f"{k} {f * 1e6:.2e}" for k, f in zip(kinds, floor)))
+    floor = [
+        np.linalg.norm(run(kind, "dopri5-200", steps)[0] - reference[kind], axis=1).max() for kind in kinds
+    ]
+    print(
+        "noise floor: 'paper' against itself at half the step (um): "
+        + " ".join(f"{k} {f * 1e6:.2e}" for k, f in zip(kinds, floor))
+    )
     ranked = [f <= FLOOR_LIMIT_M for f in floor]
     for kind, ok in zip(kinds, ranked):
         if not ok:
-            print(f"  {kind}: not converged even for `paper`, so it cannot rank integrators at 1 um; shown, not used")
+            print(
+                f"  {kind}: not converged even for `paper`, so it cannot rank integrators at 1 um; shown, not used"
+            )
     print(f"max fingertip deviation from 'paper' over {steps} steps (um), and time per 1 ms step (us)")
     print(f"{'integrator':<10} " + " ".join(f"{k:>10}" for k in kinds) + f" {'us/step':>9}")
     passing = []
@@ -90,11 +99,15 @@ def main():
             times.append(per_step)
         us = 1e6 * float(np.median(times))
         ok = max(d for d, r in zip(devs, ranked) if r) <= TOLERANCE_M
-        print(f"{name:<10} " + " ".join(f"{d * 1e6:10.4f}" for d in devs) + f" {us:9.1f} {'ok' if ok else ''}")
+        print(
+            f"{name:<10} " + " ".join(f"{d * 1e6:10.4f}" for d in devs) + f" {us:9.1f} {'ok' if ok else ''}"
+        )
         if ok:
             passing.append((us, name))
     best = min(passing)[1] if passing else None
-    print(f"fastest within {TOLERANCE_M * 1e6:g} um: {best} (finger_rl.dynamics.DEFAULT_INTEGRATOR = {dy.DEFAULT_INTEGRATOR!r})")
+    print(
+        f"fastest within {TOLERANCE_M * 1e6:g} um: {best} (finger_rl.dynamics.DEFAULT_INTEGRATOR = {dy.DEFAULT_INTEGRATOR!r})"
+    )
 
 
 if __name__ == "__main__":

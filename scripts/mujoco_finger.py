@@ -23,8 +23,10 @@ def load(scale: float = 1.0):
         return None
     xml = urdf.urdf_string(fg.PAPER_FINGER.at_scale(scale), mesh_prefix=None)
     head = xml.index(">", xml.index("<robot")) + 1
-    compiler = ('<mujoco><compiler discardvisual="true" fusestatic="false" balanceinertia="false" '
-                'boundmass="0" boundinertia="0"/></mujoco>')
+    compiler = (
+        '<mujoco><compiler discardvisual="true" fusestatic="false" balanceinertia="false" '
+        'boundmass="0" boundinertia="0"/></mujoco>'
+    )
     model = mujoco.MjModel.from_xml_string(xml[:head] + compiler + xml[head:])
     model.opt.gravity[:] = (0.0, -fg.GRAVITY, 0.0)
     model.opt.timestep = 1e-3 / SUBSTEPS

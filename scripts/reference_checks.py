@@ -34,7 +34,9 @@ def main():
     print("| stream | scale | steps | mean (mm) | max (mm) |\n|---|---|---|---|---|")
     for stream in STREAMS:
         for scale in SCALES:
-            steps, _, err = episode(FingerTrajectoryEnv(selector=stream, scale=scale), ComputedTorqueController(scale=scale))
+            steps, _, err = episode(
+                FingerTrajectoryEnv(selector=stream, scale=scale), ComputedTorqueController(scale=scale)
+            )
             print(f"| {stream} | {scale:.2f} | {steps} | {err.mean():.3f} | {err.max():.3f} |")
     print("\n| mass and inertia factors | model | result | mean (mm) |\n|---|---|---|---|")
     for factors in FACTORS:

@@ -30,7 +30,9 @@ HERE = Path(__file__).resolve().parent.parent
 
 def hyperparameters(algo: str) -> dict:
     """The rl-zoo3 file's entry for the learnable env, as SB3 keyword arguments."""
-    spec = yaml.safe_load((HERE / "configs" / "rl_zoo3" / f"{algo}.yml").read_text())[finger_rl.LEARNABLE_ENV_ID]
+    spec = yaml.safe_load((HERE / "configs" / "rl_zoo3" / f"{algo}.yml").read_text())[
+        finger_rl.LEARNABLE_ENV_ID
+    ]
     spec = {k: v for k, v in spec.items() if k not in ("n_timesteps", "policy")}
     if spec.pop("noise_type", None) == "normal":  # rl-zoo3's way of naming TD3's action noise
         import numpy as np
@@ -54,17 +56,29 @@ def main():
     torch.set_num_threads(1)
     args.out.mkdir(parents=True, exist_ok=True)
     env = gym.make(finger_rl.LEARNABLE_ENV_ID, selector="sinusoidal")
-    model = getattr(sb3, args.algo.upper())("MlpPolicy", env, seed=args.seed, verbose=0, device="cpu", **hyperparameters(args.algo))
+    model = getattr(sb3, args.algo.upper())(
+        "MlpPolicy", env, seed=args.seed, verbose=0, device="cpu", **hyperparameters(args.algo)
+    )
     log = args.out / "evaluations.csv"
-    fields = ["wall_min", "env_steps"] + [f"{s}_{k}" for s in ev.PAPER_SELECTORS for k in ("steps", "return", "waypoint_mm")]
+    fields = ["wall_min", "env_steps"] + [
+        f"{s}_{k}" for s in ev.PAPER_SELECTORS for k in ("steps", "return", "waypoint_mm")
+    ]
     with open(log, "w", newline="") as fh:
         csv.DictWriter(fh, fields).writeheader()
 
     def evaluate(wall_min):
-        check = ev.noiseless_check(lambda obs: model.predict(obs, deterministic=True)[0], 1.0, gravity_compensation=True)
+        check = ev.noiseless_check(
+            lambda obs: model.predict(obs, deterministic=True)[0], 1.0, gravity_compensation=True
+        )
         row = {"wall_min": round(wall_min, 2), "env_steps": model.num_timesteps}
         for sel, r in check.items():
-            row.update({f"{sel}_steps": r["steps"], f"{sel}_return": round(r["return"], 1), f"{sel}_waypoint_mm": round(r["waypoint_mm"], 3)})
+            row.update(
+                {
+                    f"{sel}_steps": r["steps"],
+                    f"{sel}_return": round(r["return"], 1),
+                    f"{sel}_waypoint_mm": round(r["waypoint_mm"], 3),
+                }
+            )
         with open(log, "a", newline="") as fh:
             csv.DictWriter(fh, fields).writerow(row)
         print(row, flush=True)
@@ -81,7 +95,9 @@ def main():
         def _on_step(self) -> bool:
             if self.locals["dones"][0]:  # the paper's Algorithm 1 alternates the two trajectories
                 self.episodes += 1
-                self.training_env.env_method("reset", options={"selector": ev.PAPER_SELECTORS[self.episodes % 2]})
+                self.training_env.env_method(
+                    "reset", options={"selector": ev.PAPER_SELECTORS[self.episodes % 2]}
+                )
             minutes = (time.perf_counter() - self.t0) / 60
             if minutes >= self.next_eval:
                 self.next_eval += args.eval_minutes

@@ -126,11 +126,14 @@ def learn(pre: Path, pre_loop: dict, seed, setting, work: Path, max_minutes) -> 
         if s.stop_reason.startswith("signal"):  # the trainer caught it to checkpoint; the study stops too
             raise SystemExit(f"study_utd: stopped by {s.stop_reason[7:]} in {out}")
     rl_s = s.elapsed_s - pre_loop["elapsed_s"]
-    row = {"reached": s.threshold_wall_s is not None, "env_steps": s.threshold_env_steps if s.threshold_wall_s is not None else s.env_steps,
-           "rl_s": (s.threshold_wall_s - pre_loop["elapsed_s"]) if s.threshold_wall_s is not None else rl_s,
-           "wall_s": s.threshold_wall_s if s.threshold_wall_s is not None else s.elapsed_s,
-           "sps": (s.env_steps - pre_loop["env_steps"]) / rl_s if rl_s > 0 else float("nan"),
-           "mm": {sel: r["waypoint_mm"] for sel, r in s.last_eval.items()}}
+    row = {
+        "reached": s.threshold_wall_s is not None,
+        "env_steps": s.threshold_env_steps if s.threshold_wall_s is not None else s.env_steps,
+        "rl_s": (s.threshold_wall_s - pre_loop["elapsed_s"]) if s.threshold_wall_s is not None else rl_s,
+        "wall_s": s.threshold_wall_s if s.threshold_wall_s is not None else s.elapsed_s,
+        "sps": (s.env_steps - pre_loop["env_steps"]) / rl_s if rl_s > 0 else float("nan"),
+        "mm": {sel: r["waypoint_mm"] for sel, r in s.last_eval.items()},
+    }
     return row
 
 
@@ -189,60 +192,97 @@ def verdict(grid, runs, sps, seeds):
             why.append(f"time to threshold {time_s:.0f} s > ref {ref_time:.0f} s")
         no_worse = not why
         fast_enough = sps[setting] >= 3 * sps[REF]
-        out[setting] = (no_worse, no_worse and fast_enough, "; ".join(why) or ("" if fast_enough else "under 3x the reference's env-steps/s"))
+        out[setting] = (
+            no_worse,
+            no_worse and fast_enough,
+            "; ".join(why) or ("" if fast_enough else "under 3x the reference's env-steps/s"),
+        )
     return out
 
 
 def table(grid, sps, runs, seeds, skipped, args) -> str:
-    lines = [f"# scripts/study_utd.py {' '.join(sys.argv[1:])}".rstrip(),
-             f"# speed: loop env-steps/s, median of {args.blocks} alternating blocks of {args.steps} steps, seed {seeds[0] if seeds else '-'}'s clone",
-             *([f"# note: {args.note}"] if args.note else []),
-             f"# seeds skipped, their clone passing at the evaluation after pretraining (0 RL steps for every setting; --skip: known so): {skipped or 'none'}",
-             "# runs: env steps, RL seconds and total seconds (pretraining included) to the threshold or the budget; RL sps = the run's own "
-             "env steps per RL second, its evaluations included",
-             "", f"{'K:B':>7} {'UTD':>6} {'env-steps/s':>11} {'x ref':>6}"]
+    lines = [
+        f"# scripts/study_utd.py {' '.join(sys.argv[1:])}".rstrip(),
+        f"# speed: loop env-steps/s, median of {args.blocks} alternating blocks of {args.steps} steps, seed {seeds[0] if seeds else '-'}'s clone",
+        *([f"# note: {args.note}"] if args.note else []),
+        f"# seeds skipped, their clone passing at the evaluation after pretraining (0 RL steps for every setting; --skip: known so): {skipped or 'none'}",
+        "# runs: env steps, RL seconds and total seconds (pretraining included) to the threshold or the budget; RL sps = the run's own "
+        "env steps per RL second, its evaluations included",
+        "",
+        f"{'K:B':>7} {'UTD':>6} {'env-steps/s':>11} {'x ref':>6}",
+    ]
     for setting in grid:
-        lines.append(f"{label(setting):>7} {1 / setting[0]:6.3f} {sps[setting]:11.1f} {sps[setting] / sps[REF]:5.2f}x")
-    lines += ["", f"{'K:B':>7} {'seed':>4} {'reached':>7} {'env steps':>9} {'RL s':>7} {'total s':>7} {'RL sps':>7}  waypoint mm per selector (at the passing evaluation, else the last)"]
+        lines.append(
+            f"{label(setting):>7} {1 / setting[0]:6.3f} {sps[setting]:11.1f} {sps[setting] / sps[REF]:5.2f}x"
+        )
+    lines += [
+        "",
+        f"{'K:B':>7} {'seed':>4} {'reached':>7} {'env steps':>9} {'RL s':>7} {'total s':>7} {'RL sps':>7}  waypoint mm per selector (at the passing evaluation, else the last)",
+    ]
     for setting in grid:
         for seed in seeds:
             r = runs.get((seed, setting))
             if r is None:
                 continue
             mm = "  ".join(f"{sel} {v:.3f}" for sel, v in r["mm"].items())
-            lines.append(f"{label(setting):>7} {seed:4d} {'yes' if r['reached'] else 'no':>7} {r['env_steps']:9d} {r['rl_s']:7.1f} "
-                         f"{r['wall_s']:7.1f} {r['sps']:7.1f}  {mm}")
+            lines.append(
+                f"{label(setting):>7} {seed:4d} {'yes' if r['reached'] else 'no':>7} {r['env_steps']:9d} {r['rl_s']:7.1f} "
+                f"{r['wall_s']:7.1f} {r['sps']:7.1f}  {mm}"
+            )
     complete = [seed for seed in seeds if all((seed, g) in runs for g in grid)]
     if complete:
-        lines += ["", f"verdict over seeds {complete} (no worse: every seed reaches the threshold, each selector's mean error within the reference's "
-                      "sample std over the seeds, summed time to threshold <= the reference's; qualifies: also >= 3x its env-steps/s):"]
+        lines += [
+            "",
+            f"verdict over seeds {complete} (no worse: every seed reaches the threshold, each selector's mean error within the reference's "
+            "sample std over the seeds, summed time to threshold <= the reference's; qualifies: also >= 3x its env-steps/s):",
+        ]
         for setting, (ok, q, why) in verdict(grid, runs, sps, complete).items():
             if setting == REF:
                 continue
-            lines.append(f"{label(setting):>7} no worse: {'yes' if ok else 'no'}  qualifies: {'yes' if q else 'no'}  {why}")
+            lines.append(
+                f"{label(setting):>7} no worse: {'yes' if ok else 'no'}  qualifies: {'yes' if q else 'no'}  {why}"
+            )
     return "\n".join(lines) + "\n"
 
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--grid", nargs="+", default=["1:256", "4:256", "8:256", "8:512"], help="K:B settings; 1:256 is added")
-    p.add_argument("--rl-seeds", type=int, default=3, help="seeds with RL to do (a clone that fails at the start)")
+    p.add_argument(
+        "--grid", nargs="+", default=["1:256", "4:256", "8:256", "8:512"], help="K:B settings; 1:256 is added"
+    )
+    p.add_argument(
+        "--rl-seeds", type=int, default=3, help="seeds with RL to do (a clone that fails at the start)"
+    )
     p.add_argument("--first-seed", type=int, default=0, help="try seeds from here up")
-    p.add_argument("--skip", type=int, nargs="*", default=[], help="seeds not to try (known to pass with the clone alone)")
+    p.add_argument(
+        "--skip",
+        type=int,
+        nargs="*",
+        default=[],
+        help="seeds not to try (known to pass with the clone alone)",
+    )
     p.add_argument("--max-minutes", type=float, default=6.0, help="budget of each run, pretraining included")
     p.add_argument("--steps", type=int, default=400, help="env steps per timed block")
     p.add_argument("--blocks", type=int, default=5)
     p.add_argument("--work", default="/tmp/study_utd", help="run directories (pretraining is cached here)")
     p.add_argument("--out", default=str(ROOT / "results" / "utd_study.txt"))
-    p.add_argument("--note", default="", help="a line for the table's header (e.g. runs read back from another budget)")
-    p.add_argument("--generalist", action="store_true", help="only the generalist's fitting cost per batch (imitation.fit)")
+    p.add_argument(
+        "--note", default="", help="a line for the table's header (e.g. runs read back from another budget)"
+    )
+    p.add_argument(
+        "--generalist",
+        action="store_true",
+        help="only the generalist's fitting cost per batch (imitation.fit)",
+    )
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     if args.generalist:
         rates = generalist_fit_rates((256, 512, 1024, 2048), updates=args.steps, blocks=args.blocks)
         for b, (ups, sps) in rates.items():
-            print(f"generalist fit, batch {b:5d}: {ups:7.1f} updates/s, {sps:9.0f} samples/s, "
-                  f"{ups / rates[512][0]:.2f}x the updates/s of batch 512 (GeneralistConfig's)")
+            print(
+                f"generalist fit, batch {b:5d}: {ups:7.1f} updates/s, {sps:9.0f} samples/s, "
+                f"{ups / rates[512][0]:.2f}x the updates/s of batch 512 (GeneralistConfig's)"
+            )
         return 0
     grid = [REF] + [s for s in (tuple(int(x) for x in g.split(":")) for g in args.grid) if s != REF]
     work = Path(args.work)
@@ -262,7 +302,10 @@ def main(argv=None):
             if not seeds:
                 sps = cached_speeds(pre, seed, grid, work, args)
                 for setting in grid:
-                    print(f"{label(setting)}: {sps[setting]:.1f} env-steps/s, {sps[setting] / sps[REF]:.2f}x ref", flush=True)
+                    print(
+                        f"{label(setting)}: {sps[setting]:.1f} env-steps/s, {sps[setting] / sps[REF]:.2f}x ref",
+                        flush=True,
+                    )
             seeds.append(seed)
             for setting in grid:
                 runs[(seed, setting)] = r = learn(pre, pre_loop, seed, setting, work, args.max_minutes)

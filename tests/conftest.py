@@ -56,7 +56,9 @@ def spec_desired_joints(ws, wl, t):
     lin_th1 = math.pi / 2 * (t + 1)
     lin_th2 = math.pi / 2 * t
     lin_dth = np.full_like(t, math.pi / 2)
-    th = np.stack([ws * sin_th1 + wl * lin_th1, ws * sin_th2 + wl * lin_th2, ws * sin_th2 + wl * lin_th2], axis=-1)
+    th = np.stack(
+        [ws * sin_th1 + wl * lin_th1, ws * sin_th2 + wl * lin_th2, ws * sin_th2 + wl * lin_th2], axis=-1
+    )
     dth = np.stack([ws * sin_dth + wl * lin_dth] * 3, axis=-1)
     return th, dth
 
@@ -98,7 +100,11 @@ def anthropometry_toml(name, phalanges, density=None, last_name=None):
         lines.append("[[phalanx]]")
         if last_name and i == len(phalanges) - 1:
             lines.append(f'name = "{last_name}"')
-        lines += [f"length_mm = {length!r}", f"proximal_semi_axes_mm = {list(proximal)!r}", f"distal_semi_axes_mm = {list(distal)!r}"]
+        lines += [
+            f"length_mm = {length!r}",
+            f"proximal_semi_axes_mm = {list(proximal)!r}",
+            f"distal_semi_axes_mm = {list(distal)!r}",
+        ]
     return "\n".join(lines) + "\n"
 
 
@@ -107,8 +113,13 @@ def run_cli_process(*args, timeout=120):
     tests of the process itself; the others use run_cli, which saves the 2-3 s of imports."""
     env = dict(os.environ)
     env.pop("PYTHONWARNINGS", None)
-    return subprocess.run([sys.executable, "-m", "finger_rl.cli", *map(str, args)], capture_output=True, text=True,
-                          env=env, timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-m", "finger_rl.cli", *map(str, args)],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=timeout,
+    )
 
 
 def run_cli(*args):
@@ -125,7 +136,11 @@ def run_cli(*args):
 
     argv = [str(a) for a in args]
     out, err = io.StringIO(), io.StringIO()
-    with warnings.catch_warnings(record=True) as shown, contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+    with (
+        warnings.catch_warnings(record=True) as shown,
+        contextlib.redirect_stdout(out),
+        contextlib.redirect_stderr(err),
+    ):
         warnings.simplefilter("default")
         for category in (DeprecationWarning, PendingDeprecationWarning, ImportWarning, ResourceWarning):
             warnings.simplefilter("ignore", category)
@@ -136,8 +151,12 @@ def run_cli(*args):
         except Exception:  # noqa: BLE001 - what the interpreter would print
             traceback.print_exc(file=err)
             code = 1
-    text = err.getvalue() + "".join(warnings.formatwarning(w.message, w.category, w.filename, w.lineno) for w in shown)
-    return subprocess.CompletedProcess([sys.executable, "-m", "finger_rl.cli", *argv], code, out.getvalue(), text)
+    text = err.getvalue() + "".join(
+        warnings.formatwarning(w.message, w.category, w.filename, w.lineno) for w in shown
+    )
+    return subprocess.CompletedProcess(
+        [sys.executable, "-m", "finger_rl.cli", *argv], code, out.getvalue(), text
+    )
 
 
 class _DevTools:
@@ -162,7 +181,12 @@ class _DevTools:
 
     def call(self, method, session=None, **params):
         self.last_id += 1
-        message = {"id": self.last_id, "method": method, "params": params, **({"sessionId": session} if session else {})}
+        message = {
+            "id": self.last_id,
+            "method": method,
+            "params": params,
+            **({"sessionId": session} if session else {}),
+        }
         os.write(self.w, json.dumps(message).encode() + b"\0")
         while True:
             m = self._message()
@@ -192,14 +216,31 @@ def chromium_screenshots(browser, flags, page, tmp, budgets_ms, size=(800, 600))
 
     # a small Python moves them to fds 3 and 4 and becomes the browser (a preexec_fn would be
     # unsafe in a threaded test worker; a shell's redirections stop at fd 9)
-    as_3_and_4 = ("import fcntl, os, sys; a, b = (fcntl.fcntl(int(fd), fcntl.F_DUPFD, 10) for fd in sys.argv[1:3]); "
-                  "os.dup2(a, 3); os.dup2(b, 4); os.close(a); os.close(b); os.execv(sys.argv[3], sys.argv[3:])")
-    cmd = [sys.executable, "-c", as_3_and_4, str(theirs_r), str(theirs_w), browser, *flags, f"--user-data-dir={tmp / 'profile'}",
-           "--remote-debugging-pipe", "about:blank"]
+    as_3_and_4 = (
+        "import fcntl, os, sys; a, b = (fcntl.fcntl(int(fd), fcntl.F_DUPFD, 10) for fd in sys.argv[1:3]); "
+        "os.dup2(a, 3); os.dup2(b, 4); os.close(a); os.close(b); os.execv(sys.argv[3], sys.argv[3:])"
+    )
+    cmd = [
+        sys.executable,
+        "-c",
+        as_3_and_4,
+        str(theirs_r),
+        str(theirs_w),
+        browser,
+        *flags,
+        f"--user-data-dir={tmp / 'profile'}",
+        "--remote-debugging-pipe",
+        "about:blank",
+    ]
     log = tmp / "chromium.log"  # a file, not a pipe: a full pipe would stall the browser
     with open(log, "wb") as err:
-        proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=err,
-                                pass_fds=(theirs_r, theirs_w))
+        proc = subprocess.Popen(
+            cmd,
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,
+            stderr=err,
+            pass_fds=(theirs_r, theirs_w),
+        )
     os.close(theirs_r)
     os.close(theirs_w)
     devtools, shots = _DevTools(ours_w, ours_r, time.monotonic() + 120), []
@@ -207,13 +248,26 @@ def chromium_screenshots(browser, flags, page, tmp, budgets_ms, size=(800, 600))
         target = devtools.call("Target.createTarget", url="about:blank")["targetId"]
         tab = devtools.call("Target.attachToTarget", targetId=target, flatten=True)["sessionId"]
         devtools.call("Page.enable", session=tab)
-        devtools.call("Emulation.setDeviceMetricsOverride", session=tab, width=size[0], height=size[1], deviceScaleFactor=1,
-                      mobile=False)
-        devtools.call("Emulation.setVirtualTimePolicy", session=tab, policy="pause")  # the clock starts with the load
+        devtools.call(
+            "Emulation.setDeviceMetricsOverride",
+            session=tab,
+            width=size[0],
+            height=size[1],
+            deviceScaleFactor=1,
+            mobile=False,
+        )
+        devtools.call(
+            "Emulation.setVirtualTimePolicy", session=tab, policy="pause"
+        )  # the clock starts with the load
         devtools.call("Page.navigate", session=tab, url=page.as_uri())
         now = 0
         for budget in budgets_ms:
-            devtools.call("Emulation.setVirtualTimePolicy", session=tab, policy="pauseIfNetworkFetchesPending", budget=budget - now)
+            devtools.call(
+                "Emulation.setVirtualTimePolicy",
+                session=tab,
+                policy="pauseIfNetworkFetchesPending",
+                budget=budget - now,
+            )
             devtools.wait_for("Emulation.virtualTimeBudgetExpired")
             now = budget
             png = base64.b64decode(devtools.call("Page.captureScreenshot", session=tab, format="png")["data"])
@@ -264,7 +318,13 @@ def assert_batched_equals_singles(vec, singles, drivers, steps, info_key, batche
 # -- running the suite on parallel workers (pytest-xdist, `-n auto --dist loadgroup` in pyproject) -----
 # Tests that start a meshcat server, or check that none of theirs is left (pgrep), share one
 # worker, so that no test sees another's server.
-MESHCAT_FILES = {"test_replay.py", "test_replay_signals.py", "test_browser.py", "test_hand_browser.py", "test_serve.py"}
+MESHCAT_FILES = {
+    "test_replay.py",
+    "test_replay_signals.py",
+    "test_browser.py",
+    "test_hand_browser.py",
+    "test_serve.py",
+}
 
 
 def pytest_collection_modifyitems(config, items):

@@ -22,7 +22,12 @@ N = 200
 
 
 def _states(rng, n):
-    q = np.vstack([rng.uniform(fg.JOINT_LOWER, fg.JOINT_UPPER, (n // 2, 3)), rng.uniform(-2 * math.pi, 2 * math.pi, (n - n // 2, 3))])
+    q = np.vstack(
+        [
+            rng.uniform(fg.JOINT_LOWER, fg.JOINT_UPPER, (n // 2, 3)),
+            rng.uniform(-2 * math.pi, 2 * math.pi, (n - n // 2, 3)),
+        ]
+    )
     return q, rng.uniform(-30.0, 30.0, (n, 3)), rng.uniform(-0.1, 0.1, (n, 3))
 
 
@@ -55,8 +60,14 @@ def test_own_masses_equal_aba_on_the_varied_models(rng):
     for i in range(n):
         chain.set_factors(mass[i], inertia[i], rows=i)
     q, v, tau = _states(rng, n)
-    expected = np.array([_pin_rows(dy.varied_model(model, mass[i], inertia[i]), q[i:i + 1], v[i:i + 1], tau[i:i + 1])[0]
-                         for i in range(n)])
+    expected = np.array(
+        [
+            _pin_rows(
+                dy.varied_model(model, mass[i], inertia[i]), q[i : i + 1], v[i : i + 1], tau[i : i + 1]
+            )[0]
+            for i in range(n)
+        ]
+    )
     assert _rel(chain.forward_dynamics(q, v, tau), expected) < 1e-12
     chain.set_factors(np.ones(3), np.ones(3), rows=3)  # back to nominal: the nominal numbers again
     nominal = _pin_rows(model, q[3:4], v[3:4], tau[3:4])
@@ -80,8 +91,14 @@ def test_closed_loop_episodes_agree_with_aba():
     n = 10
     selectors = ["sinusoidal", "linear", "M2575", "M5050", "M7525"] * 2
     scales = list(np.linspace(0.9, 1.25, n))
-    kw = dict(selectors=selectors, scales=scales, damping="physiological", stiffness="physiological",
-              mass_factors=(0.8, 1.2), inertia_factors=(0.8, 1.2))
+    kw = dict(
+        selectors=selectors,
+        scales=scales,
+        damping="physiological",
+        stiffness="physiological",
+        mass_factors=(0.8, 1.2),
+        inertia_factors=(0.8, 1.2),
+    )
     envs = {b: FingerTrajectoryVectorEnv(n, backend=b, **kw) for b in ("aba", "lagrange")}
     obs = {b: env.reset(seed=5)[0] for b, env in envs.items()}
     np.testing.assert_array_equal(envs["aba"].dynamics.mass_factors, envs["lagrange"].dynamics.mass_factors)

@@ -31,16 +31,29 @@ from finger_rl import replay
 from finger_rl.controllers import ComputedTorqueController
 from finger_rl.urdf import PHALANX_COLOR
 
-CHROMIUM = next((shutil.which(n) for n in ("chromium", "chromium-browser", "google-chrome") if shutil.which(n)), None)
+CHROMIUM = next(
+    (shutil.which(n) for n in ("chromium", "chromium-browser", "google-chrome") if shutil.which(n)), None
+)
 pytestmark = pytest.mark.skipif(
-    CHROMIUM is None, reason="no Chromium on PATH: `make browser` (run by `make test`) could not install Debian's chromium here")
+    CHROMIUM is None,
+    reason="no Chromium on PATH: `make browser` (run by `make test`) could not install Debian's chromium here",
+)
 
 WIDTH, HEIGHT = 800, 600
 BUDGETS_MS = (300, 633, 966)  # three virtual times, a third of the 1 s loop apart
-FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader", "--disable-background-networking",
-         "--disable-component-update", "--disable-sync", "--no-first-run", "--hide-scrollbars",
-         "--host-resolver-rules=MAP * ~NOTFOUND",  # no network: the file must be self-contained
-         f"--window-size={WIDTH},{HEIGHT}"]
+FLAGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--enable-unsafe-swiftshader",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+    "--hide-scrollbars",
+    "--host-resolver-rules=MAP * ~NOTFOUND",  # no network: the file must be self-contained
+    f"--window-size={WIDTH},{HEIGHT}",
+]
 
 
 def skin_mask(rgb):
@@ -52,7 +65,14 @@ def skin_mask(rgb):
     with np.errstate(divide="ignore", invalid="ignore"):
         s = np.where(mx > 0, (mx - mn) / mx, 0)
         r, g, b = x[..., 0], x[..., 1], x[..., 2]
-        h = np.where(mx == r, ((g - b) / (mx - mn)) % 6, np.where(mx == g, (b - r) / (mx - mn) + 2, (r - g) / (mx - mn) + 4)) / 6
+        h = (
+            np.where(
+                mx == r,
+                ((g - b) / (mx - mn)) % 6,
+                np.where(mx == g, (b - r) / (mx - mn) + 2, (r - g) / (mx - mn) + 4),
+            )
+            / 6
+        )
     return (np.abs(h - h0) < 0.02) & (np.abs(s - s0) < 0.08) & (mx > 0.3)
 
 
@@ -87,10 +107,14 @@ def test_finger_colour_where_the_finger_is(shots):
     T = np.array(cell["model_to_world"])
     reach = SPEC_L.sum() + 0.02  # the fingertip's reach plus the widest phalanx half-width
     base = project(T[:3, 3], meta["camera"])[0]
-    ring = np.array([[reach * math.cos(a), reach * math.sin(a), 0.0, 1.0] for a in np.linspace(0, 2 * math.pi, 72)])
+    ring = np.array(
+        [[reach * math.cos(a), reach * math.sin(a), 0.0, 1.0] for a in np.linspace(0, 2 * math.pi, 72)]
+    )
     disc = project((ring @ T.T)[:, :3], meta["camera"])
     disc_radius = np.linalg.norm(disc - base, axis=1).max()
-    near = np.linalg.norm(project((np.array([0.006, 0, 0, 1]) @ T.T)[:3], meta["camera"]) - base)  # 6 mm on screen
+    near = np.linalg.norm(
+        project((np.array([0.006, 0, 0, 1]) @ T.T)[:3], meta["camera"]) - base
+    )  # 6 mm on screen
     rows, cols = np.mgrid[0:HEIGHT, 0:WIDTH]
     dist = np.hypot(cols - base[0], rows - base[1])
     assert 0 < base[0] < WIDTH and 0 < base[1] < HEIGHT

@@ -23,7 +23,9 @@ from tests.conftest import run_cli
 TORQUE_SCALE = 0.1  # N m per unit action (SPEC: the actor's x0.1)
 DECLARATION = "void finger_policy(const float obs[FINGER_POLICY_OBS_DIM], float torque_Nm[3]);"
 
-pytestmark = pytest.mark.skipif(cbuild.find_compiler() is None, reason="no C compiler: set $CC or put `cc` on PATH")
+pytestmark = pytest.mark.skipif(
+    cbuild.find_compiler() is None, reason="no C compiler: set $CC or put `cc` on PATH"
+)
 
 
 def reference_torque(policy, obs):
@@ -60,7 +62,9 @@ def fresh_policy_file(folder, name, **fields):
                 m.weight.normal_(0.0, (1.5 / m.in_features) ** 0.5)
                 m.bias.normal_(0.0, 0.1)
     path = folder / f"{name}.pt"
-    torch.save({"format": "finger_rl/policy-v1", "actor": actor.state_dict(), "config": config.to_dict()}, path)
+    torch.save(
+        {"format": "finger_rl/policy-v1", "actor": actor.state_dict(), "config": config.to_dict()}, path
+    )
     return path
 
 
@@ -106,9 +110,13 @@ def test_specialist_interface_and_agreement(specialist_c):
 
 def test_header_states_layout_sizes_and_m7_estimate(specialist_c):
     header = (specialist_c[0] / "finger_policy.h").read_text()
-    for i, word in enumerate(("w_s", "w_l", "theta1", "theta2", "theta3", "theta_dot1", "theta_dot2", "theta_dot3")):
+    for i, word in enumerate(
+        ("w_s", "w_l", "theta1", "theta2", "theta3", "theta_dot1", "theta_dot2", "theta_dot3")
+    ):
         assert re.search(rf"obs\[{i}\]\s+{word}\b", header), word
-    macs = 2 * 8 + 8 * 4 + 4 * 4 + 10 * 256 + 256 * 256 + 256 * 128 + 128 * 32 + 32 * 3  # the paper's actor, counted here
+    macs = (
+        2 * 8 + 8 * 4 + 4 * 4 + 10 * 256 + 256 * 256 + 256 * 128 + 128 * 32 + 32 * 3
+    )  # the paper's actor, counted here
     assert f"{macs} multiply-accumulates" in header
     params = macs + 8 + 4 + 4 + 256 + 256 + 128 + 32 + 3
     assert f"{params} parameters" in header
@@ -117,7 +125,9 @@ def test_header_states_layout_sizes_and_m7_estimate(specialist_c):
     assert "cycles per multiply-accumulate" in header and "tanhf" in header
 
 
-@pytest.mark.parametrize("flags", [cbuild.C_FLAGS, ("-std=c99", "-O3", "-march=native")], ids=["O2", "O3-native"])
+@pytest.mark.parametrize(
+    "flags", [cbuild.C_FLAGS, ("-std=c99", "-O3", "-march=native")], ids=["O2", "O3-native"]
+)
 def test_c_is_dependency_free(specialist_c, tmp_path, flags):
     obj = cbuild.build_object(specialist_c[0], tmp_path, flags)
     needed = cbuild.undefined_symbols(obj)
@@ -140,11 +150,18 @@ def test_fresh_actor_of_each_kind_agrees(fresh_c):
     got = cbuild.run_harness(exe, obs)
     want = reference_torque(policy, obs)
     assert np.abs(got - want).max() <= 1e-5
-    assert np.abs(want).max() > 0.05  # the wide weights reach the torque limits: the check covers the tanh range
+    assert (
+        np.abs(want).max() > 0.05
+    )  # the wide weights reach the torque limits: the check covers the tanh range
     if policy.observe_scale:  # the Policy API appends its scale: the C's 9th input is that
         policy.scale = 1.1
         obs[:, 8] = 1.1
-        assert np.abs(cbuild.run_harness(exe, obs) - TORQUE_SCALE * np.clip(policy(obs[:, :8].astype(float)), -1, 1)).max() <= 1e-5
+        assert (
+            np.abs(
+                cbuild.run_harness(exe, obs) - TORQUE_SCALE * np.clip(policy(obs[:, :8].astype(float)), -1, 1)
+            ).max()
+            <= 1e-5
+        )
 
 
 def test_sac_exports_the_mean_action(tmp_path):
@@ -152,7 +169,9 @@ def test_sac_exports_the_mean_action(tmp_path):
     net = nw.read_actor(policy.actor, TORQUE_SCALE)
     assert net.kind == "sac-mean" and net.trunk[-1].n_out == 3  # the mean rows of the (mean, log-std) head
     obs = observations(8, n=50)
-    assert np.abs(nw.torque(net, obs) - reference_torque(policy, obs)).max() <= 1e-6  # SAC's forward is tanh(mean) x scale
+    assert (
+        np.abs(nw.torque(net, obs) - reference_torque(policy, obs)).max() <= 1e-6
+    )  # SAC's forward is tanh(mean) x scale
 
 
 def test_int8_variant_within_its_stated_bound(tmp_path):
@@ -192,6 +211,9 @@ def test_cli_errors_are_one_line(tmp_path, capsys):
     assert main(["export", "--pretrained", "--format", "c", "--out", str(file)]) == 2
     err = capsys.readouterr().err
     assert "is a file" in err and len(err.strip().splitlines()) == 1
-    assert main(["export", "--pretrained", "--format", "c", "--c-weights", "int4", "--out", str(tmp_path / "d")]) == 2
+    assert (
+        main(["export", "--pretrained", "--format", "c", "--c-weights", "int4", "--out", str(tmp_path / "d")])
+        == 2
+    )
     err = capsys.readouterr().err
     assert "int4" in err and len(err.strip().splitlines()) == 1

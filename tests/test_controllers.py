@@ -6,8 +6,8 @@ import math
 
 import numpy as np
 import pytest
-
 from conftest import SPEC_L, spec_desired_joints, spec_fingertip
+
 from finger_rl import controllers as ct
 from finger_rl import env as fenv
 from finger_rl import trajectory as tr
@@ -36,13 +36,17 @@ def run_episode(selector, scale):
     return np.array(tips), np.array(actions), failed, steps
 
 
-@pytest.mark.parametrize("selector, scale", [("sinusoidal", 1.0), ("linear", 1.0), ("M5050", 0.9), ("linear", 1.25)])
+@pytest.mark.parametrize(
+    "selector, scale", [("sinusoidal", 1.0), ("linear", 1.0), ("M5050", 0.9), ("linear", 1.25)]
+)
 def test_waypoint_error_under_half_a_millimetre(selector, scale):
     tips, actions, failed, steps = run_episode(selector, scale)
     assert not failed and steps == 1000
     ws, wl = WEIGHTS[selector]
     desired = spec_fingertip(spec_desired_joints(ws, wl, WAYPOINT_MS * 1e-3)[0], SPEC_L * scale)
-    np.testing.assert_allclose(desired, tr.desired_fingertip(selector, WAYPOINT_MS * 1e-3, SPEC_L * scale), atol=1e-15)
+    np.testing.assert_allclose(
+        desired, tr.desired_fingertip(selector, WAYPOINT_MS * 1e-3, SPEC_L * scale), atol=1e-15
+    )
     errors = np.linalg.norm(tips[WAYPOINT_MS - 1] - desired, axis=1)
     assert errors.max() < 0.5e-3, f"max waypoint error {errors.max() * 1e3:.3f} mm"
     # torques within the 0.1 N m limit, i.e. actions within [-1, 1], and finite
@@ -99,7 +103,9 @@ def test_controller_follows_a_stream(stream):
         tips.append(spec_fingertip(obs[2:5], SPEC_L))
     t = WAYPOINT_MS * 1e-3
     ws, wl = w[WAYPOINT_MS - 1, :1], w[WAYPOINT_MS - 1, 1:]
-    desired = spec_fingertip(ws * spec_desired_joints(1, 0, t)[0] + wl * spec_desired_joints(0, 1, t)[0], SPEC_L)
+    desired = spec_fingertip(
+        ws * spec_desired_joints(1, 0, t)[0] + wl * spec_desired_joints(0, 1, t)[0], SPEC_L
+    )
     errors = np.linalg.norm(np.array(tips)[WAYPOINT_MS - 1] - desired, axis=1)
     assert errors.max() < 0.5e-3, f"max waypoint error {errors.max() * 1e3:.3f} mm"
 
@@ -112,7 +118,12 @@ def test_controllers_of_the_same_settings_share_each_steps_reference_and_act_as_
     first, second = (ct.ComputedTorqueController("sinusoidal", scale=s, margin=margin) for s in (1.0, 1.2))
     computed = ct.step_references(first.selector, margin, first.beta)[1]
     assert not computed.any()
-    for controller, changes in ((first, {}), (second, {}), (first, {"selector": "linear"}), (first, {"margin": 0.01})):
+    for controller, changes in (
+        (first, {}),
+        (second, {}),
+        (first, {"selector": "linear"}),
+        (first, {"margin": 0.01}),
+    ):
         controller.reset(selector=changes.get("selector"))
         controller.margin = changes.get("margin", controller.margin)
         for k in range(60):

@@ -25,7 +25,9 @@ def test_actor_architecture_and_init():
     actor = Actor()
     assert _linear_sizes(actor.selector_branch) == [(2, 8), (8, 4), (4, 4)]
     assert _linear_sizes(actor.trunk) == [(10, 256), (256, 256), (256, 128), (128, 32), (32, 3)]
-    for p in actor.parameters():  # uniform within the range as float32 holds it (0.05 rounds up to 0.0500000007)
+    for (
+        p
+    ) in actor.parameters():  # uniform within the range as float32 holds it (0.05 rounds up to 0.0500000007)
         assert p.abs().max().item() <= np.float32(INIT_RANGE)
     out = actor(torch.randn(7, 8) * 10)
     assert out.shape == (7, 3) and out.abs().max().item() <= 1.0
@@ -45,7 +47,9 @@ def test_state_dict_keys_are_those_the_shipped_policy_holds():
     from finger_rl.io import load_safe
     from finger_rl.policy import named_policy
 
-    assert list(load_safe(named_policy("specialist"))["actor"]) == list(Actor(True, (1.0, 0.3, 0.1)).state_dict())
+    assert list(load_safe(named_policy("specialist"))["actor"]) == list(
+        Actor(True, (1.0, 0.3, 0.1)).state_dict()
+    )
 
 
 def _fill(buf, n, failure):
@@ -80,7 +84,9 @@ def test_soft_update_arithmetic():
     a, b, c, d = (torch.nn.Linear(2, 2) for _ in range(4))
     before = [p.clone() for p in list(a.parameters()) + list(c.parameters())]
     base.soft_update([(a, b), (c, d)], 0.25)
-    for t, s, old in zip(list(a.parameters()) + list(c.parameters()), list(b.parameters()) + list(d.parameters()), before):
+    for t, s, old in zip(
+        list(a.parameters()) + list(c.parameters()), list(b.parameters()) + list(d.parameters()), before
+    ):
         torch.testing.assert_close(t, 0.25 * s + 0.75 * old)
 
 
@@ -115,7 +121,10 @@ def _train(config, updates=4, seed=3):
     agent = make_agent(config)
     buf = _filled_buffer(rng)
     demo = (rng.normal(size=(config.batch_size, 8)), rng.uniform(-0.1, 0.1, (config.batch_size, 3)))
-    stats = [agent.update(buf.sample(rng, config.batch_size, config.failure_fraction), demo, update_actor=k > 0) for k in range(updates)]
+    stats = [
+        agent.update(buf.sample(rng, config.batch_size, config.failure_fraction), demo, update_actor=k > 0)
+        for k in range(updates)
+    ]
     return agent, stats
 
 
@@ -127,14 +136,21 @@ def _plain_soft_update(pairs, tau):
                 t.mul_(1.0 - tau).add_(s, alpha=tau)
 
 
-CASES = {"ddpg paper": PAPER, "ddpg fast": FAST, "td3": FAST.replace(algo="td3"), "sac": FAST.replace(algo="sac")}
+CASES = {
+    "ddpg paper": PAPER,
+    "ddpg fast": FAST,
+    "td3": FAST.replace(algo="td3"),
+    "sac": FAST.replace(algo="sac"),
+}
 
 
 @pytest.mark.parametrize("case", list(CASES))
 def test_the_update_savings_are_bit_identical_to_the_plain_update(case, monkeypatch):
     config = CASES[case]
     fast, fast_stats = _train(config)
-    monkeypatch.setattr(base, "frozen", lambda modules: contextlib.nullcontext())  # critics keep requires_grad
+    monkeypatch.setattr(
+        base, "frozen", lambda modules: contextlib.nullcontext()
+    )  # critics keep requires_grad
     monkeypatch.setattr(base, "soft_update", _plain_soft_update)
     for module in ("ddpg", "td3", "sac"):
         monkeypatch.setattr(f"finger_rl.agents.{module}.soft_update", _plain_soft_update)

@@ -40,10 +40,17 @@ def test_existing_dataset_is_never_overwritten(dataset_dir):
         demos.record_dataset(dataset_dir, selectors=["linear"], episodes=1)
 
 
-@pytest.mark.parametrize("kwargs, error", [
-    ({"episodes": 0}, ConfigError), ({"episodes": 1.5}, ConfigError), ({"noise": -0.1}, ConfigError),
-    ({"noise": float("nan")}, ConfigError), ({"scales": (3.0,)}, ScaleError), ({"selectors": ["zigzag"]}, SelectorError),
-])
+@pytest.mark.parametrize(
+    "kwargs, error",
+    [
+        ({"episodes": 0}, ConfigError),
+        ({"episodes": 1.5}, ConfigError),
+        ({"noise": -0.1}, ConfigError),
+        ({"noise": float("nan")}, ConfigError),
+        ({"scales": (3.0,)}, ScaleError),
+        ({"selectors": ["zigzag"]}, SelectorError),
+    ],
+)
 def test_bad_options_are_refused_before_recording(tmp_path, kwargs, error):
     with pytest.raises(error):
         demos.record_dataset(tmp_path / "d", **kwargs)
@@ -58,4 +65,8 @@ def test_cli_writes_the_dataset_and_refuses_bad_flags(tmp_path):
     assert demos.load_dataset(tmp_path).total_steps == 1000
     for flags in (["--noise", "nan"], ["--episodes", "0"], ["--scale", "7"]):
         bad = run_cli("demos", "--out", tmp_path / "bad", *flags)
-        assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1 and "Traceback" not in bad.stderr
+        assert (
+            bad.returncode == 2
+            and len(bad.stderr.strip().splitlines()) == 1
+            and "Traceback" not in bad.stderr
+        )

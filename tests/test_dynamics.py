@@ -9,9 +9,9 @@ import math
 import numpy as np
 import pinocchio as pin
 import pytest
+from conftest import SCALES, SPEC_G, SPEC_L, rel_err, spec_fingertip
 from scipy.integrate import solve_ivp
 
-from conftest import SCALES, SPEC_G, SPEC_L, rel_err, spec_fingertip
 from finger_rl import dynamics as dy
 from finger_rl import finger as fg
 from finger_rl import lagrange as lg
@@ -64,7 +64,9 @@ def test_pinocchio_matches_lagrange(source, s, rng):
         m_ref = lg.mass_matrix(qi, params)
         worst["M"] = max(worst["M"], rel_err(dyn.mass_matrix(qi), m_ref))
         worst["bias"] = max(worst["bias"], rel_err(dyn.bias(qi, vi), lg.bias(qi, vi, params)))
-        worst["qdd"] = max(worst["qdd"], rel_err(dyn.aba(qi, vi, ti), lg.forward_dynamics(qi, vi, ti, params)))
+        worst["qdd"] = max(
+            worst["qdd"], rel_err(dyn.aba(qi, vi, ti), lg.forward_dynamics(qi, vi, ti, params))
+        )
         worst["g"] = max(worst["g"], rel_err(dyn.gravity(qi), lg.gravity_vector(qi, params)))
     assert max(worst.values()) < REL, worst
 
@@ -89,10 +91,18 @@ def test_christoffel_symbols_are_consistent(rng):
         n = d_dot - 2 * lg.coriolis_matrix(q, v, params)
         np.testing.assert_allclose(n, -n.T, rtol=0, atol=1e-12 * np.abs(d_dot).max())
         # g = dP/dq, P from the COM heights (energy at zero velocity)
-        g_fd = np.array([(dyn.energy(q + e, np.zeros(3)) - dyn.energy(q - e, np.zeros(3))) / (2 * h)
-                         for e in np.eye(3) * h])
-        np.testing.assert_allclose(lg.gravity_vector(q, params), g_fd, rtol=0,
-                                   atol=1e-7 * np.abs(lg.gravity_vector(q, params)).max() + 1e-12)
+        g_fd = np.array(
+            [
+                (dyn.energy(q + e, np.zeros(3)) - dyn.energy(q - e, np.zeros(3))) / (2 * h)
+                for e in np.eye(3) * h
+            ]
+        )
+        np.testing.assert_allclose(
+            lg.gravity_vector(q, params),
+            g_fd,
+            rtol=0,
+            atol=1e-7 * np.abs(lg.gravity_vector(q, params)).max() + 1e-12,
+        )
 
 
 @pytest.mark.parametrize("source", SOURCES)
@@ -133,14 +143,18 @@ def test_scaling_law_matches_urdf_at_scale(source, s, rng):
     h = dy.CONTROL_DT / k
     qq, vv = q0.copy(), v0.copy()
     for _ in range(k):  # classical RK4 on the direct model
+
         def f(x, y):
             return pin.aba(model, data, x, y, t0)
+
         a1 = f(qq, vv)
         a2 = f(qq + h / 2 * vv, vv + h / 2 * a1)
         a3 = f(qq + h / 2 * (vv + h / 2 * a1), vv + h / 2 * a2)
         a4 = f(qq + h * (vv + h / 2 * a2), vv + h * a3)
-        qq, vv = (qq + h / 6 * (vv + 2 * (vv + h / 2 * a1) + 2 * (vv + h / 2 * a2) + (vv + h * a3)),
-                  vv + h / 6 * (a1 + 2 * a2 + 2 * a3 + a4))
+        qq, vv = (
+            qq + h / 6 * (vv + 2 * (vv + h / 2 * a1) + 2 * (vv + h / 2 * a2) + (vv + h * a3)),
+            vv + h / 6 * (a1 + 2 * a2 + 2 * a3 + a4),
+        )
     q1, v1 = dy.FingerDynamics(finger, source, integrator="rk4-5").step(q0, v0, t0)
     np.testing.assert_allclose(q1, qq, rtol=0, atol=1e-12)
     assert rel_err(v1, vv) < REL
@@ -151,8 +165,9 @@ def test_scaling_law_matches_urdf_at_scale(source, s, rng):
 def test_fingertip_rest_end_and_closed_form(s, rng):
     dyn = dy.FingerDynamics(fg.paper_finger(s))
     np.testing.assert_allclose(dyn.fingertip([math.pi / 2, 0, 0]), np.array([0.0, 95.4e-3]) * s, atol=1e-12)
-    np.testing.assert_allclose(dyn.fingertip([math.pi, math.pi / 2, math.pi / 2]), np.array([-20.8e-3, -25.6e-3]) * s,
-                               atol=1e-12)
+    np.testing.assert_allclose(
+        dyn.fingertip([math.pi, math.pi / 2, math.pi / 2]), np.array([-20.8e-3, -25.6e-3]) * s, atol=1e-12
+    )
     for q in rng.uniform(-2 * math.pi, 2 * math.pi, (100, 3)):
         np.testing.assert_allclose(dyn.fingertip(q), spec_fingertip(q, SPEC_L * s), rtol=0, atol=1e-14)
         np.testing.assert_allclose(dyn.fingertip(q), fg.fingertip(q, dyn.lengths), rtol=0, atol=1e-14)
@@ -263,13 +278,22 @@ def test_control_step_matches_scipy_on_lagrange(integrator, passive):
     dyn = dy.FingerDynamics(finger, "paper", integrator=integrator, damping=b, stiffness=k)
     params = lg.ChainParameters.of(finger, "paper")
     q, v = np.array([1.9, 0.2, 0.5]), np.array([2.0, -1.0, 4.0])
-    taus = [np.array([0.05, -0.02, 0.01]), np.array([-0.1, 0.1, -0.03]), np.array([0.0, 0.0, 0.0]),
-            np.array([0.08, 0.05, -0.1]), np.array([0.02, -0.04, 0.06])]
+    taus = [
+        np.array([0.05, -0.02, 0.01]),
+        np.array([-0.1, 0.1, -0.03]),
+        np.array([0.0, 0.0, 0.0]),
+        np.array([0.08, 0.05, -0.1]),
+        np.array([0.02, -0.04, 0.06]),
+    ]
     x = np.concatenate([q, v])
     for tau in taus:
+
         def f(_, y, tau=tau):
             qq, vv = y[:3], y[3:]
-            return np.concatenate([vv, lg.forward_dynamics(qq, vv, tau - b * vv - k * (qq - fg.REST), params)])
+            return np.concatenate(
+                [vv, lg.forward_dynamics(qq, vv, tau - b * vv - k * (qq - fg.REST), params)]
+            )
+
         x = solve_ivp(f, (0, dy.CONTROL_DT), x, method="DOP853", rtol=1e-12, atol=1e-14).y[:, -1]
         q, v = dyn.step(q, v, tau)
     # `paper` is converged; the default's (rk4-2) truncation error here (torques jumping by up
@@ -335,8 +359,12 @@ def test_batched_step_equals_single(passive, threads, rng):
         # torque authority scaled with the finger (s^4, as the dynamics scale): unscaled full
         # random torques spin the 0.5 finger to ~1e5 rad/s within 20 ms, past any integrator
         tau = rng.uniform(-0.1, 0.1, (n, 3)) * scales[:, None] ** 4
-        np.testing.assert_allclose(batch.aba(q, v, tau), np.array([d.aba(q[i], v[i], tau[i]) for i, d in enumerate(singles)]),
-                                   rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(
+            batch.aba(q, v, tau),
+            np.array([d.aba(q[i], v[i], tau[i]) for i, d in enumerate(singles)]),
+            rtol=1e-12,
+            atol=1e-12,
+        )
         qb, vb = batch.step(q, v, tau)
         expected = [d.step(q[i], v[i], tau[i]) for i, d in enumerate(singles)]
         qs, vs = np.array([e[0] for e in expected]), np.array([e[1] for e in expected])
@@ -344,8 +372,12 @@ def test_batched_step_equals_single(passive, threads, rng):
         assert np.abs(vb - vs).max() <= 1e-12 * max(1.0, np.abs(vs).max())
         # random full torques can spin the small fingers to huge angles, where forward kinematics
         # itself is ill-conditioned (rounding ~ 1e-16 |q|); scale the tolerance with the angles
-        np.testing.assert_allclose(batch.fingertip(qb), [d.fingertip(qi) for d, qi in zip(singles, qb)], rtol=0,
-                                   atol=1e-12 * max(1.0, np.abs(qb).max()))
+        np.testing.assert_allclose(
+            batch.fingertip(qb),
+            [d.fingertip(qi) for d, qi in zip(singles, qb)],
+            rtol=0,
+            atol=1e-12 * max(1.0, np.abs(qb).max()),
+        )
         q, v = qb, vb
     np.testing.assert_allclose(batch.lengths, SPEC_L[None, :] * scales[:, None], rtol=1e-15)
 
@@ -388,8 +420,10 @@ def test_batched_fingers_with_their_own_masses_equal_single_fingers(rng):
     batch = dy.BatchedDynamics(n, scales=scales, damping=(2e-5, 1e-5, 5e-6))
     for i in range(n):
         batch.set_factors(i, mass[i], inertia[i])
-    singles = [dy.FingerDynamics(fg.paper_finger(s), damping=(2e-5, 1e-5, 5e-6), mass_factors=m, inertia_factors=j)
-               for s, m, j in zip(scales, mass, inertia)]
+    singles = [
+        dy.FingerDynamics(fg.paper_finger(s), damping=(2e-5, 1e-5, 5e-6), mass_factors=m, inertia_factors=j)
+        for s, m, j in zip(scales, mass, inertia)
+    ]
     q, v, _ = random_states(rng, n)
     v *= 0.1
     for _ in range(5):
@@ -398,12 +432,16 @@ def test_batched_fingers_with_their_own_masses_equal_single_fingers(rng):
         expected = [d.step(q[i], v[i], tau[i]) for i, d in enumerate(singles)]
         np.testing.assert_allclose(qb, [e[0] for e in expected], rtol=0, atol=1e-12)
         np.testing.assert_allclose(vb, [e[1] for e in expected], rtol=1e-12, atol=1e-12)
-        np.testing.assert_allclose(batch.gravity(q), [d.gravity(q[i]) for i, d in enumerate(singles)], rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(
+            batch.gravity(q), [d.gravity(q[i]) for i, d in enumerate(singles)], rtol=1e-12, atol=1e-15
+        )
         q, v = qb, vb
     for i in range(n):  # back to nominal: abaInParallel again, still equal
         batch.set_factors(i, 1.0, 1.0)
     nominal = dy.FingerDynamics(fg.paper_finger(scales[3]), damping=(2e-5, 1e-5, 5e-6))
-    np.testing.assert_allclose(batch.step(q, v, tau)[1][3], nominal.step(q[3], v[3], tau[3])[1], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(
+        batch.step(q, v, tau)[1][3], nominal.step(q[3], v[3], tau[3])[1], rtol=1e-12, atol=1e-12
+    )
 
 
 @pytest.mark.parametrize("integrator", ["rk4-2", "rk4-3"])
@@ -412,7 +450,9 @@ def test_lean_step_equals_the_generic_numpy_step(integrator, passive, rng):
     """The plain-float step (issue 16) against _control_step on arrays: the same numbers."""
     kwargs = dict(damping="physiological", stiffness="physiological") if passive else {}
     for s in (0.5, 1.0, 1.37):
-        dyn = dy.FingerDynamics(fg.paper_finger(s), integrator=integrator, mass_factors=(1, 1.1, 0.9), **kwargs)
+        dyn = dy.FingerDynamics(
+            fg.paper_finger(s), integrator=integrator, mass_factors=(1, 1.1, 0.9), **kwargs
+        )
         q, v, _ = random_states(rng, 20)
         for qi, vi, tau in zip(q, v, rng.uniform(-0.1, 0.1, (20, 3))):
             lean, generic = dyn.step(qi, vi, tau), dyn.generic_step(qi, vi, tau)

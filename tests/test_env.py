@@ -9,18 +9,30 @@ import warnings
 import gymnasium as gym
 import numpy as np
 import pytest
+from conftest import (
+    SPEC_L,
+    spec_desired_joints,
+    spec_excess,
+    spec_failure_reward,
+    spec_fingertip,
+    spec_tracking_reward,
+)
 from gymnasium.utils.env_checker import check_env
 from gymnasium.vector import AutoresetMode
 
 import finger_rl
-from conftest import (SPEC_L, spec_desired_joints, spec_excess, spec_failure_reward, spec_fingertip,
-                      spec_tracking_reward)
 from finger_rl import dynamics as dy
 from finger_rl import env as fenv
 from finger_rl.controllers import ComputedTorqueController
 from finger_rl.errors import ActionError, FingerRLError, InertiaSourceError, ScaleError, SelectorError
 
-WEIGHTS = {"sinusoidal": (1.0, 0.0), "linear": (0.0, 1.0), "M2575": (0.25, 0.75), "M5050": (0.5, 0.5), "M7525": (0.75, 0.25)}
+WEIGHTS = {
+    "sinusoidal": (1.0, 0.0),
+    "linear": (0.0, 1.0),
+    "M2575": (0.25, 0.75),
+    "M5050": (0.5, 0.5),
+    "M7525": (0.75, 0.25),
+}
 
 
 def expected_target(ws, wl, k, scale):
@@ -47,8 +59,13 @@ def test_check_env_single():
 
 
 def test_check_env_vector_sub_envs():
-    venv = gym.make_vec(finger_rl.ENV_ID, num_envs=3, vectorization_mode="vector_entry_point",
-                        scales=[0.9, 1.1, 2.0], selectors=["linear", "M7525", (0.4, 0.6)])
+    venv = gym.make_vec(
+        finger_rl.ENV_ID,
+        num_envs=3,
+        vectorization_mode="vector_entry_point",
+        scales=[0.9, 1.1, 2.0],
+        selectors=["linear", "M7525", (0.4, 0.6)],
+    )
     for i in range(3):
         sub = venv.sub_env(i)
         np.testing.assert_array_equal(sub.selector, venv.selectors[i])
@@ -67,8 +84,13 @@ def test_make_and_make_vec():
 
     scales = [0.9, 1.0, 1.1, 1.25]
     selectors = ["sinusoidal", "linear", "M5050", (0.3, 0.7)]
-    venv = gym.make_vec(finger_rl.ENV_ID, num_envs=4, vectorization_mode="vector_entry_point", scales=scales,
-                        selectors=selectors)
+    venv = gym.make_vec(
+        finger_rl.ENV_ID,
+        num_envs=4,
+        vectorization_mode="vector_entry_point",
+        scales=scales,
+        selectors=selectors,
+    )
     assert isinstance(venv, fenv.FingerTrajectoryVectorEnv)
     assert venv.num_envs == 4
     np.testing.assert_array_equal(venv.scales, scales)
@@ -82,8 +104,17 @@ def test_make_and_make_vec():
 
 def test_docstrings_are_manuals():
     doc = fenv.FingerTrajectoryEnv.__doc__
-    for section in ("## Action space", "## Observation space", "## Rewards", "## Starting state", "## Episode end",
-                    "## Arguments", "## Version history", "clipped", "NaN"):
+    for section in (
+        "## Action space",
+        "## Observation space",
+        "## Rewards",
+        "## Starting state",
+        "## Episode end",
+        "## Arguments",
+        "## Version history",
+        "clipped",
+        "NaN",
+    ):
         assert section in doc, section
     vdoc = fenv.FingerTrajectoryVectorEnv.__doc__
     assert "NEXT_STEP" in vdoc and "SAME_STEP" in vdoc
@@ -148,7 +179,9 @@ def test_full_episode_schedule_reward_and_truncation(selector, scale):
         assert info["error"] == pytest.approx(error, abs=1e-14)
         assert reward == pytest.approx(spec_tracking_reward(error), abs=1e-12)
         assert info["time"] == pytest.approx(k * 1e-3, abs=1e-15)
-        np.testing.assert_allclose(info["desired_angles"], spec_desired_joints(ws, wl, k * 1e-3)[0], atol=1e-14)
+        np.testing.assert_allclose(
+            info["desired_angles"], spec_desired_joints(ws, wl, k * 1e-3)[0], atol=1e-14
+        )
         np.testing.assert_allclose(info["torque"], 0.1 * np.clip(action, -1, 1), atol=1e-15)
         assert info["failure"] is False and info["reward_failure"] == 0.0
         targets.append(info["target"].copy())
@@ -242,7 +275,9 @@ def test_same_seed_same_actions_same_observations():
     a, b, c = rollout(7), rollout(7), rollout(8)
     np.testing.assert_array_equal(a, b)
     assert not np.array_equal(a[0], c[0])
-    assert np.all(a[0, 2:5] >= [math.pi / 2, 0, 0]) and np.all(a[0, 2:5] <= np.array([math.pi / 2, 0, 0]) + 0.05)
+    assert np.all(a[0, 2:5] >= [math.pi / 2, 0, 0]) and np.all(
+        a[0, 2:5] <= np.array([math.pi / 2, 0, 0]) + 0.05
+    )
 
 
 def test_start_state_is_rest():
@@ -330,7 +365,9 @@ def test_bad_constructor_arguments(kwargs, error, match):
         fenv.FingerTrajectoryEnv(**kwargs)
     with pytest.raises(error, match=match):
         gym.make(finger_rl.ENV_ID, **kwargs)
-    vkwargs = {("selectors" if k == "selector" else "scales" if k == "scale" else k): v for k, v in kwargs.items()}
+    vkwargs = {
+        ("selectors" if k == "selector" else "scales" if k == "scale" else k): v for k, v in kwargs.items()
+    }
     with pytest.raises(error, match=match):
         fenv.FingerTrajectoryVectorEnv(num_envs=2, **vkwargs)
 
@@ -402,8 +439,14 @@ def _close(a, b, what):
 @pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
 def test_vector_env_equals_single_envs(mode):
     n = len(FINGERS)
-    venv = gym.make_vec(finger_rl.ENV_ID, num_envs=n, vectorization_mode="vector_entry_point",
-                        selectors=[f[0] for f in FINGERS], scales=[f[1] for f in FINGERS], autoreset_mode=mode)
+    venv = gym.make_vec(
+        finger_rl.ENV_ID,
+        num_envs=n,
+        vectorization_mode="vector_entry_point",
+        selectors=[f[0] for f in FINGERS],
+        scales=[f[1] for f in FINGERS],
+        autoreset_mode=mode,
+    )
     assert venv.metadata["autoreset_mode"] == mode
     singles = [fenv.FingerTrajectoryEnv(selector=f[0], scale=f[1]) for f in FINGERS]
     drivers = [_Driver(*f) for f in FINGERS]
@@ -460,8 +503,13 @@ def test_vector_reset_options_and_mask():
     venv = fenv.FingerTrajectoryVectorEnv(num_envs=3, selectors="linear", scales=1.0)
     venv.reset(seed=0)
     venv.step(np.zeros((3, 3)))
-    obs, _ = venv.reset(options={"selector": ["sinusoidal", "M5050", "linear"], "scale": [0.9, 1.1, 1.25],
-                                 "reset_mask": [True, True, False]})
+    obs, _ = venv.reset(
+        options={
+            "selector": ["sinusoidal", "M5050", "linear"],
+            "scale": [0.9, 1.1, 1.25],
+            "reset_mask": [True, True, False],
+        }
+    )
     np.testing.assert_array_equal(venv.selectors, [(1, 0), (0.5, 0.5), (0, 1)])
     np.testing.assert_array_equal(venv.scales, [0.9, 1.1, 1.0])  # the third was not reset
     np.testing.assert_array_equal(venv.step_counts, [0, 0, 1])
@@ -475,8 +523,12 @@ def test_vector_env_init_noise_matches_seeded_single_envs():
     """With init_noise, finger i of a vector env reset with seed s starts as a single env reset
     with seed s + i, and keeps matching through autoresets (each draws from its own generator)."""
     n = 3
-    venv = fenv.FingerTrajectoryVectorEnv(num_envs=n, selectors=["linear", "M5050", "sinusoidal"], init_noise=0.05)
-    singles = [fenv.FingerTrajectoryEnv(selector=s, init_noise=0.05) for s in ("linear", "M5050", "sinusoidal")]
+    venv = fenv.FingerTrajectoryVectorEnv(
+        num_envs=n, selectors=["linear", "M5050", "sinusoidal"], init_noise=0.05
+    )
+    singles = [
+        fenv.FingerTrajectoryEnv(selector=s, init_noise=0.05) for s in ("linear", "M5050", "sinusoidal")
+    ]
     vobs, _ = venv.reset(seed=10)
     obs = np.array([env.reset(seed=10 + i)[0] for i, env in enumerate(singles)])
     np.testing.assert_array_equal(vobs, obs)
@@ -517,7 +569,9 @@ def test_stream_env_targets_observation_and_desired_angles(selector, steps):
     for k in range(1, steps + 1):
         obs, reward, term, trunc, info = env.step(ctrl(obs))
         assert not term, f"failed at step {k}"
-        np.testing.assert_allclose(obs[:2], w[min(k, 999)], atol=1e-15)  # the step the next action is held for
+        np.testing.assert_allclose(
+            obs[:2], w[min(k, 999)], atol=1e-15
+        )  # the step the next action is held for
         j = 40 * math.ceil(k / 40)
         ws, wl = w[j - 1]  # the weights in force at t_j
         th = ws * spec_desired_joints(1, 0, j * 1e-3)[0] + wl * spec_desired_joints(0, 1, j * 1e-3)[0]
@@ -583,7 +637,11 @@ def test_a_list_of_1000_weight_pairs_for_1000_fingers_is_theirs_not_one_stream()
     pairs = [(1.0, 0.0)] * 500 + [(0.25, 0.75)] * 500
     venv = fenv.FingerTrajectoryVectorEnv(num_envs=1000, selectors=pairs)
     obs, _ = venv.reset(seed=0)
-    np.testing.assert_array_equal(obs[[0, 499, 500, 999], :2], [[1.0, 0.0], [1.0, 0.0], [0.25, 0.75], [0.25, 0.75]])
+    np.testing.assert_array_equal(
+        obs[[0, 499, 500, 999], :2], [[1.0, 0.0], [1.0, 0.0], [0.25, 0.75], [0.25, 0.75]]
+    )
     assert all(np.all(venv.selectors[i] == pairs[i]) for i in (0, 999))
-    stream = fenv.FingerTrajectoryVectorEnv(num_envs=3, selectors=pairs)  # not 1000 fingers: the list is one stream
+    stream = fenv.FingerTrajectoryVectorEnv(
+        num_envs=3, selectors=pairs
+    )  # not 1000 fingers: the list is one stream
     np.testing.assert_array_equal(stream.selectors[2], np.array(pairs))

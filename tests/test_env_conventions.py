@@ -10,10 +10,10 @@ import warnings
 import gymnasium as gym
 import numpy as np
 import pytest
+from conftest import SPEC_LOWER, SPEC_UPPER, spec_excess, spec_failure_reward
 from gymnasium.utils.env_checker import check_env
 
 import finger_rl
-from conftest import SPEC_LOWER, SPEC_UPPER, spec_excess, spec_failure_reward
 from finger_rl.env import FingerTrajectoryEnv
 from finger_rl.errors import FingerRLError
 from finger_rl.vector_env import FingerTrajectoryVectorEnv
@@ -50,7 +50,11 @@ def test_spec_has_episode_length_and_threshold(env_id):
 
 @pytest.mark.parametrize("env_id", IDS)
 def test_check_env_without_warnings(env_id):
-    for kwargs in ({}, {"render_mode": "rgb_array"}, {"observe_scale": True, "selector": "swing", "scale": 1.2}):
+    for kwargs in (
+        {},
+        {"render_mode": "rgb_array"},
+        {"observe_scale": True, "selector": "swing", "scale": 1.2},
+    ):
         env = gym.make(env_id, disable_env_checker=True, **kwargs).unwrapped
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
@@ -101,8 +105,12 @@ def test_render_rgb_array_draws_the_finger():
 def test_record_video_writes_a_video(tmp_path):
     imageio = pytest.importorskip("imageio")
     pytest.importorskip("moviepy")
-    env = gym.wrappers.RecordVideo(gym.make(finger_rl.ENV_ID, render_mode="rgb_array"), str(tmp_path / "videos"), name_prefix="finger",
-                                   disable_logger=True)
+    env = gym.wrappers.RecordVideo(
+        gym.make(finger_rl.ENV_ID, render_mode="rgb_array"),
+        str(tmp_path / "videos"),
+        name_prefix="finger",
+        disable_logger=True,
+    )
     env.reset(seed=0)
     for _ in range(12):  # sagging under gravity; a short clip
         _, _, term, trunc, _ = env.step(np.array([0.1, 0.0, 0.0]))
@@ -123,7 +131,9 @@ def test_learnable_failure_charges_the_steps_cut_off():
     obs, reward, term, _, info = env.step(np.array([-1.0, 0.0, 0.0]))
     assert term and env.unwrapped.step_count == 300
     left, gamma = 1000 - 300, 0.99
-    expected = spec_failure_reward(np.linalg.norm(spec_excess(obs[2:5]))) - 5 * (1 - gamma**left) / (1 - gamma)
+    expected = spec_failure_reward(np.linalg.norm(spec_excess(obs[2:5]))) - 5 * (1 - gamma**left) / (
+        1 - gamma
+    )
     assert reward == pytest.approx(expected, abs=1e-12)
     assert reward < -400  # failing early never pays
     paper = gym.make(finger_rl.ENV_ID)  # the default stays the paper's
@@ -146,7 +156,9 @@ def test_gravity_compensation_holds_a_tilted_finger_with_zero_action():
         oh, *_, ih = held.step(np.zeros(3))
         of, _, term, _, _ = free.step(np.zeros(3))
     np.testing.assert_allclose(oh[2:5], q0, atol=1e-9)
-    np.testing.assert_allclose(ih["torque"], held.dynamics.gravity(q0), atol=1e-12)  # units: N m, as info["torque"]
+    np.testing.assert_allclose(
+        ih["torque"], held.dynamics.gravity(q0), atol=1e-12
+    )  # units: N m, as info["torque"]
     assert np.abs(of[2:5] - q0).max() > 0.05  # without it the finger falls
     venv = FingerTrajectoryVectorEnv(num_envs=2, gravity_compensation=True, scales=[0.9, 1.2])
     venv.reset()

@@ -11,8 +11,8 @@ import sys
 import numpy as np
 import pytest
 import torch
-
 from conftest import REPO, SPEC_LOWER, SPEC_UPPER
+
 from finger_rl import export as ex
 from finger_rl.agents import make_actor
 from finger_rl.config import load_config
@@ -26,8 +26,10 @@ TORQUE_PER_ACTION = 0.1  # N m, SPEC: the env multiplies the actor's output by 0
 HAS_ORT = importlib.util.find_spec("onnxruntime") is not None and importlib.util.find_spec("onnx") is not None
 HAS_ONNXSCRIPT = importlib.util.find_spec("onnxscript") is not None
 needs_ort = pytest.mark.skipif(not HAS_ORT, reason="onnx/onnxruntime not installed (pip install .[export])")
-ONNX_EXPORTERS = [pytest.param("dynamo", marks=pytest.mark.skipif(not HAS_ONNXSCRIPT, reason="onnxscript not installed")),
-                  "torchscript"]
+ONNX_EXPORTERS = [
+    pytest.param("dynamo", marks=pytest.mark.skipif(not HAS_ONNXSCRIPT, reason="onnxscript not installed")),
+    "torchscript",
+]
 
 
 def write_policy(path, config_name="fast", seed=0, kind="policy", **overrides):
@@ -37,7 +39,11 @@ def write_policy(path, config_name="fast", seed=0, kind="policy", **overrides):
     if kind == "policy":
         data = {"format": "finger_rl/policy-v1", "actor": actor.state_dict(), "config": config.to_dict()}
     else:
-        data = {"format": "finger_rl/checkpoint-v1", "agent": {"actor": actor.state_dict()}, "config": config.to_dict()}
+        data = {
+            "format": "finger_rl/checkpoint-v1",
+            "agent": {"actor": actor.state_dict()},
+            "config": config.to_dict(),
+        }
     torch.save(data, path)
     return path
 
@@ -57,8 +63,12 @@ def test_observations(n=300, seed=7, with_scale=False):
 test_observations.__test__ = False  # a helper, not a test
 
 
-VARIANTS = {"fast": ("fast", {}), "paper": ("paper", {}), "sac": ("fast", {"algo": "sac"}),
-            "observe_scale": ("fast", {"observe_scale": True})}
+VARIANTS = {
+    "fast": ("fast", {}),
+    "paper": ("paper", {}),
+    "sac": ("fast", {"algo": "sac"}),
+    "observe_scale": ("fast", {"observe_scale": True}),
+}
 
 
 @pytest.fixture(params=list(VARIANTS))
@@ -155,10 +165,18 @@ def test_export_is_the_torque_the_env_applies(tmp_path):
 def test_sources_checkpoint_and_run_dir(tmp_path, kind):
     run = tmp_path / "run"
     run.mkdir()
-    path = write_policy(run / ("checkpoint.pt" if kind == "checkpoint" else "best.pt"), kind="checkpoint" if kind == "checkpoint" else "policy")
+    path = write_policy(
+        run / ("checkpoint.pt" if kind == "checkpoint" else "best.pt"),
+        kind="checkpoint" if kind == "checkpoint" else "policy",
+    )
     source = path if kind == "checkpoint" else run
     result = ex.export_policy(source, "torchscript", tmp_path / "out.ts")
-    np.testing.assert_allclose(ex.load_exported(result.path)(test_observations()), reference_torque(path, test_observations()), atol=1e-6, rtol=0)
+    np.testing.assert_allclose(
+        ex.load_exported(result.path)(test_observations()),
+        reference_torque(path, test_observations()),
+        atol=1e-6,
+        rtol=0,
+    )
 
 
 def test_the_shipped_specialist_exports(tmp_path):
@@ -169,7 +187,9 @@ def test_the_shipped_specialist_exports(tmp_path):
     result = ex.export_policy("specialist", "torchscript", tmp_path / "specialist.ts")
     assert result.max_abs_diff_nm <= 1e-6
     obs = observations_for(specialist)
-    np.testing.assert_allclose(ex.load_exported(result.path)(obs), reference_torque(specialist, obs), atol=1e-6, rtol=0)
+    np.testing.assert_allclose(
+        ex.load_exported(result.path)(obs), reference_torque(specialist, obs), atol=1e-6, rtol=0
+    )
 
 
 def test_torchscript_standalone_without_finger_rl(tmp_path):
@@ -178,12 +198,16 @@ def test_torchscript_standalone_without_finger_rl(tmp_path):
     out = ex.export_policy(policy, "torchscript", tmp_path / "p.ts").path
     obs = test_observations(5)
     np.save(tmp_path / "obs.npy", obs)
-    code = ("import sys, numpy as np, torch\n"
-            f"m = torch.jit.load({str(out)!r})\n"
-            f"y = m(torch.from_numpy(np.load({str(tmp_path / 'obs.npy')!r}))).detach().numpy()\n"
-            f"np.save({str(tmp_path / 'y.npy')!r}, y)\n"
-            "assert not any(k.startswith('finger_rl') for k in sys.modules), 'finger_rl was imported'\n")
-    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path, timeout=120)
+    code = (
+        "import sys, numpy as np, torch\n"
+        f"m = torch.jit.load({str(out)!r})\n"
+        f"y = m(torch.from_numpy(np.load({str(tmp_path / 'obs.npy')!r}))).detach().numpy()\n"
+        f"np.save({str(tmp_path / 'y.npy')!r}, y)\n"
+        "assert not any(k.startswith('finger_rl') for k in sys.modules), 'finger_rl was imported'\n"
+    )
+    result = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path, timeout=120
+    )
     assert result.returncode == 0, result.stderr
     np.testing.assert_allclose(np.load(tmp_path / "y.npy"), reference_torque(policy, obs), atol=1e-6, rtol=0)
 
@@ -216,14 +240,29 @@ def test_cli_export(tmp_path, capsys):
     result = cli_in_process(capsys, "export", policy, "--format", "torchscript", "--out", out)
     assert result.returncode == 0, result.stderr
     assert "N m" in result.stdout and out.is_file()
-    np.testing.assert_allclose(ex.load_exported(out)(test_observations()), reference_torque(policy, test_observations()), atol=1e-6, rtol=0)
+    np.testing.assert_allclose(
+        ex.load_exported(out)(test_observations()),
+        reference_torque(policy, test_observations()),
+        atol=1e-6,
+        rtol=0,
+    )
     # an exported file given back to finger-rl is refused with one line saying what to load instead
-    assert_one_line_error(cli_in_process(capsys, "evaluate", out), "exported TorchScript policy", "exported from", "load_exported")
+    assert_one_line_error(
+        cli_in_process(capsys, "evaluate", out),
+        "exported TorchScript policy",
+        "exported from",
+        "load_exported",
+    )
     if HAS_ORT:
         out = tmp_path / "cli.onnx"
         result = cli_in_process(capsys, "export", tmp_path / "p.pt", "--format", "onnx", "--out", out)
         assert result.returncode == 0, result.stderr
-        np.testing.assert_allclose(ex.load_exported(out)(test_observations()), reference_torque(policy, test_observations()), atol=1e-6, rtol=0)
+        np.testing.assert_allclose(
+            ex.load_exported(out)(test_observations()),
+            reference_torque(policy, test_observations()),
+            atol=1e-6,
+            rtol=0,
+        )
         assert_one_line_error(cli_in_process(capsys, "evaluate", out), "exported ONNX policy")
 
 
@@ -269,12 +308,16 @@ def test_cli_onnx_missing_says_how_to_install(tmp_path):
     """Without the onnx package: one line naming `pip install .[export]`, exit 2, no file."""
     policy = write_policy(tmp_path / "p.pt")
     out = tmp_path / "x.onnx"
-    code = ("import sys\n"
-            "sys.modules['onnx'] = None\n"
-            "sys.modules['onnxruntime'] = None\n"
-            "from finger_rl.cli import main\n"
-            f"sys.exit(main(['export', {str(policy)!r}, '--format', 'onnx', '--out', {str(out)!r}]))\n")
-    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, timeout=120)
+    code = (
+        "import sys\n"
+        "sys.modules['onnx'] = None\n"
+        "sys.modules['onnxruntime'] = None\n"
+        "from finger_rl.cli import main\n"
+        f"sys.exit(main(['export', {str(policy)!r}, '--format', 'onnx', '--out', {str(out)!r}]))\n"
+    )
+    result = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, timeout=120
+    )
     assert_one_line_error(result, "pip install .[export]", "onnx")
     assert not out.exists()
 

@@ -12,9 +12,24 @@ from conftest import SPEC_L, spec_desired_joints, spec_fingertip
 from finger_rl import figures
 from finger_rl.controllers import ComputedTorqueController
 
-FIGURES = ["fig02_fingertip_paths", "fig03_joint_torques", "fig04_joint_angles", "fig05_joint_velocities",
-           "fig06_mixture_M2575", "fig07_mixture_M5050", "fig08_mixture_M7525", "fig09_fingertip_xy", "fig10_torque_j1_scales"]
-SPEC_WEIGHTS = {"sinusoidal": (1.0, 0.0), "linear": (0.0, 1.0), "M2575": (0.25, 0.75), "M5050": (0.5, 0.5), "M7525": (0.75, 0.25)}
+FIGURES = [
+    "fig02_fingertip_paths",
+    "fig03_joint_torques",
+    "fig04_joint_angles",
+    "fig05_joint_velocities",
+    "fig06_mixture_M2575",
+    "fig07_mixture_M5050",
+    "fig08_mixture_M7525",
+    "fig09_fingertip_xy",
+    "fig10_torque_j1_scales",
+]
+SPEC_WEIGHTS = {
+    "sinusoidal": (1.0, 0.0),
+    "linear": (0.0, 1.0),
+    "M2575": (0.25, 0.75),
+    "M5050": (0.5, 0.5),
+    "M7525": (0.75, 0.25),
+}
 
 
 @pytest.fixture(scope="module")
@@ -66,7 +81,9 @@ def test_fig3_torques_in_nmm(rollouts, data):
         np.testing.assert_allclose(np.interp(ro["time"][late], d.x, d.y), s.y[late], atol=0.5)
 
 
-@pytest.mark.parametrize("name, key, unit", [("fig04_joint_angles", "q", "rad"), ("fig05_joint_velocities", "v", "rad/s")])
+@pytest.mark.parametrize(
+    "name, key, unit", [("fig04_joint_angles", "q", "rad"), ("fig05_joint_velocities", "v", "rad/s")]
+)
 def test_fig4_5_angles_and_velocities(rollouts, data, name, key, unit):
     for i, panel in enumerate(data[name].panels):
         sel = ("sinusoidal", "linear")[i // 3]
@@ -139,7 +156,10 @@ def _run_dir(tmp_path):
     c = load_config("fast")
     run = tmp_path / "run"
     run.mkdir()
-    torch.save({"format": "finger_rl/policy-v1", "actor": make_actor(c).state_dict(), "config": c.to_dict()}, run / "best.pt")
+    torch.save(
+        {"format": "finger_rl/policy-v1", "actor": make_actor(c).state_dict(), "config": c.to_dict()},
+        run / "best.pt",
+    )
     return run
 
 
@@ -156,10 +176,13 @@ def test_cli_writes_one_png_per_figure_into_the_run(tmp_path, capsys):
     assert not list(run.glob(".*.tmp"))  # atomic writes leave no temporaries
 
 
-@pytest.mark.parametrize("args, message", [
-    (["/no/such/run"], "no run directory or checkpoint"),
-    (["--controller", "computed-torque", "--out", "/proc/no-such-dir"], "cannot write"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["/no/such/run"], "no run directory or checkpoint"),
+        (["--controller", "computed-torque", "--out", "/proc/no-such-dir"], "cannot write"),
+    ],
+)
 def test_cli_bad_input_is_one_line_and_exit_2(args, message, capsys):
     from finger_rl import cli
 

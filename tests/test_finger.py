@@ -7,8 +7,19 @@ import math
 
 import numpy as np
 import pytest
+from conftest import (
+    SCALES,
+    SPEC_DENSITY,
+    SPEC_I,
+    SPEC_L,
+    SPEC_LC,
+    SPEC_LOWER,
+    SPEC_M,
+    SPEC_UPPER,
+    anthropometry_toml,
+    spec_fingertip,
+)
 
-from conftest import SCALES, SPEC_DENSITY, SPEC_I, SPEC_L, SPEC_LC, SPEC_LOWER, SPEC_M, SPEC_UPPER, anthropometry_toml, spec_fingertip
 from finger_rl import finger as fg
 from finger_rl import frustum
 from finger_rl.errors import AnthropometryError, InertiaSourceError, ScaleError
@@ -53,7 +64,9 @@ def test_fingertip_batched_matches_spec_formula(rng):
 
 
 # -- scale validation -----------------------------------------------------------------------------
-@pytest.mark.parametrize("bad", [0, -1, 0.49, 2.01, 2.5, float("nan"), float("inf"), -float("inf"), "abc", None, [1.0]])
+@pytest.mark.parametrize(
+    "bad", [0, -1, 0.49, 2.01, 2.5, float("nan"), float("inf"), -float("inf"), "abc", None, [1.0]]
+)
 def test_bad_scales_raise_scale_error(bad):
     with pytest.raises(ScaleError, match="scale"):
         fg.validate_scale(bad)
@@ -75,8 +88,9 @@ def test_paper_range_marks():
 @pytest.mark.parametrize("i", range(3))
 def test_fit_reproduces_the_stored_preset(i):
     row, phalanx = fg.TABLE1[i], fg.PAPER_FINGER.phalanges[i]
-    axes, _ = frustum.fit_to_targets(row.length, row.mass, row.lc, row.izz, fg.DENSITY,
-                                     fg.FIT_SEMI_AXIS_BOUNDS, fg.FIT_ASPECT_BOUNDS)
+    axes, _ = frustum.fit_to_targets(
+        row.length, row.mass, row.lc, row.izz, fg.DENSITY, fg.FIT_SEMI_AXIS_BOUNDS, fg.FIT_ASPECT_BOUNDS
+    )
     stored = np.array([phalanx.a_proximal, phalanx.b_proximal, phalanx.a_distal, phalanx.b_distal])
     np.testing.assert_allclose(axes, stored, rtol=1e-4)
     assert phalanx.length == row.length
@@ -118,7 +132,9 @@ def test_distal_residual_is_reported_not_hidden(kind):
     from finger_rl import urdf
 
     table = urdf.mass_property_table(fg.PAPER_FINGER, "paper")
-    distal_line = [line for line in table.splitlines() if line.strip().startswith("distal") and "I_zz" in line]
+    distal_line = [
+        line for line in table.splitlines() if line.strip().startswith("distal") and "I_zz" in line
+    ]
     assert distal_line, table
     printed = float(distal_line[0].split("I_zz")[1].strip().rstrip("%"))
     mesh_residual = fg.PAPER_FINGER.mass_properties("mesh")[2].inertia[2, 2] / SPEC_I[2] - 1
@@ -194,7 +210,9 @@ def test_scaling_law(source, s):
     for u, p in zip(unit, scaled):
         assert p.mass == pytest.approx(u.mass * s**3, rel=1e-9)
         np.testing.assert_allclose(p.com, u.com * s, rtol=1e-9, atol=1e-12 * s)
-        np.testing.assert_allclose(p.inertia, u.inertia * s**5, rtol=0, atol=1e-9 * np.abs(u.inertia).max() * s**5)
+        np.testing.assert_allclose(
+            p.inertia, u.inertia * s**5, rtol=0, atol=1e-9 * np.abs(u.inertia).max() * s**5
+        )
 
 
 def test_inertia_source_errors():
@@ -214,8 +232,12 @@ def test_finger_needs_three_phalanges():
 
 
 # -- anthropometry files -----------------------------------------------------------------------------
-GOOD_TOML = anthropometry_toml("test finger", [(44.0, (6.0, 5.5), (9.0, 8.0)), (26.0, (5.0, 4.5), (7.0, 6.0)),
-                                                (22.0, (4.0, 4.0), (5.0, 4.5))], density=1100.0, last_name="tip")
+GOOD_TOML = anthropometry_toml(
+    "test finger",
+    [(44.0, (6.0, 5.5), (9.0, 8.0)), (26.0, (5.0, 4.5), (7.0, 6.0)), (22.0, (4.0, 4.0), (5.0, 4.5))],
+    density=1100.0,
+    last_name="tip",
+)
 
 
 def test_load_anthropometry_valid(tmp_path):

@@ -7,8 +7,8 @@ import math
 
 import numpy as np
 import pytest
-
 from conftest import SPEC_DENSITY
+
 from finger_rl import finger as fg
 from finger_rl import frustum
 
@@ -68,7 +68,9 @@ def test_analytic_elliptic_cylinder_closed_form():
     m = RHO * math.pi * a * b * length
     assert props.mass == pytest.approx(m, rel=1e-12)
     np.testing.assert_allclose(props.com, [length / 2, 0, 0], atol=1e-15)
-    expected = np.diag([m * (a**2 + b**2) / 4, m * (length**2 / 12 + b**2 / 4), m * (length**2 / 12 + a**2 / 4)])
+    expected = np.diag(
+        [m * (a**2 + b**2) / 4, m * (length**2 / 12 + b**2 / 4), m * (length**2 / 12 + a**2 / 4)]
+    )
     np.testing.assert_allclose(props.inertia, expected, rtol=1e-12, atol=1e-20)
 
 
@@ -83,8 +85,13 @@ def test_analytic_elliptic_cone_closed_form(apex_at_distal):
     assert props.mass == pytest.approx(m, rel=1e-12)
     xc = length / 4 if apex_at_distal else 3 * length / 4
     assert props.com[0] == pytest.approx(xc, rel=1e-12)
-    expected = np.diag([3 * m * (a**2 + b**2) / 20, m * (3 * b**2 / 20 + 3 * length**2 / 80),
-                        m * (3 * a**2 / 20 + 3 * length**2 / 80)])
+    expected = np.diag(
+        [
+            3 * m * (a**2 + b**2) / 20,
+            m * (3 * b**2 / 20 + 3 * length**2 / 80),
+            m * (3 * a**2 / 20 + 3 * length**2 / 80),
+        ]
+    )
     np.testing.assert_allclose(props.inertia, expected, rtol=1e-12, atol=1e-20)
 
 
@@ -96,7 +103,9 @@ def test_analytic_circular_frustum_mass_and_com():
     assert props.mass == pytest.approx(RHO * math.pi * length * s / 3, rel=1e-12)
     assert props.com[0] == pytest.approx(length * (r0**2 + 2 * r0 * r1 + 3 * r1**2) / (4 * s), rel=1e-12)
     # axial moment: (3/10) m (R1^5 - R0^5) / (R1^3 - R0^3)
-    assert props.inertia[0, 0] == pytest.approx(0.3 * props.mass * (r1**5 - r0**5) / (r1**3 - r0**3), rel=1e-12)
+    assert props.inertia[0, 0] == pytest.approx(
+        0.3 * props.mass * (r1**5 - r0**5) / (r1**3 - r0**3), rel=1e-12
+    )
 
 
 @pytest.mark.parametrize("shape", SHAPES)

@@ -81,8 +81,18 @@ def test_sensor_noise_and_delay_are_seeded_and_delay_shows_the_past():
     assert np.std(runs[0][:, 0, 2:] - runs[0][:, 1, 2:]) > 1e-4  # the noisy finger differs
 
 
-@pytest.mark.parametrize("bad", [dict(mass=(1, 1, -1)), dict(inertia=(1, np.nan, 1)), dict(noise_rad=-1e-3),
-                                 dict(delay=1.5), dict(damping=(-1, 0, 0)), dict(scale=7.0), dict(selector=(0.7, 0.7))])
+@pytest.mark.parametrize(
+    "bad",
+    [
+        dict(mass=(1, 1, -1)),
+        dict(inertia=(1, np.nan, 1)),
+        dict(noise_rad=-1e-3),
+        dict(delay=1.5),
+        dict(damping=(-1, 0, 0)),
+        dict(scale=7.0),
+        dict(selector=(0.7, 0.7)),
+    ],
+)
 def test_bad_case_values_raise_one_line_errors(bad):
     with pytest.raises(FingerRLError):
         rd.Case(**bad)
@@ -119,7 +129,9 @@ def test_warp_and_reference_follow_the_path_after_the_launch():
     q, v, a = warped_reference(w, np.zeros_like(w), 0.5)
     t = 0.5
     u = 0.3 * math.sin(math.pi / 2 * t) + 0.7 * t
-    np.testing.assert_allclose(q[0], [math.pi / 2 + math.pi / 2 * u, math.pi / 2 * u, math.pi / 2 * u], atol=1e-9)
+    np.testing.assert_allclose(
+        q[0], [math.pi / 2 + math.pi / 2 * u, math.pi / 2 * u, math.pi / 2 * u], atol=1e-9
+    )
     q0, v0, _ = warped_reference(w, np.zeros_like(w), 0.0)
     np.testing.assert_allclose(v0, 0.0, atol=1e-12)  # starts at rest
     streams = rd.Case("step@0.3").stream[None]
@@ -196,7 +208,9 @@ def test_policy_interface_and_bad_inputs(tmp_path):
 
 
 def test_robustness_table_structure_and_strict_json():
-    rows = [r for r in rb.cases() if r["case"] in ("sinusoidal @ 1", "sinusoidal m,I x(1, 1, 1.2)", "step @ 0.9")]
+    rows = [
+        r for r in rb.cases() if r["case"] in ("sinusoidal @ 1", "sinusoidal m,I x(1, 1, 1.2)", "step @ 0.9")
+    ]
     assert len(rows) == 3
     policy = gen.GeneralistPolicy(_tiny_actor())
     table = rb.robustness_table(policy, rows=rows)
@@ -215,8 +229,20 @@ def test_robustness_table_structure_and_strict_json():
 
 
 def test_tiny_training_run_is_reproducible():
-    cfg = im.GeneralistConfig.from_dict(dict(demos=3, dagger_rounds=1, dagger_episodes=2, bc_updates=4, round_updates=2,
-                                             batch=32, hidden=[8, 8], select_every=4, validation=2, horizon=60))
+    cfg = im.GeneralistConfig.from_dict(
+        dict(
+            demos=3,
+            dagger_rounds=1,
+            dagger_episodes=2,
+            bc_updates=4,
+            round_updates=2,
+            batch=32,
+            hidden=[8, 8],
+            select_every=4,
+            validation=2,
+            horizon=60,
+        )
+    )
     a1, s1 = im.train(cfg, log=lambda s: None)
     a2, s2 = im.train(cfg, log=lambda s: None)
     for (k, v), w in zip(a1.state_dict().items(), a2.state_dict().values()):
@@ -230,9 +256,18 @@ def test_episodes_equal_the_envs_own_mismatch_passive_and_delay_options():
     """The adapter against lane D's env options: mass/inertia factors, physiological damping and
     stiffness, a 1-step observation delay; the same observations and fingertips."""
     phys = rd.PHYSIOLOGICAL
-    case = rd.Case("swing", 1.1, (0.9, 1.1, 1.2), (1.2, 0.8, 1.1), phys["damping"], phys["stiffness"], delay=1)
-    env = FingerTrajectoryEnv(selector="swing", scale=1.1, mass_factors=(0.9, 1.1, 1.2), inertia_factors=(1.2, 0.8, 1.1),
-                              damping="physiological", stiffness="physiological", observation_delay=1)
+    case = rd.Case(
+        "swing", 1.1, (0.9, 1.1, 1.2), (1.2, 0.8, 1.1), phys["damping"], phys["stiffness"], delay=1
+    )
+    env = FingerTrajectoryEnv(
+        selector="swing",
+        scale=1.1,
+        mass_factors=(0.9, 1.1, 1.2),
+        inertia_factors=(1.2, 0.8, 1.1),
+        damping="physiological",
+        stiffness="physiological",
+        observation_delay=1,
+    )
     obs, _ = env.reset(seed=0)
     ep = rd.Episodes([case])
     teacher = Demonstrator("nominal")
@@ -261,7 +296,9 @@ def test_evaluate_robustness_refuses_a_bad_source_in_one_line(tmp_path):
     from conftest import run_cli
 
     done = run_cli("evaluate", str(tmp_path / "nothing.pt"), "--robustness", "--json")
-    assert done.returncode == 2 and len(done.stderr.strip().splitlines()) == 1 and "Traceback" not in done.stderr
+    assert (
+        done.returncode == 2 and len(done.stderr.strip().splitlines()) == 1 and "Traceback" not in done.stderr
+    )
 
 
 def test_absurd_but_finite_readings_give_a_finite_action():
@@ -278,8 +315,19 @@ def test_disturbance_estimate_follows_the_passive_torque_it_cannot_see():
     """The policy's own estimate (INPUTS 26-28) against the true passive torque, on physiologically
     stiff fingers (one also heavier at the distal, with 1 mrad noise), driven by the nominal teacher."""
     phys = rd.PHYSIOLOGICAL
-    cases = [rd.Case("sinusoidal", 1.0, damping=phys["damping"], stiffness=phys["stiffness"]),
-             rd.Case("linear", 1.2, (1.0, 1.0, 1.2), (1.0, 1.0, 1.2), phys["damping"], phys["stiffness"], noise_rad=1e-3, noise_rad_s=0.02)]
+    cases = [
+        rd.Case("sinusoidal", 1.0, damping=phys["damping"], stiffness=phys["stiffness"]),
+        rd.Case(
+            "linear",
+            1.2,
+            (1.0, 1.0, 1.2),
+            (1.0, 1.0, 1.2),
+            phys["damping"],
+            phys["stiffness"],
+            noise_rad=1e-3,
+            noise_rad_s=0.02,
+        ),
+    ]
     ep = rd.Episodes(cases, horizon=300)
     teacher = Demonstrator("nominal")
     teacher.start(ep)
@@ -295,20 +343,30 @@ def test_disturbance_estimate_follows_the_passive_torque_it_cannot_see():
             q, v = ep.state()
             errors.append(x[:, 25:28] - (true.bias(q, v) - nominal.bias(q, v)) / 0.1)
         ep.step(a)
-    errors = np.abs(np.array(errors))  # the second also holds the mass error's share, (M - M_nominal) theta_ddot
+    errors = np.abs(
+        np.array(errors)
+    )  # the second also holds the mass error's share, (M - M_nominal) theta_ddot
     assert errors[:, 0].max() < 0.01 and errors[:, 1].mean() < 0.01  # action units
     assert np.all(memory.disturbance[:, 0] > 0.15)  # the stiffness torque it estimates, by 0.3 s
 
 
 def test_a_residual_actor_that_outputs_zero_is_the_nominal_teacher_on_the_sensors():
-    actor = gen.Actor.fitted((8,), np.random.default_rng(0).normal(size=(32, len(gen.INPUTS))), base="computed-torque")
+    actor = gen.Actor.fitted(
+        (8,), np.random.default_rng(0).normal(size=(32, len(gen.INPUTS))), base="computed-torque"
+    )
     with torch.no_grad():
         actor.net[-1].weight.zero_()
         actor.net[-1].bias.zero_()
     cases = [rd.Case("swing", 1.2, noise_rad=1e-3, noise_rad_s=0.02), rd.Case("M5050", 0.9, delay=1)]
     got, want = [], []
     rd.run(cases, gen.BatchedStudent(actor), seed=3, horizon=60, record=lambda ep, o, a: got.append(a))
-    rd.run(cases, Demonstrator("nominal", observed=True), seed=3, horizon=60, record=lambda ep, o, a: want.append(a))
+    rd.run(
+        cases,
+        Demonstrator("nominal", observed=True),
+        seed=3,
+        horizon=60,
+        record=lambda ep, o, a: want.append(a),
+    )
     np.testing.assert_allclose(np.array(got), np.array(want), atol=1e-12)
     # the shipped base adds the disturbance estimate (INPUTS 26-28) to that computed torque
     plus = gen.Actor(actor.hidden, actor.mean, actor.std, base="computed-torque+disturbance")
@@ -328,7 +386,9 @@ def test_a_residual_actor_that_outputs_zero_is_the_nominal_teacher_on_the_sensor
 
 
 def test_a_first_generation_file_reads_its_25_inputs(tmp_path):
-    actor = gen.Actor.fitted((8,), np.random.default_rng(0).normal(size=(32, len(gen.INPUTS))), n_inputs=len(gen.INPUTS_V1))
+    actor = gen.Actor.fitted(
+        (8,), np.random.default_rng(0).normal(size=(32, len(gen.INPUTS))), n_inputs=len(gen.INPUTS_V1)
+    )
     gen.save(tmp_path / "v1.pt", actor, {})
     policy = gen.load(tmp_path / "v1.pt")
     assert policy.actor.n_inputs == 25 and not policy.actor.residual

@@ -37,7 +37,9 @@ def rollout():
 def test_exported_network_reproduces_the_policy(tmp_path, rollout, fmt):
     pytest.importorskip("onnxruntime") if fmt == "onnx" else None
     inputs, torques, _ = rollout
-    result = ex.export_policy("pretrained", fmt, tmp_path / f"g.{fmt}", exporter="torchscript" if fmt == "onnx" else None)  # the faster one
+    result = ex.export_policy(
+        "pretrained", fmt, tmp_path / f"g.{fmt}", exporter="torchscript" if fmt == "onnx" else None
+    )  # the faster one
     assert result.max_abs_diff_nm <= ex.TOLERANCE_NM
     meta = ex.read_metadata(result.path)
     assert meta["input_names"] == list(INPUTS) and meta["config"] == "generalist"
@@ -67,7 +69,9 @@ def test_serve_control_gives_the_policys_torque_and_restarts_each_cycle(rollout)
         for k, obs in enumerate(observations[:20]):
             tau = control.torque(obs[2:5], obs[5:8], tuple(obs[:2]), (k + 0.5) * dt)
             np.testing.assert_allclose(tau, torques[k], atol=1e-6, rtol=0, err_msg=f"cycle {cycle} step {k}")
-    assert np.all(np.isnan(control.torque(np.full(3, np.nan), np.zeros(3), (1.0, 0.0), 0.0205)))  # the loop then holds
+    assert np.all(
+        np.isnan(control.torque(np.full(3, np.nan), np.zeros(3), (1.0, 0.0), 0.0205))
+    )  # the loop then holds
 
 
 def random_base_inputs(n=600, seed=5):
@@ -84,8 +88,14 @@ def random_base_inputs(n=600, seed=5):
     x[:, 5:8] = rng.uniform(-20, 20, (n, 3))
     x[:, 8] = rng.choice(rng.uniform(0.9, 1.25, 5), n)
     near = np.arange(n) < n // 2
-    x[:, 13:16] = np.where(near[:, None], x[:, 2:5] + rng.normal(0, 1e-3, (n, 3)), rng.uniform(fg.JOINT_LOWER, fg.JOINT_UPPER, (n, 3)))
-    x[:, 16:19] = np.where(near[:, None], x[:, 5:8] + rng.normal(0, 0.05, (n, 3)), rng.uniform(-20, 20, (n, 3)))
+    x[:, 13:16] = np.where(
+        near[:, None],
+        x[:, 2:5] + rng.normal(0, 1e-3, (n, 3)),
+        rng.uniform(fg.JOINT_LOWER, fg.JOINT_UPPER, (n, 3)),
+    )
+    x[:, 16:19] = np.where(
+        near[:, None], x[:, 5:8] + rng.normal(0, 0.05, (n, 3)), rng.uniform(-20, 20, (n, 3))
+    )
     x[:, 19:22] = np.where(near[:, None], rng.normal(0, 5, (n, 3)), rng.uniform(-2000, 2000, (n, 3)))
     x[:, 25:28] = rng.uniform(-0.5, 0.5, (n, 3))
     return x.astype(np.float32)
@@ -98,7 +108,9 @@ def demonstrator_base(x, kind):
     from finger_rl.randomised import ChainBatch
 
     x = x.astype(float)
-    action = computed_torque(ChainBatch(x[:, 8]), x[:, 2:5], x[:, 5:8], (x[:, 13:16], x[:, 16:19], x[:, 19:22]))
+    action = computed_torque(
+        ChainBatch(x[:, 8]), x[:, 2:5], x[:, 5:8], (x[:, 13:16], x[:, 16:19], x[:, 19:22])
+    )
     return action + x[:, 25:28] if kind == "computed-torque+disturbance" else action
 
 
@@ -110,11 +122,20 @@ def test_the_exports_base_is_the_demonstrators_computed_torque(kind):
 
     x = random_base_inputs()
     want = demonstrator_base(x, kind)
-    ct = demonstrator_base(x, "computed-torque")  # both regimes: unsaturated near the reference, at the limit (0.9) far from it
-    assert np.abs(ct[: len(x) // 2, 0]).max() < 0.9 and np.isclose(np.abs(ct[len(x) // 2:]), [0.9, 0.54, 0.315]).any(1).mean() > 0.5
+    ct = demonstrator_base(
+        x, "computed-torque"
+    )  # both regimes: unsaturated near the reference, at the limit (0.9) far from it
+    assert (
+        np.abs(ct[: len(x) // 2, 0]).max() < 0.9
+        and np.isclose(np.abs(ct[len(x) // 2 :]), [0.9, 0.54, 0.315]).any(1).mean() > 0.5
+    )
     for dtype in (torch.float64, torch.float32):  # the TorchScript/ONNX base, and the C's numpy twin
         with torch.no_grad():
-            got = residual.ComputedTorqueBase(residual.base_parameters(kind), dtype)(torch.from_numpy(x)).double().numpy()
+            got = (
+                residual.ComputedTorqueBase(residual.base_parameters(kind), dtype)(torch.from_numpy(x))
+                .double()
+                .numpy()
+            )
         assert TORQUE_SCALE * np.abs(got - want).max() <= 1e-5, dtype
 
 

@@ -18,8 +18,13 @@ TOL = 1e-12
 
 def _random_finger(rng):
     """A one-finger ChainBatch of random size (of four: building a size meshes it), factors and passive torques."""
-    return rd.ChainBatch([rng.choice([0.8, 1.0, 1.1, 1.3])], rng.uniform(0.7, 1.3, (1, 3)), rng.uniform(0.7, 1.3, (1, 3)),
-                         rng.uniform(0, 2e-3, (1, 3)), rng.uniform(0, 0.2, (1, 3)))
+    return rd.ChainBatch(
+        [rng.choice([0.8, 1.0, 1.1, 1.3])],
+        rng.uniform(0.7, 1.3, (1, 3)),
+        rng.uniform(0.7, 1.3, (1, 3)),
+        rng.uniform(0, 2e-3, (1, 3)),
+        rng.uniform(0, 0.2, (1, 3)),
+    )
 
 
 def test_single_finger_dynamics_are_the_batch_arrays():
@@ -29,21 +34,35 @@ def test_single_finger_dynamics_are_the_batch_arrays():
         q = fg.JOINT_LOWER + rng.uniform(-0.1, 1.1, 3) * (fg.JOINT_UPPER - fg.JOINT_LOWER)
         v = rng.normal(0, 20, 3)
         m, b = model.mass_matrix(q[None])[0], model.bias(q[None], v[None])[0]
-        np.testing.assert_allclose(np.array(model.mass_matrix_1(q.tolist())), m, rtol=TOL, atol=TOL * np.abs(m).max())
-        np.testing.assert_allclose(np.array(model.bias_1(q.tolist(), v.tolist())), b, rtol=TOL, atol=TOL * np.abs(b).max())
+        np.testing.assert_allclose(
+            np.array(model.mass_matrix_1(q.tolist())), m, rtol=TOL, atol=TOL * np.abs(m).max()
+        )
+        np.testing.assert_allclose(
+            np.array(model.bias_1(q.tolist(), v.tolist())), b, rtol=TOL, atol=TOL * np.abs(b).max()
+        )
     assert np.abs(b).max() > 1e-3  # real torques, not zeros
     with pytest.raises(FingerRLError, match="batch of one"):
         rd.ChainBatch([1.0, 1.1]).bias_1([2.0, 0.1, 0.1], [0.0, 0.0, 0.0])
 
 
-@pytest.mark.parametrize("options", [{}, {"launch": (0.0, 0.0, 0.0), "margin": 1e-3, "lower_margin": (1e-3, 2e-3, 1e-3)},
-                                     {"launch": (0.03, 0.01, 0.0025), "margin": (5e-3, 5e-3, 1e-2), "beta": 500.0}])
+@pytest.mark.parametrize(
+    "options",
+    [
+        {},
+        {"launch": (0.0, 0.0, 0.0), "margin": 1e-3, "lower_margin": (1e-3, 2e-3, 1e-3)},
+        {"launch": (0.03, 0.01, 0.0025), "margin": (5e-3, 5e-3, 1e-2), "beta": 500.0},
+    ],
+)
 def test_single_finger_reference_is_the_batch_arrays(options):
     rng = np.random.default_rng(1)
-    times = np.concatenate([rng.uniform(0, 0.06, 60), rng.uniform(0, 1, 40), [0.0, 0.0005, 0.005, 0.02, 0.05]])
+    times = np.concatenate(
+        [rng.uniform(0, 0.06, 60), rng.uniform(0, 1, 40), [0.0, 0.0005, 0.005, 0.02, 0.05]]
+    )
     braked = 0
     for t in times:
-        w = rng.uniform(0, 1, 2) if rng.random() < 0.5 else rng.choice([0.0, 1.0], 2)  # the edges too: the brakes act
+        w = (
+            rng.uniform(0, 1, 2) if rng.random() < 0.5 else rng.choice([0.0, 1.0], 2)
+        )  # the edges too: the brakes act
         dw = rng.normal(0, 3, 2)
         want = warped_reference(w[None], dw[None], float(t), **options)
         got = warped_reference_1(w.tolist(), dw.tolist(), float(t), **options)
@@ -96,8 +115,10 @@ def _tiny_residual_actor():
 
 
 PHYS = rd.PHYSIOLOGICAL
-CASES = [rd.Case("swing", 1.1, (1.0, 1.0, 1.2), (1.0, 1.0, 1.2), PHYS["damping"], PHYS["stiffness"]),  # a stream
-         rd.Case("step", 0.9, noise_rad=1e-3, noise_rad_s=0.02, delay=2)]  # a jumping stream, noisy and late
+CASES = [
+    rd.Case("swing", 1.1, (1.0, 1.0, 1.2), (1.0, 1.0, 1.2), PHYS["damping"], PHYS["stiffness"]),  # a stream
+    rd.Case("step", 0.9, noise_rad=1e-3, noise_rad_s=0.02, delay=2),
+]  # a jumping stream, noisy and late
 
 
 @pytest.mark.parametrize("case", CASES, ids=["swing-physiological", "step-noisy-delayed"])
@@ -118,7 +139,9 @@ def test_a_lean_episode_is_the_arrays_episode(case):
 def test_the_shipped_generalist_lean_equals_arrays_over_an_episode():
     lean, arrays = finger_rl.load_policy("pretrained"), finger_rl.load_policy("pretrained")
     arrays.lean = False
-    case = rd.Case("swing@0.25", 1.1, damping=PHYS["damping"], stiffness=PHYS["stiffness"], noise_rad=1e-3, delay=1)
+    case = rd.Case(
+        "swing@0.25", 1.1, damping=PHYS["damping"], stiffness=PHYS["stiffness"], noise_rad=1e-3, delay=1
+    )
     (a1, x1), (a2, x2) = _drive(lean, case, seed=4), _drive(arrays, case, seed=4)
     assert len(a1) == 1000  # it kept the finger in range
     np.testing.assert_allclose(a1, a2, rtol=0, atol=TOL)

@@ -20,7 +20,9 @@ from finger_rl.hand import replay as hand_replay
 from finger_rl.hand.controllers import HandComputedTorqueController
 
 pytestmark = pytest.mark.skipif(
-    CHROMIUM is None, reason="no Chromium on PATH: `make browser` (run by `make test`) could not install Debian's chromium here")
+    CHROMIUM is None,
+    reason="no Chromium on PATH: `make browser` (run by `make test`) could not install Debian's chromium here",
+)
 
 
 @pytest.fixture(scope="module")

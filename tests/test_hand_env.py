@@ -9,7 +9,13 @@ import math
 import gymnasium as gym
 import numpy as np
 import pytest
-from conftest import assert_batched_equals_singles, run_cli, spec_desired_joints, spec_failure_reward, spec_tracking_reward
+from conftest import (
+    assert_batched_equals_singles,
+    run_cli,
+    spec_desired_joints,
+    spec_failure_reward,
+    spec_tracking_reward,
+)
 from gymnasium.utils.env_checker import check_env
 
 import finger_rl  # noqa: F401  (registers the envs)
@@ -34,15 +40,18 @@ def test_gymnasium_check_env():
     assert reward == pytest.approx(info["rewards"].sum())
 
 
-@pytest.mark.parametrize("kwargs, options, message", [
-    ({}, {"speed": 2}, "unknown reset options"),
-    ({}, {"selector": "zigzag"}, "unknown selector"),
-    ({}, {"selector": {"pinky": "linear"}}, "unknown digit"),
-    ({}, {"scale": 7}, "scale"),
-    ({}, {"finger_scales": {"ring": -1}}, "ring"),
-    ({}, {"finger_scales": {"toe": 1.0}}, "unknown digit"),
-    ({"selector": (0.7, 0.7)}, None, "sum to 1"),
-])
+@pytest.mark.parametrize(
+    "kwargs, options, message",
+    [
+        ({}, {"speed": 2}, "unknown reset options"),
+        ({}, {"selector": "zigzag"}, "unknown selector"),
+        ({}, {"selector": {"pinky": "linear"}}, "unknown digit"),
+        ({}, {"scale": 7}, "scale"),
+        ({}, {"finger_scales": {"ring": -1}}, "ring"),
+        ({}, {"finger_scales": {"toe": 1.0}}, "unknown digit"),
+        ({"selector": (0.7, 0.7)}, None, "sum to 1"),
+    ],
+)
 def test_bad_options_one_line_error(kwargs, options, message):
     with pytest.raises(FingerRLError) as exc:
         env = HandTrajectoryEnv(**kwargs)
@@ -89,15 +98,23 @@ def test_failure_terminates_with_the_failure_reward():
     obs, reward, terminated, truncated, info = env.step(action)
     assert terminated and info["failure"] and info["failed_digits"][3]
     excess = an.LOWER[an.DOF_SLICES["ring"]] - obs[11:27][an.DOF_SLICES["ring"]]
-    assert info["rewards"][3] == pytest.approx(spec_failure_reward(float(np.linalg.norm(np.maximum(excess, 0)))), rel=1e-9)
+    assert info["rewards"][3] == pytest.approx(
+        spec_failure_reward(float(np.linalg.norm(np.maximum(excess, 0)))), rel=1e-9
+    )
 
 
 def test_batched_equals_single():
     selectors = ["sinusoidal", {"thumb": "linear", "little": (0.3, 0.7)}, "M7525"]
     scales = [0.9, 1.25, 1.0]
     finger_scales = [{}, {"middle": 1.1}, {"thumb": 0.95}]
-    vec = gym.make_vec(HAND_ID, num_envs=3, vectorization_mode="vector_entry_point", selectors=selectors, scales=scales,
-                       finger_scales=finger_scales)
+    vec = gym.make_vec(
+        HAND_ID,
+        num_envs=3,
+        vectorization_mode="vector_entry_point",
+        selectors=selectors,
+        scales=scales,
+        finger_scales=finger_scales,
+    )
     assert isinstance(vec.unwrapped, HandTrajectoryVectorEnv)
     singles = [HandTrajectoryEnv(s, c, f) for s, c, f in zip(selectors, scales, finger_scales)]
     drivers = [HandComputedTorqueController(s, c, f) for s, c, f in zip(selectors, scales, finger_scales)]
@@ -127,7 +144,9 @@ def test_shipped_policy_goal():
     policy = learned.load("shipped")
     check = he.grid_check(policy.act, scales=(0.9, 1.1, 1.25))
     assert check["completed"] == check["episodes"], he.table(check["rows"])
-    assert check["worst_long_mm"] <= 1.0 and check["worst_thumb_mm"] <= THUMB_BOUND_MM, he.table(check["rows"])
+    assert check["worst_long_mm"] <= 1.0 and check["worst_thumb_mm"] <= THUMB_BOUND_MM, he.table(
+        check["rows"]
+    )
 
 
 def test_batched_rollout_equals_single_rollout():
@@ -148,7 +167,18 @@ def test_bad_policy_file(tmp_path):
 
 
 def test_cli_evaluate_computed_torque(tmp_path):
-    result = run_cli("evaluate", "--hand", "--controller", "computed-torque", "--scale", "1.0", "--selector", "linear", "--out", tmp_path)
+    result = run_cli(
+        "evaluate",
+        "--hand",
+        "--controller",
+        "computed-torque",
+        "--scale",
+        "1.0",
+        "--selector",
+        "linear",
+        "--out",
+        tmp_path,
+    )
     assert result.returncode == 0, result.stderr
     assert "completed 1/1" in result.stdout
     import json
@@ -164,8 +194,17 @@ def test_training_is_reproducible(tmp_path):
 
     from finger_rl.hand import training
 
-    cfg = training.HandBCConfig(demo_hands=2, spread_hands=2, start_hands=2, updates=4, check_every=4, batch_size=64,
-                                hidden=(16,), check_scales=(1.0,), episode_steps=30)
+    cfg = training.HandBCConfig(
+        demo_hands=2,
+        spread_hands=2,
+        start_hands=2,
+        updates=4,
+        check_every=4,
+        batch_size=64,
+        hidden=(16,),
+        check_scales=(1.0,),
+        episode_steps=30,
+    )
     states = []
     for name in ("a.pt", "b.pt"):
         training.train(cfg, tmp_path / name, log=lambda line: None)

@@ -45,14 +45,24 @@ def test_cli_writes_hand_urdf_and_meshes(hand_dir):
     assert all(any(n.startswith(d + "_") for d in DIGITS) for n in names), names
     revolute = [j for j in joints if j.get("type") == "revolute"]
     assert len(revolute) == 16  # thumb 4 (CMC two axes, MCP, IP), four long fingers x 3
-    assert {n for n in names if n.startswith("thumb_")} >= {"thumb_cmc_flexion", "thumb_cmc_abduction", "thumb_mcp", "thumb_ip"}
+    assert {n for n in names if n.startswith("thumb_")} >= {
+        "thumb_cmc_flexion",
+        "thumb_cmc_abduction",
+        "thumb_mcp",
+        "thumb_ip",
+    }
     for mesh in root.iter("mesh"):
         assert (hand_dir / mesh.get("filename")).is_file()
 
 
-@pytest.mark.skipif(CHECK_URDF is None, reason="no check_urdf: `make test` installs Debian's liburdfdom-tools; apt could not run here")
+@pytest.mark.skipif(
+    CHECK_URDF is None,
+    reason="no check_urdf: `make test` installs Debian's liburdfdom-tools; apt could not run here",
+)
 def test_check_urdf_passes(hand_dir):
-    result = subprocess.run([CHECK_URDF, str(hand_dir / "hand.urdf")], capture_output=True, text=True, timeout=30)
+    result = subprocess.run(
+        [CHECK_URDF, str(hand_dir / "hand.urdf")], capture_output=True, text=True, timeout=30
+    )
     assert result.returncode == 0, result.stdout + result.stderr
     assert "Successfully Parsed XML" in result.stdout
     assert "root Link: palm has 5 child(ren)" in result.stdout
@@ -164,12 +174,15 @@ def test_every_inertia_is_physical():
                 assert all(p.is_physical() for p in hand.digit(d).mass_properties(inertia))
 
 
-@pytest.mark.parametrize("args, message", [
-    (["--scale", "3"], "scale"),
-    (["--finger-scale", "pinky=1.1"], "DIGIT"),
-    (["--finger-scale", "ring=9"], "ring"),
-    (["--damping", "physiological"], "finger option"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--scale", "3"], "scale"),
+        (["--finger-scale", "pinky=1.1"], "DIGIT"),
+        (["--finger-scale", "ring=9"], "ring"),
+        (["--damping", "physiological"], "finger option"),
+    ],
+)
 def test_cli_bad_hand_options(tmp_path, args, message):
     result = run_cli("urdf", "--hand", *args, "--out", tmp_path / "x")
     assert result.returncode == 2

@@ -32,12 +32,12 @@ PER_DIGIT = {"index": "ramp", "thumb": "swing:linear->M5050@0.25"}  # the rest: 
 
 
 def ramp_weights(t):
-    """"ramp" = sinusoidal -> linear over T = 1 s: w(t) = A + min(t / T, 1) (B - A) = (1 - t, t)."""
+    """ "ramp" = sinusoidal -> linear over T = 1 s: w(t) = A + min(t / T, 1) (B - A) = (1 - t, t)."""
     return 1.0 - t, t
 
 
 def swing_weights(t):
-    """"swing:linear->M5050@0.25": w = A + (1 - cos(2 pi t / 0.25)) / 2 (B - A), A = (0, 1), B = (0.5, 0.5)."""
+    """ "swing:linear->M5050@0.25": w = A + (1 - cos(2 pi t / 0.25)) / 2 (B - A), A = (0, 1), B = (0.5, 0.5)."""
     c = (1.0 - np.cos(2.0 * math.pi * t / 0.25)) / 2.0
     return 0.5 * c, 1.0 - 0.5 * c
 
@@ -53,7 +53,12 @@ def test_stream_definition_against_a_hand_computation():
     assert np.abs(q[:, an.DOF_SLICES["index"]] - expected).max() < 1e-12
     # thumb: THUMB_PATH_END (w_s(k) sin(pi t_k / 2) + w_l(k) t_k)
     ws, wl = swing_weights(t)
-    assert np.abs(q[:, an.DOF_SLICES["thumb"]] - THUMB_END * (ws * np.sin(math.pi * t / 2) + wl * t)[:, None]).max() < 1e-12
+    assert (
+        np.abs(
+            q[:, an.DOF_SLICES["thumb"]] - THUMB_END * (ws * np.sin(math.pi * t / 2) + wl * t)[:, None]
+        ).max()
+        < 1e-12
+    )
     # a digit without a stream: its constant path
     assert np.abs(q[:, an.DOF_SLICES["ring"]] - spec_desired_joints(1.0, 0.0, t)[0]).max() < 1e-12
     # between steps the weights are linear (the ramp's w' = (-1, 1) /s); the rate includes their change:
@@ -77,7 +82,10 @@ def test_targets_and_observation_follow_the_stream():
         assert tuple(obs[5:7]) == (1.0, 0.0)  # middle: sinusoidal
         obs, _, terminated, _, info = env.step(ct(obs))
         assert not terminated
-        if k in (41, 80):  # both target the index's desired fingertip at t_j = 80 ms with w(80) = (0.92, 0.08)
+        if k in (
+            41,
+            80,
+        ):  # both target the index's desired fingertip at t_j = 80 ms with w(80) = (0.92, 0.08)
             theta = spec_desired_joints(*ramp_weights(0.08), 0.08)[0]  # index base at the origin, Table 1
             assert info["targets"][1] == pytest.approx([*spec_fingertip(theta, SPEC_L), 0.0], abs=1e-12)
 
@@ -88,7 +96,9 @@ def test_computed_torque_tracks_a_ramp_on_every_digit():
     for ro in he.batched_rollouts(lambda obs, scales: ct(obs), hands, ["ramp"] * 2):
         m = he.metrics(ro)
         assert m["completed"], he.table([("ramp", ro["hand"].scale, m)])
-        assert max(d["mean_mm"] for d in m["digits"].values()) <= CT_RAMP_BOUND_MM, he.table([("ramp", ro["hand"].scale, m)])
+        assert max(d["mean_mm"] for d in m["digits"].values()) <= CT_RAMP_BOUND_MM, he.table(
+            [("ramp", ro["hand"].scale, m)]
+        )
 
 
 def _broken(row, weights):
@@ -97,14 +107,17 @@ def _broken(row, weights):
     return w
 
 
-@pytest.mark.parametrize("stream, message", [
-    (_broken(10, (-0.1, 1.1)), "must be >= 0, got (-0.1, 1.1) at step 11"),
-    (_broken(499, (0.5, 0.6)), "must sum to 1, got (0.5, 0.6) (sum 1.1) at step 500"),
-    (np.full((999, 2), 0.5), "needs 1000 rows"),
-    (np.full((1000, 3), 1 / 3), "shape (1000, 3)"),
-    (np.full((5, 999, 2), 0.5), "shape (5, 999, 2)"),
-    ("ramp:linear->nowhere", "unknown selector 'nowhere'"),
-])
+@pytest.mark.parametrize(
+    "stream, message",
+    [
+        (_broken(10, (-0.1, 1.1)), "must be >= 0, got (-0.1, 1.1) at step 11"),
+        (_broken(499, (0.5, 0.6)), "must sum to 1, got (0.5, 0.6) (sum 1.1) at step 500"),
+        (np.full((999, 2), 0.5), "needs 1000 rows"),
+        (np.full((1000, 3), 1 / 3), "shape (1000, 3)"),
+        (np.full((5, 999, 2), 0.5), "shape (5, 999, 2)"),
+        ("ramp:linear->nowhere", "unknown selector 'nowhere'"),
+    ],
+)
 @pytest.mark.parametrize("where", ["all digits", "one digit", "reset", "batched"])
 def test_bad_streams_one_line_error(stream, message, where):
     with pytest.raises(FingerRLError) as exc:
@@ -149,15 +162,40 @@ def test_shipped_policy_on_a_ramp():
     ro = he.rollout(learned.load("shipped"), "ramp", 1.0)
     m = he.metrics(ro)
     assert m["completed"], he.table([("ramp", 1.0, m)])
-    assert max(d["mean_mm"] for d in m["digits"].values()) <= LEARNED_RAMP_BOUND_MM, he.table([("ramp", 1.0, m)])
+    assert max(d["mean_mm"] for d in m["digits"].values()) <= LEARNED_RAMP_BOUND_MM, he.table(
+        [("ramp", 1.0, m)]
+    )
 
 
 def test_cli_per_digit_streams(tmp_path):
-    result = run_cli("evaluate", "--hand", "--controller", "computed-torque", "--scale", "1.0", "--selector", "linear",
-                     "--finger-selector", "index=ramp", "--finger-selector", "thumb=swing:linear->M5050@0.25", "--out", tmp_path)
+    result = run_cli(
+        "evaluate",
+        "--hand",
+        "--controller",
+        "computed-torque",
+        "--scale",
+        "1.0",
+        "--selector",
+        "linear",
+        "--finger-selector",
+        "index=ramp",
+        "--finger-selector",
+        "thumb=swing:linear->M5050@0.25",
+        "--out",
+        tmp_path,
+    )
     assert result.returncode == 0, result.stderr
     data = json.loads((tmp_path / "hand_results.json").read_text())
     assert data["finger_selectors"] == {"index": "ramp", "thumb": "swing:linear->M5050@0.25"}
     assert data["completed"] == 1 and data["worst_long_finger_mm"] <= CT_RAMP_BOUND_MM
-    bad = run_cli("evaluate", "--hand", "--controller", "computed-torque", "--finger-selector", "ring=ramp@2", "--out", tmp_path)
+    bad = run_cli(
+        "evaluate",
+        "--hand",
+        "--controller",
+        "computed-torque",
+        "--finger-selector",
+        "ring=ramp@2",
+        "--out",
+        tmp_path,
+    )
     assert bad.returncode == 2 and "ring:" in bad.stderr and "Traceback" not in bad.stderr, bad.stderr

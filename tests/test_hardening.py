@@ -20,7 +20,9 @@ ENV = {**os.environ, "PYTHONPATH": str(ROOT)}
 
 
 def test_python_dash_m_and_version():
-    out = subprocess.run([sys.executable, "-m", "finger_rl", "--version"], capture_output=True, text=True, env=ENV, timeout=60)
+    out = subprocess.run(
+        [sys.executable, "-m", "finger_rl", "--version"], capture_output=True, text=True, env=ENV, timeout=60
+    )
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == f"finger-rl {finger_rl.__version__}"
 
@@ -43,7 +45,15 @@ def test_every_subcommand_and_flag_has_help():
     assert empty == []
 
 
-@pytest.mark.parametrize("argv", [["train", "--seed"], ["main", "--seed"], ["sweep", "--out", "x", "--seeds"], ["demos", "--out", "x", "--seed"]])
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["train", "--seed"],
+        ["main", "--seed"],
+        ["sweep", "--out", "x", "--seeds"],
+        ["demos", "--out", "x", "--seed"],
+    ],
+)
 def test_huge_seed_is_one_line_exit_2(argv, capsys, tmp_path):
     assert main(argv + ["99999999999999999999"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
@@ -51,7 +61,9 @@ def test_huge_seed_is_one_line_exit_2(argv, capsys, tmp_path):
 
 
 def test_policy_refuses_non_finite_and_clips_absurd_inputs():
-    policy = finger_rl.load_policy("specialist")  # batched and stateless; the generalist's own test is in test_generalist
+    policy = finger_rl.load_policy(
+        "specialist"
+    )  # batched and stateless; the generalist's own test is in test_generalist
     obs = np.array([1.0, 0.0, 1.57079633, 0.0, 0.0, 0.0, 0.0, 0.0])
     for absurd in (obs * 1e300, -obs * 1e300, np.full(8, 1e30), np.stack([obs, obs * 1e300])):
         action = policy(absurd)
@@ -78,8 +90,16 @@ def test_load_policy_sets_one_torch_thread_unless_told_not_to():
         torch.set_num_threads(before)
 
 
-@pytest.mark.parametrize("text, limit, line", [("", 120, ""), ("   \n ", 120, ""), ("first\nsecond", 120, "first"),
-                                               ("\n  indented first\nsecond", 120, "indented first"), ("abcdef", 3, "abc")])
+@pytest.mark.parametrize(
+    "text, limit, line",
+    [
+        ("", 120, ""),
+        ("   \n ", 120, ""),
+        ("first\nsecond", 120, "first"),
+        ("\n  indented first\nsecond", 120, "indented first"),
+        ("abcdef", 3, "abc"),
+    ],
+)
 def test_first_line_quotes_an_errors_text_even_when_it_is_empty(text, limit, line):
     from finger_rl.io import first_line
 

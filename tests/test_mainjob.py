@@ -16,8 +16,18 @@ from finger_rl.generalist import GeneralistPolicy, is_generalist_data
 from finger_rl.io import load_safe
 from finger_rl.policy import PRETRAINED, named_policy
 
-TINY = dict(demos=3, dagger_rounds=1, dagger_episodes=2, bc_updates=4, round_updates=2, batch=32, hidden=[8, 8],
-            select_every=4, validation=2, horizon=60)
+TINY = dict(
+    demos=3,
+    dagger_rounds=1,
+    dagger_episodes=2,
+    bc_updates=4,
+    round_updates=2,
+    batch=32,
+    hidden=[8, 8],
+    select_every=4,
+    validation=2,
+    horizon=60,
+)
 
 
 def _quiet(_text):
@@ -48,11 +58,20 @@ def test_same_seed_same_file_and_a_finished_run_is_kept(tmp_path):
     assert trained and a.name == "best.pt" and summary["config"]["seed"] == 5
     ta, tb, tc = (load_safe(p)["actor"] for p in (a, b, c))
     assert all(torch.equal(ta[k], tb[k]) for k in ta)
-    assert not all(torch.equal(ta[k], tc[k]) for k in ta)  # the seed matters, so the equality above is not vacuous
-    assert isinstance(finger_rl.load_policy(tmp_path / "a"), GeneralistPolicy)  # a run directory resolves to best.pt
+    assert not all(
+        torch.equal(ta[k], tc[k]) for k in ta
+    )  # the seed matters, so the equality above is not vacuous
+    assert isinstance(
+        finger_rl.load_policy(tmp_path / "a"), GeneralistPolicy
+    )  # a run directory resolves to best.pt
     stamp = a.stat().st_mtime_ns
     again, kept_summary, trained = mainjob.train_generalist(tmp_path / "a", 5, overrides=TINY, say=_quiet)
-    assert again == a and not trained and a.stat().st_mtime_ns == stamp and kept_summary["config"] == summary["config"]
+    assert (
+        again == a
+        and not trained
+        and a.stat().st_mtime_ns == stamp
+        and kept_summary["config"] == summary["config"]
+    )
     with pytest.raises(ConfigError, match="seed"):  # another seed never silently replaces a finished run
         mainjob.train_generalist(tmp_path / "a", 7, overrides=TINY, say=_quiet)
 
@@ -73,9 +92,19 @@ def test_past_its_minutes_the_training_stops_and_writes_nothing(tmp_path):
 def test_train_config_generalist_is_wired_and_refuses_what_does_not_apply(tmp_path, monkeypatch, capsys):
     calls = []
     monkeypatch.setattr(mainjob, "train_generalist", lambda *a, **k: calls.append(a))
-    assert cli.main(["train", "--config", "generalist", "--seed", "3", "--out", str(tmp_path), "--max-minutes", "4"]) == 0
+    assert (
+        cli.main(
+            ["train", "--config", "generalist", "--seed", "3", "--out", str(tmp_path), "--max-minutes", "4"]
+        )
+        == 0
+    )
     assert calls == [(tmp_path, 3, 4.0)]
-    for extra in (["--algo", "sac"], ["--scale", "1.1"], ["--max-steps", "10"], ["--resume", "--out", str(tmp_path)]):
+    for extra in (
+        ["--algo", "sac"],
+        ["--scale", "1.1"],
+        ["--max-steps", "10"],
+        ["--resume", "--out", str(tmp_path)],
+    ):
         assert cli.main(["train", "--config", "generalist", *extra]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and "generalist" in err[0]
@@ -86,7 +115,9 @@ def test_the_report_gets_the_robustness_table_and_the_specialist_beside(tmp_path
     (the whole table takes ~20 s; the reference's rows are tests/test_generalist.py's)."""
     from finger_rl import evaluate as ev
 
-    rows = [r for r in rb.cases() if r["case"] in ("sinusoidal @ 1", "ramp @ 1.25", "linear m,I x(1, 1, 1.2)")]
+    rows = [
+        r for r in rb.cases() if r["case"] in ("sinusoidal @ 1", "ramp @ 1.25", "linear m,I x(1, 1, 1.2)")
+    ]
     policy = finger_rl.load_policy("pretrained")
     table = mainjob.robustness_files(policy, tmp_path, rows=rows, reference=False)
     paper = next(r for r in table if r["group"] == "paper")
@@ -113,8 +144,25 @@ def test_main_with_zero_minutes_stops_after_the_reference(tmp_path, monkeypatch)
 def test_evaluate_pretrained_gives_the_papers_metrics_for_the_generalist(tmp_path, capsys):
     import json
 
-    assert cli.main(["evaluate", "--pretrained", "--scale", "1.1", "--selector", "linear", "--no-mixtures", "--json",
-                     "--out", str(tmp_path)]) == 0
+    assert (
+        cli.main(
+            [
+                "evaluate",
+                "--pretrained",
+                "--scale",
+                "1.1",
+                "--selector",
+                "linear",
+                "--no-mixtures",
+                "--json",
+                "--out",
+                str(tmp_path),
+            ]
+        )
+        == 0
+    )
     m = json.loads(capsys.readouterr().out)["scales"]["1.1"]["linear"]
-    assert m["steps"] == 1000 and m["waypoint_error_mm"]["mean"] < 3.417  # the paper's figure at 1.1 (the specialist fails there)
+    assert (
+        m["steps"] == 1000 and m["waypoint_error_mm"]["mean"] < 3.417
+    )  # the paper's figure at 1.1 (the specialist fails there)
     assert "generalist.pt" in (tmp_path / "report.md").read_text()

@@ -41,7 +41,11 @@ def test_one_step_equals_the_python_step_bit_for_bit(finger, scale, integrator):
     assert dyn.step_floats.__self__ is dyn._native  # the C++ step, against the Python one below
     rng = np.random.default_rng(zlib.crc32(repr((finger, scale, integrator)).encode()))
     for _ in range(100):  # anywhere, in and out of range, fast and slow
-        q, v, tau = rng.uniform(-0.5, 3.5, 3).tolist(), rng.normal(0, 5, 3).tolist(), rng.normal(0, 0.1, 3).tolist()
+        q, v, tau = (
+            rng.uniform(-0.5, 3.5, 3).tolist(),
+            rng.normal(0, 5, 3).tolist(),
+            rng.normal(0, 0.1, 3).tolist(),
+        )
         assert dyn.step_floats(q, v, tau) == FingerDynamics.step_floats(dyn, q, v, tau)
 
 
@@ -99,10 +103,15 @@ def test_a_batch_equals_the_numpy_batch_bit_for_bit_as_fingers_change_masses(n, 
     kwargs = dict(damping="physiological", stiffness=(0.002, 0.0, 0.001)) if passive else {}
     rng = np.random.default_rng(zlib.crc32(repr((n, passive, integrator)).encode()))
     scales = rng.uniform(0.9, 1.25, n)
-    native, numpy_ = (BatchedDynamics(n, scales=scales, integrator=integrator, threads=1, **kwargs) for _ in range(2))
+    native, numpy_ = (
+        BatchedDynamics(n, scales=scales, integrator=integrator, threads=1, **kwargs) for _ in range(2)
+    )
     assert native._native is not None and numpy_.use_native(False) is False
-    changes = {0: {i: rng.uniform(0.8, 1.2, (2, 3)) for i in range(0, n, 2)}, 40: {0: np.ones((2, 3))},
-               80: {n - 1: rng.uniform(0.8, 1.2, (2, 3))}}
+    changes = {
+        0: {i: rng.uniform(0.8, 1.2, (2, 3)) for i in range(0, n, 2)},
+        40: {0: np.ones((2, 3))},
+        80: {n - 1: rng.uniform(0.8, 1.2, (2, 3))},
+    }
     q, v = rng.uniform(0.0, 1.6, (n, 3)), rng.normal(0, 3, (n, 3))
     for k in range(120):
         for i, (mass, inertia) in changes.get(k, {}).items():
@@ -121,7 +130,9 @@ def test_the_batch_is_n_single_steps_and_keeps_its_threads_and_backends():
     q, v, tau = np.full((3, 3), 0.6), np.full((3, 3), -1.5), np.full((3, 3), 0.02)
     qb, vb = batch.step(q, v, tau)
     for i, dyn in enumerate(singles):
-        assert (qb[i].tolist(), vb[i].tolist()) == dyn.step_floats(q[i].tolist(), v[i].tolist(), tau[i].tolist())
+        assert (qb[i].tolist(), vb[i].tolist()) == dyn.step_floats(
+            q[i].tolist(), v[i].tolist(), tau[i].tolist()
+        )
     # abaInParallel's threads, the closed form and other integrators keep their own paths
     assert BatchedDynamics(3, threads=2)._native is None
     assert BatchedDynamics(3, backend="lagrange")._native is None
@@ -164,7 +175,9 @@ def test_switched_off_by_the_environment(fresh, monkeypatch):
     assert native_step.status() == "off (FINGER_RL_NATIVE=0)"
     dyn = FingerDynamics()
     assert "step_floats" not in vars(dyn)  # the Python step
-    assert dyn.step_floats([2.0, 0.3, 0.2], [0.0] * 3, [0.0] * 3) == FingerDynamics.step_floats(dyn, [2.0, 0.3, 0.2], [0.0] * 3, [0.0] * 3)
+    assert dyn.step_floats([2.0, 0.3, 0.2], [0.0] * 3, [0.0] * 3) == FingerDynamics.step_floats(
+        dyn, [2.0, 0.3, 0.2], [0.0] * 3, [0.0] * 3
+    )
 
 
 def test_without_a_compiler_the_python_step_runs_and_says_why(fresh, monkeypatch):

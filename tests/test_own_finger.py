@@ -17,8 +17,10 @@ from finger_rl.training.config import load_config
 from finger_rl.training.trainer import Trainer
 
 SMOKE = (Path(__file__).resolve().parents[1] / "configs" / "smoke.toml").read_text()
-FINGER = anthropometry_toml("a longer finger", [(50.0, (6.0, 5.5), (5.5, 5.0)), (30.0, (5.5, 5.0), (5.0, 4.5)),
-                                                (22.0, (5.0, 4.5), (4.0, 3.5))])
+FINGER = anthropometry_toml(
+    "a longer finger",
+    [(50.0, (6.0, 5.5), (5.5, 5.0)), (30.0, (5.5, 5.0), (5.0, 4.5)), (22.0, (5.0, 4.5), (4.0, 3.5))],
+)
 
 
 @pytest.fixture
@@ -41,7 +43,12 @@ def spies(monkeypatch):
     class Bar(tqdm.tqdm):
         def __init__(self, *args, **kwargs):
             super().__init__(*args, **{**kwargs, "disable": True})
-            self.record = {"desc": kwargs.get("desc"), "unit": kwargs.get("unit"), "total": kwargs.get("total"), "n": 0}
+            self.record = {
+                "desc": kwargs.get("desc"),
+                "unit": kwargs.get("unit"),
+                "total": kwargs.get("total"),
+                "n": 0,
+            }
             seen["bars"].append(self.record)
 
         def update(self, n=1):
@@ -57,7 +64,22 @@ def spies(monkeypatch):
 def test_train_scale_runs_demonstrations_training_and_evaluation_at_that_scale(tmp_path, spies):
     (tmp_path / "smoke.toml").write_text(SMOKE)
     out = tmp_path / "run"
-    assert cli.main(["train", "--config", str(tmp_path / "smoke.toml"), "--scale", "1.2", "--max-steps", "60", "--out", str(out)]) == 0
+    assert (
+        cli.main(
+            [
+                "train",
+                "--config",
+                str(tmp_path / "smoke.toml"),
+                "--scale",
+                "1.2",
+                "--max-steps",
+                "60",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     assert load_config(out / "config.toml").scale == 1.2
     assert spies["controllers"] and {s for s, _ in spies["controllers"]} == {1.2}
     assert spies["checks"] and {s for s, _ in spies["checks"]} == {(1.2,)}
@@ -65,8 +87,18 @@ def test_train_scale_runs_demonstrations_training_and_evaluation_at_that_scale(t
     assert rows and {r.split(",")[3] for r in rows} == {"1.2"}
     # one bar per stage, each in its unit, and the pretraining bars end full
     demos, cloning, rl = spies["bars"]
-    assert (demos["desc"], demos["unit"], demos["total"], demos["n"]) == ("pretraining: demonstrations", "episode", 2, 2)
-    assert (cloning["desc"], cloning["unit"], cloning["total"], cloning["n"]) == ("pretraining: cloning", "update", 40, 40)
+    assert (demos["desc"], demos["unit"], demos["total"], demos["n"]) == (
+        "pretraining: demonstrations",
+        "episode",
+        2,
+        2,
+    )
+    assert (cloning["desc"], cloning["unit"], cloning["total"], cloning["n"]) == (
+        "pretraining: cloning",
+        "update",
+        40,
+        40,
+    )
     assert (rl["desc"], rl["unit"], rl["total"]) == ("RL", "step", 60) and rl["n"] == 60
     # a resumed run keeps its finger
     assert cli.main(["train", "--resume", "--out", str(out), "--scale", "1.1", "--max-steps", "80"]) == 2
@@ -92,7 +124,10 @@ def test_a_finger_of_your_own_is_trained_and_evaluated(tmp_path, spies, capsys):
 
     finger_rl.evaluate.evaluate_policy = spy_evaluate
     try:
-        assert cli.main(["evaluate", str(out), "--scale", "1.0", "--selector", "sinusoidal", "--no-mixtures"]) == 0
+        assert (
+            cli.main(["evaluate", str(out), "--scale", "1.0", "--selector", "sinusoidal", "--no-mixtures"])
+            == 0
+        )
     finally:
         finger_rl.evaluate.evaluate_policy = real
     assert [f.name for f in evaluated] == ["a longer finger"]

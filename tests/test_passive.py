@@ -10,10 +10,10 @@ import xml.etree.ElementTree as ET
 import numpy as np
 import pinocchio as pin
 import pytest
+from conftest import SPEC_G, SPEC_I, SPEC_L, SPEC_LC, SPEC_LOWER, SPEC_M, run_cli
 from scipy.integrate import solve_ivp
 from scipy.linalg import expm
 
-from conftest import SPEC_G, SPEC_I, SPEC_L, SPEC_LC, SPEC_LOWER, SPEC_M, run_cli
 from finger_rl import dynamics as dy
 from finger_rl import finger as fg
 from finger_rl import urdf
@@ -68,7 +68,9 @@ def test_physiological_values_are_the_documented_ones():
     zeta = np.array(PHYSIOLOGICAL["damping"]) / (2 * np.sqrt(k * spec_distal_inertia()))
     np.testing.assert_allclose(zeta, 1.0, rtol=0.01)
     # the distal-chain inertia about the MCP is the (1, 1) entry of the mass matrix at rest
-    np.testing.assert_allclose(dy.FingerDynamics().mass_matrix(fg.REST).diagonal(), spec_distal_inertia(), rtol=1e-9)
+    np.testing.assert_allclose(
+        dy.FingerDynamics().mass_matrix(fg.REST).diagonal(), spec_distal_inertia(), rtol=1e-9
+    )
 
 
 def test_preset_names_accepted_by_env_dynamics_and_urdf():
@@ -83,7 +85,9 @@ def test_preset_names_accepted_by_env_dynamics_and_urdf():
     written = [float(d.get("damping")) for d in robot.iter("dynamics")]
     assert written == list(PHYSIOLOGICAL["damping"])
     # Pinocchio reads it back from <dynamics>
-    model = pin.buildModelFromXML(urdf.urdf_string(fg.PAPER_FINGER, mesh_prefix=None, damping="physiological"))
+    model = pin.buildModelFromXML(
+        urdf.urdf_string(fg.PAPER_FINGER, mesh_prefix=None, damping="physiological")
+    )
     np.testing.assert_allclose(model.damping, PHYSIOLOGICAL["damping"])
 
 
@@ -98,10 +102,15 @@ def test_physiological_env_runs_and_springs_back():
     assert q[2] < 0.4  # the DIP spring (21 Hz, critically damped) has pulled back
 
 
-@pytest.mark.parametrize("bad", [(-1e-3, 0.0, 0.0), (np.nan, 0.0, 0.0), (np.inf, 0.0, 0.0), (1e-3, 2e-3), "wet"])
+@pytest.mark.parametrize(
+    "bad", [(-1e-3, 0.0, 0.0), (np.nan, 0.0, 0.0), (np.inf, 0.0, 0.0), (1e-3, 2e-3), "wet"]
+)
 def test_bad_damping_and_stiffness_rejected(bad):
-    for make in (lambda: FingerTrajectoryEnv(damping=bad), lambda: dy.BatchedDynamics(2, damping=bad),
-                 lambda: urdf.urdf_string(fg.PAPER_FINGER, damping=bad)):
+    for make in (
+        lambda: FingerTrajectoryEnv(damping=bad),
+        lambda: dy.BatchedDynamics(2, damping=bad),
+        lambda: urdf.urdf_string(fg.PAPER_FINGER, damping=bad),
+    ):
         if len(bad) == 2 and make.__code__.co_names[0] == "FingerTrajectoryEnv":
             continue  # two values are a range (lo, hi) for the env (test_env's variation tests)
         with pytest.raises(fg.PassiveError, match="damping"):
@@ -119,7 +128,11 @@ def test_cli_urdf_damping(tmp_path):
     assert [float(d.get("damping")) for d in robot.iter("dynamics")] == list(PHYSIOLOGICAL["damping"])
     out = tmp_path / "explicit"
     assert run_cli("urdf", "--out", out, "--damping", "1e-3,2e-3,0").returncode == 0
-    assert [float(d.get("damping")) for d in ET.parse(out / "finger.urdf").getroot().iter("dynamics")] == [1e-3, 2e-3, 0.0]
+    assert [float(d.get("damping")) for d in ET.parse(out / "finger.urdf").getroot().iter("dynamics")] == [
+        1e-3,
+        2e-3,
+        0.0,
+    ]
     for bad in ("--damping=-1e-3,0,0", "--damping=1e-3,2e-3", "--damping=wet", "--damping=nan,0,0"):
         out = tmp_path / "bad"
         result = run_cli("urdf", "--out", out, bad)
@@ -133,11 +146,14 @@ def test_cli_urdf_damping(tmp_path):
 def dissipated_work(dyn, q, v, b, k, duration):
     """W = int_0^T sum_i b_i theta_dot_i^2 dt along the zero-torque motion, integrated with the
     state by scipy's DOP853 (rtol 1e-12) on dyn.aba, independently of the control step."""
+
     def f(_, y):
         qq, vv = y[:3], y[3:6]
         return np.concatenate([vv, dyn.aba(qq, vv, -b * vv - k * (qq - SPEC_LOWER)), [b @ vv**2]])
 
-    sol = solve_ivp(f, (0.0, duration), np.concatenate([q, v, [0.0]]), method="DOP853", rtol=1e-12, atol=1e-15)
+    sol = solve_ivp(
+        f, (0.0, duration), np.concatenate([q, v, [0.0]]), method="DOP853", rtol=1e-12, atol=1e-15
+    )
     return sol.y[6, -1]
 
 

@@ -15,7 +15,9 @@ from finger_rl.errors import ActionError, CheckpointError
 from finger_rl.io import load_safe
 from finger_rl.policy import load_policy, named_policy
 
-SPECIALIST = named_policy("specialist")  # the scale-1 fast policy; "pretrained" is the generalist (tests/test_mainjob.py)
+SPECIALIST = named_policy(
+    "specialist"
+)  # the scale-1 fast policy; "pretrained" is the generalist (tests/test_mainjob.py)
 
 
 def test_the_specialist_is_shipped_and_deterministic():
@@ -42,7 +44,10 @@ LOAD_ERRORS = {
     "missing": (lambda d: d / "nothing", "no run directory"),
     "empty folder": (lambda d: d, "no best.pt"),
     "garbage": (lambda d: (d / "best.pt").write_bytes(b"\x00garbage") and d, "not a readable"),
-    "foreign dict": (lambda d: torch.save({"format": "something/else"}, d / "best.pt") or d, "not a finger_rl"),
+    "foreign dict": (
+        lambda d: torch.save({"format": "something/else"}, d / "best.pt") or d,
+        "not a finger_rl",
+    ),
 }
 
 
@@ -85,8 +90,11 @@ def test_a_malicious_pickle_runs_nothing_and_gets_one_line(tmp_path, command, ca
         with pytest.raises(CheckpointError, match="would call io.open"):
             finger_rl.load_policy(path)
     else:
-        argv = {"evaluate": ["evaluate", str(path)], "resume": ["train", "--resume", "--out", str(path.parent)],
-                "convert": ["convert", str(path), "--out", str(tmp_path / "out.pt")]}[command]
+        argv = {
+            "evaluate": ["evaluate", str(path)],
+            "resume": ["train", "--resume", "--out", str(path.parent)],
+            "convert": ["convert", str(path), "--out", str(tmp_path / "out.pt")],
+        }[command]
         assert cli.main(argv) == 2
         err = capsys.readouterr().err.strip()
         assert "\n" not in err and "would call io.open" in err and "Traceback" not in err
@@ -104,7 +112,9 @@ def test_the_shipped_evaluation_is_what_the_env_gives(tmp_path, capsys):
     """`finger-rl evaluate specialist` recomputes the metrics through the env; the returns and
     waypoint errors the training run stored in the shipped file must be what it gives."""
     stored = load_policy("specialist").info["evaluation"]
-    code = cli.main(["evaluate", "specialist", "--scale", "1.0", "--no-mixtures", "--json", "--out", str(tmp_path)])
+    code = cli.main(
+        ["evaluate", "specialist", "--scale", "1.0", "--no-mixtures", "--json", "--out", str(tmp_path)]
+    )
     assert code == 0
     results = json.loads(capsys.readouterr().out)
     assert json.loads((tmp_path / "results.json").read_text())["scales"] == results["scales"]
@@ -118,7 +128,22 @@ def test_the_shipped_evaluation_is_what_the_env_gives(tmp_path, capsys):
 
 def test_results_json_is_strict_json_with_null_for_nan(tmp_path, capsys):
     """At scale 1.25 the specialist leaves the range early, so its final-point error is NaN."""
-    assert cli.main(["evaluate", "specialist", "--scale", "1.25", "--selector", "sinusoidal", "--no-mixtures", "--out", str(tmp_path)]) == 0
+    assert (
+        cli.main(
+            [
+                "evaluate",
+                "specialist",
+                "--scale",
+                "1.25",
+                "--selector",
+                "sinusoidal",
+                "--no-mixtures",
+                "--out",
+                str(tmp_path),
+            ]
+        )
+        == 0
+    )
 
     def refuse(name):
         raise ValueError(f"non-strict JSON constant {name}")
@@ -139,7 +164,12 @@ def test_metrics_recomputed_from_the_rollout():
 
 
 def test_evaluate_mixture_table(tmp_path, capsys):
-    assert cli.main(["evaluate", "specialist", "--scale", "1.0", "--selector", "0.3,0.7", "--out", str(tmp_path)]) == 0
+    assert (
+        cli.main(
+            ["evaluate", "specialist", "--scale", "1.0", "--selector", "0.3,0.7", "--out", str(tmp_path)]
+        )
+        == 0
+    )
     results = json.loads((tmp_path / "results.json").read_text())
     assert set(results["table2"]) == {"M2575", "M5050", "M7525"}
     assert "w_s=0.3,w_l=0.7" in results["scales"]["1"]
@@ -167,11 +197,15 @@ def test_batched_check_matches_one_noiseless_check_per_scale():
         assert batched[sel]["completed"] == all(r["completed"] for r in rows.values())
         assert batched[sel]["waypoint_mm"] == max(r["waypoint_mm"] for r in rows.values())
     # the fixed-scale specialist fails at 1.25 (README), so the worst-case entry does too
-    assert not ev.passes(batched, -650.0) and ev.passes(ev.batched_check(lambda obs, s: policy(obs), (1.0,)), -650.0)
+    assert not ev.passes(batched, -650.0) and ev.passes(
+        ev.batched_check(lambda obs, s: policy(obs), (1.0,)), -650.0
+    )
 
 
 def test_rank_key_counts_a_missing_waypoint_error_as_the_worst():
     one = {"return": -500.0, "steps": 30, "completed": False, "waypoint_mm": math.nan}
     other = {"return": -500.0, "steps": 30, "completed": False, "waypoint_mm": 0.5}
-    assert ev.rank_key({"sinusoidal": other, "linear": one}) == ev.rank_key({"sinusoidal": one, "linear": other})
+    assert ev.rank_key({"sinusoidal": other, "linear": one}) == ev.rank_key(
+        {"sinusoidal": one, "linear": other}
+    )
     assert ev.rank_key({"sinusoidal": other, "linear": one})[2] == -math.inf

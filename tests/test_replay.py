@@ -32,7 +32,9 @@ def commands(page):
 
 
 def server_pids():
-    out = subprocess.run(["pgrep", "-f", "finger_rl.meshcat_local|meshcat.servers.zmqserver"], capture_output=True, text=True).stdout
+    out = subprocess.run(
+        ["pgrep", "-f", "finger_rl.meshcat_local|meshcat.servers.zmqserver"], capture_output=True, text=True
+    ).stdout
     return set(out.split())
 
 
@@ -63,10 +65,16 @@ def test_scene_holds_meshes_waypoints_path_and_trace(one):
     for p in finger:  # the URDF's frustum meshes (STL), not boxes, in the URDF's skin colour
         geometry = objects[p]["object"]["geometries"][0]
         assert geometry["type"] == "_meshfile" and geometry["format"] == "stl"
-        assert objects[p]["object"]["materials"][0]["color"] == 0xEDC2A3  # urdf.PHALANX_COLOR (0.93, 0.76, 0.64)
+        assert (
+            objects[p]["object"]["materials"][0]["color"] == 0xEDC2A3
+        )  # urdf.PHALANX_COLOR (0.93, 0.76, 0.64)
     waypoints = sorted(p for p in objects if p.startswith(base + "/waypoints/"))
     assert len(waypoints) == 25
-    transforms = {c["path"]: np.array(c["matrix"]).reshape(4, 4).T for c in one["commands"] if c["type"] == "set_transform"}
+    transforms = {
+        c["path"]: np.array(c["matrix"]).reshape(4, 4).T
+        for c in one["commands"]
+        if c["type"] == "set_transform"
+    }
     # the waypoints are SPEC's desired fingertip at 40, 80, ..., 1000 ms
     t = np.arange(40, 1001, 40) / 1000
     spec = spec_fingertip(spec_desired_joints(1.0, 0.0, t)[0], SPEC_L)
@@ -94,10 +102,15 @@ def test_animation_frames_real_time_and_loop(one):
             assert times[-1] / clip["fps"] == pytest.approx(1.0)  # the 1 s episode in 1 s
     # every clip lasts exactly 1 s, so all loop together; trace segments appear in order
     for p, clip in clips.items():
-        assert max(k["time"] for tr in clip["tracks"] for k in tr["keys"]) / clip["fps"] == pytest.approx(1.0), p
+        assert max(k["time"] for tr in clip["tracks"] for k in tr["keys"]) / clip["fps"] == pytest.approx(
+            1.0
+        ), p
     seg = sorted(p for p in clips if "/trace/" in p)
     shown_at = [next(k["time"] for k in clips[p]["tracks"][0]["keys"] if k["value"]) for p in seg]
-    assert shown_at == sorted(shown_at) and clips[seg[0]]["tracks"][0]["keys"][0] == {"time": 0, "value": False}
+    assert shown_at == sorted(shown_at) and clips[seg[0]]["tracks"][0]["keys"][0] == {
+        "time": 0,
+        "value": False,
+    }
 
 
 def test_link_poses_follow_the_rollout(one):
@@ -108,12 +121,19 @@ def test_link_poses_follow_the_rollout(one):
     ro = ev.rollout(ComputedTorqueController(), "sinusoidal", 1.0)
     (anim,) = [c for c in one["commands"] if c["type"] == "set_animation"]
     clip = next(a["clip"] for a in anim["animations"] if a["path"].endswith("/finger/distal_0"))
-    positions = np.array([k["value"] for k in next(t for t in clip["tracks"] if t["name"] == ".position")["keys"]])
+    positions = np.array(
+        [k["value"] for k in next(t for t in clip["tracks"] if t["name"] == ".position")["keys"]]
+    )
     steps = np.arange(0, 1001, 1000 // replay.FRAMES)
     q = np.vstack([[math.pi / 2, 0, 0], ro["q"]])[steps]
     phi = np.cumsum(q, axis=1)
-    joint3 = np.stack([SPEC_L[0] * np.cos(phi[:, 0]) + SPEC_L[1] * np.cos(phi[:, 1]),
-                       SPEC_L[0] * np.sin(phi[:, 0]) + SPEC_L[1] * np.sin(phi[:, 1])], axis=1)
+    joint3 = np.stack(
+        [
+            SPEC_L[0] * np.cos(phi[:, 0]) + SPEC_L[1] * np.cos(phi[:, 1]),
+            SPEC_L[0] * np.sin(phi[:, 0]) + SPEC_L[1] * np.sin(phi[:, 1]),
+        ],
+        axis=1,
+    )
     np.testing.assert_allclose(positions[:, :2], joint3, atol=1e-9)
 
 
@@ -142,7 +162,9 @@ def test_no_server_survives(one):
 
 
 def test_server_that_fails_to_start_is_a_clear_error(tmp_path):
-    with pytest.raises(replay.MeshcatServerError, match="could not start the meshcat server: it exited with code 1"):
+    with pytest.raises(
+        replay.MeshcatServerError, match="could not start the meshcat server: it exited with code 1"
+    ):
         with replay.meshcat_server(command=["/bin/false"]):
             pass
     sleeper = "import time; time.sleep(30)  # finger-rl-test-silent-server"
@@ -160,7 +182,9 @@ def test_server_that_fails_to_start_is_a_clear_error(tmp_path):
 def test_cli_two_selectors_side_by_side(tmp_path):
     before = server_pids()
     out = tmp_path / "two.html"
-    r = run_cli("replay", "--controller", "computed-torque", "--selector", "sinusoidal", "linear", "--out", out)
+    r = run_cli(
+        "replay", "--controller", "computed-torque", "--selector", "sinusoidal", "linear", "--out", out
+    )
     assert r.returncode == 0, r.stderr
     assert "wrote" in r.stdout and out.is_file()
     meta = replay.replay_metadata(out.read_text())
@@ -171,12 +195,18 @@ def test_cli_two_selectors_side_by_side(tmp_path):
     assert server_pids() <= before
 
 
-@pytest.mark.parametrize("args, message", [
-    (["--controller", "computed-torque", "--out", "/proc/no-such-dir/replay.html"], "cannot write"),
-    (["/no/such/run", "--out", "{tmp}/r.html"], "no run directory or checkpoint"),
-    (["--controller", "computed-torque", "--selector", "sinusoidl", "--out", "{tmp}/r.html"], "unknown selector"),
-    (["--out", "{tmp}/r.html"], "give exactly one of"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--controller", "computed-torque", "--out", "/proc/no-such-dir/replay.html"], "cannot write"),
+        (["/no/such/run", "--out", "{tmp}/r.html"], "no run directory or checkpoint"),
+        (
+            ["--controller", "computed-torque", "--selector", "sinusoidl", "--out", "{tmp}/r.html"],
+            "unknown selector",
+        ),
+        (["--out", "{tmp}/r.html"], "give exactly one of"),
+    ],
+)
 def test_cli_bad_input_is_one_line_and_exit_2(tmp_path, args, message, capsys):
     from finger_rl import cli
 

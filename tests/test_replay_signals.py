@@ -22,7 +22,9 @@ def _server_of(proc, timeout=60.0):
         for child in psutil.Process(proc.pid).children(recursive=True):
             try:
                 if "finger_rl.meshcat_local" in " ".join(child.cmdline()):
-                    listening = [c for c in child.net_connections(kind="inet") if c.status == psutil.CONN_LISTEN]
+                    listening = [
+                        c for c in child.net_connections(kind="inet") if c.status == psutil.CONN_LISTEN
+                    ]
                     if len(listening) >= 2:  # ZeroMQ and the web server
                         return child, listening
             except psutil.NoSuchProcess:
@@ -44,8 +46,18 @@ def _gone(process, timeout=10.0):
 def _replay(tmp_path):
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     # 2 selectors, so the scene is still being built when the signal comes
-    argv = [sys.executable, "-m", "finger_rl", "replay", "--pretrained", "--out", str(tmp_path / "r.html"),
-            "--selector", "sinusoidal", "linear"]
+    argv = [
+        sys.executable,
+        "-m",
+        "finger_rl",
+        "replay",
+        "--pretrained",
+        "--out",
+        str(tmp_path / "r.html"),
+        "--selector",
+        "sinusoidal",
+        "linear",
+    ]
     return subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
 
 
@@ -69,11 +81,19 @@ def test_the_meshcat_server_ends_itself_when_its_parent_is_killed():
     """A SIGKILLed command runs no handler: the server notices its parent is gone (here a small
     Python parent stands in for the replay, which would take seconds to start)."""
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    parent_code = ("import os, subprocess, sys, time\n"
-                   "from finger_rl.meshcat_server import server_command\n"
-                   "subprocess.Popen(server_command(), stdout=subprocess.PIPE)\n"
-                   "time.sleep(120)\n")
-    parent = subprocess.Popen([sys.executable, "-c", parent_code], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+    parent_code = (
+        "import os, subprocess, sys, time\n"
+        "from finger_rl.meshcat_server import server_command\n"
+        "subprocess.Popen(server_command(), stdout=subprocess.PIPE)\n"
+        "time.sleep(120)\n"
+    )
+    parent = subprocess.Popen(
+        [sys.executable, "-c", parent_code],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env=env,
+    )
     try:
         server, listening = _server_of(parent)
         assert {c.laddr.ip for c in listening} == {"127.0.0.1"}, listening

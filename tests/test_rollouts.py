@@ -47,12 +47,16 @@ def test_the_specialist_is_called_once_per_step_for_every_finger(specialist, mon
     monkeypatch.setattr(specialist.actor, "forward", lambda x: calls.append(len(x)) or forward(x))
     alone, together = _alone_and_together(specialist)
     steps = max(ro["steps"] for ro in together)
-    assert calls[-steps:] == [len(EPISODES)] * steps and len(calls) == sum(ro["steps"] for ro in alone) + steps
+    assert (
+        calls[-steps:] == [len(EPISODES)] * steps and len(calls) == sum(ro["steps"] for ro in alone) + steps
+    )
     for a, b in zip(alone, together):
         assert a["steps"] == b["steps"] and a["failure"] == b["failure"]
         # float32 actor: one row and a batch of rows round differently in the last bits
         np.testing.assert_allclose(b["fingertip"], a["fingertip"], rtol=0, atol=1e-8)  # m
-        np.testing.assert_allclose(b["torque"], a["torque"], rtol=0, atol=1e-7)  # N m, of 0.1: float32 eps x 2
+        np.testing.assert_allclose(
+            b["torque"], a["torque"], rtol=0, atol=1e-7
+        )  # N m, of 0.1: float32 eps x 2
         assert b["ret"] == pytest.approx(a["ret"], rel=1e-6)
 
 
@@ -69,6 +73,7 @@ class _PushLinearOut:
             action = np.array(act(obs), float)
             action[np.asarray(obs)[:, 1] > 0.5] = 1.0
             return action
+
         return call
 
 
@@ -81,7 +86,9 @@ def test_a_finger_that_leaves_the_range_mid_batch_ends_there_and_the_others_run_
     for a, b in zip(alone, together):
         assert a["steps"] == b["steps"] and a["failure"] == b["failure"]
         assert all(len(b[key]) == b["steps"] for key in ARRAYS)
-        np.testing.assert_allclose(b["fingertip"], a["fingertip"], rtol=0, atol=1e-8)  # float32 actor, as above
+        np.testing.assert_allclose(
+            b["fingertip"], a["fingertip"], rtol=0, atol=1e-8
+        )  # float32 actor, as above
         assert b["ret"] == pytest.approx(a["ret"], rel=1e-6)
 
 
@@ -112,9 +119,16 @@ def test_a_stateful_policy_without_a_batch_form_runs_one_finger_at_a_time():
 def test_evaluate_policy_rolls_every_episode_at_once(specialist, monkeypatch):
     seen = []
     real = ev.rollouts
-    monkeypatch.setattr(ev, "rollouts", lambda policy, episodes, **kw: seen.append(list(episodes)) or real(policy, episodes, **kw))
+    monkeypatch.setattr(
+        ev,
+        "rollouts",
+        lambda policy, episodes, **kw: seen.append(list(episodes)) or real(policy, episodes, **kw),
+    )
     results = ev.evaluate_policy(specialist, scales=(1.0, 1.1))
-    assert seen == [[("sinusoidal", 1.0), ("linear", 1.0), ("sinusoidal", 1.1), ("linear", 1.1)] + [(m, 1.0) for m in ev.MIXTURES]]
+    assert seen == [
+        [("sinusoidal", 1.0), ("linear", 1.0), ("sinusoidal", 1.1), ("linear", 1.1)]
+        + [(m, 1.0) for m in ev.MIXTURES]
+    ]
     one = ev.metrics(ev.rollout(specialist, "linear", 1.1))
     got = results["scales"]["1.1"]["linear"]
     assert got["steps"] == one["steps"]
@@ -122,7 +136,11 @@ def test_evaluate_policy_rolls_every_episode_at_once(specialist, monkeypatch):
 
 
 def test_robustness_batch_controller_is_the_students_and_one_call_for_the_specialist(specialist):
-    cases = [rd.Case("swing", 1.1, mass=(1.2, 1, 1), noise_rad=1e-3, delay=1), rd.Case("linear", 0.9), rd.Case("M2575", 1.25)]
+    cases = [
+        rd.Case("swing", 1.1, mass=(1.2, 1, 1), noise_rad=1e-3, delay=1),
+        rd.Case("linear", 0.9),
+        rd.Case("M2575", 1.25),
+    ]
     generalist = load_policy("pretrained")
     got = rd.run(cases, rb.batch_controller(generalist), seed=2, horizon=80)
     want = rd.run(cases, BatchedStudent(generalist.actor, *generalist.reference), seed=2, horizon=80)

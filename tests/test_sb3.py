@@ -8,7 +8,9 @@ import torch
 
 import finger_rl
 
-sb3 = pytest.importorskip("stable_baselines3", reason="stable-baselines3 is an optional extra: pip install '.[sb3]'")
+sb3 = pytest.importorskip(
+    "stable_baselines3", reason="stable-baselines3 is an optional extra: pip install '.[sb3]'"
+)
 
 
 def test_sb3_env_checker_accepts_the_env():
@@ -19,12 +21,22 @@ def test_sb3_env_checker_accepts_the_env():
 
 def test_sb3_td3_learns_from_the_envs_own_transitions():
     env = gym.make(finger_rl.ENV_ID, selector="linear")
-    model = sb3.TD3("MlpPolicy", env, learning_starts=50, batch_size=32, seed=0, verbose=0, device="cpu",
-                    policy_kwargs={"net_arch": [32, 32]})
+    model = sb3.TD3(
+        "MlpPolicy",
+        env,
+        learning_starts=50,
+        batch_size=32,
+        seed=0,
+        verbose=0,
+        device="cpu",
+        policy_kwargs={"net_arch": [32, 32]},
+    )
     before = [p.detach().clone() for p in model.actor.parameters()]
     model.learn(total_timesteps=120)  # 70 gradient steps after the warm-up
     assert model.num_timesteps == 120
-    assert any(not torch.equal(a, b) for a, b in zip(before, model.actor.parameters()))  # the updates changed the actor
+    assert any(
+        not torch.equal(a, b) for a, b in zip(before, model.actor.parameters())
+    )  # the updates changed the actor
     buf, n = model.replay_buffer, model.replay_buffer.size()
     obs, actions, rewards = buf.observations[:n, 0], buf.actions[:n, 0], buf.rewards[:n, 0]
     # each stored reward is the env's for that state and action: replay the first episode's start

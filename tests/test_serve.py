@@ -27,7 +27,22 @@ from finger_rl import native_step
 from finger_rl.deploy import cbuild, servelog
 from finger_rl.deploy import selector_link as sl
 
-REQUIRED = ("t", "w_s", "w_l", "tau1", "tau2", "tau3", "theta1", "theta2", "theta3", "tip_x", "tip_y", "target_x", "target_y", "mode")
+REQUIRED = (
+    "t",
+    "w_s",
+    "w_l",
+    "tau1",
+    "tau2",
+    "tau3",
+    "theta1",
+    "theta2",
+    "theta3",
+    "tip_x",
+    "tip_y",
+    "target_x",
+    "target_y",
+    "mode",
+)
 LOWER, UPPER = np.array([math.pi / 2, 0, 0]), np.array([math.pi, math.pi / 2, math.pi / 2])
 
 
@@ -42,8 +57,13 @@ def serve(*args, tmp_path):
     _with_the_native_step(cache)
     env = dict(os.environ, FINGER_RL_CACHE=str(cache))
     env.pop("PYTHONWARNINGS", None)
-    return subprocess.Popen([sys.executable, "-m", "finger_rl.cli", "serve", *map(str, args)], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=env)
+    return subprocess.Popen(
+        [sys.executable, "-m", "finger_rl.cli", "serve", *map(str, args)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
 
 
 def _with_the_native_step(cache):
@@ -75,12 +95,24 @@ def test_libemg_message_is_write_outputs_format():
     assert sl.parse(sl.libemg_message(predictions, stamp)) == ((0.3, 0.7), stamp)
 
 
-@pytest.mark.parametrize("data, reason", [
-    (b"\xff\xfe\x00", "malformed"), (b"hello", "malformed"), (b"[0.3 x] 1.0", "malformed"), (b"", "malformed"),
-    (b"nan,0.5", "non_finite"), (b"[inf 0.5] 1.0", "non_finite"), (b"[0.5 0.5] nan", "non_finite"),
-    (b"0.2,0.3,0.5", "wrong_count"), (b"[0.2 0.3 0.5] 1.0", "wrong_count"), (b"[0.5] 1.0", "wrong_count"),
-    (b"0.9,0.9", "outside_simplex"), (b"-0.5,1.5", "outside_simplex"), (b"[1.2 -0.2] 1.0", "outside_simplex"),
-])
+@pytest.mark.parametrize(
+    "data, reason",
+    [
+        (b"\xff\xfe\x00", "malformed"),
+        (b"hello", "malformed"),
+        (b"[0.3 x] 1.0", "malformed"),
+        (b"", "malformed"),
+        (b"nan,0.5", "non_finite"),
+        (b"[inf 0.5] 1.0", "non_finite"),
+        (b"[0.5 0.5] nan", "non_finite"),
+        (b"0.2,0.3,0.5", "wrong_count"),
+        (b"[0.2 0.3 0.5] 1.0", "wrong_count"),
+        (b"[0.5] 1.0", "wrong_count"),
+        (b"0.9,0.9", "outside_simplex"),
+        (b"-0.5,1.5", "outside_simplex"),
+        (b"[1.2 -0.2] 1.0", "outside_simplex"),
+    ],
+)
 def test_bad_datagrams_name_their_reason(data, reason):
     with pytest.raises(sl.BadDatagram) as info:
         sl.parse(data)
@@ -100,13 +132,24 @@ def test_receiver_counts_and_keeps_the_last_good():
     try:
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
             now = time.time()
-            for data in (sl.libemg_message([0.2, 0.8], now), b"garbage", sl.libemg_message([0.6, 0.4], now - 5.0),
-                         sl.libemg_message([0.4, 0.6], now + 0.001), sl.libemg_message([0.9, 0.1], now), b"nan,1"):
+            for data in (
+                sl.libemg_message([0.2, 0.8], now),
+                b"garbage",
+                sl.libemg_message([0.6, 0.4], now - 5.0),
+                sl.libemg_message([0.4, 0.6], now + 0.001),
+                sl.libemg_message([0.9, 0.1], now),
+                b"nan,1",
+            ):
                 tx.sendto(data, ("127.0.0.1", port))
             time.sleep(0.05)
         weights, arrival_ns = rx.poll()
         assert weights == (0.4, 0.6)  # the 0.9 one is time-stamped before the 0.4 one: stale
-        assert rx.counts["good"] == 2 and rx.counts["stale"] == 2 and rx.counts["malformed"] == 1 and rx.counts["non_finite"] == 1
+        assert (
+            rx.counts["good"] == 2
+            and rx.counts["stale"] == 2
+            and rx.counts["malformed"] == 1
+            and rx.counts["non_finite"] == 1
+        )
         assert abs(arrival_ns / 1e9 - time.time()) < 1.0
         assert rx.poll() is None
     finally:
@@ -129,7 +172,10 @@ def sender(port, stop_after_s, bad_every=5):
                 sent["good"] += 1
                 if i % bad_every == 0 and sent["bad"] < len(BAD):
                     bad = BAD[sent["bad"]]
-                    tx.sendto(sl.libemg_message([0.5, 0.5], time.time() - 10.0) if bad == "STALE" else bad, ("127.0.0.1", port))
+                    tx.sendto(
+                        sl.libemg_message([0.5, 0.5], time.time() - 10.0) if bad == "STALE" else bad,
+                        ("127.0.0.1", port),
+                    )
                     sent["bad"] += 1
                 i += 1
                 time.sleep(0.02)
@@ -139,11 +185,27 @@ def sender(port, stop_after_s, bad_every=5):
 
 
 @pytest.mark.heavy(5)
-@pytest.mark.skipif(cbuild.find_compiler() is None, reason="no C compiler for the C backend: set $CC or put `cc` on PATH")
+@pytest.mark.skipif(
+    cbuild.find_compiler() is None, reason="no C compiler for the C backend: set $CC or put `cc` on PATH"
+)
 def test_serve_pretrained_with_a_sender_bad_datagrams_and_a_dead_sender(tmp_path):
     port, log = free_port(), tmp_path / "serve.csv"
-    proc = serve("--pretrained", "--backend", "c", "--udp-port", port, "--seconds", 2.5, "--log", log,
-                 "--timeout-ms", 300, "--selector", "linear", tmp_path=tmp_path)
+    proc = serve(
+        "--pretrained",
+        "--backend",
+        "c",
+        "--udp-port",
+        port,
+        "--seconds",
+        2.5,
+        "--log",
+        log,
+        "--timeout-ms",
+        300,
+        "--selector",
+        "linear",
+        tmp_path=tmp_path,
+    )
     wait_serving(proc)
     time.sleep(0.5)  # some steps on --selector linear first
     thread, sent = sender(port, stop_after_s=1.0)
@@ -166,7 +228,9 @@ def test_serve_pretrained_with_a_sender_bad_datagrams_and_a_dead_sender(tmp_path
     assert summary["bad_datagrams"] == sent["bad"] == len(BAD)
     for reason in ("malformed", "non_finite", "outside_simplex", "wrong_count", "stale"):
         assert summary["datagrams"][reason] == 1, reason
-    assert summary["datagrams"]["good"] >= sent["good"] - 2  # all the good ones (the first may predate the loop)
+    assert (
+        summary["datagrams"]["good"] >= sent["good"] - 2
+    )  # all the good ones (the first may predate the loop)
     assert int(rows[-1]["bad_datagrams"]) == len(BAD)
     q = np.array([[float(r[f"theta{i}"]) for i in (1, 2, 3)] for r in rows])
     held = q[mode == "hold"]
@@ -188,7 +252,9 @@ def test_serve_pretrained_with_a_sender_bad_datagrams_and_a_dead_sender(tmp_path
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_serve_ends_cleanly_on_a_signal(tmp_path, signum):
     port, log = free_port(), tmp_path / "ct.csv"
-    proc = serve("--controller", "computed-torque", "--udp-port", port, "--log", log, "--quiet", tmp_path=tmp_path)
+    proc = serve(
+        "--controller", "computed-torque", "--udp-port", port, "--log", log, "--quiet", tmp_path=tmp_path
+    )
     wait_serving(proc)
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
         for _ in range(20):
@@ -209,7 +275,21 @@ def test_serve_ends_cleanly_on_a_signal(tmp_path, signum):
 def test_serve_bad_arguments_are_one_line(tmp_path, capsys):
     from finger_rl.cli import main
 
-    assert main(["serve", "--pretrained", "--controller", "computed-torque", "--udp-port", "5", "--log", str(tmp_path / "x.csv")]) == 2
+    assert (
+        main(
+            [
+                "serve",
+                "--pretrained",
+                "--controller",
+                "computed-torque",
+                "--udp-port",
+                "5",
+                "--log",
+                str(tmp_path / "x.csv"),
+            ]
+        )
+        == 2
+    )
     err = capsys.readouterr().err
     assert "exactly one of" in err and len(err.strip().splitlines()) == 1
     assert main(["serve", "--pretrained", "--udp-port", "0", "--log", str(tmp_path / "x.csv")]) == 2

@@ -53,8 +53,24 @@ def _env():
 
 
 def _argv(config, out, seeds=f"0-{len(SEEDS) - 1}", scales="1.1", steps=STEPS):
-    return [sys.executable, "-m", "finger_rl.cli", "sweep", "--config", str(config), "--seeds", seeds, "--scales", scales,
-            "--max-steps", str(steps), "--num-cpus", str(NUM_CPUS), "--out", str(out)]
+    return [
+        sys.executable,
+        "-m",
+        "finger_rl.cli",
+        "sweep",
+        "--config",
+        str(config),
+        "--seeds",
+        seeds,
+        "--scales",
+        scales,
+        "--max-steps",
+        str(steps),
+        "--num-cpus",
+        str(NUM_CPUS),
+        "--out",
+        str(out),
+    ]
 
 
 def _digest(path):
@@ -93,8 +109,11 @@ def swept(tmp_path_factory):
     out = root / "sw"
     argv = _argv(config, out)
 
-    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=_env(), start_new_session=True)
+    proc = subprocess.Popen(
+        argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=_env(), start_new_session=True
+    )
     lines = queue.Queue()
+
     def read():
         for line in proc.stdout:
             lines.put(line)
@@ -139,8 +158,20 @@ def swept(tmp_path_factory):
     finished = [n for n, lp in loops.items() if lp is not None and lp["env_steps"] >= STEPS]
     snapshot = {n: _digest(out / "trials" / n / CHECKPOINT) for n in finished}
     rerun = subprocess.run(argv, capture_output=True, text=True, env=_env(), timeout=400)
-    return {"out": out, "config": config, "first": "".join(first), "first_rc": first_rc, "group_gone": gone, "ray_procs": ray_procs, "survivors": survivors, "stop_s": stop_s, "loops": loops,
-            "finished": finished, "snapshot": snapshot, "rerun": rerun}
+    return {
+        "out": out,
+        "config": config,
+        "first": "".join(first),
+        "first_rc": first_rc,
+        "group_gone": gone,
+        "ray_procs": ray_procs,
+        "survivors": survivors,
+        "stop_s": stop_s,
+        "loops": loops,
+        "finished": finished,
+        "snapshot": snapshot,
+        "rerun": rerun,
+    }
 
 
 def _csv(path):
@@ -155,7 +186,9 @@ def test_a_tiny_sweep_on_local_ray_completes(swept):
     rows = {r["trial"]: r for r in _csv(out / "sweep.csv")}
     assert sorted(rows) == sorted(NAMES)
     for name, r in rows.items():
-        assert r["status"] == "finished" and int(r["env_steps"]) == STEPS and r["stop_reason"] == "max_steps", r
+        assert (
+            r["status"] == "finished" and int(r["env_steps"]) == STEPS and r["stop_reason"] == "max_steps"
+        ), r
         loop = _loop(out / "trials" / name)
         assert loop["env_steps"] == STEPS
         config = (out / "trials" / name / "config.toml").read_text()  # an ordinary train run directory
@@ -229,7 +262,9 @@ def test_the_summary_means_are_those_of_the_trial_directories(swept):
         assert finished == f"{len(SEEDS)}/{len(SEEDS)}"
         _check_cell(sin_mm, [e["sinusoidal_waypoint_mm"] for e in last], 3)
         _check_cell(lin_mm, [e["linear_waypoint_mm"] for e in last], 3)
-        paper = {1.0: ("3.984 ± 2.899", "3.220 ± 1.419"), 1.1: ("4.069 ± 2.963", "3.417 ± 1.752")}[scale]  # SPEC §8
+        paper = {1.0: ("3.984 ± 2.899", "3.220 ± 1.419"), 1.1: ("4.069 ± 2.963", "3.417 ± 1.752")}[
+            scale
+        ]  # SPEC §8
         assert (paper_sin, paper_lin) == paper
         sin_ret, lin_ret = learning[("ddpg", scale)][:2]
         _check_cell(sin_ret, [e["sinusoidal_return"] for e in last], 1)
@@ -241,9 +276,15 @@ def test_the_summary_means_are_those_of_the_trial_directories(swept):
 def test_a_different_spec_in_the_same_folder_is_refused(swept):
     out = swept["out"]
     before = (out / "sweep.json").read_text()
-    res = run_cli(*_argv(swept["config"], out, seeds=f"0-{len(SEEDS)}")[3:])  # in-process: refused before Ray starts
+    res = run_cli(
+        *_argv(swept["config"], out, seeds=f"0-{len(SEEDS)}")[3:]
+    )  # in-process: refused before Ray starts
     assert res.returncode == 2
-    assert res.stderr.count("\n") == 1 and "holds a different sweep" in res.stderr and f"seeds {list(SEEDS)} here" in res.stderr
+    assert (
+        res.stderr.count("\n") == 1
+        and "holds a different sweep" in res.stderr
+        and f"seeds {list(SEEDS)} here" in res.stderr
+    )
     assert (out / "sweep.json").read_text() == before
 
 
@@ -251,19 +292,26 @@ def test_a_failing_trial_is_reported_while_the_others_complete(tmp_path):
     config = tmp_path / "tiny.toml"
     config.write_text(TINY)
     out = tmp_path / "sw"
-    rl_only = load_config(config).replace(bc_episodes=0, bc_updates=0)  # straight to RL: no demonstrations to record
+    rl_only = load_config(config).replace(
+        bc_episodes=0, bc_updates=0
+    )  # straight to RL: no demonstrations to record
     spec = sweep.SweepSpec.build(rl_only, [0], [1.0, 1.1], None, 5, None)
     sweep.save_or_check_spec(spec, out)
     good, broken = spec.trials(out)
     Path(broken.dir).mkdir(parents=True)
-    (Path(broken.dir) / CHECKPOINT).write_bytes(b"not a checkpoint")  # a damaged checkpoint: resuming it raises
+    (Path(broken.dir) / CHECKPOINT).write_bytes(
+        b"not a checkpoint"
+    )  # a damaged checkpoint: resuming it raises
     results = [sweep.run_trial(t) for t in (good, broken)]
     assert results[0]["status"] == "finished" and results[1]["status"] == "failed"
     assert re.search(r"CheckpointError: .*not a readable checkpoint", results[1]["error"]), results[1]
     assert "Traceback" in (Path(broken.dir) / "error.txt").read_text()
     rows, _ = sweep_report.aggregate(out)
     rows = {r["trial"]: r for r in _csv(out / "sweep.csv")}
-    assert rows["ddpg-scale1.1-s0"]["status"] == "failed" and "CheckpointError" in rows["ddpg-scale1.1-s0"]["error"]
+    assert (
+        rows["ddpg-scale1.1-s0"]["status"] == "failed"
+        and "CheckpointError" in rows["ddpg-scale1.1-s0"]["error"]
+    )
     assert rows["ddpg-scale1-s0"]["status"] == "finished" and int(rows["ddpg-scale1-s0"]["env_steps"]) == 5
     assert "## Failed trials" in (out / "summary.md").read_text()
 
@@ -291,7 +339,9 @@ def test_spec_parsing_and_the_finished_rule():
     with pytest.raises(ConfigError):
         sweep.SweepSpec.build("fast", [0], algos=["nope"])  # every trial's config is validated up front
     several = load_config("fast").replace(eval_scales=(0.9, 1.25))
-    with pytest.raises(sweep.SweepError, match="eval_scales"):  # its trials would not be evaluated at their own scale
+    with pytest.raises(
+        sweep.SweepError, match="eval_scales"
+    ):  # its trials would not be evaluated at their own scale
         sweep.SweepSpec.build(several, [0], scales=[0.9, 1.0])
     assert sweep.SweepSpec.build(several, [0, 1]).scales == [1.0]
     assert finished({"done": True, "env_steps": 5}, 100, None)  # the threshold stopped it
@@ -311,7 +361,11 @@ def test_the_report_follows_the_evaluation_selectors_of_the_config(tmp_path):
     rows, paths = sweep_report.aggregate(out)
     assert [r["status"] for r in rows] == ["pending", "pending"]
     header = next(csv.reader(open(out / "sweep.csv")))
-    assert {"M5050_waypoint_mm", "w_s=0.3,w_l=0.7_return", "linear_steps"} <= set(header) and "sinusoidal_return" not in header
+    assert {"M5050_waypoint_mm", "w_s=0.3,w_l=0.7_return", "linear_steps"} <= set(
+        header
+    ) and "sinusoidal_return" not in header
     summary = (out / "summary.md").read_text()
-    assert "| M5050 | paper M5050 | w_s=0.3,w_l=0.7 | paper w_s=0.3,w_l=0.7 | linear | paper linear |" in summary
+    assert (
+        "| M5050 | paper M5050 | w_s=0.3,w_l=0.7 | paper w_s=0.3,w_l=0.7 | linear | paper linear |" in summary
+    )
     assert all(p.exists() for p in paths)

@@ -21,10 +21,20 @@ def test_a_sweep_over_the_limit_is_refused_before_anything_starts(tmp_path, caps
     monkeypatch.setattr(sweep, "_run_on_ray", lambda *a, **k: pytest.fail("Ray was started"))
     out = tmp_path / "sw"
     t0 = time.perf_counter()
-    assert cli.main(["sweep", "--config", str(SMOKE), "--seeds", "0-100000", "--max-steps", "10", "--out", str(out)]) == 2
+    assert (
+        cli.main(
+            ["sweep", "--config", str(SMOKE), "--seeds", "0-100000", "--max-steps", "10", "--out", str(out)]
+        )
+        == 2
+    )
     assert time.perf_counter() - t0 < 10
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "100001 trials" in err[0] and f"limit of {MAX_TRIALS}" in err[0] and "--max-trials" in err[0]
+    assert (
+        len(err) == 1
+        and "100001 trials" in err[0]
+        and f"limit of {MAX_TRIALS}" in err[0]
+        and "--max-trials" in err[0]
+    )
     assert not out.exists()
 
 
@@ -32,8 +42,12 @@ def test_the_limit_counts_algos_scales_and_seeds_and_can_be_raised():
     with pytest.raises(SweepError, match="1002 trials"):
         SweepSpec.build(SMOKE, seeds=range(167), scales=[0.9, 1.0, 1.1], algos=["ddpg", "td3"], max_steps=10)
     with pytest.raises(SweepError, match="12 trials .* limit of 11"):
-        SweepSpec.build(SMOKE, seeds=range(2), scales=[0.9, 1.0, 1.1], algos=["ddpg", "td3"], max_steps=10, max_trials=11)
-    spec = SweepSpec.build(SMOKE, seeds=range(2), scales=[0.9, 1.0, 1.1], algos=["ddpg", "td3"], max_steps=10, max_trials=12)
+        SweepSpec.build(
+            SMOKE, seeds=range(2), scales=[0.9, 1.0, 1.1], algos=["ddpg", "td3"], max_steps=10, max_trials=11
+        )
+    spec = SweepSpec.build(
+        SMOKE, seeds=range(2), scales=[0.9, 1.0, 1.1], algos=["ddpg", "td3"], max_steps=10, max_trials=12
+    )
     assert len(spec.trials(Path("x"))) == 12
     assert cli.main(["sweep", "--seeds", "0", "--out", "x", "--max-trials", "0"]) == 2
 
@@ -46,7 +60,9 @@ class FakeRay:
         pass
 
     def __init__(self, signal_in_init=False):
-        self.exceptions = types.SimpleNamespace(TaskCancelledError=self.TaskCancelledError, RayError=Exception)
+        self.exceptions = types.SimpleNamespace(
+            TaskCancelledError=self.TaskCancelledError, RayError=Exception
+        )
         self.cancelled, self.forced, self.waits, self.shut_down = set(), set(), 0, False
         self.signal_in_init, self.submitted = signal_in_init, 0
 

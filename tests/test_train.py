@@ -40,7 +40,9 @@ def _rl_only_toml(folder):
     from finger_rl.config import config_toml
 
     path = folder / "rl.toml"
-    path.write_text(config_toml(load_config(_toml(folder)).replace(bc_episodes=0, bc_updates=0, eval_every_iterations=25)))
+    path.write_text(
+        config_toml(load_config(_toml(folder)).replace(bc_episodes=0, bc_updates=0, eval_every_iterations=25))
+    )
     return path
 
 
@@ -83,7 +85,9 @@ def test_resume_is_bit_identical_to_an_uninterrupted_run(rl_only, tmp_path, algo
     assert _train(["--out", split, "--resume", "--max-steps", 120]) == 0  # the budget is a total
     a, b = load_checkpoint(straight / CHECKPOINT), load_checkpoint(split / CHECKPOINT)
     assert a["loop"]["env_steps"] == b["loop"]["env_steps"] == 120 and a["config"]["algo"] == algo
-    assert len(_rows(split / "evaluations.csv")) >= 2  # evaluations before and after the split are compared below
+    assert (
+        len(_rows(split / "evaluations.csv")) >= 2
+    )  # evaluations before and after the split are compared below
     _same_nets(a, b)
     if algo == "sac":
         assert torch.equal(a["agent"]["log_alpha"], b["agent"]["log_alpha"])
@@ -111,7 +115,9 @@ def test_config_toml_records_only_what_is_in_force(tmp_path):
     out = tmp_path / "run"
     assert _train(["--config", path, "--out", out, "--max-steps", 1]) == 0
     text = (out / "config.toml").read_text()
-    lines = {line.split(" = ")[0]: line for line in text.split("\n[")[0].splitlines() if " = " in line}  # the top-level table
+    lines = {
+        line.split(" = ")[0]: line for line in text.split("\n[")[0].splitlines() if " = " in line
+    }  # the top-level table
     assert lines["tau"] == "tau = 0.01"  # overridden: the fast deviation's why is not in force
     assert lines["batch_size"] == "batch_size = 32"
     assert lines["actor_lr"].startswith("actor_lr = 1e-05  # fast: ")  # in force: its why beside it
@@ -120,8 +126,23 @@ def test_config_toml_records_only_what_is_in_force(tmp_path):
 
 
 def _start(config, out):
-    return subprocess.Popen([sys.executable, "-m", "finger_rl.cli", "train", "--no-progress", "--config", str(config),
-                             "--out", str(out), "--max-steps", "100000000"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    return subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "finger_rl.cli",
+            "train",
+            "--no-progress",
+            "--config",
+            str(config),
+            "--out",
+            str(out),
+            "--max-steps",
+            "100000000",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
 
 
 def _wait_for(predicate, proc, timeout=120):
@@ -137,7 +158,10 @@ def test_sigterm_checkpoints_and_exits_cleanly(rl_only, tmp_path):
     out = tmp_path / "run"
     proc = _start(rl_only, out)
     # wait until RL is under way (straight to RL: no demonstrations to record first): episodes are logged
-    _wait_for(lambda: (out / "episodes.csv").exists() and len((out / "episodes.csv").read_text().splitlines()) >= 3, proc)
+    _wait_for(
+        lambda: (out / "episodes.csv").exists() and len((out / "episodes.csv").read_text().splitlines()) >= 3,
+        proc,
+    )
     time.sleep(0.5)
     proc.send_signal(signal.SIGTERM)
     stdout, stderr = proc.communicate(timeout=120)
@@ -193,9 +217,15 @@ def saved_run(tmp_path_factory):
     corrupt.mkdir()
     (corrupt / CHECKPOINT).write_bytes((out / CHECKPOINT).read_bytes()[:5000])
     (root / "junk.pt").write_bytes(b"not a checkpoint at all")
-    files = {"empty.toml": "", "unknown.toml": 'preset = "fast"\nbatch_sise = 3\n', "gamma.toml": 'preset = "fast"\ngamma = 1.5\n',
-             "type.toml": 'preset = "fast"\nbatch_size = "many"\n', "broken.toml": "this is = = not toml",
-             "inverted.toml": 'preset = "fast"\nscale_range = [1.2, 0.9]\n', "repeats.toml": 'preset = "fast"\n[bc]\nend_repeats = 0\n'}
+    files = {
+        "empty.toml": "",
+        "unknown.toml": 'preset = "fast"\nbatch_sise = 3\n',
+        "gamma.toml": 'preset = "fast"\ngamma = 1.5\n',
+        "type.toml": 'preset = "fast"\nbatch_size = "many"\n',
+        "broken.toml": "this is = = not toml",
+        "inverted.toml": 'preset = "fast"\nscale_range = [1.2, 0.9]\n',
+        "repeats.toml": 'preset = "fast"\n[bc]\nend_repeats = 0\n',
+    }
     for name, text in files.items():
         (root / name).write_text(text)
     return {"root": root, "tiny": tiny, "out": out, "before": (out / CHECKPOINT).read_bytes()}
@@ -210,12 +240,24 @@ BAD_INPUT = {  # case: (argv, what the one line must say)
     "another seed on resume": (("train", "--out", "{out}", "--resume", "--seed", "9"), "keeps its seed"),
     "nothing to resume": (("train", "--out", "{root}/empty", "--resume"), "nothing to resume"),
     "empty config": (("train", "--config", "{root}/empty.toml", "--out", "{root}/x"), "is empty"),
-    "unknown key": (("train", "--config", "{root}/unknown.toml", "--out", "{root}/x"), "unknown key 'batch_sise'"),
-    "gamma out of range": (("train", "--config", "{root}/gamma.toml", "--out", "{root}/x"), "gamma must be >= 0 and < 1"),
-    "wrong type": (("train", "--config", "{root}/type.toml", "--out", "{root}/x"), "batch_size must be an integer"),
+    "unknown key": (
+        ("train", "--config", "{root}/unknown.toml", "--out", "{root}/x"),
+        "unknown key 'batch_sise'",
+    ),
+    "gamma out of range": (
+        ("train", "--config", "{root}/gamma.toml", "--out", "{root}/x"),
+        "gamma must be >= 0 and < 1",
+    ),
+    "wrong type": (
+        ("train", "--config", "{root}/type.toml", "--out", "{root}/x"),
+        "batch_size must be an integer",
+    ),
     "not TOML": (("train", "--config", "{root}/broken.toml", "--out", "{root}/x"), "TOML"),
     "inverted scale range": (("train", "--config", "{root}/inverted.toml", "--out", "{root}/x"), "inverted"),
-    "sub-config bound": (("train", "--config", "{root}/repeats.toml", "--out", "{root}/x"), "bc.end_repeats must be >= 1"),
+    "sub-config bound": (
+        ("train", "--config", "{root}/repeats.toml", "--out", "{root}/x"),
+        "bc.end_repeats must be >= 1",
+    ),
     "unknown algo": (("train", "--algo", "ppo", "--out", "{root}/x"), "algo must be one of"),
     "unknown preset": (("train", "--config", "fastest", "--out", "{root}/x"), "neither a preset"),
     "seed overflow": (("train", "--seed", "99999999999999999999", "--out", "{root}/x"), "seed from 0 to"),
@@ -284,7 +326,9 @@ def test_resume_refuses_an_edited_config_toml(rl_only, tmp_path, edit, capsys):
     capsys.readouterr()
     assert _train(["--out", out, "--resume", "--max-steps", 25]) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and ("tau: 0.005 -> 0.5" in err if edit == "edited" else "no longer reads as a config" in err)
+    assert err.count("\n") == 1 and (
+        "tau: 0.005 -> 0.5" in err if edit == "edited" else "no longer reads as a config" in err
+    )
     assert load_checkpoint(out / CHECKPOINT)["loop"]["env_steps"] == 20
 
 
@@ -300,7 +344,7 @@ def test_end_repeats_weigh_the_last_100_steps_of_each_demonstration(tiny, tmp_pa
     extra = len(base.selectors) * NOISE_FADE_STEPS * (3 - 1)  # one clean, complete demonstration per selector
     assert len(demos[3]) == len(demos[1]) + extra
     tail = demos[1][-NOISE_FADE_STEPS:]  # the last selector's last 100 states, each once ...
-    assert np.array_equal(demos[3][-3 * NOISE_FADE_STEPS::3], tail)  # ... and three times
+    assert np.array_equal(demos[3][-3 * NOISE_FADE_STEPS :: 3], tail)  # ... and three times
     with pytest.raises(ConfigError, match="bc.end_repeats"):
         base.replace(bc_end_repeats=0)
 
@@ -319,7 +363,9 @@ def test_batched_demonstrations_match_one_episode_after_another(tiny, tmp_path):
     np.testing.assert_allclose(demos[True][0], demos[False][0], rtol=0, atol=1e-9)
     np.testing.assert_allclose(demos[True][1], demos[False][1], rtol=0, atol=1e-9)
     # with scale_range each batched finger has its own drawn scale, which the 9th input carries
-    trainer = Trainer(base.replace(bc_batched_env=True, scale_range=(0.9, 1.25), observe_scale=True), tmp_path / "obs")
+    trainer = Trainer(
+        base.replace(bc_batched_env=True, scale_range=(0.9, 1.25), observe_scale=True), tmp_path / "obs"
+    )
     trainer.run(max_steps=0, progress=False)
     seen = np.unique(trainer.demos[0][:, 8])
     assert len(seen) == 4 and np.all((seen >= 0.9) & (seen <= 1.25))
@@ -334,14 +380,19 @@ def test_evaluation_at_several_scales_ranks_by_the_worst(tmp_path):
         alone = ev.noiseless_check(lambda obs: trainer.agent.act(trainer.network_input(obs, scale)), scale)
         for sel in ("sinusoidal", "linear"):
             row = res[sel]["by_scale"][f"{scale:g}"]
-            assert row["steps"] == alone[sel]["steps"] and row["return"] == pytest.approx(alone[sel]["return"], rel=1e-6)
+            assert row["steps"] == alone[sel]["steps"] and row["return"] == pytest.approx(
+                alone[sel]["return"], rel=1e-6
+            )
     for sel in ("sinusoidal", "linear"):
         rows = res[sel]["by_scale"]
         assert res[sel]["steps"] == min(r["steps"] for r in rows.values())
         assert res[sel]["return"] == min(r["return"] for r in rows.values())
     logged = list(csv.DictReader(open(tmp_path / "run" / "evaluations.csv")))
     assert len(logged) == 1 and int(logged[0]["sinusoidal_steps"]) == res["sinusoidal"]["steps"]
-    assert load_safe(tmp_path / "run" / "best.pt")["evaluation"]["linear"]["by_scale"].keys() == {"0.9", "1.25"}
+    assert load_safe(tmp_path / "run" / "best.pt")["evaluation"]["linear"]["by_scale"].keys() == {
+        "0.9",
+        "1.25",
+    }
 
 
 def test_evaluation_selectors_come_from_the_config(tmp_path):
@@ -355,12 +406,19 @@ def test_evaluation_selectors_come_from_the_config(tmp_path):
 
 @pytest.mark.heavy(6)
 @pytest.mark.parametrize("num_envs", [1, 3])
-def test_scale_randomised_runs_resume_bit_identically_with_one_or_several_fingers(rl_only, tiny, tmp_path, num_envs):
+def test_scale_randomised_runs_resume_bit_identically_with_one_or_several_fingers(
+    rl_only, tiny, tmp_path, num_envs
+):
     """Each episode draws its own scale (within the range, logged); a run split mid-episode (one
     cloned finger, whose episodes last) or right after one finger's episode ended (several
     fingers, straight to RL) resumes exactly."""
     extra = f"scale_range = [0.9, 1.25]\nnum_envs = {num_envs}\n"
-    base = (rl_only if num_envs > 1 else tiny).read_text().replace("scale_range = []\n", "").replace("num_envs = 1\n", "")
+    base = (
+        (rl_only if num_envs > 1 else tiny)
+        .read_text()
+        .replace("scale_range = []\n", "")
+        .replace("num_envs = 1\n", "")
+    )
     path = tmp_path / "scales.toml"
     path.write_text(extra + base)
     straight, split = tmp_path / "straight", tmp_path / "split"
@@ -372,7 +430,9 @@ def test_scale_randomised_runs_resume_bit_identically_with_one_or_several_finger
     assert _train(["--config", path, "--out", split, "--max-steps", cut]) == 0
     mid = load_checkpoint(split / CHECKPOINT)["loop"]
     assert mid["env_steps"] == cut
-    assert (not all(mid["fingers"]["in_episode"])) if num_envs > 1 else (mid["fingers"]["in_episode"] == [True])
+    assert (
+        (not all(mid["fingers"]["in_episode"])) if num_envs > 1 else (mid["fingers"]["in_episode"] == [True])
+    )
     assert _train(["--out", split, "--resume", "--max-steps", total]) == 0
     a, b = load_checkpoint(straight / CHECKPOINT), load_checkpoint(split / CHECKPOINT)
     assert a["loop"]["env_steps"] == b["loop"]["env_steps"] == total
@@ -382,22 +442,37 @@ def test_scale_randomised_runs_resume_bit_identically_with_one_or_several_finger
     assert _rows(straight / "episodes.csv") == _rows(split / "episodes.csv")
     assert len(rows) >= 3 and {r["selector"] for r in rows} == {"sinusoidal", "linear"}
     scales = [float(r["scale"]) for r in rows]
-    assert all(0.9 <= x <= 1.25 for x in scales) and len(set(scales)) == len(scales)  # drawn afresh each episode
+    assert all(0.9 <= x <= 1.25 for x in scales) and len(set(scales)) == len(
+        scales
+    )  # drawn afresh each episode
 
 
 def _as_v1(ckpt):
     """A checkpoint as finger_rl wrote it before the rebuild: flat config with its deviations
     table, the single env's state, the finger's loop fields at the top level, numpy arrays."""
-    config = {k: v for k, v in ckpt["config"].items() if k not in ("td3", "sac", "ou", "bc", "eval_selectors")}
+    config = {
+        k: v for k, v in ckpt["config"].items() if k not in ("td3", "sac", "ou", "bc", "eval_selectors")
+    }
     for sub in ("td3", "sac", "ou", "bc"):
         config.update({f"{sub}_{k}": v for k, v in ckpt["config"][sub].items()})
     config["deviations"] = {"tau": "prose"}
     loop = {k: v for k, v in ckpt["loop"].items() if k != "fingers"}
     loop.update({k: v[0] for k, v in ckpt["loop"]["fingers"].items()}, fingers={})
     env = ckpt["env"]
-    return {**ckpt, "format": "finger_rl/checkpoint-v1", "config": config, "loop": loop, "noise": ckpt["noise"][0],
-            "env": {"q": env["q"][0], "v": env["v"][0], "obs": None if env["obs"] is None else env["obs"][0],
-                    "k": int(env["k"][0]), "selector": env["selector"][0]}}
+    return {
+        **ckpt,
+        "format": "finger_rl/checkpoint-v1",
+        "config": config,
+        "loop": loop,
+        "noise": ckpt["noise"][0],
+        "env": {
+            "q": env["q"][0],
+            "v": env["v"][0],
+            "obs": None if env["obs"] is None else env["obs"][0],
+            "k": int(env["k"][0]),
+            "selector": env["selector"][0],
+        },
+    }
 
 
 def test_a_checkpoint_of_the_earlier_layout_resumes_and_converts(tiny, tmp_path):
@@ -423,10 +498,17 @@ def test_clone_selection_keeps_the_best_checked_clone_without_changing_the_updat
     plain.run(max_steps=0, progress=False)
     chosen = Trainer(base.replace(bc_select_every=10), tmp_path / "chosen")
     chosen.run(max_steps=0, progress=False)
-    assert chosen.rng.bit_generator.state == plain.rng.bit_generator.state  # the checks draw no random numbers
+    assert (
+        chosen.rng.bit_generator.state == plain.rng.bit_generator.state
+    )  # the checks draw no random numbers
     assert chosen.state.bc_selected_update in (10, 20, 30, 40) and plain.state.bc_selected_update is None
-    assert ev.rank_key(chosen.evaluator.check(chosen.agent)) >= ev.rank_key(plain.evaluator.check(plain.agent))
-    same = all(torch.equal(a, b) for a, b in zip(chosen.agent.actor.state_dict().values(), plain.agent.actor.state_dict().values()))
+    assert ev.rank_key(chosen.evaluator.check(chosen.agent)) >= ev.rank_key(
+        plain.evaluator.check(plain.agent)
+    )
+    same = all(
+        torch.equal(a, b)
+        for a, b in zip(chosen.agent.actor.state_dict().values(), plain.agent.actor.state_dict().values())
+    )
     assert same == (chosen.state.bc_selected_update == 40)  # the last clone is kept only when it ranked best
 
 
@@ -441,9 +523,17 @@ def test_clone_selection_spans_the_dagger_rounds(tiny, tmp_path):
     assert trainer.state.bc_selected_update == [10, 20, 30, 40, 50, 60][keys.index(max(keys))]
     assert "of 60 cloning updates (the first 40 before DAgger)" in trainer.summary()
     rows = list(csv.DictReader(open(tmp_path / "run" / "clone_checks.csv")))
-    assert [(int(r["round"]), int(r["updates"])) for r in rows] == [(0, 10), (0, 20), (0, 30), (0, 40), (1, 50), (1, 60)]
+    assert [(int(r["round"]), int(r["updates"])) for r in rows] == [
+        (0, 10),
+        (0, 20),
+        (0, 30),
+        (0, 40),
+        (1, 50),
+        (1, 60),
+    ]
     assert [[int(r["completed"]), int(r["steps"]), -float(r["worst_waypoint_mm"])] for r in rows] == [
-        [k[0], k[1], pytest.approx(k[2], abs=1e-6)] for k in keys]
+        [k[0], k[1], pytest.approx(k[2], abs=1e-6)] for k in keys
+    ]
     kept = [int(r["updates"]) for r in rows if r["best_so_far"] == "True"]
     assert kept[0] == 10 and kept[-1] == trainer.state.bc_selected_update
 

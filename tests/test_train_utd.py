@@ -2,14 +2,13 @@
 all fingers, a resume keeps the count, and a bad value is one line naming the knob."""
 
 import pytest
+from test_train import _same_nets, _toml, _train
 
 from finger_rl import cli
 from finger_rl.config import FAST, config_toml, load_config
 from finger_rl.errors import ConfigError
 from finger_rl.train import CHECKPOINT, Trainer, load_checkpoint
 from finger_rl.training.loop import updates_due
-
-from test_train import _same_nets, _toml, _train
 
 
 @pytest.mark.parametrize("k, n, ups", [(1, 1, 1), (1, 8, 2), (4, 1, 1), (4, 3, 2), (8, 8, 1), (5, 16, 3)])
@@ -24,7 +23,9 @@ def test_updates_fall_on_every_kth_transition(k, n, ups):
 
 
 def test_a_run_makes_one_update_per_k_transitions(tmp_path):
-    config = load_config(_toml(tmp_path)).replace(bc_episodes=0, bc_updates=0, env_steps_per_update=4, num_envs=3)
+    config = load_config(_toml(tmp_path)).replace(
+        bc_episodes=0, bc_updates=0, env_steps_per_update=4, num_envs=3
+    )
     t = Trainer(config, tmp_path / "run")
     calls = []
     update = t.agent.update
@@ -40,7 +41,9 @@ def test_a_run_makes_one_update_per_k_transitions(tmp_path):
 
 def test_resume_keeps_the_update_count(tmp_path):
     path = _toml(tmp_path, "env_steps_per_update = 3\nnum_envs = 2\n")
-    config = load_config(path).replace(bc_episodes=0, bc_updates=0, batch_size=8)  # updates before and after the split
+    config = load_config(path).replace(
+        bc_episodes=0, bc_updates=0, batch_size=8
+    )  # updates before and after the split
     rl = tmp_path / "rl.toml"
     rl.write_text(config_toml(config))
     split, straight = tmp_path / "split", tmp_path / "straight"
@@ -50,8 +53,15 @@ def test_resume_keeps_the_update_count(tmp_path):
     _same_nets(load_checkpoint(split / CHECKPOINT), load_checkpoint(straight / CHECKPOINT))
 
 
-@pytest.mark.parametrize("value, says", [("0", "must be >= 1, got 0"), ("1.5", "must be an integer >= 1, got 1.5"),
-                                         ('"2"', "must be an integer >= 1, got '2'"), ("true", "must be an integer >= 1, got True")])
+@pytest.mark.parametrize(
+    "value, says",
+    [
+        ("0", "must be >= 1, got 0"),
+        ("1.5", "must be an integer >= 1, got 1.5"),
+        ('"2"', "must be an integer >= 1, got '2'"),
+        ("true", "must be an integer >= 1, got True"),
+    ],
+)
 def test_a_bad_value_is_one_line_naming_the_knob(tmp_path, capsys, value, says):
     path = tmp_path / "bad.toml"
     path.write_text(f'preset = "fast"\nenv_steps_per_update = {value}\n')

@@ -6,12 +6,18 @@ import math
 
 import numpy as np
 import pytest
-
 from conftest import SPEC_L, spec_desired_joints, spec_fingertip
+
 from finger_rl import trajectory as tr
 from finger_rl.errors import SelectorError
 
-NAMED = {"sinusoidal": (1.0, 0.0), "linear": (0.0, 1.0), "M2575": (0.25, 0.75), "M5050": (0.5, 0.5), "M7525": (0.75, 0.25)}
+NAMED = {
+    "sinusoidal": (1.0, 0.0),
+    "linear": (0.0, 1.0),
+    "M2575": (0.25, 0.75),
+    "M5050": (0.5, 0.5),
+    "M7525": (0.75, 0.25),
+}
 T = np.linspace(0.0, 1.0, 1001)
 
 
@@ -66,7 +72,9 @@ def test_paths_match_spec_and_mix_as_blends(weights):
     # the whole path stays in the joint range
     assert np.all(theta >= np.array([math.pi / 2, 0, 0]) - 1e-15)
     assert np.all(theta <= np.array([math.pi, math.pi / 2, math.pi / 2]) + 1e-15)
-    np.testing.assert_allclose(tr.desired_fingertip(weights, T, SPEC_L), spec_fingertip(ref_theta, SPEC_L), atol=1e-15)
+    np.testing.assert_allclose(
+        tr.desired_fingertip(weights, T, SPEC_L), spec_fingertip(ref_theta, SPEC_L), atol=1e-15
+    )
 
 
 def test_waypoint_time_schedule():
@@ -177,8 +185,12 @@ def test_stream_between_steps_is_linear_and_derivatives_include_the_weights_chan
     np.testing.assert_allclose(tr.desired_joints(w, t)[0], hand, rtol=0, atol=1e-14)
     h = 1e-7  # central differences inside a segment
     q, v, a = tr.desired_joints(w, t)
-    np.testing.assert_allclose(v, (tr.desired_joints(w, t + h)[0] - tr.desired_joints(w, t - h)[0]) / (2 * h), atol=1e-6)
-    np.testing.assert_allclose(a, (tr.desired_joints(w, t + h)[1] - tr.desired_joints(w, t - h)[1]) / (2 * h), atol=1e-5)
+    np.testing.assert_allclose(
+        v, (tr.desired_joints(w, t + h)[0] - tr.desired_joints(w, t - h)[0]) / (2 * h), atol=1e-6
+    )
+    np.testing.assert_allclose(
+        a, (tr.desired_joints(w, t + h)[1] - tr.desired_joints(w, t - h)[1]) / (2 * h), atol=1e-5
+    )
 
 
 @pytest.mark.parametrize("name", ["sinusoidal", "M2575", (0.3, 0.7)])
@@ -213,21 +225,24 @@ def _with(row, value):
     return w
 
 
-@pytest.mark.parametrize("bad, match", [
-    (_with(10, (-1e-3, 1.001)), ">= 0.*step 11"),
-    (_with(999, (0.5, 0.5 + 2e-6)), "sum to 1.*step 1000"),
-    (_with(3, (np.nan, 0.5)), "finite.*step 4"),
-    (_with(3, (np.inf, 0.5)), "finite"),
-    (np.full((999, 2), 0.5), "1000 rows"),
-    (np.full((1000, 3), 1 / 3), "shape"),
-    ("ramp:linear", "A->B"),
-    ("ramp:linear->nope", "unknown selector"),
-    ("swing@-1", "T must be"),
-    ("step@1.5", "T must be"),
-    ("ramp@x", "number of seconds"),
-    ("ramp:ramp->linear", "constant"),
-    ("zigzag", "unknown selector"),
-])
+@pytest.mark.parametrize(
+    "bad, match",
+    [
+        (_with(10, (-1e-3, 1.001)), ">= 0.*step 11"),
+        (_with(999, (0.5, 0.5 + 2e-6)), "sum to 1.*step 1000"),
+        (_with(3, (np.nan, 0.5)), "finite.*step 4"),
+        (_with(3, (np.inf, 0.5)), "finite"),
+        (np.full((999, 2), 0.5), "1000 rows"),
+        (np.full((1000, 3), 1 / 3), "shape"),
+        ("ramp:linear", "A->B"),
+        ("ramp:linear->nope", "unknown selector"),
+        ("swing@-1", "T must be"),
+        ("step@1.5", "T must be"),
+        ("ramp@x", "number of seconds"),
+        ("ramp:ramp->linear", "constant"),
+        ("zigzag", "unknown selector"),
+    ],
+)
 def test_bad_streams(bad, match):
     with pytest.raises(SelectorError, match=match):
         tr.selector_weights(bad)

@@ -13,11 +13,22 @@ import pinocchio as pin
 import pytest
 import trimesh
 import yourdfpy
+from conftest import (
+    REPO,
+    SPEC_DENSITY,
+    SPEC_I,
+    SPEC_L,
+    SPEC_LC,
+    SPEC_LOWER,
+    SPEC_M,
+    SPEC_UPPER,
+    run_cli,
+    run_cli_process,
+    spec_fingertip,
+)
 
-from conftest import REPO, SPEC_DENSITY, SPEC_I, SPEC_L, SPEC_LC, SPEC_LOWER, SPEC_M, SPEC_UPPER, run_cli, run_cli_process, spec_fingertip
 from finger_rl import finger as fg
-from finger_rl import frustum
-from finger_rl import urdf
+from finger_rl import frustum, urdf
 from finger_rl.errors import InertiaSourceError, OutputError
 
 PHALANGES = ("proximal", "medial", "distal")
@@ -28,7 +39,9 @@ pytestmark = pytest.mark.filterwarnings("ignore:.*Scene.dump.*:DeprecationWarnin
 
 def check_yourdfpy(path: Path, finger: fg.Finger, source: str):
     """Load with meshes; joints, limits and inertials as the finger says; FK as SPEC §2."""
-    robot = yourdfpy.URDF.load(str(path), load_meshes=True, build_collision_scene_graph=True, load_collision_meshes=True)
+    robot = yourdfpy.URDF.load(
+        str(path), load_meshes=True, build_collision_scene_graph=True, load_collision_meshes=True
+    )
     assert robot.validate()
     assert robot.actuated_joint_names == list(urdf.JOINT_NAMES)
     # meshes load, visual and collision, closed and non-empty
@@ -113,7 +126,9 @@ def test_urdf_structure():
     joints = root.findall("joint")
     assert [j.get("type") for j in joints] == ["revolute"] * 3 + ["fixed"]
     tip = joints[-1]
-    assert [float(x) for x in tip.find("origin").get("xyz").split()] == pytest.approx([SPEC_L[2], 0, 0], abs=0)
+    assert [float(x) for x in tip.find("origin").get("xyz").split()] == pytest.approx(
+        [SPEC_L[2], 0, 0], abs=0
+    )
     # visual meshes only when asked for
     assert root.find("link[@name='proximal']/visual/geometry/mesh").get("filename") == "meshes/proximal.stl"
     bare = ET.fromstring(urdf.urdf_string(fg.PAPER_FINGER, mesh_prefix=None))
@@ -191,7 +206,9 @@ BAD_TOML = {
 }
 
 GOOD_TOML = "\n".join(
-    "[[phalanx]]\nlength_mm = {}\nproximal_semi_axes_mm = [{}, {}]\ndistal_semi_axes_mm = [{}, {}]\n".format(*row)
+    "[[phalanx]]\nlength_mm = {}\nproximal_semi_axes_mm = [{}, {}]\ndistal_semi_axes_mm = [{}, {}]\n".format(
+        *row
+    )
     for row in ((44.0, 6.0, 5.5, 9.0, 8.0), (26.0, 5.0, 4.5, 7.0, 6.0), (22.0, 4.0, 4.0, 5.0, 4.5))
 )
 
@@ -223,7 +240,11 @@ def test_cli_bad_anthropometry(tmp_path, kind):
     path = tmp_path / "finger.toml"
     if kind != "missing":
         path.write_text(BAD_TOML[kind])
-    assert_clean_failure(run_cli("urdf", "--anthropometry", path, "--out", out), out, "anthropometry" if kind != "unknown_keys" else "unknown keys")
+    assert_clean_failure(
+        run_cli("urdf", "--anthropometry", path, "--out", out),
+        out,
+        "anthropometry" if kind != "unknown_keys" else "unknown keys",
+    )
 
 
 def test_cli_unwritable_out(tmp_path):
@@ -253,7 +274,9 @@ def test_cli_custom_anthropometry(tmp_path):
     assert (out2 / "finger.urdf").read_text() == urdf.urdf_string(fg.load_anthropometry(path), "mesh")
     # Table 1 inertias do not exist for it
     out3 = tmp_path / "out3"
-    assert_clean_failure(run_cli("urdf", "--anthropometry", path, "--inertia", "paper", "--out", out3), out3, "paper")
+    assert_clean_failure(
+        run_cli("urdf", "--anthropometry", path, "--inertia", "paper", "--out", out3), out3, "paper"
+    )
 
 
 def test_cli_mesh_dir(tmp_path):

@@ -9,9 +9,9 @@ import math
 import gymnasium as gym
 import numpy as np
 import pytest
+from conftest import SPEC_I, SPEC_L, SPEC_LC, SPEC_M
 
 import finger_rl
-from conftest import SPEC_I, SPEC_L, SPEC_LC, SPEC_M
 from finger_rl import lagrange as lg
 from finger_rl import variations as va
 from finger_rl.controllers import ComputedTorqueController
@@ -19,15 +19,27 @@ from finger_rl.env import FingerTrajectoryEnv
 from finger_rl.errors import FingerRLError
 from finger_rl.vector_env import FingerTrajectoryVectorEnv
 
-RANDOM = dict(mass_factors=(0.8, 1.2), inertia_factors=((0.9, 1.1), (1.0, 1.0), (0.7, 1.3)), damping=("none", "physiological"),
-              stiffness=(0.0, 0.01), angle_noise=(0.0, 2e-3), velocity_noise=(0.0, 0.05), observation_delay=(0, 2),
-              action_delay=(0, 2), scale=(0.9, 1.25))
+RANDOM = dict(
+    mass_factors=(0.8, 1.2),
+    inertia_factors=((0.9, 1.1), (1.0, 1.0), (0.7, 1.3)),
+    damping=("none", "physiological"),
+    stiffness=(0.0, 0.01),
+    angle_noise=(0.0, 2e-3),
+    velocity_noise=(0.0, 0.05),
+    observation_delay=(0, 2),
+    action_delay=(0, 2),
+    scale=(0.9, 1.25),
+)
 
 
 def spec_chain(scale, mass_factors=(1, 1, 1), inertia_factors=(1, 1, 1)):
     """Table 1 (SPEC §1) scaled (m s^3, I s^5), masses and COM inertias times the factors."""
-    return lg.ChainParameters(l=SPEC_L * scale, lc=SPEC_LC * scale, m=SPEC_M * scale**3 * np.asarray(mass_factors),
-                              inertia=SPEC_I * scale**5 * np.asarray(inertia_factors))
+    return lg.ChainParameters(
+        l=SPEC_L * scale,
+        lc=SPEC_LC * scale,
+        m=SPEC_M * scale**3 * np.asarray(mass_factors),
+        inertia=SPEC_I * scale**5 * np.asarray(inertia_factors),
+    )
 
 
 def ct_episode(env, ctrl, steps=1000, **reset):
@@ -61,19 +73,27 @@ def test_same_seed_same_draws_different_seeds_differ():
 
 def test_fixed_options_draw_nothing():
     """Without ranges the generator is untouched: init_noise starts as in the plain env."""
-    plain, fixed = FingerTrajectoryEnv(init_noise=0.05), FingerTrajectoryEnv(init_noise=0.05, mass_factors=(1, 1, 1.2), damping=1e-4)
+    plain, fixed = (
+        FingerTrajectoryEnv(init_noise=0.05),
+        FingerTrajectoryEnv(init_noise=0.05, mass_factors=(1, 1, 1.2), damping=1e-4),
+    )
     np.testing.assert_array_equal(plain.reset(seed=5)[0], fixed.reset(seed=5)[0])
 
 
 # -- the finger's inertia -------------------------------------------------------------------------------------
 def test_unit_factors_equal_the_nominal_finger():
-    a, b = FingerTrajectoryEnv(selector="linear"), FingerTrajectoryEnv(selector="linear", mass_factors=1.0, inertia_factors=(1, 1, 1))
+    a, b = (
+        FingerTrajectoryEnv(selector="linear"),
+        FingerTrajectoryEnv(selector="linear", mass_factors=1.0, inertia_factors=(1, 1, 1)),
+    )
     ctrl = ComputedTorqueController("linear")
     oa, ob = ct_episode(a, ctrl, 300)[0], ct_episode(b, ctrl, 300)[0]
     np.testing.assert_allclose(ob, oa, rtol=0, atol=1e-12)
 
 
-@pytest.mark.parametrize("scale, mass, inertia", [(1.0, (1, 1, 1.2), (1, 1, 1)), (1.1, (0.8, 1.1, 1.2), (1.3, 0.9, 0.7))])
+@pytest.mark.parametrize(
+    "scale, mass, inertia", [(1.0, (1, 1, 1.2), (1, 1, 1)), (1.1, (0.8, 1.1, 1.2), (1.3, 0.9, 0.7))]
+)
 def test_factors_change_qdd_as_lagrange_predicts(scale, mass, inertia, rng):
     env = FingerTrajectoryEnv(scale=scale, mass_factors=mass, inertia_factors=inertia)
     env.reset()
@@ -183,22 +203,25 @@ def test_set_state_with_step_count():
 
 
 # -- bad values --------------------------------------------------------------------------------------------------
-@pytest.mark.parametrize("kwargs, match", [
-    ({"mass_factors": 0.0}, "mass_factors"),
-    ({"mass_factors": (1, 1, -1)}, "mass_factors"),
-    ({"mass_factors": (1.2, 0.8)}, "lo <= hi"),
-    ({"inertia_factors": (1, 1, 1, 1)}, "inertia_factors.*shape"),
-    ({"inertia_factors": np.nan}, "inertia_factors"),
-    ({"mass_factors": "heavy"}, "mass_factors"),
-    ({"angle_noise": -1e-3}, "angle_noise"),
-    ({"velocity_noise": (0.1, 0.01)}, "lo <= hi"),
-    ({"velocity_noise": math.inf}, "velocity_noise"),
-    ({"observation_delay": 1.5}, "observation_delay.*whole"),
-    ({"action_delay": -1}, "action_delay"),
-    ({"action_delay": (0, 500)}, "action_delay"),
-    ({"damping": ("physiological", "none")}, "lo <= hi"),
-    ({"scale": (1.25, 0.9)}, "lo <= hi"),
-])
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"mass_factors": 0.0}, "mass_factors"),
+        ({"mass_factors": (1, 1, -1)}, "mass_factors"),
+        ({"mass_factors": (1.2, 0.8)}, "lo <= hi"),
+        ({"inertia_factors": (1, 1, 1, 1)}, "inertia_factors.*shape"),
+        ({"inertia_factors": np.nan}, "inertia_factors"),
+        ({"mass_factors": "heavy"}, "mass_factors"),
+        ({"angle_noise": -1e-3}, "angle_noise"),
+        ({"velocity_noise": (0.1, 0.01)}, "lo <= hi"),
+        ({"velocity_noise": math.inf}, "velocity_noise"),
+        ({"observation_delay": 1.5}, "observation_delay.*whole"),
+        ({"action_delay": -1}, "action_delay"),
+        ({"action_delay": (0, 500)}, "action_delay"),
+        ({"damping": ("physiological", "none")}, "lo <= hi"),
+        ({"scale": (1.25, 0.9)}, "lo <= hi"),
+    ],
+)
 def test_bad_variation_values(kwargs, match):
     assert issubclass(va.VariationError, ValueError)
     with pytest.raises(ValueError, match=match):
@@ -221,11 +244,21 @@ def test_bad_finger_options():
 
 # -- batched == single -------------------------------------------------------------------------------------------
 def test_vector_env_with_variations_equals_single_envs():
-    own = [{"mass_factors": (1, 1, 1.2), "observation_delay": 1}, {"scale": (0.9, 1.25), "action_delay": 2},
-           {"angle_noise": 1e-3, "velocity_noise": 0.01, "inertia_factors": (1.1, 0.9, 1.0)}, {"mass_factors": (0.8, 1.2)}]
+    own = [
+        {"mass_factors": (1, 1, 1.2), "observation_delay": 1},
+        {"scale": (0.9, 1.25), "action_delay": 2},
+        {"angle_noise": 1e-3, "velocity_noise": 0.01, "inertia_factors": (1.1, 0.9, 1.0)},
+        {"mass_factors": (0.8, 1.2)},
+    ]
     n = len(own)
-    venv = FingerTrajectoryVectorEnv(num_envs=n, selectors=["sinusoidal", "linear", "swing", "M5050"], init_noise=0.01,
-                                     finger_options=own, damping=("none", "physiological"), observe_scale=True)
+    venv = FingerTrajectoryVectorEnv(
+        num_envs=n,
+        selectors=["sinusoidal", "linear", "swing", "M5050"],
+        init_noise=0.01,
+        finger_options=own,
+        damping=("none", "physiological"),
+        observe_scale=True,
+    )
     singles = [venv.sub_env(i) for i in range(n)]
     vobs, vinfo = venv.reset(seed=20)
     obs = [env.reset(seed=20 + i) for i, env in enumerate(singles)]

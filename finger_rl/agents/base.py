@@ -68,14 +68,19 @@ class Agent:
         self.critic_target = Critic(c.observation_norm, extra)
         self.critics, self.critic_pairs = [self.critic], [(self.critic_target, self.critic)]
         if twin:
-            self.critic2, self.critic2_target = Critic(c.observation_norm, extra), Critic(c.observation_norm, extra)
+            self.critic2, self.critic2_target = (
+                Critic(c.observation_norm, extra),
+                Critic(c.observation_norm, extra),
+            )
             self.critics.append(self.critic2)
             self.critic_pairs.append((self.critic2_target, self.critic2))
         for target, source in self.critic_pairs + ([(self.actor_target, self.actor)] if actor_target else []):
             target.load_state_dict(source.state_dict())
         # fused Adam: the same algorithm, about 1.4x faster per update on CPU for these nets
         self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=c.actor_lr, fused=True)
-        self.critic_opt = torch.optim.Adam([p for m in self.critics for p in m.parameters()], lr=c.critic_lr, fused=True)
+        self.critic_opt = torch.optim.Adam(
+            [p for m in self.critics for p in m.parameters()], lr=c.critic_lr, fused=True
+        )
 
     def __init__(self, config):
         self.config = config
@@ -140,8 +145,18 @@ class Agent:
         scale = self.actor.action_scale
         return (((self.actor(obs) - action) / scale) ** 2).mean()
 
-    def behaviour_clone(self, demo_obs, demo_action, rng: np.random.Generator, updates: int, batch_size: int, lr: float,
-                        check_stop=None, select=None, select_every=0):
+    def behaviour_clone(
+        self,
+        demo_obs,
+        demo_action,
+        rng: np.random.Generator,
+        updates: int,
+        batch_size: int,
+        lr: float,
+        check_stop=None,
+        select=None,
+        select_every=0,
+    ):
         """Supervised pre-training of the actor on demonstrations (MSE on actions). check_stop,
         if given, is called every 100 updates and may raise to abandon the clone. select, if
         given, is called as select(actor, updates done) every select_every updates and after the

@@ -59,7 +59,9 @@ class _Ring:
     def __init__(self, capacity, obs_dim=OBS_DIM):
         self.capacity = capacity
         self.fields = tuple(zip(self.NAMES, (obs_dim, ACTION_DIM, None, obs_dim, None)))
-        self.data = {name: np.zeros((capacity,) if dim is None else (capacity, dim)) for name, dim in self.fields}
+        self.data = {
+            name: np.zeros((capacity,) if dim is None else (capacity, dim)) for name, dim in self.fields
+        }
         self.size = 0
         self.pos = 0
 
@@ -78,7 +80,11 @@ class _Ring:
         return tuple(self.data[name][idx] for name, _ in self.fields)
 
     def state_dict(self):
-        return {"size": self.size, "pos": self.pos, **{k: v[: self.size].copy() for k, v in self.data.items()}}
+        return {
+            "size": self.size,
+            "pos": self.pos,
+            **{k: v[: self.size].copy() for k, v in self.data.items()},
+        }
 
     def load_state_dict(self, state):
         self.size, self.pos = int(state["size"]), int(state["pos"])

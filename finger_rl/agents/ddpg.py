@@ -20,7 +20,11 @@ class DDPG(Agent):
     def __init__(self, config):
         super().__init__(config)
         c = config
-        self._make_networks(lambda: Actor(c.observation_norm, c.action_scale, int(c.observe_scale)), actor_target=True, twin=False)
+        self._make_networks(
+            lambda: Actor(c.observation_norm, c.action_scale, int(c.observe_scale)),
+            actor_target=True,
+            twin=False,
+        )
         self.target_pairs = self.critic_pairs + [(self.actor_target, self.actor)]
 
     def update(self, batch, demo_batch=None, update_actor=True):
@@ -34,4 +38,3 @@ class DDPG(Agent):
         soft_update(self.target_pairs, self.config.tau)
         self.updates += 1
         return info
-

@@ -72,8 +72,12 @@ class ObservationNorm(nn.Module):
     def __init__(self, enabled: bool, extra: int = 0):
         super().__init__()
         self.enabled = enabled
-        self.register_buffer("center", torch.tensor(np.concatenate([_CENTER, np.ones(extra)]), dtype=torch.float32))
-        self.register_buffer("spread", torch.tensor(np.concatenate([_SPREAD, np.full(extra, 0.2)]), dtype=torch.float32))
+        self.register_buffer(
+            "center", torch.tensor(np.concatenate([_CENTER, np.ones(extra)]), dtype=torch.float32)
+        )
+        self.register_buffer(
+            "spread", torch.tensor(np.concatenate([_SPREAD, np.full(extra, 0.2)]), dtype=torch.float32)
+        )
 
     def forward(self, obs):
         return (obs - self.center) / self.spread if self.enabled else obs
@@ -105,7 +109,9 @@ class SACActor(nn.Module):
     forward() is the deterministic action tanh(mean) x action_scale, so evaluation, cloning,
     load_policy and export treat it like the DDPG actor; sample() explores."""
 
-    def __init__(self, observation_norm=False, action_scale=(1.0, 1.0, 1.0), init_log_std=-3.0, extra_inputs=0):
+    def __init__(
+        self, observation_norm=False, action_scale=(1.0, 1.0, 1.0), init_log_std=-3.0, extra_inputs=0
+    ):
         super().__init__()
         self.norm = ObservationNorm(observation_norm, extra_inputs)
         self.selector_branch = _selector_branch()

@@ -22,5 +22,9 @@ class OUNoise:
             self.x[i] = 0.0
 
     def __call__(self):
-        self.x = self.x + self.theta * (0.0 - self.x) * self.dt + self.sigma * math.sqrt(self.dt) * self.rng.standard_normal(self.x.shape)
+        self.x = (
+            self.x
+            + self.theta * (0.0 - self.x) * self.dt
+            + self.sigma * math.sqrt(self.dt) * self.rng.standard_normal(self.x.shape)
+        )
         return self.x

@@ -20,13 +20,25 @@ from finger_rl.agents.networks import ACTION_DIM, SACActor
 
 class SAC(Agent):
     ACTION_NOISE = False
-    STATE = ("actor", "critic", "critic_target", "critic2", "critic2_target", "actor_opt", "critic_opt", "alpha_opt")
+    STATE = (
+        "actor",
+        "critic",
+        "critic_target",
+        "critic2",
+        "critic2_target",
+        "actor_opt",
+        "critic_opt",
+        "alpha_opt",
+    )
 
     def __init__(self, config):
         super().__init__(config)
         c, s = config, config.sac
-        self._make_networks(lambda: SACActor(c.observation_norm, c.action_scale, s.init_log_std, int(c.observe_scale)),
-                            actor_target=False, twin=True)
+        self._make_networks(
+            lambda: SACActor(c.observation_norm, c.action_scale, s.init_log_std, int(c.observe_scale)),
+            actor_target=False,
+            twin=True,
+        )
         self.log_alpha = torch.tensor(math.log(s.alpha), requires_grad=True)
         self.alpha_opt = torch.optim.Adam([self.log_alpha], lr=s.alpha_lr)
         self.target_entropy = -float(ACTION_DIM)
@@ -50,9 +62,14 @@ class SAC(Agent):
         alpha = self.log_alpha.exp().detach()
         with torch.no_grad():
             next_a, next_logp = self.actor.sample(next_obs)
-            next_q = torch.minimum(self.critic_target(next_obs, next_a), self.critic2_target(next_obs, next_a)) - alpha * next_logp
+            next_q = (
+                torch.minimum(self.critic_target(next_obs, next_a), self.critic2_target(next_obs, next_a))
+                - alpha * next_logp
+            )
             y = self._target(next_q, reward, failure)
-        info = self._critic_step(((y - self.critic(obs, action)) ** 2).mean() + ((y - self.critic2(obs, action)) ** 2).mean())
+        info = self._critic_step(
+            ((y - self.critic(obs, action)) ** 2).mean() + ((y - self.critic2(obs, action)) ** 2).mean()
+        )
         if update_actor:
             self._actor_step(obs, demo_batch, info)
             log_prob = info.pop("log_prob")  # for the temperature, not a figure to report

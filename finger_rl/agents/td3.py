@@ -17,7 +17,11 @@ class TD3(Agent):
     def __init__(self, config):
         super().__init__(config)
         c = config
-        self._make_networks(lambda: Actor(c.observation_norm, c.action_scale, int(c.observe_scale)), actor_target=True, twin=True)
+        self._make_networks(
+            lambda: Actor(c.observation_norm, c.action_scale, int(c.observe_scale)),
+            actor_target=True,
+            twin=True,
+        )
 
     def update(self, batch, demo_batch=None, update_actor=True):
         c, t = self.config, self.config.td3
@@ -27,9 +31,16 @@ class TD3(Agent):
             # target-policy smoothing: clipped Gaussian noise in the actor's output units
             noise = (torch.randn_like(action) * t.policy_noise).clamp(-t.noise_clip, t.noise_clip) * scale
             next_action = torch.maximum(torch.minimum(self.actor_target(next_obs) + noise, scale), -scale)
-            y = self._target(torch.minimum(self.critic_target(next_obs, next_action), self.critic2_target(next_obs, next_action)),
-                             reward, failure)
-        info = self._critic_step(((y - self.critic(obs, action)) ** 2).mean() + ((y - self.critic2(obs, action)) ** 2).mean())
+            y = self._target(
+                torch.minimum(
+                    self.critic_target(next_obs, next_action), self.critic2_target(next_obs, next_action)
+                ),
+                reward,
+                failure,
+            )
+        info = self._critic_step(
+            ((y - self.critic(obs, action)) ** 2).mean() + ((y - self.critic2(obs, action)) ** 2).mean()
+        )
         self.updates += 1
         if self.updates % t.policy_delay == 0:  # delayed: the actor and all targets
             pairs = list(self.critic_pairs)

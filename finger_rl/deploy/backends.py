@@ -35,7 +35,9 @@ class PolicyBackend:
     def __init__(self, name: str, obs: np.ndarray, call, keep=None, controller_library=None):
         self.name, self.obs, self.call = name, obs, call
         self._keep = keep  # temp folders, sessions: alive as long as the backend
-        self.controller_library = controller_library  # a generalist's C build: its whole step too (ccontroller.py)
+        self.controller_library = (
+            controller_library  # a generalist's C build: its whole step too (ccontroller.py)
+        )
 
     def __call__(self, obs) -> np.ndarray:
         self.obs[:] = obs
@@ -53,7 +55,9 @@ def _cached_shared(src_dir: Path, flags) -> Path:
     from finger_rl.deploy import cbuild
     from finger_rl.deploy.csource import SOURCE
 
-    key = hashlib.sha256("\0".join([(src_dir / SOURCE).read_text(), *flags, *cbuild.find_compiler()]).encode()).hexdigest()[:24]
+    key = hashlib.sha256(
+        "\0".join([(src_dir / SOURCE).read_text(), *flags, *cbuild.find_compiler()]).encode()
+    ).hexdigest()[:24]
     lib = cache_dir() / f"{key}.so"
     if lib.is_file():
         return lib
@@ -72,7 +76,9 @@ def _c_backend(source, tmp: Path, policy):
 
     if cbuild.find_compiler() is None:
         raise ExportError("no C compiler")
-    result = cexport.export_c(source, tmp / "c", compile_check=False, policy=policy)  # checked below, as every backend
+    result = cexport.export_c(
+        source, tmp / "c", compile_check=False, policy=policy
+    )  # checked below, as every backend
     flags = FAST_FLAGS
     try:
         lib = _cached_shared(tmp / "c", flags)
@@ -80,7 +86,13 @@ def _c_backend(source, tmp: Path, policy):
         flags = cbuild.C_FLAGS
         lib = _cached_shared(tmp / "c", flags)
     c = cbuild.CPolicy(lib, result.network.obs_dim)
-    return PolicyBackend(f"c (ctypes, {' '.join(flags[1:3])})", c.obs, c.step, c, lib if result.network.controller is not None else None)
+    return PolicyBackend(
+        f"c (ctypes, {' '.join(flags[1:3])})",
+        c.obs,
+        c.step,
+        c,
+        lib if result.network.controller is not None else None,
+    )
 
 
 def _onnx_backend(source, tmp: Path, obs_dim: int, policy):
@@ -106,9 +118,8 @@ def _torch_backend(policy, obs_dim: int):
     torch.set_num_threads(1)
     obs = np.zeros(obs_dim, np.float32)
     tensor = torch.from_numpy(obs)
-    from finger_rl.env import TORQUE_SCALE
-
     from finger_rl.deploy.residual import GeneralistTorque
+    from finger_rl.env import TORQUE_SCALE
 
     # bound now: a generalist's control later puts this backend in policy.actor's place; a residual
     # generalist's torque is its actor's plus its base, as the exports compute it
@@ -133,7 +144,9 @@ def make_backend(source, name: str = "auto"):
     if name not in BACKENDS:
         raise FingerRLError(f"unknown backend {name!r}; use one of {', '.join(BACKENDS)}")
     policy = load_policy(source)
-    net = nw.read_actor(policy.actor, TORQUE_SCALE, nw.input_names(policy))  # a generalist's: over its own network input
+    net = nw.read_actor(
+        policy.actor, TORQUE_SCALE, nw.input_names(policy)
+    )  # a generalist's: over its own network input
     obs_dim = net.obs_dim
     tmp = tempfile.TemporaryDirectory(prefix="finger-rl-serve-")
     order = ("c", "onnx", "torch") if name == "auto" else (name,)
@@ -157,6 +170,8 @@ def make_backend(source, name: str = "auto"):
         got = np.array([backend(o) for o in obs])
         diff = float(np.abs(got - want).max())
         if not diff <= TOLERANCE_NM:
-            raise FingerRLError(f"the {backend.name} policy disagrees with torch by {diff:.3g} N m; not serving it")
+            raise FingerRLError(
+                f"the {backend.name} policy disagrees with torch by {diff:.3g} N m; not serving it"
+            )
         return backend, policy, "; ".join(notes)
     raise FingerRLError("no policy backend could be built: " + "; ".join(notes))

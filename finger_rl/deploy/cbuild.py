@@ -65,7 +65,19 @@ def build_harness(src_dir, out_dir=None, flags=C_FLAGS) -> Path:
     out_dir = Path(out_dir or src_dir)
     (out_dir / "harness.c").write_text(HARNESS)
     exe = out_dir / "finger_policy_harness"
-    _compile([*flags, "-I", str(src_dir), str(out_dir / "harness.c"), str(src_dir / SOURCE), "-o", str(exe), "-lm"], "C harness")
+    _compile(
+        [
+            *flags,
+            "-I",
+            str(src_dir),
+            str(out_dir / "harness.c"),
+            str(src_dir / SOURCE),
+            "-o",
+            str(exe),
+            "-lm",
+        ],
+        "C harness",
+    )
     return exe
 
 
@@ -79,7 +91,9 @@ def build_object(src_dir, out_dir, flags=C_FLAGS) -> Path:
 def build_shared(src_dir, out_dir, flags=C_FLAGS) -> Path:
     """SOURCE as a shared library (for ctypes); returns its path."""
     lib = Path(out_dir) / "libfinger_policy.so"
-    _compile([*flags, "-shared", "-fPIC", str(Path(src_dir) / SOURCE), "-o", str(lib), "-lm"], "C shared library")
+    _compile(
+        [*flags, "-shared", "-fPIC", str(Path(src_dir) / SOURCE), "-o", str(lib), "-lm"], "C shared library"
+    )
     return lib
 
 

@@ -30,11 +30,18 @@ RAW_DIM = 8  # w_s, w_l, theta1-3, theta_dot1-3: the env's observation
 INPUTS = 28  # finger_rl.generalist.INPUTS (a first-generation actor reads the first 25)
 STATUS = {"OK": 0, "BAD_INPUT": 1, "EPISODE_OVER": 2}
 # the caller-owned state, in this order (the C struct and ControllerState are both written from it)
-STATE_FIELDS = (("scale", "float", 1, "the finger's size s, set by finger_controller_reset"),
-                ("step", "int", 1, "control steps since the reset: the policy's clock is step x 1 ms"),
-                ("previous_action", "float", 3, "the last action in [-1, 1] (torque / 0.1 N m), zeros at the start"),
-                ("previous_obs", "float", RAW_DIM, "the last raw observation, clipped to the env's bounds (unused at step 0)"),
-                ("disturbance", "float", 3, "the disturbance estimate (action units), zeros at the start"))
+STATE_FIELDS = (
+    ("scale", "float", 1, "the finger's size s, set by finger_controller_reset"),
+    ("step", "int", 1, "control steps since the reset: the policy's clock is step x 1 ms"),
+    ("previous_action", "float", 3, "the last action in [-1, 1] (torque / 0.1 N m), zeros at the start"),
+    (
+        "previous_obs",
+        "float",
+        RAW_DIM,
+        "the last raw observation, clipped to the env's bounds (unused at step 0)",
+    ),
+    ("disturbance", "float", 3, "the disturbance estimate (action units), zeros at the start"),
+)
 LOG1P_TERMS = 9  # 2 atanh(u) = 2 (u + u^3/3 + ... + u^17/17), u <= 1/3: the rest is below 1e-9 relative
 # per step besides finger_policy's arithmetic, counted by hand: clip 16, selector and clock 11, reference 3 x 95
 # (warp 21, path 37, soft clip 36 with ctrl_log1p), disturbance 51 + its nominal_chain 125, torque 3
@@ -60,14 +67,22 @@ class ControllerParameters:
 
     def constants(self):
         """(C name, value, note) of every `static const float` the step uses: a tuple is an array."""
-        return [("CTRL_LOW", self.low, "the env's observation bounds: raw is clipped to them"), ("CTRL_HIGH", self.high, ""),
-                ("CTRL_LAUNCH", self.launch_s, "s, the launch warp per joint"),
-                ("CTRL_EDGE", self.edge_rad, "rad, where the reference's soft clip sits (upper limit less margin)"),
-                ("CTRL_OFFSET", self.offset, "rad / (pi / 2) of each joint's path at rest"),
-                ("CTRL_BETA", self.beta, "1/rad"), ("CTRL_RATE", self.rate_hz, "1/s: one step is 1 / CTRL_RATE"),
-                ("CTRL_GAIN", self.gain, "the disturbance estimate's low-pass per step"),
-                ("CTRL_SCALE_RANGE", self.scale_range, "the sizes finger_controller_reset accepts"),
-                ("CTRL_LOG1P", tuple(1.0 / (2 * k + 1) for k in range(LOG1P_TERMS)), "ctrl_log1p's series")]
+        return [
+            ("CTRL_LOW", self.low, "the env's observation bounds: raw is clipped to them"),
+            ("CTRL_HIGH", self.high, ""),
+            ("CTRL_LAUNCH", self.launch_s, "s, the launch warp per joint"),
+            (
+                "CTRL_EDGE",
+                self.edge_rad,
+                "rad, where the reference's soft clip sits (upper limit less margin)",
+            ),
+            ("CTRL_OFFSET", self.offset, "rad / (pi / 2) of each joint's path at rest"),
+            ("CTRL_BETA", self.beta, "1/rad"),
+            ("CTRL_RATE", self.rate_hz, "1/s: one step is 1 / CTRL_RATE"),
+            ("CTRL_GAIN", self.gain, "the disturbance estimate's low-pass per step"),
+            ("CTRL_SCALE_RANGE", self.scale_range, "the sizes finger_controller_reset accepts"),
+            ("CTRL_LOG1P", tuple(1.0 / (2 * k + 1) for k in range(LOG1P_TERMS)), "ctrl_log1p's series"),
+        ]
 
     def const_floats(self) -> int:
         return sum(len(v) if isinstance(v, tuple) else 1 for _, v, _ in self.constants())
@@ -84,15 +99,26 @@ def parameters(policy) -> ControllerParameters:
     launch, margin = policy.reference
     margin = np.broadcast_to(np.asarray(margin, float), 3)
     space = observation_space(observe_scale=False)
-    return ControllerParameters(tuple(float(t) for t in launch), tuple((fg.JOINT_UPPER - margin).tolist()),
-                                tuple(float(o) for o in OFFSET), float(BRAKE_BETA), float(gen.DISTURBANCE_GAIN),
-                                tuple(space.low.tolist()), tuple(space.high.tolist()), (float(fg.SCALE_MIN), float(fg.SCALE_MAX)),
-                                1.0 / tr.CONTROL_DT, int(tr.EPISODE_STEPS), float(TORQUE_SCALE))
+    return ControllerParameters(
+        tuple(float(t) for t in launch),
+        tuple((fg.JOINT_UPPER - margin).tolist()),
+        tuple(float(o) for o in OFFSET),
+        float(BRAKE_BETA),
+        float(gen.DISTURBANCE_GAIN),
+        tuple(space.low.tolist()),
+        tuple(space.high.tolist()),
+        (float(fg.SCALE_MIN), float(fg.SCALE_MAX)),
+        1.0 / tr.CONTROL_DT,
+        int(tr.EPISODE_STEPS),
+        float(TORQUE_SCALE),
+    )
 
 
 def header_comment(p: ControllerParameters) -> str:
     """The controller's part of finger_policy.h's comment: its interface, state and contract."""
-    fields = "\n".join(f" *     {kind} {name}{f'[{n}]' if n > 1 else ''};  {note}" for name, kind, n, note in STATE_FIELDS)
+    fields = "\n".join(
+        f" *     {kind} {name}{f'[{n}]' if n > 1 else ''};  {note}" for name, kind, n, note in STATE_FIELDS
+    )
     return f"""
  * The whole per-step controller (finger_rl.deploy.ccontroller), for a prosthesis that measures only
  * the selector, the joint angles and velocities each 1 ms:
@@ -121,7 +147,10 @@ def header_comment(p: ControllerParameters) -> str:
 def header_declarations() -> str:
     """The controller's #defines, struct and prototypes in finger_policy.h."""
     kinds = {"float": "float", "int": "int"}
-    fields = "\n".join(f"    {kinds[kind]} {name}{f'[{n}]' if n > 1 else ''}; /* {note} */" for name, kind, n, note in STATE_FIELDS)
+    fields = "\n".join(
+        f"    {kinds[kind]} {name}{f'[{n}]' if n > 1 else ''}; /* {note} */"
+        for name, kind, n, note in STATE_FIELDS
+    )
     codes = "\n".join(f"#define FINGER_CONTROLLER_{name} {code}" for name, code in STATUS.items())
     return f"""#define FINGER_CONTROLLER_RAW_DIM {RAW_DIM}
 #define FINGER_CONTROLLER_INPUTS {INPUTS}
@@ -149,7 +178,10 @@ def c_source(p: ControllerParameters) -> str:
             decl = f"static const float {name} = {_float_literal(np.float32(value))};"
         consts.append(decl + (f" /* {note} */" if note else ""))
     torque = _float_literal(np.float32(p.torque_scale))
-    return "/* ---- the generalist's controller: its network input built here (finger_rl.deploy.ccontroller) ---- */\n" + "\n".join(consts) + f"""
+    return (
+        "/* ---- the generalist's controller: its network input built here (finger_rl.deploy.ccontroller) ---- */\n"
+        + "\n".join(consts)
+        + f"""
 
 /* log(1 + z) for z in [0, 1] to float32 precision: 2 atanh(u), u = z / (2 + z) <= 1/3, by its series (no logf) */
 static float ctrl_log1p(float z)
@@ -278,3 +310,4 @@ int finger_controller_step(finger_controller_state *s, const float raw[FINGER_CO
     return FINGER_CONTROLLER_OK;
 }}
 """
+    )

@@ -40,11 +40,17 @@ class CExportResult:
         from finger_rl.deploy import csource
 
         n = self.network
-        bound = f"; stated {INT8_BOUND_LABEL} {self.error_bound_nm:.2g} N m" if self.error_bound_nm is not None else ""
-        return (f"wrote {self.header} and {self.source} ({n.weights} weights, {n.weight_bytes() / 1024:.1f} KiB const data, "
-                f"obs dim {n.obs_dim}, {n.macs()} MACs/call, Cortex-M7 @ 600 MHz ~{csource.m7_time_us(n):.0f} us/call by count): "
-                f"max |C - torch policy x 0.1| = {self.max_abs_diff_nm:.2e} N m on {CHECK_OBSERVATIONS} observations "
-                f"({self.checked_by}){bound}")
+        bound = (
+            f"; stated {INT8_BOUND_LABEL} {self.error_bound_nm:.2g} N m"
+            if self.error_bound_nm is not None
+            else ""
+        )
+        return (
+            f"wrote {self.header} and {self.source} ({n.weights} weights, {n.weight_bytes() / 1024:.1f} KiB const data, "
+            f"obs dim {n.obs_dim}, {n.macs()} MACs/call, Cortex-M7 @ 600 MHz ~{csource.m7_time_us(n):.0f} us/call by count): "
+            f"max |C - torch policy x 0.1| = {self.max_abs_diff_nm:.2e} N m on {CHECK_OBSERVATIONS} observations "
+            f"({self.checked_by}){bound}"
+        )
 
 
 def round_up(x: float, digits: int = 2) -> float:
@@ -55,7 +61,9 @@ def round_up(x: float, digits: int = 2) -> float:
     return math.ceil(x / 10.0**e) * 10.0**e
 
 
-def export_c(source, out_dir, weights: str = "float32", compile_check: bool = True, policy=None) -> CExportResult:
+def export_c(
+    source, out_dir, weights: str = "float32", compile_check: bool = True, policy=None
+) -> CExportResult:
     """Export the policy of `source` ('pretrained', a run directory or a .pt file) as C to
     out_dir. ExportError if the C disagrees with torch (float32: by more than TOLERANCE_NM).
     compile_check=False skips compiling the check harness (for callers that compile it themselves).
@@ -87,16 +95,26 @@ def export_c(source, out_dir, weights: str = "float32", compile_check: bool = Tr
         net = dataclasses.replace(net, controller=ccontroller.parameters(policy))
     if weights == "int8":
         net = nw.quantise_int8(net)
-    provenance = {"source": policy.source, "algo": policy.config.get("algo", "ddpg"), "config": policy.config.get("name"),
-                  "finger_rl_version": finger_rl.__version__}
+    provenance = {
+        "source": policy.source,
+        "algo": policy.config.get("algo", "ddpg"),
+        "config": policy.config.get("name"),
+        "finger_rl_version": finger_rl.__version__,
+    }
     obs = nw.check_observations(net, CHECK_OBSERVATIONS)
     reference = nw.torch_torque(policy.actor, obs, TORQUE_SCALE)
     twin = np.abs(nw.torque(net, obs) - reference).max()
     if weights == "float32" and not twin <= TOLERANCE_NM:
-        raise ExportError(f"the C export's arrays disagree with the torch actor by {twin:.3g} N m (> {TOLERANCE_NM:g}); nothing written")
+        raise ExportError(
+            f"the C export's arrays disagree with the torch actor by {twin:.3g} N m (> {TOLERANCE_NM:g}); nothing written"
+        )
     source_text = csource.source_text(net)
     controller_diff = None
-    diff, checked_by = float(twin), "numpy forward pass of the written arrays (" + ("no C compiler found)" if compile_check else "compile check skipped)")
+    diff, checked_by = (
+        float(twin),
+        "numpy forward pass of the written arrays ("
+        + ("no C compiler found)" if compile_check else "compile check skipped)"),
+    )
     if compile_check and cbuild.find_compiler() is not None:
         with tempfile.TemporaryDirectory(prefix="finger-rl-cexport-") as tmp:
             tmp = Path(tmp)
@@ -107,17 +125,25 @@ def export_c(source, out_dir, weights: str = "float32", compile_check: bool = Tr
                 controller_diff = cstep.check(cstep.CController(cbuild.build_shared(tmp, tmp)), policy)
         diff, checked_by = float(np.abs(got - reference).max()), "compiled C (cc -O2), text harness"
         if weights == "float32" and not diff <= TOLERANCE_NM:
-            raise ExportError(f"the compiled C disagrees with the torch actor by {diff:.3g} N m (> {TOLERANCE_NM:g}); nothing written")
+            raise ExportError(
+                f"the compiled C disagrees with the torch actor by {diff:.3g} N m (> {TOLERANCE_NM:g}); nothing written"
+            )
     bound = round_up(diff) if weights == "int8" else None
     reference_name = "torch actor" if net.base is None else "torch policy (actor + base)"
-    checked = (f"max |torque - {reference_name} x {TORQUE_SCALE:g}| = {diff:.3g} N m over {CHECK_OBSERVATIONS} observations\n"
-               f" *   (finger_rl.deploy.network.check_observations, seed 0), by {checked_by}")
+    checked = (
+        f"max |torque - {reference_name} x {TORQUE_SCALE:g}| = {diff:.3g} N m over {CHECK_OBSERVATIONS} observations\n"
+        f" *   (finger_rl.deploy.network.check_observations, seed 0), by {checked_by}"
+    )
     if controller_diff is not None:
-        checked += (f";\n *   finger_controller_step against the Python policy (each step from its state, same float32 readings,"
-                    f"\n *   {cstep.CHECK_STEPS} steps of a swing stream at size 1; finger_rl.deploy.cstep.check): max {controller_diff:.3g} N m")
+        checked += (
+            f";\n *   finger_controller_step against the Python policy (each step from its state, same float32 readings,"
+            f"\n *   {cstep.CHECK_STEPS} steps of a swing stream at size 1; finger_rl.deploy.cstep.check): max {controller_diff:.3g} N m"
+        )
     if bound is not None:
-        checked += (f";\n *   {INT8_BOUND_LABEL}: {bound:.2g} N m on those observations ({100 * bound / TORQUE_SCALE:.2g} % of the"
-                    f" {TORQUE_SCALE:g} N m range;\n *   measured, not a worst-case guarantee)")
+        checked += (
+            f";\n *   {INT8_BOUND_LABEL}: {bound:.2g} N m on those observations ({100 * bound / TORQUE_SCALE:.2g} % of the"
+            f" {TORQUE_SCALE:g} N m range;\n *   measured, not a worst-case guarantee)"
+        )
     header = atomic_write_text(out_dir / csource.HEADER, csource.header_text(net, provenance, checked))
     src = atomic_write_text(out_dir / csource.SOURCE, source_text)
     return CExportResult(header, src, net, diff, checked_by, bound)
@@ -125,8 +151,12 @@ def export_c(source, out_dir, weights: str = "float32", compile_check: bool = Tr
 
 def add_arguments(parser):
     """The C export's own options, added to `finger-rl export`'s parser."""
-    parser.add_argument("--c-weights", choices=WEIGHTS, default="float32",
-                        help="with --format c: float32 (default; agrees with torch to 1e-5 N m) or int8 (4x smaller, error stated in the header)")
+    parser.add_argument(
+        "--c-weights",
+        choices=WEIGHTS,
+        default="float32",
+        help="with --format c: float32 (default; agrees with torch to 1e-5 N m) or int8 (4x smaller, error stated in the header)",
+    )
 
 
 def run(source, args) -> int:

@@ -40,7 +40,8 @@ M7_ASSUMPTIONS = (
     " *   streamed from QSPI flash through the 32 KB D-cache, expect 2-4x more), 3 for int8 weights\n"
     " *   (LDRSB, VCVT.F32.S32, VFMA.F32; 115 KiB, which fit a 128 KB DTCM); 3 cycles per layer output for\n"
     " *   the bias and LeakyReLU; 100 cycles per tanhf; loop overhead taken as amortised by unrolling.\n"
-    " *   Not measured on hardware: a count, good to about a factor of 2")
+    " *   Not measured on hardware: a count, good to about a factor of 2"
+)
 
 
 def flops(net: ActorNetwork) -> int:
@@ -55,8 +56,15 @@ def flops(net: ActorNetwork) -> int:
 
 def m7_cycles(net: ActorNetwork) -> float:
     outputs = sum(d.n_out for d in net.layers)
-    base = residual.BASE_FLOPS + residual.BASE_TRIG * M7_CYCLES_PER_TANHF if net.base is not None else 0.0  # 1 cycle a FLOP, a cosf as a tanhf
-    return net.macs() * M7_CYCLES_PER_MAC[net.weights] + outputs * M7_CYCLES_PER_ACTIVATION + 3 * M7_CYCLES_PER_TANHF + base
+    base = (
+        residual.BASE_FLOPS + residual.BASE_TRIG * M7_CYCLES_PER_TANHF if net.base is not None else 0.0
+    )  # 1 cycle a FLOP, a cosf as a tanhf
+    return (
+        net.macs() * M7_CYCLES_PER_MAC[net.weights]
+        + outputs * M7_CYCLES_PER_ACTIVATION
+        + 3 * M7_CYCLES_PER_TANHF
+        + base
+    )
 
 
 def m7_time_us(net: ActorNetwork) -> float:
@@ -81,7 +89,7 @@ def _ints(values) -> str:
 
 
 def _wrap(items) -> str:
-    lines = [", ".join(items[i:i + PER_LINE]) for i in range(0, len(items), PER_LINE)]
+    lines = [", ".join(items[i : i + PER_LINE]) for i in range(0, len(items), PER_LINE)]
     return "    " + ",\n    ".join(lines)
 
 
@@ -93,49 +101,63 @@ def _array(ctype, name, values, fmt) -> str:
 def header_text(net: ActorNetwork, provenance: dict, checked: str) -> str:
     """finger_policy.h. `provenance`: source, algo, config; `checked`: what the export measured."""
     obs_lines = "\n".join(f" *   obs[{i}]  {name}" for i, name in enumerate(net.observation_names()))
-    kind = {"sac-mean": "tanh(mean) of SAC's Gaussian head (its deterministic action)",
-            "generalist": ("the generalist's (finger_rl.generalist.Actor). Its input is the policy's network input, which\n"
-                           " * finger_rl.generalist.network_input builds each step from the observation and the policy's own history")
-            }.get(net.kind, "the DDPG/TD3 actor")
+    kind = {
+        "sac-mean": "tanh(mean) of SAC's Gaussian head (its deterministic action)",
+        "generalist": (
+            "the generalist's (finger_rl.generalist.Actor). Its input is the policy's network input, which\n"
+            " * finger_rl.generalist.network_input builds each step from the observation and the policy's own history"
+        ),
+    }.get(net.kind, "the DDPG/TD3 actor")
     sizes = " -> ".join(str(d.n_out) for d in net.selector)
     trunk = " -> ".join(str(d.n_out) for d in net.trunk)
     norm = "(obs - center) / spread inside" if net.center is not None else "none (raw inputs)"
-    layout = (f"obs[0..{net.obs_dim - 1}] -> {sizes}" if net.selector_dim == net.obs_dim  # a generalist: no branch, its norm folded
-              else f"selector obs[0..{net.selector_dim - 1}] -> {sizes}; concat with obs[{net.selector_dim}..{net.obs_dim - 1}]")
+    layout = (
+        f"obs[0..{net.obs_dim - 1}] -> {sizes}"
+        if net.selector_dim == net.obs_dim  # a generalist: no branch, its norm folded
+        else f"selector obs[0..{net.selector_dim - 1}] -> {sizes}; concat with obs[{net.selector_dim}..{net.obs_dim - 1}]"
+    )
     if net.selector_dim == net.obs_dim and net.center is None:
         norm = "folded into the first layer's weights"
     output = f"{net.torque_scale:g} x clip(actor(obs), -1, 1)"
     trig = ""
     if net.base is not None:
-        output = (f"{net.torque_scale:g} x clip(actor(obs) + base(obs), -1, 1), the residual generalist's whole torque, where\n"
-                  f" *   {_wrapped(net.base.formula())}.\n"
-                  f" *   kp = {net.base.kp:g}, kd = {net.base.kd:g}, limit = ({', '.join(f'{v:g}' for v in net.base.limit_nm)}) N m, TORQUE_SCALE = {net.base.torque_scale:g} N m.\n"
-                  " *   The chain constants (BASE_* in the source) are the size-1 values, scaled by obs[8]^5 (M, C) and obs[8]^4 (g):\n"
-                  " *   Table 1 scales lengths by s, masses by s^3, inertias by s^5, so this is exact at every size; one export\n"
-                  " *   serves every finger size, and obs[8] must be the size of the finger it drives (0.9-1.25 in the paper).\n"
-                  " *   The base calls cosf (libm, as tanhf; its sines are cosf(x - pi/2), which GCC, unlike sinf and cosf of one angle, does not fuse into the non-C99 sincosf)")
+        output = (
+            f"{net.torque_scale:g} x clip(actor(obs) + base(obs), -1, 1), the residual generalist's whole torque, where\n"
+            f" *   {_wrapped(net.base.formula())}.\n"
+            f" *   kp = {net.base.kp:g}, kd = {net.base.kd:g}, limit = ({', '.join(f'{v:g}' for v in net.base.limit_nm)}) N m, TORQUE_SCALE = {net.base.torque_scale:g} N m.\n"
+            " *   The chain constants (BASE_* in the source) are the size-1 values, scaled by obs[8]^5 (M, C) and obs[8]^4 (g):\n"
+            " *   Table 1 scales lengths by s, masses by s^3, inertias by s^5, so this is exact at every size; one export\n"
+            " *   serves every finger size, and obs[8] must be the size of the finger it drives (0.9-1.25 in the paper).\n"
+            " *   The base calls cosf (libm, as tanhf; its sines are cosf(x - pi/2), which GCC, unlike sinf and cosf of one angle, does not fuse into the non-C99 sincosf)"
+        )
         trig = f" ({residual.BASE_FLOPS} FLOPs and {residual.BASE_TRIG} cosf in the base)"
-    quant = (f"int8 with one float32 scale per output in the layers of >= {INT8_MIN_WEIGHTS} weights, float32 elsewhere"
-             if net.weights == "int8" else "float32")
+    quant = (
+        f"int8 with one float32 scale per output in the layers of >= {INT8_MIN_WEIGHTS} weights, float32 elsewhere"
+        if net.weights == "int8"
+        else "float32"
+    )
     controller, declarations = "", ""
     if net.controller is not None:
         step = m7_cycles(net) + ccontroller.STEP_FLOPS + (ccontroller.STEP_TRIG + 3) * M7_CYCLES_PER_TANHF
-        controller = (ccontroller.header_comment(net.controller) + "\n * Cortex-M7 @ 600 MHz by the same count, one finger_controller_step"
-                      f" (finger_policy's and the input's;\n *   1 cycle a FLOP, 100 a cosf or expf): {step:.0f} cycles = {step / M7_CLOCK_HZ * 1e6:.0f} us.")
+        controller = (
+            ccontroller.header_comment(net.controller)
+            + "\n * Cortex-M7 @ 600 MHz by the same count, one finger_controller_step"
+            f" (finger_policy's and the input's;\n *   1 cycle a FLOP, 100 a cosf or expf): {step:.0f} cycles = {step / M7_CLOCK_HZ * 1e6:.0f} us."
+        )
         declarations = "\n" + ccontroller.header_declarations()
     return f"""/* {HEADER}: a trained finger_rl policy as dependency-free C99 (generated; do not edit).
  *
  *   void {FUNCTION}(const float obs[FINGER_POLICY_OBS_DIM], float torque_Nm[3]);
  *
- * Source: {provenance.get('source')} (algo {provenance.get('algo')}, config {provenance.get('config')}),
- * finger_rl {provenance.get('finger_rl_version')}. Actor: {kind}.
+ * Source: {provenance.get("source")} (algo {provenance.get("algo")}, config {provenance.get("config")}),
+ * finger_rl {provenance.get("finger_rl_version")}. Actor: {kind}.
  *
  * Observation: FINGER_POLICY_OBS_DIM = {net.obs_dim} float32 numbers, exactly the input of the torch
  * actor (finger_rl.load_policy(...).actor), in raw units and this order:
 {obs_lines}
  * Normalisation: {norm}.
  * Output: torque_Nm[0..2], the MCP, PIP and DIP joint torques in N m:
- *   torque = {output}; action_scale ({', '.join(f'{s:g}' for s in net.action_scale)}) inside.
+ *   torque = {output}; action_scale ({", ".join(f"{s:g}" for s in net.action_scale)}) inside.
  *
  * Network: {layout}
  *   -> {trunk}; LeakyReLU({net.selector[0].slope:g}) on hidden layers, tanh on the output.
@@ -179,28 +201,44 @@ def _layer_function(i: int, d) -> str:
     """static void layer_i(x, y): y = act(W x + b), written with this layer's sizes as literals so
     the loops have constant trip counts (GCC vectorises them at -O2), W stored [in][out]."""
     n_in, n_out = d.n_in, d.n_out
-    lines = [f"/* layer {i}: {n_in} -> {n_out}" + (", LeakyReLU" if d.slope is not None else "") + " */",
-             f"static void layer_{i}(const float x[restrict {n_in}], float y[restrict {n_out}])", "{", "    int i, j;"]
+    lines = [
+        f"/* layer {i}: {n_in} -> {n_out}" + (", LeakyReLU" if d.slope is not None else "") + " */",
+        f"static void layer_{i}(const float x[restrict {n_in}], float y[restrict {n_out}])",
+        "{",
+        "    int i, j;",
+    ]
     # the first input's term initialises y: a plain copy or zeroing loop would become a call to
     # memcpy/memset at -O3, a dependency this file must not have
     if d.quant is not None:  # int8: accumulate q x in float, rescale once per output
-        lines += [f"    for (j = 0; j < {n_out}; ++j) y[j] = (float)L{i}_Q[j] * x[0];",
-                  f"    for (i = 1; i < {n_in}; ++i) {{", "        const float xi = x[i];",
-                  f"        for (j = 0; j < {n_out}; ++j) y[j] += (float)L{i}_Q[i * {n_out} + j] * xi;", "    }",
-                  f"    for (j = 0; j < {n_out}; ++j) y[j] = y[j] * L{i}_SCALE[j] + L{i}_B[j];"]
+        lines += [
+            f"    for (j = 0; j < {n_out}; ++j) y[j] = (float)L{i}_Q[j] * x[0];",
+            f"    for (i = 1; i < {n_in}; ++i) {{",
+            "        const float xi = x[i];",
+            f"        for (j = 0; j < {n_out}; ++j) y[j] += (float)L{i}_Q[i * {n_out} + j] * xi;",
+            "    }",
+            f"    for (j = 0; j < {n_out}; ++j) y[j] = y[j] * L{i}_SCALE[j] + L{i}_B[j];",
+        ]
     else:
-        lines += [f"    for (j = 0; j < {n_out}; ++j) y[j] = L{i}_B[j] + L{i}_W[j] * x[0];",
-                  f"    for (i = 1; i < {n_in}; ++i) {{", "        const float xi = x[i];",
-                  f"        for (j = 0; j < {n_out}; ++j) y[j] += L{i}_W[i * {n_out} + j] * xi;", "    }"]
+        lines += [
+            f"    for (j = 0; j < {n_out}; ++j) y[j] = L{i}_B[j] + L{i}_W[j] * x[0];",
+            f"    for (i = 1; i < {n_in}; ++i) {{",
+            "        const float xi = x[i];",
+            f"        for (j = 0; j < {n_out}; ++j) y[j] += L{i}_W[i * {n_out} + j] * xi;",
+            "    }",
+        ]
     if d.slope is not None:
-        lines.append(f"    for (j = 0; j < {n_out}; ++j) y[j] = y[j] > 0.0f ? y[j] : y[j] * {_float_literal(d.slope)};")
+        lines.append(
+            f"    for (j = 0; j < {n_out}; ++j) y[j] = y[j] > 0.0f ? y[j] : y[j] * {_float_literal(d.slope)};"
+        )
     return "\n".join(lines + ["}", ""])
 
 
 def source_text(net: ActorNetwork) -> str:
     """finger_policy.c."""
-    parts = [f"/* {SOURCE}: generated by finger_rl; see {HEADER} for the interface and the sizes. */\n",
-             f'#include "{HEADER}"\n#include <math.h>\n']
+    parts = [
+        f"/* {SOURCE}: generated by finger_rl; see {HEADER} for the interface and the sizes. */\n",
+        f'#include "{HEADER}"\n#include <math.h>\n',
+    ]
     if net.center is not None:
         parts.append(_array("float", "NORM_CENTER", net.center, _floats))
         parts.append(_array("float", "NORM_SPREAD", net.spread, _floats))
@@ -255,28 +293,48 @@ def _body(net: ActorNetwork) -> str:
     k, h = net.selector_dim, net.selector[-1].n_out
     rest = net.obs_dim - k
     buffers, calls, out = _plan(net)
-    lines = ["/* the policy's action in [-1, 1] for its input obs */",
-             "static void policy_action(const float obs[FINGER_POLICY_OBS_DIM], float action[3])", "{",
-             "    float " + ", ".join(f"{name}[{size}]" for name, size in buffers.items()) + ";"]
+    lines = [
+        "/* the policy's action in [-1, 1] for its input obs */",
+        "static void policy_action(const float obs[FINGER_POLICY_OBS_DIM], float action[3])",
+        "{",
+        "    float " + ", ".join(f"{name}[{size}]" for name, size in buffers.items()) + ";",
+    ]
     if net.base is not None:
         lines.append("    float base[3];")
     lines.append("    int j;")
     if net.center is not None:
-        lines.append("    /* normalised: the selector into selector_in, the rest straight into the trunk's input, after the branch's output */")
-        lines.append(f"    for (j = 0; j < {k}; ++j) selector_in[j] = (obs[j] - NORM_CENTER[j]) / NORM_SPREAD[j];")
+        lines.append(
+            "    /* normalised: the selector into selector_in, the rest straight into the trunk's input, after the branch's output */"
+        )
+        lines.append(
+            f"    for (j = 0; j < {k}; ++j) selector_in[j] = (obs[j] - NORM_CENTER[j]) / NORM_SPREAD[j];"
+        )
     if rest:
-        norm = f"(obs[{k} + j] - NORM_CENTER[{k} + j]) / NORM_SPREAD[{k} + j]" if net.center is not None else f"obs[{k} + j]"
+        norm = (
+            f"(obs[{k} + j] - NORM_CENTER[{k} + j]) / NORM_SPREAD[{k} + j]"
+            if net.center is not None
+            else f"obs[{k} + j]"
+        )
         lines.append(f"    for (j = 0; j < {rest}; ++j) trunk_in[{h} + j] = {norm};")
     lines += calls
     plus = ""
     if net.base is not None:  # the residual's base, added to the network's action
         lines.append("    base_action(obs, base);")
         plus = " + base[j]"
-    lines += ["    for (j = 0; j < 3; ++j) {",
-              f"        const float raw = tanhf({out}[j]) * ACTION_SCALE[j]{plus};",
-              "        action[j] = raw > 1.0f ? 1.0f : (raw < -1.0f ? -1.0f : raw);",
-              "    }", "}", "",
-              f"void {FUNCTION}(const float obs[FINGER_POLICY_OBS_DIM], float torque_Nm[3])", "{",
-              "    float action[3];", "    int j;", "    policy_action(obs, action);",
-              f"    for (j = 0; j < 3; ++j) torque_Nm[j] = {_float_literal(net.torque_scale)} * action[j];", "}", ""]
+    lines += [
+        "    for (j = 0; j < 3; ++j) {",
+        f"        const float raw = tanhf({out}[j]) * ACTION_SCALE[j]{plus};",
+        "        action[j] = raw > 1.0f ? 1.0f : (raw < -1.0f ? -1.0f : raw);",
+        "    }",
+        "}",
+        "",
+        f"void {FUNCTION}(const float obs[FINGER_POLICY_OBS_DIM], float torque_Nm[3])",
+        "{",
+        "    float action[3];",
+        "    int j;",
+        "    policy_action(obs, action);",
+        f"    for (j = 0; j < 3; ++j) torque_Nm[j] = {_float_literal(net.torque_scale)} * action[j];",
+        "}",
+        "",
+    ]
     return "\n".join(lines)

@@ -43,12 +43,25 @@ class CController:
     def __init__(self, library):
         lib = ctypes.PyDLL(str(library))
         self.state = ControllerState()
-        self.raw, self.out, self.x = np.zeros(RAW_DIM, np.float32), np.zeros(3, np.float32), np.zeros(INPUTS, np.float32)
-        self._reset, self._step, self._inputs = lib.finger_controller_reset, lib.finger_controller_step, lib.finger_controller_inputs
+        self.raw, self.out, self.x = (
+            np.zeros(RAW_DIM, np.float32),
+            np.zeros(3, np.float32),
+            np.zeros(INPUTS, np.float32),
+        )
+        self._reset, self._step, self._inputs = (
+            lib.finger_controller_reset,
+            lib.finger_controller_step,
+            lib.finger_controller_inputs,
+        )
         self._reset.argtypes, self._reset.restype = [ctypes.c_void_p, ctypes.c_float], ctypes.c_int
         for fn in (self._step, self._inputs):
             fn.argtypes, fn.restype = [ctypes.c_void_p] * 3, ctypes.c_int
-        self._s, self._raw, self._out, self._x = ctypes.addressof(self.state), self.raw.ctypes.data, self.out.ctypes.data, self.x.ctypes.data
+        self._s, self._raw, self._out, self._x = (
+            ctypes.addressof(self.state),
+            self.raw.ctypes.data,
+            self.out.ctypes.data,
+            self.x.ctypes.data,
+        )
 
     def reset(self, scale: float):
         from finger_rl.errors import ScaleError
@@ -68,7 +81,11 @@ class CController:
         """Set the state (as the caller of the C may): to start a step where another implementation stands."""
         st = self.state
         st.scale, st.step = float(scale), int(step)
-        for name, values in (("previous_action", previous_action), ("previous_obs", previous_obs), ("disturbance", disturbance)):
+        for name, values in (
+            ("previous_action", previous_action),
+            ("previous_obs", previous_obs),
+            ("disturbance", disturbance),
+        ):
             getattr(st, name)[:] = [float(v) for v in values]
 
     def inputs(self, raw) -> np.ndarray:
@@ -93,7 +110,9 @@ def policy_state(policy) -> tuple:
     """A GeneralistPolicy's state as CController.load_state's arguments (scale, step, previous
     action, previous observation, disturbance estimate)."""
     m = policy.memory
-    previous_obs = np.zeros(RAW_DIM) if m.previous_obs is None else np.ravel(np.asarray(m.previous_obs, float))
+    previous_obs = (
+        np.zeros(RAW_DIM) if m.previous_obs is None else np.ravel(np.asarray(m.previous_obs, float))
+    )
     return policy.scale, policy.step, np.ravel(m.previous), previous_obs, np.ravel(m.disturbance)
 
 
@@ -170,5 +189,7 @@ def check(controller: CController, policy, scale: float = 1.0, steps: int = CHEC
     got, _ = replayed(controller, rec, scale)
     diff = float(np.abs(got - rec.torques).max())
     if not diff <= TOLERANCE_NM:
-        raise ExportError(f"the C controller disagrees with the Python generalist by {diff:.3g} N m (> {TOLERANCE_NM:g}) over {len(rec.raw)} steps")
+        raise ExportError(
+            f"the C controller disagrees with the Python generalist by {diff:.3g} N m (> {TOLERANCE_NM:g}) over {len(rec.raw)} steps"
+        )
     return diff

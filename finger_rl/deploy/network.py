@@ -40,10 +40,17 @@ ACTION_DIM = 3
 # (10 x 256), whose quantisation tripled the error for 2.5 KB (max 5.9e-4 against 1.9e-4 N m, pretrained)
 INT8_MIN_WEIGHTS = 3000
 INT8_LEVELS = 127  # symmetric int8: q in [-127, 127], w = q x scale (one scale per output)
-OBS_NAMES = ("w_s, selector weight of the sinusoidal path (-)", "w_l, selector weight of the linear path (-)",
-             "theta1, MCP angle, phalanx 1 from x0 (rad, rest pi/2)", "theta2, PIP angle relative to phalanx 1 (rad)",
-             "theta3, DIP angle relative to phalanx 2 (rad)", "theta_dot1 (rad/s)", "theta_dot2 (rad/s)", "theta_dot3 (rad/s)",
-             "finger scale s (-, observe_scale policies)")
+OBS_NAMES = (
+    "w_s, selector weight of the sinusoidal path (-)",
+    "w_l, selector weight of the linear path (-)",
+    "theta1, MCP angle, phalanx 1 from x0 (rad, rest pi/2)",
+    "theta2, PIP angle relative to phalanx 1 (rad)",
+    "theta3, DIP angle relative to phalanx 2 (rad)",
+    "theta_dot1 (rad/s)",
+    "theta_dot2 (rad/s)",
+    "theta_dot3 (rad/s)",
+    "finger scale s (-, observe_scale policies)",
+)
 
 
 @dataclass
@@ -75,14 +82,22 @@ class ActorNetwork:
     center: np.ndarray | None  # None: no observation normalisation
     spread: np.ndarray | None
     selector: list = field(default_factory=list)  # Dense layers of the selector branch
-    trunk: list = field(default_factory=list)  # Dense layers of the trunk; the last one keeps its first 3 rows
+    trunk: list = field(
+        default_factory=list
+    )  # Dense layers of the trunk; the last one keeps its first 3 rows
     action_scale: np.ndarray = None
     torque_scale: float = 0.1
     weights: str = "float32"  # or "int8"
     input_names: list | None = None  # what each input is, where it is not the env's observation
-    input_range: tuple | None = None  # (centre, spread) of the inputs seen in training, where not in center/spread
-    base: object = None  # residual.BaseParameters of a residual generalist: its action is the network's plus this base
-    controller: object = None  # ccontroller.ControllerParameters of a generalist's export: its whole step in C
+    input_range: tuple | None = (
+        None  # (centre, spread) of the inputs seen in training, where not in center/spread
+    )
+    base: object = (
+        None  # residual.BaseParameters of a residual generalist: its action is the network's plus this base
+    )
+    controller: object = (
+        None  # ccontroller.ControllerParameters of a generalist's export: its whole step in C
+    )
 
     @property
     def layers(self):
@@ -99,17 +114,24 @@ class ActorNetwork:
         """Bytes of const data the C holds: weights, biases, scales, normalisation."""
         total = 4 * (self.action_scale.size + (0 if self.center is None else 2 * self.obs_dim))
         for d in self.layers:
-            total += 4 * d.bias.size + (d.quant.size + 4 * d.quant_scale.size if d.quant is not None else 4 * d.weight.size)
+            total += 4 * d.bias.size + (
+                d.quant.size + 4 * d.quant_scale.size if d.quant is not None else 4 * d.weight.size
+            )
         if self.base is not None:
             total += 4 * (residual.CHAIN_CONSTANTS + residual.BASE_CONSTANTS)
-        elif self.controller is not None:  # the controller's disturbance estimate needs the chain without the base
+        elif (
+            self.controller is not None
+        ):  # the controller's disturbance estimate needs the chain without the base
             total += 4 * residual.CHAIN_CONSTANTS
         return total + (4 * self.controller.const_floats() if self.controller is not None else 0)
 
     def observation_names(self):
         if self.input_names is not None:
             return list(self.input_names)
-        return [OBS_NAMES[i] if i < len(OBS_NAMES) else f"input {i} (as the actor was trained)" for i in range(self.obs_dim)]
+        return [
+            OBS_NAMES[i] if i < len(OBS_NAMES) else f"input {i} (as the actor was trained)"
+            for i in range(self.obs_dim)
+        ]
 
 
 def _leaves(module):
@@ -125,19 +147,29 @@ def _dense_layers(module, where):
     layers, tanh_end = [], False
     for m in _leaves(module):
         if tanh_end:
-            raise ExportError(f"{where}: a {type(m).__name__} after the final Tanh; the C export does not know this actor")
+            raise ExportError(
+                f"{where}: a {type(m).__name__} after the final Tanh; the C export does not know this actor"
+            )
         if isinstance(m, nn.Linear):
             w = m.weight.detach().float().numpy().copy()
-            b = m.bias.detach().float().numpy().copy() if m.bias is not None else np.zeros(w.shape[0], np.float32)
+            b = (
+                m.bias.detach().float().numpy().copy()
+                if m.bias is not None
+                else np.zeros(w.shape[0], np.float32)
+            )
             if layers and layers[-1].n_out != w.shape[1]:
-                raise ExportError(f"{where}: a Linear of {w.shape[1]} inputs after one of {layers[-1].n_out} outputs")
+                raise ExportError(
+                    f"{where}: a Linear of {w.shape[1]} inputs after one of {layers[-1].n_out} outputs"
+                )
             layers.append(Dense(w, b, None))
         elif isinstance(m, nn.LeakyReLU) and layers and layers[-1].slope is None:
             layers[-1].slope = float(m.negative_slope)
         elif isinstance(m, nn.Tanh) and layers:
             tanh_end = True
         else:
-            raise ExportError(f"{where}: unsupported module {type(m).__name__} for the C export (Linear, LeakyReLU and a final Tanh only)")
+            raise ExportError(
+                f"{where}: unsupported module {type(m).__name__} for the C export (Linear, LeakyReLU and a final Tanh only)"
+            )
     if not layers:
         raise ExportError(f"{where} holds no Linear layer")
     return layers, tanh_end
@@ -153,31 +185,63 @@ def read_generalist(actor: nn.Module, torque_scale: float, input_names=None) -> 
     """The ActorNetwork of a generalist's actor (module docstring), through its buffers
     `expand`, `mean`, `std`, `action_scale` and its Linear/LeakyReLU `net`."""
     layers, tanh_end = _dense_layers(actor.net, "net")
-    if tanh_end or len(layers) < 2 or any(d.slope is None for d in layers[:-1]) or layers[-1].slope is not None \
-            or layers[-1].n_out != ACTION_DIM:
-        raise ExportError(f"the generalist's net must be Linear/LeakyReLU layers ending in a Linear of {ACTION_DIM}")
+    if (
+        tanh_end
+        or len(layers) < 2
+        or any(d.slope is None for d in layers[:-1])
+        or layers[-1].slope is not None
+        or layers[-1].n_out != ACTION_DIM
+    ):
+        raise ExportError(
+            f"the generalist's net must be Linear/LeakyReLU layers ending in a Linear of {ACTION_DIM}"
+        )
     first = next(m for m in _leaves(actor.net) if isinstance(m, nn.Linear))
     w, b = first.weight.detach().double(), first.bias.detach().double()
-    std, mean, expand = actor.std.detach().double(), actor.mean.detach().double(), actor.expand.detach().double()
+    std, mean, expand = (
+        actor.std.detach().double(),
+        actor.mean.detach().double(),
+        actor.expand.detach().double(),
+    )
     folded = (w / std) @ expand  # W ((E x - mean) / std) + b = (W / std) E x + (b - W (mean / std))
-    layers[0] = Dense(folded.float().numpy().copy(), (b - w @ (mean / std)).float().numpy().copy(), layers[0].slope)
+    layers[0] = Dense(
+        folded.float().numpy().copy(), (b - w @ (mean / std)).float().numpy().copy(), layers[0].slope
+    )
     n_in = int(expand.shape[1])
     names = list(input_names) if input_names is not None and len(input_names) == n_in else None
     scale = actor.action_scale.detach().float().numpy().reshape(-1).copy()
-    seen = (mean[:n_in].float().numpy().copy(), std[:n_in].float().numpy().copy())  # the expansion starts with the inputs themselves
-    return ActorNetwork("generalist", n_in, n_in, None, None, layers[:1], layers[1:], scale, float(torque_scale), input_names=names,
-                        input_range=seen, base=residual.actor_base(actor))
+    seen = (
+        mean[:n_in].float().numpy().copy(),
+        std[:n_in].float().numpy().copy(),
+    )  # the expansion starts with the inputs themselves
+    return ActorNetwork(
+        "generalist",
+        n_in,
+        n_in,
+        None,
+        None,
+        layers[:1],
+        layers[1:],
+        scale,
+        float(torque_scale),
+        input_names=names,
+        input_range=seen,
+        base=residual.actor_base(actor),
+    )
 
 
 def read_actor(actor: nn.Module, torque_scale: float, input_names=None) -> ActorNetwork:
     """The ActorNetwork of a finger_rl actor (Actor or SACActor), through its modules
     `norm`, `selector_branch`, `trunk` and buffer `action_scale`; or of a generalist's actor
     (read_generalist; `input_names` name its inputs)."""
-    if not hasattr(actor, "norm") and all(hasattr(actor, n) for n in ("expand", "mean", "std", "net", "action_scale")):
+    if not hasattr(actor, "norm") and all(
+        hasattr(actor, n) for n in ("expand", "mean", "std", "net", "action_scale")
+    ):
         return read_generalist(actor, torque_scale, input_names)
     for name in ("norm", "selector_branch", "trunk", "action_scale"):
         if not hasattr(actor, name):
-            raise ExportError(f"the actor ({type(actor).__name__}) has no `{name}`; the C export reads norm, selector_branch, trunk, action_scale")
+            raise ExportError(
+                f"the actor ({type(actor).__name__}) has no `{name}`; the C export reads norm, selector_branch, trunk, action_scale"
+            )
     norm = actor.norm
     obs_dim = int(norm.center.numel())
     enabled = bool(norm.enabled)
@@ -186,10 +250,14 @@ def read_actor(actor: nn.Module, torque_scale: float, input_names=None) -> Actor
     if sel_tanh or any(d.slope is None for d in selector):
         raise ExportError("selector_branch: every Linear must be followed by a LeakyReLU")
     if any(d.slope is None for d in trunk[:-1]) or trunk[-1].slope is not None:
-        raise ExportError("trunk: every hidden Linear must be followed by a LeakyReLU, and the last by Tanh or nothing")
+        raise ExportError(
+            "trunk: every hidden Linear must be followed by a LeakyReLU, and the last by Tanh or nothing"
+        )
     k = selector[0].n_in
     if trunk[0].n_in != selector[-1].n_out + obs_dim - k:
-        raise ExportError(f"trunk input {trunk[0].n_in} != selector output {selector[-1].n_out} + the {obs_dim - k} other observations")
+        raise ExportError(
+            f"trunk input {trunk[0].n_in} != selector output {selector[-1].n_out} + the {obs_dim - k} other observations"
+        )
     last = trunk[-1]
     if tanh_end and last.n_out == ACTION_DIM:
         kind = "deterministic"
@@ -197,7 +265,9 @@ def read_actor(actor: nn.Module, torque_scale: float, input_names=None) -> Actor
         kind = "sac-mean"
         trunk[-1] = Dense(last.weight[:ACTION_DIM].copy(), last.bias[:ACTION_DIM].copy(), None)
     else:
-        raise ExportError(f"trunk ends in {last.n_out} outputs {'with' if tanh_end else 'without'} Tanh: neither DDPG/TD3's (3, Tanh) nor SAC's (6)")
+        raise ExportError(
+            f"trunk ends in {last.n_out} outputs {'with' if tanh_end else 'without'} Tanh: neither DDPG/TD3's (3, Tanh) nor SAC's (6)"
+        )
     center = norm.center.detach().float().numpy().copy() if enabled else None
     spread = norm.spread.detach().float().numpy().copy() if enabled else None
     scale = actor.action_scale.detach().float().numpy().reshape(-1).copy()
@@ -211,7 +281,9 @@ def quantise_int8(net: ActorNetwork) -> ActorNetwork:
     float32 scale per output (max |w| of the row / 127); the small layers stay float32, and so
     does a generalist's first layer (one int8 scale per row of it gave 0.13 N m of error)."""
     layers = []
-    folded = net.kind == "generalist"  # its first layer holds the folded normalisation: columns orders of magnitude apart
+    folded = (
+        net.kind == "generalist"
+    )  # its first layer holds the folded normalisation: columns orders of magnitude apart
     for i, d in enumerate(net.layers):
         d = Dense(d.weight, d.bias, d.slope)
         if d.weight.size >= INT8_MIN_WEIGHTS and not (folded and i == 0):
@@ -238,16 +310,21 @@ def torque(net: ActorNetwork, obs) -> np.ndarray:
     x = np.asarray(obs, np.float32)
     if net.center is not None:
         x = ((x - net.center) / net.spread).astype(np.float32)
-    h = x[:, :net.selector_dim]
+    h = x[:, : net.selector_dim]
     for d in net.selector:
         h = _apply(d, h)
-    z = np.concatenate([h, x[:, net.selector_dim:]], axis=1)
+    z = np.concatenate([h, x[:, net.selector_dim :]], axis=1)
     for d in net.trunk:
         z = _apply(d, z)
     action = (np.tanh(z) * net.action_scale).astype(np.float32)
     if net.base is not None:  # the C's base, in float32 too
         with torch.no_grad():
-            action = action + residual.ComputedTorqueBase(net.base, torch.float32)(torch.from_numpy(np.asarray(obs, np.float32))).numpy()
+            action = (
+                action
+                + residual.ComputedTorqueBase(net.base, torch.float32)(
+                    torch.from_numpy(np.asarray(obs, np.float32))
+                ).numpy()
+            )
     return (np.float32(net.torque_scale) * np.clip(action, -1.0, 1.0)).astype(np.float32)
 
 
@@ -272,10 +349,10 @@ def check_observations(net: ActorNetwork, n: int = 1000, seed: int = 0) -> np.nd
 
     base = ex.check_observations(n, seed=seed, with_scale=net.obs_dim >= 9)
     if net.obs_dim <= base.shape[1]:
-        return np.ascontiguousarray(base[:, :net.obs_dim])
+        return np.ascontiguousarray(base[:, : net.obs_dim])
     extra = net.obs_dim - base.shape[1]
     center, spread = (net.center, net.spread) if net.center is not None else net.input_range or (None, None)
-    center = center[base.shape[1]:] if center is not None else np.zeros(extra, np.float32)
-    spread = spread[base.shape[1]:] if spread is not None else np.ones(extra, np.float32)
+    center = center[base.shape[1] :] if center is not None else np.zeros(extra, np.float32)
+    spread = spread[base.shape[1] :] if spread is not None else np.ones(extra, np.float32)
     more = np.random.default_rng(seed + 1).uniform(-2.0, 2.0, (n, extra)) * spread + center
     return np.ascontiguousarray(np.concatenate([base, more], axis=1), dtype=np.float32)

@@ -30,11 +30,15 @@ import numpy as np
 import torch
 from torch import nn
 
-BASE_FORMULA = ("base(x) = computed torque on the nominal Table 1 chain at size x[8] (finger_rl.demonstrator.computed_torque): "
-                "a = x[19:22] + kd (x[16:19] - x[5:8]) + kp (x[13:16] - x[2:5]); tau = clip(bias + alpha M a, -limit, limit), "
-                "M = M(q), bias = C(q, v) v + g(q) at q = x[2:5], v = x[5:8], alpha in [0, 1] the largest keeping every joint "
-                "within limit; base = tau / TORQUE_SCALE")
-BASE_FLOPS = 193  # per call of c_function with c_chain, counted by hand (multiplies, adds, 3 divisions, compares)
+BASE_FORMULA = (
+    "base(x) = computed torque on the nominal Table 1 chain at size x[8] (finger_rl.demonstrator.computed_torque): "
+    "a = x[19:22] + kd (x[16:19] - x[5:8]) + kp (x[13:16] - x[2:5]); tau = clip(bias + alpha M a, -limit, limit), "
+    "M = M(q), bias = C(q, v) v + g(q) at q = x[2:5], v = x[5:8], alpha in [0, 1] the largest keeping every joint "
+    "within limit; base = tau / TORQUE_SCALE"
+)
+BASE_FLOPS = (
+    193  # per call of c_function with c_chain, counted by hand (multiplies, adds, 3 divisions, compares)
+)
 BASE_TRIG = 9  # cosf calls per call of c_function (in c_chain) (sines as shifted cosines)
 CHAIN_CONSTANTS, BASE_CONSTANTS = 11, 5  # floats c_chain_constants and c_base_constants write
 
@@ -71,9 +75,16 @@ def base_parameters(kind: str) -> BaseParameters | None:
         return None
     chain = ChainBatch([1.0])
     one = lambda a: float(np.asarray(a).reshape(-1)[0])  # noqa: E731
-    return BaseParameters(kind, (one(chain.A), one(chain.B), one(chain.E)), (one(chain.d11c), one(chain.d22c), one(chain.d33)),
-                          tuple(chain.g * one(k) for k in chain.g1), OMEGA_N**2, 2.0 * OMEGA_N,
-                          tuple(float(v) for v in LABEL_LIMIT), float(TORQUE_SCALE))
+    return BaseParameters(
+        kind,
+        (one(chain.A), one(chain.B), one(chain.E)),
+        (one(chain.d11c), one(chain.d22c), one(chain.d33)),
+        tuple(chain.g * one(k) for k in chain.g1),
+        OMEGA_N**2,
+        2.0 * OMEGA_N,
+        tuple(float(v) for v in LABEL_LIMIT),
+        float(TORQUE_SCALE),
+    )
 
 
 def actor_base(actor) -> BaseParameters | None:
@@ -99,7 +110,12 @@ class ComputedTorqueBase(nn.Module):
         super().__init__()
         self.dtype, self.with_disturbance = dtype, p.with_disturbance
         self.kp, self.kd = p.kp, p.kd
-        for name, values in (("couplings", p.couplings), ("diagonal", p.diagonal), ("gravity", p.gravity), ("limit", p.limit_nm)):
+        for name, values in (
+            ("couplings", p.couplings),
+            ("diagonal", p.diagonal),
+            ("gravity", p.gravity),
+            ("limit", p.limit_nm),
+        ):
             self.register_buffer(name, torch.tensor(values, dtype=dtype))
         self.register_buffer("inverse_torque_scale", torch.tensor(1.0 / p.torque_scale, dtype=dtype))
 
@@ -120,10 +136,23 @@ class ComputedTorqueBase(nn.Module):
         d12 = d22 + A * c2 + B * c23
         d11 = d11c + 2 * A * c2 + 2 * B * c23 + 2 * E * c3
         a1, a2, a3 = a[:, 0], a[:, 1], a[:, 2]
-        push = torch.stack([d11 * a1 + d12 * a2 + d13 * a3, d12 * a1 + d22 * a2 + d23 * a3, d13 * a1 + d23 * a2 + d33 * a3], 1)
+        push = torch.stack(
+            [d11 * a1 + d12 * a2 + d13 * a3, d12 * a1 + d22 * a2 + d23 * a3, d13 * a1 + d23 * a2 + d33 * a3],
+            1,
+        )
         # C(q, v) v = Ddot v - 1/2 (v^T dD/dq_k v)_k, as randomised.ChainBatch.bias (D depends on theta2, theta3 only)
-        p2 = (-2 * A * sn2 - 2 * B * sn23, -A * sn2 - B * sn23, -B * sn23)  # dD/dtheta2: entries 11, 12, 13 (the rest 0)
-        p3 = (-2 * B * sn23 - 2 * E * sn3, -B * sn23 - 2 * E * sn3, -B * sn23 - E * sn3, -2 * E * sn3, -E * sn3)  # 11 12 13 22 23
+        p2 = (
+            -2 * A * sn2 - 2 * B * sn23,
+            -A * sn2 - B * sn23,
+            -B * sn23,
+        )  # dD/dtheta2: entries 11, 12, 13 (the rest 0)
+        p3 = (
+            -2 * B * sn23 - 2 * E * sn3,
+            -B * sn23 - 2 * E * sn3,
+            -B * sn23 - E * sn3,
+            -2 * E * sn3,
+            -E * sn3,
+        )  # 11 12 13 22 23
         e11, e12, e13 = (u * v2 + w * v3 for u, w in zip(p2, p3))
         e22, e23 = p3[3] * v3, p3[4] * v3
         quad2 = p2[0] * v1 * v1 + 2 * (p2[1] * v1 * v2 + p2[2] * v1 * v3)
@@ -131,12 +160,21 @@ class ComputedTorqueBase(nn.Module):
         g3 = self.gravity[2] * s4 * torch.cos(q1 + q2 + q3)
         g2 = self.gravity[1] * s4 * torch.cos(q1 + q2) + g3
         g1 = self.gravity[0] * s4 * torch.cos(q1) + g2
-        bias = torch.stack([e11 * v1 + e12 * v2 + e13 * v3 + g1,
-                            e12 * v1 + e22 * v2 + e23 * v3 - 0.5 * quad2 + g2,
-                            e13 * v1 + e23 * v2 - 0.5 * quad3 + g3], 1)
+        bias = torch.stack(
+            [
+                e11 * v1 + e12 * v2 + e13 * v3 + g1,
+                e12 * v1 + e22 * v2 + e23 * v3 - 0.5 * quad2 + g2,
+                e13 * v1 + e23 * v2 - 0.5 * quad3 + g3,
+            ],
+            1,
+        )
         # alpha: the largest in [0, 1] that keeps every joint within the limit (joints with push 0 do not bound it)
         edge = torch.where(push > 0, self.limit, -self.limit)
-        room = torch.where(push != 0, (edge - bias) / torch.where(push != 0, push, torch.ones_like(push)), torch.ones_like(push))
+        room = torch.where(
+            push != 0,
+            (edge - bias) / torch.where(push != 0, push, torch.ones_like(push)),
+            torch.ones_like(push),
+        )
         alpha = torch.clamp(torch.min(room, dim=1, keepdim=True).values, 0.0, 1.0)
         tau = torch.minimum(torch.maximum(bias + alpha * push, -self.limit), self.limit)
         action = tau * self.inverse_torque_scale
@@ -170,10 +208,21 @@ def _c_float(v) -> str:
 def c_chain_constants(p: BaseParameters) -> str:
     """The nominal chain's constants as `static const float` (size-1 values, module docstring):
     what nominal_chain needs, for the base and for the generalist's controller (ccontroller.py)."""
-    rows = [("BASE_A", p.couplings[0], "kg m^2, at size 1 (x s^5)"), ("BASE_B", p.couplings[1], ""), ("BASE_E", p.couplings[2], ""),
-            ("BASE_D11C", p.diagonal[0], ""), ("BASE_D22C", p.diagonal[1], ""), ("BASE_D33", p.diagonal[2], ""),
-            ("BASE_G1", p.gravity[0], "N m, at size 1 (x s^4)"), ("BASE_G2", p.gravity[1], ""), ("BASE_G3", p.gravity[2], "")]
-    lines = [f"static const float {name} = {_c_float(v)};" + (f" /* {note} */" if note else "") for name, v, note in rows]
+    rows = [
+        ("BASE_A", p.couplings[0], "kg m^2, at size 1 (x s^5)"),
+        ("BASE_B", p.couplings[1], ""),
+        ("BASE_E", p.couplings[2], ""),
+        ("BASE_D11C", p.diagonal[0], ""),
+        ("BASE_D22C", p.diagonal[1], ""),
+        ("BASE_D33", p.diagonal[2], ""),
+        ("BASE_G1", p.gravity[0], "N m, at size 1 (x s^4)"),
+        ("BASE_G2", p.gravity[1], ""),
+        ("BASE_G3", p.gravity[2], ""),
+    ]
+    lines = [
+        f"static const float {name} = {_c_float(v)};" + (f" /* {note} */" if note else "")
+        for name, v, note in rows
+    ]
     lines.append(f"static const float BASE_INV_TORQUE_SCALE = {_c_float(1.0 / p.torque_scale)};")
     lines.append(f"static const float BASE_HALF_PI = {_c_float(np.pi / 2)};")
     return "\n".join(lines) + "\n"
@@ -181,8 +230,11 @@ def c_chain_constants(p: BaseParameters) -> str:
 
 def c_base_constants(p: BaseParameters) -> str:
     """The base's own constants: its gains and torque limit."""
-    lines = [f"static const float BASE_KP = {_c_float(p.kp)}; /* 1/s^2 */", f"static const float BASE_KD = {_c_float(p.kd)}; /* 1/s */",
-             "static const float BASE_LIMIT[3] = {" + ", ".join(_c_float(v) for v in p.limit_nm) + "}; /* N m */"]
+    lines = [
+        f"static const float BASE_KP = {_c_float(p.kp)}; /* 1/s^2 */",
+        f"static const float BASE_KD = {_c_float(p.kd)}; /* 1/s */",
+        "static const float BASE_LIMIT[3] = {" + ", ".join(_c_float(v) for v in p.limit_nm) + "}; /* N m */",
+    ]
     return "\n".join(lines) + "\n"
 
 

@@ -113,7 +113,11 @@ class SelectorReceiver:
             if self.kernel_stamps:
                 data, ancillary, _, _ = self.sock.recvmsg(MAX_DATAGRAM, socket.CMSG_SPACE(_TIMESPEC.size))
                 for level, kind, payload in ancillary:
-                    if level == socket.SOL_SOCKET and kind == socket.SO_TIMESTAMPNS and len(payload) >= _TIMESPEC.size:
+                    if (
+                        level == socket.SOL_SOCKET
+                        and kind == socket.SO_TIMESTAMPNS
+                        and len(payload) >= _TIMESPEC.size
+                    ):
                         sec, nsec = _TIMESPEC.unpack_from(payload)
                         return data, sec * 1_000_000_000 + nsec
                 return data, time.time_ns()
@@ -133,7 +137,9 @@ class SelectorReceiver:
                 if stamp is not None:
                     age = arrival_ns / 1e9 - stamp
                     if stamp <= self.last_stamp or (self.max_age_s > 0 and age > self.max_age_s):
-                        raise BadDatagram("stale", f"time stamp {age * 1e3:.0f} ms old or not after the previous one")
+                        raise BadDatagram(
+                            "stale", f"time stamp {age * 1e3:.0f} ms old or not after the previous one"
+                        )
                     self.last_stamp = stamp
             except BadDatagram as bad:
                 self.counts[bad.reason] += 1

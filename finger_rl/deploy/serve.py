@@ -86,7 +86,9 @@ class ServeLoop:
         self.hold = SafeHold(self.dynamics, TORQUE_SCALE)
         self.limit = TORQUE_SCALE
         self.stop_reason = None
-        capacity = int(options.seconds * 1000) + 1 if options.seconds else 600_000  # 10 min, doubled as needed
+        capacity = (
+            int(options.seconds * 1000) + 1 if options.seconds else 600_000
+        )  # 10 min, doubled as needed
         self.periods_ns = np.zeros(capacity, np.int64)
         self.work_ns = np.zeros(capacity, np.int64)  # from the step's start to its log row
         self.late_ns = np.zeros(capacity, np.int64)  # the step's start after its deadline (wake-up lateness)
@@ -175,21 +177,48 @@ class ServeLoop:
             tip = fg.fingertip(q, lengths)
             # the waypoint's instant in ms (one control step is 1 ms): 40 ceil(k / 40), in integers
             waypoint = (weights, tr.WAYPOINT_PERIOD_STEPS * -(-max(k_cycle, 1) // tr.WAYPOINT_PERIOD_STEPS))
-            if waypoint != target_key:  # the target changes every 40 ms or with the selector: compute it then only
+            if (
+                waypoint != target_key
+            ):  # the target changes every 40 ms or with the selector: compute it then only
                 target_key, target = waypoint, tr.desired_fingertip(weights, waypoint[1] * 1e-3, lengths)
             error_mm = 1e3 * math.hypot(target[0] - tip[0], target[1] - tip[1])
             period, work = tick - prev_tick, time.perf_counter_ns() - tick
             prev_tick = tick
             if step == self.periods_ns.size:  # an open-ended run past its preallocation: double it (rare)
-                self.periods_ns, self.work_ns, self.late_ns = (np.resize(a, 2 * a.size) for a in (self.periods_ns, self.work_ns, self.late_ns))
+                self.periods_ns, self.work_ns, self.late_ns = (
+                    np.resize(a, 2 * a.size) for a in (self.periods_ns, self.work_ns, self.late_ns)
+                )
             self.periods_ns[step], self.work_ns[step], self.late_ns[step] = period, work, tick - deadline
             step += 1
-            log.write((step * dt, (tick - start) / 1e9, cycle, k_cycle * dt, mode, weights[0], weights[1], *q, *v, *tau,
-                       tip[0], tip[1], target[0], target[1], error_mm, period / 1e3, work / 1e3, latency, rx.bad))
+            log.write(
+                (
+                    step * dt,
+                    (tick - start) / 1e9,
+                    cycle,
+                    k_cycle * dt,
+                    mode,
+                    weights[0],
+                    weights[1],
+                    *q,
+                    *v,
+                    *tau,
+                    tip[0],
+                    tip[1],
+                    target[0],
+                    target[1],
+                    error_mm,
+                    period / 1e3,
+                    work / 1e3,
+                    latency,
+                    rx.bad,
+                )
+            )
             if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
                 self.nonfinite += 1
                 k_cycle = tr.EPISODE_STEPS  # a state that blew up: start a fresh cycle
-            if mode != "hold" and (k_cycle >= tr.EPISODE_STEPS or np.any(q < fg.JOINT_LOWER) or np.any(q > fg.JOINT_UPPER)):
+            if mode != "hold" and (
+                k_cycle >= tr.EPISODE_STEPS or np.any(q < fg.JOINT_LOWER) or np.any(q > fg.JOINT_UPPER)
+            ):
                 self.range_exits += k_cycle < tr.EPISODE_STEPS
                 q, v, k_cycle, cycle = fg.REST.copy(), np.zeros(3), 0, cycle + 1
             if self.opt.status and tick >= next_status:
@@ -204,12 +233,14 @@ class ServeLoop:
         return step
 
     def _status(self, step, mode, weights, tau, cycle):
-        recent = self.periods_ns[max(1, step - 500):step]
+        recent = self.periods_ns[max(1, step - 500) : step]
         p99 = np.percentile(recent, 99) / 1e3 if recent.size else 0.0
         rx = self.receiver.counts
-        line = (f"[serve] t {step / 1000:7.2f} s  {mode:<15} w=({weights[0]:.2f},{weights[1]:.2f})  "
-                f"tau=({1e3 * tau[0]:6.1f},{1e3 * tau[1]:6.1f},{1e3 * tau[2]:6.1f}) mN m  cycle {cycle}  "
-                f"p99 period {p99:6.0f} us  missed {self.missed}  datagrams {rx['good']} good, {self.receiver.bad} bad")
+        line = (
+            f"[serve] t {step / 1000:7.2f} s  {mode:<15} w=({weights[0]:.2f},{weights[1]:.2f})  "
+            f"tau=({1e3 * tau[0]:6.1f},{1e3 * tau[1]:6.1f},{1e3 * tau[2]:6.1f}) mN m  cycle {cycle}  "
+            f"p99 period {p99:6.0f} us  missed {self.missed}  datagrams {rx['good']} good, {self.receiver.bad} bad"
+        )
         sys.stderr.write(("\r" + line) if sys.stderr.isatty() else line + "\n")
         sys.stderr.flush()
 
@@ -220,15 +251,31 @@ class ServeLoop:
             x = np.asarray(x, float)
             if x.size == 0:
                 return None
-            return {"p50": float(np.percentile(x, 50)), "p99": float(np.percentile(x, 99)), "max": float(x.max()), "n": int(x.size)}
+            return {
+                "p50": float(np.percentile(x, 50)),
+                "p99": float(np.percentile(x, 99)),
+                "max": float(x.max()),
+                "n": int(x.size),
+            }
 
-        return {"steps": steps, "stopped_by": self.stop_reason or "--seconds", "controller": self.control.name,
-                "period_us": stats(periods), "work_us": stats(self.work_ns[:steps] / 1e3),
-                "wake_late_us": stats(self.late_ns[:steps] / 1e3), "missed_deadlines": self.missed,
-                "missed_pct": 100.0 * self.missed / max(steps, 1), "reanchors": self.reanchors,
-                "datagram_to_torque_us": stats(self.latencies_us), "datagrams": dict(self.receiver.counts),
-                "bad_datagrams": self.receiver.bad, "safe_holds": self.holds, "range_exits": self.range_exits,
-                "nonfinite_replaced": self.nonfinite, "kernel_timestamps": self.receiver.kernel_stamps}
+        return {
+            "steps": steps,
+            "stopped_by": self.stop_reason or "--seconds",
+            "controller": self.control.name,
+            "period_us": stats(periods),
+            "work_us": stats(self.work_ns[:steps] / 1e3),
+            "wake_late_us": stats(self.late_ns[:steps] / 1e3),
+            "missed_deadlines": self.missed,
+            "missed_pct": 100.0 * self.missed / max(steps, 1),
+            "reanchors": self.reanchors,
+            "datagram_to_torque_us": stats(self.latencies_us),
+            "datagrams": dict(self.receiver.counts),
+            "bad_datagrams": self.receiver.bad,
+            "safe_holds": self.holds,
+            "range_exits": self.range_exits,
+            "nonfinite_replaced": self.nonfinite,
+            "kernel_timestamps": self.receiver.kernel_stamps,
+        }
 
 
 def _wait_until(deadline_ns: int, spin_ns: int):
@@ -264,26 +311,67 @@ def _realtime() -> str:
 
 def add_arguments(p):
     """`finger-rl serve`'s arguments (its parser is built by finger_rl.cli)."""
-    p.add_argument("source", nargs="?", default=None, metavar="RUN_DIR|CHECKPOINT", help="a run directory (its best policy) or a .pt file")
+    p.add_argument(
+        "source",
+        nargs="?",
+        default=None,
+        metavar="RUN_DIR|CHECKPOINT",
+        help="a run directory (its best policy) or a .pt file",
+    )
     p.add_argument("--pretrained", action="store_true", help="serve the policy shipped with finger_rl")
-    p.add_argument("--controller", choices=("computed-torque",), default=None, help="serve the model-based reference instead of a policy")
-    p.add_argument("--udp-port", type=_port, required=True, help="UDP port on 127.0.0.1 for the selector datagrams")
+    p.add_argument(
+        "--controller",
+        choices=("computed-torque",),
+        default=None,
+        help="serve the model-based reference instead of a policy",
+    )
+    p.add_argument(
+        "--udp-port", type=_port, required=True, help="UDP port on 127.0.0.1 for the selector datagrams"
+    )
     p.add_argument("--seconds", type=_positive, default=None, help="run this long (default: until Ctrl-C)")
     p.add_argument("--log", type=Path, required=True, help="CSV file: one row per control step")
     p.add_argument("--scale", type=float, default=1.0, help="finger scale (default 1)")
-    p.add_argument("--selector", default="sinusoidal", help="the selector before the first datagram: a name or w_s,w_l (default sinusoidal)")
-    p.add_argument("--timeout-ms", type=_positive, default=TIMEOUT_S * 1e3, help=f"no good datagram for this long -> safe hold (default {TIMEOUT_S * 1e3:g})")
-    p.add_argument("--max-age-ms", type=_nonnegative, default=100.0, help="LibEMG datagrams time-stamped longer ago are stale (default 100; 0: no age test)")
-    p.add_argument("--backend", choices=("auto", "c", "onnx", "torch"), default="auto", help="policy path (default auto: C via ctypes, else ONNX Runtime, else torch)")
-    p.add_argument("--no-realtime", dest="realtime", action="store_false",
-                   help="do not ask for SCHED_FIFO (by default the loop asks, and runs without it where refused)")
-    p.add_argument("--spin-us", type=_nonnegative, default=SPIN_NS / 1e3,
-                   help=f"busy-wait this long before each deadline, sleep before (default {SPIN_NS / 1e3:g}; 1000: never sleep, a whole core)")
+    p.add_argument(
+        "--selector",
+        default="sinusoidal",
+        help="the selector before the first datagram: a name or w_s,w_l (default sinusoidal)",
+    )
+    p.add_argument(
+        "--timeout-ms",
+        type=_positive,
+        default=TIMEOUT_S * 1e3,
+        help=f"no good datagram for this long -> safe hold (default {TIMEOUT_S * 1e3:g})",
+    )
+    p.add_argument(
+        "--max-age-ms",
+        type=_nonnegative,
+        default=100.0,
+        help="LibEMG datagrams time-stamped longer ago are stale (default 100; 0: no age test)",
+    )
+    p.add_argument(
+        "--backend",
+        choices=("auto", "c", "onnx", "torch"),
+        default="auto",
+        help="policy path (default auto: C via ctypes, else ONNX Runtime, else torch)",
+    )
+    p.add_argument(
+        "--no-realtime",
+        dest="realtime",
+        action="store_false",
+        help="do not ask for SCHED_FIFO (by default the loop asks, and runs without it where refused)",
+    )
+    p.add_argument(
+        "--spin-us",
+        type=_nonnegative,
+        default=SPIN_NS / 1e3,
+        help=f"busy-wait this long before each deadline, sleep before (default {SPIN_NS / 1e3:g}; 1000: never sleep, a whole core)",
+    )
     p.add_argument("--quiet", action="store_true", help="no status line")
 
 
 def _checked(kind, ok, what):
     """An argparse type: text -> kind(text) where ok(value), else a one-line usage error."""
+
     def parse(text):
         import argparse
 
@@ -313,13 +401,17 @@ def run(args) -> int:
 
     given = [x for x in (args.source, args.pretrained or None, args.controller) if x is not None]
     if len(given) != 1:
-        raise ConfigError("give exactly one of RUN_DIR|CHECKPOINT, --pretrained or --controller computed-torque")
+        raise ConfigError(
+            "give exactly one of RUN_DIR|CHECKPOINT, --pretrained or --controller computed-torque"
+        )
     scale = fg.validate_scale(args.scale)
     selector = tuple(float(w) for w in tr.parse_selector(args.selector))
     if args.controller:
         control = ReferenceControl(selector, scale)
     else:
-        backend, policy, note = backends.make_backend("pretrained" if args.pretrained else args.source, args.backend)
+        backend, policy, note = backends.make_backend(
+            "pretrained" if args.pretrained else args.source, args.backend
+        )
         own_inputs = policy.input_names is not None  # a generalist, which builds its network input each step
         control = generalist_control(backend, policy, scale) if own_inputs else PolicyControl(backend, scale)
         if note:
@@ -328,9 +420,18 @@ def run(args) -> int:
     log = servelog.LogWriter(args.log)
     _tighten_timer_slack()
     rt = _realtime() if args.realtime else "off"
-    loop = ServeLoop(control, receiver, log, ServeOptions(args.seconds, scale, selector, args.timeout_ms / 1e3, not args.quiet,
-                                                          int(args.spin_us * 1e3)))
-    print(f"serving {control.name} at 1 kHz on udp://127.0.0.1:{args.udp_port} (realtime {rt}); log {args.log}", flush=True)
+    loop = ServeLoop(
+        control,
+        receiver,
+        log,
+        ServeOptions(
+            args.seconds, scale, selector, args.timeout_ms / 1e3, not args.quiet, int(args.spin_us * 1e3)
+        ),
+    )
+    print(
+        f"serving {control.name} at 1 kHz on udp://127.0.0.1:{args.udp_port} (realtime {rt}); log {args.log}",
+        flush=True,
+    )
     try:
         summary = loop.run()
     finally:
@@ -344,14 +445,22 @@ def run(args) -> int:
 
 def report(s: dict) -> str:
     """The summary in a few lines."""
-    def fmt(d):
-        return "n/a" if not d else f"p50 {d['p50']:.0f} us, p99 {d['p99']:.0f} us, max {d['max']:.0f} us (n {d['n']})"
 
-    return "\n".join([
-        f"{s['steps']} steps ({s['stopped_by']}), {s['controller']}",
-        f"period: {fmt(s['period_us'])}; missed deadlines {s['missed_deadlines']} ({s['missed_pct']:.3f} %)",
-        f"datagram to torque: {fmt(s['datagram_to_torque_us'])}",
-        f"datagrams: {s['datagrams']['good']} good, {s['bad_datagrams']} bad "
-        + str({k: n for k, n in s['datagrams'].items() if k != 'good' and n}),
-        f"safe holds {s['safe_holds']}, range exits {s['range_exits']}, non-finite torques replaced {s['nonfinite_replaced']}",
-        f"wrote {s['log']}"])
+    def fmt(d):
+        return (
+            "n/a"
+            if not d
+            else f"p50 {d['p50']:.0f} us, p99 {d['p99']:.0f} us, max {d['max']:.0f} us (n {d['n']})"
+        )
+
+    return "\n".join(
+        [
+            f"{s['steps']} steps ({s['stopped_by']}), {s['controller']}",
+            f"period: {fmt(s['period_us'])}; missed deadlines {s['missed_deadlines']} ({s['missed_pct']:.3f} %)",
+            f"datagram to torque: {fmt(s['datagram_to_torque_us'])}",
+            f"datagrams: {s['datagrams']['good']} good, {s['bad_datagrams']} bad "
+            + str({k: n for k, n in s["datagrams"].items() if k != "good" and n}),
+            f"safe holds {s['safe_holds']}, range exits {s['range_exits']}, non-finite torques replaced {s['nonfinite_replaced']}",
+            f"wrote {s['log']}",
+        ]
+    )

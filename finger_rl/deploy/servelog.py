@@ -19,13 +19,46 @@ from pathlib import Path
 
 import numpy as np
 
-COLUMNS = ("t", "wall_s", "cycle", "t_cycle", "mode", "w_s", "w_l", "theta1", "theta2", "theta3",
-           "theta_dot1", "theta_dot2", "theta_dot3", "tau1", "tau2", "tau3", "tip_x", "tip_y", "target_x", "target_y",
-           "error_mm", "period_us", "work_us", "datagram_latency_us", "bad_datagrams")
+COLUMNS = (
+    "t",
+    "wall_s",
+    "cycle",
+    "t_cycle",
+    "mode",
+    "w_s",
+    "w_l",
+    "theta1",
+    "theta2",
+    "theta3",
+    "theta_dot1",
+    "theta_dot2",
+    "theta_dot3",
+    "tau1",
+    "tau2",
+    "tau3",
+    "tip_x",
+    "tip_y",
+    "target_x",
+    "target_y",
+    "error_mm",
+    "period_us",
+    "work_us",
+    "datagram_latency_us",
+    "bad_datagrams",
+)
 FLUSH_ROWS = 500
 # one row, preformatted: %-formatting a tuple is the cheapest per-step write in Python
-_ROW = ",".join(["%.3f", "%.6f", "%d", "%.3f", "%s"] + ["%.6f"] * 2 + ["%.9g"] * 6 + ["%.9g"] * 3 + ["%.9g"] * 4
-                + ["%.4f", "%.1f", "%.1f", "%s", "%d"]) + "\n"
+_ROW = (
+    ",".join(
+        ["%.3f", "%.6f", "%d", "%.3f", "%s"]
+        + ["%.6f"] * 2
+        + ["%.9g"] * 6
+        + ["%.9g"] * 3
+        + ["%.9g"] * 4
+        + ["%.4f", "%.1f", "%.1f", "%s", "%d"]
+    )
+    + "\n"
+)
 
 
 class LogWriter:
@@ -55,7 +88,7 @@ class LogWriter:
         while (data := self.queue.get()) is not None:
             view = memoryview(data)
             while view:
-                view = view[os.write(self.fd, view):]
+                view = view[os.write(self.fd, view) :]
 
     def write(self, values: tuple):
         self.chunk.append(_ROW % values)
@@ -84,7 +117,9 @@ def read_log(path) -> dict:
             reader = csv.DictReader(fh)
             missing = [c for c in COLUMNS if c not in (reader.fieldnames or [])]
             if missing:
-                raise FingerRLError(f"{path} is not a finger-rl serve log (no columns {', '.join(missing[:4])})")
+                raise FingerRLError(
+                    f"{path} is not a finger-rl serve log (no columns {', '.join(missing[:4])})"
+                )
             rows = list(reader)
     except OSError as exc:
         raise FingerRLError(f"cannot read {path}: {exc.strerror or exc}") from None
@@ -107,19 +142,33 @@ def cycle_rollout(log: dict, cycle=None, scale: float = 1.0) -> dict:
     cycles = log["cycle"].astype(int)
     numbers, counts = np.unique(cycles, return_counts=True)
     if cycle is None:
-        moving = [n for n, c in zip(numbers, counts) if np.count_nonzero((cycles == n) & (log["mode"] != "hold")) >= tr.EPISODE_STEPS]
+        moving = [
+            n
+            for n, c in zip(numbers, counts)
+            if np.count_nonzero((cycles == n) & (log["mode"] != "hold")) >= tr.EPISODE_STEPS
+        ]
         cycle = moving[-1] if moving else int(numbers[np.argmax(counts)])
     rows = (cycles == cycle) & (log["mode"] != "hold")  # the motion; a safe hold pauses the cycle's clock
     if not rows.any():
-        raise FingerRLError(f"the log has no motion in cycle {cycle} (cycles {numbers.min()}-{numbers.max()})")
+        raise FingerRLError(
+            f"the log has no motion in cycle {cycle} (cycles {numbers.min()}-{numbers.max()})"
+        )
     q = np.stack([log[f"theta{i}"][rows] for i in (1, 2, 3)], axis=1)[: tr.EPISODE_STEPS]
     tip = np.stack([log["tip_x"][rows], log["tip_y"][rows]], axis=1)[: tr.EPISODE_STEPS]
     last = np.flatnonzero(rows)[min(rows.sum(), tr.EPISODE_STEPS) - 1]
     ws = float(np.clip(log["w_s"][last], 0.0, 1.0))
     selector = tr.selector_weights((ws, 1.0 - ws))  # the log's 6 decimals, back on the simplex exactly
     finger = fg.paper_finger(scale)
-    return {"q": q, "fingertip": tip, "steps": len(q), "selector": selector, "scale": float(scale),
-            "lengths": finger.lengths, "failure": len(q) < tr.EPISODE_STEPS, "cycle": int(cycle)}
+    return {
+        "q": q,
+        "fingertip": tip,
+        "steps": len(q),
+        "selector": selector,
+        "scale": float(scale),
+        "lengths": finger.lengths,
+        "failure": len(q) < tr.EPISODE_STEPS,
+        "cycle": int(cycle),
+    }
 
 
 def write_log_replay(log_path, out_path, cycle=None, scale: float = 1.0) -> Path:
@@ -129,15 +178,23 @@ def write_log_replay(log_path, out_path, cycle=None, scale: float = 1.0) -> Path
 
     ro = cycle_rollout(read_log(log_path), cycle, scale)
     weights = tuple(float(w) for w in ro["selector"])
-    page = replay.replay_html({(weights, ro["scale"]): ro}, [weights], [ro["scale"]],
-                              title=f"finger-rl serve log {Path(log_path).name}, cycle {ro['cycle']}")
+    page = replay.replay_html(
+        {(weights, ro["scale"]): ro},
+        [weights],
+        [ro["scale"]],
+        title=f"finger-rl serve log {Path(log_path).name}, cycle {ro['cycle']}",
+    )
     return atomic_write_text(out_path, page)
 
 
 def add_replay_arguments(parser):
     """`finger-rl replay --log FILE.csv [--cycle N]` (instead of a policy)."""
-    parser.add_argument("--log", type=Path, default=None, help="replay a `finger-rl serve` CSV log instead of a policy")
-    parser.add_argument("--cycle", type=int, default=None, help="with --log: which 1 s cycle (default the last complete one)")
+    parser.add_argument(
+        "--log", type=Path, default=None, help="replay a `finger-rl serve` CSV log instead of a policy"
+    )
+    parser.add_argument(
+        "--cycle", type=int, default=None, help="with --log: which 1 s cycle (default the last complete one)"
+    )
 
 
 def replay_log(args) -> int:

@@ -44,7 +44,9 @@ class PolicyControl:
         if self.obs.size > 9:
             from finger_rl.errors import ConfigError
 
-            raise ConfigError(f"serve feeds the selector, angles, velocities and scale; this policy observes {self.obs.size} inputs")
+            raise ConfigError(
+                f"serve feeds the selector, angles, velocities and scale; this policy observes {self.obs.size} inputs"
+            )
         if self.obs.size == 9:
             self.obs[8] = scale
 
@@ -73,7 +75,9 @@ class GeneralistControl(PolicyControl):
         self.name = f"generalist via {backend.name}"
         self.policy = policy
         policy.actor = _BackendActor(backend)  # the policy's own input building, the backend's arithmetic
-        policy.base = "none"  # the backend's torque already holds a residual generalist's base (deploy.residual)
+        policy.base = (
+            "none"  # the backend's torque already holds a residual generalist's base (deploy.residual)
+        )
         policy.reset(scale=self.scale)
         self.observation = np.zeros(8)
 

@@ -100,13 +100,22 @@ def _template(digit) -> fg.Finger:
     names = SEGMENT_NAMES.get(digit, fg.PHALANX_NAMES)
     breadth = BREADTH_RATIOS[digit]
     phalanges, rows = [], []
-    for name, ratio, index_phalanx, row in zip(names, BUCHHOLZ_RATIOS[digit], fg.PAPER_FINGER.phalanges, fg.TABLE1):
+    for name, ratio, index_phalanx, row in zip(
+        names, BUCHHOLZ_RATIOS[digit], fg.PAPER_FINGER.phalanges, fg.TABLE1
+    ):
         length = ratio * HAND_LENGTH
         p = fg.Phalanx(name, length, *(breadth * a for a in index_phalanx.dimensions[1:]))
         mine, index = p.analytic_mass_properties(), index_phalanx.analytic_mass_properties()
         phalanges.append(p)
-        rows.append(fg.Table1Row(name, length, row.lc * mine.com[0] / index.com[0], row.mass * mine.mass / index.mass,
-                                 row.izz * mine.inertia[2, 2] / index.inertia[2, 2]))
+        rows.append(
+            fg.Table1Row(
+                name,
+                length,
+                row.lc * mine.com[0] / index.com[0],
+                row.mass * mine.mass / index.mass,
+                row.izz * mine.inertia[2, 2] / index.inertia[2, 2],
+            )
+        )
     return fg.Finger(phalanges=tuple(phalanges), name=digit, default_inertia="paper", reference=tuple(rows))
 
 
@@ -190,8 +199,11 @@ class Hand:
     def lengths(self, name) -> np.ndarray:
         return self.digit(name).lengths
 
-    def at_scales(self, scale=None, finger_scales=None) -> "Hand":
-        return Hand(self.scale if scale is None else scale, self.finger_scales if finger_scales is None else finger_scales)
+    def at_scales(self, scale=None, finger_scales=None) -> Hand:
+        return Hand(
+            self.scale if scale is None else scale,
+            self.finger_scales if finger_scales is None else finger_scales,
+        )
 
 
 def palm_dimensions(scale=1.0):

@@ -33,7 +33,9 @@ def _finger_scale(text):
 
     digit, sep, value = text.partition("=")
     if not sep or digit not in an.DIGITS:
-        raise argparse.ArgumentTypeError(f"expected DIGIT=SCALE with DIGIT one of {', '.join(an.DIGITS)}, got {text!r}")
+        raise argparse.ArgumentTypeError(
+            f"expected DIGIT=SCALE with DIGIT one of {', '.join(an.DIGITS)}, got {text!r}"
+        )
     try:
         return digit, fg.validate_scale(float(value))
     except (ValueError, FingerRLError) as exc:
@@ -50,7 +52,9 @@ def _finger_selector(text):
 
     digit, sep, value = text.partition("=")
     if not sep or digit not in an.DIGITS:
-        raise argparse.ArgumentTypeError(f"expected DIGIT=SELECTOR with DIGIT one of {', '.join(an.DIGITS)}, got {text!r}")
+        raise argparse.ArgumentTypeError(
+            f"expected DIGIT=SELECTOR with DIGIT one of {', '.join(an.DIGITS)}, got {text!r}"
+        )
     try:
         return digit, arg.selector(value)
     except argparse.ArgumentTypeError as exc:
@@ -70,18 +74,40 @@ def _hand_selectors(args) -> list:
 
 def extend(subparsers):
     """Add `--hand` (and the hand's options) to the subcommands that exist."""
-    hooks = {"urdf": cmd_urdf, "evaluate": cmd_evaluate, "replay": cmd_replay, "figures": cmd_figures, "train": cmd_train}
+    hooks = {
+        "urdf": cmd_urdf,
+        "evaluate": cmd_evaluate,
+        "replay": cmd_replay,
+        "figures": cmd_figures,
+        "train": cmd_train,
+    }
     for name, hand_cmd in hooks.items():
         p = subparsers.choices.get(name)
         if p is None:
             continue
-        p.add_argument("--hand", action="store_true", help="the whole hand (five digits) instead of the finger; see README 'The whole hand'")
+        p.add_argument(
+            "--hand",
+            action="store_true",
+            help="the whole hand (five digits) instead of the finger; see README 'The whole hand'",
+        )
         if name in ("evaluate", "replay"):
-            p.add_argument("--finger-selector", type=_finger_selector, action="append", default=None, metavar="DIGIT=SEL",
-                           help="with --hand: one digit's selector (a name, w_s,w_l, a stream or a CSV path), repeatable")
+            p.add_argument(
+                "--finger-selector",
+                type=_finger_selector,
+                action="append",
+                default=None,
+                metavar="DIGIT=SEL",
+                help="with --hand: one digit's selector (a name, w_s,w_l, a stream or a CSV path), repeatable",
+            )
         if name != "train":
-            p.add_argument("--finger-scale", type=_finger_scale, action="append", default=None, metavar="DIGIT=S",
-                           help="with --hand: one digit's scale (thumb, index, middle, ring, little), repeatable")
+            p.add_argument(
+                "--finger-scale",
+                type=_finger_scale,
+                action="append",
+                default=None,
+                metavar="DIGIT=S",
+                help="with --hand: one digit's scale (thumb, index, middle, ring, little), repeatable",
+            )
         if name == "evaluate":
             p.add_argument("--controller", default=None, help=CONTROLLER_HELP)
         p.set_defaults(func=_dispatch(p.get_default("func"), hand_cmd, name))
@@ -95,7 +121,9 @@ def _dispatch(finger_cmd, hand_cmd, name):
             if getattr(args, option, None):
                 raise ConfigError(f"--{option.replace('_', '-')} needs --hand (finger-rl {name} --hand ...)")
         if name == "evaluate" and args.controller is not None:
-            raise ConfigError("--controller needs --hand here; the finger's evaluate takes RUN_DIR|CHECKPOINT or --pretrained")
+            raise ConfigError(
+                "--controller needs --hand here; the finger's evaluate takes RUN_DIR|CHECKPOINT or --pretrained"
+            )
         return finger_cmd(args)
 
     return run
@@ -122,10 +150,19 @@ def cmd_urdf(args):
 
 def _controller(args):
     """(policy, label, name) from --controller, a positional source or --pretrained."""
-    given = [x for x in (getattr(args, "controller", None), getattr(args, "source", None), "learned" if getattr(args, "pretrained", False) else None)
-             if x is not None]
+    given = [
+        x
+        for x in (
+            getattr(args, "controller", None),
+            getattr(args, "source", None),
+            "learned" if getattr(args, "pretrained", False) else None,
+        )
+        if x is not None
+    ]
     if len(given) != 1:
-        raise ConfigError("with --hand give exactly one of --controller computed-torque|learned|PATH, a hand policy PATH or --pretrained")
+        raise ConfigError(
+            "with --hand give exactly one of --controller computed-torque|learned|PATH, a hand policy PATH or --pretrained"
+        )
     choice = str(given[0])
     if choice == "computed-torque":
         from finger_rl.hand.controllers import HandComputedTorqueController
@@ -146,8 +183,12 @@ def _rows(policy, args):
 
     cases = [(name, sel, s) for s in args.scale for name, sel in _hand_selectors(args)]
     fingers = _finger_scales(args)
-    if hasattr(policy, "act"):  # the learned policy: every episode one hand of a vector env, one call per step for all
-        ros = he.batched_rollouts(policy.act, [an.Hand(s, fingers) for _, _, s in cases], [sel for _, sel, _ in cases])
+    if hasattr(
+        policy, "act"
+    ):  # the learned policy: every episode one hand of a vector env, one call per step for all
+        ros = he.batched_rollouts(
+            policy.act, [an.Hand(s, fingers) for _, _, s in cases], [sel for _, sel, _ in cases]
+        )
     else:  # the computed-torque controller keeps each episode's state: one episode at a time
         ros = [he.rollout(policy, sel, s, fingers) for _, sel, s in cases]
     return [(_name(name), s, he.metrics(ro)) for (name, _, s), ro in zip(cases, ros)]
@@ -170,19 +211,29 @@ def cmd_evaluate(args):
     out = check_writable_dir(args.out if args.out is not None else Path("results") / f"hand-{name}")
     rows = _rows(policy, args)
     completed = [m for _, _, m in rows if m["completed"]]
-    worst_long = max((m["digits"][d]["mean_mm"] for m in completed for d in an.LONG_FINGERS), default=math.nan)
+    worst_long = max(
+        (m["digits"][d]["mean_mm"] for m in completed for d in an.LONG_FINGERS), default=math.nan
+    )
     worst_thumb = max((m["digits"]["thumb"]["mean_mm"] for m in completed), default=math.nan)
-    results = {"controller": label, "finger_scales": _finger_scales(args),
-               "finger_selectors": {d: _name(sel) for d, sel in getattr(args, "finger_selector", None) or []}, "completed": len(completed), "episodes": len(rows),
-               "worst_long_finger_mm": worst_long, "worst_thumb_mm": worst_thumb,
-               "rollouts": [{"selector": sel, "scale": s, **m} for sel, s, m in rows]}
+    results = {
+        "controller": label,
+        "finger_scales": _finger_scales(args),
+        "finger_selectors": {d: _name(sel) for d, sel in getattr(args, "finger_selector", None) or []},
+        "completed": len(completed),
+        "episodes": len(rows),
+        "worst_long_finger_mm": worst_long,
+        "worst_thumb_mm": worst_thumb,
+        "rollouts": [{"selector": sel, "scale": s, **m} for sel, s, m in rows],
+    }
     path = atomic_write_text(out / "hand_results.json", json.dumps(results, indent=2) + "\n")
     if args.json:
         print(json.dumps(results, indent=2))
     else:
         print(f"{label}: mean waypoint error (mm) per digit")
         print(he.table(rows))
-        print(f"completed {len(completed)}/{len(rows)}; worst long finger {worst_long:.3f} mm, thumb {worst_thumb:.3f} mm")
+        print(
+            f"completed {len(completed)}/{len(rows)}; worst long finger {worst_long:.3f} mm, thumb {worst_thumb:.3f} mm"
+        )
         print(f"wrote {path}")
     return 0
 
@@ -191,10 +242,20 @@ def cmd_replay(args):
     from finger_rl.hand import replay as hand_replay
 
     policy, label, _ = _controller(args)
-    selectors = [sel for _, sel in _hand_selectors(args)] if getattr(args, "finger_selector", None) else args.selector
-    path = hand_replay.write_replay(policy, args.out, selectors=selectors, scales=args.scale,
-                                    finger_scales=_finger_scales(args), title=f"finger_rl hand replay: {label}")
-    print(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB): {len(selectors)} selector(s) x {len(args.scale)} scale(s)")
+    selectors = (
+        [sel for _, sel in _hand_selectors(args)] if getattr(args, "finger_selector", None) else args.selector
+    )
+    path = hand_replay.write_replay(
+        policy,
+        args.out,
+        selectors=selectors,
+        scales=args.scale,
+        finger_scales=_finger_scales(args),
+        title=f"finger_rl hand replay: {label}",
+    )
+    print(
+        f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB): {len(selectors)} selector(s) x {len(args.scale)} scale(s)"
+    )
     return 0
 
 

@@ -72,8 +72,18 @@ class HandComputedTorqueController:
     follows the env's reset. For N hands pass `hands` (a list of anthropometry.Hand) and a
     selector per hand, or use reset_batch."""
 
-    def __init__(self, selector="sinusoidal", scale=1.0, finger_scales=None, inertia=None, omega_n: float = 150.0,
-                 margin=DEFAULT_MARGIN, beta: float = 2000.0, torque_limit: float = TORQUE_SCALE, hands=None):
+    def __init__(
+        self,
+        selector="sinusoidal",
+        scale=1.0,
+        finger_scales=None,
+        inertia=None,
+        omega_n: float = 150.0,
+        margin=DEFAULT_MARGIN,
+        beta: float = 2000.0,
+        torque_limit: float = TORQUE_SCALE,
+        hands=None,
+    ):
         self.inertia = inertia
         self.kp, self.kd = omega_n**2, 2.0 * omega_n
         self.margin, self.beta = margin, beta
@@ -99,7 +109,11 @@ class HandComputedTorqueController:
     def reset(self, selector=None, scale=None, finger_scales=None):
         if scale is not None or finger_scales is not None:
             hand = self.dynamics.hand
-            self.dynamics.set_hand(hand.at_scales(scale, finger_scales if finger_scales is not None else ({} if scale is not None else None)))
+            self.dynamics.set_hand(
+                hand.at_scales(
+                    scale, finger_scales if finger_scales is not None else ({} if scale is not None else None)
+                )
+            )
         if selector is not None:
             self._set_selectors(task.selector_table(selector))
 
@@ -123,11 +137,13 @@ class HandComputedTorqueController:
         push = d.rnea(q, zero, a_ref) - d.rnea(q, zero, zero)  # D a_ref
         limit = self.limit
         with np.errstate(divide="ignore", invalid="ignore"):
-            room = np.where(push > 0, (limit - bias) / push, np.where(push < 0, (-limit - bias) / push, np.inf))
+            room = np.where(
+                push > 0, (limit - bias) / push, np.where(push < 0, (-limit - bias) / push, np.inf)
+            )
         return np.clip(bias + _digit_alpha(room) * push, -limit, limit)
 
     def __call__(self, obs):
         obs = np.asarray(obs, float)
         k = np.rint(obs[..., 0] / tr.CONTROL_DT).astype(int)
-        q, v = obs[..., 11:11 + an.NQ], obs[..., 11 + an.NQ:]
+        q, v = obs[..., 11 : 11 + an.NQ], obs[..., 11 + an.NQ :]
         return self.torque(q, v, k) / TORQUE_SCALE

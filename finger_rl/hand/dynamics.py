@@ -40,7 +40,9 @@ class HandIntegratorError(FingerRLError, ValueError):
 def _rk4_substeps(integrator) -> int:
     method, substeps = dy.parse_integrator(integrator)
     if method != "rk4":
-        raise HandIntegratorError(f"the hand integrates with classical RK4 only ('rk4-N', default {dy.DEFAULT_INTEGRATOR}), got {integrator!r}")
+        raise HandIntegratorError(
+            f"the hand integrates with classical RK4 only ('rk4-N', default {dy.DEFAULT_INTEGRATOR}), got {integrator!r}"
+        )
     return substeps
 
 
@@ -54,7 +56,9 @@ def unit_model(inertia: str = "paper"):
 
 
 _THUMB, _LONG = an.DOF_SLICES["thumb"], slice(an.DOF_SLICES["index"].start, an.NQ)
-assert _THUMB == slice(0, 4) and all(an.DOF_SLICES[d] == slice(4 + 3 * i, 7 + 3 * i) for i, d in enumerate(an.LONG_FINGERS))
+assert _THUMB == slice(0, 4) and all(
+    an.DOF_SLICES[d] == slice(4 + 3 * i, 7 + 3 * i) for i, d in enumerate(an.LONG_FINGERS)
+)
 
 
 def fingertips(q, bases, lengths):
@@ -103,8 +107,16 @@ class _HandDynamicsBase:
         """hands: an.Hand or a list of them. Sets the per-joint scales, bases and lengths."""
         hands = [hands] if isinstance(hands, an.Hand) else list(hands)
         self.hands = hands
-        joint_scales = np.array([[h.finger_scales[d] for d in an.DIGITS for _ in range(an.DOF_SLICES[d].stop - an.DOF_SLICES[d].start)]
-                                 for h in hands])
+        joint_scales = np.array(
+            [
+                [
+                    h.finger_scales[d]
+                    for d in an.DIGITS
+                    for _ in range(an.DOF_SLICES[d].stop - an.DOF_SLICES[d].start)
+                ]
+                for h in hands
+            ]
+        )
         self.bases = np.array([[h.base(d) for d in an.DIGITS] for h in hands])
         self.lengths = np.array([[h.lengths(d) for d in an.DIGITS] for h in hands])
         if self._single:
@@ -122,13 +134,21 @@ class _HandDynamicsBase:
     def aba(self, q, v, tau):
         """Forward dynamics of every joint, hand order, at the digits' scales."""
         k = self._k
-        qp, vp, tp = self._to_pin(np.asarray(q, float)), self._to_pin(np.asarray(v, float)), self._to_pin(np.asarray(tau, float))
+        qp, vp, tp = (
+            self._to_pin(np.asarray(q, float)),
+            self._to_pin(np.asarray(v, float)),
+            self._to_pin(np.asarray(tau, float)),
+        )
         return (self._unit_aba(qp, k.sqrt_s * vp, tp * k.inv_s4) * k.inv_s)[..., self.perm]
 
     def rnea(self, q, v, a):
         """Inverse dynamics tau = D a + C v + g, hand order, at the digits' scales."""
         k = self._k
-        qp, vp, ap = self._to_pin(np.asarray(q, float)), self._to_pin(np.asarray(v, float)), self._to_pin(np.asarray(a, float))
+        qp, vp, ap = (
+            self._to_pin(np.asarray(q, float)),
+            self._to_pin(np.asarray(v, float)),
+            self._to_pin(np.asarray(a, float)),
+        )
         return (self._unit_rnea(qp, k.sqrt_s * vp, k.s * ap) * k.s4)[..., self.perm]
 
     def bias(self, q, v):
@@ -162,7 +182,9 @@ class HandDynamics(_HandDynamicsBase):
 
     _single = True
 
-    def __init__(self, hand: an.Hand | None = None, inertia: str | None = None, integrator: str = dy.DEFAULT_INTEGRATOR):
+    def __init__(
+        self, hand: an.Hand | None = None, inertia: str | None = None, integrator: str = dy.DEFAULT_INTEGRATOR
+    ):
         super().__init__(inertia, integrator)
         self.data = self.model.createData()
         self.set_hand(an.Hand() if hand is None else hand)
@@ -194,7 +216,13 @@ class BatchedHandDynamics(_HandDynamicsBase):
 
     _single = False
 
-    def __init__(self, hands, inertia: str | None = None, integrator: str = dy.DEFAULT_INTEGRATOR, threads: int | None = None):
+    def __init__(
+        self,
+        hands,
+        inertia: str | None = None,
+        integrator: str = dy.DEFAULT_INTEGRATOR,
+        threads: int | None = None,
+    ):
         super().__init__(inertia, integrator)
         self.n = len(hands)
         self.threads = 1 if threads is None else int(threads)
@@ -207,7 +235,11 @@ class BatchedHandDynamics(_HandDynamicsBase):
         self._set_hands(hands)
 
     def _unit_aba(self, q, v, tau):
-        return pin.abaInParallel(self.threads, self.pool, np.asfortranarray(q.T), np.asfortranarray(v.T), np.asfortranarray(tau.T)).T
+        return pin.abaInParallel(
+            self.threads, self.pool, np.asfortranarray(q.T), np.asfortranarray(v.T), np.asfortranarray(tau.T)
+        ).T
 
     def _unit_rnea(self, q, v, a):
-        return pin.rneaInParallel(self.threads, self.pool, np.asfortranarray(q.T), np.asfortranarray(v.T), np.asfortranarray(a.T)).T
+        return pin.rneaInParallel(
+            self.threads, self.pool, np.asfortranarray(q.T), np.asfortranarray(v.T), np.asfortranarray(a.T)
+        ).T

@@ -69,11 +69,20 @@ def _terms(q, k, targets, dynamics):
     """The step's outcome from the new angles q (..., 16) after step k (1-based, (...,)):
     fingertips, targets, per-digit errors, rewards, failures."""
     tips = dynamics.fingertips(q)
-    target = targets[np.arange(len(targets)), k - 1] if targets.ndim == 4 else targets[k - 1]  # (N, 1000, 5, 3) or (1000, 5, 3)
+    target = (
+        targets[np.arange(len(targets)), k - 1] if targets.ndim == 4 else targets[k - 1]
+    )  # (N, 1000, 5, 3) or (1000, 5, 3)
     diff = target - tips
     errors = np.sqrt((diff * diff).sum(-1))
     rewards, failed, excess = task.digit_rewards(errors, task.range_excess(q))
-    return {"fingertips": tips, "targets": target, "errors": errors, "rewards": rewards, "failed_digits": failed, "range_excess": excess}
+    return {
+        "fingertips": tips,
+        "targets": target,
+        "errors": errors,
+        "rewards": rewards,
+        "failed_digits": failed,
+        "range_excess": excess,
+    }
 
 
 class HandTrajectoryEnv(gym.Env):
@@ -152,7 +161,14 @@ class HandTrajectoryEnv(gym.Env):
 
     metadata = {"render_modes": []}
 
-    def __init__(self, selector="sinusoidal", scale=1.0, finger_scales=None, inertia=None, integrator=dy.DEFAULT_INTEGRATOR):
+    def __init__(
+        self,
+        selector="sinusoidal",
+        scale=1.0,
+        finger_scales=None,
+        inertia=None,
+        integrator=dy.DEFAULT_INTEGRATOR,
+    ):
         self.dynamics = HandDynamics(an.Hand(scale, finger_scales), inertia, integrator)
         self.action_space = spaces.Box(-1.0, 1.0, (an.NQ,), dtype=np.float32)
         self.observation_space = _observation_space()
@@ -184,7 +200,11 @@ class HandTrajectoryEnv(gym.Env):
 
     def set_state(self, q, v):
         q, v = np.asarray(q, float), np.asarray(v, float)
-        if q.shape != (an.NQ,) or v.shape != (an.NQ,) or not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
+        if (
+            q.shape != (an.NQ,)
+            or v.shape != (an.NQ,)
+            or not (np.all(np.isfinite(q)) and np.all(np.isfinite(v)))
+        ):
             raise FingerRLError(f"set_state needs finite q and v of shape ({an.NQ},)")
         self._q, self._v = q.copy(), v.copy()
 
@@ -198,7 +218,11 @@ class HandTrajectoryEnv(gym.Env):
         options = _check_options(options)
         if "scale" in options or "finger_scales" in options:
             hand = self.hand
-            self.dynamics.set_hand(hand.at_scales(options.get("scale"), options.get("finger_scales", {} if "scale" in options else None)))
+            self.dynamics.set_hand(
+                hand.at_scales(
+                    options.get("scale"), options.get("finger_scales", {} if "scale" in options else None)
+                )
+            )
         if "selector" in options:
             self._selectors = task.selector_table(options["selector"])
         if options:
@@ -215,12 +239,22 @@ class HandTrajectoryEnv(gym.Env):
         info = _terms(self._q, self._k, self._targets, self.dynamics)
         failure = bool(info["failed_digits"].any())
         info.update(time=self._k * tr.CONTROL_DT, torque=tau, failure=failure)
-        return self._obs(), float(info["rewards"].sum()), failure, self._k >= tr.EPISODE_STEPS and not failure, info
+        return (
+            self._obs(),
+            float(info["rewards"].sum()),
+            failure,
+            self._k >= tr.EPISODE_STEPS and not failure,
+            info,
+        )
 
 
 def _per_env(value, n, what):
     """One value for every env or a list of n values."""
-    if isinstance(value, (list, tuple)) and len(value) == n and not (what == "selector" and n == 2 and all(isinstance(x, (int, float)) for x in value)):
+    if (
+        isinstance(value, (list, tuple))
+        and len(value) == n
+        and not (what == "selector" and n == 2 and all(isinstance(x, (int, float)) for x in value))
+    ):
         return list(value)
     return [value] * n
 
@@ -237,17 +271,33 @@ class HandTrajectoryVectorEnv(VectorEnv):
 
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP}
 
-    def __init__(self, num_envs=1, selectors="sinusoidal", scales=1.0, finger_scales=None, inertia=None,
-                 integrator=dy.DEFAULT_INTEGRATOR, autoreset_mode=AutoresetMode.NEXT_STEP, threads=None, selector=None, scale=None):
+    def __init__(
+        self,
+        num_envs=1,
+        selectors="sinusoidal",
+        scales=1.0,
+        finger_scales=None,
+        inertia=None,
+        integrator=dy.DEFAULT_INTEGRATOR,
+        autoreset_mode=AutoresetMode.NEXT_STEP,
+        threads=None,
+        selector=None,
+        scale=None,
+    ):
         self.num_envs = int(num_envs)
         if self.num_envs < 1:
             raise HandOptionError(f"num_envs must be >= 1, got {num_envs}")
         self.autoreset_mode = AutoresetMode(autoreset_mode)
         self.metadata = {"autoreset_mode": self.autoreset_mode}
-        selectors = selectors if selector is None else selector  # gymnasium.make_vec passes the single env's names
+        selectors = (
+            selectors if selector is None else selector
+        )  # gymnasium.make_vec passes the single env's names
         scales = scales if scale is None else scale
         n = self.num_envs
-        hands = [an.Hand(s, f) for s, f in zip(_per_env(scales, n, "scale"), _per_env(finger_scales, n, "finger_scales"))]
+        hands = [
+            an.Hand(s, f)
+            for s, f in zip(_per_env(scales, n, "scale"), _per_env(finger_scales, n, "finger_scales"))
+        ]
         self.dynamics = BatchedHandDynamics(hands, inertia, integrator, threads)
         self._set_selectors(_per_env(selectors, n, "selector"))
         self.single_action_space = spaces.Box(-1.0, 1.0, (an.NQ,), dtype=np.float32)
@@ -265,7 +315,9 @@ class HandTrajectoryVectorEnv(VectorEnv):
 
     def _refresh(self):
         d = self.dynamics
-        self._targets = np.array([task.waypoint_targets(s, b, l) for s, b, l in zip(self._selectors, d.bases, d.lengths)])
+        self._targets = np.array(
+            [task.waypoint_targets(s, b, l) for s, b, l in zip(self._selectors, d.bases, d.lengths)]
+        )
 
     @property
     def selectors(self):
@@ -298,7 +350,9 @@ class HandTrajectoryVectorEnv(VectorEnv):
         if "scale" in options or "finger_scales" in options:
             old = self.dynamics.hands
             scales = _per_env(options.get("scale"), n, "scale")
-            fingers = _per_env(options.get("finger_scales", {} if "scale" in options else None), n, "finger_scales")
+            fingers = _per_env(
+                options.get("finger_scales", {} if "scale" in options else None), n, "finger_scales"
+            )
             self.dynamics.set_hands([h.at_scales(s, f) for h, s, f in zip(old, scales, fingers)])
         if "selector" in options:
             self._set_selectors(_per_env(options["selector"], n, "selector"))
@@ -310,7 +364,9 @@ class HandTrajectoryVectorEnv(VectorEnv):
     def step(self, actions):
         n = self.num_envs
         tau = TORQUE_SCALE * _check_action(actions, (n, an.NQ))
-        resetting = self._needs_reset.copy() if self.autoreset_mode == AutoresetMode.NEXT_STEP else np.zeros(n, bool)
+        resetting = (
+            self._needs_reset.copy() if self.autoreset_mode == AutoresetMode.NEXT_STEP else np.zeros(n, bool)
+        )
         active = ~resetting
         q, v = self.dynamics.step(self._q, self._v, tau)
         self._q[active], self._v[active] = q[active], v[active]
@@ -330,6 +386,10 @@ class HandTrajectoryVectorEnv(VectorEnv):
             return self._obs(), reward, terminated, truncated, info
         if done.any():  # SAME_STEP
             info["final_obs"], info["_final_obs"] = self._obs(), done
-            info["final_info"] = {key: value.copy() for key, value in info.items() if isinstance(value, np.ndarray) and key != "_final_obs"}
+            info["final_info"] = {
+                key: value.copy()
+                for key, value in info.items()
+                if isinstance(value, np.ndarray) and key != "_final_obs"
+            }
             self._reset_envs(np.flatnonzero(done))
         return self._obs(), reward, terminated, truncated, info

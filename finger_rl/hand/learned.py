@@ -60,7 +60,11 @@ def long_features(obs, digit_scales):
         onehot = np.zeros((n, 4))
         onehot[:, i] = 1.0
         gaps = np.tanh(np.column_stack([q - an.LOWER[s], an.UPPER[s] - q]) * (1e3 / EDGE_MRAD))
-        rows.append(np.column_stack([obs[:, _T], sel[:, i + 1], q, obs[:, _V][:, s], onehot, digit_scales[:, i + 1], clocks, gaps]))
+        rows.append(
+            np.column_stack(
+                [obs[:, _T], sel[:, i + 1], q, obs[:, _V][:, s], onehot, digit_scales[:, i + 1], clocks, gaps]
+            )
+        )
     return np.stack(rows, axis=1)
 
 
@@ -68,7 +72,9 @@ def thumb_features(obs, digit_scales):
     """(N, 43), (N, 5) -> (N, 15) inputs of the thumb net."""
     obs = np.atleast_2d(obs)
     s = an.DOF_SLICES["thumb"]
-    return np.column_stack([obs[:, _T], obs[:, 1:3], obs[:, _Q][:, s], obs[:, _V][:, s], digit_scales[:, 0], _clocks(obs[:, _T])])
+    return np.column_stack(
+        [obs[:, _T], obs[:, 1:3], obs[:, _Q][:, s], obs[:, _V][:, s], digit_scales[:, 0], _clocks(obs[:, _T])]
+    )
 
 
 class DigitNet(nn.Module):
@@ -107,8 +113,10 @@ class DigitNet(nn.Module):
 
 def make_nets(hidden):
     """(long-finger net, thumb net), untrained."""
-    return (DigitNet(LONG_INPUTS, 3, hidden, groups=4, scale_column=LONG_SCALE_COLUMN),
-            DigitNet(THUMB_INPUTS, 4, hidden, scale_column=THUMB_SCALE_COLUMN))
+    return (
+        DigitNet(LONG_INPUTS, 3, hidden, groups=4, scale_column=LONG_SCALE_COLUMN),
+        DigitNet(THUMB_INPUTS, 4, hidden, scale_column=THUMB_SCALE_COLUMN),
+    )
 
 
 class HandPolicy:
@@ -116,7 +124,9 @@ class HandPolicy:
     scales (N, 5)) -> (N, 16). It knows the hand's size from reset(scale=, finger_scales=), as
     a prosthesis knows its own (the env's observation does not carry it)."""
 
-    def __init__(self, long_net: DigitNet, thumb_net: DigitNet, info: dict | None = None, source: str = "memory"):
+    def __init__(
+        self, long_net: DigitNet, thumb_net: DigitNet, info: dict | None = None, source: str = "memory"
+    ):
         self.long_net, self.thumb_net = long_net.eval(), thumb_net.eval()
         self.info = dict(info or {})
         self.source = source
@@ -136,7 +146,7 @@ class HandPolicy:
         x_thumb = torch.as_tensor(thumb_features(obs, scales), dtype=torch.float32)
         out = np.empty((n, an.NQ))
         out[:, an.DOF_SLICES["thumb"]] = self.thumb_net(x_thumb).double().numpy()
-        out[:, an.DOF_SLICES["index"].start:] = self.long_net(x_long).double().numpy().reshape(n, 12)
+        out[:, an.DOF_SLICES["index"].start :] = self.long_net(x_long).double().numpy().reshape(n, 12)
         return np.clip(out, -1.0, 1.0)
 
     def __call__(self, obs):
@@ -145,8 +155,13 @@ class HandPolicy:
         return out[0] if obs.ndim == 1 else out
 
     def state(self) -> dict:
-        return {"format": POLICY_FORMAT, "long": self.long_net.state_dict(), "thumb": self.thumb_net.state_dict(),
-                "hidden": list(_hidden(self.long_net)), "info": self.info}
+        return {
+            "format": POLICY_FORMAT,
+            "long": self.long_net.state_dict(),
+            "thumb": self.thumb_net.state_dict(),
+            "hidden": list(_hidden(self.long_net)),
+            "info": self.info,
+        }
 
 
 def _hidden(net):
@@ -158,7 +173,10 @@ def load(source="shipped") -> HandPolicy:
     CheckpointError for anything else."""
     path = SHIPPED if str(source) == "shipped" else Path(source)
     if not path.is_file():
-        raise CheckpointError(f"no hand policy file at {path}" + (" (train one: see README, 'The whole hand')" if path == SHIPPED else ""))
+        raise CheckpointError(
+            f"no hand policy file at {path}"
+            + (" (train one: see README, 'The whole hand')" if path == SHIPPED else "")
+        )
     try:
         data = torch.load(path, map_location="cpu", weights_only=False)
     except Exception as exc:  # torch raises many types for a truncated or foreign file
@@ -171,5 +189,7 @@ def load(source="shipped") -> HandPolicy:
         long_net.load_state_dict(data["long"])
         thumb_net.load_state_dict(data["thumb"])
     except (RuntimeError, KeyError) as exc:
-        raise CheckpointError(f"{path} does not match the hand policy's networks ({first_line(exc, 100)})") from None
+        raise CheckpointError(
+            f"{path} does not match the hand policy's networks ({first_line(exc, 100)})"
+        ) from None
     return HandPolicy(long_net, thumb_net, data.get("info"), str(path))

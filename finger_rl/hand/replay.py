@@ -29,7 +29,9 @@ from finger_rl.hand import urdf as hand_urdf
 from finger_rl.hand.dynamics import fingertips
 from finger_rl.io import atomic_write_text, check_writable_dir
 
-VIEW_TURN_DEG = 125.0  # about the hand's y axis: the camera sees the fingers flex and spread, and the thumb cross
+VIEW_TURN_DEG = (
+    125.0  # about the hand's y axis: the camera sees the fingers flex and spread, and the thumb cross
+)
 TRACE_EVERY = 2  # a trace segment every this many key frames
 HAND_HALF_DEPTH = 25e-3  # m at scale 1: a bound on the meshes beyond the joints and tips, for the layout
 
@@ -61,7 +63,9 @@ class _Kinematics:
         import pinocchio as pin
 
         path = hand_urdf.write_urdf(hand, Path(work_dir) / f"hand_{id(hand)}")
-        self.model, self.visual = pin.buildModelsFromUrdf(str(path), package_dirs=[str(path.parent)], geometry_types=pin.GeometryType.VISUAL)
+        self.model, self.visual = pin.buildModelsFromUrdf(
+            str(path), package_dirs=[str(path.parent)], geometry_types=pin.GeometryType.VISUAL
+        )
         self.data, self.visual_data = self.model.createData(), pin.GeometryData(self.visual)
         self.perm = np.array([self.model.joints[self.model.getJointId(n)].idx_q for n in an.JOINT_NAMES])
 
@@ -99,12 +103,25 @@ def build_scene(vis, cells, frames=replay.FRAMES):
             placements = [kin.placements(qi) for qi in q]
             t = np.linspace(0.0, tr.DURATION, 101)
             desired = fingertips(task.desired_joints(ro["selectors"], t)[0], ro["bases"], ro["lengths"])
-            waypoints = fingertips(task.desired_joints(ro["selectors"], tr.WAYPOINT_STEPS * tr.CONTROL_DT)[0], ro["bases"], ro["lengths"])
-            points = np.vstack([np.array([P[:3, 3] for frame in placements for P in frame]), tips.reshape(-1, 3), desired.reshape(-1, 3)])
+            waypoints = fingertips(
+                task.desired_joints(ro["selectors"], tr.WAYPOINT_STEPS * tr.CONTROL_DT)[0],
+                ro["bases"],
+                ro["lengths"],
+            )
+            points = np.vstack(
+                [
+                    np.array([P[:3, 3] for frame in placements for P in frame]),
+                    tips.reshape(-1, 3),
+                    desired.reshape(-1, 3),
+                ]
+            )
             turned = points @ turn[:3, :3].T
             pad = HAND_HALF_DEPTH * ro["hand"].scale
             extents.append((turned[:, :2].min(0) - pad, turned[:, :2].max(0) + pad))
-            meshes = [(geom.name, geom.meshPath, replay.rgb_int(geom.meshColor)) for geom in kin.visual.geometryObjects]
+            meshes = [
+                (geom.name, geom.meshPath, replay.rgb_int(geom.meshColor))
+                for geom in kin.visual.geometryObjects
+            ]
             drawn.append((c, placements, tips, desired, waypoints, meshes))
         transforms, distance = replay.layout(cells, extents)
         transforms = [T @ turn for T in transforms]
@@ -112,15 +129,21 @@ def build_scene(vis, cells, frames=replay.FRAMES):
             base = vis[f"{replay.ROOT}/{c.name}"]
             base.set_transform(T)
             for name, mesh_path, color in meshes:
-                base[f"hand/{name}"].set_object(g.StlMeshGeometry.from_file(mesh_path), g.MeshPhongMaterial(color=color))
+                base[f"hand/{name}"].set_object(
+                    g.StlMeshGeometry.from_file(mesh_path), g.MeshPhongMaterial(color=color)
+                )
             trace_material = g.MeshLambertMaterial(color=replay.TRACE_COLOR)
             segments = []
             for i, d in enumerate(an.DIGITS):
                 line = desired[:, i].astype(np.float32).T
-                base[f"desired/{d}"].set_object(g.Line(g.PointsGeometry(line), g.LineBasicMaterial(color=replay.PATH_COLOR)))
+                base[f"desired/{d}"].set_object(
+                    g.Line(g.PointsGeometry(line), g.LineBasicMaterial(color=replay.PATH_COLOR))
+                )
                 for j, w in enumerate(waypoints[:, i]):
                     node = base[f"waypoints/{d}/{j:02d}"]
-                    node.set_object(g.Sphere(replay.WAYPOINT_RADIUS), g.MeshLambertMaterial(color=replay.WAYPOINT_COLOR))
+                    node.set_object(
+                        g.Sphere(replay.WAYPOINT_RADIUS), g.MeshLambertMaterial(color=replay.WAYPOINT_COLOR)
+                    )
                     node.set_transform(_at(w))
                 for f in range(TRACE_EVERY, len(steps), TRACE_EVERY):
                     a, b = tips[f - TRACE_EVERY, i], tips[f, i]
@@ -143,13 +166,33 @@ def build_scene(vis, cells, frames=replay.FRAMES):
     vis["/Axes"].set_property("visible", False)
     vis["/Background"].set_property("top_color", [1.0, 1.0, 1.0])
     vis["/Background"].set_property("bottom_color", [0.86, 0.89, 0.93])
-    vis["/Cameras/default/rotated/<object>"].set_property("position", (distance * replay.CAMERA_LOCAL_DIRECTION).tolist())
+    vis["/Cameras/default/rotated/<object>"].set_property(
+        "position", (distance * replay.CAMERA_LOCAL_DIRECTION).tolist()
+    )
     vis.set_animation(anim, play=True, repetitions=math.inf)
-    return {"frames": len(steps), "fps": frames / tr.DURATION, "duration_s": tr.DURATION,
-            "camera": {"fov_deg": replay.CAMERA_FOV_DEG, "position": (distance * replay.CAMERA_WORLD_DIRECTION).tolist(), "target": [0.0, 0.0, 0.0]},
-            "cells": [{"name": c.name, "scale": c.rollout["hand"].scale, "steps": int(c.rollout["steps"]), "failure": bool(c.rollout["failure"]),
-                       "column": c.column, "row": c.row, "model_to_world": T.tolist(), "bases": c.rollout["bases"].tolist()}
-                      for c, T in zip(cells, transforms)]}
+    return {
+        "frames": len(steps),
+        "fps": frames / tr.DURATION,
+        "duration_s": tr.DURATION,
+        "camera": {
+            "fov_deg": replay.CAMERA_FOV_DEG,
+            "position": (distance * replay.CAMERA_WORLD_DIRECTION).tolist(),
+            "target": [0.0, 0.0, 0.0],
+        },
+        "cells": [
+            {
+                "name": c.name,
+                "scale": c.rollout["hand"].scale,
+                "steps": int(c.rollout["steps"]),
+                "failure": bool(c.rollout["failure"]),
+                "column": c.column,
+                "row": c.row,
+                "model_to_world": T.tolist(),
+                "bases": c.rollout["bases"].tolist(),
+            }
+            for c, T in zip(cells, transforms)
+        ],
+    }
 
 
 def _at(p):
@@ -165,14 +208,30 @@ def _legend(cells, title):
         status = "completed" if m["completed"] else f"failed at step {m['steps']}"
         errs = ", ".join(f"{d} {m['digits'][d]['mean_mm']:.2f}" for d in an.DIGITS)
         lines.append(html.escape(f"{c.name}: {status}; mean waypoint error (mm) {errs}"))
-    lines.append("blue: desired paths and their 25 waypoints; red: fingertip traces; the 1 s episode loops in real time")
-    style = ("position:absolute;left:8px;top:8px;z-index:10;font:11px sans-serif;color:#222;"
-             "background:rgba(255,255,255,0.85);padding:4px 8px;border-radius:4px;max-width:45vw")
-    return f'<details open id="finger-rl-legend" style="{style}"><summary><b>{html.escape(title)}</b></summary>' + "<br>".join(lines) + "</details>"
+    lines.append(
+        "blue: desired paths and their 25 waypoints; red: fingertip traces; the 1 s episode loops in real time"
+    )
+    style = (
+        "position:absolute;left:8px;top:8px;z-index:10;font:11px sans-serif;color:#222;"
+        "background:rgba(255,255,255,0.85);padding:4px 8px;border-radius:4px;max-width:45vw"
+    )
+    return (
+        f'<details open id="finger-rl-legend" style="{style}"><summary><b>{html.escape(title)}</b></summary>'
+        + "<br>".join(lines)
+        + "</details>"
+    )
 
 
-def write_replay(policy, out_path, selectors=("sinusoidal",), scales=(1.0,), finger_scales=None, title="finger_rl hand replay",
-                 frames=replay.FRAMES, server_command=None) -> Path:
+def write_replay(
+    policy,
+    out_path,
+    selectors=("sinusoidal",),
+    scales=(1.0,),
+    finger_scales=None,
+    title="finger_rl hand replay",
+    frames=replay.FRAMES,
+    server_command=None,
+) -> Path:
     """Roll out `policy` for each selector and hand scale (one column per selector, one row per
     scale) and write one self-contained HTML replay, atomically. Returns its path."""
     out_path = Path(out_path)
@@ -192,12 +251,17 @@ def write_replay(policy, out_path, selectors=("sinusoidal",), scales=(1.0,), fin
     meta = json.dumps(summary).replace("</", "<\\/")
     page = page.replace("<title>MeshCat</title>", f"<title>{html.escape(title)}</title>", 1)
     page = page.replace('<div id="meshcat-pane">', _legend(cells, title) + '\n<div id="meshcat-pane">', 1)
-    page = page.replace('<script id="embedded-json"></script>',
-                        f'<script id="embedded-json"></script>\n<script id="{replay.META_ID}" type="application/json">{meta}</script>', 1)
+    page = page.replace(
+        '<script id="embedded-json"></script>',
+        f'<script id="embedded-json"></script>\n<script id="{replay.META_ID}" type="application/json">{meta}</script>',
+        1,
+    )
     return atomic_write_text(out_path, page)
 
 
-def write_figures(policy, out_dir, selectors=("sinusoidal", "linear"), scales=(0.9, 1.0, 1.1, 1.25), finger_scales=None):
+def write_figures(
+    policy, out_dir, selectors=("sinusoidal", "linear"), scales=(0.9, 1.0, 1.1, 1.25), finger_scales=None
+):
     """PNGs: per digit the fingertip path, joint angles and torques at hand scale 1 (desired
     dashed), and the waypoint errors at each of `scales`. Returns the paths written."""
     import matplotlib
@@ -221,9 +285,12 @@ def write_figures(policy, out_dir, selectors=("sinusoidal", "linear"), scales=(0
         for sel, ro in ros.items():
             frame = an.THUMB_ROTATION if d == "thumb" else np.eye(3)
             t = np.linspace(0, tr.DURATION, 201)
-            want = (fingertips(task.desired_joints(ro["selectors"], t)[0], ro["bases"], ro["lengths"])[:, i] - ro["bases"][i]) @ frame
+            want = (
+                fingertips(task.desired_joints(ro["selectors"], t)[0], ro["bases"], ro["lengths"])[:, i]
+                - ro["bases"][i]
+            ) @ frame
             got = (ro["fingertips"][:, i] - ro["bases"][i]) @ frame
-            line, = ax.plot(got[:, 0] * 1e3, got[:, 1] * 1e3, label=f"{sel}")
+            (line,) = ax.plot(got[:, 0] * 1e3, got[:, 1] * 1e3, label=f"{sel}")
             ax.plot(want[:, 0] * 1e3, want[:, 1] * 1e3, "--", color=line.get_color(), alpha=0.7)
         ax.set_title(f"{d} fingertip" + (" (its base frame)" if d == "thumb" else ""))
         ax.set_xlabel("x (mm)")
@@ -232,14 +299,17 @@ def write_figures(policy, out_dir, selectors=("sinusoidal", "linear"), scales=(0
     axes[0].legend(fontsize=7)
     save(fig, "hand_fingertip_paths.png")
 
-    for key, unit, factor, name in (("q", "rad", 1.0, "hand_joint_angles.png"), ("torque", "N mm", 1e3, "hand_joint_torques.png")):
+    for key, unit, factor, name in (
+        ("q", "rad", 1.0, "hand_joint_angles.png"),
+        ("torque", "N mm", 1e3, "hand_joint_torques.png"),
+    ):
         fig, axes = plt.subplots(1, 5, figsize=(17, 3.4))
         ro = ros[selectors[0]]
         want = task.desired_joints(ro["selectors"], ro["time"])[0]
         for ax, d in zip(axes, an.DIGITS):
             s = an.DOF_SLICES[d]
             for j, joint in zip(range(s.start, s.stop), an.joint_names(d)):
-                line, = ax.plot(ro["time"], ro[key][:, j] * factor, label=joint.split("_", 1)[1])
+                (line,) = ax.plot(ro["time"], ro[key][:, j] * factor, label=joint.split("_", 1)[1])
                 if key == "q":
                     ax.plot(ro["time"], want[:, j], "--", color=line.get_color(), alpha=0.7)
             ax.set_title(f"{d} ({selectors[0]}, hand scale 1)")

@@ -63,7 +63,9 @@ def selector_table(selector):
     if isinstance(selector, dict):
         unknown = set(selector) - set(an.DIGITS)
         if unknown:
-            raise SelectorError(f"unknown digit(s) {sorted(unknown)} in the selector; use {', '.join(an.DIGITS)}")
+            raise SelectorError(
+                f"unknown digit(s) {sorted(unknown)} in the selector; use {', '.join(an.DIGITS)}"
+            )
         rows = [_digit_weights(d, selector.get(d, "sinusoidal")) for d in an.DIGITS]
     else:
         w = np.asarray(selector, dtype=object) if not isinstance(selector, (str, Path)) else None
@@ -71,9 +73,13 @@ def selector_table(selector):
             return np.array([tr.selector_weights(list(row)) for row in w.astype(float)])
         if w is not None and w.shape == (len(an.DIGITS), tr.EPISODE_STEPS, 2):  # one stream per digit
             return [_digit_weights(d, w[i].astype(float)) for i, d in enumerate(an.DIGITS)]
-        if w is not None and w.ndim == 2 and w.shape[0] < 2 * len(an.DIGITS):  # meant as a table, not a stream
-            raise SelectorError(f"a selector table must be 5 pairs (w_s, w_l), one per digit, or one ({tr.EPISODE_STEPS}, 2) "
-                                f"stream, got shape {w.shape}")
+        if (
+            w is not None and w.ndim == 2 and w.shape[0] < 2 * len(an.DIGITS)
+        ):  # meant as a table, not a stream
+            raise SelectorError(
+                f"a selector table must be 5 pairs (w_s, w_l), one per digit, or one ({tr.EPISODE_STEPS}, 2) "
+                f"stream, got shape {w.shape}"
+            )
         rows = [tr.selector_weights(selector)] * len(an.DIGITS)
     if not any(tr.is_stream(w) for w in rows):
         return np.array(rows)

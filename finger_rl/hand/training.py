@@ -54,9 +54,15 @@ START_STEPS, NOISE_FREE_STEPS, NOISE_FADE_STEPS, END_STEPS = 10, 20, 30, 200
 class HandBCConfig:
     seed: int = 0
     demo_hands: int = 64  # demonstration episodes (whole hands), side by side
-    scale_range: tuple = (0.86, 1.29)  # hand scales drawn for the demonstrations (a little beyond the goal's 0.9-1.25)
+    scale_range: tuple = (
+        0.86,
+        1.29,
+    )  # hand scales drawn for the demonstrations (a little beyond the goal's 0.9-1.25)
     noise: float = 0.5  # DART noise of the noisiest demonstration, in label spreads
-    margin: tuple = (3e-3, (10e-3, 20e-3, 20e-3))  # rad, the demonstrator's aim inside the long fingers' lower edges, and upper (MCP, PIP, DIP)
+    margin: tuple = (
+        3e-3,
+        (10e-3, 20e-3, 20e-3),
+    )  # rad, the demonstrator's aim inside the long fingers' lower edges, and upper (MCP, PIP, DIP)
     updates: int = 14000  # cloning updates (each: one minibatch for each net)
     batch_size: int = 512
     lr: float = 1e-3
@@ -68,19 +74,33 @@ class HandBCConfig:
     dagger_rounds: int = 0  # extra rounds of demo_hands // 2 episodes driven by the clone (DAgger), labelled by the demonstrator
     dagger_updates: int = 4000  # cloning updates after each DAgger round
     select: bool = True  # keep the best check (False: the last one, for comparison)
-    ema: float = 0.9995  # the checked and saved nets are this exponential moving average of the trained ones (0: off)
-    dip_weight: float = 2.0  # loss weight of the long fingers' DIP, the joint whose errors ended most episodes
+    ema: float = (
+        0.9995  # the checked and saved nets are this exponential moving average of the trained ones (0: off)
+    )
+    dip_weight: float = (
+        2.0  # loss weight of the long fingers' DIP, the joint whose errors ended most episodes
+    )
     torch_threads: int = 1
     spread_hands: int = 8  # clean episodes that measure the label spreads (step 1)
     check_scales: tuple = he.EVAL_SCALES  # hand scales of each check (with both selectors)
     episode_steps: int = tr.EPISODE_STEPS  # length of the recorded episodes (shorter only in tests)
 
     def validate(self):
-        if self.demo_hands < 2 or self.spread_hands < 2 or self.updates < 1 or self.batch_size < 1 or self.check_every < 1:
-            raise ConfigError("demo_hands and spread_hands >= 2, updates, batch_size and check_every >= 1 are needed")
+        if (
+            self.demo_hands < 2
+            or self.spread_hands < 2
+            or self.updates < 1
+            or self.batch_size < 1
+            or self.check_every < 1
+        ):
+            raise ConfigError(
+                "demo_hands and spread_hands >= 2, updates, batch_size and check_every >= 1 are needed"
+            )
         lo, hi = self.scale_range
         if not (fg.SCALE_MIN <= lo <= hi <= fg.SCALE_MAX):
-            raise ConfigError(f"scale_range must lie in [{fg.SCALE_MIN}, {fg.SCALE_MAX}], got {self.scale_range}")
+            raise ConfigError(
+                f"scale_range must lie in [{fg.SCALE_MIN}, {fg.SCALE_MAX}], got {self.scale_range}"
+            )
         return self
 
 
@@ -95,11 +115,15 @@ def _draw_selector(rng):
 
 
 def _noise_ramp(k):
-    return min(1.0, max(0.0, (k - NOISE_FREE_STEPS) / NOISE_FREE_STEPS), (tr.EPISODE_STEPS - k) / NOISE_FADE_STEPS)
+    return min(
+        1.0, max(0.0, (k - NOISE_FREE_STEPS) / NOISE_FREE_STEPS), (tr.EPISODE_STEPS - k) / NOISE_FADE_STEPS
+    )
 
 
 def _weight(k, cfg):
-    return cfg.start_repeats if k < START_STEPS else cfg.end_repeats if k >= tr.EPISODE_STEPS - END_STEPS else 1
+    return (
+        cfg.start_repeats if k < START_STEPS else cfg.end_repeats if k >= tr.EPISODE_STEPS - END_STEPS else 1
+    )
 
 
 def record(cfg, rng, n_hands, noise, drive=None, spread=None, steps=tr.EPISODE_STEPS):
@@ -127,7 +151,7 @@ def record(cfg, rng, n_hands, noise, drive=None, spread=None, steps=tr.EPISODE_S
         live = np.flatnonzero(alive)
         w = _weight(k, cfg)
         out["lx"].append(learned.long_features(obs[live], scales[live]).reshape(-1, learned.LONG_INPUTS))
-        out["ly"].append(labels[live, an.DOF_SLICES["index"].start:].reshape(-1, 3))
+        out["ly"].append(labels[live, an.DOF_SLICES["index"].start :].reshape(-1, 3))
         out["tx"].append(learned.thumb_features(obs[live], scales[live]))
         out["ty"].append(labels[live, an.DOF_SLICES["thumb"]])
         out["lw"].append(np.full(4 * live.size, w))
@@ -151,7 +175,11 @@ def _fit_stats(net, x, y, groups):
         net.out_scale.copy_(torch.as_tensor(np.maximum(y.std(0), 1e-4)[None], dtype=torch.float32))
     else:
         ids = x[:, 9:13].argmax(1)
-        net.out_scale.copy_(torch.as_tensor(np.stack([np.maximum(y[ids == g].std(0), 1e-4) for g in range(groups)]), dtype=torch.float32))
+        net.out_scale.copy_(
+            torch.as_tensor(
+                np.stack([np.maximum(y[ids == g].std(0), 1e-4) for g in range(groups)]), dtype=torch.float32
+            )
+        )
 
 
 class _Cloner:
@@ -173,13 +201,19 @@ class _Cloner:
 
     def set_data(self, lx, ly, lw, tx, ty, tw):
         def pack(x, y, w):
-            return (torch.as_tensor(x, dtype=torch.float32), torch.as_tensor(y, dtype=torch.float32),
-                    torch.as_tensor(np.repeat(np.arange(len(x)), w.astype(int))))
+            return (
+                torch.as_tensor(x, dtype=torch.float32),
+                torch.as_tensor(y, dtype=torch.float32),
+                torch.as_tensor(np.repeat(np.arange(len(x)), w.astype(int))),
+            )
+
         self.data = (pack(lx, ly, lw), pack(tx, ty, tw))
 
     def update(self, lr):
         losses = []
-        for net, avg, opt, weights, (x, y, index) in zip(self.nets, self.averaged, self.opts, self.joint_weights, self.data):
+        for net, avg, opt, weights, (x, y, index) in zip(
+            self.nets, self.averaged, self.opts, self.joint_weights, self.data
+        ):
             for group in opt.param_groups:
                 group["lr"] = lr
             pick = index[torch.randint(len(index), (self.cfg.batch_size,), generator=self.gen)]
@@ -213,7 +247,9 @@ def train(cfg: HandBCConfig, out_path, log=print) -> learned.HandPolicy:
     data = record(cfg, rng, cfg.demo_hands, cfg.noise, spread=spread, steps=cfg.episode_steps)
     starts = record(cfg, rng, cfg.start_hands, 0.0, steps=START_STEPS + 2)
     data = tuple(np.concatenate(parts) for parts in zip(clean, data, starts))
-    log(f"demonstrations: {len(data[3])} hand steps ({cfg.demo_hands + cfg.spread_hands} episodes, {cfg.start_hands} starts) in {time.perf_counter() - start:.1f} s")
+    log(
+        f"demonstrations: {len(data[3])} hand steps ({cfg.demo_hands + cfg.spread_hands} episodes, {cfg.start_hands} starts) in {time.perf_counter() - start:.1f} s"
+    )
     long_net, thumb_net = learned.make_nets(cfg.hidden)
     _fit_stats(long_net, data[0], data[1], 4)
     _fit_stats(thumb_net, data[3], data[4], 1)
@@ -225,7 +261,15 @@ def train(cfg: HandBCConfig, out_path, log=print) -> learned.HandPolicy:
     done = 0
     for round_ in range(cfg.dagger_rounds + 1):
         if round_:
-            extra = record(cfg, rng, max(2, cfg.demo_hands // 2), cfg.noise, drive=policy.act, spread=spread, steps=cfg.episode_steps)
+            extra = record(
+                cfg,
+                rng,
+                max(2, cfg.demo_hands // 2),
+                cfg.noise,
+                drive=policy.act,
+                spread=spread,
+                steps=cfg.episode_steps,
+            )
             data = tuple(np.concatenate([a, b]) for a, b in zip(data, extra))
             cloner.set_data(*data)
             log(f"DAgger round {round_}: {len(extra[3])} hand steps driven by the clone")
@@ -236,18 +280,36 @@ def train(cfg: HandBCConfig, out_path, log=print) -> learned.HandPolicy:
             losses = cloner.update(lr)
             if u % cfg.check_every == 0 or u == n_updates:
                 check = he.grid_check(policy.act, scales=cfg.check_scales)
-                row = {"updates": done, "loss_long": losses[0], "loss_thumb": losses[1], "completed": check["completed"],
-                       "episodes": check["episodes"], "worst_long_mm": check["worst_long_mm"], "worst_thumb_mm": check["worst_thumb_mm"]}
+                row = {
+                    "updates": done,
+                    "loss_long": losses[0],
+                    "loss_thumb": losses[1],
+                    "completed": check["completed"],
+                    "episodes": check["episodes"],
+                    "worst_long_mm": check["worst_long_mm"],
+                    "worst_thumb_mm": check["worst_thumb_mm"],
+                }
                 kept = best is None or _key(check) > best[0] or not cfg.select
                 if kept:
-                    best = (_key(check), done, *({k: v.clone() for k, v in n.state_dict().items()} for n in cloner.averaged))
+                    best = (
+                        _key(check),
+                        done,
+                        *({k: v.clone() for k, v in n.state_dict().items()} for n in cloner.averaged),
+                    )
                 checks.append({**row, "kept": kept})
-                log(f"updates {done:6d}  loss {losses[0]:.4f} / {losses[1]:.4f}  completed {check['completed']}/{check['episodes']}  "
+                log(
+                    f"updates {done:6d}  loss {losses[0]:.4f} / {losses[1]:.4f}  completed {check['completed']}/{check['episodes']}  "
                     f"worst long {check['worst_long_mm']:.3f} mm, thumb {check['worst_thumb_mm']:.3f} mm{'  (best so far)' if kept else ''}  "
-                    f"[{time.perf_counter() - start:.0f} s]")
+                    f"[{time.perf_counter() - start:.0f} s]"
+                )
     policy.long_net.load_state_dict(best[2])
     policy.thumb_net.load_state_dict(best[3])
-    policy.info = {"config": asdict(cfg), "kept_after_updates": best[1], "checks": checks, "train_seconds": time.perf_counter() - start}
+    policy.info = {
+        "config": asdict(cfg),
+        "kept_after_updates": best[1],
+        "checks": checks,
+        "train_seconds": time.perf_counter() - start,
+    }
     atomic_torch_save(out_path, policy.state())
     policy.source = str(out_path)
     log(f"kept the check after {best[1]} updates; wrote {out_path} ({time.perf_counter() - start:.0f} s)")

@@ -91,7 +91,18 @@ def _chain(robot, hand, digit, inertia, mesh_prefix):
     parent, origin = an.PALM_LINK, hand.base(digit)
     if digit == "thumb":  # the first CMC axis, into a massless pivot link, then the second
         robot.links.append(urdf.Link(THUMB_CMC_LINK, _pivot_inertial(finger, props[0].mass)))
-        robot.joints.append(HandJoint(names[0], "revolute", parent, THUMB_CMC_LINK, origin, float(lower[0]), float(upper[0]), rpy=thumb_rpy()))
+        robot.joints.append(
+            HandJoint(
+                names[0],
+                "revolute",
+                parent,
+                THUMB_CMC_LINK,
+                origin,
+                float(lower[0]),
+                float(upper[0]),
+                rpy=thumb_rpy(),
+            )
+        )
         parent, origin = THUMB_CMC_LINK, np.zeros(3)
         names, lower, upper = names[1:], lower[1:], upper[1:]
         axes = [(0.0, -1.0, 0.0), (0.0, 0.0, 1.0), (0.0, 0.0, 1.0)]  # +abduction: palmar (toward -x)
@@ -101,7 +112,11 @@ def _chain(robot, hand, digit, inertia, mesh_prefix):
         link = link_name(digit, phalanx.name)
         mesh = None if mesh_prefix is None else f"{mesh_prefix}/{link}.stl"
         robot.links.append(urdf.Link(link, urdf.Inertial(p.mass, p.com, p.inertia), mesh))
-        robot.joints.append(HandJoint(names[i], "revolute", parent, link, origin, float(lower[i]), float(upper[i]), axis=axes[i]))
+        robot.joints.append(
+            HandJoint(
+                names[i], "revolute", parent, link, origin, float(lower[i]), float(upper[i]), axis=axes[i]
+            )
+        )
         parent, origin = link, np.array([phalanx.length, 0.0, 0.0])
     robot.links.append(urdf.Link(tip_frame(digit)))
     robot.joints.append(HandJoint(f"{digit}_tip_joint", "fixed", parent, tip_frame(digit), origin))
@@ -111,8 +126,16 @@ def build_robot(hand: an.Hand, inertia: str | None = None, mesh_prefix: str | No
     """The hand as a Robot. `inertia`: "paper" (Table 1 carried over, the default) or "mesh";
     `mesh_prefix` None leaves out the visual geometry (for dynamics only)."""
     palm = an.palm_mass_properties(hand.scale)
-    robot = urdf.Robot(ROBOT_NAME, links=[_PalmLink(an.PALM_LINK, urdf.Inertial(palm.mass, palm.com, palm.inertia),
-                                                    None if mesh_prefix is None else f"{mesh_prefix}/{an.PALM_LINK}.stl")])
+    robot = urdf.Robot(
+        ROBOT_NAME,
+        links=[
+            _PalmLink(
+                an.PALM_LINK,
+                urdf.Inertial(palm.mass, palm.com, palm.inertia),
+                None if mesh_prefix is None else f"{mesh_prefix}/{an.PALM_LINK}.stl",
+            )
+        ],
+    )
     for digit in an.DIGITS:
         _chain(robot, hand, digit, inertia, mesh_prefix)
     return robot
@@ -127,7 +150,11 @@ def meshes(hand: an.Hand) -> dict:
     import trimesh
 
     centre, size = an.palm_dimensions(hand.scale)
-    out = {f"{an.PALM_LINK}.stl": trimesh.creation.box(extents=size, transform=trimesh.transformations.translation_matrix(centre))}
+    out = {
+        f"{an.PALM_LINK}.stl": trimesh.creation.box(
+            extents=size, transform=trimesh.transformations.translation_matrix(centre)
+        )
+    }
     for digit in an.DIGITS:
         for p in hand.digit(digit).scaled_phalanges:
             out[f"{link_name(digit, p.name)}.stl"] = p.mesh()
@@ -152,17 +179,23 @@ def write_urdf(hand: an.Hand, out_dir, inertia: str | None = None, mesh_dir=None
 
 def mass_property_table(hand: an.Hand, inertia: str | None = None) -> str:
     """Per digit and segment: l, l_c, m and I_zz; the index beside Table 1 x its scale."""
-    lines = [f"hand at scale {hand.scale:g} (hand length {an.HAND_LENGTH * hand.scale * 1e3:.1f} mm, breadth "
-             f"{an.HAND_BREADTH * hand.scale * 1e3:.1f} mm); digit scales "
-             + ", ".join(f"{d} {s:g}" for d, s in hand.finger_scales.items()),
-             f"{'segment':<18} {'l (mm)':>8} {'l_c (mm)':>9} {'m (g)':>8} {'I_zz (kg m2)':>13}"]
+    lines = [
+        f"hand at scale {hand.scale:g} (hand length {an.HAND_LENGTH * hand.scale * 1e3:.1f} mm, breadth "
+        f"{an.HAND_BREADTH * hand.scale * 1e3:.1f} mm); digit scales "
+        + ", ".join(f"{d} {s:g}" for d, s in hand.finger_scales.items()),
+        f"{'segment':<18} {'l (mm)':>8} {'l_c (mm)':>9} {'m (g)':>8} {'I_zz (kg m2)':>13}",
+    ]
     for digit in an.DIGITS:
         finger = hand.digit(digit)
         for ph, p in zip(finger.scaled_phalanges, finger.mass_properties(inertia)):
-            lines.append(f"{link_name(digit, ph.name):<18} {ph.length * 1e3:8.3f} {p.com[0] * 1e3:9.3f} {p.mass * 1e3:8.4f} {p.inertia[2, 2]:13.4e}")
+            lines.append(
+                f"{link_name(digit, ph.name):<18} {ph.length * 1e3:8.3f} {p.com[0] * 1e3:9.3f} {p.mass * 1e3:8.4f} {p.inertia[2, 2]:13.4e}"
+            )
     index = hand.digit("index")
     if index.resolve_inertia(inertia) == "paper":
-        worst = max(abs(p.mass / r.mass - 1) + abs(p.com[0] / r.lc - 1) + abs(p.inertia[2, 2] / r.izz - 1)
-                    for p, r in zip(index.mass_properties("paper"), fg.paper_finger(index.scale).table1_scaled()))
+        worst = max(
+            abs(p.mass / r.mass - 1) + abs(p.com[0] / r.lc - 1) + abs(p.inertia[2, 2] / r.izz - 1)
+            for p, r in zip(index.mass_properties("paper"), fg.paper_finger(index.scale).table1_scaled())
+        )
         lines.append(f"index chain vs Table 1 x {index.scale:g}: largest relative difference {worst:.1e}")
     return "\n".join(lines)

@@ -29,7 +29,16 @@ SEED_MAX = 2**32 - 1  # numpy and torch both take seeds up to here
 def knob(default, doc, *, gt=None, ge=None, lt=None, le=None, choices=None, length=None, check=None):
     """A config field: its default, a one-line doc, and the bounds its value must meet. `check`
     names a function of this module that judges values no bound can state (scales, selectors)."""
-    meta = {"doc": doc, "gt": gt, "ge": ge, "lt": lt, "le": le, "choices": choices, "length": length, "check": check}
+    meta = {
+        "doc": doc,
+        "gt": gt,
+        "ge": ge,
+        "lt": lt,
+        "le": le,
+        "choices": choices,
+        "length": length,
+        "check": check,
+    }
     if isinstance(default, (list, dict)):
         return field(default_factory=lambda: default, metadata=meta)
     return field(default=default, metadata=meta)
@@ -51,7 +60,9 @@ class SACSettings:
     alpha: float = knob(0.2, "initial entropy temperature", gt=0, le=1)
     alpha_lr: float = knob(3e-4, "temperature learning rate", gt=0, le=1)
     autotune: bool = knob(True, "tune the temperature to a target entropy of -3")
-    init_log_std: float = knob(-3.0, "initial log-std of the policy before tanh (narrow, for this twitchy finger)")
+    init_log_std: float = knob(
+        -3.0, "initial log-std of the policy before tanh (narrow, for this twitchy finger)"
+    )
 
 
 @dataclass
@@ -69,11 +80,28 @@ class BCSettings:
 
     episodes: int = knob(0, "demonstration episodes per selector (0: none)", ge=0)
     noise: float = knob(0.0, "action noise injected while recording demos (DART), action units", ge=0)
-    margin: tuple = knob((1e-3, 1e-3), "the demonstrator aims this far (rad) inside the (lower, upper) range edges", ge=0, lt=0.5, length=2)
-    end_repeats: int = knob(1, "demo states of the last 100 steps (where both paths settle onto the upper edges) enter the clone's data this many times", ge=1)
-    batched_env: bool = knob(False, "record each round's demonstrations together, as the fingers of one vector env (else one finger at a time)")
+    margin: tuple = knob(
+        (1e-3, 1e-3),
+        "the demonstrator aims this far (rad) inside the (lower, upper) range edges",
+        ge=0,
+        lt=0.5,
+        length=2,
+    )
+    end_repeats: int = knob(
+        1,
+        "demo states of the last 100 steps (where both paths settle onto the upper edges) enter the clone's data this many times",
+        ge=1,
+    )
+    batched_env: bool = knob(
+        False,
+        "record each round's demonstrations together, as the fingers of one vector env (else one finger at a time)",
+    )
     updates: int = knob(0, "behaviour-cloning updates of the actor before RL", ge=0)
-    select_every: int = knob(0, "every N cloning updates (and at the end) run the noiseless evaluation and keep the best clone; 0: keep the last", ge=0)
+    select_every: int = knob(
+        0,
+        "every N cloning updates (and at the end) run the noiseless evaluation and keep the best clone; 0: keep the last",
+        ge=0,
+    )
     dagger_rounds: int = knob(0, "DAgger rounds after cloning: the clone drives, the controller labels", ge=0)
     dagger_episodes: int = knob(2, "clone-driven episodes per selector in each DAgger round", ge=0)
     batch_size: int = knob(256, "behaviour-cloning minibatch", ge=1)
@@ -89,42 +117,87 @@ class TrainConfig:
     name: str = knob("fast", "preset the run started from", choices=("paper", "fast"))
     algo: str = knob("ddpg", "learning algorithm", choices=("ddpg", "td3", "sac"))
     # -- the task
-    selectors: tuple = knob(("sinusoidal", "linear"), "training episodes alternate through these (Algorithm 1)", check="selectors")
-    eval_selectors: tuple = knob((), "trajectories of each noiseless evaluation; () evaluates the training selectors", check="selectors")
+    selectors: tuple = knob(
+        ("sinusoidal", "linear"), "training episodes alternate through these (Algorithm 1)", check="selectors"
+    )
+    eval_selectors: tuple = knob(
+        (),
+        "trajectories of each noiseless evaluation; () evaluates the training selectors",
+        check="selectors",
+    )
     scale: float = knob(1.0, "finger scale trained on (and evaluated at during training)", check="scale")
-    scale_range: tuple = knob((), "(lo, hi): draw each episode's scale uniformly from it; () trains at `scale` only", check="scale_range")
+    scale_range: tuple = knob(
+        (),
+        "(lo, hi): draw each episode's scale uniformly from it; () trains at `scale` only",
+        check="scale_range",
+    )
     inertia: str = knob("paper", "inertia source of the training finger", choices=("paper", "mesh"))
-    anthropometry: str = knob("", "TOML file of your own finger (finger.load_anthropometry, as `finger-rl urdf --anthropometry` "
-                                  "takes; relative to the config file), read at each start and resume, with inertia = \"mesh\"; \"\" is the paper's finger",
-                              check="anthropometry")
-    damping: object = knob("none", "joint damping: a finger.PASSIVE_PRESETS name or three values, N m s/rad (paper: none)", check="passive")
-    stiffness: object = knob("none", "joint stiffness about rest: a preset name or three values, N m/rad (paper: none)", check="passive")
+    anthropometry: str = knob(
+        "",
+        "TOML file of your own finger (finger.load_anthropometry, as `finger-rl urdf --anthropometry` "
+        'takes; relative to the config file), read at each start and resume, with inertia = "mesh"; "" is the paper\'s finger',
+        check="anthropometry",
+    )
+    damping: object = knob(
+        "none",
+        "joint damping: a finger.PASSIVE_PRESETS name or three values, N m s/rad (paper: none)",
+        check="passive",
+    )
+    stiffness: object = knob(
+        "none",
+        "joint stiffness about rest: a preset name or three values, N m/rad (paper: none)",
+        check="passive",
+    )
     # -- networks and optimisation (paper §2.2)
     actor_lr: float = knob(1e-4, "actor Adam learning rate", gt=0, le=1)
     critic_lr: float = knob(1e-3, "critic Adam learning rate", gt=0, le=1)
     gamma: float = knob(0.99, "discount", ge=0, lt=1)
     tau: float = knob(1e-5, "target-network soft-update factor (as printed in the paper)", gt=0, le=1)
     batch_size: int = knob(32, "minibatch size", ge=1)
-    failure_fraction: float = knob(6 / 32, "share of each minibatch drawn from failure transitions", ge=0, lt=1)
+    failure_fraction: float = knob(
+        6 / 32, "share of each minibatch drawn from failure transitions", ge=0, lt=1
+    )
     buffer_size: int = knob(100_000, "replay capacity", ge=1)
     failure_cap: float = knob(0.2, "failures may fill at most this share of the buffer", gt=0, lt=1)
     updates_per_step: int = knob(1, "critic + actor updates per env step", ge=1)
-    env_steps_per_update: int = knob(1, "env transitions per round of updates_per_step updates, counted over all fingers: the update-to-data "
-                                        "ratio is updates_per_step / env_steps_per_update (1: Algorithm 1's update every step)", ge=1)
-    num_envs: int = knob(1, "fingers stepped together through the vector env in RL, each with its own episodes; 1: Algorithm 1's one at a time", ge=1)
+    env_steps_per_update: int = knob(
+        1,
+        "env transitions per round of updates_per_step updates, counted over all fingers: the update-to-data "
+        "ratio is updates_per_step / env_steps_per_update (1: Algorithm 1's update every step)",
+        ge=1,
+    )
+    num_envs: int = knob(
+        1,
+        "fingers stepped together through the vector env in RL, each with its own episodes; 1: Algorithm 1's one at a time",
+        ge=1,
+    )
     mask_failures: bool = knob(False, "(1 - done) mask on failure transitions; the paper has none")
-    failure_penalty: str = knob("paper", "training reward of a failure: paper (Eq. 11) or steps_left (Eq. 11 minus 5 per step cut off, discounted)",
-                                choices=("paper", "steps_left"))
-    observe_scale: bool = knob(False, "variant: the networks also see the finger scale (a 9th input); not the paper's observation")
+    failure_penalty: str = knob(
+        "paper",
+        "training reward of a failure: paper (Eq. 11) or steps_left (Eq. 11 minus 5 per step cut off, discounted)",
+        choices=("paper", "steps_left"),
+    )
+    observe_scale: bool = knob(
+        False, "variant: the networks also see the finger scale (a 9th input); not the paper's observation"
+    )
     observation_norm: bool = knob(False, "affine-normalise the observation inside the networks")
-    action_scale: tuple = knob((1.0, 1.0, 1.0), "per-joint output scale of the actor, in action units", gt=0, le=1, length=3)
+    action_scale: tuple = knob(
+        (1.0, 1.0, 1.0), "per-joint output scale of the actor, in action units", gt=0, le=1, length=3
+    )
     q_weight: float = knob(1.0, "weight of the (scale-normalised) Q term beside the BC term", ge=0)
     critic_warmup: int = knob(0, "env steps at the start of RL during which only the critic learns", ge=0)
     # -- evaluation and stopping (Algorithm 1)
-    eval_every_iterations: int = knob(50, "noiseless evaluation of every evaluation selector every N iterations", ge=1)
-    eval_scales: tuple = knob((), "finger scales of each noiseless evaluation, run together through the vector env; () evaluates at `scale` only",
-                              check="eval_scales")
-    reward_threshold: float = knob(-650.0, "noisy episode above this triggers an evaluation; all noiseless above it stops")
+    eval_every_iterations: int = knob(
+        50, "noiseless evaluation of every evaluation selector every N iterations", ge=1
+    )
+    eval_scales: tuple = knob(
+        (),
+        "finger scales of each noiseless evaluation, run together through the vector env; () evaluates at `scale` only",
+        check="eval_scales",
+    )
+    reward_threshold: float = knob(
+        -650.0, "noisy episode above this triggers an evaluation; all noiseless above it stops"
+    )
     stop_at_threshold: bool = knob(True, "stop when every noiseless episode passes the threshold")
     seed: int = knob(0, "seeds torch, numpy and the envs", ge=0, le=SEED_MAX)
     torch_threads: int = knob(1, "torch intra-op threads (1 is fastest for these small nets)", ge=1)
@@ -132,9 +205,11 @@ class TrainConfig:
     td3: TD3Settings = field(default_factory=TD3Settings, metadata={"doc": "TD3 (algo = td3)"})
     sac: SACSettings = field(default_factory=SACSettings, metadata={"doc": "SAC (algo = sac)"})
     ou: OUSettings = field(default_factory=OUSettings, metadata={"doc": "exploration noise (ddpg, td3)"})
-    bc: BCSettings = field(default_factory=BCSettings, metadata={"doc": "demonstrations and behaviour cloning"})
+    bc: BCSettings = field(
+        default_factory=BCSettings, metadata={"doc": "demonstrations and behaviour cloning"}
+    )
 
-    def validate(self) -> "TrainConfig":
+    def validate(self) -> TrainConfig:
         from finger_rl.training import config_checks
 
         config_checks.validate(self)
@@ -147,8 +222,13 @@ class TrainConfig:
     def env_kwargs(self) -> dict:
         """The finger the config trains on, as env keyword arguments; with observe_scale the
         envs append the scale themselves (a 9th observation), which network_input passes on."""
-        return {"inertia": self.inertia, "damping": self.damping, "stiffness": self.stiffness, "observe_scale": self.observe_scale,
-                "finger": self.finger()}
+        return {
+            "inertia": self.inertia,
+            "damping": self.damping,
+            "stiffness": self.stiffness,
+            "observe_scale": self.observe_scale,
+            "finger": self.finger(),
+        }
 
     def finger(self):
         """The unscaled finger trained on: the anthropometry file's, or None for the paper's."""
@@ -162,7 +242,7 @@ class TrainConfig:
         """Plain data (lists for tuples), nested tables for the sub-configs."""
         return _plain(dataclasses.asdict(self))
 
-    def replace(self, **changes) -> "TrainConfig":
+    def replace(self, **changes) -> TrainConfig:
         """A validated copy with fields changed: top-level names, dotted ("bc.updates") or the
         flat names of earlier versions ("bc_updates")."""
         return _with_values(self, {_dotted(k): v for k, v in changes.items()}).validate()
@@ -207,20 +287,59 @@ PAPER = TrainConfig(name="paper")
 # fast: each departure from paper, with its value and one line on why (scripts/ablate_fast.py
 # measures them). The why never restates the value: deviations_text() prints it beside.
 FAST_DEVIATIONS = {
-    "bc.episodes": (12, "demonstrations from the computed-torque controller: the paper's agent spends hours finding the path at all"),
-    "bc.noise": (0.2, "DART-style noise while recording, so the demos show how to recover from the drift a clone will have"),
-    "bc.margin": ((1e-3, 1e-2), "the demonstrator brakes short of the upper edges, where both paths end: a clone's few-mrad overshoot there would fail the episode"),
-    "bc.updates": (4000, "behaviour-clone the actor before RL, so RL starts from a tracking policy instead of from failure at step 1"),
-    "bc.weight": (1.0, "keep a BC term in the actor loss (TD3+BC) so an untrained critic cannot wreck the cloned policy"),
-    "observation_norm": (True, "angles and velocities span very different ranges; normalising them speeds both BC and RL"),
-    "action_scale": ((1.0, 0.3, 0.1), "per-joint output scale near each joint's authority: the distal joint needs 1-5 N mm, not 100"),
-    "mask_failures": (True, "the (1 - done) mask is the textbook target, which the paper's unmasked bootstrap on failures is not"),
-    "failure_penalty": ("steps_left", "with the mask, a failure must cost the steps it cuts off, or leaving the range near the end pays (SPEC §7)"),
-    "critic_warmup": (5000, "the critic learns alone first: a random critic's gradient would wreck the cloned actor"),
-    "q_weight": (0.01, "the Q term is a small nudge beside the BC anchor; at weight 1 it undid the clone within a few hundred steps"),
-    "batch_size": (256, "steadier gradients beside the BC anchor, at 2.5x the time per update (scripts/bench_train.py); not ablated yet"),
+    "bc.episodes": (
+        12,
+        "demonstrations from the computed-torque controller: the paper's agent spends hours finding the path at all",
+    ),
+    "bc.noise": (
+        0.2,
+        "DART-style noise while recording, so the demos show how to recover from the drift a clone will have",
+    ),
+    "bc.margin": (
+        (1e-3, 1e-2),
+        "the demonstrator brakes short of the upper edges, where both paths end: a clone's few-mrad overshoot there would fail the episode",
+    ),
+    "bc.updates": (
+        4000,
+        "behaviour-clone the actor before RL, so RL starts from a tracking policy instead of from failure at step 1",
+    ),
+    "bc.weight": (
+        1.0,
+        "keep a BC term in the actor loss (TD3+BC) so an untrained critic cannot wreck the cloned policy",
+    ),
+    "observation_norm": (
+        True,
+        "angles and velocities span very different ranges; normalising them speeds both BC and RL",
+    ),
+    "action_scale": (
+        (1.0, 0.3, 0.1),
+        "per-joint output scale near each joint's authority: the distal joint needs 1-5 N mm, not 100",
+    ),
+    "mask_failures": (
+        True,
+        "the (1 - done) mask is the textbook target, which the paper's unmasked bootstrap on failures is not",
+    ),
+    "failure_penalty": (
+        "steps_left",
+        "with the mask, a failure must cost the steps it cuts off, or leaving the range near the end pays (SPEC §7)",
+    ),
+    "critic_warmup": (
+        5000,
+        "the critic learns alone first: a random critic's gradient would wreck the cloned actor",
+    ),
+    "q_weight": (
+        0.01,
+        "the Q term is a small nudge beside the BC anchor; at weight 1 it undid the clone within a few hundred steps",
+    ),
+    "batch_size": (
+        256,
+        "steadier gradients beside the BC anchor, at 2.5x the time per update (scripts/bench_train.py); not ablated yet",
+    ),
     "tau": (5e-3, "targets that follow the critic within an episode instead of over ~1e5 steps"),
-    "ou.sigma": (0.02, "of each joint's action scale: the paper's value of full scale ends an episode within a few steps on this twitchy finger"),
+    "ou.sigma": (
+        0.02,
+        "of each joint's action scale: the paper's value of full scale ends an episode within a few steps on this twitchy finger",
+    ),
     "actor_lr": (1e-5, "RL fine-tuning of a cloned actor"),
     "eval_every_iterations": (1, "a fine-tuned policy is worth checking often, and checkpoints go with it"),
 }
@@ -238,7 +357,10 @@ def deviations_in_force(config: TrainConfig) -> dict:
 
 def deviations_text() -> str:
     """The fast preset as prose: one line per deviation, with fast's and paper's values."""
-    return "\n".join(f"- {k} = {_toml(_plain(v))} (paper {_toml(_plain(get(PAPER, k)))}): {why}" for k, (v, why) in FAST_DEVIATIONS.items())
+    return "\n".join(
+        f"- {k} = {_toml(_plain(v))} (paper {_toml(_plain(get(PAPER, k)))}): {why}"
+        for k, (v, why) in FAST_DEVIATIONS.items()
+    )
 
 
 def load_config(spec: str | Path) -> TrainConfig:
@@ -253,10 +375,12 @@ def load_config(spec: str | Path) -> TrainConfig:
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ConfigError(f"config file {path} is not valid TOML: {exc}") from None
     if not data:
-        raise ConfigError(f"config file {path} is empty; give at least `preset = \"fast\"` (or \"paper\")")
+        raise ConfigError(f'config file {path} is empty; give at least `preset = "fast"` (or "paper")')
     finger_file = data.get("anthropometry")
     if isinstance(finger_file, str) and finger_file and not Path(finger_file).is_absolute():
-        data["anthropometry"] = str((path.parent / finger_file).resolve())  # beside the config, wherever the run goes
+        data["anthropometry"] = str(
+            (path.parent / finger_file).resolve()
+        )  # beside the config, wherever the run goes
     return config_from_dict(data, where=str(path))
 
 
@@ -316,7 +440,10 @@ def config_toml(config: TrainConfig) -> str:
             out.append(f"{k} = {_toml(v)}" + (f"  # fast: {note}" if note else ""))
         return out
 
-    text = [f"# finger_rl training config (`finger-rl train --config THIS_FILE` starts the same run)", f"preset = {_toml(name)}"]
+    text = [
+        "# finger_rl training config (`finger-rl train --config THIS_FILE` starts the same run)",
+        f"preset = {_toml(name)}",
+    ]
     text += lines((k, v) for k, v in d.items() if k not in SUBCONFIGS)
     for sub in SUBCONFIGS:
         text += ["", f"[{sub}]"] + lines(d[sub].items(), f"{sub}.")

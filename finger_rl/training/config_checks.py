@@ -15,17 +15,30 @@ def _is_number(v) -> bool:
 
 
 def _bounds_text(meta) -> str:
-    parts = [f"{op} {meta[key]}" for key, op in (("gt", ">"), ("ge", ">="), ("lt", "<"), ("le", "<=")) if meta.get(key) is not None]
+    parts = [
+        f"{op} {meta[key]}"
+        for key, op in (("gt", ">"), ("ge", ">="), ("lt", "<"), ("le", "<="))
+        if meta.get(key) is not None
+    ]
     return " and ".join(parts)
 
 
 def _check_number(name, v, kind, meta):
     if kind is int and not (isinstance(v, int) and not isinstance(v, bool)):
-        raise ConfigError(f"{name} must be an integer{' ' + _bounds_text(meta) if _bounds_text(meta) else ''}, got {v!r}")
+        raise ConfigError(
+            f"{name} must be an integer{' ' + _bounds_text(meta) if _bounds_text(meta) else ''}, got {v!r}"
+        )
     if kind is float and not (_is_number(v) and math.isfinite(v)):
         raise ConfigError(f"{name} must be a finite number, got {v!r}")
-    ok = all(meta.get(key) is None or test(v, meta[key]) for key, test in
-             (("gt", lambda a, b: a > b), ("ge", lambda a, b: a >= b), ("lt", lambda a, b: a < b), ("le", lambda a, b: a <= b)))
+    ok = all(
+        meta.get(key) is None or test(v, meta[key])
+        for key, test in (
+            ("gt", lambda a, b: a > b),
+            ("ge", lambda a, b: a >= b),
+            ("lt", lambda a, b: a < b),
+            ("le", lambda a, b: a <= b),
+        )
+    )
     if not ok:
         raise ConfigError(f"{name} must be {_bounds_text(meta)}, got {v!r}")
 
@@ -107,7 +120,14 @@ def _anthropometry(name, v):
         fg.load_anthropometry(v)  # an AnthropometryError names what is wrong in it
 
 
-CHECKS = {"anthropometry": _anthropometry, "scale": _scale, "scale_range": _scale_range, "eval_scales": _eval_scales, "selectors": _selectors, "passive": _passive}
+CHECKS = {
+    "anthropometry": _anthropometry,
+    "scale": _scale,
+    "scale_range": _scale_range,
+    "eval_scales": _eval_scales,
+    "selectors": _selectors,
+    "passive": _passive,
+}
 
 
 def validate(config) -> None:
@@ -115,8 +135,11 @@ def validate(config) -> None:
 
     where = f"config {config.name!r}"
     try:
-        for cls_obj, prefix in [(config, "")] + [(getattr(config, f.name), f"{f.name}.") for f in dataclasses.fields(config)
-                                                  if dataclasses.is_dataclass(getattr(config, f.name))]:
+        for cls_obj, prefix in [(config, "")] + [
+            (getattr(config, f.name), f"{f.name}.")
+            for f in dataclasses.fields(config)
+            if dataclasses.is_dataclass(getattr(config, f.name))
+        ]:
             types = field_types(type(cls_obj))
             for f in dataclasses.fields(cls_obj):
                 if dataclasses.is_dataclass(types[f.name]):
@@ -127,7 +150,9 @@ def validate(config) -> None:
         if config.bc.updates and not config.bc.episodes:
             raise ConfigError("bc.updates needs bc.episodes > 0")
         if config.anthropometry and config.inertia == "paper":
-            raise ConfigError("a finger of your own (anthropometry) has no Table 1 inertia: set inertia = \"mesh\"")
+            raise ConfigError(
+                'a finger of your own (anthropometry) has no Table 1 inertia: set inertia = "mesh"'
+            )
     except ConfigError as exc:
         raise ConfigError(f"{where}: {exc}") from None
 
@@ -140,7 +165,11 @@ def coerce(base, key: str, value, where: str):
     head, _, sub = key.partition(".")
     owner = getattr(base, head, None) if sub else base
     name = sub or head
-    if owner is None or not dataclasses.is_dataclass(owner) or name not in {f.name for f in dataclasses.fields(owner)}:
+    if (
+        owner is None
+        or not dataclasses.is_dataclass(owner)
+        or name not in {f.name for f in dataclasses.fields(owner)}
+    ):
         raise ConfigError(f"{where}: unknown key {key!r}")
     kind = field_types(type(owner))[name]
     if dataclasses.is_dataclass(kind):

@@ -29,8 +29,12 @@ class Evaluator:
         """{selector label: {return, steps, completed, waypoint_mm[, by_scale]}} of the actor's
         noiseless episodes. Draws no random numbers."""
         c = self.config
-        res = ev.batched_check(lambda obs, scales: agent.act(network_input(obs, scales, c.observe_scale)), self.scales,
-                               selectors=tuple(self.selectors.values()), **c.env_kwargs())
+        res = ev.batched_check(
+            lambda obs, scales: agent.act(network_input(obs, scales, c.observe_scale)),
+            self.scales,
+            selectors=tuple(self.selectors.values()),
+            **c.env_kwargs(),
+        )
         return {label: res[label] for label in self.selectors}
 
     def evaluate(self, state: LoopState, agent) -> tuple[dict, bool]:
@@ -46,10 +50,22 @@ class Evaluator:
         key = ev.rank_key(res)
         if state.best_key is None or key > state.best_key:
             state.best_key = key
-            state.best_error_mm = max(r["waypoint_mm"] for r in res.values()) if all(r["completed"] for r in res.values()) else math.inf
-            atomic_safe_save(self.rundir.path / BEST, {
-                "format": POLICY_FORMAT, "actor": agent.actor.state_dict(), "config": c.to_dict(),
-                "evaluation": res, "env_steps": state.env_steps, "wall_s": state.elapsed_s})
+            state.best_error_mm = (
+                max(r["waypoint_mm"] for r in res.values())
+                if all(r["completed"] for r in res.values())
+                else math.inf
+            )
+            atomic_safe_save(
+                self.rundir.path / BEST,
+                {
+                    "format": POLICY_FORMAT,
+                    "actor": agent.actor.state_dict(),
+                    "config": c.to_dict(),
+                    "evaluation": res,
+                    "env_steps": state.env_steps,
+                    "wall_s": state.elapsed_s,
+                },
+            )
         if passed and state.threshold_wall_s is None:
             state.threshold_wall_s, state.threshold_env_steps = state.elapsed_s, state.env_steps
         if passed and c.stop_at_threshold:

@@ -43,8 +43,10 @@ def stop_signals(caught=None):
     """SIGINT and SIGTERM append their name to `caught` (a new list, or one an outer
     stop_signals already collects into) instead of stopping the process."""
     caught = [] if caught is None else caught
-    handlers = {sig: signal.signal(sig, lambda signum, frame: caught.append(signal.Signals(signum).name))
-                for sig in (signal.SIGINT, signal.SIGTERM)}
+    handlers = {
+        sig: signal.signal(sig, lambda signum, frame: caught.append(signal.Signals(signum).name))
+        for sig in (signal.SIGINT, signal.SIGTERM)
+    }
     try:
         yield caught
     finally:
@@ -61,10 +63,12 @@ def run(t, max_steps=None, max_minutes=None, progress=True, caught=None) -> Loop
     t0 = time.perf_counter() - s.elapsed_s
     bar = Progress(progress, max_steps, s.env_steps)
     with stop_signals(caught) as caught:
+
         def stop_now(steps=True) -> str:  # pretraining counts the minutes, not env steps (it takes none)
             s.elapsed_s = time.perf_counter() - t0
-            return (f"signal {caught[0]}" if caught else "") or budget_stop(s.env_steps, s.elapsed_s, max_steps if steps else None,
-                                                                               max_minutes)
+            return (f"signal {caught[0]}" if caught else "") or budget_stop(
+                s.env_steps, s.elapsed_s, max_steps if steps else None, max_minutes
+            )
 
         try:
             if c.bc.updates and t.demos is None:
@@ -128,17 +132,26 @@ class Stepping:
                 f["episode_scale"][i] = self.draw_scale()
                 f["in_episode"][i], f["episode_return"][i] = True, 0.0
                 self.noise.reset(i)
-            self.obs, _ = env.reset(options={"reset_mask": np.isin(np.arange(n), starting), "scale": f["episode_scale"],
-                                             "selector": [c.selectors[j] for j in f["selector_index"]]})
+            self.obs, _ = env.reset(
+                options={
+                    "reset_mask": np.isin(np.arange(n), starting),
+                    "scale": f["episode_scale"],
+                    "selector": [c.selectors[j] for j in f["selector_index"]],
+                }
+            )
         x = self.network_input(self.obs, np.array(f["episode_scale"]))
-        noise = self.noise() * np.asarray(c.action_scale)  # OU noise in the actor's output units (drawn for every algo)
+        noise = self.noise() * np.asarray(
+            c.action_scale
+        )  # OU noise in the actor's output units (drawn for every algo)
         actions = self.agent.explore(x, noise if self.agent.ACTION_NOISE else None)
         next_obs, reward, terminated, truncated, info = env.step(actions)
         next_x = self.network_input(next_obs, np.array(f["episode_scale"]))
         steps = env.step_counts
         for i in range(n):
             failure = bool(info["failure"][i])
-            self.buffer.add(x[i], actions[i], stored_reward(c, float(reward[i]), failure, steps[i]), next_x[i], failure)
+            self.buffer.add(
+                x[i], actions[i], stored_reward(c, float(reward[i]), failure, steps[i]), next_x[i], failure
+            )
             f["episode_return"][i] += float(reward[i])
         self.obs = next_obs
         s.env_steps += n
@@ -161,9 +174,20 @@ class Stepping:
     def end_episode(self, i, steps, failure):
         c, s, f = self.config, self.state, self.state.fingers
         sel, ret = selector_label(c.selectors[f["selector_index"][i]]), f["episode_return"][i]
-        self.rundir.log(s.log_rows, EPISODE_LOG, {"env_steps": s.env_steps, "iteration": s.iteration, "selector": sel,
-                                                  "scale": round(f["episode_scale"][i], 6), "return": round(ret, 6), "steps": steps,
-                                                  "failure": failure, "wall_s": round(s.elapsed_s, 3)})
+        self.rundir.log(
+            s.log_rows,
+            EPISODE_LOG,
+            {
+                "env_steps": s.env_steps,
+                "iteration": s.iteration,
+                "selector": sel,
+                "scale": round(f["episode_scale"][i], 6),
+                "return": round(ret, 6),
+                "steps": steps,
+                "failure": failure,
+                "wall_s": round(s.elapsed_s, 3),
+            },
+        )
         self.rundir.scalar(f"train/{sel}_return", ret, s.env_steps)
         f["in_episode"][i] = False
         f["selector_index"][i] = (f["selector_index"][i] + 1) % len(c.selectors)
@@ -180,8 +204,16 @@ class Stepping:
             if stop_now(steps=False):
                 raise Interrupted
 
-        self.demos = Pretraining(self.config, self.agent, self.rng, self.state, self.rundir, self.evaluator, self.draw_scale,
-                                 check_stop).run(bar)
+        self.demos = Pretraining(
+            self.config,
+            self.agent,
+            self.rng,
+            self.state,
+            self.rundir,
+            self.evaluator,
+            self.draw_scale,
+            check_stop,
+        ).run(bar)
 
     def stopped_in_pretraining(self, reason):
         """Record the stop and the time spent in the start checkpoint, which stays otherwise as

@@ -32,11 +32,15 @@ class Interrupted(Exception):
 
 
 def repeats(k, end_repeats) -> int:
-    return START_REPEATS if k < START_STEPS else end_repeats if k >= tr.EPISODE_STEPS - NOISE_FADE_STEPS else 1
+    return (
+        START_REPEATS if k < START_STEPS else end_repeats if k >= tr.EPISODE_STEPS - NOISE_FADE_STEPS else 1
+    )
 
 
 def ramp(k) -> float:
-    return min(1.0, max(0.0, (k - NOISE_FREE_STEPS) / NOISE_FREE_STEPS), (tr.EPISODE_STEPS - k) / NOISE_FADE_STEPS)
+    return min(
+        1.0, max(0.0, (k - NOISE_FREE_STEPS) / NOISE_FREE_STEPS), (tr.EPISODE_STEPS - k) / NOISE_FADE_STEPS
+    )
 
 
 def clone_plan(config) -> list[int]:
@@ -73,17 +77,39 @@ class Pretraining:
 
         self.progress = progress
         stage = self._stage
-        stage("pretraining: demonstrations", len(c.selectors) * b.episodes, "episode")  # noise from clean to noisiest over each selector's episodes
-        add(self.record([(sel, b.noise * ep / max(1, b.episodes - 1)) for sel in c.selectors for ep in range(b.episodes)],
-                        lambda x, labels: labels))
+        stage(
+            "pretraining: demonstrations", len(c.selectors) * b.episodes, "episode"
+        )  # noise from clean to noisiest over each selector's episodes
+        add(
+            self.record(
+                [
+                    (sel, b.noise * ep / max(1, b.episodes - 1))
+                    for sel in c.selectors
+                    for ep in range(b.episodes)
+                ],
+                lambda x, labels: labels,
+            )
+        )
         best = {}  # with bc.select_every: the best clone of any round
         if b.select_every:
             self.rundir.start_clone_log()
         self.clone(np.array(obs_rows), np.array(act_rows), 0, best)
         for dagger_round in range(1, b.dagger_rounds + 1):
-            stage(f"pretraining: DAgger round {dagger_round} demonstrations", len(c.selectors) * b.dagger_episodes, "episode")
-            add(self.record([(sel, b.noise * ep / max(1, b.dagger_episodes)) for sel in c.selectors for ep in range(b.dagger_episodes)],
-                            lambda x, labels: self.agent.act(x)))  # clean first
+            stage(
+                f"pretraining: DAgger round {dagger_round} demonstrations",
+                len(c.selectors) * b.dagger_episodes,
+                "episode",
+            )
+            add(
+                self.record(
+                    [
+                        (sel, b.noise * ep / max(1, b.dagger_episodes))
+                        for sel in c.selectors
+                        for ep in range(b.dagger_episodes)
+                    ],
+                    lambda x, labels: self.agent.act(x),
+                )
+            )  # clean first
             self.clone(np.array(obs_rows), np.array(act_rows), dagger_round, best)
         return np.array(obs_rows), np.array(act_rows)
 
@@ -91,8 +117,16 @@ class Pretraining:
     def _controller(self, sel, finger_scale):
         c = self.config
         # torque limits inside the actor's reach (tanh never reaches its bounds)
-        return ComputedTorqueController(sel, finger_scale, finger=c.finger(), inertia=c.inertia, margin=c.bc.margin,
-                                        torque_limit=0.9 * TORQUE_SCALE * np.asarray(c.action_scale), damping=c.damping, stiffness=c.stiffness)
+        return ComputedTorqueController(
+            sel,
+            finger_scale,
+            finger=c.finger(),
+            inertia=c.inertia,
+            margin=c.bc.margin,
+            torque_limit=0.9 * TORQUE_SCALE * np.asarray(c.action_scale),
+            damping=c.damping,
+            stiffness=c.stiffness,
+        )
 
     def record(self, episodes, drive) -> list:
         """Demonstration episodes labelled by the computed-torque controller: an (inputs, labels)
@@ -104,15 +138,19 @@ class Pretraining:
         size = len(episodes) if self.config.bc.batched_env else 1
         out = []
         for start in range(0, len(episodes), size):
-            out += self._record_together(episodes[start:start + size], drive)
+            out += self._record_together(episodes[start : start + size], drive)
         return out
 
     def _env(self, n, selectors, scales):
         c = self.config
         if n > 1:
-            return FingerTrajectoryVectorEnv(n, selectors=selectors, scales=scales, threads=1, **c.env_kwargs())
+            return FingerTrajectoryVectorEnv(
+                n, selectors=selectors, scales=scales, threads=1, **c.env_kwargs()
+            )
         if self._one is None:
-            self._one = FingerTrajectoryVectorEnv(1, selectors=selectors, scales=scales, threads=1, **c.env_kwargs())
+            self._one = FingerTrajectoryVectorEnv(
+                1, selectors=selectors, scales=scales, threads=1, **c.env_kwargs()
+            )
         return self._one
 
     def _record_together(self, episodes, drive):
@@ -136,7 +174,9 @@ class Pretraining:
             for i in live:
                 rows[i][0].extend([x[i]] * times)
                 rows[i][1].extend([labels[i]] * times)
-            executed = np.clip(drive(x, labels) + ramp(k) * noise * self.rng.standard_normal((n, 3)) * scale, -1, 1)
+            executed = np.clip(
+                drive(x, labels) + ramp(k) * noise * self.rng.standard_normal((n, 3)) * scale, -1, 1
+            )
             obs, _, terminated, truncated, _ = env.step(np.where(alive[:, None], executed, 0.0))
             self.state.demo_steps += live.size
             ended = alive & (terminated | truncated)
@@ -165,10 +205,22 @@ class Pretraining:
             kept = "key" not in best or key > best["key"]
             if kept:
                 best.update(key=key, state={n: v.clone() for n, v in actor.state_dict().items()}, at=done + k)
-            self.rundir.clone_row({"round": dagger_round, "updates": done + k, "completed": key[0], "steps": key[1],
-                                   "worst_waypoint_mm": round(-key[2], 6), "best_so_far": kept})
+            self.rundir.clone_row(
+                {
+                    "round": dagger_round,
+                    "updates": done + k,
+                    "completed": key[0],
+                    "steps": key[1],
+                    "worst_waypoint_mm": round(-key[2], 6),
+                    "best_so_far": kept,
+                }
+            )
 
-        self._stage("pretraining: cloning" + (f" (DAgger round {dagger_round})" if dagger_round else ""), updates, "update")
+        self._stage(
+            "pretraining: cloning" + (f" (DAgger round {dagger_round})" if dagger_round else ""),
+            updates,
+            "update",
+        )
         calls = []
 
         def check_stop():  # behaviour_clone calls it before updates 0, 100, 200, ...
@@ -177,8 +229,17 @@ class Pretraining:
             calls.append(1)
             self.check_stop()
 
-        self.agent.behaviour_clone(obs, actions, self.rng, updates, b.batch_size, b.lr, check_stop,
-                                   select if b.select_every else None, b.select_every)
+        self.agent.behaviour_clone(
+            obs,
+            actions,
+            self.rng,
+            updates,
+            b.batch_size,
+            b.lr,
+            check_stop,
+            select if b.select_every else None,
+            b.select_every,
+        )
         self._advance(updates - 100 * max(0, len(calls) - 1))
         if best:
             self.agent.set_actor(best["state"])

@@ -35,7 +35,11 @@ SAFE_TO_CHANGE = ()
 
 def eval_fields(config: TrainConfig) -> list[str]:
     labels = [selector_label(s) for s in config.evaluation_selectors]
-    return ["env_steps", "iteration", "wall_s"] + [f"{s}_{fig}" for fig in EVAL_FIGURES for s in labels] + ["passed"]
+    return (
+        ["env_steps", "iteration", "wall_s"]
+        + [f"{s}_{fig}" for fig in EVAL_FIGURES for s in labels]
+        + ["passed"]
+    )
 
 
 def append_row(path, fields, row):
@@ -71,11 +75,15 @@ class RunDir:
         try:
             on_disk = load_config(path)
         except FingerRLError as exc:
-            raise CheckpointError(f"{path} no longer reads as a config ({exc}); restore it or delete it to have it rewritten") from None
+            raise CheckpointError(
+                f"{path} no longer reads as a config ({exc}); restore it or delete it to have it rewritten"
+            ) from None
         diffs = [d for d in differences(self.config, on_disk) if d.split(":")[0] not in SAFE_TO_CHANGE]
         if diffs:
-            raise ConfigError(f"{path} was edited since the run started ({'; '.join(diffs)}); a resumed run keeps its config: "
-                              f"undo the edit, or start a new run with --config {path} --out ANOTHER_DIR")
+            raise ConfigError(
+                f"{path} was edited since the run started ({'; '.join(diffs)}); a resumed run keeps its config: "
+                f"undo the edit, or start a new run with --config {path} --out ANOTHER_DIR"
+            )
 
     def truncate_logs(self, rows: dict):
         """Drop log rows written after the checkpoint that knew `rows` of each."""
@@ -96,7 +104,12 @@ class RunDir:
         append_row(self.path / CLONE_LOG, CLONE_FIELDS, row)
 
     def eval_row(self, state, check: dict, passed: bool) -> dict:
-        row = {"env_steps": state.env_steps, "iteration": state.iteration, "wall_s": round(state.elapsed_s, 3), "passed": passed}
+        row = {
+            "env_steps": state.env_steps,
+            "iteration": state.iteration,
+            "wall_s": round(state.elapsed_s, 3),
+            "passed": passed,
+        }
         for sel, r in check.items():
             row.update({f"{sel}_{fig}": r[fig] for fig in EVAL_FIGURES})
         return row
@@ -136,7 +149,9 @@ class Progress:
 
         self.close()
         total, initial = (total, 0) if unit is not None else self.rl
-        self.bar = tqdm(total=total, initial=initial, unit=unit or "step", desc=text, dynamic_ncols=True, mininterval=1.0)
+        self.bar = tqdm(
+            total=total, initial=initial, unit=unit or "step", desc=text, dynamic_ncols=True, mininterval=1.0
+        )
 
     def advance(self, n, state=None):
         if self.bar is None:

@@ -49,13 +49,19 @@ class LoopState:
     fingers: dict = field(default_factory=dict)
 
     @classmethod
-    def start(cls, num_envs: int, n_selectors: int, scale: float) -> "LoopState":
+    def start(cls, num_envs: int, n_selectors: int, scale: float) -> LoopState:
         """Finger i starts on selector i mod len(selectors), so every trajectory runs at once."""
-        return cls(fingers={"in_episode": [False] * num_envs, "selector_index": [i % n_selectors for i in range(num_envs)],
-                            "episode_return": [0.0] * num_envs, "episode_scale": [float(scale)] * num_envs})
+        return cls(
+            fingers={
+                "in_episode": [False] * num_envs,
+                "selector_index": [i % n_selectors for i in range(num_envs)],
+                "episode_return": [0.0] * num_envs,
+                "episode_scale": [float(scale)] * num_envs,
+            }
+        )
 
     @classmethod
-    def from_dict(cls, loop: dict) -> "LoopState":
+    def from_dict(cls, loop: dict) -> LoopState:
         """A saved loop state; one from a single-env checkpoint (checkpoint-v1 with num_envs 1)
         has its finger's fields at the top level and becomes a one-finger state."""
         loop = dict(loop)
@@ -78,7 +84,9 @@ def budget_stop(env_steps: int, elapsed_s: float, max_steps=None, max_minutes=No
 def finished(loop: dict, max_steps=None, max_minutes=None) -> bool:
     """Whether a run in this (saved) loop state is over: the threshold or another final stop
     ended it, or a budget is used up. Trainer.run and the sweep's resume both decide by it."""
-    return bool(loop.get("done")) or bool(budget_stop(loop.get("env_steps", 0), loop.get("elapsed_s", 0.0), max_steps, max_minutes))
+    return bool(loop.get("done")) or bool(
+        budget_stop(loop.get("env_steps", 0), loop.get("elapsed_s", 0.0), max_steps, max_minutes)
+    )
 
 
 def read_file(path) -> dict:
@@ -112,7 +120,9 @@ def env_state(ckpt: dict, num_envs: int) -> dict:
     env = ckpt["env"]
     q, v = np.asarray(env["q"], float).reshape(num_envs, 3), np.asarray(env["v"], float).reshape(num_envs, 3)
     k = np.asarray(env["k"], np.int64).reshape(num_envs)
-    selectors = env["selector"]  # (N, 2) weights, a list of (2,) weights and (1000, 2) streams, or v1's one (2,)
+    selectors = env[
+        "selector"
+    ]  # (N, 2) weights, a list of (2,) weights and (1000, 2) streams, or v1's one (2,)
     if not isinstance(selectors, list):
         selectors = np.asarray(selectors, float).reshape(num_envs, 2)
     selectors = [np.asarray(w, float) for w in selectors]

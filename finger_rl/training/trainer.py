@@ -19,8 +19,15 @@ from finger_rl.training.config import TrainConfig, config_from_dict
 from finger_rl.training.evaluator import Evaluator
 from finger_rl.training.pretrain import clone_plan
 from finger_rl.training.rundir import RunDir
-from finger_rl.training.state import (BEST, CHECKPOINT, CHECKPOINT_FORMAT, LoopState, env_state, load_checkpoint,
-                                      run_dir_checkpoint)
+from finger_rl.training.state import (
+    BEST,
+    CHECKPOINT,
+    CHECKPOINT_FORMAT,
+    LoopState,
+    env_state,
+    load_checkpoint,
+    run_dir_checkpoint,
+)
 
 
 class Trainer(loop.Stepping):
@@ -34,7 +41,9 @@ class Trainer(loop.Stepping):
         self.agent = make_agent(c)
         self.buffer = ReplayBuffer(c.buffer_size, c.failure_cap, obs_dim=OBS_DIM + int(c.observe_scale))
         self.noise = OUNoise(self.rng, c.ou.theta, c.ou.sigma, c.ou.dt, size=(c.num_envs, 3))
-        self.env = FingerTrajectoryVectorEnv(c.num_envs, selectors=c.selectors[0], scales=c.scale, threads=1, **c.env_kwargs())
+        self.env = FingerTrajectoryVectorEnv(
+            c.num_envs, selectors=c.selectors[0], scales=c.scale, threads=1, **c.env_kwargs()
+        )
         self.evaluator = Evaluator(c, self.rundir)
         self.state = LoopState.start(c.num_envs, len(c.selectors), c.scale)
         self.obs = None
@@ -43,11 +52,15 @@ class Trainer(loop.Stepping):
             try:
                 self._restore(_checkpoint)
             except (KeyError, TypeError, ValueError, RuntimeError, FingerRLError) as exc:
-                raise CheckpointError(f"{self.run_dir / CHECKPOINT} is damaged or from another version "
-                                      f"({type(exc).__name__}: {str(exc)[:120]})") from None
+                raise CheckpointError(
+                    f"{self.run_dir / CHECKPOINT} is damaged or from another version "
+                    f"({type(exc).__name__}: {str(exc)[:120]})"
+                ) from None
         else:
             if (self.run_dir / CHECKPOINT).exists():
-                raise CheckpointError(f"{self.run_dir} already holds a run; use --resume to continue it or choose another --out")
+                raise CheckpointError(
+                    f"{self.run_dir} already holds a run; use --resume to continue it or choose another --out"
+                )
             self.state.log_rows = self.rundir.start()
             self.save_checkpoint()  # the start: a run stopped during pretraining resumes from here
         self.rundir.open_tensorboard()
@@ -69,18 +82,36 @@ class Trainer(loop.Stepping):
         self.save_checkpoint()
         return res
 
-    def run(self, max_steps: int | None = None, max_minutes: float | None = None, progress: bool = True,
-            caught: list | None = None) -> LoopState:
+    def run(
+        self,
+        max_steps: int | None = None,
+        max_minutes: float | None = None,
+        progress: bool = True,
+        caught: list | None = None,
+    ) -> LoopState:
         return loop.run(self, max_steps, max_minutes, progress, caught)
 
     # -- checkpoints -------------------------------------------------------------------------------
     def checkpoint_dict(self) -> dict:
         q, v = self.env.get_state()
         return {
-            "format": CHECKPOINT_FORMAT, "config": self.config.to_dict(), "agent": self.agent.state_dict(),
-            "buffer": self.buffer.state_dict(), "demos": self.demos, "noise": self.noise.x.copy(),
-            "rng": self.rng.bit_generator.state, "torch_rng": torch.get_rng_state(), "loop": vars(self.state).copy(),
-            "env": {"q": q, "v": v, "obs": self.obs, "k": self.env.step_counts, "selector": self.env.selectors, "scale": self.env.scales},
+            "format": CHECKPOINT_FORMAT,
+            "config": self.config.to_dict(),
+            "agent": self.agent.state_dict(),
+            "buffer": self.buffer.state_dict(),
+            "demos": self.demos,
+            "noise": self.noise.x.copy(),
+            "rng": self.rng.bit_generator.state,
+            "torch_rng": torch.get_rng_state(),
+            "loop": vars(self.state).copy(),
+            "env": {
+                "q": q,
+                "v": v,
+                "obs": self.obs,
+                "k": self.env.step_counts,
+                "selector": self.env.selectors,
+                "scale": self.env.scales,
+            },
         }
 
     def save_checkpoint(self):
@@ -90,7 +121,7 @@ class Trainer(loop.Stepping):
         atomic_safe_save(self.run_dir / CHECKPOINT, ckpt)
 
     @classmethod
-    def resume(cls, run_dir, say=None) -> "Trainer":
+    def resume(cls, run_dir, say=None) -> Trainer:
         """Continue the run in run_dir from its checkpoint, with the config it started with.
         config.toml must still say the same (RunDir.check_config)."""
         path = run_dir_checkpoint(run_dir)
@@ -118,18 +149,26 @@ class Trainer(loop.Stepping):
 
     def summary(self) -> str:
         s, c = self.state, self.config
-        lines = [f"stopped: {s.stop_reason or 'not started'} after {s.env_steps} env steps, {s.iteration} iterations, {s.elapsed_s:.1f} s"]
+        lines = [
+            f"stopped: {s.stop_reason or 'not started'} after {s.env_steps} env steps, {s.iteration} iterations, {s.elapsed_s:.1f} s"
+        ]
         if s.bc_selected_update is not None:
             plan = clone_plan(c)
-            lines.append(f"clone kept (bc.select_every): the one after {s.bc_selected_update} of {sum(plan)} cloning updates"
-                         + (f" (the first {plan[0]} before DAgger)" if len(plan) > 1 else ""))
+            lines.append(
+                f"clone kept (bc.select_every): the one after {s.bc_selected_update} of {sum(plan)} cloning updates"
+                + (f" (the first {plan[0]} before DAgger)" if len(plan) > 1 else "")
+            )
         if s.threshold_wall_s is not None:
-            lines.append(f"threshold ({c.reward_threshold:g}, every noiseless episode) reached at {s.threshold_wall_s:.1f} s, "
-                         f"{s.threshold_env_steps} env steps")
+            lines.append(
+                f"threshold ({c.reward_threshold:g}, every noiseless episode) reached at {s.threshold_wall_s:.1f} s, "
+                f"{s.threshold_env_steps} env steps"
+            )
         else:
             lines.append(f"threshold ({c.reward_threshold:g}) not reached")
         for sel, r in (s.last_eval or {}).items():
-            lines.append(f"last evaluation {sel}: return {r['return']:.1f}, {r['steps']} steps, waypoint error {r['waypoint_mm']:.3f} mm")
+            lines.append(
+                f"last evaluation {sel}: return {r['return']:.1f}, {r['steps']} steps, waypoint error {r['waypoint_mm']:.3f} mm"
+            )
         if np.isfinite(s.best_error_mm):
             lines.append(f"best policy ({BEST}): worst-trajectory waypoint error {s.best_error_mm:.3f} mm")
         lines.append(f"run directory: {self.run_dir}")
