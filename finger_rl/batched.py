@@ -167,7 +167,7 @@ class BatchedDynamics:
         return [
             varied_inertia(self.model.inertias[j], fm, fi)
             for j, (fm, fi) in enumerate(
-                zip(self.mass_factors[i].tolist(), self.inertia_factors[i].tolist()), start=1
+                zip(self.mass_factors[i].tolist(), self.inertia_factors[i].tolist(), strict=True), start=1
             )
         ]
 

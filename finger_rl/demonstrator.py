@@ -113,7 +113,7 @@ def warped_reference_1(
         for edge, sign in edges:
             q, v, a = brake(q, v, a, edge[j], sign, beta, _sigmoid_1, _softplus_1)
         rows.append((q, v, a))
-    return tuple(zip(*rows))
+    return tuple(zip(*rows, strict=True))
 
 
 def _path(offset, ws, wl, dws, dwl, sine, linear, d1, d2):
@@ -132,9 +132,9 @@ def _path(offset, ws, wl, dws, dwl, sine, linear, d1, d2):
 
 def _edges(margin, lower_margin):
     """The soft clips: (edge per joint (3 floats), sign: 1 below the upper edge, -1 above the lower)."""
-    edges = [(tuple(u - m for u, m in zip(_UPPER, _per_joint(margin))), 1.0)]
+    edges = [(tuple(u - m for u, m in zip(_UPPER, _per_joint(margin), strict=True)), 1.0)]
     if lower_margin is not None:
-        edges.append((tuple(lo + m for lo, m in zip(_LOWER, _per_joint(lower_margin))), -1.0))
+        edges.append((tuple(lo + m for lo, m in zip(_LOWER, _per_joint(lower_margin), strict=True)), -1.0))
     return edges
 
 

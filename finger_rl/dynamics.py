@@ -63,7 +63,7 @@ def varied_model(nominal, mass_factors, inertia_factors, model=None):
     the COM times inertia_factors[i], the COM kept; written into `model` (a copy of nominal,
     made if None). The scaling law still holds: the factors are the same at every scale."""
     model = pin.Model(nominal) if model is None else model
-    for i, (fm, fi) in enumerate(zip(mass_factors, inertia_factors), start=1):
+    for i, (fm, fi) in enumerate(zip(mass_factors, inertia_factors, strict=True), start=1):
         model.inertias[i] = varied_inertia(nominal.inertias[i], fm, fi)
     return model
 

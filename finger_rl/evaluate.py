@@ -236,7 +236,7 @@ def noiseless_check(policy, scale=1.0, selectors=PAPER_SELECTORS, **env_kwargs) 
     {selector: {return, steps, completed, waypoint_mm}} (waypoint_mm: mean over the waypoints
     reached, nan if none)."""
     ros = rollouts(policy, [(sel, scale) for sel in selectors], **env_kwargs)
-    return {selector_label(sel): _check_entry(ro) for sel, ro in zip(selectors, ros)}
+    return {selector_label(sel): _check_entry(ro) for sel, ro in zip(selectors, ros, strict=True)}
 
 
 def _check_entry(ro) -> dict:
@@ -263,7 +263,9 @@ def batched_check(policy, scales, selectors=PAPER_SELECTORS, threads=1, **env_kw
     ros = rollouts(_ScaledCalls(policy), pairs, threads, **env_kwargs)
     res = {}
     for sel in selectors:
-        by_scale = {f"{s:g}": _check_entry(ro) for (psel, s), ro in zip(pairs, ros) if psel == sel}
+        by_scale = {
+            f"{s:g}": _check_entry(ro) for (psel, s), ro in zip(pairs, ros, strict=True) if psel == sel
+        }
         rows = list(by_scale.values())
         res[selector_label(sel)] = {
             "return": min(r["return"] for r in rows),
@@ -311,7 +313,9 @@ def rank_key(check: dict) -> list:
 def table2(policy, scale=1.0, mixture_rollouts=None) -> dict:
     """Each mixture's fingertip path against its own mix and against each of the paper's paths
     (mixture_rollouts: the mixtures' rollouts by name, else rolled out here, all at once)."""
-    ros = mixture_rollouts or dict(zip(MIXTURES, rollouts(policy, [(mix, scale) for mix in MIXTURES])))
+    ros = mixture_rollouts or dict(
+        zip(MIXTURES, rollouts(policy, [(mix, scale) for mix in MIXTURES]), strict=True)
+    )
     out = {}
     for mix in MIXTURES:
         ro = ros[mix]

@@ -90,7 +90,7 @@ def rollouts_for_figures(policy, scales=FIG10_SCALES, selectors=None) -> dict:
     pure = figure_selectors(policy) if selectors is None else tuple(selectors)
     keys = [(s, 1.0) for s in pure + MIXTURES] + [(s, float(k)) for k in scales for s in pure]
     keys = list(dict.fromkeys(keys))
-    return dict(zip(keys, ev.rollouts(policy, keys)))  # all at once, one policy call per step
+    return dict(zip(keys, ev.rollouts(policy, keys), strict=True))  # all at once, one policy call per step
 
 
 def _desired_torque_nmm(selector, scale, t):
@@ -100,7 +100,7 @@ def _desired_torque_nmm(selector, scale, t):
 
     dyn = dy.FingerDynamics(fg.paper_finger(scale))
     q, v, a = tr.desired_joints(selector, t)
-    return np.array([dyn.rnea(qi, vi, ai) for qi, vi, ai in zip(q, v, a)]) * NM_TO_NMM
+    return np.array([dyn.rnea(qi, vi, ai) for qi, vi, ai in zip(q, v, a, strict=True)]) * NM_TO_NMM
 
 
 def _time(ro):
@@ -208,7 +208,7 @@ def figure_data(rollouts, selectors=None) -> list:
                 columns=3,
             )
         )
-    for number, mix in zip((6, 7, 8), MIXTURES):
+    for number, mix in zip((6, 7, 8), MIXTURES, strict=True):
         if mix not in one:
             continue
         ro = one[mix]
@@ -288,7 +288,7 @@ def draw(figure: FigureData):
     fig = Figure(figsize=(4.6 * cols, 3.6 * rows), dpi=DPI, layout="constrained")
     fig.suptitle(figure.title)
     axes = fig.subplots(rows, cols, squeeze=False).ravel()
-    for ax, panel in zip(axes, figure.panels):
+    for ax, panel in zip(axes, figure.panels, strict=False):  # the grid's spare axes are hidden below
         colors = {}
         for s in panel.series:
             color = colors.setdefault(s.group or s.label, f"C{len(colors)}")

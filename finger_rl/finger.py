@@ -221,14 +221,14 @@ class Finger:
         else:
             s = self.scale
             props = []
-            for row, m in zip(self.reference, mesh):
+            for row, m in zip(self.reference, mesh, strict=True):
                 mass, izz = row.mass * s**3, row.izz * s**5
                 ixx = m.inertia[0, 0] * mass / m.mass
                 iyy = m.inertia[1, 1] * izz / m.inertia[2, 2]
                 props.append(
                     frustum.MassProperties(mass, np.array([row.lc * s, 0.0, 0.0]), np.diag([ixx, iyy, izz]))
                 )
-        for name, p in zip(PHALANX_NAMES, props):
+        for name, p in zip(PHALANX_NAMES, props, strict=True):
             if not p.is_physical():
                 raise InertiaSourceError(
                     f"{name} phalanx inertia is not physically valid: {np.diag(p.inertia)}"

@@ -163,8 +163,8 @@ class _Finger(_Memory):
             mid, rate = o[:2], (0.0, 0.0)
         else:
             mid, rate = (
-                [0.5 * (lo + w) for lo, w in zip(p[:2], o[:2])],
-                [(w - lo) / tr.CONTROL_DT for lo, w in zip(p[:2], o[:2])],
+                [0.5 * (lo + w) for lo, w in zip(p[:2], o[:2], strict=True)],
+                [(w - lo) / tr.CONTROL_DT for lo, w in zip(p[:2], o[:2], strict=True)],
             )
         q, v, a = warped_reference_1(mid, rate, (step + 0.5) * tr.CONTROL_DT, *self.reference)
         x = np.array(
@@ -176,14 +176,16 @@ class _Finger(_Memory):
 
     def _disturbance(self, o, p, gain=DISTURBANCE_GAIN):
         """disturbance_update for this finger, in floats (same formula; see its docstring)."""
-        q = [0.5 * (a + b) for a, b in zip(o[2:5], p[2:5])]
-        v = [0.5 * (a + b) for a, b in zip(o[5:8], p[5:8])]
-        accel = [(a - b) / tr.CONTROL_DT for a, b in zip(o[5:8], p[5:8])]
+        q = [0.5 * (a + b) for a, b in zip(o[2:5], p[2:5], strict=True)]
+        v = [0.5 * (a + b) for a, b in zip(o[5:8], p[5:8], strict=True)]
+        accel = [(a - b) / tr.CONTROL_DT for a, b in zip(o[5:8], p[5:8], strict=True)]
         rows, bias = self.model.mass_matrix_1(q), self.model.bias_1(q, v)
-        needed = [m[0] * accel[0] + m[1] * accel[1] + m[2] * accel[2] + b for m, b in zip(rows, bias)]
+        needed = [
+            m[0] * accel[0] + m[1] * accel[1] + m[2] * accel[2] + b for m, b in zip(rows, bias, strict=True)
+        ]
         return tuple(
             d + gain * ((u - n / TORQUE_SCALE) - d)
-            for d, u, n in zip(self.disturbance_1, self.previous_1, needed)
+            for d, u, n in zip(self.disturbance_1, self.previous_1, needed, strict=True)
         )
 
     def advance(self, obs, applied):

@@ -182,7 +182,10 @@ class Data:
 
     def __add__(self, other):
         return Data(
-            *(np.concatenate([a, b]) for a, b in zip(dataclasses.astuple(self), dataclasses.astuple(other)))
+            *(
+                np.concatenate([a, b])
+                for a, b in zip(dataclasses.astuple(self), dataclasses.astuple(other), strict=True)
+            )
         )
 
     def __len__(self):

@@ -78,13 +78,13 @@ def dopri5(accel, q, v, h, n):
         kq, kv = [], []
         for row in _DP_A:
             qi, vi = q, v
-            for a, dq, dv in zip(row, kq, kv):
+            for a, dq, dv in zip(row, kq, kv, strict=True):
                 if a:
                     qi = qi + (h * a) * dq
                     vi = vi + (h * a) * dv
             kq.append(vi)
             kv.append(accel(qi, vi))
-        for b, dq, dv in zip(_DP_B, kq, kv):
+        for b, dq, dv in zip(_DP_B, kq, kv, strict=True):
             if b:
                 q = q + (h * b) * dq
                 v = v + (h * b) * dv

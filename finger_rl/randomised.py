@@ -158,7 +158,8 @@ class ChainBatch:
             c,
         )
         return tuple(
-            t + b * vj + k * (qj - r) for t, b, k, vj, qj, r in zip(active, c["b"], c["k"], v, q, c["rest"])
+            t + b * vj + k * (qj - r)
+            for t, b, k, vj, qj, r in zip(active, c["b"], c["k"], v, q, c["rest"], strict=True)
         )
 
     @functools.cached_property
@@ -212,7 +213,7 @@ class ChainBatch:
             0 * s3,
         )
         # C v = Ddot v - 1/2 (v^T dD/dq_k v)_k, Ddot = p2 v2 + p3 v3
-        dd = [a * v2 + b * v3 for a, b in zip(p2, p3)]
+        dd = [a * v2 + b * v3 for a, b in zip(p2, p3, strict=True)]
         d11, d12, d13, d22, d23, d33 = dd
         ddv = (d11 * v1 + d12 * v2 + d13 * v3, d12 * v1 + d22 * v2 + d23 * v3, d13 * v1 + d23 * v2 + d33 * v3)
 

@@ -166,7 +166,7 @@ def layout(cells, extents):
     ncols = max(c.column for c in cells) + 1
     nrows = max(c.row for c in cells) + 1
     transforms = []
-    for c, (lo, hi) in zip(cells, extents):
+    for c, (lo, hi) in zip(cells, extents, strict=True):
         grid = np.array([(c.column - (ncols - 1) / 2) * size[0], -(c.row - (nrows - 1) / 2) * size[1]])
         T = np.eye(4)
         T[:3, :3] = VIEW_ROTATION
@@ -213,7 +213,7 @@ def build_scene(vis, cells, frames=FRAMES):
             per_cell.append((c, placements, tip, desired, waypoints, meshes))
         transforms, distance = layout(cells, extents)
 
-        for T, (c, placements, tip, desired, waypoints, meshes) in zip(transforms, per_cell):
+        for T, (c, placements, tip, desired, waypoints, meshes) in zip(transforms, per_cell, strict=True):
             base = vis[f"{ROOT}/{c.name}"]
             base.set_transform(T)
             for name, mesh_path, color in meshes:
@@ -242,7 +242,7 @@ def build_scene(vis, cells, frames=FRAMES):
             # the animation: link placements per frame, trace segments appearing at their frame
             for i in range(len(steps)):
                 with anim.at_frame(base, i) as frame:
-                    for (name, _, _), P in zip(meshes, placements[i]):
+                    for (name, _, _), P in zip(meshes, placements[i], strict=True):
                         frame[f"finger/{name}"].set_transform(P)
             for i in segments:
                 for f, shown in ((0, False), (i, True), (len(steps) - 1, True)):
@@ -277,7 +277,7 @@ def build_scene(vis, cells, frames=FRAMES):
                 "row": c.row,
                 "model_to_world": T.tolist(),
             }
-            for c, T in zip(cells, transforms)
+            for c, T in zip(cells, transforms, strict=True)
         ],
     }
 
@@ -373,7 +373,9 @@ def write_replay(
     chosen = {selector_label(s): s for s in selectors}  # label -> the selector as given (a name or weights)
     scales = list(dict.fromkeys(fg.validate_scale(s) for s in scales))
     keys = [(label, s) for s in scales for label in chosen]
-    rollouts = dict(zip(keys, ev.rollouts(policy, [(chosen[label], s) for label, s in keys])))  # all at once
+    rollouts = dict(
+        zip(keys, ev.rollouts(policy, [(chosen[label], s) for label, s in keys]), strict=True)
+    )  # all at once
     source = getattr(policy, "source", None) or type(policy).__name__
     page = replay_html(
         rollouts, list(chosen), scales, title or f"finger_rl replay: {source}", frames, server_command

@@ -234,7 +234,7 @@ def robustness_table(policy, reference=True, rows=None, seed=0) -> list:
     mine = rd.run(specs, batch_controller(policy), seed=seed)
     ref = rd.run(specs, nominal_reference(), seed=seed) if reference else [None] * len(rows)
     out = []
-    for row, r, c in zip(rows, mine, ref):
+    for row, r, c in zip(rows, mine, ref, strict=True):
         skip = settling_waypoints(row["spec"].stream)
         settle = (
             None
@@ -267,7 +267,9 @@ def beside_specialist(table, specialist, seed=0) -> list:
     rows = [r for r in cases() if r["group"] == "paper"]
     got = {
         row["case"]: _result(r)
-        for row, r in zip(rows, rd.run([r["spec"] for r in rows], batch_controller(specialist), seed=seed))
+        for row, r in zip(
+            rows, rd.run([r["spec"] for r in rows], batch_controller(specialist), seed=seed), strict=True
+        )
     }
     for r in table:
         if r["group"] == "paper" and r["case"] in got:

@@ -297,7 +297,7 @@ def plot_error_vs_scale(rows, spec, path) -> Path:
     fig.suptitle("Waypoint error at the last evaluation against finger scale (mean ± std over seeds)")
     axes = fig.subplots(1, len(sels), squeeze=False)[0]
     groups = group_stats(rows, spec)
-    for ax, sel in zip(axes, sels):
+    for ax, sel in zip(axes, sels, strict=True):
         for k, a in enumerate(spec.algos):
             gs = [g for g in groups if g["algo"] == a and g[f"{sel}_waypoint_mm"][2] > 0]
             fin = [r for r in rows if r["algo"] == a and r["status"] == "finished"]

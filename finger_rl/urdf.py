@@ -140,7 +140,7 @@ def build_robot(
     phalanges = finger.scaled_phalanges
     robot = Robot(ROBOT_NAME, links=[Link(BASE_LINK)])
     parent, origin = BASE_LINK, np.zeros(3)
-    for i, (phalanx, p) in enumerate(zip(phalanges, props)):
+    for i, (phalanx, p) in enumerate(zip(phalanges, props, strict=True)):
         mesh = None if mesh_prefix is None else f"{mesh_prefix}/{mesh_filename(phalanx.name)}"
         robot.links.append(Link(phalanx.name, Inertial(p.mass, p.com, p.inertia), mesh))
         robot.joints.append(
@@ -217,7 +217,7 @@ def mass_property_table(finger: fg.Finger, inertia: str | None = None) -> str:
     header = f"{'phalanx':<9} {'l (mm)':>8} {'l_c (mm)':>9} {'m (g)':>8} {'I_zz (kg m2)':>13}"
     if reference is None:
         lines.append(header)
-        for p, ph in zip(props, finger.scaled_phalanges):
+        for p, ph in zip(props, finger.scaled_phalanges, strict=True):
             lines.append(
                 f"{ph.name:<9} {ph.length * 1e3:8.3f} {p.com[0] * 1e3:9.3f} {p.mass * 1e3:8.4f} {p.inertia[2, 2]:13.4e}"
             )
@@ -228,7 +228,7 @@ def mass_property_table(finger: fg.Finger, inertia: str | None = None) -> str:
         return f"{(a / b - 1) * 100:+7.2f}%"
 
     lines.append(header + "   vs Table 1 x scale: " + f"{'l':>8} {'l_c':>8} {'m':>8} {'I_zz':>8}")
-    for p, ph, r in zip(props, finger.scaled_phalanges, reference):
+    for p, ph, r in zip(props, finger.scaled_phalanges, reference, strict=True):
         lines.append(
             f"{ph.name:<9} {ph.length * 1e3:8.3f} {p.com[0] * 1e3:9.3f} {p.mass * 1e3:8.4f} {p.inertia[2, 2]:13.4e}"
             f"   {'':>19}{rel(ph.length, r.length):>8} {rel(p.com[0], r.lc):>8} {rel(p.mass, r.mass):>8} {rel(p.inertia[2, 2], r.izz):>8}"
@@ -238,7 +238,7 @@ def mass_property_table(finger: fg.Finger, inertia: str | None = None) -> str:
         lines.append(
             "mesh residual against Table 1 (the dynamics use Table 1; the meshes are what is drawn):"
         )
-        for m, r in zip(mesh, reference):
+        for m, r in zip(mesh, reference, strict=True):
             lines.append(
                 f"  {r.name:<9} m {rel(m.mass, r.mass)}  l_c {rel(m.com[0], r.lc)}  I_zz {rel(m.inertia[2, 2], r.izz)}"
             )

@@ -158,7 +158,7 @@ class FingerTrajectoryVectorEnv(VectorEnv):
     def _apply(self, idx, variations) -> np.ndarray:
         """Make fingers idx the ones `variations` describe; which of them changed size."""
         scales = self.dynamics.scales.copy()
-        for i, variation in zip(idx, variations):
+        for i, variation in zip(idx, variations, strict=True):
             if variation is self.variations[i]:
                 continue  # the same fixed finger again
             scales[i] = variation.scale

@@ -73,7 +73,7 @@ def evaluation(policy, name):
     full_s, _ = timed(lambda: ev.evaluate_policy(policy))
     pairs = [
         ((ev.waypoint_errors_mm(a), a["steps"]), (ev.waypoint_errors_mm(b), b["steps"]))
-        for a, b in zip(together, alone)
+        for a, b in zip(together, alone, strict=True)
     ]
     line(f"evaluate, {name} ({len(episodes)} episodes)", together_s, alone_s, agreement(pairs))
     print(f"{'':<4}(evaluate_policy, metrics included: {full_s:.2f} s)")
@@ -89,7 +89,7 @@ def robustness(policy, specialist):
     alone_s, alone = timed(lambda: [rb.robustness_table(policy, rows=[row])[0] for row in rows])
     pairs = [
         ((t[who]["mean_mm"], t[who]["failure_step"]), (a[who]["mean_mm"], a[who]["failure_step"]))
-        for row, t, a in zip(rows, table, alone)
+        for row, t, a in zip(rows, table, alone, strict=True)
         if _noise_free(row["spec"])
         for who in ("policy", "reference")
     ]
@@ -99,7 +99,7 @@ def robustness(policy, specialist):
     s_alone, one = timed(lambda: [rd.run([c], rb.batch_controller(specialist))[0] for c in paper])
     pairs = [
         ((g["waypoint_errors_mm"], g["failure_step"]), (o["waypoint_errors_mm"], o["failure_step"]))
-        for g, o in zip(got, one)
+        for g, o in zip(got, one, strict=True)
     ]
     line(f"  + the specialist on the {len(paper)} paper rows", s_together, s_alone, agreement(pairs))
     return together_s + s_together, alone_s + s_alone
@@ -112,7 +112,7 @@ def clone_checks(policy, specialist):
     alone_s, one = timed(lambda: [rd.run([c], student(), seed=im.VALIDATION_SEED)[0] for c in cases])
     pairs = [
         ((g["waypoint_errors_mm"], g["failure_step"]), (o["waypoint_errors_mm"], o["failure_step"]))
-        for c, g, o in zip(cases, got, one)
+        for c, g, o in zip(cases, got, one, strict=True)
         if _noise_free(c)
     ]
     line(f"generalist clone check ({len(cases)} fingers)", together_s, alone_s, agreement(pairs))

@@ -48,7 +48,7 @@ AGENT_MODULES = ("finger_rl.agents.ddpg", "finger_rl.agents.td3", "finger_rl.age
 def _plain_soft_update(pairs, tau):
     with torch.no_grad():
         for target, source in pairs:
-            for t, s in zip(target.parameters(), source.parameters()):
+            for t, s in zip(target.parameters(), source.parameters(), strict=True):
                 t.mul_(1.0 - tau).add_(s, alpha=tau)
 
 

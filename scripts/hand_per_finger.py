@@ -25,7 +25,9 @@ def main():
     print(f"{'digit':<7} {'selector':<11} {'scale':>5} {'steps':>5} {'mean mm':>8}")
     episodes = [(sel, s) for sel in ("sinusoidal", "linear") for s in (0.9, 1.0, 1.1, 1.25)]
     for digit in an.LONG_FINGERS:  # a digit's 8 episodes at once, one policy call per step
-        for (sel, s), ro in zip(episodes, ev.rollouts(policy, episodes, finger=an.DIGIT_TEMPLATES[digit])):
+        for (sel, s), ro in zip(
+            episodes, ev.rollouts(policy, episodes, finger=an.DIGIT_TEMPLATES[digit]), strict=True
+        ):
             e = ev.waypoint_errors_mm(ro)
             done = ro["steps"] == 1000 and not ro["failure"]
             print(f"{digit:<7} {sel:<11} {s:5.2f} {ro['steps']:5d} {e.mean() if done else float('nan'):8.3f}")

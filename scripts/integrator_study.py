@@ -80,10 +80,10 @@ def main():
     ]
     print(
         "noise floor: 'paper' against itself at half the step (um): "
-        + " ".join(f"{k} {f * 1e6:.2e}" for k, f in zip(kinds, floor))
+        + " ".join(f"{k} {f * 1e6:.2e}" for k, f in zip(kinds, floor, strict=True))
     )
     ranked = [f <= FLOOR_LIMIT_M for f in floor]
-    for kind, ok in zip(kinds, ranked):
+    for kind, ok in zip(kinds, ranked, strict=True):
         if not ok:
             print(
                 f"  {kind}: not converged even for `paper`, so it cannot rank integrators at 1 um; shown, not used"
@@ -98,7 +98,7 @@ def main():
             devs.append(np.linalg.norm(tips - reference[kind], axis=1).max())
             times.append(per_step)
         us = 1e6 * float(np.median(times))
-        ok = max(d for d, r in zip(devs, ranked) if r) <= TOLERANCE_M
+        ok = max(d for d, r in zip(devs, ranked, strict=True) if r) <= TOLERANCE_M
         print(
             f"{name:<10} " + " ".join(f"{d * 1e6:10.4f}" for d in devs) + f" {us:9.1f} {'ok' if ok else ''}"
         )

@@ -302,7 +302,7 @@ def assert_batched_equals_singles(vec, singles, drivers, steps, info_key, batche
     obs_s = [e.reset()[0] for e in singles]
     first = obs_v.copy()
     for _ in range(steps):
-        actions = np.array([ct(o) for ct, o in zip(drivers, obs_s)])
+        actions = np.array([ct(o) for ct, o in zip(drivers, obs_s, strict=True)])
         if batched_driver is not None:
             assert np.abs(batched_driver(obs_v) - actions).max() < 1e-12
         obs_v, r_v, te_v, _, info_v = vec.step(actions)

@@ -33,7 +33,7 @@ def _states(rng, n):
 
 def _pin_rows(model, q, v, tau):
     data = model.createData()
-    return np.array([pin.aba(model, data, *row) for row in zip(q, v, tau)])
+    return np.array([pin.aba(model, data, *row) for row in zip(q, v, tau, strict=True)])
 
 
 def _rel(a, b):
@@ -80,7 +80,7 @@ def test_the_batched_step_equals_aba_at_every_scale_with_passive_joints(rng):
     aba, closed = BatchedDynamics(8, **kw), BatchedDynamics(8, backend="lagrange", **kw)
     q = rng.uniform(fg.JOINT_LOWER, fg.JOINT_UPPER, (8, 3))
     v, tau = rng.uniform(-5, 5, (8, 3)), rng.uniform(-0.1, 0.1, (8, 3))
-    for a, b in zip(aba.step(q, v, tau), closed.step(q, v, tau)):
+    for a, b in zip(aba.step(q, v, tau), closed.step(q, v, tau), strict=True):
         np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-14)
     np.testing.assert_allclose(closed.gravity(q), aba.gravity(q), rtol=1e-12, atol=1e-16)
 
@@ -103,10 +103,10 @@ def test_closed_loop_episodes_agree_with_aba():
     obs = {b: env.reset(seed=5)[0] for b, env in envs.items()}
     np.testing.assert_array_equal(envs["aba"].dynamics.mass_factors, envs["lagrange"].dynamics.mass_factors)
     assert np.any(envs["lagrange"].dynamics.mass_factors != 1.0)
-    controllers = [ComputedTorqueController(s, c) for s, c in zip(selectors, scales)]
+    controllers = [ComputedTorqueController(s, c) for s, c in zip(selectors, scales, strict=True)]
     worst, rewards = 0.0, 0.0
     for _ in range(1000):
-        action = np.array([ctl(o) for ctl, o in zip(controllers, obs["aba"])])
+        action = np.array([ctl(o) for ctl, o in zip(controllers, obs["aba"], strict=True)])
         out = {b: env.step(action) for b, env in envs.items()}
         obs = {b: o[0] for b, o in out.items()}
         worst = max(worst, float(np.max(np.abs(obs["aba"] - obs["lagrange"]))))

@@ -85,7 +85,10 @@ def test_soft_update_arithmetic():
     before = [p.clone() for p in list(a.parameters()) + list(c.parameters())]
     base.soft_update([(a, b), (c, d)], 0.25)
     for t, s, old in zip(
-        list(a.parameters()) + list(c.parameters()), list(b.parameters()) + list(d.parameters()), before
+        list(a.parameters()) + list(c.parameters()),
+        list(b.parameters()) + list(d.parameters()),
+        before,
+        strict=True,
     ):
         torch.testing.assert_close(t, 0.25 * s + 0.75 * old)
 
@@ -132,7 +135,7 @@ def _plain_soft_update(pairs, tau):
     """The update before the saving: per parameter, target.mul_(1 - tau).add_(source, alpha=tau)."""
     with torch.no_grad():
         for target, source in pairs:
-            for t, s in zip(target.parameters(), source.parameters()):
+            for t, s in zip(target.parameters(), source.parameters(), strict=True):
                 t.mul_(1.0 - tau).add_(s, alpha=tau)
 
 

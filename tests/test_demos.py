@@ -24,7 +24,7 @@ def test_dataset_loads_through_minari_and_replays_exactly(dataset_dir):
     assert ds.total_episodes == 2
     assert ds.recover_environment().spec.id == finger_rl.ENV_ID
     env = gym.make(finger_rl.ENV_ID)
-    for episode, selector in zip(ds.iterate_episodes(), ["linear", (0.3, 0.7)]):
+    for episode, selector in zip(ds.iterate_episodes(), ["linear", (0.3, 0.7)], strict=True):
         assert episode.observations.shape == (len(episode.actions) + 1, 8)
         obs, _ = env.reset(options={"selector": selector, "scale": 0.9})
         np.testing.assert_array_equal(episode.observations[0], obs)

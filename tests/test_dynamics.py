@@ -60,7 +60,7 @@ def test_pinocchio_matches_lagrange(source, s, rng):
         np.testing.assert_allclose(params.l, SPEC_L * s, rtol=1e-15)
     q, v, tau = random_states(rng, 1000)
     worst = {"M": 0.0, "bias": 0.0, "qdd": 0.0, "g": 0.0}
-    for qi, vi, ti in zip(q, v, tau):
+    for qi, vi, ti in zip(q, v, tau, strict=True):
         m_ref = lg.mass_matrix(qi, params)
         worst["M"] = max(worst["M"], rel_err(dyn.mass_matrix(qi), m_ref))
         worst["bias"] = max(worst["bias"], rel_err(dyn.bias(qi, vi), lg.bias(qi, vi, params)))
@@ -110,7 +110,7 @@ def test_aba_matches_crba_and_rnea(source, rng):
     for s in (0.5, 1.0, 1.7):
         dyn = dy.FingerDynamics(fg.paper_finger(s), source)
         q, v, tau = random_states(rng, 200)
-        for qi, vi, ti in zip(q, v, tau):
+        for qi, vi, ti in zip(q, v, tau, strict=True):
             qdd = dyn.aba(qi, vi, ti)
             expected = np.linalg.solve(dyn.mass_matrix(qi), ti - dyn.bias(qi, vi))
             assert rel_err(qdd, expected) < REL
@@ -130,7 +130,7 @@ def test_scaling_law_matches_urdf_at_scale(source, s, rng):
     data = model.createData()
     tip = model.getFrameId(urdf.FINGERTIP_FRAME)
     q, v, tau = random_states(rng, 200)
-    for qi, vi, ti in zip(q, v, tau):
+    for qi, vi, ti in zip(q, v, tau, strict=True):
         assert rel_err(dyn.mass_matrix(qi), pin.crba(model, data, qi)) < REL
         assert rel_err(dyn.bias(qi, vi), pin.rnea(model, data, qi, vi, np.zeros(3))) < REL
         assert rel_err(dyn.aba(qi, vi, ti), pin.aba(model, data, qi, vi, ti)) < REL
@@ -374,7 +374,7 @@ def test_batched_step_equals_single(passive, threads, rng):
         # itself is ill-conditioned (rounding ~ 1e-16 |q|); scale the tolerance with the angles
         np.testing.assert_allclose(
             batch.fingertip(qb),
-            [d.fingertip(qi) for d, qi in zip(singles, qb)],
+            [d.fingertip(qi) for d, qi in zip(singles, qb, strict=True)],
             rtol=0,
             atol=1e-12 * max(1.0, np.abs(qb).max()),
         )
@@ -406,7 +406,7 @@ def test_set_scale_is_equivalent_to_a_new_model(rng):
     dyn.set_scale(1.25)
     fresh = dy.FingerDynamics(fg.paper_finger(1.25))
     q, v, tau = random_states(rng, 10)
-    for qi, vi, ti in zip(q, v, tau):
+    for qi, vi, ti in zip(q, v, tau, strict=True):
         np.testing.assert_array_equal(dyn.aba(qi, vi, ti), fresh.aba(qi, vi, ti))
     assert dyn.scale == 1.25
 
@@ -422,7 +422,7 @@ def test_batched_fingers_with_their_own_masses_equal_single_fingers(rng):
         batch.set_factors(i, mass[i], inertia[i])
     singles = [
         dy.FingerDynamics(fg.paper_finger(s), damping=(2e-5, 1e-5, 5e-6), mass_factors=m, inertia_factors=j)
-        for s, m, j in zip(scales, mass, inertia)
+        for s, m, j in zip(scales, mass, inertia, strict=True)
     ]
     q, v, _ = random_states(rng, n)
     v *= 0.1
@@ -454,7 +454,7 @@ def test_lean_step_equals_the_generic_numpy_step(integrator, passive, rng):
             fg.paper_finger(s), integrator=integrator, mass_factors=(1, 1.1, 0.9), **kwargs
         )
         q, v, _ = random_states(rng, 20)
-        for qi, vi, tau in zip(q, v, rng.uniform(-0.1, 0.1, (20, 3))):
+        for qi, vi, tau in zip(q, v, rng.uniform(-0.1, 0.1, (20, 3)), strict=True):
             lean, generic = dyn.step(qi, vi, tau), dyn.generic_step(qi, vi, tau)
             np.testing.assert_allclose(lean[0], generic[0], rtol=0, atol=1e-12)
             np.testing.assert_allclose(lean[1], generic[1], rtol=1e-12, atol=1e-12)

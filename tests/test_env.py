@@ -458,7 +458,7 @@ def test_vector_env_equals_single_envs(mode):
     for t in range(1, 1101):
         actions = np.zeros((n, 3))
         expected = []
-        for i, (env, drv) in enumerate(zip(singles, drivers)):
+        for i, (env, drv) in enumerate(zip(singles, drivers, strict=True)):
             if mode == AutoresetMode.NEXT_STEP and needs_reset[i]:
                 drv.reset()
                 o, _ = env.reset()
@@ -618,12 +618,12 @@ def test_vector_env_streams_per_finger():
     sels = ["ramp", hand_swing(), "M5050"]
     venv = fenv.FingerTrajectoryVectorEnv(num_envs=3, selectors=sels, scales=[0.9, 1.0, 1.2])
     singles = [venv.sub_env(i) for i in range(3)]
-    ctrls = [ComputedTorqueController(s, scale=sc) for s, sc in zip(sels, (0.9, 1.0, 1.2))]
+    ctrls = [ComputedTorqueController(s, scale=sc) for s, sc in zip(sels, (0.9, 1.0, 1.2), strict=True)]
     vobs, _ = venv.reset(seed=0)
     obs = np.array([e.reset(seed=i)[0] for i, e in enumerate(singles)])
     for _ in range(120):
-        act = np.array([c(o) for c, o in zip(ctrls, obs)])
-        obs = np.array([e.step(a)[0] for e, a in zip(singles, act)])
+        act = np.array([c(o) for c, o in zip(ctrls, obs, strict=True)])
+        obs = np.array([e.step(a)[0] for e, a in zip(singles, act, strict=True)])
         vobs, *_ = venv.step(act)
         _close(vobs, obs, "obs")
     assert isinstance(venv.selectors, list) and venv.selectors[0].shape == (1000, 2)

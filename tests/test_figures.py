@@ -52,7 +52,7 @@ def test_one_figure_per_paper_figure(data):
 
 
 def test_fig2_paths_are_the_rollout_fingertip_in_mm(rollouts, data):
-    for panel, sel in zip(data["fig02_fingertip_paths"].panels, ("sinusoidal", "linear")):
+    for panel, sel in zip(data["fig02_fingertip_paths"].panels, ("sinusoidal", "linear"), strict=True):
         ro = rollouts[(sel, 1.0)]
         tip = series(panel, "fingertip")
         np.testing.assert_array_equal(tip.x, ro["fingertip"][:, 0] * 1e3)
@@ -125,7 +125,7 @@ def test_fig9_fingertip_xy_over_time(rollouts, data):
 
 def test_fig10_joint1_torque_by_scale(rollouts, data):
     panels = data["fig10_torque_j1_scales"].panels
-    for panel, sel in zip(panels, ("sinusoidal", "linear")):
+    for panel, sel in zip(panels, ("sinusoidal", "linear"), strict=True):
         for k in (0.9, 1.1, 1.25):
             ro = rollouts[(sel, k)]
             assert ro["scale"] == k
@@ -139,10 +139,10 @@ def test_drawing_draws_exactly_the_series(data):
         mpl = figures.draw(fig)
         axes = [ax for ax in mpl.axes if ax.get_visible()]
         assert len(axes) == len(fig.panels)
-        for ax, panel in zip(axes, fig.panels):
+        for ax, panel in zip(axes, fig.panels, strict=True):
             lines = ax.get_lines()
             assert [ln.get_label() for ln in lines] == [s.label for s in panel.series]
-            for ln, s in zip(lines, panel.series):
+            for ln, s in zip(lines, panel.series, strict=True):
                 np.testing.assert_array_equal(ln.get_xdata(), s.x)
                 np.testing.assert_array_equal(ln.get_ydata(), s.y)
             assert ax.get_xlabel() == panel.xlabel and ax.get_ylabel() == panel.ylabel

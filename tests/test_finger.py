@@ -207,7 +207,7 @@ def test_scaling_law(source, s):
     unit = fg.paper_finger(1.0).mass_properties(source)
     scaled = fg.paper_finger(s).mass_properties(source)
     np.testing.assert_allclose(fg.paper_finger(s).lengths, SPEC_L * s, rtol=1e-14)
-    for u, p in zip(unit, scaled):
+    for u, p in zip(unit, scaled, strict=True):
         assert p.mass == pytest.approx(u.mass * s**3, rel=1e-9)
         np.testing.assert_allclose(p.com, u.com * s, rtol=1e-9, atol=1e-12 * s)
         np.testing.assert_allclose(

@@ -106,7 +106,7 @@ def test_batched_nominal_reference_is_todays_controller():
     cts = [ComputedTorqueController(c.stream, c.scale) for c in cases]
     for _ in range(120):
         obs = ep.observe()
-        expected = np.stack([c(o) for c, o in zip(cts, obs)])
+        expected = np.stack([c(o) for c, o in zip(cts, obs, strict=True)])
         np.testing.assert_allclose(ref.act(ep, obs), expected, atol=1e-9)
         ep.step(expected)
 
@@ -245,7 +245,7 @@ def test_tiny_training_run_is_reproducible():
     )
     a1, s1 = im.train(cfg, log=lambda s: None)
     a2, s2 = im.train(cfg, log=lambda s: None)
-    for (k, v), w in zip(a1.state_dict().items(), a2.state_dict().values()):
+    for (k, v), w in zip(a1.state_dict().items(), a2.state_dict().values(), strict=True):
         assert torch.equal(v, w), k
     strip = lambda checks: [{k: v for k, v in c.items() if k != "wall_s"} for c in checks]  # noqa: E731
     assert strip(s1["checks"]) == strip(s2["checks"]) and len(s1["checks"]) == 2

@@ -66,7 +66,7 @@ def test_single_finger_reference_is_the_batch_arrays(options):
         dw = rng.normal(0, 3, 2)
         want = warped_reference(w[None], dw[None], float(t), **options)
         got = warped_reference_1(w.tolist(), dw.tolist(), float(t), **options)
-        for g, x in zip(got, want):
+        for g, x in zip(got, want, strict=True):
             np.testing.assert_allclose(np.array(g), x[0], rtol=TOL, atol=TOL * max(1.0, np.abs(x).max()))
         margin = np.broadcast_to(options.get("margin", 1e-2), 3)
         braked += np.any(fg.JOINT_UPPER - want[0][0] < 2 * margin)
@@ -84,7 +84,7 @@ def _watch(policies, case):
     seen = [([], []) for _ in policies]
     while not ep.done:
         obs = ep.observe()
-        for p, (actions, inputs) in zip(policies, seen):
+        for p, (actions, inputs) in zip(policies, seen, strict=True):
             actions.append(p(obs[0]))
             inputs.append(p.last_input.copy())
         ep.step(teacher.act(ep, obs))

@@ -116,8 +116,11 @@ def test_batched_equals_single():
         finger_scales=finger_scales,
     )
     assert isinstance(vec.unwrapped, HandTrajectoryVectorEnv)
-    singles = [HandTrajectoryEnv(s, c, f) for s, c, f in zip(selectors, scales, finger_scales)]
-    drivers = [HandComputedTorqueController(s, c, f) for s, c, f in zip(selectors, scales, finger_scales)]
+    singles = [HandTrajectoryEnv(s, c, f) for s, c, f in zip(selectors, scales, finger_scales, strict=True)]
+    drivers = [
+        HandComputedTorqueController(s, c, f)
+        for s, c, f in zip(selectors, scales, finger_scales, strict=True)
+    ]
     assert_batched_equals_singles(vec, singles, drivers, 60, "fingertips")
 
 

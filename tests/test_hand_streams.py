@@ -149,8 +149,8 @@ def test_batched_equals_single_with_streams():
     scales = [0.9, 1.25, 1.0]
     vec = HandTrajectoryVectorEnv(3, selectors=selectors, scales=scales)
     batched_ct = HandComputedTorqueController(hands=[an.Hand(s) for s in scales], selector=selectors)
-    singles = [HandTrajectoryEnv(s, c) for s, c in zip(selectors, scales)]
-    drivers = [HandComputedTorqueController(s, c) for s, c in zip(selectors, scales)]
+    singles = [HandTrajectoryEnv(s, c) for s, c in zip(selectors, scales, strict=True)]
+    drivers = [HandComputedTorqueController(s, c) for s, c in zip(selectors, scales, strict=True)]
     first, last = assert_batched_equals_singles(vec, singles, drivers, 90, "targets", batched_ct)
     moved = np.abs(last[:, 1:11] - first[:, 1:11]).max(axis=1)
     assert (moved > 0.05).all(), moved  # every hand's observed weights moved with its stream

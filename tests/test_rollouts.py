@@ -28,7 +28,7 @@ def _alone_and_together(policy, episodes=EPISODES):
 def test_a_float64_policy_gives_the_same_numbers_together_and_alone():
     """The physics of one env of N fingers and of N single envs agree to 1e-12."""
     alone, together = _alone_and_together(_pd)
-    for a, b in zip(alone, together):
+    for a, b in zip(alone, together, strict=True):
         assert a["steps"] == b["steps"] and a["failure"] == b["failure"]
         assert b["ret"] == pytest.approx(a["ret"], abs=1e-12)
         for key in ARRAYS:
@@ -50,7 +50,7 @@ def test_the_specialist_is_called_once_per_step_for_every_finger(specialist, mon
     assert (
         calls[-steps:] == [len(EPISODES)] * steps and len(calls) == sum(ro["steps"] for ro in alone) + steps
     )
-    for a, b in zip(alone, together):
+    for a, b in zip(alone, together, strict=True):
         assert a["steps"] == b["steps"] and a["failure"] == b["failure"]
         # float32 actor: one row and a batch of rows round differently in the last bits
         np.testing.assert_allclose(b["fingertip"], a["fingertip"], rtol=0, atol=1e-8)  # m
@@ -83,7 +83,7 @@ def test_a_finger_that_leaves_the_range_mid_batch_ends_there_and_the_others_run_
     alone, together = _alone_and_together(_PushLinearOut(specialist))
     assert [ro["failure"] for ro in together] == [False, True, False]
     assert together[1]["steps"] < 200 and together[0]["steps"] == together[2]["steps"] == 1000
-    for a, b in zip(alone, together):
+    for a, b in zip(alone, together, strict=True):
         assert a["steps"] == b["steps"] and a["failure"] == b["failure"]
         assert all(len(b[key]) == b["steps"] for key in ARRAYS)
         np.testing.assert_allclose(
@@ -101,7 +101,7 @@ def test_the_generalist_batched_keeps_each_fingers_history(monkeypatch):
     monkeypatch.setattr(policy.actor, "forward", lambda x: calls.append(len(x)) or forward(x))
     alone, together = _alone_and_together(policy, EPISODES[:2])
     assert calls[-1000:] == [2] * 1000
-    for a, b in zip(alone, together):
+    for a, b in zip(alone, together, strict=True):
         assert a["steps"] == b["steps"] == 1000 and not b["failure"]
         np.testing.assert_allclose(b["fingertip"], a["fingertip"], rtol=0, atol=1e-8)
         np.testing.assert_allclose(ev.waypoint_errors_mm(b), ev.waypoint_errors_mm(a), rtol=0, atol=1e-5)
@@ -111,7 +111,7 @@ def test_a_stateful_policy_without_a_batch_form_runs_one_finger_at_a_time():
     """The computed-torque controller keeps its clock: each episode alone, reset, as rollout."""
     ct = ComputedTorqueController()
     alone, together = _alone_and_together(ct, EPISODES[:2])
-    for a, b in zip(alone, together):
+    for a, b in zip(alone, together, strict=True):
         for key in ARRAYS:
             np.testing.assert_array_equal(b[key], a[key])
 
@@ -144,10 +144,10 @@ def test_robustness_batch_controller_is_the_students_and_one_call_for_the_specia
     generalist = load_policy("pretrained")
     got = rd.run(cases, rb.batch_controller(generalist), seed=2, horizon=80)
     want = rd.run(cases, BatchedStudent(generalist.actor, *generalist.reference), seed=2, horizon=80)
-    for g, w in zip(got, want):
+    for g, w in zip(got, want, strict=True):
         np.testing.assert_array_equal(g["waypoint_errors_mm"], w["waypoint_errors_mm"])
     batched = rd.run(cases, rb.batch_controller(specialist), seed=2, horizon=80)
     per_scale = rd.run(cases, rb.PerScale(specialist), seed=2, horizon=80)
-    for g, w in zip(batched, per_scale):
+    for g, w in zip(batched, per_scale, strict=True):
         assert g["failure_step"] == w["failure_step"]
         np.testing.assert_allclose(g["waypoint_errors_mm"], w["waypoint_errors_mm"], rtol=0, atol=1e-5)

@@ -507,7 +507,9 @@ def test_clone_selection_keeps_the_best_checked_clone_without_changing_the_updat
     )
     same = all(
         torch.equal(a, b)
-        for a, b in zip(chosen.agent.actor.state_dict().values(), plain.agent.actor.state_dict().values())
+        for a, b in zip(
+            chosen.agent.actor.state_dict().values(), plain.agent.actor.state_dict().values(), strict=True
+        )
     )
     assert same == (chosen.state.bc_selected_update == 40)  # the last clone is kept only when it ranked best
 

@@ -196,7 +196,7 @@ def test_stream_between_steps_is_linear_and_derivatives_include_the_weights_chan
 @pytest.mark.parametrize("name", ["sinusoidal", "M2575", (0.3, 0.7)])
 def test_constant_stream_equals_constant_selector(name):
     t = np.linspace(0, 1, 777)
-    for a, b in zip(tr.desired_joints(tr.selector_stream(name), t), tr.desired_joints(name, t)):
+    for a, b in zip(tr.desired_joints(tr.selector_stream(name), t), tr.desired_joints(name, t), strict=True):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
 
 

@@ -60,7 +60,7 @@ def check_yourdfpy(path: Path, finger: fg.Finger, source: str):
         expected_origin = 0.0 if i == 0 else SPEC_L[i - 1] * finger.scale
         np.testing.assert_allclose(joint.origin[:3, 3], [expected_origin, 0, 0], rtol=1e-15, atol=0)
     props = finger.mass_properties(source)
-    for name, p in zip(PHALANGES, props):
+    for name, p in zip(PHALANGES, props, strict=True):
         inertial = robot.link_map[name].inertial
         assert inertial.mass == pytest.approx(p.mass, rel=1e-15)
         np.testing.assert_allclose(inertial.origin[:3, 3], p.com, rtol=1e-15, atol=0)

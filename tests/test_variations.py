@@ -266,11 +266,11 @@ def test_vector_env_with_variations_equals_single_envs():
     obs = np.array([o[0] for o in obs])
     np.testing.assert_allclose(vobs, obs, rtol=0, atol=1e-12)
     ctrls = [ComputedTorqueController() for _ in range(n)]
-    for c, env in zip(ctrls, singles):
+    for c, env in zip(ctrls, singles, strict=True):
         c.reset(selector=env.selector, variation=env.variation)
     needs_reset = [False] * n
     for _ in range(150):
-        actions = np.array([c(o) for c, o in zip(ctrls, obs)])
+        actions = np.array([c(o) for c, o in zip(ctrls, obs, strict=True)])
         actions[3] = (-1.0, 0.0, 0.0)  # finger 3 fails at once, again and again: autoresets draw anew
         expected = []
         for i, env in enumerate(singles):

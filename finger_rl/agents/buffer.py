@@ -43,7 +43,7 @@ class ReplayBuffer:
             parts.append(fails.take(rng.choice(len(fails), n_fail, replace=n_fail > len(fails))))
         if n_other:
             parts.append(others.take(rng.choice(len(others), n_other, replace=n_other > len(others))))
-        return tuple(np.concatenate(cols) for cols in zip(*parts))
+        return tuple(np.concatenate(cols) for cols in zip(*parts, strict=True))
 
     def state_dict(self):
         return {str(k): r.state_dict() for k, r in self.rings.items()}
@@ -58,7 +58,7 @@ class _Ring:
 
     def __init__(self, capacity, obs_dim=OBS_DIM):
         self.capacity = capacity
-        self.fields = tuple(zip(self.NAMES, (obs_dim, ACTION_DIM, None, obs_dim, None)))
+        self.fields = tuple(zip(self.NAMES, (obs_dim, ACTION_DIM, None, obs_dim, None), strict=True))
         self.data = {
             name: np.zeros((capacity,) if dim is None else (capacity, dim)) for name, dim in self.fields
         }
@@ -71,7 +71,7 @@ class _Ring:
     def add(self, *values):
         if self.capacity == 0:
             return
-        for (name, _), value in zip(self.fields, values):
+        for (name, _), value in zip(self.fields, values, strict=True):
             self.data[name][self.pos] = value
         self.pos = (self.pos + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)

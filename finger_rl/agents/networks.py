@@ -47,7 +47,7 @@ def network_input(obs, scale, observe_scale: bool):
 
 def mlp(sizes, out_act=None):
     layers = []
-    for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
+    for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:], strict=True)):
         layers.append(nn.Linear(a, b))
         if i < len(sizes) - 2:
             layers.append(nn.LeakyReLU(LEAK))

@@ -153,7 +153,8 @@ class ComputedTorqueBase(nn.Module):
             -2 * E * sn3,
             -E * sn3,
         )  # 11 12 13 22 23
-        e11, e12, e13 = (u * v2 + w * v3 for u, w in zip(p2, p3))
+        # p2 has entries 11, 12, 13 only: the zip stops there, and p3's 22 and 23 come next
+        e11, e12, e13 = (u * v2 + w * v3 for u, w in zip(p2, p3, strict=False))
         e22, e23 = p3[3] * v3, p3[4] * v3
         quad2 = p2[0] * v1 * v1 + 2 * (p2[1] * v1 * v2 + p2[2] * v1 * v3)
         quad3 = p3[0] * v1 * v1 + p3[3] * v2 * v2 + 2 * (p3[1] * v1 * v2 + p3[2] * v1 * v3 + p3[4] * v2 * v3)

@@ -144,7 +144,7 @@ def cycle_rollout(log: dict, cycle=None, scale: float = 1.0) -> dict:
     if cycle is None:
         moving = [
             n
-            for n, c in zip(numbers, counts)
+            for n, c in zip(numbers, counts, strict=True)
             if np.count_nonzero((cycles == n) & (log["mode"] != "hold")) >= tr.EPISODE_STEPS
         ]
         cycle = moving[-1] if moving else int(numbers[np.argmax(counts)])

@@ -101,7 +101,7 @@ def _template(digit) -> fg.Finger:
     breadth = BREADTH_RATIOS[digit]
     phalanges, rows = [], []
     for name, ratio, index_phalanx, row in zip(
-        names, BUCHHOLZ_RATIOS[digit], fg.PAPER_FINGER.phalanges, fg.TABLE1
+        names, BUCHHOLZ_RATIOS[digit], fg.PAPER_FINGER.phalanges, fg.TABLE1, strict=True
     ):
         length = ratio * HAND_LENGTH
         p = fg.Phalanx(name, length, *(breadth * a for a in index_phalanx.dimensions[1:]))

@@ -191,7 +191,7 @@ def _rows(policy, args):
         )
     else:  # the computed-torque controller keeps each episode's state: one episode at a time
         ros = [he.rollout(policy, sel, s, fingers) for _, sel, s in cases]
-    return [(_name(name), s, he.metrics(ro)) for (name, _, s), ro in zip(cases, ros)]
+    return [(_name(name), s, he.metrics(ro)) for (name, _, s), ro in zip(cases, ros, strict=True)]
 
 
 def _name(selector):

@@ -50,7 +50,7 @@ def reference(selectors, t, margin=DEFAULT_MARGIN, beta=2000.0):
         for m in np.unique(uppers):
             joints = np.flatnonzero(uppers == m) + s.start
             braked = braked_reference(selectors[i], t, (float(lower), float(m)), beta)
-            for out, x in zip((q, v, a), braked):
+            for out, x in zip((q, v, a), braked, strict=True):
                 out[..., joints] = x[..., joints - s.start]
     return q, v, a
 

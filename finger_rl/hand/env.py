@@ -296,7 +296,9 @@ class HandTrajectoryVectorEnv(VectorEnv):
         n = self.num_envs
         hands = [
             an.Hand(s, f)
-            for s, f in zip(_per_env(scales, n, "scale"), _per_env(finger_scales, n, "finger_scales"))
+            for s, f in zip(
+                _per_env(scales, n, "scale"), _per_env(finger_scales, n, "finger_scales"), strict=True
+            )
         ]
         self.dynamics = BatchedHandDynamics(hands, inertia, integrator, threads)
         self._set_selectors(_per_env(selectors, n, "selector"))
@@ -316,7 +318,10 @@ class HandTrajectoryVectorEnv(VectorEnv):
     def _refresh(self):
         d = self.dynamics
         self._targets = np.array(
-            [task.waypoint_targets(s, b, l) for s, b, l in zip(self._selectors, d.bases, d.lengths)]
+            [
+                task.waypoint_targets(s, b, l)
+                for s, b, l in zip(self._selectors, d.bases, d.lengths, strict=True)
+            ]
         )
 
     @property
@@ -353,7 +358,7 @@ class HandTrajectoryVectorEnv(VectorEnv):
             fingers = _per_env(
                 options.get("finger_scales", {} if "scale" in options else None), n, "finger_scales"
             )
-            self.dynamics.set_hands([h.at_scales(s, f) for h, s, f in zip(old, scales, fingers)])
+            self.dynamics.set_hands([h.at_scales(s, f) for h, s, f in zip(old, scales, fingers, strict=True)])
         if "selector" in options:
             self._set_selectors(_per_env(options["selector"], n, "selector"))
         if options:

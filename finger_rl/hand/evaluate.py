@@ -128,7 +128,7 @@ def grid_check(act, scales=EVAL_SCALES, selectors=EVAL_SELECTORS, inertia=None) 
     thumb over the completed episodes."""
     pairs = [(sel, s) for s in scales for sel in selectors]
     ros = batched_rollouts(act, [an.Hand(s) for _, s in pairs], [sel for sel, _ in pairs], inertia)
-    rows = [(sel, s, metrics(ro)) for (sel, s), ro in zip(pairs, ros)]
+    rows = [(sel, s, metrics(ro)) for (sel, s), ro in zip(pairs, ros, strict=True)]
     done = [m for _, _, m in rows if m["completed"]]
     worst_long = max((m["digits"][d]["mean_mm"] for m in done for d in an.LONG_FINGERS), default=math.inf)
     worst_thumb = max((m["digits"]["thumb"]["mean_mm"] for m in done), default=math.inf)

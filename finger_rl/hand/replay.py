@@ -125,7 +125,7 @@ def build_scene(vis, cells, frames=replay.FRAMES):
             drawn.append((c, placements, tips, desired, waypoints, meshes))
         transforms, distance = replay.layout(cells, extents)
         transforms = [T @ turn for T in transforms]
-        for T, (c, placements, tips, desired, waypoints, meshes) in zip(transforms, drawn):
+        for T, (c, placements, tips, desired, waypoints, meshes) in zip(transforms, drawn, strict=True):
             base = vis[f"{replay.ROOT}/{c.name}"]
             base.set_transform(T)
             for name, mesh_path, color in meshes:
@@ -157,7 +157,7 @@ def build_scene(vis, cells, frames=replay.FRAMES):
                     segments.append((f"trace/{d}/{f:03d}", f))
             for f in range(len(steps)):
                 with anim.at_frame(base, f) as frame:
-                    for (name, _, _), P in zip(meshes, placements[f]):
+                    for (name, _, _), P in zip(meshes, placements[f], strict=True):
                         frame[f"hand/{name}"].set_transform(P)
             for path, f in segments:
                 for at, shown in ((0, False), (f, True), (len(steps) - 1, True)):
@@ -190,7 +190,7 @@ def build_scene(vis, cells, frames=replay.FRAMES):
                 "model_to_world": T.tolist(),
                 "bases": c.rollout["bases"].tolist(),
             }
-            for c, T in zip(cells, transforms)
+            for c, T in zip(cells, transforms, strict=True)
         ],
     }
 
@@ -281,7 +281,7 @@ def write_figures(
         paths.append(path)
 
     fig, axes = plt.subplots(1, 5, figsize=(17, 3.6))
-    for ax, (i, d) in zip(axes, enumerate(an.DIGITS)):
+    for ax, (i, d) in zip(axes, enumerate(an.DIGITS), strict=True):
         for sel, ro in ros.items():
             frame = an.THUMB_ROTATION if d == "thumb" else np.eye(3)
             t = np.linspace(0, tr.DURATION, 201)
@@ -306,9 +306,9 @@ def write_figures(
         fig, axes = plt.subplots(1, 5, figsize=(17, 3.4))
         ro = ros[selectors[0]]
         want = task.desired_joints(ro["selectors"], ro["time"])[0]
-        for ax, d in zip(axes, an.DIGITS):
+        for ax, d in zip(axes, an.DIGITS, strict=True):
             s = an.DOF_SLICES[d]
-            for j, joint in zip(range(s.start, s.stop), an.joint_names(d)):
+            for j, joint in zip(range(s.start, s.stop), an.joint_names(d), strict=True):
                 (line,) = ax.plot(ro["time"], ro[key][:, j] * factor, label=joint.split("_", 1)[1])
                 if key == "q":
                     ax.plot(ro["time"], want[:, j], "--", color=line.get_color(), alpha=0.7)
@@ -319,7 +319,7 @@ def write_figures(
         save(fig, name)
 
     fig, axes = plt.subplots(1, len(selectors), figsize=(6 * len(selectors), 3.6), squeeze=False)
-    for ax, sel in zip(axes[0], selectors):
+    for ax, sel in zip(axes[0], selectors, strict=True):
         for s in scales:
             e = he.waypoint_errors_mm(he.rollout(policy, sel, s, finger_scales))
             for i, d in enumerate(an.DIGITS):

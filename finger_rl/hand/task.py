@@ -100,7 +100,7 @@ def desired_joints(selectors, t):
         q, v, a = tr.desired_joints(selectors[i], t)
         if d == "thumb":  # u(t) is the long fingers' theta2 / (pi/2)
             q, v, a = (x[..., 1:2] / (math.pi / 2) * THUMB_PATH_END for x in (q, v, a))
-        for o, x in zip(out, (q, v, a)):
+        for o, x in zip(out, (q, v, a), strict=True):
             o[..., an.DOF_SLICES[d]] = x
     return tuple(out)
 

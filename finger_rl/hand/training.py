@@ -212,7 +212,7 @@ class _Cloner:
     def update(self, lr):
         losses = []
         for net, avg, opt, weights, (x, y, index) in zip(
-            self.nets, self.averaged, self.opts, self.joint_weights, self.data
+            self.nets, self.averaged, self.opts, self.joint_weights, self.data, strict=True
         ):
             for group in opt.param_groups:
                 group["lr"] = lr
@@ -224,7 +224,7 @@ class _Cloner:
             opt.step()
             with torch.no_grad():
                 decay = self.cfg.ema
-                for pa, p in zip(avg.parameters(), net.parameters()):
+                for pa, p in zip(avg.parameters(), net.parameters(), strict=True):
                     pa.mul_(decay).add_(p, alpha=1.0 - decay)
             losses.append(float(loss.detach()))
         return losses
@@ -246,7 +246,7 @@ def train(cfg: HandBCConfig, out_path, log=print) -> learned.HandPolicy:
     spread = np.concatenate([clean[4].std(0), np.tile(clean[1].std(0), 4)])
     data = record(cfg, rng, cfg.demo_hands, cfg.noise, spread=spread, steps=cfg.episode_steps)
     starts = record(cfg, rng, cfg.start_hands, 0.0, steps=START_STEPS + 2)
-    data = tuple(np.concatenate(parts) for parts in zip(clean, data, starts))
+    data = tuple(np.concatenate(parts) for parts in zip(clean, data, starts, strict=True))
     log(
         f"demonstrations: {len(data[3])} hand steps ({cfg.demo_hands + cfg.spread_hands} episodes, {cfg.start_hands} starts) in {time.perf_counter() - start:.1f} s"
     )
@@ -270,7 +270,7 @@ def train(cfg: HandBCConfig, out_path, log=print) -> learned.HandPolicy:
                 spread=spread,
                 steps=cfg.episode_steps,
             )
-            data = tuple(np.concatenate([a, b]) for a, b in zip(data, extra))
+            data = tuple(np.concatenate([a, b]) for a, b in zip(data, extra, strict=True))
             cloner.set_data(*data)
             log(f"DAgger round {round_}: {len(extra[3])} hand steps driven by the clone")
         n_updates = cfg.dagger_updates if round_ else cfg.updates

@@ -108,7 +108,7 @@ def _chain(robot, hand, digit, inertia, mesh_prefix):
         axes = [(0.0, -1.0, 0.0), (0.0, 0.0, 1.0), (0.0, 0.0, 1.0)]  # +abduction: palmar (toward -x)
     else:
         axes = [(0.0, 0.0, 1.0)] * 3
-    for i, (phalanx, p) in enumerate(zip(finger.scaled_phalanges, props)):
+    for i, (phalanx, p) in enumerate(zip(finger.scaled_phalanges, props, strict=True)):
         link = link_name(digit, phalanx.name)
         mesh = None if mesh_prefix is None else f"{mesh_prefix}/{link}.stl"
         robot.links.append(urdf.Link(link, urdf.Inertial(p.mass, p.com, p.inertia), mesh))
@@ -187,7 +187,7 @@ def mass_property_table(hand: an.Hand, inertia: str | None = None) -> str:
     ]
     for digit in an.DIGITS:
         finger = hand.digit(digit)
-        for ph, p in zip(finger.scaled_phalanges, finger.mass_properties(inertia)):
+        for ph, p in zip(finger.scaled_phalanges, finger.mass_properties(inertia), strict=True):
             lines.append(
                 f"{link_name(digit, ph.name):<18} {ph.length * 1e3:8.3f} {p.com[0] * 1e3:9.3f} {p.mass * 1e3:8.4f} {p.inertia[2, 2]:13.4e}"
             )
@@ -195,7 +195,9 @@ def mass_property_table(hand: an.Hand, inertia: str | None = None) -> str:
     if index.resolve_inertia(inertia) == "paper":
         worst = max(
             abs(p.mass / r.mass - 1) + abs(p.com[0] / r.lc - 1) + abs(p.inertia[2, 2] / r.izz - 1)
-            for p, r in zip(index.mass_properties("paper"), fg.paper_finger(index.scale).table1_scaled())
+            for p, r in zip(
+                index.mass_properties("paper"), fg.paper_finger(index.scale).table1_scaled(), strict=True
+            )
         )
         lines.append(f"index chain vs Table 1 x {index.scale:g}: largest relative difference {worst:.1e}")
     return "\n".join(lines)

@@ -158,7 +158,7 @@ class Pretraining:
         scale = np.asarray(c.action_scale)
         n = len(episodes)
         finger_scales = np.array([self.draw_scale() for _ in episodes])
-        ctrls = [self._controller(sel, s) for (sel, _), s in zip(episodes, finger_scales)]
+        ctrls = [self._controller(sel, s) for (sel, _), s in zip(episodes, finger_scales, strict=True)]
         env = self._env(n, [sel for sel, _ in episodes], finger_scales)
         obs, _ = env.reset(options={"selector": [sel for sel, _ in episodes], "scale": finger_scales})
         noise = np.array([level for _, level in episodes])[:, None]
