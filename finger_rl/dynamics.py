@@ -325,7 +325,7 @@ class _LeanStep:
             if passive:
                 passive(d0, d1, d2)
             a0, a1, a2 = aba(model, data, qa, va, ta, _WORLD).tolist()
-            qm[0], qm[1], qm[2] = Q0, Q1, Q2 = q0 + half * v0, q1 + half * v1, q2 + half * v2
+            qm[0], qm[1], qm[2] = q0 + half * v0, q1 + half * v1, q2 + half * v2
             vm[0], vm[1], vm[2] = V0, V1, V2 = v0 + half * a0, v1 + half * a1, v2 + half * a2
             if passive:
                 passive(d0, d1, d2)

@@ -92,6 +92,7 @@ INPUTS = (
     "disturbance3",
 )
 INPUTS_V1 = INPUTS[:25]  # the first generalist's layout (no disturbance estimate); its files still load
+_N_INPUTS = len(INPUTS)
 BASES = (
     "none",
     "computed-torque",
@@ -101,7 +102,7 @@ PRETRAINED = Path(__file__).parent / "pretrained" / "generalist.pt"
 LEAK = 0.01
 
 
-def _expansion(n_inputs=len(INPUTS)) -> torch.Tensor:
+def _expansion(n_inputs=_N_INPUTS) -> torch.Tensor:
     """The fixed linear map INPUTS (25) -> features (34): the inputs, then the tracking errors
     theta_ref - theta and theta_dot_ref - theta_dot, and the acceleration estimate
     (theta_dot - previous theta_dot) / 1 ms. They are linear in the inputs, but given apart (and
@@ -125,7 +126,7 @@ class Actor(nn.Module):
     """tanh(MLP((E x - mean) / std)) * action_scale, x the INPUTS vector (N, 25), E the fixed
     expansion that appends the tracking errors and the acceleration estimate (_expansion)."""
 
-    def __init__(self, hidden=(256, 256, 128), mean=None, std=None, n_inputs=len(INPUTS), base="none"):
+    def __init__(self, hidden=(256, 256, 128), mean=None, std=None, n_inputs=_N_INPUTS, base="none"):
         super().__init__()
         if base not in BASES:
             raise CheckpointError(f"unknown base {base!r}; use one of {', '.join(BASES)}")
@@ -159,7 +160,7 @@ class Actor(nn.Module):
         return self.expand.shape[1]
 
     @classmethod
-    def fitted(cls, hidden, x, n_inputs=len(INPUTS), base="none"):
+    def fitted(cls, hidden, x, n_inputs=_N_INPUTS, base="none"):
         """An actor whose normalisation is the spread of the inputs x (N, >= n_inputs)."""
         feats = np.asarray(x, float)[:, :n_inputs] @ _expansion(n_inputs).numpy().T
         std = feats.std(0)

@@ -42,7 +42,7 @@ from finger_rl.errors import FingerRLError
 class ChainParameters:
     """l, lc, m, I (about z through the COM) per phalanx, SI."""
 
-    l: np.ndarray
+    l: np.ndarray  # noqa: E741 (the lengths' symbol, l, in the equations; a public field)
     lc: np.ndarray
     m: np.ndarray
     inertia: np.ndarray
@@ -165,7 +165,7 @@ class BatchedChain:
     URDF; the rounding differs, so they agree to about 1e-15 relative per call, not bit for bit.
     """
 
-    def __init__(self, l, lc, m, inertia, gravity: float):
+    def __init__(self, l, lc, m, inertia, gravity: float):  # noqa: E741 (l as in the docstring's equations)
         self.l = np.asarray(l, float)  # (3,), shared
         self.lc = np.asarray(lc, float)  # (N, 3)
         self.m0, self.inertia0 = np.array(m, float), np.array(inertia, float)  # (N, 3), the nominal
@@ -196,14 +196,11 @@ class BatchedChain:
             raise FingerRLError(
                 "the closed-form dynamics need joints placed along x, COMs on x and gravity along -y"
             )
-        l = [
-            placements[1].translation[0],
-            placements[2].translation[0],
-            0.0,
-        ]  # l3 does not enter the dynamics
+        # l3 does not enter the dynamics
+        lengths = [placements[1].translation[0], placements[2].translation[0], 0.0]
         row = lambda values: np.tile(np.asarray(values, float), (int(n), 1))  # noqa: E731
         return cls(
-            l,
+            lengths,
             row([c[0] for c in levers]),
             row([model.inertias[j].mass for j in range(1, 4)]),
             row([model.inertias[j].inertia[2, 2] for j in range(1, 4)]),

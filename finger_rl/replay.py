@@ -326,7 +326,16 @@ def _legend(cells, labels, scales, title):
     )
 
 
-def replay_html(rollouts, labels, scales, title="finger_rl replay", frames=FRAMES, server_command=None):
+# the keyword server_command (here and in write_replay) is public, and so is the function of that
+# name imported above: the parameter shadows it in these two functions
+def replay_html(
+    rollouts,
+    labels,
+    scales,
+    title="finger_rl replay",
+    frames=FRAMES,
+    server_command=None,  # noqa: F811
+):
     """The HTML of a replay of rollouts[(label, scale)] (label as evaluate.selector_label gives
     it), one column per label and one row per scale."""
     cells = []
@@ -359,7 +368,13 @@ def replay_metadata(page: str) -> dict:
 
 
 def write_replay(
-    policy, out_path, selectors=("sinusoidal",), scales=(1.0,), title=None, frames=FRAMES, server_command=None
+    policy,
+    out_path,
+    selectors=("sinusoidal",),
+    scales=(1.0,),
+    title=None,
+    frames=FRAMES,
+    server_command=None,  # noqa: F811
 ) -> Path:
     """Roll out `policy` (deterministic, 1 s) for each selector and scale and write one HTML
     replay to out_path (atomically). Several selectors and scales become a grid of fingers,

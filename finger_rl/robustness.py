@@ -145,7 +145,7 @@ def cases() -> list:
         rows.append(
             _row(
                 "held-out draw",
-                f"draw {i}: {'w_s=%.2f' % ws if i % 2 else 'swing S->M5050'}",
+                f"draw {i}: {f'w_s={ws:.2f}' if i % 2 else 'swing S->M5050'}",
                 "mismatch",
                 True,
                 selector=sel,

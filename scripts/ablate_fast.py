@@ -87,7 +87,10 @@ def main(argv=None):
     ]
     for name in dict.fromkeys(r["variant"] for r in rows):
         rs = [r for r in rows if r["variant"] == name]
-        col = lambda k, f: " / ".join(f.format(r[k]) for r in rs)
+
+        def col(k, f, rs=rs):
+            return " / ".join(f.format(r[k]) for r in rs)
+
         lines.append(
             f"| {name} | {sum(r['passed'] for r in rs)}/{len(rs)} | {col('sinusoidal_steps', '{}')} | {col('linear_steps', '{}')} | "
             f"{col('sinusoidal_return', '{:.0f}')} | {col('linear_return', '{:.0f}')} | {col('sinusoidal_waypoint_mm', '{:.2f}')} | "

@@ -183,8 +183,8 @@ def closed_loop(source):
     from finger_rl.policy import load_policy
 
     actor = load_policy(source).actor
-    net = nw.read_actor(actor, TORQUE_SCALE)
-    for net in (net, nw.quantise_int8(net)):
+    float32 = nw.read_actor(actor, TORQUE_SCALE)
+    for net in (float32, nw.quantise_int8(float32)):
 
         def policy(obs, net=net):
             return nw.torque(net, np.asarray(obs, np.float32)[None])[0] / TORQUE_SCALE

@@ -368,7 +368,7 @@ def batched(actions, sizes, rounds, block_s):
         envs["numpy"] = FingerTrajectoryVectorEnv(num_envs=n, selectors=selectors, scales=scales, threads=1)
         envs["numpy"].dynamics.use_native(False)
 
-        def runner(venv):
+        def runner(venv, batch=batch, n=n):
             venv.reset(seed=0)
             state = {"k": 0}
 
@@ -385,7 +385,7 @@ def batched(actions, sizes, rounds, block_s):
         qT = np.asfortranarray(rng.uniform(fg.JOINT_LOWER, fg.JOINT_UPPER, (n, 3)).T)
         vT, tT = np.asfortranarray(rng.normal(0, 1, (3, n))), np.asfortranarray(rng.normal(0, 0.01, (3, n)))
 
-        def floor():
+        def floor(pool=pool, qT=qT, vT=vT, tT=tT, n=n):
             for _ in range(8):
                 pin.abaInParallel(1, pool, qT, vT, tT)
             return n

@@ -116,7 +116,9 @@ def run_sb3_td3(seed, marks, trial_dir: Path, check_every=2000):
     else:
         state = {"elapsed_s": 0.0, "threshold_s": None, "best_key": None, "best": None}
         model = TD3("MlpPolicy", env, seed=seed, verbose=0, device="cpu")
-    predict = lambda obs: model.predict(obs, deterministic=True)[0]
+
+    def predict(obs):
+        return model.predict(obs, deterministic=True)[0]
 
     def check():  # what Trainer.evaluate does for ours
         res = ev.noiseless_check(predict)
@@ -136,11 +138,13 @@ def run_sb3_td3(seed, marks, trial_dir: Path, check_every=2000):
         t0 = time.perf_counter() - state["elapsed_s"]
 
         class Budget(BaseCallback):
+            start, limit_s = t0, 60 * minutes  # this mark's, bound as the class is made
+
             def _on_step(self):
-                state["elapsed_s"] = time.perf_counter() - t0
+                state["elapsed_s"] = time.perf_counter() - self.start
                 if self.num_timesteps % check_every < env.num_envs:
                     check()
-                return state["elapsed_s"] < 60 * minutes
+                return state["elapsed_s"] < self.limit_s
 
         if state["elapsed_s"] < 60 * minutes:
             model.learn(total_timesteps=10**9, callback=Budget(), reset_num_timesteps=False)

@@ -210,7 +210,7 @@ def test_driving_a_joint_past_its_range_terminates_with_penalty(joint, action):
     env = fenv.FingerTrajectoryEnv()
     env.reset()
     env.unwrapped.set_state(np.array([2.6, 0.9, 0.8]), np.zeros(3))
-    for k in range(1, 1001):
+    for _ in range(1000):
         obs, reward, term, trunc, info = env.step(np.array(action))
         if term:
             break
@@ -234,7 +234,7 @@ def test_each_edge_of_each_range_terminates(joint, side):
     env = fenv.FingerTrajectoryEnv()
     env.reset()
     env.set_state(q, v)
-    for k in range(1, 5):
+    for _ in range(4):
         obs, reward, term, trunc, info = env.step(np.zeros(3))
         excess = spec_excess(obs[2:5])
         assert term == bool(excess.any()) == info["failure"]

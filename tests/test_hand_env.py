@@ -76,7 +76,7 @@ def test_reward_per_fingertip_and_targets():
     env.reset()
     ct = HandComputedTorqueController(selector={"index": "linear", "thumb": "M5050"})
     obs, _ = env.reset()
-    for k in range(1, 41):
+    for _ in range(40):
         obs, reward, terminated, truncated, info = env.step(ct(obs))
     assert not terminated
     expected = [spec_tracking_reward(e) for e in info["errors"]]

@@ -191,7 +191,7 @@ def test_energy_balance_batched_at_scale():
     for i, s in enumerate(scales):
         single = dy.FingerDynamics(fg.paper_finger(s), integrator="paper", damping=b, stiffness=k)
 
-        def energy(qq, vv):
+        def energy(qq, vv, single=single):
             return single.energy(qq, vv) + 0.5 * k @ (qq - SPEC_LOWER) ** 2
 
         dissipated = dissipated_work(single, q0[i], v0[i], b, k, 100 * dy.CONTROL_DT)

@@ -36,6 +36,7 @@ STEPS = 60
 # 3 trials of about 1 s, one at a time on a Ray instance of 1 CPU (the sweep takes one core, not
 # the other test worker's too): when the first is reported, the second runs and the third waits
 SEEDS, SCALES = tuple(range(3)), (1.1,)
+ALL_SEEDS = f"0-{len(SEEDS) - 1}"  # SEEDS as the CLI takes them
 NUM_CPUS = 1
 NAMES = [f"ddpg-scale{s:g}-s{seed}" for s in SCALES for seed in SEEDS]
 
@@ -52,7 +53,7 @@ def _env():
     return env
 
 
-def _argv(config, out, seeds=f"0-{len(SEEDS) - 1}", scales="1.1", steps=STEPS):
+def _argv(config, out, seeds=ALL_SEEDS, scales="1.1", steps=STEPS):
     return [
         sys.executable,
         "-m",

@@ -377,7 +377,9 @@ def test_evaluation_at_several_scales_ranks_by_the_worst(tmp_path):
     trainer.run(max_steps=0, progress=False)
     res = trainer.state.last_eval
     for scale in (0.9, 1.25):  # each row is that scale's own episode, the scale fed to the network
-        alone = ev.noiseless_check(lambda obs: trainer.agent.act(trainer.network_input(obs, scale)), scale)
+        alone = ev.noiseless_check(
+            lambda obs, scale=scale: trainer.agent.act(trainer.network_input(obs, scale)), scale
+        )
         for sel in ("sinusoidal", "linear"):
             row = res[sel]["by_scale"][f"{scale:g}"]
             assert row["steps"] == alone[sel]["steps"] and row["return"] == pytest.approx(

@@ -276,7 +276,7 @@ def _plan(net: ActorNetwork):
     buffers, calls = {}, []
     if x == "selector_in":
         buffers["selector_in"] = k
-    for i, d in enumerate(net.layers):
+    for i in range(len(net.layers)):
         y = "trunk_in" if i == n - 1 else ("a" if x != "a" else "b")
         buffers[y] = h + net.obs_dim - k if y == "trunk_in" else width
         calls.append(f"    layer_{i}({x}, {y});")

@@ -319,8 +319,8 @@ class HandTrajectoryVectorEnv(VectorEnv):
         d = self.dynamics
         self._targets = np.array(
             [
-                task.waypoint_targets(s, b, l)
-                for s, b, l in zip(self._selectors, d.bases, d.lengths, strict=True)
+                task.waypoint_targets(s, b, length)
+                for s, b, length in zip(self._selectors, d.bases, d.lengths, strict=True)
             ]
         )
 
