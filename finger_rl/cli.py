@@ -77,7 +77,8 @@ def _train(args, caught):
         config = load_config(args.config or "fast")
         if args.scale is not None and (config.scale_range or config.eval_scales):
             raise ConfigError(
-                "--scale trains and evaluates at one scale; this config sets scale_range or eval_scales (set them to [])"
+                "--scale trains and evaluates at one scale; this "
+                "config sets scale_range or eval_scales (set them to [])"
             )
         config = config.replace(
             **{
@@ -89,7 +90,8 @@ def _train(args, caught):
         out = args.out or Path("runs") / f"{config.name}-{config.algo}-s{config.seed}"
         trainer = Trainer(config, out)
     print(
-        f"run {trainer.run_dir} (config {trainer.config.name}, algo {trainer.config.algo}, seed {trainer.config.seed})",
+        f"run {trainer.run_dir} (config {trainer.config.name}, "
+        f"algo {trainer.config.algo}, seed {trainer.config.seed})",
         file=sys.stderr,
     )
     trainer.run(
@@ -315,7 +317,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--config",
         default=None,
-        help=f"fast (default; seed 1 is the shipped specialist), paper, generalist (imitation, finger_rl/mainjob.py; "
+        help="fast (default; seed 1 is the shipped specialist), "
+        "paper, generalist (imitation, finger_rl/mainjob.py; "
         f"seed {mainjob.SHIPPED_SEED} is the shipped generalist), or a TOML file (see finger_rl/config.py)",
     )
     p.add_argument("--algo", default=None, help="learning algorithm (default: the config's, ddpg)")
@@ -329,7 +332,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--scale",
         type=arg.scale,
         default=None,
-        help="finger scale of the whole run: demonstrations, training and evaluation (default: the config's, 1)",
+        help="finger scale of the whole run: demonstrations, "
+        "training and evaluation (default: the config's, 1)",
     )
     p.add_argument("--out", type=Path, default=None, help="run directory (default runs/CONFIG-ALGO-sSEED)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
@@ -366,7 +370,8 @@ def build_parser() -> argparse.ArgumentParser:
         type=arg.selector,
         nargs="+",
         default=None,
-        help="trajectories: names (sinusoidal, linear, M2575, M5050, M7525) or weights w_s,w_l (default: those the policy trained on)",
+        help="trajectories: names (sinusoidal, linear, M2575, M5050, M7525) "
+        "or weights w_s,w_l (default: those the policy trained on)",
     )
     p.add_argument("--no-mixtures", action="store_true", help="skip the Table 2 mixtures")
     p.add_argument(
@@ -385,7 +390,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--robustness",
         action="store_true",
-        help="print the robustness table instead: scales, blends, streams, mass mismatch, damping, noise, delay",
+        help="print the robustness table instead: scales, blends, "
+        "streams, mass mismatch, damping, noise, delay",
     )
     p.add_argument(
         "--out",
@@ -410,7 +416,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--format",
         choices=("torchscript", "onnx", "c"),
         default="torchscript",
-        help="torchscript (default), onnx (needs pip install .[export]) or c (C99 finger_policy.h/.c into the --out folder)",
+        help="torchscript (default), onnx (needs pip install .[export]) "
+        "or c (C99 finger_policy.h/.c into the --out folder)",
     )
     p.add_argument("--out", type=Path, required=True, help="the file to write (the folder, with --format c)")
     from finger_rl.deploy import cexport
@@ -425,7 +432,8 @@ def build_parser() -> argparse.ArgumentParser:
         type=arg.selector,
         nargs="+",
         default=["sinusoidal"],
-        help="trajectories (default sinusoidal): names or weights w_s,w_l; several become fingers side by side",
+        help="trajectories (default sinusoidal): names or "
+        "weights w_s,w_l; several become fingers side by side",
     )
     p.add_argument(
         "--scale",
@@ -442,7 +450,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser(
         "serve",
-        help="the policy or the reference in a real-time 1 kHz loop on the simulated finger, selector over UDP",
+        help="the policy or the reference in a real-time 1 kHz "
+        "loop on the simulated finger, selector over UDP",
     )
     from finger_rl.deploy import serve
 
@@ -451,7 +460,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser(
         "figures",
-        help="PNGs of the paper's Figs. 2-10 (fingertip paths, torques, angles, velocities, mixtures, scales)",
+        help="PNGs of the paper's Figs. 2-10 (fingertip paths, "
+        "torques, angles, velocities, mixtures, scales)",
     )
     _shown_policy_arguments(p, "draw")
     p.add_argument(
@@ -493,7 +503,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser(
         "main",
-        help="the main job of `make run`: URDFs, the reference controller, the generalist's training and its report",
+        help="the main job of `make run`: URDFs, the reference "
+        "controller, the generalist's training and its report",
     )
     p.add_argument(
         "--out",
@@ -505,7 +516,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--minutes",
         type=arg.minutes_or_zero,
         default=15.0,
-        help="wall-time limit of the generalist's training: past it, it stops and writes nothing (0: no training)",
+        help="wall-time limit of the generalist's training: past "
+        "it, it stops and writes nothing (0: no training)",
     )
     p.add_argument(
         "--seed",

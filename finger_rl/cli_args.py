@@ -85,7 +85,8 @@ def passive(what, symbol, unit):
                 value = tuple(float(x) for x in value.split(","))
             except ValueError:
                 _fail(
-                    f"expected {' or '.join(fg.PASSIVE_PRESETS)} or {symbol}1,{symbol}2,{symbol}3 in {unit}, got {text!r}"
+                    f"expected {' or '.join(fg.PASSIVE_PRESETS)} or "
+                    f"{symbol}1,{symbol}2,{symbol}3 in {unit}, got {text!r}"
                 )
         try:
             fg.passive_values(value, what)

@@ -199,6 +199,7 @@ def run(args) -> int:
     path, n, steps = record_dataset(args.out, args.selector, args.scale, args.episodes, args.noise, args.seed)
     print(f"wrote {n} episodes, {steps} steps: {path}")
     print(
-        f"load it with MINARI_DATASETS_PATH={Path(args.out).resolve()} and minari.load_dataset({DATASET_ID!r})"
+        f"load it with MINARI_DATASETS_PATH={Path(args.out).resolve()} "
+        f"and minari.load_dataset({DATASET_ID!r})"
     )
     return 0

@@ -83,7 +83,8 @@ def check_state(q, v, shape):
         or np.any(q > fg.JOINT_UPPER + ANGLE_MARGIN)
     ):
         raise FingerRLError(
-            f"set_state: q must be within {ANGLE_MARGIN:g} rad of the joint range and |v| <= {VELOCITY_BOUND:g} rad/s"
+            f"set_state: q must be within {ANGLE_MARGIN:g} rad of "
+            f"the joint range and |v| <= {VELOCITY_BOUND:g} rad/s"
         )
     return q, v
 

@@ -362,19 +362,22 @@ def evaluate_policy(
 def summary_table(results: dict) -> str:
     """A terminal table of the waypoint errors by scale and selector, beside the paper's."""
     lines = [
-        f"{'scale':>5} {'selector':<11} {'steps':>5} {'return':>8} {'waypoint error (mm)':>20} {'paper (mm)':>16}"
+        f"{'scale':>5} {'selector':<11} {'steps':>5} {'return':>8} "
+        f"{'waypoint error (mm)':>20} {'paper (mm)':>16}"
     ]
     for s, per in results["scales"].items():
         for sel, m in per.items():
             paper = PAPER_ERRORS_MM.get(float(s), {}).get(sel)
             paper_txt = f"{paper[0]:.3f} ± {paper[1]:.3f}" if paper else "-"
             lines.append(
-                f"{s:>5} {sel:<11} {m['steps']:5d} {m['return']:8.1f} {_pm(m['waypoint_error_mm']):>20} {paper_txt:>16}"
+                f"{s:>5} {sel:<11} {m['steps']:5d} {m['return']:8.1f} "
+                f"{_pm(m['waypoint_error_mm']):>20} {paper_txt:>16}"
             )
     for mix, row in (results.get("table2") or {}).items():
         p = PAPER_TABLE2_MM[mix]["own"]
         lines.append(
-            f"{'1':>5} {mix:<11} {row['steps']:5d} {'':>8} {_pm(row['own']):>20} {p[0]:.3f} ± {p[1]:.3f}".rstrip()
+            f"{'1':>5} {mix:<11} {row['steps']:5d} {'':>8} "
+            f"{_pm(row['own']):>20} {p[0]:.3f} ± {p[1]:.3f}".rstrip()
         )
     return "\n".join(lines)
 
@@ -390,13 +393,15 @@ def report_markdown(results: dict, title: str, source: str, figures=(), sections
         f"# {title}",
         "",
         f"Policy: `{source}`. Deterministic rollouts; errors in mm at the 25 waypoint instants "
-        "(40, 80, ..., 1000 ms) against the desired fingertip there (SPEC §8). Paper values from Rubio et al. 2025.",
+        "(40, 80, ..., 1000 ms) against the desired fingertip "
+        "there (SPEC §8). Paper values from Rubio et al. 2025.",
         "",
     ]
     lines += [
         "## Waypoint error by finger scale",
         "",
-        "| scale | selector | steps | return | waypoint error (mm) | paper (mm) | dense error (mm) | max / min (mm) | final point (mm) | final error (mm) | peak torque J1, J2, J3 (N mm) |",
+        "| scale | selector | steps | return | waypoint error (mm) | paper (mm) | dense error (mm) "
+        "| max / min (mm) | final point (mm) | final error (mm) | peak torque J1, J2, J3 (N mm) |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for s, per in results["scales"].items():
@@ -405,8 +410,10 @@ def report_markdown(results: dict, title: str, source: str, figures=(), sections
             paper_txt = f"{paper[0]:.3f} ± {paper[1]:.3f}" if paper else "-"
             w = m["waypoint_error_mm"]
             lines.append(
-                f"| {s} | {sel} | {m['steps']} | {m['return']:.1f} | {_pm(w)} | {paper_txt} | {_pm(m['dense_error_mm'])} | "
-                f"{w['max']:.3f} / {w['min']:.3f} | ({m['final_point_mm'][0]:.3f}, {m['final_point_mm'][1]:.3f}) | {m['final_error_mm']:.3f} | "
+                f"| {s} | {sel} | {m['steps']} | {m['return']:.1f} | "
+                f"{_pm(w)} | {paper_txt} | {_pm(m['dense_error_mm'])} | "
+                f"{w['max']:.3f} / {w['min']:.3f} | ({m['final_point_mm'][0]:.3f}, "
+                f"{m['final_point_mm'][1]:.3f}) | {m['final_error_mm']:.3f} | "
                 + ", ".join(f"{t:.2f}" for t in m["peak_torque_nmm"])
                 + " |"
             )
@@ -426,14 +433,17 @@ def report_markdown(results: dict, title: str, source: str, figures=(), sections
             (px, py), perr = PAPER_FINAL_POINT_MM[sel]
             pmax, pmin = PAPER_MAX_MIN_MM[sel]
             lines.append(
-                f"| {sel} | final point (mm) | ({m['final_point_mm'][0]:.3f}, {m['final_point_mm'][1]:.3f}) | ({px}, {py}) |"
+                f"| {sel} | final point (mm) | ({m['final_point_mm'][0]:.3f}, "
+                f"{m['final_point_mm'][1]:.3f}) | ({px}, {py}) |"
             )
             lines.append(f"| {sel} | final-point error (mm) | {m['final_error_mm']:.3f} | {perr} |")
             lines.append(
-                f"| {sel} | max / min waypoint error (mm) | {m['waypoint_error_mm']['max']:.3f} / {m['waypoint_error_mm']['min']:.3f} | {pmax} / {pmin} |"
+                f"| {sel} | max / min waypoint error (mm) | {m['waypoint_error_mm']['max']:.3f} "
+                f"/ {m['waypoint_error_mm']['min']:.3f} | {pmax} / {pmin} |"
             )
             lines.append(
-                f"| {sel} | joint-1 torque at step 1 (N mm) | {m['first_step_torque_nmm'][0]:.3f} | {PAPER_PEAK_TORQUE_J1_NMM[sel]} |"
+                f"| {sel} | joint-1 torque at step 1 (N mm) | "
+                f"{m['first_step_torque_nmm'][0]:.3f} | {PAPER_PEAK_TORQUE_J1_NMM[sel]} |"
             )
     if results.get("table2"):
         against = ("own",) + tuple(

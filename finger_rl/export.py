@@ -107,7 +107,8 @@ class FoldedTorquePolicy(nn.Module):
         scale = actor.action_scale.detach().double()
         if not bool((scale <= 1.0).all()):
             raise ExportError(
-                f"action_scale {scale.tolist()} has an entry above 1; the folded export assumes the clip is the identity"
+                f"action_scale {scale.tolist()} has an entry above 1; "
+                "the folded export assumes the clip is the identity"
             )
         self.leak = LEAK
         norm = actor.norm
@@ -171,7 +172,8 @@ class ExportResult:
         return (
             f"wrote {self.path} ({self.format} via {self.exporter}, {self.bytes / 1024:.1f} KiB): "
             f"{self.metadata['input'].split(':')[0]} -> {OUTPUT_NAME} (N, 3) float32 in N m; "
-            f"max |export - torch policy x 0.1| = {self.max_abs_diff_nm:.2e} N m on {self.observations} observations"
+            f"max |export - torch policy x 0.1| = {self.max_abs_diff_nm:.2e} "
+            f"N m on {self.observations} observations"
         )
 
 
@@ -241,8 +243,10 @@ def export_policy(source, fmt: str, out, exporter: str | None = None, policy=Non
         obs = nw.check_observations(nw.read_actor(policy.actor, TORQUE_SCALE, names), CHECK_OBSERVATIONS)
         reference = nw.torch_torque(policy.actor, obs, TORQUE_SCALE)
         inputs = (
-            f"{INPUT_NAME} (N, {len(names)}) float32: the generalist's network input in the order of input_names, "
-            "built each step by finger_rl.generalist.network_input from the observation and the policy's own history"
+            f"{INPUT_NAME} (N, {len(names)}) float32: the "
+            "generalist's network input in the order of input_names, "
+            "built each step by finger_rl.generalist.network_input "
+            "from the observation and the policy's own history"
         )
         base = residual.actor_base(policy.actor)
     else:
@@ -295,12 +299,14 @@ def export_policy(source, fmt: str, out, exporter: str | None = None, policy=Non
     got = np.asarray(run(obs), dtype=float)
     if got.shape != reference.shape:
         raise ExportError(
-            f"the {fmt} export returned shape {got.shape} for {obs.shape} observations; expected {reference.shape}"
+            f"the {fmt} export returned shape {got.shape} for "
+            f"{obs.shape} observations; expected {reference.shape}"
         )
     diff = float(np.abs(got - reference).max())
     if not diff <= TOLERANCE_NM:
         raise ExportError(
-            f"the {fmt} export disagrees with the torch policy by {diff:.3g} N m (> {TOLERANCE_NM:g}); nothing written"
+            f"the {fmt} export disagrees with the torch policy by "
+            f"{diff:.3g} N m (> {TOLERANCE_NM:g}); nothing written"
         )
     path = atomic_write_bytes(out, data)
     return ExportResult(Path(path), fmt, exporter, len(data), diff, len(obs), metadata)

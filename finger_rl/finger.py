@@ -75,7 +75,8 @@ def passive_values(value, what: str) -> np.ndarray:
     if isinstance(value, str):
         if value not in PASSIVE_PRESETS:
             raise PassiveError(
-                f"unknown joint {what} preset {value!r}; use one of {', '.join(PASSIVE_PRESETS)} or three values in {unit}"
+                f"unknown joint {what} preset {value!r}; use one of "
+                f"{', '.join(PASSIVE_PRESETS)} or three values in {unit}"
             )
         return np.array(PASSIVE_PRESETS[value][what], dtype=float)
     try:
@@ -86,7 +87,8 @@ def passive_values(value, what: str) -> np.ndarray:
         arr = np.full(3, float(arr))
     if arr is None or arr.shape != (3,) or not np.all(np.isfinite(arr)) or np.any(arr < 0):
         raise PassiveError(
-            f"joint {what} must be a preset ({', '.join(PASSIVE_PRESETS)}) or three finite values >= 0 in {unit}, got {value!r}"
+            f"joint {what} must be a preset ({', '.join(PASSIVE_PRESETS)}) "
+            f"or three finite values >= 0 in {unit}, got {value!r}"
         )
     return arr
 
@@ -198,7 +200,8 @@ class Finger:
             )
         if source == "paper" and self.reference is None:
             raise InertiaSourceError(
-                f"inertia source 'paper' needs the paper preset's Table 1; finger {self.name!r} has only its meshes ('mesh')"
+                "inertia source 'paper' needs the paper preset's Table "
+                f"1; finger {self.name!r} has only its meshes ('mesh')"
             )
         return source
 

@@ -235,7 +235,8 @@ class GeneralistPolicy:
         x = np.asarray(obs, dtype=float)
         if x.shape != (8,):
             raise ActionError(
-                f"the generalist takes one observation of the paper's 8 numbers (w_s, w_l, theta1-3, theta_dot1-3), got shape {x.shape}"
+                "the generalist takes one observation of the paper's 8 numbers "
+                f"(w_s, w_l, theta1-3, theta_dot1-3), got shape {x.shape}"
             )
         return self.episode(x[None])[0]
 

@@ -246,7 +246,8 @@ def train(cfg: GeneralistConfig, log=print):
     )
     fails = [q["failure_step"] for q in m if q["failure_step"] is not None]
     log(
-        f"demonstrations: {len(cases)} episodes ({len(fails)} failed, at steps {sorted(fails)[:8]}), {len(data)} steps, {time.perf_counter() - t0:.0f} s"
+        f"demonstrations: {len(cases)} episodes ({len(fails)} failed, at steps "
+        f"{sorted(fails)[:8]}), {len(data)} steps, {time.perf_counter() - t0:.0f} s"
     )
     n_inputs = len(INPUTS if cfg.disturbance else INPUTS_V1)
     actor = Actor.fitted(cfg.hidden, data.x, n_inputs, cfg.base)
@@ -260,7 +261,8 @@ def train(cfg: GeneralistConfig, log=print):
         c.update(loss=loss, wall_s=round(time.perf_counter() - t0, 1), round=len(rounds) - 1)
         checks.append(c)
         log(
-            f"  check: {c['failures']} failures {c['failure_steps'][:8]}, {c['mean_mm']:.3f} mm, final {c['final_mm']:.3f} mm, loss {loss:.4f}, {c['wall_s']} s"
+            f"  check: {c['failures']} failures {c['failure_steps'][:8]}, {c['mean_mm']:.3f} "
+            f"mm, final {c['final_mm']:.3f} mm, loss {loss:.4f}, {c['wall_s']} s"
         )
         if tuple(c["score"]) < tuple(best["score"]):
             best = {**c, "state": {k: v.clone() for k, v in actor.state_dict().items()}}
@@ -345,7 +347,8 @@ def main(argv=None):
         return 2
     b = summary["best_check"]
     print(
-        f"wrote {args.out}: {summary['wall_s']} s, best check {b['failures']} failures, {b['mean_mm']:.3f} mm, final {b['final_mm']:.3f} mm"
+        f"wrote {args.out}: {summary['wall_s']} s, best check {b['failures']} "
+        f"failures, {b['mean_mm']:.3f} mm, final {b['final_mm']:.3f} mm"
     )
     return 0
 

@@ -27,7 +27,8 @@ def parse_integrator(name: str):
     if method in ("rk4", "euler", "dopri5") and n.isdigit() and int(n) >= 1:
         return method, int(n)
     raise IntegratorError(
-        f"unknown integrator {name!r}; use 'paper', 'rk4-N', 'euler-N' or 'dopri5-N' (default {DEFAULT_INTEGRATOR})"
+        f"unknown integrator {name!r}; use 'paper', 'rk4-N', "
+        f"'euler-N' or 'dopri5-N' (default {DEFAULT_INTEGRATOR})"
     )
 
 

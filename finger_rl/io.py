@@ -160,7 +160,8 @@ def load_safe(path, what="checkpoint") -> object:
     kind = exported_kind(path)
     if kind:
         raise CheckpointError(
-            f"{path} is an exported {kind} policy (for controllers, not for finger-rl); give the run directory or "
+            f"{path} is an exported {kind} policy (for controllers, "
+            "not for finger-rl); give the run directory or "
             f"checkpoint it was exported from, or read it with finger_rl.export.load_exported"
         )
     try:
@@ -172,7 +173,8 @@ def load_safe(path, what="checkpoint") -> object:
         if marker in text:
             name = text.split(marker, 1)[1].split()[0]
             raise CheckpointError(
-                f"{path} is not a finger_rl {what}: loading it would call {name}, which finger_rl never saves "
+                f"{path} is not a finger_rl {what}: loading it "
+                f"would call {name}, which finger_rl never saves "
                 f"and will not run"
             ) from None
         first = first_line(text)

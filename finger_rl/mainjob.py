@@ -138,7 +138,8 @@ def reference_rollouts(out: Path):
             ro = ev.rollout(ComputedTorqueController(sel, s), sel, s)
             e = ev.waypoint_errors_mm(ro)
             print(
-                f"{sel:<11} {s:5.2f} {ro['steps']:5d} {ro['ret']:8.1f} {e.mean():7.3f} {e.std():7.3f} {e.max():7.3f}"
+                f"{sel:<11} {s:5.2f} {ro['steps']:5d} {ro['ret']:8.1f} "
+                f"{e.mean():7.3f} {e.std():7.3f} {e.max():7.3f}"
             )
 
 
@@ -152,7 +153,8 @@ def robustness_section(table) -> str:
             "## Robustness (issue 15)",
             "",
             f"{s['completed']}/{s['rows']} cases completed, {s['meet_goal']}/{s['rows']} meet their goal "
-            f"(all goals met: {'yes' if s['all_goals_met'] else 'no'}). CT nominal: the computed-torque reference with the "
+            f"(all goals met: {'yes' if s['all_goals_met'] else 'no'}). "
+            "CT nominal: the computed-torque reference with the "
             "nominal Table 1 model. Also in robustness.txt and robustness.json; "
             "`finger-rl evaluate POLICY --robustness [--json]` prints it.",
             "",

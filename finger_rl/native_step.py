@@ -218,7 +218,10 @@ def library():
     lib.finger_step_batch.restype = None
     differs = _aba_differs(lib)
     if differs:
-        _Why.reason = f"{path} loads, but its ABA differs from pin.aba here ({differs}): the Python step keeps the numbers"
+        _Why.reason = (
+            f"{path} loads, but its ABA differs from pin.aba "
+            f"here ({differs}): the Python step keeps the numbers"
+        )
         return None
     _Why.reason = f"built ({path})"
     return lib

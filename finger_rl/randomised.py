@@ -166,7 +166,8 @@ class ChainBatch:
     def _one(self) -> dict:
         if self.l.shape[0] != 1:
             raise FingerRLError(
-                f"the single-finger dynamics (mass_matrix_1, bias_1) need a batch of one, got {self.l.shape[0]}"
+                "the single-finger dynamics (mass_matrix_1, "
+                f"bias_1) need a batch of one, got {self.l.shape[0]}"
             )
         names = ("A", "B", "E", "d33", "d22c", "d11c")
         one = {n: float(getattr(self, n)[0]) for n in names}

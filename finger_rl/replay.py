@@ -354,7 +354,8 @@ def replay_html(
     )
     return page.replace(
         '<script id="embedded-json"></script>',
-        f'<script id="embedded-json"></script>\n<script id="{META_ID}" type="application/json">{meta}</script>',
+        '<script id="embedded-json"></script>\n<script '
+        f'id="{META_ID}" type="application/json">{meta}</script>',
         1,
     )
 

@@ -283,7 +283,8 @@ def format_paper_rows(table) -> str:
     for r in table:
         if r["group"] == "paper":
             lines.append(
-                f"{r['case']:<18}{r['paper_mean_mm']:9.3f} | {_cell(r['policy'])} | {_cell(r.get('specialist'))}"
+                f"{r['case']:<18}{r['paper_mean_mm']:9.3f} | "
+                f"{_cell(r['policy'])} | {_cell(r.get('specialist'))}"
             )
     return "\n".join(lines)
 
@@ -319,7 +320,8 @@ def format_table(table) -> str:
         paper = f" [paper {r['paper_mean_mm']:.2f}]" if r["paper_mean_mm"] is not None else ""
         mark = ("met" if r["meets_goal"] else "NO") + ("*" if r.get("settling") else "")
         lines.append(
-            f"{r['group']:<14}{(name + paper)[:43]:<44}{mark:>5} | {_cell(r['policy'])} | {_cell(r['reference'])}"
+            f"{r['group']:<14}{(name + paper)[:43]:<44}{mark:>5} "
+            f"| {_cell(r['policy'])} | {_cell(r['reference'])}"
         )
     for r in table:
         if r.get("settling"):
@@ -335,7 +337,8 @@ def format_table(table) -> str:
                 )
             )
             lines.append(
-                f"* {r['case']}: the selector jumps; mean without the waypoint(s) at {st['skipped_waypoints_ms']} ms "
+                f"* {r['case']}: the selector jumps; mean without "
+                f"the waypoint(s) at {st['skipped_waypoints_ms']} ms "
                 f"(within {SETTLE_MS} ms after it): policy {st['policy_mean_mm']:.3f} mm{ref}"
             )
     s = summary(table)
@@ -388,7 +391,8 @@ def stream_figure(policy, path, selector="swing", scale=1.0):
         ax[i + 1].legend(loc="best")
     ax[2].set_xlabel("time (s)")
     ax[0].set_title(
-        f"stream {tr.selector_name(case.stream) if isinstance(selector, np.ndarray) else selector}, scale {scale:g}"
+        f"stream {tr.selector_name(case.stream) if isinstance(selector, np.ndarray) else selector}, "
+        f"scale {scale:g}"
     )
     import io as _io
 

@@ -252,7 +252,8 @@ def _run_on_ray(ray, todo, outcome, address, num_cpus, cpus_per_trial, log):
         _restore(handlers)
         ray.shutdown()
         raise SweepError(
-            f"cannot {'start a local Ray instance' if address is None else f'join the Ray cluster at {address}'}: "
+            "cannot "
+            f"{'start a local Ray instance' if address is None else f'join the Ray cluster at {address}'}: "
             f"{last_line(str(exc))}"
         ) from None
     except BaseException:
@@ -265,7 +266,8 @@ def _run_on_ray(ray, todo, outcome, address, num_cpus, cpus_per_trial, log):
         cpus = ray.cluster_resources().get("CPU", 0)
         where = "local Ray" if address is None else f"Ray cluster {address}"
         log(
-            f"  on {where}: {cpus:g} CPUs, {cpus_per_trial:g} per trial (started in {outcome.ray_init_s:.1f} s)"
+            f"  on {where}: {cpus:g} CPUs, {cpus_per_trial:g} "
+            f"per trial (started in {outcome.ray_init_s:.1f} s)"
         )
         if cpus < cpus_per_trial:
             raise SweepError(f"a trial needs {cpus_per_trial:g} CPUs but the {where} has {cpus:g}")
@@ -276,7 +278,8 @@ def _run_on_ray(ray, todo, outcome, address, num_cpus, cpus_per_trial, log):
         outcome.interrupted = bool(signals)
         if signals:
             log(
-                f"  {signal.Signals(signals[0]).name} while Ray started: no trial submitted; re-run the same command to start"
+                f"  {signal.Signals(signals[0]).name} while Ray started: "
+                "no trial submitted; re-run the same command to start"
             )
         done_count, stage, deadline, cancelled = 0, "running", 0.0, 0
         while pending:
@@ -284,7 +287,8 @@ def _run_on_ray(ray, todo, outcome, address, num_cpus, cpus_per_trial, log):
                 # a cancelled running task gets SIGINT, on which Trainer.run checkpoints and
                 # returns; a queued one is dropped at once (no folder: it never started)
                 log(
-                    f"  {signal.Signals(signals[0]).name}: asking {len(pending)} trial(s) to checkpoint and stop, for at most "
+                    f"  {signal.Signals(signals[0]).name}: asking {len(pending)} "
+                    "trial(s) to checkpoint and stop, for at most "
                     f"{GRACE_S:g} s (signal again to stop them at once); re-run the same command to resume"
                 )
                 outcome.interrupted, stage, deadline = True, "stopping", time.monotonic() + GRACE_S
@@ -364,7 +368,10 @@ def _result_line(r: dict, t: Trial) -> str:
         return f"{t.name} FAILED: {r['error']} (see {Path(t.dir) / ERROR_FILE})"
     steps = "" if r.get("env_steps") is None else f", {r['env_steps']} env steps"
     took = f", {r['elapsed_s']:.1f} s of training" if r.get("elapsed_s") else ""
-    return f"{t.name} {r['status']}{' (resumed)' if r.get('resumed') else ''}: {r['stop_reason'] or '-'}{steps}{took}"
+    return (
+        f"{t.name} {r['status']}{' (resumed)' if r.get('resumed') else ''}: "
+        f"{r['stop_reason'] or '-'}{steps}{took}"
+    )
 
 
 # -- the command line (finger-rl sweep) ------------------------------------------------------------------
@@ -409,7 +416,8 @@ def add_arguments(p) -> None:
     p.add_argument(
         "--address",
         default=None,
-        help="join the Ray cluster at ADDR (HOST:PORT or auto); default: start a Ray instance of its own on this machine",
+        help="join the Ray cluster at ADDR (HOST:PORT or auto); "
+        "default: start a Ray instance of its own on this machine",
     )
     p.add_argument(
         "--num-cpus",
@@ -430,7 +438,8 @@ def add_arguments(p) -> None:
         "--max-trials",
         type=arg.positive_count,
         default=MAX_TRIALS,
-        help=f"refuse a sweep of more trials (algos x scales x seeds) than this before starting (default {MAX_TRIALS})",
+        help="refuse a sweep of more trials (algos x scales x "
+        f"seeds) than this before starting (default {MAX_TRIALS})",
     )
     p.set_defaults(func=run)
 

@@ -191,7 +191,8 @@ def summary_markdown(spec: SweepSpec, out, rows: list[dict]) -> str:
         "",
         "## Learning",
         "",
-        "Returns of the last noiseless evaluation, and when every noiseless episode first passed the threshold "
+        "Returns of the last noiseless evaluation, and when "
+        "every noiseless episode first passed the threshold "
         "(mean ± std over the seeds that reached it).",
         "",
         "| algo | scale | "
@@ -202,7 +203,8 @@ def summary_markdown(spec: SweepSpec, out, rows: list[dict]) -> str:
     for g in groups:
         lines.append(
             f"| {g['algo']} | {g['scale']:g} | " + " | ".join(_pm(g[f"{s}_return"], 1) for s in sels) + " | "
-            f"{g['threshold']}/{g['finished']} | {_pm(g['threshold_env_steps'], 0)} | {_pm(g['threshold_wall_s'], 1)} |"
+            f"{g['threshold']}/{g['finished']} | "
+            f"{_pm(g['threshold_env_steps'], 0)} | {_pm(g['threshold_wall_s'], 1)} |"
         )
     bad = [r for r in rows if r["status"] in ("failed", "unreadable")]
     if bad:
@@ -215,7 +217,8 @@ def summary_markdown(spec: SweepSpec, out, rows: list[dict]) -> str:
     if others:
         lines += [
             "",
-            f"{len(others)} trial(s) not finished: {', '.join(r['trial'] for r in others)}; re-run the sweep to finish them.",
+            f"{len(others)} trial(s) not finished: "
+            f"{', '.join(r['trial'] for r in others)}; re-run the sweep to finish them.",
         ]
     lines += ["", f"Per trial: `{SWEEP_CSV}`. Plots: `{CURVES_PNG}`, `{SCALE_PNG}`.", ""]
     return "\n".join(lines)

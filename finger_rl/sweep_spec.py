@@ -61,14 +61,16 @@ class SweepSpec:
         n = len(algos) * len(scales) * len(seeds)
         if n > max_trials:
             raise SweepError(
-                f"{n} trials ({len(algos)} algo(s) x {len(scales)} scale(s) x {len(seeds)} seed(s)) is more than the "
+                f"{n} trials ({len(algos)} algo(s) x {len(scales)} "
+                f"scale(s) x {len(seeds)} seed(s)) is more than the "
                 f"limit of {max_trials}; give fewer seeds or scales, or raise the limit with --max-trials {n}"
             )
         if max_steps is not None and max_minutes is not None:
             raise SweepError("give at most one budget: --max-steps or --minutes")
         if base.eval_scales and (len(scales) > 1 or float(scales[0]) != base.scale):
             raise SweepError(
-                "the config evaluates at its eval_scales, not at each trial's scale; sweep scales with eval_scales = [] or drop --scales"
+                "the config evaluates at its eval_scales, not at each trial's "
+                "scale; sweep scales with eval_scales = [] or drop --scales"
             )
         spec = cls(
             base,
@@ -133,8 +135,10 @@ class SweepSpec:
     def describe(self) -> str:
         n = len(self.seeds) * len(self.scales) * len(self.algos)
         return (
-            f"{n} trials: {len(self.seeds)} seed(s) x {len(self.scales)} scale(s) x {len(self.algos)} algo(s), "
-            f"config {self.config.name}{f' ({self.config_source})' if self.config_source not in ('', self.config.name) else ''}, "
+            f"{n} trials: {len(self.seeds)} seed(s) x "
+            f"{len(self.scales)} scale(s) x {len(self.algos)} algo(s), "
+            "config "
+            f"{self.config.name}{f' ({self.config_source})' if self.config_source not in ('', self.config.name) else ''}, "
             f"{budget_text(self.max_steps, self.max_minutes)}"
         )
 

@@ -188,7 +188,8 @@ def selector_weights(selector) -> np.ndarray:
             f"a selector stream needs {EPISODE_STEPS} rows (one per step), got shape {w.shape}"
         )
     raise SelectorError(
-        f"selector weights must be two numbers (w_s, w_l) or a ({EPISODE_STEPS}, 2) stream, got shape {w.shape}"
+        "selector weights must be two numbers (w_s, w_l) or "
+        f"a ({EPISODE_STEPS}, 2) stream, got shape {w.shape}"
     )
 
 

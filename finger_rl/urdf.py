@@ -219,7 +219,8 @@ def mass_property_table(finger: fg.Finger, inertia: str | None = None) -> str:
         lines.append(header)
         for p, ph in zip(props, finger.scaled_phalanges, strict=True):
             lines.append(
-                f"{ph.name:<9} {ph.length * 1e3:8.3f} {p.com[0] * 1e3:9.3f} {p.mass * 1e3:8.4f} {p.inertia[2, 2]:13.4e}"
+                f"{ph.name:<9} {ph.length * 1e3:8.3f} {p.com[0] * 1e3:9.3f} "
+                f"{p.mass * 1e3:8.4f} {p.inertia[2, 2]:13.4e}"
             )
         lines.append("(no Table 1 reference for a custom anthropometry)")
         return "\n".join(lines)
@@ -230,8 +231,10 @@ def mass_property_table(finger: fg.Finger, inertia: str | None = None) -> str:
     lines.append(header + "   vs Table 1 x scale: " + f"{'l':>8} {'l_c':>8} {'m':>8} {'I_zz':>8}")
     for p, ph, r in zip(props, finger.scaled_phalanges, reference, strict=True):
         lines.append(
-            f"{ph.name:<9} {ph.length * 1e3:8.3f} {p.com[0] * 1e3:9.3f} {p.mass * 1e3:8.4f} {p.inertia[2, 2]:13.4e}"
-            f"   {'':>19}{rel(ph.length, r.length):>8} {rel(p.com[0], r.lc):>8} {rel(p.mass, r.mass):>8} {rel(p.inertia[2, 2], r.izz):>8}"
+            f"{ph.name:<9} {ph.length * 1e3:8.3f} {p.com[0] * 1e3:9.3f} "
+            f"{p.mass * 1e3:8.4f} {p.inertia[2, 2]:13.4e}"
+            f"   {'':>19}{rel(ph.length, r.length):>8} {rel(p.com[0], r.lc):>8} "
+            f"{rel(p.mass, r.mass):>8} {rel(p.inertia[2, 2], r.izz):>8}"
         )
     if source == "paper":
         mesh = finger.mesh_mass_properties()
@@ -240,6 +243,7 @@ def mass_property_table(finger: fg.Finger, inertia: str | None = None) -> str:
         )
         for m, r in zip(mesh, reference, strict=True):
             lines.append(
-                f"  {r.name:<9} m {rel(m.mass, r.mass)}  l_c {rel(m.com[0], r.lc)}  I_zz {rel(m.inertia[2, 2], r.izz)}"
+                f"  {r.name:<9} m {rel(m.mass, r.mass)}  l_c "
+                f"{rel(m.com[0], r.lc)}  I_zz {rel(m.inertia[2, 2], r.izz)}"
             )
     return "\n".join(lines)

@@ -107,7 +107,8 @@ def _factor_option(value, what):
     arr = _array(value, what)
     if arr.shape not in ((), (3,), (2,), (3, 2)):
         raise VariationError(
-            f"{what} must be one factor, three (per phalanx), a range (lo, hi) or three ranges, got shape {arr.shape}"
+            f"{what} must be one factor, three (per phalanx), a "
+            f"range (lo, hi) or three ranges, got shape {arr.shape}"
         )
     if not np.all(np.isfinite(arr)) or np.any(arr <= 0) or np.any(arr > FACTOR_MAX):
         raise VariationError(f"{what} must be finite factors in (0, {FACTOR_MAX:g}], got {value!r}")
@@ -144,7 +145,8 @@ def _noise_option(value, what, unit):
         or np.any(arr > NOISE_MAX[what])
     ):
         raise VariationError(
-            f"{what} must be a std in [0, {NOISE_MAX[what]:g}] {unit} or a range (lo, hi) of them, got {value!r}"
+            f"{what} must be a std in [0, {NOISE_MAX[what]:g}] "
+            f"{unit} or a range (lo, hi) of them, got {value!r}"
         )
     return float(arr) if arr.shape == () else _range(float(arr[0]), float(arr[1]), what, value)
 

@@ -246,7 +246,8 @@ class FingerTrajectoryVectorEnv(VectorEnv):
         unknown = set(options) - set(RESET_OPTIONS) - {"reset_mask", "finger_options"}
         if unknown:
             raise FingerRLError(
-                f"unknown reset options {sorted(unknown)}; use {', '.join(RESET_OPTIONS)}, finger_options, reset_mask"
+                f"unknown reset options {sorted(unknown)}; use "
+                f"{', '.join(RESET_OPTIONS)}, finger_options, reset_mask"
             )
         if seed is not None or self._rngs is None:
             self._rngs = generators(seed, self.num_envs)
@@ -390,7 +391,8 @@ def _checked(num_envs, render_mode, max_episode_steps, autoreset_mode):
         )
     if max_episode_steps not in (None, tr.EPISODE_STEPS):  # gymnasium.make_vec passes the spec's
         raise FingerRLError(
-            f"an episode is {tr.EPISODE_STEPS} steps; max_episode_steps={max_episode_steps!r} is not supported"
+            f"an episode is {tr.EPISODE_STEPS} steps; "
+            f"max_episode_steps={max_episode_steps!r} is not supported"
         )
     try:
         mode = AutoresetMode(autoreset_mode)

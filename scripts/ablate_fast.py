@@ -82,7 +82,8 @@ def main(argv=None):
     lines = [
         f"RL budget per trial: {args.minutes:g} min; seeds {args.seeds}",
         "",
-        "| variant | passed | sinusoidal steps | linear steps | sinusoidal return | linear return | sinusoidal mm | linear mm |",
+        "| variant | passed | sinusoidal steps | linear steps | "
+        "sinusoidal return | linear return | sinusoidal mm | linear mm |",
         "|---|---|---|---|---|---|---|---|",
     ]
     for name in dict.fromkeys(r["variant"] for r in rows):
@@ -92,8 +93,10 @@ def main(argv=None):
             return " / ".join(f.format(r[k]) for r in rs)
 
         lines.append(
-            f"| {name} | {sum(r['passed'] for r in rs)}/{len(rs)} | {col('sinusoidal_steps', '{}')} | {col('linear_steps', '{}')} | "
-            f"{col('sinusoidal_return', '{:.0f}')} | {col('linear_return', '{:.0f}')} | {col('sinusoidal_waypoint_mm', '{:.2f}')} | "
+            f"| {name} | {sum(r['passed'] for r in rs)}/{len(rs)} | "
+            f"{col('sinusoidal_steps', '{}')} | {col('linear_steps', '{}')} | "
+            f"{col('sinusoidal_return', '{:.0f}')} | {col('linear_return', '{:.0f}')} "
+            f"| {col('sinusoidal_waypoint_mm', '{:.2f}')} | "
             f"{col('linear_waypoint_mm', '{:.2f}')} |"
         )
     atomic_write_text(args.out / "ablation.md", "\n".join(lines) + "\n")

@@ -55,7 +55,8 @@ def main(argv=None):
             best["shared"], episode(ct.ComputedTorqueController("sinusoidal", scale=1.1, beta=beta), obs)
         )
     print(
-        f"ComputedTorqueController, one call per step of a {tr.EPISODE_STEPS}-step episode (best of {args.rounds})"
+        "ComputedTorqueController, one call per step of a "
+        f"{tr.EPISODE_STEPS}-step episode (best of {args.rounds})"
     )
     print(f"   {'':8} {'us/call':>8} {'/ shared':>9}")
     for name, sec in best.items():

@@ -162,7 +162,8 @@ def main(argv=None) -> int:
         ]:  # float32, as exported (-O2, portable) and as serve builds it (-O3 -march=native)
             ratio = medians[name][0] / ort
             print(
-                f"{name} / ONNX Runtime: {ratio:.2f} (goal <= {GOAL_RATIO:g}: {'met' if ratio <= GOAL_RATIO else 'not met'})"
+                f"{name} / ONNX Runtime: {ratio:.2f} (goal <= {GOAL_RATIO:g}: "
+                f"{'met' if ratio <= GOAL_RATIO else 'not met'})"
             )
         if before and after and after[1] > before[1]:
             print(
@@ -193,7 +194,8 @@ def closed_loop(source):
             ro = ev.rollout(policy, selector, 1.0)
             e = ev.waypoint_errors_mm(ro)
             print(
-                f"closed loop, {net.weights} weights, {selector}: {ro['steps']} steps, waypoint error {e.mean():.3f} +- {e.std():.3f} mm"
+                f"closed loop, {net.weights} weights, {selector}: {ro['steps']} "
+                f"steps, waypoint error {e.mean():.3f} +- {e.std():.3f} mm"
             )
 
 

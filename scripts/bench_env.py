@@ -251,7 +251,8 @@ def single(actions, rounds, block_s):
     )
     print(f"   the C++ step (finger_rl.native_step): {native_step.status()}")
     print(
-        f"   this step vs the previous one, same actions, scale 1.1: max |difference| {check_previous(actions):.1e}"
+        "   this step vs the previous one, same actions, scale "
+        f"1.1: max |difference| {check_previous(actions):.1e}"
     )
     dyn = dy.FingerDynamics()
     q, v, tau = (
@@ -319,7 +320,8 @@ def single(actions, rounds, block_s):
         per_episode = f"{state['steps'] / state['episodes']:14.0f}" if state else ""
         print(f"   {name:<36} {sec * 1e6:9.1f} {1 / sec:9.0f} {sec / this:9.2f}x {per_episode}")
     print(
-        "   (the replayed actions are open loop: a changed finger leaves the range sooner, and its resets count)"
+        "   (the replayed actions are open loop: a changed "
+        "finger leaves the range sooner, and its resets count)"
     )
     median, low, high = paired_ratio(
         candidates["previous env.step"], candidates["this env.step"], 6 * rounds, block_s / 3
@@ -331,7 +333,8 @@ def single(actions, rounds, block_s):
     if "MuJoCo RK4, 2 substeps" in best:
         print(f"   goal >= 0.5x MuJoCo RK4-2:     {best['MuJoCo RK4, 2 substeps'] / this:.2f}x")
     print(
-        f"   the Python step's floor (8 pin.aba from Python) is {best['8 pin.aba from Python'] / this:.2f}x this step's time;"
+        "   the Python step's floor (8 pin.aba from Python) is "
+        f"{best['8 pin.aba from Python'] / this:.2f}x this step's time;"
         f" the env on the Python step {best['env.step on the Python step'] / this:.2f}x"
     )
 
@@ -340,8 +343,10 @@ def batched(actions, sizes, rounds, block_s):
     print("\n2) batched env step, env-steps/s (thousands)")
     loaded = mujoco_finger.load()
     header = (
-        f"   {'N':>5} {'1 thread':>9} {'2 threads':>10} {'default':>8} ({'thr':>3}) {'floor':>8} {'mj.rollout':>10} "
-        f"{'default/1thr':>12} {'/rollout':>9} {'own masses':>10} {'lagrange':>9} {'lg/rollout':>10} {'C++/numpy':>9}"
+        f"   {'N':>5} {'1 thread':>9} {'2 threads':>10} "
+        f"{'default':>8} ({'thr':>3}) {'floor':>8} {'mj.rollout':>10} "
+        f"{'default/1thr':>12} {'/rollout':>9} {'own masses':>10} "
+        f"{'lagrange':>9} {'lg/rollout':>10} {'C++/numpy':>9}"
     )
     print(header)
     for n in sizes:
@@ -403,24 +408,31 @@ def batched(actions, sizes, rounds, block_s):
         vs_mj = f"{rate[None] / rate['rollout']:8.2f}x" if "rollout" in rate else f"{'-':>9}"
         lg_mj = f"{rate['lagrange'] / rate['rollout']:9.2f}x" if "rollout" in rate else f"{'-':>10}"
         print(
-            f"   {n:5d} {rate[1]:9.1f} {rate[2]:10.1f} {rate[None]:8.1f} ({envs[None].dynamics.threads:3d}) {rate['floor']:8.1f} "
-            f"{mj} {rate[None] / rate[1]:11.2f}x {vs_mj} {rate['own'] / rate[None]:9.2f}x {rate['lagrange']:9.1f} {lg_mj} "
+            f"   {n:5d} {rate[1]:9.1f} {rate[2]:10.1f} {rate[None]:8.1f} "
+            f"({envs[None].dynamics.threads:3d}) {rate['floor']:8.1f} "
+            f"{mj} {rate[None] / rate[1]:11.2f}x {vs_mj} "
+            f"{rate['own'] / rate[None]:9.2f}x {rate['lagrange']:9.1f} {lg_mj} "
             f"{rate[1] / rate['numpy']:8.2f}x"
         )
     print(
-        '   goals: default/1thr >= 1 at every N (within timing noise); /rollout >= 3 at N = 1024 (lg/rollout: with backend="lagrange")'
+        "   goals: default/1thr >= 1 at every N (within timing noise); "
+        '/rollout >= 3 at N = 1024 (lg/rollout: with backend="lagrange")'
     )
     print(
-        "   own masses: the default env with mass and inertia factors drawn per finger, U(0.8, 1.2), against nominal"
+        "   own masses: the default env with mass and inertia "
+        "factors drawn per finger, U(0.8, 1.2), against nominal"
     )
     print(
-        "   C++/numpy: the 1-thread env on the C++ step (finger_rl.native_step, one call for all N) against its numpy"
+        "   C++/numpy: the 1-thread env on the C++ step "
+        "(finger_rl.native_step, one call for all N) against its numpy"
     )
     print(
-        "   and abaInParallel step (use_native(False)), which gives the same numbers; '1 thread', 'default' (at 1"
+        "   and abaInParallel step (use_native(False)), which "
+        "gives the same numbers; '1 thread', 'default' (at 1"
     )
     print(
-        "   thread) and 'own masses' run on the C++ step where it is built, '2 threads' and 'floor' on abaInParallel"
+        "   thread) and 'own masses' run on the C++ step where "
+        "it is built, '2 threads' and 'floor' on abaInParallel"
     )
 
 

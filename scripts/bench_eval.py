@@ -151,7 +151,8 @@ def main(argv=None):
         specialist, [("sinusoidal", s) for s in fg.PAPER_SCALES]
     )  # warm-up: the models of each scale are cached
     print(
-        f"load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}, torch threads {torch.get_num_threads()}"
+        f"load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}, "
+        f"torch threads {torch.get_num_threads()}"
     )
     print(
         f"{'':<46} {'batched':>8} {'one by one':>9} {'ratio':>8}  agreement (episodes without sensor noise)"

@@ -67,7 +67,8 @@ def main(argv=None):
             worst[name] = max(worst[name], float(np.abs(torques[name] - torques["lean"]).max()))
     med = {name: statistics.median(t[1:]) for name, t in times.items()}
     print(
-        f"backend {backend.name}{' (' + note + ')' if note else ''}; {args.steps} steps x {args.repeats} repeats, median"
+        f"backend {backend.name}{' (' + note + ')' if note else ''}; "
+        f"{args.steps} steps x {args.repeats} repeats, median"
     )
     for name, us in med.items():
         print(f"  {name:16s} {us:8.1f} us per step, {us / med['arrays (N = 1)']:6.3f} x the arrays'")

@@ -74,10 +74,12 @@ def main():
         / n
     )
     print(
-        f"single env step: hand / finger = {hand / finger:.2f}x  (hand {hand:.1f} us, finger {finger:.1f} us; goal <= 3x)"
+        f"single env step: hand / finger = {hand / finger:.2f}x  "
+        f"(hand {hand:.1f} us, finger {finger:.1f} us; goal <= 3x)"
     )
     print(
-        f"batched, {n} at once, per env: hand / finger = {hvec / fvec:.2f}x  (hand {hvec:.1f} us, finger {fvec:.1f} us)"
+        f"batched, {n} at once, per env: hand / finger = "
+        f"{hvec / fvec:.2f}x  (hand {hvec:.1f} us, finger {fvec:.1f} us)"
     )
 
 

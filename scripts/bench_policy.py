@@ -149,7 +149,8 @@ def main(argv=None) -> int:
             f"python {platform.python_version()}, {platform.machine()}"
         )
         print(
-            f"one {tuple(obs.shape)} float32 observation per call; median of {args.repeats} x {args.calls} calls; target {TARGET_US:g} us"
+            f"one {tuple(obs.shape)} float32 observation per call; median "
+            f"of {args.repeats} x {args.calls} calls; target {TARGET_US:g} us"
         )
         print(f"{'backend':<34} {'us/action':>10} {'best':>8} {'/ target':>9}")
         before = cpu_times()
@@ -161,11 +162,14 @@ def main(argv=None) -> int:
         after = cpu_times()
         if before and after and after[1] > before[1]:
             print(
-                f"CPU steal during the runs: {100 * (after[0] - before[0]) / (after[1] - before[1]):.1f} % (time the hypervisor took; 0 on a dedicated machine)"
+                "CPU steal during the runs: "
+                f"{100 * (after[0] - before[0]) / (after[1] - before[1]):.1f} "
+                "% (time the hypervisor took; 0 on a dedicated machine)"
             )
         if UNFOLDED in medians:
             print(
-                f"folded / unfolded ONNX (IOBinding): {medians[BOUND] / medians[UNFOLDED]:.2f} (below 1: the folded export is faster)"
+                f"folded / unfolded ONNX (IOBinding): {medians[BOUND] / medians[UNFOLDED]:.2f} "
+                "(below 1: the folded export is faster)"
             )
         if onnx_note:
             print(f"ONNX Runtime: skipped ({onnx_note})")

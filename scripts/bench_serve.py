@@ -116,10 +116,12 @@ def main(argv=None) -> int:
     steal = 100 * (after[0] - before[0]) / max(after[2] - before[2], 1)
     busy = 100 * (1 - (after[1] - before[1]) / max(after[2] - before[2], 1))
     print(
-        f"finger-rl serve, {s['controller']}, {s['steps']} steps; {sent} LibEMG datagrams sent at {args.rate_hz:g} Hz; realtime {first.split('(realtime ')[1].split(')')[0]}"
+        f"finger-rl serve, {s['controller']}, {s['steps']} steps; {sent} LibEMG datagrams "
+        f"sent at {args.rate_hz:g} Hz; realtime {first.split('(realtime ')[1].split(')')[0]}"
     )
     print(
-        f"machine during the run: CPU steal {steal:.1f} %, all CPUs busy {busy:.0f} %, load average {load[0]:.2f} "
+        f"machine during the run: CPU steal {steal:.1f} %, all "
+        f"CPUs busy {busy:.0f} %, load average {load[0]:.2f} "
         f"(1 min) on {os.cpu_count()} CPUs"
     )
     p, lat = (
@@ -130,13 +132,15 @@ def main(argv=None) -> int:
     print("|---|---|---|---|")
     print(f"| period (us) | {p['p50']:.0f} | {p['p99']:.0f} | {p['max']:.0f} |")
     print(
-        f"| datagram arrival to torque (us), {lat['n']} datagrams | {lat['p50']:.0f} | {lat['p99']:.0f} | {lat['max']:.0f} |"
+        f"| datagram arrival to torque (us), {lat['n']} datagrams "
+        f"| {lat['p50']:.0f} | {lat['p99']:.0f} | {lat['max']:.0f} |"
     )
     w, late = s["work_us"], s["wake_late_us"]
     print(f"| step work (us) | {w['p50']:.0f} | {w['p99']:.0f} | {w['max']:.0f} |")
     print(f"| wake-up after the deadline (us) | {late['p50']:.0f} | {late['p99']:.0f} | {late['max']:.0f} |")
     print(
-        f"missed deadlines: {s['missed_deadlines']} of {s['steps']} ({s['missed_pct']:.3f} %), schedule restarts {s['reanchors']}"
+        f"missed deadlines: {s['missed_deadlines']} of {s['steps']} "
+        f"({s['missed_pct']:.3f} %), schedule restarts {s['reanchors']}"
     )
     measured = {
         "p99 period (us)": p["p99"],
@@ -145,7 +149,8 @@ def main(argv=None) -> int:
     }
     for name, goal in GOALS.items():
         print(
-            f"{name}: {measured[name]:.3g} / goal {goal:g} = {measured[name] / goal:.2f} ({'met' if measured[name] <= goal else 'NOT met'})"
+            f"{name}: {measured[name]:.3g} / goal {goal:g} = {measured[name] / goal:.2f} "
+            f"({'met' if measured[name] <= goal else 'NOT met'})"
         )
     print(f"datagrams: {s['datagrams']}; safe holds {s['safe_holds']}")
     return 0

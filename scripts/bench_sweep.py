@@ -67,7 +67,8 @@ def main():
     init_s, first_s, import_s, shutdown_s = ray_startup()
     print(
         f"Ray start-up: ray.init {init_s:.2f} s, first task result {first_s:.2f} s after it "
-        f"(start-up overhead {init_s + first_s:.2f} s); a first task that imports the trainer {import_s:.2f} s more; "
+        f"(start-up overhead {init_s + first_s:.2f} s); a first "
+        f"task that imports the trainer {import_s:.2f} s more; "
         f"ray.shutdown {shutdown_s:.2f} s"
     )
 
@@ -79,8 +80,10 @@ def main():
     assert not outcome.failed, outcome.failed
     driver_s = total_s - outcome.ray_s
     print(
-        f"Ray, {WORKERS} workers: {outcome.ray_s:.1f} s from ray.init to ray.shutdown (ray.init {outcome.ray_init_s:.1f} s, "
-        f"trials {outcome.trials_s:.1f} s); the driver's status checks, aggregation and plots {driver_s:.1f} s more"
+        f"Ray, {WORKERS} workers: {outcome.ray_s:.1f} s from ray.init "
+        f"to ray.shutdown (ray.init {outcome.ray_init_s:.1f} s, "
+        f"trials {outcome.trials_s:.1f} s); the driver's status "
+        f"checks, aggregation and plots {driver_s:.1f} s more"
     )
 
     seq = root / "sequential"
@@ -96,7 +99,8 @@ def main():
     seq_s = time.perf_counter() - t0
     print(f"in sequence, in-process: {seq_s:.1f} s ({', '.join(f'{x:.1f}' for x in each)} s per trial)")
     print(
-        f"speed-up with {WORKERS} Ray workers: {seq_s / outcome.ray_s:.2f}x end to end (ray.init to shutdown), "
+        f"speed-up with {WORKERS} Ray workers: "
+        f"{seq_s / outcome.ray_s:.2f}x end to end (ray.init to shutdown), "
         f"{seq_s / outcome.trials_s:.2f}x on the trials alone; load average {load()} after"
     )
     if not args.keep:

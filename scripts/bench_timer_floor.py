@@ -119,7 +119,8 @@ def main(argv=None) -> int:
             f"  missed deadlines (woke more than one period late): {missed} ({100 * missed / periods:.3f} %)"
         )
         print(
-            f"  machine during the run: CPU steal {steal:.2f} % of all CPU time, load average {load:.2f} (1 min) "
+            f"  machine during the run: CPU steal {steal:.2f} % "
+            f"of all CPU time, load average {load:.2f} (1 min) "
             f"on {os.cpu_count()} CPUs"
         )
     if args.serve:

@@ -147,11 +147,13 @@ def floor(batch_sizes):
     for b in batch_sizes:
         plain, total, multiplies = multiply_share(b)
         print(
-            f"{b:5d} {plain:10.2f} {total:9.2f} {multiplies:11.2f} {multiplies / total:6.0%} {plain / multiplies:7.2f}x",
+            f"{b:5d} {plain:10.2f} {total:9.2f} {multiplies:11.2f} "
+            f"{multiplies / total:6.0%} {plain / multiplies:7.2f}x",
             flush=True,
         )
     print(
-        "share: of the profiled ops' self time; ceiling: the update's unprofiled ms over its multiplies' ms, an estimate\n"
+        "share: of the profiled ops' self time; ceiling: the "
+        "update's unprofiled ms over its multiplies' ms, an estimate\n"
         "of the most any same-algorithm saving could give this batch's update"
     )
 
@@ -181,7 +183,8 @@ def main(argv=None):
     ]
     results = {}
     print(
-        f"{'config':<6} {'algo':<5} {'envs':>4} {'batch':>5} {'updates/s':>10} {'old upd/s':>10} {'new / old':>9} "
+        f"{'config':<6} {'algo':<5} {'envs':>4} {'batch':>5} "
+        f"{'updates/s':>10} {'old upd/s':>10} {'new / old':>9} "
         f"{'env-steps/s':>12} {'loop vs paper':>14}"
     )
     for name, algo, envs in rows:
@@ -190,7 +193,8 @@ def main(argv=None):
         results[(name, algo, envs)] = sps
         ratio = sps / results[("paper", "ddpg", 1)]
         print(
-            f"{name:<6} {algo:<5} {envs:4d} {config.batch_size:5d} {new:10.1f} {old:10.1f} {new / old:8.2f}x {sps:12.1f} {ratio:13.2f}x",
+            f"{name:<6} {algo:<5} {envs:4d} {config.batch_size:5d} {new:10.1f} "
+            f"{old:10.1f} {new / old:8.2f}x {sps:12.1f} {ratio:13.2f}x",
             flush=True,
         )
     return 0

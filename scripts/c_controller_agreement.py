@@ -63,7 +63,8 @@ def main(argv=None) -> int:
         cexport.export_c("pretrained", tmp, compile_check=False, policy=policy)
         controller = cstep.CController(cbuild.build_shared(Path(tmp), Path(tmp)))
         print(
-            "| episode | steps | each C step from the policy's state | C driving its own finger (max angle gap) | C's own state on the"
+            "| episode | steps | each C step from the policy's state | C "
+            "driving its own finger (max angle gap) | C's own state on the"
             " policy's readings | Python input + C network, own state, same readings |"
         )
         print("|---|---|---|---|---|---|")
@@ -81,7 +82,8 @@ def main(argv=None) -> int:
             mixed = np.array([TORQUE_SCALE * python_input(r.astype(float)) for r in rec.raw])
             print(
                 f"| {label} | {len(rec.raw)} | {np.abs(forced - rec.torques).max():.2g} N m | "
-                f"{np.abs(closed[:n] - rec.torques[:n]).max():.2g} N m ({np.abs(raw[:n, 2:5] - rec.raw[:n, 2:5]).max():.2g} rad) | "
+                f"{np.abs(closed[:n] - rec.torques[:n]).max():.2g} N m "
+                f"({np.abs(raw[:n, 2:5] - rec.raw[:n, 2:5]).max():.2g} rad) | "
                 f"{np.abs(free - rec.torques).max():.2g} N m | {np.abs(mixed - rec.torques).max():.2g} N m |"
             )
     return 0

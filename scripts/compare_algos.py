@@ -170,8 +170,10 @@ def table(rows) -> str:
     steps a trial reached within its budget show the compute it got: fewer than the same
     algorithm's other seeds at the same budget may mean it shared its core."""
     lines = [
-        "| algo | budget (min) | seeds | reached the threshold | time to it (s) | env steps (thousands) | best: sinusoidal (mm) | best: linear (mm) "
-        "| best completed (sin / lin) | last: sinusoidal (mm) | last: linear (mm) | last completed (sin / lin) |",
+        "| algo | budget (min) | seeds | reached the threshold | time to it (s) "
+        "| env steps (thousands) | best: sinusoidal (mm) | best: linear (mm) "
+        "| best completed (sin / lin) | last: sinusoidal (mm) "
+        "| last: linear (mm) | last completed (sin / lin) |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     keys = sorted(
@@ -234,7 +236,10 @@ def run_trial(job) -> str:
             run_sb3_td3(seed, todo, trial_dir)
         else:
             run_ours(algo, seed, todo, config, trial_dir)
-    return f"{algo} seed {seed}: marks {', '.join(f'{m:g}' for m in todo) or 'all done before'} ({time.perf_counter() - t0:.0f} s)"
+    return (
+        f"{algo} seed {seed}: marks {', '.join(f'{m:g}' for m in todo) or 'all done before'} "
+        f"({time.perf_counter() - t0:.0f} s)"
+    )
 
 
 def main(argv=None):

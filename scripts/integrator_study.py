@@ -86,7 +86,8 @@ def main():
     for kind, ok in zip(kinds, ranked, strict=True):
         if not ok:
             print(
-                f"  {kind}: not converged even for `paper`, so it cannot rank integrators at 1 um; shown, not used"
+                f"  {kind}: not converged even for `paper`, so it "
+                "cannot rank integrators at 1 um; shown, not used"
             )
     print(f"max fingertip deviation from 'paper' over {steps} steps (um), and time per 1 ms step (us)")
     print(f"{'integrator':<10} " + " ".join(f"{k:>10}" for k in kinds) + f" {'us/step':>9}")
@@ -106,7 +107,8 @@ def main():
             passing.append((us, name))
     best = min(passing)[1] if passing else None
     print(
-        f"fastest within {TOLERANCE_M * 1e6:g} um: {best} (finger_rl.dynamics.DEFAULT_INTEGRATOR = {dy.DEFAULT_INTEGRATOR!r})"
+        f"fastest within {TOLERANCE_M * 1e6:g} um: {best} "
+        f"(finger_rl.dynamics.DEFAULT_INTEGRATOR = {dy.DEFAULT_INTEGRATOR!r})"
     )
 
 

@@ -203,10 +203,13 @@ def verdict(grid, runs, sps, seeds):
 def table(grid, sps, runs, seeds, skipped, args) -> str:
     lines = [
         f"# scripts/study_utd.py {' '.join(sys.argv[1:])}".rstrip(),
-        f"# speed: loop env-steps/s, median of {args.blocks} alternating blocks of {args.steps} steps, seed {seeds[0] if seeds else '-'}'s clone",
+        f"# speed: loop env-steps/s, median of {args.blocks} alternating blocks "
+        f"of {args.steps} steps, seed {seeds[0] if seeds else '-'}'s clone",
         *([f"# note: {args.note}"] if args.note else []),
-        f"# seeds skipped, their clone passing at the evaluation after pretraining (0 RL steps for every setting; --skip: known so): {skipped or 'none'}",
-        "# runs: env steps, RL seconds and total seconds (pretraining included) to the threshold or the budget; RL sps = the run's own "
+        "# seeds skipped, their clone passing at the evaluation after pretraining "
+        f"(0 RL steps for every setting; --skip: known so): {skipped or 'none'}",
+        "# runs: env steps, RL seconds and total seconds (pretraining "
+        "included) to the threshold or the budget; RL sps = the run's own "
         "env steps per RL second, its evaluations included",
         "",
         f"{'K:B':>7} {'UTD':>6} {'env-steps/s':>11} {'x ref':>6}",
@@ -217,7 +220,8 @@ def table(grid, sps, runs, seeds, skipped, args) -> str:
         )
     lines += [
         "",
-        f"{'K:B':>7} {'seed':>4} {'reached':>7} {'env steps':>9} {'RL s':>7} {'total s':>7} {'RL sps':>7}  waypoint mm per selector (at the passing evaluation, else the last)",
+        f"{'K:B':>7} {'seed':>4} {'reached':>7} {'env steps':>9} {'RL s':>7} {'total s':>7} "
+        f"{'RL sps':>7}  waypoint mm per selector (at the passing evaluation, else the last)",
     ]
     for setting in grid:
         for seed in seeds:
@@ -226,21 +230,25 @@ def table(grid, sps, runs, seeds, skipped, args) -> str:
                 continue
             mm = "  ".join(f"{sel} {v:.3f}" for sel, v in r["mm"].items())
             lines.append(
-                f"{label(setting):>7} {seed:4d} {'yes' if r['reached'] else 'no':>7} {r['env_steps']:9d} {r['rl_s']:7.1f} "
+                f"{label(setting):>7} {seed:4d} {'yes' if r['reached'] else 'no':>7} "
+                f"{r['env_steps']:9d} {r['rl_s']:7.1f} "
                 f"{r['wall_s']:7.1f} {r['sps']:7.1f}  {mm}"
             )
     complete = [seed for seed in seeds if all((seed, g) in runs for g in grid)]
     if complete:
         lines += [
             "",
-            f"verdict over seeds {complete} (no worse: every seed reaches the threshold, each selector's mean error within the reference's "
-            "sample std over the seeds, summed time to threshold <= the reference's; qualifies: also >= 3x its env-steps/s):",
+            f"verdict over seeds {complete} (no worse: every seed reaches the "
+            "threshold, each selector's mean error within the reference's "
+            "sample std over the seeds, summed time to threshold <= "
+            "the reference's; qualifies: also >= 3x its env-steps/s):",
         ]
         for setting, (ok, q, why) in verdict(grid, runs, sps, complete).items():
             if setting == REF:
                 continue
             lines.append(
-                f"{label(setting):>7} no worse: {'yes' if ok else 'no'}  qualifies: {'yes' if q else 'no'}  {why}"
+                f"{label(setting):>7} no worse: {'yes' if ok else 'no'}  "
+                f"qualifies: {'yes' if q else 'no'}  {why}"
             )
     return "\n".join(lines) + "\n"
 
@@ -303,7 +311,8 @@ def main(argv=None):
                 sps = cached_speeds(pre, seed, grid, work, args)
                 for setting in grid:
                     print(
-                        f"{label(setting)}: {sps[setting]:.1f} env-steps/s, {sps[setting] / sps[REF]:.2f}x ref",
+                        f"{label(setting)}: {sps[setting]:.1f} "
+                        f"env-steps/s, {sps[setting] / sps[REF]:.2f}x ref",
                         flush=True,
                     )
             seeds.append(seed)

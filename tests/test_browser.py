@@ -36,7 +36,8 @@ CHROMIUM = next(
 )
 pytestmark = pytest.mark.skipif(
     CHROMIUM is None,
-    reason="no Chromium on PATH: `make browser` (run by `make test`) could not install Debian's chromium here",
+    reason="no Chromium on PATH: `make browser` (run by `make "
+    "test`) could not install Debian's chromium here",
 )
 
 WIDTH, HEIGHT = 800, 600

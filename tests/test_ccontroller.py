@@ -60,7 +60,8 @@ def test_header_declares_the_controller_and_documents_its_state(shipped):
     assert "void finger_policy(const float obs[FINGER_POLICY_OBS_DIM], float torque_Nm[3]);" in header
     for declaration in (
         "int finger_controller_reset(finger_controller_state *s, float scale);",
-        "int finger_controller_step(finger_controller_state *s, const float raw[FINGER_CONTROLLER_RAW_DIM], float torque_Nm[3]);",
+        "int finger_controller_step(finger_controller_state *s, const "
+        "float raw[FINGER_CONTROLLER_RAW_DIM], float torque_Nm[3]);",
     ):
         assert declaration in header
     struct = header[header.index("typedef struct finger_controller_state {") :]

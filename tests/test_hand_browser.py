@@ -21,7 +21,8 @@ from finger_rl.hand.controllers import HandComputedTorqueController
 
 pytestmark = pytest.mark.skipif(
     CHROMIUM is None,
-    reason="no Chromium on PATH: `make browser` (run by `make test`) could not install Debian's chromium here",
+    reason="no Chromium on PATH: `make browser` (run by `make "
+    "test`) could not install Debian's chromium here",
 )
 
 

@@ -173,13 +173,17 @@ def c_source(p: ControllerParameters) -> str:
     consts = []
     for name, value, note in p.constants():
         if isinstance(value, tuple):
-            decl = f"static const float {name}[{len(value)}] = {{{', '.join(_float_literal(np.float32(v)) for v in value)}}};"
+            decl = (
+                f"static const float {name}[{len(value)}] = "
+                f"{{{', '.join(_float_literal(np.float32(v)) for v in value)}}};"
+            )
         else:
             decl = f"static const float {name} = {_float_literal(np.float32(value))};"
         consts.append(decl + (f" /* {note} */" if note else ""))
     torque = _float_literal(np.float32(p.torque_scale))
     return (
-        "/* ---- the generalist's controller: its network input built here (finger_rl.deploy.ccontroller) ---- */\n"
+        "/* ---- the generalist's controller: its network input "
+        "built here (finger_rl.deploy.ccontroller) ---- */\n"
         + "\n".join(consts)
         + f"""
 

@@ -46,9 +46,12 @@ class CExportResult:
             else ""
         )
         return (
-            f"wrote {self.header} and {self.source} ({n.weights} weights, {n.weight_bytes() / 1024:.1f} KiB const data, "
-            f"obs dim {n.obs_dim}, {n.macs()} MACs/call, Cortex-M7 @ 600 MHz ~{csource.m7_time_us(n):.0f} us/call by count): "
-            f"max |C - torch policy x 0.1| = {self.max_abs_diff_nm:.2e} N m on {CHECK_OBSERVATIONS} observations "
+            f"wrote {self.header} and {self.source} ({n.weights} "
+            f"weights, {n.weight_bytes() / 1024:.1f} KiB const data, "
+            f"obs dim {n.obs_dim}, {n.macs()} MACs/call, Cortex-M7 @ "
+            f"600 MHz ~{csource.m7_time_us(n):.0f} us/call by count): "
+            f"max |C - torch policy x 0.1| = {self.max_abs_diff_nm:.2e} "
+            f"N m on {CHECK_OBSERVATIONS} observations "
             f"({self.checked_by}){bound}"
         )
 
@@ -106,7 +109,8 @@ def export_c(
     twin = np.abs(nw.torque(net, obs) - reference).max()
     if weights == "float32" and not twin <= TOLERANCE_NM:
         raise ExportError(
-            f"the C export's arrays disagree with the torch actor by {twin:.3g} N m (> {TOLERANCE_NM:g}); nothing written"
+            "the C export's arrays disagree with the torch actor "
+            f"by {twin:.3g} N m (> {TOLERANCE_NM:g}); nothing written"
         )
     source_text = csource.source_text(net)
     controller_diff = None
@@ -126,22 +130,27 @@ def export_c(
         diff, checked_by = float(np.abs(got - reference).max()), "compiled C (cc -O2), text harness"
         if weights == "float32" and not diff <= TOLERANCE_NM:
             raise ExportError(
-                f"the compiled C disagrees with the torch actor by {diff:.3g} N m (> {TOLERANCE_NM:g}); nothing written"
+                "the compiled C disagrees with the torch actor by "
+                f"{diff:.3g} N m (> {TOLERANCE_NM:g}); nothing written"
             )
     bound = round_up(diff) if weights == "int8" else None
     reference_name = "torch actor" if net.base is None else "torch policy (actor + base)"
     checked = (
-        f"max |torque - {reference_name} x {TORQUE_SCALE:g}| = {diff:.3g} N m over {CHECK_OBSERVATIONS} observations\n"
+        f"max |torque - {reference_name} x {TORQUE_SCALE:g}| = "
+        f"{diff:.3g} N m over {CHECK_OBSERVATIONS} observations\n"
         f" *   (finger_rl.deploy.network.check_observations, seed 0), by {checked_by}"
     )
     if controller_diff is not None:
         checked += (
-            f";\n *   finger_controller_step against the Python policy (each step from its state, same float32 readings,"
-            f"\n *   {cstep.CHECK_STEPS} steps of a swing stream at size 1; finger_rl.deploy.cstep.check): max {controller_diff:.3g} N m"
+            ";\n *   finger_controller_step against the Python "
+            "policy (each step from its state, same float32 readings,"
+            f"\n *   {cstep.CHECK_STEPS} steps of a swing stream at size 1; "
+            f"finger_rl.deploy.cstep.check): max {controller_diff:.3g} N m"
         )
     if bound is not None:
         checked += (
-            f";\n *   {INT8_BOUND_LABEL}: {bound:.2g} N m on those observations ({100 * bound / TORQUE_SCALE:.2g} % of the"
+            f";\n *   {INT8_BOUND_LABEL}: {bound:.2g} N m on those "
+            f"observations ({100 * bound / TORQUE_SCALE:.2g} % of the"
             f" {TORQUE_SCALE:g} N m range;\n *   measured, not a worst-case guarantee)"
         )
     header = atomic_write_text(out_dir / csource.HEADER, csource.header_text(net, provenance, checked))
@@ -155,7 +164,8 @@ def add_arguments(parser):
         "--c-weights",
         choices=WEIGHTS,
         default="float32",
-        help="with --format c: float32 (default; agrees with torch to 1e-5 N m) or int8 (4x smaller, error stated in the header)",
+        help="with --format c: float32 (default; agrees with torch to "
+        "1e-5 N m) or int8 (4x smaller, error stated in the header)",
     )
 
 

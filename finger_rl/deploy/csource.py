@@ -36,7 +36,8 @@ M7_CYCLES_PER_ACTIVATION = 3.0  # LeakyReLU: compare, multiply, select; also eac
 M7_CYCLES_PER_TANHF = 100.0  # a libm tanhf (one expf plus a division), assumed
 M7_ASSUMPTIONS = (
     "cycles per multiply-accumulate: 2 for float32 weights (one VLDR of the weight and one VFMA.F32,\n"
-    " *   not dual-issued, weights in zero-wait TCM: the paper's net's 413 KiB need most of a 512 KB FlexRAM;\n"
+    " *   not dual-issued, weights in zero-wait TCM: the "
+    "paper's net's 413 KiB need most of a 512 KB FlexRAM;\n"
     " *   streamed from QSPI flash through the 32 KB D-cache, expect 2-4x more), 3 for int8 weights\n"
     " *   (LDRSB, VCVT.F32.S32, VFMA.F32; 115 KiB, which fit a 128 KB DTCM); 3 cycles per layer output for\n"
     " *   the bias and LeakyReLU; 100 cycles per tanhf; loop overhead taken as amortised by unrolling.\n"
@@ -105,7 +106,8 @@ def header_text(net: ActorNetwork, provenance: dict, checked: str) -> str:
         "sac-mean": "tanh(mean) of SAC's Gaussian head (its deterministic action)",
         "generalist": (
             "the generalist's (finger_rl.generalist.Actor). Its input is the policy's network input, which\n"
-            " * finger_rl.generalist.network_input builds each step from the observation and the policy's own history"
+            " * finger_rl.generalist.network_input builds each "
+            "step from the observation and the policy's own history"
         ),
     }.get(net.kind, "the DDPG/TD3 actor")
     sizes = " -> ".join(str(d.n_out) for d in net.selector)
@@ -114,7 +116,8 @@ def header_text(net: ActorNetwork, provenance: dict, checked: str) -> str:
     layout = (
         f"obs[0..{net.obs_dim - 1}] -> {sizes}"
         if net.selector_dim == net.obs_dim  # a generalist: no branch, its norm folded
-        else f"selector obs[0..{net.selector_dim - 1}] -> {sizes}; concat with obs[{net.selector_dim}..{net.obs_dim - 1}]"
+        else f"selector obs[0..{net.selector_dim - 1}] -> {sizes}; "
+        f"concat with obs[{net.selector_dim}..{net.obs_dim - 1}]"
     )
     if net.selector_dim == net.obs_dim and net.center is None:
         norm = "folded into the first layer's weights"
@@ -122,17 +125,25 @@ def header_text(net: ActorNetwork, provenance: dict, checked: str) -> str:
     trig = ""
     if net.base is not None:
         output = (
-            f"{net.torque_scale:g} x clip(actor(obs) + base(obs), -1, 1), the residual generalist's whole torque, where\n"
+            f"{net.torque_scale:g} x clip(actor(obs) + base(obs), "
+            "-1, 1), the residual generalist's whole torque, where\n"
             f" *   {_wrapped(net.base.formula())}.\n"
-            f" *   kp = {net.base.kp:g}, kd = {net.base.kd:g}, limit = ({', '.join(f'{v:g}' for v in net.base.limit_nm)}) N m, TORQUE_SCALE = {net.base.torque_scale:g} N m.\n"
-            " *   The chain constants (BASE_* in the source) are the size-1 values, scaled by obs[8]^5 (M, C) and obs[8]^4 (g):\n"
-            " *   Table 1 scales lengths by s, masses by s^3, inertias by s^5, so this is exact at every size; one export\n"
-            " *   serves every finger size, and obs[8] must be the size of the finger it drives (0.9-1.25 in the paper).\n"
-            " *   The base calls cosf (libm, as tanhf; its sines are cosf(x - pi/2), which GCC, unlike sinf and cosf of one angle, does not fuse into the non-C99 sincosf)"
+            f" *   kp = {net.base.kp:g}, kd = {net.base.kd:g}, limit = "
+            f"({', '.join(f'{v:g}' for v in net.base.limit_nm)}) "
+            f"N m, TORQUE_SCALE = {net.base.torque_scale:g} N m.\n"
+            " *   The chain constants (BASE_* in the source) are the "
+            "size-1 values, scaled by obs[8]^5 (M, C) and obs[8]^4 (g):\n"
+            " *   Table 1 scales lengths by s, masses by s^3, inertias "
+            "by s^5, so this is exact at every size; one export\n"
+            " *   serves every finger size, and obs[8] must be the "
+            "size of the finger it drives (0.9-1.25 in the paper).\n"
+            " *   The base calls cosf (libm, as tanhf; its sines are cosf(x - pi/2), which "
+            "GCC, unlike sinf and cosf of one angle, does not fuse into the non-C99 sincosf)"
         )
         trig = f" ({residual.BASE_FLOPS} FLOPs and {residual.BASE_TRIG} cosf in the base)"
     quant = (
-        f"int8 with one float32 scale per output in the layers of >= {INT8_MIN_WEIGHTS} weights, float32 elsewhere"
+        "int8 with one float32 scale per output in the layers "
+        f"of >= {INT8_MIN_WEIGHTS} weights, float32 elsewhere"
         if net.weights == "int8"
         else "float32"
     )
@@ -142,7 +153,8 @@ def header_text(net: ActorNetwork, provenance: dict, checked: str) -> str:
         controller = (
             ccontroller.header_comment(net.controller)
             + "\n * Cortex-M7 @ 600 MHz by the same count, one finger_controller_step"
-            f" (finger_policy's and the input's;\n *   1 cycle a FLOP, 100 a cosf or expf): {step:.0f} cycles = {step / M7_CLOCK_HZ * 1e6:.0f} us."
+            " (finger_policy's and the input's;\n *   1 cycle a FLOP, 100 a cosf "
+            f"or expf): {step:.0f} cycles = {step / M7_CLOCK_HZ * 1e6:.0f} us."
         )
         declarations = "\n" + ccontroller.header_declarations()
     return f"""/* {HEADER}: a trained finger_rl policy as dependency-free C99 (generated; do not edit).
@@ -304,7 +316,8 @@ def _body(net: ActorNetwork) -> str:
     lines.append("    int j;")
     if net.center is not None:
         lines.append(
-            "    /* normalised: the selector into selector_in, the rest straight into the trunk's input, after the branch's output */"
+            "    /* normalised: the selector into selector_in, the rest "
+            "straight into the trunk's input, after the branch's output */"
         )
         lines.append(
             f"    for (j = 0; j < {k}; ++j) selector_in[j] = (obs[j] - NORM_CENTER[j]) / NORM_SPREAD[j];"

@@ -190,6 +190,7 @@ def check(controller: CController, policy, scale: float = 1.0, steps: int = CHEC
     diff = float(np.abs(got - rec.torques).max())
     if not diff <= TOLERANCE_NM:
         raise ExportError(
-            f"the C controller disagrees with the Python generalist by {diff:.3g} N m (> {TOLERANCE_NM:g}) over {len(rec.raw)} steps"
+            "the C controller disagrees with the Python generalist by "
+            f"{diff:.3g} N m (> {TOLERANCE_NM:g}) over {len(rec.raw)} steps"
         )
     return diff

@@ -168,7 +168,8 @@ def _dense_layers(module, where):
             tanh_end = True
         else:
             raise ExportError(
-                f"{where}: unsupported module {type(m).__name__} for the C export (Linear, LeakyReLU and a final Tanh only)"
+                f"{where}: unsupported module {type(m).__name__} for "
+                "the C export (Linear, LeakyReLU and a final Tanh only)"
             )
     if not layers:
         raise ExportError(f"{where} holds no Linear layer")
@@ -240,7 +241,8 @@ def read_actor(actor: nn.Module, torque_scale: float, input_names=None) -> Actor
     for name in ("norm", "selector_branch", "trunk", "action_scale"):
         if not hasattr(actor, name):
             raise ExportError(
-                f"the actor ({type(actor).__name__}) has no `{name}`; the C export reads norm, selector_branch, trunk, action_scale"
+                f"the actor ({type(actor).__name__}) has no `{name}`; the "
+                "C export reads norm, selector_branch, trunk, action_scale"
             )
     norm = actor.norm
     obs_dim = int(norm.center.numel())
@@ -256,7 +258,8 @@ def read_actor(actor: nn.Module, torque_scale: float, input_names=None) -> Actor
     k = selector[0].n_in
     if trunk[0].n_in != selector[-1].n_out + obs_dim - k:
         raise ExportError(
-            f"trunk input {trunk[0].n_in} != selector output {selector[-1].n_out} + the {obs_dim - k} other observations"
+            f"trunk input {trunk[0].n_in} != selector output "
+            f"{selector[-1].n_out} + the {obs_dim - k} other observations"
         )
     last = trunk[-1]
     if tanh_end and last.n_out == ACTION_DIM:
@@ -266,7 +269,8 @@ def read_actor(actor: nn.Module, torque_scale: float, input_names=None) -> Actor
         trunk[-1] = Dense(last.weight[:ACTION_DIM].copy(), last.bias[:ACTION_DIM].copy(), None)
     else:
         raise ExportError(
-            f"trunk ends in {last.n_out} outputs {'with' if tanh_end else 'without'} Tanh: neither DDPG/TD3's (3, Tanh) nor SAC's (6)"
+            f"trunk ends in {last.n_out} outputs {'with' if tanh_end else 'without'} "
+            "Tanh: neither DDPG/TD3's (3, Tanh) nor SAC's (6)"
         )
     center = norm.center.detach().float().numpy().copy() if enabled else None
     spread = norm.spread.detach().float().numpy().copy() if enabled else None

@@ -31,9 +31,12 @@ import torch
 from torch import nn
 
 BASE_FORMULA = (
-    "base(x) = computed torque on the nominal Table 1 chain at size x[8] (finger_rl.demonstrator.computed_torque): "
-    "a = x[19:22] + kd (x[16:19] - x[5:8]) + kp (x[13:16] - x[2:5]); tau = clip(bias + alpha M a, -limit, limit), "
-    "M = M(q), bias = C(q, v) v + g(q) at q = x[2:5], v = x[5:8], alpha in [0, 1] the largest keeping every joint "
+    "base(x) = computed torque on the nominal Table 1 chain "
+    "at size x[8] (finger_rl.demonstrator.computed_torque): "
+    "a = x[19:22] + kd (x[16:19] - x[5:8]) + kp (x[13:16] - "
+    "x[2:5]); tau = clip(bias + alpha M a, -limit, limit), "
+    "M = M(q), bias = C(q, v) v + g(q) at q = x[2:5], v = "
+    "x[5:8], alpha in [0, 1] the largest keeping every joint "
     "within limit; base = tau / TORQUE_SCALE"
 )
 BASE_FLOPS = (

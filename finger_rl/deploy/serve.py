@@ -239,7 +239,8 @@ class ServeLoop:
         line = (
             f"[serve] t {step / 1000:7.2f} s  {mode:<15} w=({weights[0]:.2f},{weights[1]:.2f})  "
             f"tau=({1e3 * tau[0]:6.1f},{1e3 * tau[1]:6.1f},{1e3 * tau[2]:6.1f}) mN m  cycle {cycle}  "
-            f"p99 period {p99:6.0f} us  missed {self.missed}  datagrams {rx['good']} good, {self.receiver.bad} bad"
+            f"p99 period {p99:6.0f} us  missed {self.missed}  "
+            f"datagrams {rx['good']} good, {self.receiver.bad} bad"
         )
         sys.stderr.write(("\r" + line) if sys.stderr.isatty() else line + "\n")
         sys.stderr.flush()
@@ -364,7 +365,8 @@ def add_arguments(p):
         "--spin-us",
         type=_nonnegative,
         default=SPIN_NS / 1e3,
-        help=f"busy-wait this long before each deadline, sleep before (default {SPIN_NS / 1e3:g}; 1000: never sleep, a whole core)",
+        help="busy-wait this long before each deadline, sleep before "
+        f"(default {SPIN_NS / 1e3:g}; 1000: never sleep, a whole core)",
     )
     p.add_argument("--quiet", action="store_true", help="no status line")
 
@@ -456,11 +458,13 @@ def report(s: dict) -> str:
     return "\n".join(
         [
             f"{s['steps']} steps ({s['stopped_by']}), {s['controller']}",
-            f"period: {fmt(s['period_us'])}; missed deadlines {s['missed_deadlines']} ({s['missed_pct']:.3f} %)",
+            f"period: {fmt(s['period_us'])}; missed deadlines "
+            f"{s['missed_deadlines']} ({s['missed_pct']:.3f} %)",
             f"datagram to torque: {fmt(s['datagram_to_torque_us'])}",
             f"datagrams: {s['datagrams']['good']} good, {s['bad_datagrams']} bad "
             + str({k: n for k, n in s["datagrams"].items() if k != "good" and n}),
-            f"safe holds {s['safe_holds']}, range exits {s['range_exits']}, non-finite torques replaced {s['nonfinite_replaced']}",
+            f"safe holds {s['safe_holds']}, range exits {s['range_exits']}, "
+            f"non-finite torques replaced {s['nonfinite_replaced']}",
             f"wrote {s['log']}",
         ]
     )

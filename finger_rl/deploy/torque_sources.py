@@ -45,7 +45,8 @@ class PolicyControl:
             from finger_rl.errors import ConfigError
 
             raise ConfigError(
-                f"serve feeds the selector, angles, velocities and scale; this policy observes {self.obs.size} inputs"
+                "serve feeds the selector, angles, velocities and "
+                f"scale; this policy observes {self.obs.size} inputs"
             )
         if self.obs.size == 9:
             self.obs[8] = scale

@@ -97,7 +97,8 @@ def extend(subparsers):
                 action="append",
                 default=None,
                 metavar="DIGIT=SEL",
-                help="with --hand: one digit's selector (a name, w_s,w_l, a stream or a CSV path), repeatable",
+                help="with --hand: one digit's selector (a name, "
+                "w_s,w_l, a stream or a CSV path), repeatable",
             )
         if name != "train":
             p.add_argument(
@@ -122,7 +123,8 @@ def _dispatch(finger_cmd, hand_cmd, name):
                 raise ConfigError(f"--{option.replace('_', '-')} needs --hand (finger-rl {name} --hand ...)")
         if name == "evaluate" and args.controller is not None:
             raise ConfigError(
-                "--controller needs --hand here; the finger's evaluate takes RUN_DIR|CHECKPOINT or --pretrained"
+                "--controller needs --hand here; the finger's "
+                "evaluate takes RUN_DIR|CHECKPOINT or --pretrained"
             )
         return finger_cmd(args)
 
@@ -161,7 +163,8 @@ def _controller(args):
     ]
     if len(given) != 1:
         raise ConfigError(
-            "with --hand give exactly one of --controller computed-torque|learned|PATH, a hand policy PATH or --pretrained"
+            "with --hand give exactly one of --controller "
+            "computed-torque|learned|PATH, a hand policy PATH or --pretrained"
         )
     choice = str(given[0])
     if choice == "computed-torque":
@@ -232,7 +235,8 @@ def cmd_evaluate(args):
         print(f"{label}: mean waypoint error (mm) per digit")
         print(he.table(rows))
         print(
-            f"completed {len(completed)}/{len(rows)}; worst long finger {worst_long:.3f} mm, thumb {worst_thumb:.3f} mm"
+            f"completed {len(completed)}/{len(rows)}; worst long "
+            f"finger {worst_long:.3f} mm, thumb {worst_thumb:.3f} mm"
         )
         print(f"wrote {path}")
     return 0
@@ -254,7 +258,8 @@ def cmd_replay(args):
         title=f"finger_rl hand replay: {label}",
     )
     print(
-        f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB): {len(selectors)} selector(s) x {len(args.scale)} scale(s)"
+        f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB): "
+        f"{len(selectors)} selector(s) x {len(args.scale)} scale(s)"
     )
     return 0
 

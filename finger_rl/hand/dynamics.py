@@ -41,7 +41,8 @@ def _rk4_substeps(integrator) -> int:
     method, substeps = dy.parse_integrator(integrator)
     if method != "rk4":
         raise HandIntegratorError(
-            f"the hand integrates with classical RK4 only ('rk4-N', default {dy.DEFAULT_INTEGRATOR}), got {integrator!r}"
+            "the hand integrates with classical RK4 only ('rk4-N', "
+            f"default {dy.DEFAULT_INTEGRATOR}), got {integrator!r}"
         )
     return substeps
 

@@ -209,7 +209,8 @@ def _legend(cells, title):
         errs = ", ".join(f"{d} {m['digits'][d]['mean_mm']:.2f}" for d in an.DIGITS)
         lines.append(html.escape(f"{c.name}: {status}; mean waypoint error (mm) {errs}"))
     lines.append(
-        "blue: desired paths and their 25 waypoints; red: fingertip traces; the 1 s episode loops in real time"
+        "blue: desired paths and their 25 waypoints; red: "
+        "fingertip traces; the 1 s episode loops in real time"
     )
     style = (
         "position:absolute;left:8px;top:8px;z-index:10;font:11px sans-serif;color:#222;"
@@ -253,7 +254,8 @@ def write_replay(
     page = page.replace('<div id="meshcat-pane">', _legend(cells, title) + '\n<div id="meshcat-pane">', 1)
     page = page.replace(
         '<script id="embedded-json"></script>',
-        f'<script id="embedded-json"></script>\n<script id="{replay.META_ID}" type="application/json">{meta}</script>',
+        '<script id="embedded-json"></script>\n<script '
+        f'id="{replay.META_ID}" type="application/json">{meta}</script>',
         1,
     )
     return atomic_write_text(out_path, page)

@@ -248,7 +248,8 @@ def train(cfg: HandBCConfig, out_path, log=print) -> learned.HandPolicy:
     starts = record(cfg, rng, cfg.start_hands, 0.0, steps=START_STEPS + 2)
     data = tuple(np.concatenate(parts) for parts in zip(clean, data, starts, strict=True))
     log(
-        f"demonstrations: {len(data[3])} hand steps ({cfg.demo_hands + cfg.spread_hands} episodes, {cfg.start_hands} starts) in {time.perf_counter() - start:.1f} s"
+        f"demonstrations: {len(data[3])} hand steps ({cfg.demo_hands + cfg.spread_hands} "
+        f"episodes, {cfg.start_hands} starts) in {time.perf_counter() - start:.1f} s"
     )
     long_net, thumb_net = learned.make_nets(cfg.hidden)
     _fit_stats(long_net, data[0], data[1], 4)
@@ -298,8 +299,10 @@ def train(cfg: HandBCConfig, out_path, log=print) -> learned.HandPolicy:
                     )
                 checks.append({**row, "kept": kept})
                 log(
-                    f"updates {done:6d}  loss {losses[0]:.4f} / {losses[1]:.4f}  completed {check['completed']}/{check['episodes']}  "
-                    f"worst long {check['worst_long_mm']:.3f} mm, thumb {check['worst_thumb_mm']:.3f} mm{'  (best so far)' if kept else ''}  "
+                    f"updates {done:6d}  loss {losses[0]:.4f} / {losses[1]:.4f}  "
+                    f"completed {check['completed']}/{check['episodes']}  "
+                    f"worst long {check['worst_long_mm']:.3f} mm, thumb "
+                    f"{check['worst_thumb_mm']:.3f} mm{'  (best so far)' if kept else ''}  "
                     f"[{time.perf_counter() - start:.0f} s]"
                 )
     policy.long_net.load_state_dict(best[2])

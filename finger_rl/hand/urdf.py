@@ -189,7 +189,8 @@ def mass_property_table(hand: an.Hand, inertia: str | None = None) -> str:
         finger = hand.digit(digit)
         for ph, p in zip(finger.scaled_phalanges, finger.mass_properties(inertia), strict=True):
             lines.append(
-                f"{link_name(digit, ph.name):<18} {ph.length * 1e3:8.3f} {p.com[0] * 1e3:9.3f} {p.mass * 1e3:8.4f} {p.inertia[2, 2]:13.4e}"
+                f"{link_name(digit, ph.name):<18} {ph.length * 1e3:8.3f} "
+                f"{p.com[0] * 1e3:9.3f} {p.mass * 1e3:8.4f} {p.inertia[2, 2]:13.4e}"
             )
     index = hand.digit("index")
     if index.resolve_inertia(inertia) == "paper":

@@ -89,17 +89,20 @@ class BCSettings:
     )
     end_repeats: int = knob(
         1,
-        "demo states of the last 100 steps (where both paths settle onto the upper edges) enter the clone's data this many times",
+        "demo states of the last 100 steps (where both paths settle "
+        "onto the upper edges) enter the clone's data this many times",
         ge=1,
     )
     batched_env: bool = knob(
         False,
-        "record each round's demonstrations together, as the fingers of one vector env (else one finger at a time)",
+        "record each round's demonstrations together, as the "
+        "fingers of one vector env (else one finger at a time)",
     )
     updates: int = knob(0, "behaviour-cloning updates of the actor before RL", ge=0)
     select_every: int = knob(
         0,
-        "every N cloning updates (and at the end) run the noiseless evaluation and keep the best clone; 0: keep the last",
+        "every N cloning updates (and at the end) run the noiseless "
+        "evaluation and keep the best clone; 0: keep the last",
         ge=0,
     )
     dagger_rounds: int = knob(0, "DAgger rounds after cloning: the clone drives, the controller labels", ge=0)
@@ -135,7 +138,8 @@ class TrainConfig:
     anthropometry: str = knob(
         "",
         "TOML file of your own finger (finger.load_anthropometry, as `finger-rl urdf --anthropometry` "
-        'takes; relative to the config file), read at each start and resume, with inertia = "mesh"; "" is the paper\'s finger',
+        "takes; relative to the config file), read at each start "
+        'and resume, with inertia = "mesh"; "" is the paper\'s finger',
         check="anthropometry",
     )
     damping: object = knob(
@@ -168,13 +172,15 @@ class TrainConfig:
     )
     num_envs: int = knob(
         1,
-        "fingers stepped together through the vector env in RL, each with its own episodes; 1: Algorithm 1's one at a time",
+        "fingers stepped together through the vector env in RL, "
+        "each with its own episodes; 1: Algorithm 1's one at a time",
         ge=1,
     )
     mask_failures: bool = knob(False, "(1 - done) mask on failure transitions; the paper has none")
     failure_penalty: str = knob(
         "paper",
-        "training reward of a failure: paper (Eq. 11) or steps_left (Eq. 11 minus 5 per step cut off, discounted)",
+        "training reward of a failure: paper (Eq. 11) or "
+        "steps_left (Eq. 11 minus 5 per step cut off, discounted)",
         choices=("paper", "steps_left"),
     )
     observe_scale: bool = knob(
@@ -192,7 +198,8 @@ class TrainConfig:
     )
     eval_scales: tuple = knob(
         (),
-        "finger scales of each noiseless evaluation, run together through the vector env; () evaluates at `scale` only",
+        "finger scales of each noiseless evaluation, run together "
+        "through the vector env; () evaluates at `scale` only",
         check="eval_scales",
     )
     reward_threshold: float = knob(
@@ -289,7 +296,8 @@ PAPER = TrainConfig(name="paper")
 FAST_DEVIATIONS = {
     "bc.episodes": (
         12,
-        "demonstrations from the computed-torque controller: the paper's agent spends hours finding the path at all",
+        "demonstrations from the computed-torque controller: "
+        "the paper's agent spends hours finding the path at all",
     ),
     "bc.noise": (
         0.2,
@@ -297,11 +305,13 @@ FAST_DEVIATIONS = {
     ),
     "bc.margin": (
         (1e-3, 1e-2),
-        "the demonstrator brakes short of the upper edges, where both paths end: a clone's few-mrad overshoot there would fail the episode",
+        "the demonstrator brakes short of the upper edges, where both paths "
+        "end: a clone's few-mrad overshoot there would fail the episode",
     ),
     "bc.updates": (
         4000,
-        "behaviour-clone the actor before RL, so RL starts from a tracking policy instead of from failure at step 1",
+        "behaviour-clone the actor before RL, so RL starts from "
+        "a tracking policy instead of from failure at step 1",
     ),
     "bc.weight": (
         1.0,
@@ -321,7 +331,8 @@ FAST_DEVIATIONS = {
     ),
     "failure_penalty": (
         "steps_left",
-        "with the mask, a failure must cost the steps it cuts off, or leaving the range near the end pays (SPEC §7)",
+        "with the mask, a failure must cost the steps it cuts "
+        "off, or leaving the range near the end pays (SPEC §7)",
     ),
     "critic_warmup": (
         5000,
@@ -329,16 +340,19 @@ FAST_DEVIATIONS = {
     ),
     "q_weight": (
         0.01,
-        "the Q term is a small nudge beside the BC anchor; at weight 1 it undid the clone within a few hundred steps",
+        "the Q term is a small nudge beside the BC anchor; at "
+        "weight 1 it undid the clone within a few hundred steps",
     ),
     "batch_size": (
         256,
-        "steadier gradients beside the BC anchor, at 2.5x the time per update (scripts/bench_train.py); not ablated yet",
+        "steadier gradients beside the BC anchor, at 2.5x the "
+        "time per update (scripts/bench_train.py); not ablated yet",
     ),
     "tau": (5e-3, "targets that follow the critic within an episode instead of over ~1e5 steps"),
     "ou.sigma": (
         0.02,
-        "of each joint's action scale: the paper's value of full scale ends an episode within a few steps on this twitchy finger",
+        "of each joint's action scale: the paper's value of full scale "
+        "ends an episode within a few steps on this twitchy finger",
     ),
     "actor_lr": (1e-5, "RL fine-tuning of a cloned actor"),
     "eval_every_iterations": (1, "a fine-tuned policy is worth checking often, and checkpoints go with it"),

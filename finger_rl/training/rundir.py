@@ -81,7 +81,8 @@ class RunDir:
         diffs = [d for d in differences(self.config, on_disk) if d.split(":")[0] not in SAFE_TO_CHANGE]
         if diffs:
             raise ConfigError(
-                f"{path} was edited since the run started ({'; '.join(diffs)}); a resumed run keeps its config: "
+                f"{path} was edited since the run started "
+                f"({'; '.join(diffs)}); a resumed run keeps its config: "
                 f"undo the edit, or start a new run with --config {path} --out ANOTHER_DIR"
             )
 

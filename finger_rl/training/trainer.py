@@ -150,24 +150,28 @@ class Trainer(loop.Stepping):
     def summary(self) -> str:
         s, c = self.state, self.config
         lines = [
-            f"stopped: {s.stop_reason or 'not started'} after {s.env_steps} env steps, {s.iteration} iterations, {s.elapsed_s:.1f} s"
+            f"stopped: {s.stop_reason or 'not started'} after {s.env_steps} "
+            f"env steps, {s.iteration} iterations, {s.elapsed_s:.1f} s"
         ]
         if s.bc_selected_update is not None:
             plan = clone_plan(c)
             lines.append(
-                f"clone kept (bc.select_every): the one after {s.bc_selected_update} of {sum(plan)} cloning updates"
+                "clone kept (bc.select_every): the one after "
+                f"{s.bc_selected_update} of {sum(plan)} cloning updates"
                 + (f" (the first {plan[0]} before DAgger)" if len(plan) > 1 else "")
             )
         if s.threshold_wall_s is not None:
             lines.append(
-                f"threshold ({c.reward_threshold:g}, every noiseless episode) reached at {s.threshold_wall_s:.1f} s, "
+                f"threshold ({c.reward_threshold:g}, every noiseless "
+                f"episode) reached at {s.threshold_wall_s:.1f} s, "
                 f"{s.threshold_env_steps} env steps"
             )
         else:
             lines.append(f"threshold ({c.reward_threshold:g}) not reached")
         for sel, r in (s.last_eval or {}).items():
             lines.append(
-                f"last evaluation {sel}: return {r['return']:.1f}, {r['steps']} steps, waypoint error {r['waypoint_mm']:.3f} mm"
+                f"last evaluation {sel}: return {r['return']:.1f}, "
+                f"{r['steps']} steps, waypoint error {r['waypoint_mm']:.3f} mm"
             )
         if np.isfinite(s.best_error_mm):
             lines.append(f"best policy ({BEST}): worst-trajectory waypoint error {s.best_error_mm:.3f} mm")
