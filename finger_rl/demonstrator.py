@@ -35,9 +35,9 @@ from finger_rl.env import TORQUE_SCALE
 from finger_rl.errors import FingerRLError
 from finger_rl.randomised import ChainBatch
 
-ACTION_SCALE = np.array(
-    [1.0, 0.6, 0.35]
-)  # the student's tanh range per joint: the distal torques are small, but the physiological stiffness needs ~0.47 and ~0.26 of 0.1 N m
+# the student's tanh range per joint: the distal torques are small, but the physiological stiffness needs
+# ~0.47 and ~0.26 of 0.1 N m
+ACTION_SCALE = np.array([1.0, 0.6, 0.35])
 LABEL_LIMIT = 0.9 * TORQUE_SCALE * ACTION_SCALE  # N m: labels stay inside the student's range
 LAUNCH_S = (0.05, 0.02, 0.005)
 UPPER_MARGIN_RAD = (1e-2, 1e-2, 1.5e-2)
@@ -45,11 +45,8 @@ OMEGA_N = 250.0  # rad/s
 BRAKE_BETA = 2000.0  # 1/rad: the sharpness of the soft clip below the upper edge (controllers.brake)
 OFFSET = (1.0, 0.0, 0.0)  # rad / (pi / 2): joint 1 starts at pi / 2
 _UPPER, _LOWER = tuple(fg.JOINT_UPPER.tolist()), tuple(fg.JOINT_LOWER.tolist())
-MODELS = (
-    "true",
-    "nominal",
-    "nominal-masses",
-)  # nominal-masses: Table 1 masses, the finger's damping and stiffness
+# nominal-masses: Table 1 masses, the finger's damping and stiffness
+MODELS = ("true", "nominal", "nominal-masses")
 
 
 def _warp(t, T):

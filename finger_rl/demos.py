@@ -79,9 +79,10 @@ def record_dataset(
     if target.exists():
         raise OutputError(f"{target} already holds a dataset; choose another --out or remove it")
     out_dir.mkdir(parents=True, exist_ok=True)
+    # built by hand: minari's collector needs jax
     from minari.data_collector.episode_buffer import (
         EpisodeBuffer,
-    )  # built by hand: minari's collector needs jax
+    )
 
     rng = np.random.default_rng(seed)
     env = gym.make(ENV_ID)

@@ -388,9 +388,8 @@ class FingerTrajectoryEnv(gym.Env):
         tx, ty = self._target_flat[j], self._target_flat[j + 1]
         ex, ey = tx - x, ty - y
         error_norm = math.hypot(ex, ey)
-        failure, excess_norm, reward = reward_1(
-            q0, q1, q2, error_norm
-        )  # the range rule and Eq. 14 or 11 (SPEC §5)
+        # the range rule and Eq. 14 or 11 (SPEC §5)
+        failure, excess_norm, reward = reward_1(q0, q1, q2, error_norm)
         if failure and self.failure_cost == "steps_left":
             reward += float(failure_charge(k, self.discount))
         truncated = k >= _STEPS and not failure

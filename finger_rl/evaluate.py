@@ -33,9 +33,8 @@ PAPER_TABLE2_MM = {
     "M7525": {"own": (5.001, 3.100), "linear": (22.40, 12.43), "sinusoidal": (4.330, 2.429)},
 }
 MIXTURES = tuple(PAPER_TABLE2_MM)  # Table 2's blends, the one definition (figures use it too)
-PAPER_SELECTORS = tuple(
-    PAPER_MAX_MIN_MM
-)  # the paper's two trajectories, the default selectors of every report
+# the paper's two trajectories, the default selectors of every report
+PAPER_SELECTORS = tuple(PAPER_MAX_MIN_MM)
 
 
 def selector_label(selector) -> str:
@@ -135,9 +134,8 @@ def _roll(act, episodes, threads, env_kwargs) -> list:
     alive, failed = np.ones(n, bool), np.zeros(n, bool)
     steps, ret = np.zeros(n, int), np.zeros(n)
     for k in range(tr.EPISODE_STEPS):
-        action = np.where(
-            alive[:, None], np.asarray(act(obs), float), 0.0
-        )  # a finished finger's action is never used
+        # a finished finger's action is never used
+        action = np.where(alive[:, None], np.asarray(act(obs), float), 0.0)
         obs, reward, terminated, truncated, info = env.step(action)
         for key, value in (
             ("time", info["time"]),
@@ -446,9 +444,8 @@ def report_markdown(results: dict, title: str, source: str, figures=(), sections
                 f"{m['first_step_torque_nmm'][0]:.3f} | {PAPER_PEAK_TORQUE_J1_NMM[sel]} |"
             )
     if results.get("table2"):
-        against = ("own",) + tuple(
-            k for k in PAPER_TABLE2_MM[MIXTURES[0]] if k != "own"
-        )  # the paper's column order
+        # the paper's column order
+        against = ("own",) + tuple(k for k in PAPER_TABLE2_MM[MIXTURES[0]] if k != "own")
         lines += [
             "",
             "## Table 2: mixtures (scale 1.0)",

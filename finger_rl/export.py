@@ -150,9 +150,10 @@ class FoldedTorquePolicy(nn.Module):
         h = observation
         for layer in self.selector:
             h = torch.nn.functional.leaky_relu(layer(h), self.leak)
+        # one Gemm
         z = torch.nn.functional.leaky_relu(
             torch.addmm(self.trunk_obs(observation), h, self.trunk_h.weight.t()), self.leak
-        )  # one Gemm
+        )
         for layer in self.trunk[:-1]:
             z = torch.nn.functional.leaky_relu(layer(z), self.leak)
         return torch.tanh(self.trunk[-1](z)) * self.out_scale

@@ -93,11 +93,8 @@ INPUTS = (
 )
 INPUTS_V1 = INPUTS[:25]  # the first generalist's layout (no disturbance estimate); its files still load
 _N_INPUTS = len(INPUTS)
-BASES = (
-    "none",
-    "computed-torque",
-    "computed-torque+disturbance",
-)  # what a residual actor's output is added to
+# what a residual actor's output is added to
+BASES = ("none", "computed-torque", "computed-torque+disturbance")
 PRETRAINED = Path(__file__).parent / "pretrained" / "generalist.pt"
 LEAK = 0.01
 
@@ -285,9 +282,8 @@ class _Episodes:
             )
         x = self.policy._checked(x, self.step)
         self.last_input = self.memory.inputs(x, self.step)
-        a = self.memory.action(
-            self.policy.actor, self.last_input
-        )  # the actor read each step: a deployment may stand in
+        # the actor read each step: a deployment may stand in
+        a = self.memory.action(self.policy.actor, self.last_input)
         self.memory.advance(x, a)
         self.step += 1
         return a

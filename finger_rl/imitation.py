@@ -135,9 +135,8 @@ class _Recorder:
     def __init__(self, demonstrator, student_actor, noise_levels, rng, base="none"):
         self.demo, self.rng, self.levels = demonstrator, rng, noise_levels
         self.student = student_actor  # the actor only
-        self.inputs = BatchedStudent(
-            None, demonstrator.launch, demonstrator.margin, base
-        )  # inputs and base only
+        # inputs and base only
+        self.inputs = BatchedStudent(None, demonstrator.launch, demonstrator.margin, base)
         self.x, self.y = [], []
 
     def start(self, ep):

@@ -55,14 +55,8 @@ def euler(accel, q, v, h, n):
 
 
 # Dormand-Prince 5(4) tableau; the 5th-order solution is propagated.
-_DP_C = (
-    0.0,
-    1 / 5,
-    3 / 10,
-    4 / 5,
-    8 / 9,
-    1.0,
-)  # the stages' times: unused, the finger's equations do not depend on t
+# the stages' times: unused, the finger's equations do not depend on t
+_DP_C = (0.0, 1 / 5, 3 / 10, 4 / 5, 8 / 9, 1.0)
 _DP_A = (
     (),
     (1 / 5,),
@@ -92,8 +86,5 @@ def dopri5(accel, q, v, h, n):
     return q, v
 
 
-METHODS = {
-    "rk4": rk4,
-    "euler": euler,
-    "dopri5": dopri5,
-}  # name in an integrator spec -> (accel, q, v, h, n) -> (q, v)
+# name in an integrator spec -> (accel, q, v, h, n) -> (q, v)
+METHODS = {"rk4": rk4, "euler": euler, "dopri5": dopri5}

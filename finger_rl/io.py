@@ -119,9 +119,8 @@ def _legacy_numpy_globals():
         multiarray = np._core.multiarray
     except AttributeError:  # numpy < 2
         multiarray = np.core.multiarray
-    dtypes = [
-        type(np.dtype(t)) for t in (np.float64, np.float32, np.int64, np.int32, np.uint8, np.bool_)
-    ]  # plain numbers only
+    # plain numbers only
+    dtypes = [type(np.dtype(t)) for t in (np.float64, np.float32, np.int64, np.int32, np.uint8, np.bool_)]
     return [multiarray._reconstruct, multiarray.scalar, np.ndarray, np.dtype, bytes] + dtypes
 
 

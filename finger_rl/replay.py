@@ -389,9 +389,8 @@ def write_replay(
     chosen = {selector_label(s): s for s in selectors}  # label -> the selector as given (a name or weights)
     scales = list(dict.fromkeys(fg.validate_scale(s) for s in scales))
     keys = [(label, s) for s in scales for label in chosen]
-    rollouts = dict(
-        zip(keys, ev.rollouts(policy, [(chosen[label], s) for label, s in keys]), strict=True)
-    )  # all at once
+    # all at once
+    rollouts = dict(zip(keys, ev.rollouts(policy, [(chosen[label], s) for label, s in keys]), strict=True))
     source = getattr(policy, "source", None) or type(policy).__name__
     page = replay_html(
         rollouts, list(chosen), scales, title or f"finger_rl replay: {source}", frames, server_command

@@ -79,9 +79,8 @@ def trial_record(trial: Trial, selectors) -> dict:
     row.update(trial=trial.name, algo=c["algo"], scale=c["scale"], seed=c["seed"], status=status, error=error)
     evals = []
     if loop is not None:
-        evals = _csv_rows(
-            Path(trial.dir) / EVAL_LOG, loop.get("log_rows", {}).get(EVAL_LOG)
-        )  # rows the checkpoint knows
+        # rows the checkpoint knows
+        evals = _csv_rows(Path(trial.dir) / EVAL_LOG, loop.get("log_rows", {}).get(EVAL_LOG))
         last = loop.get("last_eval") or {}
         row.update(
             stop_reason=loop.get("stop_reason", ""),
@@ -322,9 +321,8 @@ def plot_error_vs_scale(rows, spec, path) -> Path:
                     capsize=3,
                     label=a,
                 )
-        paper = sorted(
-            (s, p[sel]) for s, p in ev.PAPER_ERRORS_MM.items() if sel in p
-        )  # the paper's trajectories only
+        # the paper's trajectories only
+        paper = sorted((s, p[sel]) for s, p in ev.PAPER_ERRORS_MM.items() if sel in p)
         if paper:
             ax.errorbar(
                 [s for s, _ in paper],

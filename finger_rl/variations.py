@@ -39,10 +39,8 @@ from finger_rl.errors import FingerRLError
 
 FACTOR_MAX = 10.0  # mass and inertia factors in (0, FACTOR_MAX]
 DELAY_MAX = 100  # steps
-NOISE_MAX = {
-    "angle_noise": 0.1,
-    "velocity_noise": 100.0,
-}  # std, rad and rad/s: far inside the observation bounds
+# std, rad and rad/s: far inside the observation bounds
+NOISE_MAX = {"angle_noise": 0.1, "velocity_noise": 100.0}
 OPTIONS = (
     "scale",
     "mass_factors",

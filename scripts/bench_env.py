@@ -69,9 +69,8 @@ class PreviousEnv(FingerTrajectoryEnv):
         def accel(qq, vv):
             return unit_aba(qq, vv, drive)
 
-        q, vs = integrators.rk4(
-            accel, q, vs, h, dyn._substeps
-        )  # then as now: RK4 on numpy arrays through closures
+        # then as now: RK4 on numpy arrays through closures
+        q, vs = integrators.rk4(accel, q, vs, h, dyn._substeps)
         return q, vs / k.sqrt_s
 
     def step(self, action):
@@ -398,9 +397,8 @@ def batched(actions, sizes, rounds, block_s):
         candidates["floor"] = floor
         if loaded is not None:
             candidates["rollout"] = rollout_runner(*loaded, n, actions)
-        two = candidates.pop(
-            2
-        )  # 2 threads last: their OpenMP threads spin and slow whatever runs beside them
+        # 2 threads last: their OpenMP threads spin and slow whatever runs beside them
+        two = candidates.pop(2)
         best = best_of(candidates, rounds, block_s)
         best.update(best_of({2: two}, rounds, block_s))
         rate = {key: 1e-3 / sec for key, sec in best.items()}

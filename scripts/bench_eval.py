@@ -147,9 +147,8 @@ def main(argv=None):
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     generalist, specialist = load_policy("pretrained"), load_policy("specialist")
-    ev.rollouts(
-        specialist, [("sinusoidal", s) for s in fg.PAPER_SCALES]
-    )  # warm-up: the models of each scale are cached
+    # warm-up: the models of each scale are cached
+    ev.rollouts(specialist, [("sinusoidal", s) for s in fg.PAPER_SCALES])
     print(
         f"load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}, "
         f"torch threads {torch.get_num_threads()}"

@@ -109,9 +109,8 @@ def main(argv=None) -> int:
         source = args.source or fresh_policy_file(tmp)
         policy = load_policy(source)
         with_scale = bool(getattr(policy, "observe_scale", False))
-        obs = ex.check_observations(8, with_scale=with_scale)[
-            3:4
-        ]  # one observation, (1, 8) float32 ((1, 9) with the scale)
+        # one observation, (1, 8) float32 ((1, 9) with the scale)
+        obs = ex.check_observations(8, with_scale=with_scale)[3:4]
         module = ex.TorquePolicy(policy.actor).eval()
         folded = ex.FoldedTorquePolicy(policy.actor).eval()
 

@@ -55,10 +55,11 @@ def main(argv=None) -> int:
         return 1
     policy = finger_rl.load_policy("pretrained")
     backend, python_input, _ = backends.make_backend("pretrained", "c")
+    # as GeneralistControl: the C network's torque holds the base
     python_input.actor, python_input.base = (
         _BackendActor(backend),
         "none",
-    )  # as GeneralistControl: the C network's torque holds the base
+    )
     with tempfile.TemporaryDirectory(prefix="c-controller-") as tmp:
         cexport.export_c("pretrained", tmp, compile_check=False, policy=policy)
         controller = cstep.CController(cbuild.build_shared(Path(tmp), Path(tmp)))

@@ -256,9 +256,8 @@ def chromium_screenshots(browser, flags, page, tmp, budgets_ms, size=(800, 600))
             deviceScaleFactor=1,
             mobile=False,
         )
-        devtools.call(
-            "Emulation.setVirtualTimePolicy", session=tab, policy="pause"
-        )  # the clock starts with the load
+        # the clock starts with the load
+        devtools.call("Emulation.setVirtualTimePolicy", session=tab, policy="pause")
         devtools.call("Page.navigate", session=tab, url=page.as_uri())
         now = 0
         for budget in budgets_ms:

@@ -113,9 +113,8 @@ def test_finger_colour_where_the_finger_is(shots):
     )
     disc = project((ring @ T.T)[:, :3], meta["camera"])
     disc_radius = np.linalg.norm(disc - base, axis=1).max()
-    near = np.linalg.norm(
-        project((np.array([0.006, 0, 0, 1]) @ T.T)[:3], meta["camera"]) - base
-    )  # 6 mm on screen
+    # 6 mm on screen
+    near = np.linalg.norm(project((np.array([0.006, 0, 0, 1]) @ T.T)[:3], meta["camera"]) - base)
     rows, cols = np.mgrid[0:HEIGHT, 0:WIDTH]
     dist = np.hypot(cols - base[0], rows - base[1])
     assert 0 < base[0] < WIDTH and 0 < base[1] < HEIGHT

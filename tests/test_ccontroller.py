@@ -68,9 +68,8 @@ def test_header_declares_the_controller_and_documents_its_state(shipped):
     positions = [
         struct.index(f" {name}{f'[{n}]' if n > 1 else ''};") for name, _, n, _ in ccontroller.STATE_FIELDS
     ]
-    assert positions == sorted(
-        positions
-    )  # the fields in STATE_FIELDS' order, as ControllerState mirrors them
+    # the fields in STATE_FIELDS' order, as ControllerState mirrors them
+    assert positions == sorted(positions)
     assert ctypes.sizeof(cstep.ControllerState) == 4 * (1 + 1 + 3 + 8 + 3)
     assert "FINGER_CONTROLLER_BAD_INPUT" in header and "caller holds the finger" in header
 
@@ -82,9 +81,8 @@ def test_the_controller_needs_only_tanhf_cosf_expf(shipped, tmp_path, flags):
     needed = cbuild.undefined_symbols(cbuild.build_object(shipped[2], tmp_path, flags))
     if needed is None:
         pytest.skip("no nm to list the object's symbols")
-    assert set(needed) == {"tanhf", "cosf", "expf"}, (
-        needed
-    )  # no logf, no sincosf, isfinite inline, no malloc/memcpy
+    # no logf, no sincosf, isfinite inline, no malloc/memcpy
+    assert set(needed) == {"tanhf", "cosf", "expf"}, needed
 
 
 @pytest.mark.parametrize("case", sorted(CASES))
@@ -95,18 +93,14 @@ def test_the_c_step_is_the_python_generalist_over_a_whole_episode(shipped, case)
     assert len(rec.raw) == 1000 and np.abs(rec.torques).max() > 0.03  # a whole episode, real torques
     forced, inputs = cstep.replayed(controller, rec, scale, forced=True)
     assert np.abs(forced - rec.torques).max() <= TOL_NM
-    np.testing.assert_allclose(
-        inputs[:, :13], rec.inputs[:, :13], rtol=1e-6, atol=1e-7
-    )  # readings, size, clock, last action
-    np.testing.assert_allclose(
-        inputs[:, 22:25], rec.inputs[:, 22:25], rtol=1e-6, atol=1e-7
-    )  # previous velocities
-    np.testing.assert_allclose(
-        inputs[:, 13:22], rec.inputs[:, 13:22], rtol=1e-3, atol=1e-6
-    )  # reference: float32 at beta 2000
-    np.testing.assert_allclose(
-        inputs[:, 25:28], rec.inputs[:, 25:28], rtol=0, atol=1e-5
-    )  # disturbance estimate
+    # readings, size, clock, last action
+    np.testing.assert_allclose(inputs[:, :13], rec.inputs[:, :13], rtol=1e-6, atol=1e-7)
+    # previous velocities
+    np.testing.assert_allclose(inputs[:, 22:25], rec.inputs[:, 22:25], rtol=1e-6, atol=1e-7)
+    # reference: float32 at beta 2000
+    np.testing.assert_allclose(inputs[:, 13:22], rec.inputs[:, 13:22], rtol=1e-3, atol=1e-6)
+    # disturbance estimate
+    np.testing.assert_allclose(inputs[:, 25:28], rec.inputs[:, 25:28], rtol=0, atol=1e-5)
     raw, closed = cstep.driven_episode(
         controller, FingerTrajectoryEnv(selector, scale, **options), scale, seed=3
     )
@@ -183,9 +177,8 @@ def test_a_one_hidden_layer_generalist_compiles_under_werror_and_agrees(tmp_path
 
     x = np.random.default_rng(0).normal(size=(64, len(INPUTS)))
     gen.save(tmp_path / "one.pt", gen.Actor.fitted((8,), x, n_inputs=n_inputs, base=base), {"config": {}})
-    result = cexport.export_c(
-        tmp_path / "one.pt", tmp_path / "c"
-    )  # compiles the harness and the controller with -Werror
+    # compiles the harness and the controller with -Werror
+    result = cexport.export_c(tmp_path / "one.pt", tmp_path / "c")
     assert result.checked_by.startswith("compiled C") and result.max_abs_diff_nm <= TOL_NM
     assert len(result.network.layers) == 2 and result.network.obs_dim == n_inputs
     assert "finger_controller_step against the Python policy" in result.header.read_text()

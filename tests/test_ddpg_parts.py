@@ -151,9 +151,8 @@ CASES = {
 def test_the_update_savings_are_bit_identical_to_the_plain_update(case, monkeypatch):
     config = CASES[case]
     fast, fast_stats = _train(config)
-    monkeypatch.setattr(
-        base, "frozen", lambda modules: contextlib.nullcontext()
-    )  # critics keep requires_grad
+    # critics keep requires_grad
+    monkeypatch.setattr(base, "frozen", lambda modules: contextlib.nullcontext())
     monkeypatch.setattr(base, "soft_update", _plain_soft_update)
     for module in ("ddpg", "td3", "sac"):
         monkeypatch.setattr(f"finger_rl.agents.{module}.soft_update", _plain_soft_update)

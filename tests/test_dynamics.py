@@ -265,7 +265,7 @@ def test_damping_dissipates_and_stiffness_stores():
     assert total(q, v) == pytest.approx(e0, rel=1e-8)
 
 
-# -- the integrators against an independent ODE solver ---------------------------------------------------------
+# -- the integrators against an independent ODE solver -------------------------------------------------------
 @pytest.mark.parametrize("integrator", ["paper", dy.DEFAULT_INTEGRATOR])
 @pytest.mark.parametrize("passive", [False, True])
 def test_control_step_matches_scipy_on_lagrange(integrator, passive):
@@ -343,7 +343,7 @@ def test_passive_parameters_validated():
         dy.BatchedDynamics(2, stiffness=(0, -1, 0))
 
 
-# -- the batched step ----------------------------------------------------------------------------------------------
+# -- the batched step ----------------------------------------------------------------------------------------
 @pytest.mark.parametrize("passive", [False, True])
 @pytest.mark.parametrize("threads", [1, 2])
 def test_batched_step_equals_single(passive, threads, rng):

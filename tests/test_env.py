@@ -155,7 +155,7 @@ def test_reward_zero_at_zero_error():
     np.testing.assert_allclose(info["target"], expected_target(1.0, 0.0, 1, 1.0), atol=1e-15)
 
 
-# -- a full episode: schedule, rewards, info, truncation ------------------------------------------------------
+# -- a full episode: schedule, rewards, info, truncation -----------------------------------------------------
 @pytest.mark.parametrize("selector, scale", [("sinusoidal", 1.0), ("M5050", 1.25)])
 def test_full_episode_schedule_reward_and_truncation(selector, scale):
     ws, wl = WEIGHTS[selector]
@@ -192,7 +192,7 @@ def test_full_episode_schedule_reward_and_truncation(selector, scale):
         env.step(np.zeros(3))
 
 
-# -- termination ------------------------------------------------------------------------------------------------
+# -- termination ---------------------------------------------------------------------------------------------
 def test_leaving_range_at_the_start_terminates():
     env = fenv.FingerTrajectoryEnv()
     env.reset()
@@ -257,7 +257,7 @@ def test_far_out_of_range_penalty_tends_to_minus_20():
     assert -20 <= reward < -19.9
 
 
-# -- determinism, resets, state access ----------------------------------------------------------------------------
+# -- determinism, resets, state access -----------------------------------------------------------------------
 def test_same_seed_same_actions_same_observations():
     actions = np.random.default_rng(9).uniform(-0.3, 0.3, (200, 3))
 
@@ -344,7 +344,7 @@ def test_paper_integrator_env_agrees_with_default():
     assert paper.dynamics.integrator == "paper" and fast.dynamics.integrator == dy.DEFAULT_INTEGRATOR
 
 
-# -- bad input -------------------------------------------------------------------------------------------------------
+# -- bad input -----------------------------------------------------------------------------------------------
 @pytest.mark.parametrize(
     "kwargs, error, match",
     [
@@ -405,7 +405,7 @@ def test_vector_env_bad_lists():
         fenv.FingerTrajectoryVectorEnv(num_envs=2, scales=[1.0, 0.1])
 
 
-# -- the vector env against N single envs ----------------------------------------------------------------------------
+# -- the vector env against N single envs --------------------------------------------------------------------
 FINGERS = [  # (selector, scale, policy)
     ("sinusoidal", 0.9, "ct"),  # full 1000-step episodes
     ("linear", 1.25, "ct"),
@@ -552,7 +552,7 @@ def test_vector_env_init_noise_matches_seeded_single_envs():
     assert resets >= 3
 
 
-# -- selector streams -------------------------------------------------------------------------------------------
+# -- selector streams ----------------------------------------------------------------------------------------
 def hand_swing():
     """trajectory.STREAMS "swing" restated: w_s = 1 - c, c = (1 - cos(2 pi t_k / 0.5)) / 2."""
     c = (1 - np.cos(2 * math.pi * np.arange(1, 1001) * 1e-3 / 0.5)) / 2
@@ -569,9 +569,8 @@ def test_stream_env_targets_observation_and_desired_angles(selector, steps):
     for k in range(1, steps + 1):
         obs, reward, term, trunc, info = env.step(ctrl(obs))
         assert not term, f"failed at step {k}"
-        np.testing.assert_allclose(
-            obs[:2], w[min(k, 999)], atol=1e-15
-        )  # the step the next action is held for
+        # the step the next action is held for
+        np.testing.assert_allclose(obs[:2], w[min(k, 999)], atol=1e-15)
         j = 40 * math.ceil(k / 40)
         ws, wl = w[j - 1]  # the weights in force at t_j
         th = ws * spec_desired_joints(1, 0, j * 1e-3)[0] + wl * spec_desired_joints(0, 1, j * 1e-3)[0]
@@ -641,7 +640,6 @@ def test_a_list_of_1000_weight_pairs_for_1000_fingers_is_theirs_not_one_stream()
         obs[[0, 499, 500, 999], :2], [[1.0, 0.0], [1.0, 0.0], [0.25, 0.75], [0.25, 0.75]]
     )
     assert all(np.all(venv.selectors[i] == pairs[i]) for i in (0, 999))
-    stream = fenv.FingerTrajectoryVectorEnv(
-        num_envs=3, selectors=pairs
-    )  # not 1000 fingers: the list is one stream
+    # not 1000 fingers: the list is one stream
+    stream = fenv.FingerTrajectoryVectorEnv(num_envs=3, selectors=pairs)
     np.testing.assert_array_equal(stream.selectors[2], np.array(pairs))

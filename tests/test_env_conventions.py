@@ -123,7 +123,7 @@ def test_record_video_writes_a_video(tmp_path):
     assert len(frames) >= 2 and frames[0].shape[:2] == (320, 320)
 
 
-# -- the learnable variant ------------------------------------------------------------------------------------------
+# -- the learnable variant -----------------------------------------------------------------------------------
 def test_learnable_failure_charges_the_steps_cut_off():
     env = gym.make(finger_rl.LEARNABLE_ENV_ID)
     env.reset()
@@ -156,9 +156,8 @@ def test_gravity_compensation_holds_a_tilted_finger_with_zero_action():
         oh, *_, ih = held.step(np.zeros(3))
         of, _, term, _, _ = free.step(np.zeros(3))
     np.testing.assert_allclose(oh[2:5], q0, atol=1e-9)
-    np.testing.assert_allclose(
-        ih["torque"], held.dynamics.gravity(q0), atol=1e-12
-    )  # units: N m, as info["torque"]
+    # units: N m, as info["torque"]
+    np.testing.assert_allclose(ih["torque"], held.dynamics.gravity(q0), atol=1e-12)
     assert np.abs(of[2:5] - q0).max() > 0.05  # without it the finger falls
     venv = FingerTrajectoryVectorEnv(num_envs=2, gravity_compensation=True, scales=[0.9, 1.2])
     venv.reset()

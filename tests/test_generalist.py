@@ -343,9 +343,8 @@ def test_disturbance_estimate_follows_the_passive_torque_it_cannot_see():
             q, v = ep.state()
             errors.append(x[:, 25:28] - (true.bias(q, v) - nominal.bias(q, v)) / 0.1)
         ep.step(a)
-    errors = np.abs(
-        np.array(errors)
-    )  # the second also holds the mass error's share, (M - M_nominal) theta_ddot
+    # the second also holds the mass error's share, (M - M_nominal) theta_ddot
+    errors = np.abs(np.array(errors))
     assert errors[:, 0].max() < 0.01 and errors[:, 1].mean() < 0.01  # action units
     assert np.all(memory.disturbance[:, 0] > 0.15)  # the stiffness torque it estimates, by 0.3 s
 

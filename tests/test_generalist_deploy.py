@@ -37,9 +37,10 @@ def rollout():
 def test_exported_network_reproduces_the_policy(tmp_path, rollout, fmt):
     pytest.importorskip("onnxruntime") if fmt == "onnx" else None
     inputs, torques, _ = rollout
+    # the faster one
     result = ex.export_policy(
         "pretrained", fmt, tmp_path / f"g.{fmt}", exporter="torchscript" if fmt == "onnx" else None
-    )  # the faster one
+    )
     assert result.max_abs_diff_nm <= ex.TOLERANCE_NM
     meta = ex.read_metadata(result.path)
     assert meta["input_names"] == list(INPUTS) and meta["config"] == "generalist"
@@ -69,9 +70,8 @@ def test_serve_control_gives_the_policys_torque_and_restarts_each_cycle(rollout)
         for k, obs in enumerate(observations[:20]):
             tau = control.torque(obs[2:5], obs[5:8], tuple(obs[:2]), (k + 0.5) * dt)
             np.testing.assert_allclose(tau, torques[k], atol=1e-6, rtol=0, err_msg=f"cycle {cycle} step {k}")
-    assert np.all(
-        np.isnan(control.torque(np.full(3, np.nan), np.zeros(3), (1.0, 0.0), 0.0205))
-    )  # the loop then holds
+    # the loop then holds
+    assert np.all(np.isnan(control.torque(np.full(3, np.nan), np.zeros(3), (1.0, 0.0), 0.0205)))
 
 
 def random_base_inputs(n=600, seed=5):
@@ -122,9 +122,8 @@ def test_the_exports_base_is_the_demonstrators_computed_torque(kind):
 
     x = random_base_inputs()
     want = demonstrator_base(x, kind)
-    ct = demonstrator_base(
-        x, "computed-torque"
-    )  # both regimes: unsaturated near the reference, at the limit (0.9) far from it
+    # both regimes: unsaturated near the reference, at the limit (0.9) far from it
+    ct = demonstrator_base(x, "computed-torque")
     assert (
         np.abs(ct[: len(x) // 2, 0]).max() < 0.9
         and np.isclose(np.abs(ct[len(x) // 2 :]), [0.9, 0.54, 0.315]).any(1).mean() > 0.5

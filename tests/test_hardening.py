@@ -61,9 +61,8 @@ def test_huge_seed_is_one_line_exit_2(argv, capsys, tmp_path):
 
 
 def test_policy_refuses_non_finite_and_clips_absurd_inputs():
-    policy = finger_rl.load_policy(
-        "specialist"
-    )  # batched and stateless; the generalist's own test is in test_generalist
+    # batched and stateless; the generalist's own test is in test_generalist
+    policy = finger_rl.load_policy("specialist")
     obs = np.array([1.0, 0.0, 1.57079633, 0.0, 0.0, 0.0, 0.0, 0.0])
     for absurd in (obs * 1e300, -obs * 1e300, np.full(8, 1e30), np.stack([obs, obs * 1e300])):
         action = policy(absurd)

@@ -58,12 +58,10 @@ def test_same_seed_same_file_and_a_finished_run_is_kept(tmp_path):
     assert trained and a.name == "best.pt" and summary["config"]["seed"] == 5
     ta, tb, tc = (load_safe(p)["actor"] for p in (a, b, c))
     assert all(torch.equal(ta[k], tb[k]) for k in ta)
-    assert not all(
-        torch.equal(ta[k], tc[k]) for k in ta
-    )  # the seed matters, so the equality above is not vacuous
-    assert isinstance(
-        finger_rl.load_policy(tmp_path / "a"), GeneralistPolicy
-    )  # a run directory resolves to best.pt
+    # the seed matters, so the equality above is not vacuous
+    assert not all(torch.equal(ta[k], tc[k]) for k in ta)
+    # a run directory resolves to best.pt
+    assert isinstance(finger_rl.load_policy(tmp_path / "a"), GeneralistPolicy)
     stamp = a.stat().st_mtime_ns
     again, kept_summary, trained = mainjob.train_generalist(tmp_path / "a", 5, overrides=TINY, say=_quiet)
     assert (

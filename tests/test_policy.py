@@ -15,9 +15,8 @@ from finger_rl.errors import ActionError, CheckpointError
 from finger_rl.io import load_safe
 from finger_rl.policy import load_policy, named_policy
 
-SPECIALIST = named_policy(
-    "specialist"
-)  # the scale-1 fast policy; "pretrained" is the generalist (tests/test_mainjob.py)
+# the scale-1 fast policy; "pretrained" is the generalist (tests/test_mainjob.py)
+SPECIALIST = named_policy("specialist")
 
 
 def test_the_specialist_is_shipped_and_deterministic():

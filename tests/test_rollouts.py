@@ -54,9 +54,8 @@ def test_the_specialist_is_called_once_per_step_for_every_finger(specialist, mon
         assert a["steps"] == b["steps"] and a["failure"] == b["failure"]
         # float32 actor: one row and a batch of rows round differently in the last bits
         np.testing.assert_allclose(b["fingertip"], a["fingertip"], rtol=0, atol=1e-8)  # m
-        np.testing.assert_allclose(
-            b["torque"], a["torque"], rtol=0, atol=1e-7
-        )  # N m, of 0.1: float32 eps x 2
+        # N m, of 0.1: float32 eps x 2
+        np.testing.assert_allclose(b["torque"], a["torque"], rtol=0, atol=1e-7)
         assert b["ret"] == pytest.approx(a["ret"], rel=1e-6)
 
 
@@ -86,9 +85,8 @@ def test_a_finger_that_leaves_the_range_mid_batch_ends_there_and_the_others_run_
     for a, b in zip(alone, together, strict=True):
         assert a["steps"] == b["steps"] and a["failure"] == b["failure"]
         assert all(len(b[key]) == b["steps"] for key in ARRAYS)
-        np.testing.assert_allclose(
-            b["fingertip"], a["fingertip"], rtol=0, atol=1e-8
-        )  # float32 actor, as above
+        # float32 actor, as above
+        np.testing.assert_allclose(b["fingertip"], a["fingertip"], rtol=0, atol=1e-8)
         assert b["ret"] == pytest.approx(a["ret"], rel=1e-6)
 
 

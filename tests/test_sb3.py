@@ -34,9 +34,8 @@ def test_sb3_td3_learns_from_the_envs_own_transitions():
     before = [p.detach().clone() for p in model.actor.parameters()]
     model.learn(total_timesteps=120)  # 70 gradient steps after the warm-up
     assert model.num_timesteps == 120
-    assert any(
-        not torch.equal(a, b) for a, b in zip(before, model.actor.parameters(), strict=True)
-    )  # the updates changed the actor
+    # the updates changed the actor
+    assert any(not torch.equal(a, b) for a, b in zip(before, model.actor.parameters(), strict=True))
     buf, n = model.replay_buffer, model.replay_buffer.size()
     obs, actions, rewards = buf.observations[:n, 0], buf.actions[:n, 0], buf.rewards[:n, 0]
     # each stored reward is the env's for that state and action: replay the first episode's start

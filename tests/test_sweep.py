@@ -263,9 +263,8 @@ def test_the_summary_means_are_those_of_the_trial_directories(swept):
         assert finished == f"{len(SEEDS)}/{len(SEEDS)}"
         _check_cell(sin_mm, [e["sinusoidal_waypoint_mm"] for e in last], 3)
         _check_cell(lin_mm, [e["linear_waypoint_mm"] for e in last], 3)
-        paper = {1.0: ("3.984 ± 2.899", "3.220 ± 1.419"), 1.1: ("4.069 ± 2.963", "3.417 ± 1.752")}[
-            scale
-        ]  # SPEC §8
+        # SPEC §8
+        paper = {1.0: ("3.984 ± 2.899", "3.220 ± 1.419"), 1.1: ("4.069 ± 2.963", "3.417 ± 1.752")}[scale]
         assert (paper_sin, paper_lin) == paper
         sin_ret, lin_ret = learning[("ddpg", scale)][:2]
         _check_cell(sin_ret, [e["sinusoidal_return"] for e in last], 1)
@@ -277,9 +276,8 @@ def test_the_summary_means_are_those_of_the_trial_directories(swept):
 def test_a_different_spec_in_the_same_folder_is_refused(swept):
     out = swept["out"]
     before = (out / "sweep.json").read_text()
-    res = run_cli(
-        *_argv(swept["config"], out, seeds=f"0-{len(SEEDS)}")[3:]
-    )  # in-process: refused before Ray starts
+    # in-process: refused before Ray starts
+    res = run_cli(*_argv(swept["config"], out, seeds=f"0-{len(SEEDS)}")[3:])
     assert res.returncode == 2
     assert (
         res.stderr.count("\n") == 1
@@ -293,16 +291,14 @@ def test_a_failing_trial_is_reported_while_the_others_complete(tmp_path):
     config = tmp_path / "tiny.toml"
     config.write_text(TINY)
     out = tmp_path / "sw"
-    rl_only = load_config(config).replace(
-        bc_episodes=0, bc_updates=0
-    )  # straight to RL: no demonstrations to record
+    # straight to RL: no demonstrations to record
+    rl_only = load_config(config).replace(bc_episodes=0, bc_updates=0)
     spec = sweep.SweepSpec.build(rl_only, [0], [1.0, 1.1], None, 5, None)
     sweep.save_or_check_spec(spec, out)
     good, broken = spec.trials(out)
     Path(broken.dir).mkdir(parents=True)
-    (Path(broken.dir) / CHECKPOINT).write_bytes(
-        b"not a checkpoint"
-    )  # a damaged checkpoint: resuming it raises
+    # a damaged checkpoint: resuming it raises
+    (Path(broken.dir) / CHECKPOINT).write_bytes(b"not a checkpoint")
     results = [sweep.run_trial(t) for t in (good, broken)]
     assert results[0]["status"] == "finished" and results[1]["status"] == "failed"
     assert re.search(r"CheckpointError: .*not a readable checkpoint", results[1]["error"]), results[1]

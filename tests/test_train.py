@@ -115,9 +115,8 @@ def test_config_toml_records_only_what_is_in_force(tmp_path):
     out = tmp_path / "run"
     assert _train(["--config", path, "--out", out, "--max-steps", 1]) == 0
     text = (out / "config.toml").read_text()
-    lines = {
-        line.split(" = ")[0]: line for line in text.split("\n[")[0].splitlines() if " = " in line
-    }  # the top-level table
+    # the top-level table
+    lines = {line.split(" = ")[0]: line for line in text.split("\n[")[0].splitlines() if " = " in line}
     assert lines["tau"] == "tau = 0.01"  # overridden: the fast deviation's why is not in force
     assert lines["batch_size"] == "batch_size = 32"
     assert lines["actor_lr"].startswith("actor_lr = 1e-05  # fast: ")  # in force: its why beside it
@@ -444,9 +443,8 @@ def test_scale_randomised_runs_resume_bit_identically_with_one_or_several_finger
     assert _rows(straight / "episodes.csv") == _rows(split / "episodes.csv")
     assert len(rows) >= 3 and {r["selector"] for r in rows} == {"sinusoidal", "linear"}
     scales = [float(r["scale"]) for r in rows]
-    assert all(0.9 <= x <= 1.25 for x in scales) and len(set(scales)) == len(
-        scales
-    )  # drawn afresh each episode
+    # drawn afresh each episode
+    assert all(0.9 <= x <= 1.25 for x in scales) and len(set(scales)) == len(scales)
 
 
 def _as_v1(ckpt):

@@ -41,9 +41,8 @@ def test_a_run_makes_one_update_per_k_transitions(tmp_path):
 
 def test_resume_keeps_the_update_count(tmp_path):
     path = _toml(tmp_path, "env_steps_per_update = 3\nnum_envs = 2\n")
-    config = load_config(path).replace(
-        bc_episodes=0, bc_updates=0, batch_size=8
-    )  # updates before and after the split
+    # updates before and after the split
+    config = load_config(path).replace(bc_episodes=0, bc_updates=0, batch_size=8)
     rl = tmp_path / "rl.toml"
     rl.write_text(config_toml(config))
     split, straight = tmp_path / "split", tmp_path / "straight"

@@ -80,7 +80,7 @@ def test_fixed_options_draw_nothing():
     np.testing.assert_array_equal(plain.reset(seed=5)[0], fixed.reset(seed=5)[0])
 
 
-# -- the finger's inertia -------------------------------------------------------------------------------------
+# -- the finger's inertia ------------------------------------------------------------------------------------
 def test_unit_factors_equal_the_nominal_finger():
     a, b = (
         FingerTrajectoryEnv(selector="linear"),
@@ -117,7 +117,7 @@ def test_true_finger_demonstrator_tracks_a_heavier_distal_phalanx():
     np.testing.assert_array_equal(ctrl.dynamics.mass_factors, [1, 1, 1.2])
 
 
-# -- sensors ------------------------------------------------------------------------------------------------------
+# -- sensors -------------------------------------------------------------------------------------------------
 def test_sensor_noise_is_gaussian_on_the_observation_only():
     actions = np.zeros((400, 3))  # held still by the gravity compensation
     noisy = FingerTrajectoryEnv(angle_noise=1e-3, velocity_noise=0.02, gravity_compensation=True)
@@ -169,7 +169,7 @@ def test_action_delay_applies_each_action_delay_steps_later(delay):
             break
 
 
-# -- observe_scale, set_state ------------------------------------------------------------------------------------
+# -- observe_scale, set_state --------------------------------------------------------------------------------
 def test_observe_scale_appends_the_scale():
     env = gym.make(finger_rl.ENV_ID, scale=1.2, observe_scale=True)
     obs, _ = env.reset()
@@ -202,7 +202,7 @@ def test_set_state_with_step_count():
     np.testing.assert_array_equal(trunc, [False, True])
 
 
-# -- bad values --------------------------------------------------------------------------------------------------
+# -- bad values ----------------------------------------------------------------------------------------------
 @pytest.mark.parametrize(
     "kwargs, match",
     [
@@ -242,7 +242,7 @@ def test_bad_finger_options():
         FingerTrajectoryVectorEnv(num_envs=2, finger_options=[{}, {"colour": 1}])
 
 
-# -- batched == single -------------------------------------------------------------------------------------------
+# -- batched == single ---------------------------------------------------------------------------------------
 def test_vector_env_with_variations_equals_single_envs():
     own = [
         {"mass_factors": (1, 1, 1.2), "observation_delay": 1},

@@ -76,9 +76,8 @@ def _c_backend(source, tmp: Path, policy):
 
     if cbuild.find_compiler() is None:
         raise ExportError("no C compiler")
-    result = cexport.export_c(
-        source, tmp / "c", compile_check=False, policy=policy
-    )  # checked below, as every backend
+    # checked below, as every backend
+    result = cexport.export_c(source, tmp / "c", compile_check=False, policy=policy)
     flags = FAST_FLAGS
     try:
         lib = _cached_shared(tmp / "c", flags)
@@ -144,9 +143,8 @@ def make_backend(source, name: str = "auto"):
     if name not in BACKENDS:
         raise FingerRLError(f"unknown backend {name!r}; use one of {', '.join(BACKENDS)}")
     policy = load_policy(source)
-    net = nw.read_actor(
-        policy.actor, TORQUE_SCALE, nw.input_names(policy)
-    )  # a generalist's: over its own network input
+    # a generalist's: over its own network input
+    net = nw.read_actor(policy.actor, TORQUE_SCALE, nw.input_names(policy))
     obs_dim = net.obs_dim
     tmp = tempfile.TemporaryDirectory(prefix="finger-rl-serve-")
     order = ("c", "onnx", "torch") if name == "auto" else (name,)

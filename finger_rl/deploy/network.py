@@ -82,9 +82,8 @@ class ActorNetwork:
     center: np.ndarray | None  # None: no observation normalisation
     spread: np.ndarray | None
     selector: list = field(default_factory=list)  # Dense layers of the selector branch
-    trunk: list = field(
-        default_factory=list
-    )  # Dense layers of the trunk; the last one keeps its first 3 rows
+    # Dense layers of the trunk; the last one keeps its first 3 rows
+    trunk: list = field(default_factory=list)
     action_scale: np.ndarray = None
     torque_scale: float = 0.1
     weights: str = "float32"  # or "int8"
@@ -210,10 +209,8 @@ def read_generalist(actor: nn.Module, torque_scale: float, input_names=None) -> 
     n_in = int(expand.shape[1])
     names = list(input_names) if input_names is not None and len(input_names) == n_in else None
     scale = actor.action_scale.detach().float().numpy().reshape(-1).copy()
-    seen = (
-        mean[:n_in].float().numpy().copy(),
-        std[:n_in].float().numpy().copy(),
-    )  # the expansion starts with the inputs themselves
+    # the expansion starts with the inputs themselves
+    seen = (mean[:n_in].float().numpy().copy(), std[:n_in].float().numpy().copy())
     return ActorNetwork(
         "generalist",
         n_in,

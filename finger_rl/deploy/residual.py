@@ -144,18 +144,16 @@ class ComputedTorqueBase(nn.Module):
             1,
         )
         # C(q, v) v = Ddot v - 1/2 (v^T dD/dq_k v)_k, as randomised.ChainBatch.bias (D depends on theta2, theta3 only)
-        p2 = (
-            -2 * A * sn2 - 2 * B * sn23,
-            -A * sn2 - B * sn23,
-            -B * sn23,
-        )  # dD/dtheta2: entries 11, 12, 13 (the rest 0)
+        # dD/dtheta2: entries 11, 12, 13 (the rest 0)
+        p2 = (-2 * A * sn2 - 2 * B * sn23, -A * sn2 - B * sn23, -B * sn23)
+        # 11 12 13 22 23
         p3 = (
             -2 * B * sn23 - 2 * E * sn3,
             -B * sn23 - 2 * E * sn3,
             -B * sn23 - E * sn3,
             -2 * E * sn3,
             -E * sn3,
-        )  # 11 12 13 22 23
+        )
         # p2 has entries 11, 12, 13 only: the zip stops there, and p3's 22 and 23 come next
         e11, e12, e13 = (u * v2 + w * v3 for u, w in zip(p2, p3, strict=False))
         e22, e23 = p3[3] * v3, p3[4] * v3

@@ -17,16 +17,8 @@ from finger_rl.hand import task
 from finger_rl.hand.dynamics import fingertips
 from finger_rl.hand.env import HandTrajectoryEnv, HandTrajectoryVectorEnv
 
-EVAL_SCALES = (
-    0.9,
-    0.95,
-    1.0,
-    1.05,
-    1.1,
-    1.15,
-    1.2,
-    1.25,
-)  # the hand scales of the goal, as the finger's sweep
+# the hand scales of the goal, as the finger's sweep
+EVAL_SCALES = (0.9, 0.95, 1.0, 1.05, 1.1, 1.15, 1.2, 1.25)
 HELD_OUT_SCALES = (0.925, 0.975, 1.025, 1.075, 1.125, 1.175, 1.225)
 EVAL_SELECTORS = ("sinusoidal", "linear")
 

@@ -54,15 +54,11 @@ START_STEPS, NOISE_FREE_STEPS, NOISE_FADE_STEPS, END_STEPS = 10, 20, 30, 200
 class HandBCConfig:
     seed: int = 0
     demo_hands: int = 64  # demonstration episodes (whole hands), side by side
-    scale_range: tuple = (
-        0.86,
-        1.29,
-    )  # hand scales drawn for the demonstrations (a little beyond the goal's 0.9-1.25)
+    # hand scales drawn for the demonstrations (a little beyond the goal's 0.9-1.25)
+    scale_range: tuple = (0.86, 1.29)
     noise: float = 0.5  # DART noise of the noisiest demonstration, in label spreads
-    margin: tuple = (
-        3e-3,
-        (10e-3, 20e-3, 20e-3),
-    )  # rad, the demonstrator's aim inside the long fingers' lower edges, and upper (MCP, PIP, DIP)
+    # rad, the demonstrator's aim inside the long fingers' lower edges, and upper (MCP, PIP, DIP)
+    margin: tuple = (3e-3, (10e-3, 20e-3, 20e-3))
     updates: int = 14000  # cloning updates (each: one minibatch for each net)
     batch_size: int = 512
     lr: float = 1e-3

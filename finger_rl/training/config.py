@@ -392,9 +392,8 @@ def load_config(spec: str | Path) -> TrainConfig:
         raise ConfigError(f'config file {path} is empty; give at least `preset = "fast"` (or "paper")')
     finger_file = data.get("anthropometry")
     if isinstance(finger_file, str) and finger_file and not Path(finger_file).is_absolute():
-        data["anthropometry"] = str(
-            (path.parent / finger_file).resolve()
-        )  # beside the config, wherever the run goes
+        # beside the config, wherever the run goes
+        data["anthropometry"] = str((path.parent / finger_file).resolve())
     return config_from_dict(data, where=str(path))
 
 

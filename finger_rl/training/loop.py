@@ -140,9 +140,8 @@ class Stepping:
                 }
             )
         x = self.network_input(self.obs, np.array(f["episode_scale"]))
-        noise = self.noise() * np.asarray(
-            c.action_scale
-        )  # OU noise in the actor's output units (drawn for every algo)
+        # OU noise in the actor's output units (drawn for every algo)
+        noise = self.noise() * np.asarray(c.action_scale)
         actions = self.agent.explore(x, noise if self.agent.ACTION_NOISE else None)
         next_obs, reward, terminated, truncated, info = env.step(actions)
         next_x = self.network_input(next_obs, np.array(f["episode_scale"]))

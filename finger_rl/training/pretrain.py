@@ -77,9 +77,8 @@ class Pretraining:
 
         self.progress = progress
         stage = self._stage
-        stage(
-            "pretraining: demonstrations", len(c.selectors) * b.episodes, "episode"
-        )  # noise from clean to noisiest over each selector's episodes
+        # noise from clean to noisiest over each selector's episodes
+        stage("pretraining: demonstrations", len(c.selectors) * b.episodes, "episode")
         add(
             self.record(
                 [

@@ -120,9 +120,8 @@ def env_state(ckpt: dict, num_envs: int) -> dict:
     env = ckpt["env"]
     q, v = np.asarray(env["q"], float).reshape(num_envs, 3), np.asarray(env["v"], float).reshape(num_envs, 3)
     k = np.asarray(env["k"], np.int64).reshape(num_envs)
-    selectors = env[
-        "selector"
-    ]  # (N, 2) weights, a list of (2,) weights and (1000, 2) streams, or v1's one (2,)
+    # (N, 2) weights, a list of (2,) weights and (1000, 2) streams, or v1's one (2,)
+    selectors = env["selector"]
     if not isinstance(selectors, list):
         selectors = np.asarray(selectors, float).reshape(num_envs, 2)
     selectors = [np.asarray(w, float) for w in selectors]
