@@ -41,8 +41,8 @@ __version__ = "0.1.0"
 
 def load_policy(source="pretrained", threads=1):
     """A deterministic policy callable (obs (8,) -> action (3,)) of a shipped name ("pretrained",
-    the generalist; "generalist"; "specialist"), a run directory or a .pt file; sets torch to `threads` intra-op threads
-    (None: leave them); see finger_rl.policy."""
+    the generalist; "generalist"; "specialist"), a run directory or a .pt file; sets torch to
+    `threads` intra-op threads (None: leave them); see finger_rl.policy."""
     from finger_rl.policy import load_policy as _load
 
     return _load(source, threads)

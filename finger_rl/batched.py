@@ -15,8 +15,9 @@ all N fingers) where it is built and the integrator is RK4, else numpy around ab
 (also when abaInParallel's threads are chosen: they beat one thread by PARALLEL_GAIN, and the C++
 step runs at about one thread's speed, 5.3 against 5.6 us a finger at N = 1024).
 
-backend="lagrange" evaluates the paper's own Euler-Lagrange equations (Eq. 1-4, lagrange.BatchedChain) in closed form over all fingers at once, with the parameters
-read from the same Pinocchio model: the env 2.5-3.7x faster at N = 1024 (bench_env.py --batched),
+backend="lagrange" evaluates the paper's own Euler-Lagrange equations (Eq. 1-4,
+lagrange.BatchedChain) in closed form over all fingers at once, with the parameters read from
+the same Pinocchio model: the env 2.5-3.7x faster at N = 1024 (bench_env.py --batched),
 slower below about 64 fingers (numpy's per-operation cost), agreeing with ABA to about 1e-15
 relative per call (so an episode's path differs from the "aba" one in the last digits, not bit
 for bit; tests/test_batched_lagrange.py). It needs the planar chain that urdf.py writes.

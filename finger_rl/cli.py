@@ -28,7 +28,8 @@ def cmd_urdf(args):
 
 
 def cmd_main(args):
-    """The main job of `make run`: URDFs, the reference, the generalist's training and report (finger_rl/mainjob.py)."""
+    """The main job of `make run`: URDFs, the reference, the generalist's training and report
+    (finger_rl/mainjob.py)."""
     from finger_rl import mainjob
 
     return mainjob.run(args)

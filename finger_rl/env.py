@@ -425,9 +425,8 @@ class FingerTrajectoryEnv(gym.Env):
         )
 
 
-FingerTrajectoryEnv.__doc__ = (
-    __doc__  # the manual, as a Gymnasium env's docstring is (see the class's own above)
-)
+# the manual, as a Gymnasium env's docstring is (see the class's own above)
+FingerTrajectoryEnv.__doc__ = __doc__
 
 
 def _step_info(time_s, vectors, error_norm, failure, excess_norm, reward) -> dict:

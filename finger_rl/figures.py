@@ -6,17 +6,17 @@ Data and drawing are apart: `figure_data(rollouts)` turns rollouts into plain se
 figure units (mm, N mm, rad, rad/s, s) with the desired curve beside each achieved one, and
 `draw(figure)` only draws what it is handed. Tests check the series against the rollouts.
 
-| file                           | paper  | what                                                      |
-|--------------------------------|--------|-----------------------------------------------------------|
-| fig02_fingertip_paths.png      | Fig. 2 | fingertip path vs the 25 desired points, sinusoidal, linear |
-| fig03_joint_torques.png        | Fig. 3 | joint torques (N mm) vs inverse dynamics on the desired path |
-| fig04_joint_angles.png         | Fig. 4 | relative joint angles (rad) vs the desired angles         |
-| fig05_joint_velocities.png     | Fig. 5 | joint velocities (rad/s) vs the desired velocities        |
-| fig06_mixture_M2575.png        | Fig. 6 | mixture 25/75: path vs its own, the linear and sinusoidal points; angles |
-| fig07_mixture_M5050.png        | Fig. 7 | mixture 50/50, the same                                   |
-| fig08_mixture_M7525.png        | Fig. 8 | mixture 75/25, the same                                   |
-| fig09_fingertip_xy.png         | Fig. 9 | fingertip x and y (mm) over time vs desired               |
-| fig10_torque_j1_scales.png     | Fig. 10| joint-1 torque at scales 0.9, 1.1, 1.25 vs inverse dynamics |
+| file                       | paper   | what                                                              |
+|----------------------------|---------|-------------------------------------------------------------------|
+| fig02_fingertip_paths.png  | Fig. 2  | fingertip path vs the 25 desired points, sinusoidal, linear       |
+| fig03_joint_torques.png    | Fig. 3  | joint torques (N mm) vs inverse dynamics on the desired path      |
+| fig04_joint_angles.png     | Fig. 4  | relative joint angles (rad) vs the desired angles                 |
+| fig05_joint_velocities.png | Fig. 5  | joint velocities (rad/s) vs the desired velocities                |
+| fig06_mixture_M2575.png    | Fig. 6  | mixture 25/75: path vs its own, linear, sinusoidal points; angles |
+| fig07_mixture_M5050.png    | Fig. 7  | mixture 50/50, the same                                           |
+| fig08_mixture_M7525.png    | Fig. 8  | mixture 75/25, the same                                           |
+| fig09_fingertip_xy.png     | Fig. 9  | fingertip x and y (mm) over time vs desired                       |
+| fig10_torque_j1_scales.png | Fig. 10 | joint-1 torque at scales 0.9, 1.1, 1.25 vs inverse dynamics       |
 
 Figs. 2-9 are at scale 1. A desired path sets no torque by itself; the dashed "desired" torque
 is what an exact tracker of it needs, tau_d = RNEA(theta_d, theta_dot_d, theta_ddot_d) on the

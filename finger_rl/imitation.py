@@ -49,7 +49,9 @@ DART_SCALE = np.array([1.0, 0.3, 0.1])  # DART noise per joint, x dart: the dist
 @dataclass
 class GeneralistConfig:
     seed: int = 0
-    demonstrator: str = "nominal-masses"  # Table 1 masses + the finger's damping and stiffness (measured best with the disturbance input); "nominal"; "true"
+    # Table 1 masses + the finger's damping and stiffness (measured best with the disturbance input);
+    # "nominal"; "true"
+    demonstrator: str = "nominal-masses"
     demos: int = 256  # demonstration episodes
     dart: float = 0.08  # max DART noise, x action scale
     dagger_rounds: int = 2
@@ -66,7 +68,9 @@ class GeneralistConfig:
     launch: tuple = LAUNCH_S  # s, the demonstrator's per-joint launch warp
     horizon: int = tr.EPISODE_STEPS  # steps per episode: fewer only for quick tests
     disturbance: bool = True  # the student reads its own disturbance estimate (generalist.INPUTS 26-28)
-    base: str = "computed-torque+disturbance"  # the student learns the teacher's action minus this base of its own (generalist.BASES, _Memory.base; measured best)
+    # the student learns the teacher's action minus this base of its own (generalist.BASES, _Memory.base;
+    # measured best)
+    base: str = "computed-torque+disturbance"
 
     @classmethod
     def from_dict(cls, d):

@@ -22,7 +22,8 @@ With COM i at distance lc_i along phalanx i, and c_ij... = cos(theta_i + theta_j
 
     c_ijk = 1/2 (d d_kj / d theta_i + d d_ki / d theta_j - d d_ij / d theta_k),  C_kj = sum_i c_ijk qd_i
 
-    P  = g (m1 y_c1 + m2 y_c2 + m3 y_c3), y_c1 = lc1 s1, y_c2 = l1 s1 + lc2 s12, y_c3 = l1 s1 + l2 s12 + lc3 s123
+    P  = g (m1 y_c1 + m2 y_c2 + m3 y_c3),
+         y_c1 = lc1 s1, y_c2 = l1 s1 + lc2 s12, y_c3 = l1 s1 + l2 s12 + lc3 s123
     g1 = g [(m1 lc1 + (m2 + m3) l1) c1 + (m2 lc2 + m3 l2) c12 + m3 lc3 c123]
     g2 = g [(m2 lc2 + m3 l2) c12 + m3 lc3 c123]
     g3 = g m3 lc3 c123

@@ -1,10 +1,10 @@
 """Trained policies as plain callables, for evaluation, replays, export and other tools.
 
-    policy = finger_rl.load_policy("runs/fast-s0")      # a run directory (its best policy)
+    policy = finger_rl.load_policy("runs/fast-s0")  # a run directory (its best policy)
     policy = finger_rl.load_policy("runs/fast-s0/checkpoint.pt")
-    policy = finger_rl.load_policy("pretrained")         # the policy shipped with the package (the generalist)
-    policy = finger_rl.load_policy("specialist")         # a shipped policy by name (shipped_names())
-    action = policy(obs)                                 # (8,) observation -> (3,) action in [-1, 1]
+    policy = finger_rl.load_policy("pretrained")    # the policy shipped with the package (the generalist)
+    policy = finger_rl.load_policy("specialist")    # a shipped policy by name (shipped_names())
+    action = policy(obs)                            # (8,) observation -> (3,) action in [-1, 1]
 
 A run directory resolves to its best policy (best.pt, the lowest noiseless waypoint error) when
 there is one, else to its latest checkpoint. Files load without executing code (io.load_safe).

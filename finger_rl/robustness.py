@@ -208,7 +208,8 @@ def _paper(row):
 
 
 def _meets(r, row, skip):
-    """Whether result r meets its row's goal; its mean leaves out the waypoints `skip` (settling_waypoints)."""
+    """Whether result r meets its row's goal; its mean leaves out the waypoints `skip`
+    (settling_waypoints)."""
     if not r["completed"]:
         return False
     mean_goal, final_goal = NOMINAL_GOAL_MM if row["goal"] == "nominal" else MISMATCH_GOAL_MM

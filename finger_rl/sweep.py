@@ -230,7 +230,8 @@ def _run_on_ray(ray, todo, outcome, address, num_cpus, cpus_per_trial, log):
         _check_reachable(address)
     signals, handlers = [], {}
 
-    def catch():  # a signal only asks the loop below to stop (ray.init replaces SIGTERM's handler: set again after it)
+    # a signal only asks the loop below to stop (ray.init replaces SIGTERM's handler: set again after it)
+    def catch():
         for sig in (signal.SIGINT, signal.SIGTERM):
             previous = signal.signal(sig, lambda signum, frame: signals.append(signum))
             handlers.setdefault(sig, previous)

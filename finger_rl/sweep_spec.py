@@ -138,7 +138,8 @@ class SweepSpec:
             f"{n} trials: {len(self.seeds)} seed(s) x "
             f"{len(self.scales)} scale(s) x {len(self.algos)} algo(s), "
             "config "
-            f"{self.config.name}{f' ({self.config_source})' if self.config_source not in ('', self.config.name) else ''}, "
+            f"{self.config.name}"
+            f"{f' ({self.config_source})' if self.config_source not in ('', self.config.name) else ''}, "
             f"{budget_text(self.max_steps, self.max_minutes)}"
         )
 

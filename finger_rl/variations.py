@@ -3,17 +3,17 @@
 Each option is a fixed value or a range drawn from at every reset (domain randomisation), from
 the env's own generator (`self.np_random`; in the batched env each finger's own):
 
-| option            | fixed value                         | range (drawn at reset)                     | unit   |
-|-------------------|-------------------------------------|--------------------------------------------|--------|
-| scale             | s in [0.5, 2]                       | (lo, hi): U(lo, hi)                        | -      |
-| mass_factors      | one factor or three (per phalanx)   | (lo, hi): U(lo, hi) per phalanx, or three  | -      |
-| inertia_factors   |   (proximal, medial, distal)        |   (lo, hi) pairs, shape (3, 2)             | -      |
-| damping           | preset name, one value or three     | (lo, hi), each end a preset, one value or  | N m s/rad |
-| stiffness         |   (MCP, PIP, DIP)                   |   three: U(lo_j, hi_j) per joint           | N m/rad |
-| angle_noise       | std >= 0                            | (lo, hi): U(lo, hi)                        | rad    |
-| velocity_noise    | std >= 0                            | (lo, hi): U(lo, hi)                        | rad/s  |
-| observation_delay | whole steps >= 0                    | (lo, hi): integers lo..hi                  | steps  |
-| action_delay      | whole steps >= 0                    | (lo, hi): integers lo..hi                  | steps  |
+| option            | fixed value                     | range (drawn at reset)                   | unit      |
+|-------------------|---------------------------------|------------------------------------------|-----------|
+| scale             | s in [0.5, 2]                   | (lo, hi): U(lo, hi)                      | -         |
+| mass_factors      | a factor or three (per phalanx) | (lo, hi): U(lo, hi) per phalanx or three | -         |
+| inertia_factors   |   (proximal, medial, distal)    |   (lo, hi) pairs, shape (3, 2)           | -         |
+| damping           | preset name, one value or three | (lo, hi), each end a preset, a value or  | N m s/rad |
+| stiffness         |   (MCP, PIP, DIP)               |   three: U(lo_j, hi_j) per joint         | N m/rad   |
+| angle_noise       | std >= 0                        | (lo, hi): U(lo, hi)                      | rad       |
+| velocity_noise    | std >= 0                        | (lo, hi): U(lo, hi)                      | rad/s     |
+| observation_delay | whole steps >= 0                | (lo, hi): integers lo..hi                | steps     |
+| action_delay      | whole steps >= 0                | (lo, hi): integers lo..hi                | steps     |
 
 A mass factor scales a phalanx's mass, its COM kept; an inertia factor scales its rotational
 inertia about the COM. `("none", "physiological")` draws each joint's damping or stiffness

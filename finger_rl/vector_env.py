@@ -312,9 +312,8 @@ class FingerTrajectoryVectorEnv(VectorEnv):
         return self._obs(), reward, terminated, truncated, info
 
 
-FingerTrajectoryVectorEnv.__doc__ = (
-    __doc__  # the manual, as FingerTrajectoryEnv's (see the class's own above)
-)
+# the manual, as FingerTrajectoryEnv's (see the class's own above)
+FingerTrajectoryVectorEnv.__doc__ = __doc__
 
 
 def generators(seed, n):

@@ -178,7 +178,8 @@ def main(argv=None) -> int:
 
 
 def closed_loop(source):
-    """Waypoint error (mm) of the rollouts (the specialist by default) at scale 1 with the C's arithmetic, float32 and int8."""
+    """Waypoint error (mm) of the rollouts (the specialist by default) at scale 1 with the C's
+    arithmetic, float32 and int8."""
     from finger_rl import evaluate as ev
     from finger_rl.env import TORQUE_SCALE
     from finger_rl.policy import load_policy

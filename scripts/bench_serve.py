@@ -1,17 +1,18 @@
 """Latency and jitter of `finger-rl serve`: the period's distribution, missed deadlines, and the
 time from a datagram's arrival to the torque that uses it, over one run (60 s by default).
 
-Usage: python scripts/bench_serve.py [--seconds 60] [--rate-hz 50] [--policy NAME|PATH] [--controller computed-torque] [--no-realtime] [--spin-us 1000]
+Usage: python scripts/bench_serve.py [--seconds 60] [--rate-hz 50] [--policy NAME|PATH]
+                                     [--controller computed-torque] [--no-realtime] [--spin-us 1000]
 
-It starts `finger-rl serve POLICY` (default pretrained, the generalist; or the reference) as a child process on a free
-port, and sends it LibEMG OnlineEMGRegressor datagrams (selector_link.libemg_message) at
---rate-hz, the selector sweeping sinusoidal -> linear and back every 4 s. The figures come
-from the serve's own summary (FILE.summary.json): periods between step starts
-(time.perf_counter_ns), deadlines missed (a step's work ending after the next step's
+It starts `finger-rl serve POLICY` (default pretrained, the generalist; or the reference) as a
+child process on a free port, and sends it LibEMG OnlineEMGRegressor datagrams
+(selector_link.libemg_message) at --rate-hz, the selector sweeping sinusoidal -> linear and back
+every 4 s. The figures come from the serve's own summary (FILE.summary.json): periods between
+step starts (time.perf_counter_ns), deadlines missed (a step's work ending after the next step's
 deadline), and arrival -> torque (the kernel's SO_TIMESTAMPNS receive stamp to time.time_ns()
 after the torque is computed). Each is printed beside its goal (issue 17) as a ratio, with the
-CPU steal, busy share and load average seen in /proc/stat and /proc/loadavg during the run:
-the machine may be shared, and every figure depends on it.
+CPU steal, busy share and load average seen in /proc/stat and /proc/loadavg during the run: the
+machine may be shared, and every figure depends on it.
 """
 
 from __future__ import annotations

@@ -7,7 +7,8 @@ Usage: python scripts/bench_sweep.py [--steps 1000] [--keep DIR]
 The trials use a small config (TINY below: few demonstrations, a small buffer) so the whole
 benchmark takes a few minutes; --steps sets each trial's env-step budget. The Ray figure is end
 to end as a user sees it: ray.init, the trials, ray.shutdown (the driver's status checks and
-aggregation, which a sequential run needs too, are timed apart). Both sides run the same function, finger_rl.sweep.run_trial.
+aggregation, which a sequential run needs too, are timed apart). Both sides run the same
+function, finger_rl.sweep.run_trial.
 """
 
 from __future__ import annotations

@@ -70,7 +70,7 @@ int main(int argc, char **argv) {
     for (long long k = 0; k < n; k++) printf("%lld\n", late[k]);
     return 0;
 }
-"""
+"""  # noqa: E501 (C source, emitted line for line)
 
 
 def build(tmp: Path) -> Path:

@@ -26,7 +26,9 @@ pytestmark = pytest.mark.skipif(
 )
 TOL_NM = 1e-5
 PHYS = rd.PHYSIOLOGICAL
-CASES = {  # (selector, scale, env options): a fixed selector off scale 1, a moving stream, a jumping stream on a randomised finger
+# (selector, scale, env options): a fixed selector off scale 1, a moving stream, a jumping stream on a
+# randomised finger
+CASES = {
     "linear-0.9": ("linear", 0.9, {}),
     "swing-stream-1.1": ("swing", 1.1, {}),
     "step-stream-1.25-randomised": (
@@ -47,7 +49,8 @@ CASES = {  # (selector, scale, env options): a fixed selector off scale 1, a mov
 
 @pytest.fixture(scope="module")
 def shipped(tmp_path_factory):
-    """(policy, controller, export folder): the shipped generalist's C, built as a shared library with cbuild.C_FLAGS."""
+    """(policy, controller, export folder): the shipped generalist's C, built as a shared library
+    with cbuild.C_FLAGS."""
     folder = tmp_path_factory.mktemp("generalist-c")
     policy = finger_rl.load_policy("pretrained")
     cexport.export_c("pretrained", folder, compile_check=False, policy=policy)

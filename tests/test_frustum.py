@@ -96,7 +96,8 @@ def test_analytic_elliptic_cone_closed_form(apex_at_distal):
 
 
 def test_analytic_circular_frustum_mass_and_com():
-    """Textbook: V = pi L (R0^2 + R0 R1 + R1^2) / 3, x_c = L (R0^2 + 2 R0 R1 + 3 R1^2) / (4 (R0^2 + R0 R1 + R1^2))."""
+    """Textbook: V = pi L (R0^2 + R0 R1 + R1^2) / 3,
+    x_c = L (R0^2 + 2 R0 R1 + 3 R1^2) / (4 (R0^2 + R0 R1 + R1^2))."""
     length, r0, r1 = 25e-3, 9e-3, 4e-3
     props = frustum.analytic_mass_properties(length, r0, r0, r1, r1, RHO)
     s = r0**2 + r0 * r1 + r1**2

@@ -140,7 +140,8 @@ def test_the_exports_base_is_the_demonstrators_computed_torque(kind):
 
 @pytest.fixture(scope="module")
 def zero_residual_c(tmp_path_factory):
-    """The C export of a small residual generalist whose network outputs exactly 0: its torque is the base's."""
+    """The C export of a small residual generalist whose network outputs exactly 0: its torque is
+    the base's."""
     import torch
 
     from finger_rl import generalist as gen

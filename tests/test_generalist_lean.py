@@ -17,7 +17,8 @@ TOL = 1e-12
 
 
 def _random_finger(rng):
-    """A one-finger ChainBatch of random size (of four: building a size meshes it), factors and passive torques."""
+    """A one-finger ChainBatch of random size (of four: building a size meshes it), factors and
+    passive torques."""
     return rd.ChainBatch(
         [rng.choice([0.8, 1.0, 1.1, 1.3])],
         rng.uniform(0.7, 1.3, (1, 3)),

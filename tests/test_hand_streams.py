@@ -37,7 +37,8 @@ def ramp_weights(t):
 
 
 def swing_weights(t):
-    """ "swing:linear->M5050@0.25": w = A + (1 - cos(2 pi t / 0.25)) / 2 (B - A), A = (0, 1), B = (0.5, 0.5)."""
+    """ "swing:linear->M5050@0.25": w = A + (1 - cos(2 pi t / 0.25)) / 2 (B - A),
+    A = (0, 1), B = (0.5, 0.5)."""
     c = (1.0 - np.cos(2.0 * math.pi * t / 0.25)) / 2.0
     return 0.5 * c, 1.0 - 0.5 * c
 

@@ -38,7 +38,7 @@ int main(void)
         printf("%.9g %.9g %.9g\\n", torque[0], torque[1], torque[2]);
     }}
 }}
-"""
+"""  # noqa: E501 (C source, emitted line for line)
 
 
 def find_compiler() -> list | None:

@@ -43,10 +43,12 @@ STATE_FIELDS = (
     ("disturbance", "float", 3, "the disturbance estimate (action units), zeros at the start"),
 )
 LOG1P_TERMS = 9  # 2 atanh(u) = 2 (u + u^3/3 + ... + u^17/17), u <= 1/3: the rest is below 1e-9 relative
-# per step besides finger_policy's arithmetic, counted by hand: clip 16, selector and clock 11, reference 3 x 95
-# (warp 21, path 37, soft clip 36 with ctrl_log1p), disturbance 51 + its nominal_chain 125, torque 3
+# per step besides finger_policy's arithmetic, counted by hand: clip 16, selector and clock 11,
+# reference 3 x 95 (warp 21, path 37, soft clip 36 with ctrl_log1p), disturbance 51 + its nominal_chain 125,
+# torque 3
 STEP_FLOPS = 491
-STEP_TRIG = 15  # cosf per step besides finger_policy's (6 in the reference, 9 in the disturbance's nominal_chain); and 3 expf
+# cosf per step besides finger_policy's (6 in the reference, 9 in the disturbance's nominal_chain); and 3 expf
+STEP_TRIG = 15
 
 
 @dataclass(frozen=True)
@@ -141,7 +143,7 @@ def header_comment(p: ControllerParameters) -> str:
  * torch actor) to float32: each step from the policy's state on the same readings, and each driving its own finger,
  * within 1e-5 N m per step over whole episodes with float32 weights (tests/test_ccontroller.py; the export's own
  * check); with int8 weights the network's own error (about 8e-3 N m) dominates. Kept on
- * another run's readings with its own state, its disturbance estimate integrates the float32 differences: up to ~5e-5 N m."""
+ * another run's readings with its own state, its disturbance estimate integrates the float32 differences: up to ~5e-5 N m."""  # noqa: E501 (C source, emitted line for line)
 
 
 def header_declarations() -> str:
@@ -163,7 +165,7 @@ typedef struct finger_controller_state {{
 int finger_controller_reset(finger_controller_state *s, float scale);
 int finger_controller_inputs(const finger_controller_state *s, const float raw[FINGER_CONTROLLER_RAW_DIM], float x[FINGER_CONTROLLER_INPUTS]);
 int finger_controller_step(finger_controller_state *s, const float raw[FINGER_CONTROLLER_RAW_DIM], float torque_Nm[3]);
-"""
+"""  # noqa: E501 (C source, emitted line for line)
 
 
 def c_source(p: ControllerParameters) -> str:
@@ -313,5 +315,5 @@ int finger_controller_step(finger_controller_state *s, const float raw[FINGER_CO
     s->step += 1;
     return FINGER_CONTROLLER_OK;
 }}
-"""
+"""  # noqa: E501 (C source, emitted line for line)
     )

@@ -3,8 +3,9 @@
 The source holds the weights as `static const` arrays, each layer's stored transposed,
 [input][output], and one small function per layer with its sizes as literals: the inner loop
 runs over contiguous outputs with independent accumulators and a constant trip count, so it
-vectorises at -O2 without -ffast-math, and each output's sum is taken in input order. No malloc (the activations live in stack buffers), no
-libm beyond tanhf (and cosf in a residual generalist's base), no memcpy (the concatenation is written in place), nothing else.
+vectorises at -O2 without -ffast-math, and each output's sum is taken in input order. No malloc
+(the activations live in stack buffers), no libm beyond tanhf (and cosf in a residual
+generalist's base), no memcpy (the concatenation is written in place), nothing else.
 A residual generalist's base (finger_rl.deploy.residual) is a function after the network, its
 constants `static const float`; its action is the network's plus the base, clipped.
 policy_action computes the clipped action; finger_policy is 0.1 N m times it. A generalist's
@@ -197,7 +198,7 @@ void {FUNCTION}(const float obs[FINGER_POLICY_OBS_DIM], float torque_Nm[3]);
 #endif
 
 #endif /* FINGER_POLICY_H */
-"""
+"""  # noqa: E501 (C source, emitted line for line)
 
 
 def _wrapped(text: str, width: int = 100) -> str:

@@ -16,8 +16,9 @@ that observes more (the scale with observe_scale) is exported the same way. The 
 actor (finger_rl.generalist.Actor: tanh(net((x @ expand.T - mean) / std)) x action_scale) has
 no branch: its fixed expansion and normalisation fold (in float64) into its first Linear, which
 becomes the "selector branch" over the whole input vector, and the rest is the trunk; its input
-is the policy's own network input (finger_rl.generalist_step.network_input), named in the header. The torque is TORQUE_SCALE x clip(action, -1, 1), as the env applies it;
-for a residual generalist the action is the actor's plus its base (finger_rl.deploy.residual),
+is the policy's own network input (finger_rl.generalist_step.network_input), named in the
+header. The torque is TORQUE_SCALE x clip(action, -1, 1), as the env applies it; for a residual
+generalist the action is the actor's plus its base (finger_rl.deploy.residual),
 which the C computes after the network (`base`).
 Anything else in the modules (another layer type, a shape that does not chain) is an
 ExportError naming it; the export then checks the arrays numerically against the torch actor.

@@ -143,10 +143,10 @@ class ComputedTorqueBase(nn.Module):
             [d11 * a1 + d12 * a2 + d13 * a3, d12 * a1 + d22 * a2 + d23 * a3, d13 * a1 + d23 * a2 + d33 * a3],
             1,
         )
-        # C(q, v) v = Ddot v - 1/2 (v^T dD/dq_k v)_k, as randomised.ChainBatch.bias (D depends on theta2, theta3 only)
-        # dD/dtheta2: entries 11, 12, 13 (the rest 0)
+        # C(q, v) v = Ddot v - 1/2 (v^T dD/dq_k v)_k, as randomised.ChainBatch.bias (D depends on theta2,
+        # theta3 only). dD/dtheta2: entries 11, 12, 13 (the rest 0)
         p2 = (-2 * A * sn2 - 2 * B * sn23, -A * sn2 - B * sn23, -B * sn23)
-        # 11 12 13 22 23
+        # dD/dtheta3: entries 11 12 13 22 23
         p3 = (
             -2 * B * sn23 - 2 * E * sn3,
             -B * sn23 - 2 * E * sn3,
@@ -170,7 +170,8 @@ class ComputedTorqueBase(nn.Module):
             ],
             1,
         )
-        # alpha: the largest in [0, 1] that keeps every joint within the limit (joints with push 0 do not bound it)
+        # alpha: the largest in [0, 1] that keeps every joint within the limit (joints with push 0 do not
+        # bound it)
         edge = torch.where(push > 0, self.limit, -self.limit)
         room = torch.where(
             push != 0,
@@ -268,7 +269,7 @@ static void nominal_chain(float s, const float q[3], const float v[3], float m[6
     bias[1] = e12 * v1 + e22 * v2 + e23 * v3 - 0.5f * quad2 + g2;
     bias[2] = e13 * v1 + e23 * v2 - 0.5f * quad3 + g3;
 }
-"""
+"""  # noqa: E501 (C source, emitted line for line)
 
 
 def c_function(p: BaseParameters) -> str:
@@ -297,4 +298,4 @@ static void base_action(const float obs[FINGER_POLICY_OBS_DIM], float base[3])
         base[j] = tau * BASE_INV_TORQUE_SCALE{disturbance};
     }}
 }}
-"""
+"""  # noqa: E501 (C source, emitted line for line)

@@ -1,8 +1,9 @@
 """The serve loop's CSV log: written safely while the loop runs, read back, and replayed.
 
 Rows go to FILE.csv.partial as the loop runs, written and flushed to the OS every FLUSH_ROWS
-rows by a writer thread (so a crash leaves everything up to the last write there); at the end the file is fsynced and renamed
-to FILE.csv in one step (os.replace), so FILE.csv is never half-written.
+rows by a writer thread (so a crash leaves everything up to the last write there); at the end
+the file is fsynced and renamed to FILE.csv in one step (os.replace), so FILE.csv is never
+half-written.
 
 `finger-rl replay --log FILE.csv --out replay.html [--cycle N]` turns one 1 s cycle of the log
 into the rollout dict finger_rl.replay.replay_html draws (the existing meshcat replay), the

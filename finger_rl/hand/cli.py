@@ -6,7 +6,8 @@ finger_rl/cli.py calls extend(subparsers) once; each hooked subcommand gets a `-
     finger-rl urdf --hand [--scale S] [--finger-scale DIGIT=S ...] --out DIR
     finger-rl evaluate --hand --controller computed-torque|learned|PATH [--scale ...] [--selector ...]
                        [--finger-selector DIGIT=SELECTOR ...]
-    finger-rl replay --hand --controller computed-torque | --pretrained | PATH  [--finger-selector ...] --out hand.html
+    finger-rl replay --hand --controller computed-torque | --pretrained | PATH  [--finger-selector ...]
+                     --out hand.html
 
 A selector is anything the finger takes (a name, w_s,w_l, a stream such as ramp or
 swing:linear->M5050@0.25, a CSV path); --selector applies to every digit not given its own by

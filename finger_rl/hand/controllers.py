@@ -1,6 +1,7 @@
 """The hand's model-based reference: computed torque (RNEA over the whole tree) plus PD.
 
-    tau = RNEA(theta, theta_dot, a_ref),  a_ref = theta_ddot_ref + Kd (theta_dot_ref - theta_dot) + Kp (theta_ref - theta)
+    tau = RNEA(theta, theta_dot, a_ref),
+    a_ref = theta_ddot_ref + Kd (theta_dot_ref - theta_dot) + Kp (theta_ref - theta)
 
 with the single finger's gains (omega_n = 150 rad/s, critically damped) and its saturation
 (finger_rl.controllers): within each digit, tau(alpha) = bias + alpha D a_ref with the largest

@@ -12,14 +12,15 @@ the edge closeness tanh(gap / 5 mrad) resolve the first and last milliseconds, w
 demonstrator's action changes within a step and the long fingers sit on their range edges;
 standardized time alone moves by 0.003 standard deviations per step there. Each output is in
 units of its (digit, joint)'s label spread times s^5 (the scaling law: torques grow as s^4 to
-s^5), so the light distal joints and the small hands weigh as much in the loss as the rest. Both are trained by behaviour
-cloning on the hand's computed-torque controller, with DART noise (Laskey et al., "DART: Noise
-Injection for Robust Imitation Learning", CoRL 2017): the demonstrator's action plus noise is
-executed, the clean action at the state reached is the label. The first steps (every long
-finger starts on its range's lower edge) and the last 100 (its paths end on the upper edges)
-count more. Every `check_every` updates both nets are checked by noiseless episodes at the
-goal's 8 hand scales x 2 selectors in one batched run, and the best is kept. The training
-(training.py) is seeded and runs on one CPU thread; same seed, same weights.
+s^5), so the light distal joints and the small hands weigh as much in the loss as the rest. Both
+are trained by behaviour cloning on the hand's computed-torque controller, with DART noise
+(Laskey et al., "DART: Noise Injection for Robust Imitation Learning", CoRL 2017): the
+demonstrator's action plus noise is executed, the clean action at the state reached is the
+label. The first steps (every long finger starts on its range's lower edge) and the last 100
+(its paths end on the upper edges) count more. Every `check_every` updates both nets are checked
+by noiseless episodes at the goal's 8 hand scales x 2 selectors in one batched run, and the best
+is kept. The training (training.py) is seeded and runs on one CPU thread; same seed, same
+weights.
 """
 
 from __future__ import annotations

@@ -10,15 +10,16 @@ abduction and flexion at the CMC joint, flexion at MCP and IP. Its joints follow
 
     theta_thumb(t) = THUMB_PATH_END * u(t),   u(t) = w_s sin(pi t / 2) + w_l t,  t in [0, 1] s,
 
-the long fingers' own time profile and selector blend, so one selector means the same timing
-for every digit. A selector stream (finger_rl.trajectory) blends the thumb as it blends a long
+the long fingers' own time profile and selector blend, so one selector means the same timing for
+every digit. A selector stream (finger_rl.trajectory) blends the thumb as it blends a long
 finger: u(t) = w_s(t) sin(pi t / 2) + w_l(t) t with the weights in force at t (linear between
 the steps), u' and u'' including the weights' change (w_s' sin(pi t / 2) + w_l' t + ...), so a
 digit's stream means the same thing on every digit. Computed as the long fingers' theta2 /
-(pi/2) from trajectory.desired_joints, not re-derived here. THUMB_PATH_END = (25, 25, 35, 55) deg (CMC flexion, CMC abduction, MCP, IP)
-lies inside the thumb's ranges (anthropometry.THUMB_LOWER/UPPER: -20..33, -10..32, -10..50,
--20..80 deg) by 7-25 deg at the end and 10-20 deg at the start, so unlike the long fingers the
-thumb's path never touches a range edge. Where its tip ends is in the README (measured).
+(pi/2) from trajectory.desired_joints, not re-derived here. THUMB_PATH_END = (25, 25, 35, 55)
+deg (CMC flexion, CMC abduction, MCP, IP) lies inside the thumb's ranges
+(anthropometry.THUMB_LOWER/UPPER: -20..33, -10..32, -10..50, -20..80 deg) by 7-25 deg at the end
+and 10-20 deg at the start, so unlike the long fingers the thumb's path never touches a range
+edge. Where its tip ends is in the README (measured).
 
 The reward is the paper's per fingertip (SPEC §5, finger_rl.env's functions): in range
 5 exp(ln(0.001)/0.2 |e|) - 5 with e the digit's 3-D fingertip error (m); a digit with a joint

@@ -67,7 +67,8 @@ class HandBCConfig:
     start_repeats: int = 8  # weight of each start sample, in the main and the extra episodes
     end_repeats: int = 6  # weight of the last END_STEPS steps, where the long fingers near their upper edges
     check_every: int = 1000
-    dagger_rounds: int = 0  # extra rounds of demo_hands // 2 episodes driven by the clone (DAgger), labelled by the demonstrator
+    # extra rounds of demo_hands // 2 episodes driven by the clone (DAgger), labelled by the demonstrator
+    dagger_rounds: int = 0
     dagger_updates: int = 4000  # cloning updates after each DAgger round
     select: bool = True  # keep the best check (False: the last one, for comparison)
     ema: float = (

@@ -95,7 +95,8 @@ def read_file(path) -> dict:
 
 
 def checked_format(data, path) -> dict:
-    """The contents of a loaded file if they are a finger_rl checkpoint or policy, else a one-line CheckpointError."""
+    """The contents of a loaded file if they are a finger_rl checkpoint or policy, else a one-line
+    CheckpointError."""
     formats = (CHECKPOINT_FORMAT, POLICY_FORMAT) + OLD_CHECKPOINT_FORMATS + OLD_POLICY_FORMATS
     if not isinstance(data, dict) or data.get("format") not in formats:
         raise CheckpointError(f"{path} is not a finger_rl checkpoint or policy file")
