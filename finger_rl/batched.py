@@ -1,7 +1,7 @@
 """N fingers stepped together: the batched counterpart of dynamics.FingerDynamics.
 
 Threads. abaInParallel's OpenMP threads only pay when cores are free: on this 2-core machine,
-shared with other jobs, 2 threads were 3-14x slower than 1 at N >= 16 (issue 16; bench_env.py
+shared with other jobs, 2 threads were 3-14x slower than 1 at N >= 16 (bench_env.py
 prints the comparison: up to 100x when another job holds a core, as OpenMP's threads wait on
 each other). So by default (threads=None) a batch of N >= MIN_PARALLEL_N fingers on a machine
 with more than two cores times abaInParallel once at 1 thread and at up to 4 threads that leave

@@ -121,7 +121,7 @@ def cmd_evaluate(args):
     if args.pretrained == (args.source is not None):
         raise ConfigError("give exactly one of RUN_DIR|CHECKPOINT or --pretrained")
     source = "pretrained" if args.pretrained else args.source
-    if args.robustness:  # the generalist issue's table (finger_rl/robustness.py)
+    if args.robustness:  # the robustness table (finger_rl/robustness.py)
         from finger_rl import robustness
 
         print(robustness.run_cli(source, args.json))

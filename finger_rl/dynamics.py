@@ -36,7 +36,7 @@ from finger_rl.integrators import (
     PAPER_DT,
     IntegratorError,
     parse_integrator,
-)  # noqa: F401 (this module's API as before)
+)  # noqa: F401 (re-exported: part of this module's API)
 from finger_rl.variations import VariationError
 
 # abaInParallel runs ABA in the WORLD convention; the single step uses it too, so both agree to the bit.
@@ -396,7 +396,7 @@ def _factors(values, what):
 
 
 def __getattr__(name):
-    # the batched dynamics live in their own module; importable from here as before
+    # the batched dynamics live in their own module; importable from here too
     if name == "BatchedDynamics":
         from finger_rl.batched import BatchedDynamics
 

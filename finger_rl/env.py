@@ -131,7 +131,7 @@ replace the constructor's from then on.
 ## Where the parts are
 The reward (SPEC §5) and the range rule are functions in finger_rl.reward that work on a scalar
 or on a batch, so the single env, the batched env, evaluation and tests all use the same ones;
-they are importable from here as before. The observation space, the start state and the checks
+they are importable from here too. The observation space, the start state and the checks
 of what both envs are given are in finger_rl.env_checks (also importable from here); the target
 schedule (waypoint_targets) is in finger_rl.trajectory.
 """
@@ -173,7 +173,7 @@ from finger_rl.reward import (
     reward_1,
     tracking_reward,
 )
-from finger_rl.trajectory import waypoint_targets  # noqa: F401 (importable from here as before)
+from finger_rl.trajectory import waypoint_targets  # noqa: F401 (importable from here too)
 
 RESET_OPTIONS = ("selector", "init_noise") + va.OPTIONS
 _STEPS, _DT = tr.EPISODE_STEPS, tr.CONTROL_DT
@@ -449,7 +449,7 @@ def _step_info(time_s, vectors, error_norm, failure, excess_norm, reward) -> dic
 
 
 def __getattr__(name):
-    # the batched env lives in its own module; registered and imported from here as before
+    # the batched env lives in its own module; registered and importable from here too
     if name == "FingerTrajectoryVectorEnv":
         from finger_rl.vector_env import FingerTrajectoryVectorEnv
 

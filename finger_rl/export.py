@@ -28,7 +28,7 @@ TOLERANCE_NM. The file is then written atomically. Where it came from (source, c
 is stored in the file: TorchScript's extra file META_FILE, ONNX's metadata_props.
 
 How each format is written and loaded back (TorchScript traced and frozen, ONNX through either
-torch.onnx exporter) is in finger_rl.export_formats; its names are importable from here as before.
+torch.onnx exporter) is in finger_rl.export_formats; its names are importable from here too.
 """
 
 from __future__ import annotations
@@ -58,7 +58,7 @@ from finger_rl.export_formats import (
     require,
     torchscript_bytes,
     torchscript_runner,
-)  # noqa: F401 (as before)
+)  # noqa: F401 (re-exported: importable from here too)
 from finger_rl.io import atomic_write_bytes, first_line
 
 FORMATS = ("torchscript", "onnx")

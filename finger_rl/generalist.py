@@ -55,7 +55,7 @@ from finger_rl.generalist_step import (
     act,
     base_action,
     disturbance_update,
-    network_input,  # noqa: F401 (as before)
+    network_input,  # noqa: F401 (re-exported: importable from here too)
     reference_features,
 )
 from finger_rl.io import atomic_torch_save, first_line

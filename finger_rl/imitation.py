@@ -2,7 +2,7 @@
 
     finger-rl-generalist --seed 0 --out finger_rl/pretrained/generalist.pt   (python -m finger_rl.imitation)
 
-1. Draw fingers and selectors from issue 15's distribution (draw_case): constant blends over the
+1. Draw fingers and selectors from the generalist's distribution (draw_case): constant blends over the
    whole simplex, random streams (ramps, swings, steps, piecewise-linear), scales 0.9-1.25, mass
    and inertia factors 0.75-1.25 per phalanx, damping and stiffness from 0 to the physiological
    presets, sensor noise up to 1.5 mrad (0.03 rad/s), observation delay 0 or 1 step.

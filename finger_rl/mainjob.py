@@ -4,7 +4,7 @@
     finger-rl train --config generalist --seed 0 --out runs/gen   # the generalist's training alone
 
 The main job writes the paper preset's URDFs at the four paper scales, rolls out the
-computed-torque reference, then (unless --minutes 0) trains the generalist of issue 15
+computed-torque reference, then (unless --minutes 0) trains the generalist
 (finger_rl.imitation: behaviour cloning of the robust demonstrator, DART, DAgger) into
 OUT/generalist/best.pt, evaluates it and writes OUT/generalist/report.md and results.json:
 the paper's metrics (finger_rl.evaluate), the robustness table (finger_rl.robustness, also as

@@ -11,7 +11,7 @@ there is one, else to its latest checkpoint. Files load without executing code (
 The call is deterministic: no noise (a generalist keeps the state described below).
 
 The shipped policies are finger_rl/pretrained/NAME.pt. "pretrained" is an alias (ALIASES) of
-"generalist", issue 15's one controller for every blend, stream, finger size and a finger not
+"generalist", one controller for every blend, stream, finger size and a finger not
 quite Table 1 (finger_rl/generalist.py; `finger-rl main`, i.e. `make run`, trains it again:
 finger_rl/mainjob.py). "specialist" is `finger-rl train --seed 1` of the fast config at scale 1,
 kept by name for the paper's tables. A generalist takes one observation per call and keeps its

@@ -1,8 +1,8 @@
 """Many fingers that are not quite Table 1, stepped together: the generalist's simulator.
 
 Each finger of a batch has its own selector stream, scale, per-phalanx mass and inertia factors,
-joint damping and stiffness, sensor noise and observation delay, the options of issue 15 that
-the Gymnasium env is gaining (lane D). pin.abaInParallel serves one model for a whole batch, so
+joint damping and stiffness, sensor noise and observation delay, the options that the
+Gymnasium env takes too (finger_rl.variations). pin.abaInParallel serves one model for a whole batch, so
 per-finger masses cannot go through it; the planar 3R chain is instead written in closed form
 (finger_rl.lagrange's equations, vectorised over the batch), which tests hold against Pinocchio
 with a patched model and against FingerTrajectoryEnv. It integrates as the env does (RK4, two
@@ -34,7 +34,7 @@ PHYSIOLOGICAL = fg.PASSIVE_PRESETS["physiological"]
 
 @dataclass
 class Case:
-    """One finger and one episode: the options of issue 15 item 2, as fixed values."""
+    """One finger and one episode: the generalist's finger and sensor options, as fixed values."""
 
     selector: object = "sinusoidal"
     scale: float = 1.0

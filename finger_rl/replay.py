@@ -46,7 +46,7 @@ from finger_rl import trajectory as tr
 from finger_rl.errors import FingerRLError
 from finger_rl.evaluate import selector_label
 from finger_rl.io import atomic_write_text, check_writable_dir
-from finger_rl.meshcat_server import MeshcatServerError, meshcat_server, server_command  # noqa: F401  (their former home)
+from finger_rl.meshcat_server import MeshcatServerError, meshcat_server, server_command  # noqa: F401  (re-exported: importable from here too)
 
 FRAMES = 100  # animation key frames over the 1 s episode, one every 10 ms (plus the start pose)
 

@@ -1,4 +1,4 @@
-"""The robustness table (issue 15 item 4): scales x blends x streams x mismatch x damping x noise x delay.
+"""The robustness table: scales x blends x streams x mismatch x damping x noise x delay.
 
     rows = robustness_table(policy)          # every case, for the policy and the model-based reference
     print(format_table(rows))                # or to_json(rows), strict JSON (null for NaN)
@@ -7,11 +7,11 @@ One factor at a time around the nominal finger, combined rows, and held-out case
 never drew: scales between the sweep's, blends and streams not in its families, and mismatch
 factors drawn afresh from a fixed seed. Each row gives completed or the failure step, the mean
 +- std waypoint error (mm, the 25 waypoints, SPEC §8) and the final-point error (mm), for the
-policy and for today's computed-torque reference with the nominal Table 1 model
+policy and for the computed-torque reference with the nominal Table 1 model
 (finger_rl.controllers.ComputedTorqueController, which knows the finger's size, not its masses).
 All cases run side by side (finger_rl.randomised), so the whole table takes seconds.
 
-Goals (issue 15): nominal finger, any scale 0.9-1.25, blend or stream: mean <= 0.5 mm and final
+Goals: nominal finger, any scale 0.9-1.25, blend or stream: mean <= 0.5 mm and final
 <= 1.0 mm; mass mismatch within +-20 %, physiological damping, 1 mrad noise, 1-step delay: both
 <= 1.0 mm; the paper's own rows no worse than the paper (SPEC §8, finger_rl.evaluate).
 

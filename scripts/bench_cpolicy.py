@@ -11,7 +11,7 @@ Each backend gets the same one observation and returns the (3,) torque in N m:
     one thread, the `--format onnx` export.
 Figures: median over R repeats of N calls after a warm-up, the backends taking turns within
 each repeat, with the ratio C / ONNX Runtime
-(goal: <= 2, issue 17), and the CPU steal seen in /proc/stat during the runs. --rollouts
+(goal: <= 2), and the CPU steal seen in /proc/stat during the runs. --rollouts
 also runs the closed loop (finger_rl.evaluate.rollout, scale 1) on the arrays the C holds,
 float32 and int8, and prints their waypoint errors beside each other.
 """

@@ -3,7 +3,7 @@ and each integrator's fingertip deviation from `paper` over a 1 s episode.
 
 Usage: python scripts/bench_dynamics.py [--quick]
 
-Targets (issue 2, this 2-core machine, the default integrator): >= 5,000 control steps/s single,
+Targets (this 2-core machine, the default integrator): >= 5,000 control steps/s single,
 >= 50,000 env-steps/s batched at N = 1024, within 1 um of `paper`. Section 1 also prints, timed
 in the same run (best of interleaved rounds), the default integrator's step (in C++ where
 finger_rl.native_step is built) against the Python lean step and the generic numpy step it

@@ -3,14 +3,14 @@
 Usage: python scripts/bench_env.py [--quick] [--batched N [N ...]] [--split]
 
 1) Single env (FingerTrajectoryEnv.step, reward, observation and info included), against
-   - the previous implementation: a frozen copy of the step before issue 16 (PreviousEnv below,
+   - the previous implementation: a frozen copy of an earlier step (PreviousEnv below,
      numpy arithmetic, a closure per step), checked to give the same numbers;
    - the same env on the Python step (FingerDynamics.use_native(False)), and that step's floor,
      the 8 pin.aba calls of an RK4-2 step from Python; the default steps in C++ around the same
      compiled ABA where finger_rl.native_step is built (the first line says which);
    - MuJoCo's RK4 with 2 substeps on the same URDF (scripts/mujoco_finger.py; skipped with a
      note without MuJoCo: pip install -e ".[bench]").
-   Goals (issue 16): >= 4x the previous step and >= 0.5x MuJoCo.
+   Goals: >= 4x the previous step and >= 0.5x MuJoCo.
    Then the same step with each option on (streams, finger variations, noisy and delayed
    sensors, observe_scale, the learnable variant): options off must cost nothing.
 2) Batched env (FingerTrajectoryVectorEnv.step) at N = 1 ... 1024: env-steps/s with 1 thread,
@@ -53,7 +53,7 @@ WORLD = pin.Convention.WORLD
 
 
 class PreviousEnv(FingerTrajectoryEnv):
-    """The step as it was before issue 16 (commit 0d242a6), frozen here as the reference."""
+    """An earlier step (numpy arithmetic, a closure per step), frozen here as the reference."""
 
     def _previous_dynamics_step(self, q, v, tau):
         dyn = self.dynamics
@@ -69,7 +69,7 @@ class PreviousEnv(FingerTrajectoryEnv):
         def accel(qq, vv):
             return unit_aba(qq, vv, drive)
 
-        # then as now: RK4 on numpy arrays through closures
+        # RK4 on numpy arrays through closures
         q, vs = integrators.rk4(accel, q, vs, h, dyn._substeps)
         return q, vs / k.sqrt_s
 

@@ -1,4 +1,4 @@
-"""Benchmark of batched policy inference (issue 16): evaluations, the robustness table and the
+"""Benchmark of batched policy inference: evaluations, the robustness table and the
 clone checks, every episode as a finger of one env with one policy call per step, against the
 same episodes one by one (the same code with one finger), in the same run.
 

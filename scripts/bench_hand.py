@@ -2,7 +2,7 @@
 
     PYTHONPATH=. python scripts/bench_hand.py [--steps 3000] [--repeats 5]
 
-Goal (issue 18): a hand env step (16 joints, one ABA over the tree per RK stage) at most 3x a
+Goal: a hand env step (16 joints, one ABA over the tree per RK stage) at most 3x a
 single finger env step. Both are stepped with zero torque after set_state to a mid-range pose,
 so no episode ends; each figure is the best of --repeats runs (the machine is shared), in us.
 Also: N hands through HandTrajectoryVectorEnv against N fingers through the finger's vector env.

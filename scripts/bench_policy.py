@@ -12,7 +12,7 @@ observation and returns the (1, 3) joint torque in N m:
   - ONNX: the `--format onnx` file in onnxruntime, intra_op_num_threads = inter_op_num_threads = 1,
     through session.run() and through an IOBinding whose buffers are bound once per call site.
 torch runs with torch.set_num_threads(1). Each figure is the median over R repeats of N calls
-after a warm-up; target (issue 6): <= 20 us per action.
+after a warm-up; target: <= 20 us per action.
 """
 
 from __future__ import annotations

@@ -10,7 +10,7 @@ child process on a free port, and sends it LibEMG OnlineEMGRegressor datagrams
 every 4 s. The figures come from the serve's own summary (FILE.summary.json): periods between
 step starts (time.perf_counter_ns), deadlines missed (a step's work ending after the next step's
 deadline), and arrival -> torque (the kernel's SO_TIMESTAMPNS receive stamp to time.time_ns()
-after the torque is computed). Each is printed beside its goal (issue 17) as a ratio, with the
+after the torque is computed). Each is printed beside its goal as a ratio, with the
 CPU steal, busy share and load average seen in /proc/stat and /proc/loadavg during the run: the
 machine may be shared, and every figure depends on it.
 """

@@ -54,7 +54,7 @@ def _plain_soft_update(pairs, tau):
 
 @contextlib.contextmanager
 def previous_update():
-    """The update as it was before the savings: nothing frozen, per-parameter soft updates."""
+    """The update without the savings: nothing frozen, per-parameter soft updates."""
     saved = [(base, "frozen", base.frozen)] + [
         (sys.modules[m], "soft_update", sys.modules[m].soft_update) for m in AGENT_MODULES
     ]

@@ -1,4 +1,4 @@
-"""The other learned option of issue 18: the single finger's shipped policy on each long finger.
+"""The other learned option for the hand: the single finger's shipped policy on each long finger.
 
     PYTHONPATH=. python scripts/hand_per_finger.py
 

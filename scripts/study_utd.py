@@ -5,7 +5,7 @@ its learning result.
     python scripts/study_utd.py --grid 1:256 8:256 --rl-seeds 1 --max-minutes 4
 
 A setting K:B is env_steps_per_update = K (one update per K transitions, UTD 1/K) with
-batch_size = B; 1:256 is today's `fast`, the reference.
+batch_size = B; 1:256 is the `fast` config's, the reference.
 
 Speed: every setting's RL loop step (policy, OU noise, env step, buffer insert, its share of
 updates with the BC term) on one trainer each, restored from the same post-pretraining

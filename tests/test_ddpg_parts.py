@@ -21,13 +21,12 @@ def _linear_sizes(module):
 
 
 def test_actor_architecture_and_init():
-    torch.manual_seed(0)  # the draw no longer depends on the tests that ran before in this process
+    torch.manual_seed(0)  # the draw does not depend on the tests that ran before in this process
     actor = Actor()
     assert _linear_sizes(actor.selector_branch) == [(2, 8), (8, 4), (4, 4)]
     assert _linear_sizes(actor.trunk) == [(10, 256), (256, 256), (256, 128), (128, 32), (32, 3)]
-    for (
-        p
-    ) in actor.parameters():  # uniform within the range as float32 holds it (0.05 rounds up to 0.0500000007)
+    # uniform within the range as float32 holds it (0.05 rounds up to 0.0500000007)
+    for p in actor.parameters():
         assert p.abs().max().item() <= np.float32(INIT_RANGE)
     out = actor(torch.randn(7, 8) * 10)
     assert out.shape == (7, 3) and out.abs().max().item() <= 1.0

@@ -447,7 +447,7 @@ def test_batched_fingers_with_their_own_masses_equal_single_fingers(rng):
 @pytest.mark.parametrize("integrator", ["rk4-2", "rk4-3"])
 @pytest.mark.parametrize("passive", [False, True])
 def test_lean_step_equals_the_generic_numpy_step(integrator, passive, rng):
-    """The plain-float step (issue 16) against _control_step on arrays: the same numbers."""
+    """The plain-float step against _control_step on arrays: the same numbers."""
     kwargs = dict(damping="physiological", stiffness="physiological") if passive else {}
     for s in (0.5, 1.0, 1.37):
         dyn = dy.FingerDynamics(

@@ -1,6 +1,6 @@
-"""Gymnasium conventions (issue 19): step after termination, init_noise in range, rendering and
+"""Gymnasium conventions: step after termination, init_noise in range, rendering and
 RecordVideo, the registered spec, finite observation bounds, num_envs, the env checker without
-warnings, and the learnable variant. Each test failed before its fix."""
+warnings, and the learnable variant."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The generalist (issue 15 items 3-4): its simulator against Pinocchio and the env, the
+"""The generalist: its simulator against Pinocchio and the env, the
 demonstrator, the policy's inputs and interface, the robustness table, a tiny training run."""
 
 import json
@@ -112,7 +112,8 @@ def test_batched_nominal_reference_is_todays_controller():
 
 
 def test_demonstrator_launch_survives_a_heavier_distal_with_the_nominal_model():
-    """The issue's step-1 failure: today's controller leaves the range at once, the warped launch does not."""
+    """The step-1 failure: the computed-torque controller leaves the range at once, the warped
+    launch does not."""
     cases = [rd.Case("sinusoidal", mass=(1, 1, 1.2), inertia=(1, 1, 1.2))] * 2
     ep = rd.Episodes(cases)
     ctl = [nominal_reference(), Demonstrator("nominal")]

@@ -1,4 +1,4 @@
-"""Batched policy inference (issue 16): many episodes as the fingers of one env, one policy call
+"""Batched policy inference: many episodes as the fingers of one env, one policy call
 per step, give what the same episodes give one by one."""
 
 import numpy as np

@@ -17,7 +17,7 @@ def test_updates_fall_on_every_kth_transition(k, n, ups):
     owed = [updates_due(steps, n, c) for steps in range(n, 40 * k * n + 1, n)]
     assert sum(owed) == (40 * k * n // k) * ups  # the total over a run: updates_per_step per K transitions
     if k == 1:
-        assert set(owed) == {n * ups}  # today's loop, unchanged
+        assert set(owed) == {n * ups}  # K = 1: the plain loop, n x ups at every step
     if n == 1:
         assert [i for i, u in enumerate(owed, 1) if u] == list(range(k, 40 * k + 1, k))
 

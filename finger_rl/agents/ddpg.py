@@ -9,7 +9,7 @@ from __future__ import annotations
 import torch
 
 from finger_rl.agents.base import Agent, _tensors, soft_update
-from finger_rl.agents.buffer import ReplayBuffer  # noqa: F401  (their old import path)
+from finger_rl.agents.buffer import ReplayBuffer  # noqa: F401  (re-exported: importable from here too)
 from finger_rl.agents.networks import INIT_RANGE, Actor, Critic  # noqa: F401
 from finger_rl.agents.noise import OUNoise  # noqa: F401
 

@@ -22,7 +22,7 @@ from pathlib import Path
 # light imports only at module level: the CLI builds its parser from add_arguments below
 
 WEIGHTS = ("float32", "int8")
-TOLERANCE_NM = 1e-5  # float32 C against torch (issue 17)
+TOLERANCE_NM = 1e-5  # float32 C against torch
 CHECK_OBSERVATIONS = 1000
 INT8_BOUND_LABEL = "int8 error bound"
 

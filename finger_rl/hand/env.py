@@ -139,7 +139,7 @@ class HandTrajectoryEnv(gym.Env):
     w(j) of that instant; between steps the weights are linear and the desired velocities and
     accelerations include their change. Observation entries 1-10 after k steps hold each
     digit's w(k + 1), the weights of the step about to be taken (w(1000) after the last), so
-    a constant selector reads as before. A stream is a (1000, 2) array (row k-1 = w(k)), a
+    a constant selector reads its own weights throughout. A stream is a (1000, 2) array (row k-1 = w(k)), a
     named stream of finger_rl.trajectory.STREAMS ("ramp", "swing", "step", e.g.
     "swing:linear->M5050@0.25") or a CSV path (1000 rows "w_s,w_l"). Negative or non-finite
     weights, pairs not summing to 1 (within 1e-6) and streams of another shape raise

@@ -58,7 +58,7 @@ def selector_table(selector):
     {digit: selector} (digits not named: sinusoidal), five (w_s, w_l) pairs or a (5, 1000, 2)
     array (a stream per digit).
 
-    All constant: a (5, 2) array, as before streams existed. Any stream: a list of five arrays,
+    All constant: a (5, 2) array. Any stream: a list of five arrays,
     each (2,) or (1000, 2) as trajectory.selector_weights gives them (the finger vector env's
     `selectors` convention); selector_streams turns either into per-step weights."""
     if isinstance(selector, dict):
