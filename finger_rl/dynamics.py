@@ -29,14 +29,14 @@ import pinocchio as pin
 from finger_rl import finger as fg
 from finger_rl import native_step, urdf
 from finger_rl.errors import FingerRLError
-from finger_rl.integrators import (
+from finger_rl.integrators import (  # those marked noqa: F401 are re-exported (importable from here too)
     CONTROL_DT,
     DEFAULT_INTEGRATOR,
     METHODS,
-    PAPER_DT,
-    IntegratorError,
+    PAPER_DT,  # noqa: F401
+    IntegratorError,  # noqa: F401
     parse_integrator,
-)  # noqa: F401 (re-exported: part of this module's API)
+)
 from finger_rl.variations import VariationError
 
 # abaInParallel runs ABA in the WORLD convention; the single step uses it too, so both agree to the bit.

@@ -148,10 +148,10 @@ from finger_rl import dynamics as dy
 from finger_rl import finger as fg
 from finger_rl import trajectory as tr
 from finger_rl import variations as va
-from finger_rl.env_checks import (
-    ANGLE_MARGIN,
+from finger_rl.env_checks import (  # those marked noqa: F401 are re-exported (importable from here too)
+    ANGLE_MARGIN,  # noqa: F401
     TORQUE_SCALE,
-    VELOCITY_BOUND,
+    VELOCITY_BOUND,  # noqa: F401
     action_floats,
     check_learnable,
     check_state,  # noqa: F401
@@ -162,16 +162,16 @@ from finger_rl.env_checks import (
     start_state,
 )
 from finger_rl.errors import FingerRLError
-from finger_rl.reward import (
-    FAIL_RATE,
-    FAILURE_REWARD_RANGE,
-    TRACK_RATE,
-    WORST_TRACKING_REWARD,
+from finger_rl.reward import (  # those marked noqa: F401 are re-exported (importable from here too)
+    FAIL_RATE,  # noqa: F401
+    FAILURE_REWARD_RANGE,  # noqa: F401
+    TRACK_RATE,  # noqa: F401
+    WORST_TRACKING_REWARD,  # noqa: F401
     failure_charge,  # noqa: F401
-    failure_reward,
-    range_excess,
+    failure_reward,  # noqa: F401
+    range_excess,  # noqa: F401
     reward_1,
-    tracking_reward,
+    tracking_reward,  # noqa: F401
 )
 from finger_rl.trajectory import waypoint_targets  # noqa: F401 (importable from here too)
 

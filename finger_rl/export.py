@@ -43,22 +43,22 @@ from torch import nn
 
 from finger_rl import finger as fg
 from finger_rl.errors import ExportError
-from finger_rl.export_formats import (
+from finger_rl.export_formats import (  # those marked noqa: F401 are re-exported (importable from here too)
     INPUT_NAME,
-    INSTALL_HINT,
-    META_FILE,
-    ONNX_OPSET,
+    INSTALL_HINT,  # noqa: F401
+    META_FILE,  # noqa: F401
+    ONNX_OPSET,  # noqa: F401
     OUTPUT_NAME,
-    load_exported,
+    load_exported,  # noqa: F401
     onnx_bytes,
     onnx_exporter,
     onnx_runner,
-    onnx_session,
-    read_metadata,
+    onnx_session,  # noqa: F401
+    read_metadata,  # noqa: F401
     require,
     torchscript_bytes,
     torchscript_runner,
-)  # noqa: F401 (re-exported: importable from here too)
+)
 from finger_rl.io import atomic_write_bytes, first_line
 
 FORMATS = ("torchscript", "onnx")

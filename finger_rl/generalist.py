@@ -48,15 +48,15 @@ from finger_rl import finger as fg
 from finger_rl import trajectory as tr
 from finger_rl.demonstrator import ACTION_SCALE, LAUNCH_S, UPPER_MARGIN_RAD
 from finger_rl.errors import ActionError, CheckpointError
-from finger_rl.generalist_step import (
-    DISTURBANCE_GAIN,
+from finger_rl.generalist_step import (  # those marked noqa: F401 are re-exported (importable from here too)
+    DISTURBANCE_GAIN,  # noqa: F401
     _Finger,
     _Memory,
-    act,
-    base_action,
-    disturbance_update,
+    act,  # noqa: F401
+    base_action,  # noqa: F401
+    disturbance_update,  # noqa: F401
     network_input,  # noqa: F401 (re-exported: importable from here too)
-    reference_features,
+    reference_features,  # noqa: F401
 )
 from finger_rl.io import atomic_torch_save, first_line
 

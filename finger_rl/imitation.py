@@ -38,7 +38,7 @@ from finger_rl import randomised as rd
 from finger_rl import trajectory as tr
 from finger_rl.demonstrator import ACTION_SCALE, LAUNCH_S, MODELS, UPPER_MARGIN_RAD, Demonstrator
 from finger_rl.errors import ConfigError, FingerRLError
-from finger_rl.generalist import BASES, INPUTS, INPUTS_V1, Actor, BatchedStudent, act, save
+from finger_rl.generalist import BASES, INPUTS, INPUTS_V1, Actor, BatchedStudent, save
 
 PHYS = rd.PHYSIOLOGICAL
 START_STEPS, START_REPEAT, END_STEPS, END_REPEAT = 30, 20, 150, 4

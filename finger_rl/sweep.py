@@ -45,7 +45,6 @@ sweep.csv, summary.md and the plots, and the CLI (cli_args.py) parses --seeds, -
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import os
 import signal
@@ -58,10 +57,10 @@ from pathlib import Path
 from finger_rl import sweep_report
 from finger_rl.errors import CheckpointError, FingerRLError
 from finger_rl.io import atomic_write_text, check_writable_dir
-from finger_rl.sweep_spec import (
+from finger_rl.sweep_spec import (  # those marked noqa: F401 are re-exported (importable from here too)
     ERROR_FILE,
-    SPEC_FILE,
-    TRIALS,
+    SPEC_FILE,  # noqa: F401
+    TRIALS,  # noqa: F401
     SweepError,
     SweepSpec,
     Trial,

@@ -87,9 +87,10 @@ def updates_per_s(old_agent, new_agent, batches, blocks=5):
 
 
 def measure(config, updates):
-    import finger_rl.agents.ddpg  # noqa: E401,F401  (modules the switch patches)
+    # the modules the switch patches
+    import finger_rl.agents.ddpg  # noqa: F401
     import finger_rl.agents.sac
-    import finger_rl.agents.td3
+    import finger_rl.agents.td3  # noqa: F401
 
     with tempfile.TemporaryDirectory() as tmp:
         config = config.replace(bc_updates=0, bc_episodes=0, critic_warmup=0)

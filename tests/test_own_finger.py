@@ -4,7 +4,6 @@ the progress bars are one per stage, each in its own unit. Tiny runs of configs/
 
 from pathlib import Path
 
-import numpy as np
 import pytest
 import tqdm
 from conftest import anthropometry_toml

@@ -9,7 +9,6 @@ checks its arrays by numpy only, and says so).
 from __future__ import annotations
 
 import ctypes
-import os
 import shutil
 import subprocess
 from pathlib import Path
