@@ -1,7 +1,7 @@
 """N fingers stepped together: the batched counterpart of dynamics.FingerDynamics.
 
 Threads. abaInParallel's OpenMP threads only pay when cores are free: on this 2-core machine,
-shared with other jobs, 2 threads were 3-14x slower than 1 at N >= 16 (issue 16; bench_env.py
+shared with other jobs, 2 threads were 3-14x slower than 1 at N >= 16 (bench_env.py
 prints the comparison: up to 100x when another job holds a core, as OpenMP's threads wait on
 each other). So by default (threads=None) a batch of N >= MIN_PARALLEL_N fingers on a machine
 with more than two cores times abaInParallel once at 1 thread and at up to 4 threads that leave
@@ -15,8 +15,9 @@ all N fingers) where it is built and the integrator is RK4, else numpy around ab
 (also when abaInParallel's threads are chosen: they beat one thread by PARALLEL_GAIN, and the C++
 step runs at about one thread's speed, 5.3 against 5.6 us a finger at N = 1024).
 
-backend="lagrange" evaluates the paper's own Euler-Lagrange equations (Eq. 1-4, lagrange.BatchedChain) in closed form over all fingers at once, with the parameters
-read from the same Pinocchio model: the env 2.5-3.7x faster at N = 1024 (bench_env.py --batched),
+backend="lagrange" evaluates the paper's own Euler-Lagrange equations (Eq. 1-4,
+lagrange.BatchedChain) in closed form over all fingers at once, with the parameters read from
+the same Pinocchio model: the env 2.5-3.7x faster at N = 1024 (bench_env.py --batched),
 slower below about 64 fingers (numpy's per-operation cost), agreeing with ABA to about 1e-15
 relative per call (so an episode's path differs from the "aba" one in the last digits, not bit
 for bit; tests/test_batched_lagrange.py). It needs the planar chain that urdf.py writes.
@@ -32,10 +33,18 @@ import pinocchio as pin
 
 from finger_rl import finger as fg
 from finger_rl import lagrange, native_step
+from finger_rl.dynamics import (
+    _WORLD,
+    DEFAULT_INTEGRATOR,
+    _control_step,
+    _factors,
+    _passive,
+    _Scaling,
+    load_model,
+    parse_integrator,
+    varied_inertia,
+)
 from finger_rl.errors import FingerRLError
-from finger_rl.dynamics import (_WORLD, DEFAULT_INTEGRATOR, _control_step, _factors, _passive, _Scaling, load_model,
-                                parse_integrator, varied_inertia)
-
 
 BACKENDS = ("aba", "lagrange")  # Pinocchio's ABA (the default), or the paper's Eq. 1-4 in closed form
 MIN_PARALLEL_N = 64
@@ -82,7 +91,9 @@ def forest_model(nominal, n: int):
     for f in range(n):
         parent = 0
         for j in range(1, nominal.njoints):
-            parent = forest.addJoint(parent, nominal.joints[j], nominal.jointPlacements[j], f"finger{f}_{nominal.names[j]}")
+            parent = forest.addJoint(
+                parent, nominal.joints[j], nominal.jointPlacements[j], f"finger{f}_{nominal.names[j]}"
+            )
             forest.appendBodyToJoint(parent, nominal.inertias[j], pin.SE3.Identity())
     return forest
 
@@ -102,9 +113,18 @@ class BatchedDynamics:
     form takes each finger's factors directly (module docstring).
     """
 
-    def __init__(self, n: int, finger: fg.Finger = fg.PAPER_FINGER, inertia: str | None = None,
-                 integrator: str = DEFAULT_INTEGRATOR, scales=None, damping=(0.0, 0.0, 0.0),
-                 stiffness=(0.0, 0.0, 0.0), threads: int | None = None, backend: str = "aba"):
+    def __init__(
+        self,
+        n: int,
+        finger: fg.Finger = fg.PAPER_FINGER,
+        inertia: str | None = None,
+        integrator: str = DEFAULT_INTEGRATOR,
+        scales=None,
+        damping=(0.0, 0.0, 0.0),
+        stiffness=(0.0, 0.0, 0.0),
+        threads: int | None = None,
+        backend: str = "aba",
+    ):
         self.n = int(n)
         self.finger = finger
         self.inertia = finger.resolve_inertia(inertia)
@@ -145,12 +165,18 @@ class BatchedDynamics:
 
     def _bodies(self, i):
         """Finger i's three unit bodies (pin.Inertia) with its mass and inertia factors."""
-        return [varied_inertia(self.model.inertias[j], fm, fi)
-                for j, (fm, fi) in enumerate(zip(self.mass_factors[i].tolist(), self.inertia_factors[i].tolist()), start=1)]
+        return [
+            varied_inertia(self.model.inertias[j], fm, fi)
+            for j, (fm, fi) in enumerate(
+                zip(self.mass_factors[i].tolist(), self.inertia_factors[i].tolist(), strict=True), start=1
+            )
+        ]
 
     def set_factors(self, i, mass_factors, inertia_factors):
         """Finger i's phalanx mass and inertia factors (three each)."""
-        self.set_finger(i, _factors(mass_factors, "mass_factors"), _factors(inertia_factors, "inertia_factors"))
+        self.set_finger(
+            i, _factors(mass_factors, "mass_factors"), _factors(inertia_factors, "inertia_factors")
+        )
 
     def set_finger(self, i, mass, inertia, damping=None, stiffness=None):
         """Finger i's factors (and passive joints), already validated arrays of 3 (a reset's
@@ -195,7 +221,10 @@ class BatchedDynamics:
         self._constants = np.hstack([k.sqrt_s, k.inv_s4, k.substep(self._substeps)])
         if self._native is not None:
             self._native.set_constants(self._constants, self._substeps, _REST)
-        self.lengths = np.array([p.length for p in self.finger.at_scale(1.0).scaled_phalanges])[None, :] * scales[:, None]
+        self.lengths = (
+            np.array([p.length for p in self.finger.at_scale(1.0).scaled_phalanges])[None, :]
+            * scales[:, None]
+        )
 
     def aba(self, q, v, tau):
         """Forward dynamics of every finger, (N, 3) arrays."""
@@ -208,10 +237,18 @@ class BatchedDynamics:
         if self._varied.any():
             out = np.empty((self.n, 3))
             for start, stop, forest, data in self._forests:
-                out[start:stop] = pin.aba(forest, data, q[start:stop].ravel(), v[start:stop].ravel(), tau[start:stop].ravel(),
-                                          _WORLD).reshape(-1, 3)
+                out[start:stop] = pin.aba(
+                    forest,
+                    data,
+                    q[start:stop].ravel(),
+                    v[start:stop].ravel(),
+                    tau[start:stop].ravel(),
+                    _WORLD,
+                ).reshape(-1, 3)
             return out
-        out = pin.abaInParallel(self.threads, self.pool, np.asfortranarray(q.T), np.asfortranarray(v.T), np.asfortranarray(tau.T))
+        out = pin.abaInParallel(
+            self.threads, self.pool, np.asfortranarray(q.T), np.asfortranarray(v.T), np.asfortranarray(tau.T)
+        )
         return out.T
 
     def gravity(self, q):
@@ -221,7 +258,9 @@ class BatchedDynamics:
         elif self._varied.any():
             out = np.empty((self.n, 3))
             for start, stop, forest, data in self._forests:
-                out[start:stop] = pin.computeGeneralizedGravity(forest, data, np.ascontiguousarray(q[start:stop]).ravel()).reshape(-1, 3)
+                out[start:stop] = pin.computeGeneralizedGravity(
+                    forest, data, np.ascontiguousarray(q[start:stop]).ravel()
+                ).reshape(-1, 3)
         else:
             zero = np.zeros((3, self.n), order="F")
             out = pin.rneaInParallel(self.threads, self.pool, np.asfortranarray(q.T), zero, zero).T
@@ -233,8 +272,17 @@ class BatchedDynamics:
             if self.damping.any() or self.stiffness.any():  # the passive torque as _control_step's
                 return self._native.step(q, v, tau, *self._k.passive(self.damping, self.stiffness))
             return self._native.step(q, v, tau)
-        return _control_step(self._unit_aba, self._method, self._substeps, self._k, self.damping, self.stiffness,
-                             np.asarray(q, float), np.asarray(v, float), np.asarray(tau, float))
+        return _control_step(
+            self._unit_aba,
+            self._method,
+            self._substeps,
+            self._k,
+            self.damping,
+            self.stiffness,
+            np.asarray(q, float),
+            np.asarray(v, float),
+            np.asarray(tau, float),
+        )
 
     def fingertip(self, q):
         return fg.fingertip(q, self.lengths)

@@ -6,17 +6,17 @@ Data and drawing are apart: `figure_data(rollouts)` turns rollouts into plain se
 figure units (mm, N mm, rad, rad/s, s) with the desired curve beside each achieved one, and
 `draw(figure)` only draws what it is handed. Tests check the series against the rollouts.
 
-| file                           | paper  | what                                                      |
-|--------------------------------|--------|-----------------------------------------------------------|
-| fig02_fingertip_paths.png      | Fig. 2 | fingertip path vs the 25 desired points, sinusoidal, linear |
-| fig03_joint_torques.png        | Fig. 3 | joint torques (N mm) vs inverse dynamics on the desired path |
-| fig04_joint_angles.png         | Fig. 4 | relative joint angles (rad) vs the desired angles         |
-| fig05_joint_velocities.png     | Fig. 5 | joint velocities (rad/s) vs the desired velocities        |
-| fig06_mixture_M2575.png        | Fig. 6 | mixture 25/75: path vs its own, the linear and sinusoidal points; angles |
-| fig07_mixture_M5050.png        | Fig. 7 | mixture 50/50, the same                                   |
-| fig08_mixture_M7525.png        | Fig. 8 | mixture 75/25, the same                                   |
-| fig09_fingertip_xy.png         | Fig. 9 | fingertip x and y (mm) over time vs desired               |
-| fig10_torque_j1_scales.png     | Fig. 10| joint-1 torque at scales 0.9, 1.1, 1.25 vs inverse dynamics |
+| file                       | paper   | what                                                              |
+|----------------------------|---------|-------------------------------------------------------------------|
+| fig02_fingertip_paths.png  | Fig. 2  | fingertip path vs the 25 desired points, sinusoidal, linear       |
+| fig03_joint_torques.png    | Fig. 3  | joint torques (N mm) vs inverse dynamics on the desired path      |
+| fig04_joint_angles.png     | Fig. 4  | relative joint angles (rad) vs the desired angles                 |
+| fig05_joint_velocities.png | Fig. 5  | joint velocities (rad/s) vs the desired velocities                |
+| fig06_mixture_M2575.png    | Fig. 6  | mixture 25/75: path vs its own, linear, sinusoidal points; angles |
+| fig07_mixture_M5050.png    | Fig. 7  | mixture 50/50, the same                                           |
+| fig08_mixture_M7525.png    | Fig. 8  | mixture 75/25, the same                                           |
+| fig09_fingertip_xy.png     | Fig. 9  | fingertip x and y (mm) over time vs desired                       |
+| fig10_torque_j1_scales.png | Fig. 10 | joint-1 torque at scales 0.9, 1.1, 1.25 vs inverse dynamics       |
 
 Figs. 2-9 are at scale 1. A desired path sets no torque by itself; the dashed "desired" torque
 is what an exact tracker of it needs, tau_d = RNEA(theta_d, theta_dot_d, theta_ddot_d) on the
@@ -90,7 +90,7 @@ def rollouts_for_figures(policy, scales=FIG10_SCALES, selectors=None) -> dict:
     pure = figure_selectors(policy) if selectors is None else tuple(selectors)
     keys = [(s, 1.0) for s in pure + MIXTURES] + [(s, float(k)) for k in scales for s in pure]
     keys = list(dict.fromkeys(keys))
-    return dict(zip(keys, ev.rollouts(policy, keys)))  # all at once, one policy call per step
+    return dict(zip(keys, ev.rollouts(policy, keys), strict=True))  # all at once, one policy call per step
 
 
 def _desired_torque_nmm(selector, scale, t):
@@ -100,7 +100,7 @@ def _desired_torque_nmm(selector, scale, t):
 
     dyn = dy.FingerDynamics(fg.paper_finger(scale))
     q, v, a = tr.desired_joints(selector, t)
-    return np.array([dyn.rnea(qi, vi, ai) for qi, vi, ai in zip(q, v, a)]) * NM_TO_NMM
+    return np.array([dyn.rnea(qi, vi, ai) for qi, vi, ai in zip(q, v, a, strict=True)]) * NM_TO_NMM
 
 
 def _time(ro):
@@ -134,18 +134,36 @@ def _joint_panels(ro, selector, which, unit, label):
     desired = tr.desired_joints(selector, td)[which]
     achieved = ro["q" if which == 0 else "v"]
     loc = "lower right" if which == 0 else "lower left"  # the angles rise; the velocities start high
-    return [Panel(f"{selector}: {JOINTS[j]}", "time (s)", f"{label} ({unit})",
-                  [Series("desired", td, desired[:, j], "desired"), Series("achieved", t, achieved[:, j], "achieved")], legend_loc=loc)
-            for j in range(3)]
+    return [
+        Panel(
+            f"{selector}: {JOINTS[j]}",
+            "time (s)",
+            f"{label} ({unit})",
+            [
+                Series("desired", td, desired[:, j], "desired"),
+                Series("achieved", t, achieved[:, j], "achieved"),
+            ],
+            legend_loc=loc,
+        )
+        for j in range(3)
+    ]
 
 
 def _torque_panels(ro, selector):
     t, td = _time(ro), _desired_t()
     desired = _desired_torque_nmm(selector, ro["scale"], td)
-    return [Panel(f"{selector}: {JOINTS[j]}", "time (s)", "torque (N mm)",
-                  [Series("inverse dynamics on the desired path", td, desired[:, j], "desired"),
-                   Series("achieved", t, ro["torque"][:, j] * NM_TO_NMM, "achieved")])
-            for j in range(3)]
+    return [
+        Panel(
+            f"{selector}: {JOINTS[j]}",
+            "time (s)",
+            "torque (N mm)",
+            [
+                Series("inverse dynamics on the desired path", td, desired[:, j], "desired"),
+                Series("achieved", t, ro["torque"][:, j] * NM_TO_NMM, "achieved"),
+            ],
+        )
+        for j in range(3)
+    ]
 
 
 def figure_data(rollouts, selectors=None) -> list:
@@ -159,22 +177,47 @@ def figure_data(rollouts, selectors=None) -> list:
     one = {s: rollouts[(s, 1.0)] for s in tuple(selectors) + MIXTURES if (s, 1.0) in rollouts}
     pure = [s for s in selectors if s in one]
     if pure:
-        figs.append(FigureData("fig02_fingertip_paths", "Fig. 2: fingertip paths against the desired points (scale 1)",
-                               [_path_panel(one[s], s, s) for s in pure]))
-        figs.append(FigureData("fig03_joint_torques", "Fig. 3: joint torques (scale 1)",
-                               [p for s in pure for p in _torque_panels(one[s], s)], columns=3))
-        figs.append(FigureData("fig04_joint_angles", "Fig. 4: relative joint angles (scale 1)",
-                               [p for s in pure for p in _joint_panels(one[s], s, 0, "rad", "angle")], columns=3))
-        figs.append(FigureData("fig05_joint_velocities", "Fig. 5: joint velocities (scale 1)",
-                               [p for s in pure for p in _joint_panels(one[s], s, 1, "rad/s", "velocity")], columns=3))
-    for number, mix in zip((6, 7, 8), MIXTURES):
+        figs.append(
+            FigureData(
+                "fig02_fingertip_paths",
+                "Fig. 2: fingertip paths against the desired points (scale 1)",
+                [_path_panel(one[s], s, s) for s in pure],
+            )
+        )
+        figs.append(
+            FigureData(
+                "fig03_joint_torques",
+                "Fig. 3: joint torques (scale 1)",
+                [p for s in pure for p in _torque_panels(one[s], s)],
+                columns=3,
+            )
+        )
+        figs.append(
+            FigureData(
+                "fig04_joint_angles",
+                "Fig. 4: relative joint angles (scale 1)",
+                [p for s in pure for p in _joint_panels(one[s], s, 0, "rad", "angle")],
+                columns=3,
+            )
+        )
+        figs.append(
+            FigureData(
+                "fig05_joint_velocities",
+                "Fig. 5: joint velocities (scale 1)",
+                [p for s in pure for p in _joint_panels(one[s], s, 1, "rad/s", "velocity")],
+                columns=3,
+            )
+        )
+    for number, mix in zip((6, 7, 8), MIXTURES, strict=True):
         if mix not in one:
             continue
         ro = one[mix]
         ws, wl = tr.selector_weights(mix)
         panels = [_path_panel(ro, mix, f"{mix} (w_s {ws:g}, w_l {wl:g}): fingertip", against=PAPER_SELECTORS)]
         panels += _joint_panels(ro, mix, 0, "rad", "angle")
-        figs.append(FigureData(f"fig{number:02d}_mixture_{mix}", f"Fig. {number}: mixture {mix} (scale 1)", panels))
+        figs.append(
+            FigureData(f"fig{number:02d}_mixture_{mix}", f"Fig. {number}: mixture {mix} (scale 1)", panels)
+        )
     if pure:
         panels = []
         for s in pure:
@@ -182,9 +225,18 @@ def figure_data(rollouts, selectors=None) -> list:
             desired = tr.desired_fingertip(s, td, ro["lengths"]) * M_TO_MM
             tip = ro["fingertip"] * M_TO_MM
             for axis, name in enumerate("xy"):
-                panels.append(Panel(f"{s}: fingertip {name}", "time (s)", f"{name} (mm)",
-                                    [Series("desired", td, desired[:, axis], "desired"), Series("achieved", _time(ro), tip[:, axis], "achieved")],
-                                    legend_loc="best" if name == "x" else "upper right"))
+                panels.append(
+                    Panel(
+                        f"{s}: fingertip {name}",
+                        "time (s)",
+                        f"{name} (mm)",
+                        [
+                            Series("desired", td, desired[:, axis], "desired"),
+                            Series("achieved", _time(ro), tip[:, axis], "achieved"),
+                        ],
+                        legend_loc="best" if name == "x" else "upper right",
+                    )
+                )
         figs.append(FigureData("fig09_fingertip_xy", "Fig. 9: fingertip x and y over time (scale 1)", panels))
     scales = sorted({k for (s, k) in rollouts if s in pure and k != 1.0})
     if scales:
@@ -195,11 +247,27 @@ def figure_data(rollouts, selectors=None) -> list:
                 if (s, k) not in rollouts:
                     continue
                 ro, td = rollouts[(s, k)], _desired_t()
-                series.append(Series(f"scale {k:g}, inverse dynamics", td, _desired_torque_nmm(s, k, td)[:, 0], "desired", f"{k:g}"))
-                series.append(Series(f"scale {k:g}", _time(ro), ro["torque"][:, 0] * NM_TO_NMM, "achieved", f"{k:g}"))
+                series.append(
+                    Series(
+                        f"scale {k:g}, inverse dynamics",
+                        td,
+                        _desired_torque_nmm(s, k, td)[:, 0],
+                        "desired",
+                        f"{k:g}",
+                    )
+                )
+                series.append(
+                    Series(f"scale {k:g}", _time(ro), ro["torque"][:, 0] * NM_TO_NMM, "achieved", f"{k:g}")
+                )
             if series:
                 panels.append(Panel(f"{s}: joint 1 (MCP)", "time (s)", "torque (N mm)", series))
-        figs.append(FigureData("fig10_torque_j1_scales", "Fig. 10: joint-1 torque at scales " + ", ".join(f"{k:g}" for k in scales), panels))
+        figs.append(
+            FigureData(
+                "fig10_torque_j1_scales",
+                "Fig. 10: joint-1 torque at scales " + ", ".join(f"{k:g}" for k in scales),
+                panels,
+            )
+        )
     return figs
 
 
@@ -220,7 +288,7 @@ def draw(figure: FigureData):
     fig = Figure(figsize=(4.6 * cols, 3.6 * rows), dpi=DPI, layout="constrained")
     fig.suptitle(figure.title)
     axes = fig.subplots(rows, cols, squeeze=False).ravel()
-    for ax, panel in zip(axes, figure.panels):
+    for ax, panel in zip(axes, figure.panels, strict=False):  # the grid's spare axes are hidden below
         colors = {}
         for s in panel.series:
             color = colors.setdefault(s.group or s.label, f"C{len(colors)}")

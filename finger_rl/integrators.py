@@ -26,7 +26,10 @@ def parse_integrator(name: str):
     method, _, n = str(name).partition("-")
     if method in ("rk4", "euler", "dopri5") and n.isdigit() and int(n) >= 1:
         return method, int(n)
-    raise IntegratorError(f"unknown integrator {name!r}; use 'paper', 'rk4-N', 'euler-N' or 'dopri5-N' (default {DEFAULT_INTEGRATOR})")
+    raise IntegratorError(
+        f"unknown integrator {name!r}; use 'paper', 'rk4-N', "
+        f"'euler-N' or 'dopri5-N' (default {DEFAULT_INTEGRATOR})"
+    )
 
 
 def rk4(accel, q, v, h, n):
@@ -52,7 +55,8 @@ def euler(accel, q, v, h, n):
 
 
 # Dormand-Prince 5(4) tableau; the 5th-order solution is propagated.
-_DP_C = (0.0, 1 / 5, 3 / 10, 4 / 5, 8 / 9, 1.0)  # the stages' times: unused, the finger's equations do not depend on t
+# the stages' times: unused, the finger's equations do not depend on t
+_DP_C = (0.0, 1 / 5, 3 / 10, 4 / 5, 8 / 9, 1.0)
 _DP_A = (
     (),
     (1 / 5,),
@@ -69,17 +73,18 @@ def dopri5(accel, q, v, h, n):
         kq, kv = [], []
         for row in _DP_A:
             qi, vi = q, v
-            for a, dq, dv in zip(row, kq, kv):
+            for a, dq, dv in zip(row, kq, kv, strict=True):
                 if a:
                     qi = qi + (h * a) * dq
                     vi = vi + (h * a) * dv
             kq.append(vi)
             kv.append(accel(qi, vi))
-        for b, dq, dv in zip(_DP_B, kq, kv):
+        for b, dq, dv in zip(_DP_B, kq, kv, strict=True):
             if b:
                 q = q + (h * b) * dq
                 v = v + (h * b) * dv
     return q, v
 
 
-METHODS = {"rk4": rk4, "euler": euler, "dopri5": dopri5}  # name in an integrator spec -> (accel, q, v, h, n) -> (q, v)
+# name in an integrator spec -> (accel, q, v, h, n) -> (q, v)
+METHODS = {"rk4": rk4, "euler": euler, "dopri5": dopri5}

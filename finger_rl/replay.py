@@ -46,7 +46,7 @@ from finger_rl import trajectory as tr
 from finger_rl.errors import FingerRLError
 from finger_rl.evaluate import selector_label
 from finger_rl.io import atomic_write_text, check_writable_dir
-from finger_rl.meshcat_server import MeshcatServerError, meshcat_server, server_command  # noqa: F401  (their former home)
+from finger_rl.meshcat_server import MeshcatServerError, meshcat_server, server_command  # noqa: F401  (re-exported: importable from here too)
 
 FRAMES = 100  # animation key frames over the 1 s episode, one every 10 ms (plus the start pose)
 
@@ -60,11 +60,13 @@ VIEW_MARGIN = 1.15  # room around the fitted scene
 
 # Model -> meshcat world: model x (horizontal) to the camera's right (+y), model y (up) to the
 # camera's up, model z (out of the page) toward the camera.
-VIEW_ROTATION = np.column_stack([
-    [0.0, 1.0, 0.0],
-    np.array([-1.0, 0.0, 3.0]) / math.sqrt(10.0),
-    CAMERA_WORLD_DIRECTION,
-])
+VIEW_ROTATION = np.column_stack(
+    [
+        [0.0, 1.0, 0.0],
+        np.array([-1.0, 0.0, 3.0]) / math.sqrt(10.0),
+        CAMERA_WORLD_DIRECTION,
+    ]
+)
 
 PATH_COLOR = 0x1F77B4  # desired path, blue
 WAYPOINT_COLOR = 0x0B3D91  # desired waypoints, dark blue
@@ -118,8 +120,9 @@ class _Kinematics:
         from finger_rl import urdf
 
         path = urdf.write_urdf(fg.paper_finger(scale), Path(work_dir) / f"scale_{scale:g}")
-        self.model, self.visual = pin.buildModelsFromUrdf(str(path), package_dirs=[str(path.parent)],
-                                                          geometry_types=pin.GeometryType.VISUAL)
+        self.model, self.visual = pin.buildModelsFromUrdf(
+            str(path), package_dirs=[str(path.parent)], geometry_types=pin.GeometryType.VISUAL
+        )
         self.data, self.visual_data = self.model.createData(), pin.GeometryData(self.visual)
 
     def placements(self, q):
@@ -163,7 +166,7 @@ def layout(cells, extents):
     ncols = max(c.column for c in cells) + 1
     nrows = max(c.row for c in cells) + 1
     transforms = []
-    for c, (lo, hi) in zip(cells, extents):
+    for c, (lo, hi) in zip(cells, extents, strict=True):
         grid = np.array([(c.column - (ncols - 1) / 2) * size[0], -(c.row - (nrows - 1) / 2) * size[1]])
         T = np.eye(4)
         T[:3, :3] = VIEW_ROTATION
@@ -195,24 +198,32 @@ def build_scene(vis, cells, frames=FRAMES):
             k = kin[scale]
             q = joint_frames(ro, steps)
             placements = [k.placements(qi) for qi in q]
-            tip = np.vstack([fg.fingertip(fg.REST, ro["lengths"]), ro["fingertip"]])[np.minimum(steps, ro["steps"])]
+            tip = np.vstack([fg.fingertip(fg.REST, ro["lengths"]), ro["fingertip"]])[
+                np.minimum(steps, ro["steps"])
+            ]
             desired = tr.desired_fingertip(ro["selector"], np.linspace(0.0, tr.DURATION, 201), ro["lengths"])
             waypoints = tr.waypoints(ro["selector"], ro["lengths"])
             joints = np.array([[P[:2, 3] for P in frame] for frame in placements]).reshape(-1, 2)
             lo, hi = _bbox(np.vstack([joints, tip, desired, waypoints]))
             pad = MESH_HALF_WIDTH * scale
             extents.append((lo - pad, hi + pad))
-            meshes = [(geom.name, geom.meshPath, rgb_int(geom.meshColor)) for geom in k.visual.geometryObjects]
+            meshes = [
+                (geom.name, geom.meshPath, rgb_int(geom.meshColor)) for geom in k.visual.geometryObjects
+            ]
             per_cell.append((c, placements, tip, desired, waypoints, meshes))
         transforms, distance = layout(cells, extents)
 
-        for T, (c, placements, tip, desired, waypoints, meshes) in zip(transforms, per_cell):
+        for T, (c, placements, tip, desired, waypoints, meshes) in zip(transforms, per_cell, strict=True):
             base = vis[f"{ROOT}/{c.name}"]
             base.set_transform(T)
             for name, mesh_path, color in meshes:
-                base[f"finger/{name}"].set_object(g.StlMeshGeometry.from_file(mesh_path), g.MeshPhongMaterial(color=color))
+                base[f"finger/{name}"].set_object(
+                    g.StlMeshGeometry.from_file(mesh_path), g.MeshPhongMaterial(color=color)
+                )
             path = np.c_[desired, np.zeros(len(desired))].astype(np.float32).T
-            base["desired_path"].set_object(g.Line(g.PointsGeometry(path), g.LineBasicMaterial(color=PATH_COLOR)))
+            base["desired_path"].set_object(
+                g.Line(g.PointsGeometry(path), g.LineBasicMaterial(color=PATH_COLOR))
+            )
             for j, w in enumerate(waypoints):
                 node = base[f"waypoints/{j:02d}"]
                 node.set_object(g.Sphere(WAYPOINT_RADIUS), g.MeshLambertMaterial(color=WAYPOINT_COLOR))
@@ -231,7 +242,7 @@ def build_scene(vis, cells, frames=FRAMES):
             # the animation: link placements per frame, trace segments appearing at their frame
             for i in range(len(steps)):
                 with anim.at_frame(base, i) as frame:
-                    for (name, _, _), P in zip(meshes, placements[i]):
+                    for (name, _, _), P in zip(meshes, placements[i], strict=True):
                         frame[f"finger/{name}"].set_transform(P)
             for i in segments:
                 for f, shown in ((0, False), (i, True), (len(steps) - 1, True)):
@@ -241,16 +252,33 @@ def build_scene(vis, cells, frames=FRAMES):
     vis["/Axes"].set_property("visible", False)
     vis["/Background"].set_property("top_color", [1.0, 1.0, 1.0])
     vis["/Background"].set_property("bottom_color", [0.86, 0.89, 0.93])
-    vis["/Cameras/default/rotated/<object>"].set_property("position", (distance * CAMERA_LOCAL_DIRECTION).tolist())
+    vis["/Cameras/default/rotated/<object>"].set_property(
+        "position", (distance * CAMERA_LOCAL_DIRECTION).tolist()
+    )
     vis.set_animation(anim, play=True, repetitions=math.inf)  # LoopRepeat, forever
     return {
         "frames": len(steps),
         "fps": fps,
         "duration_s": tr.DURATION,
-        "camera": {"fov_deg": CAMERA_FOV_DEG, "position": (distance * CAMERA_WORLD_DIRECTION).tolist(), "target": [0.0, 0.0, 0.0]},
-        "cells": [{"name": c.name, "selector": tr.selector_name(c.rollout["selector"]), "weights": [float(w) for w in c.rollout["selector"]],
-                   "scale": c.rollout["scale"], "steps": int(c.rollout["steps"]), "failure": bool(c.rollout["failure"]),
-                   "column": c.column, "row": c.row, "model_to_world": T.tolist()} for c, T in zip(cells, transforms)],
+        "camera": {
+            "fov_deg": CAMERA_FOV_DEG,
+            "position": (distance * CAMERA_WORLD_DIRECTION).tolist(),
+            "target": [0.0, 0.0, 0.0],
+        },
+        "cells": [
+            {
+                "name": c.name,
+                "selector": tr.selector_name(c.rollout["selector"]),
+                "weights": [float(w) for w in c.rollout["selector"]],
+                "scale": c.rollout["scale"],
+                "steps": int(c.rollout["steps"]),
+                "failure": bool(c.rollout["failure"]),
+                "column": c.column,
+                "row": c.row,
+                "model_to_world": T.tolist(),
+            }
+            for c, T in zip(cells, transforms, strict=True)
+        ],
     }
 
 
@@ -264,23 +292,50 @@ def _legend(cells, labels, scales, title):
     sel_names = list(labels)
     lines = []
     if len(cells) > 1:
-        lines.append("columns: " + html.escape(" | ".join(sel_names)) + "; rows (top down): scale " + html.escape(" | ".join(f"{s:g}" for s in scales)))
+        lines.append(
+            "columns: "
+            + html.escape(" | ".join(sel_names))
+            + "; rows (top down): scale "
+            + html.escape(" | ".join(f"{s:g}" for s in scales))
+        )
     from finger_rl import evaluate as ev
 
     for c in cells:
         ro = c.rollout
         e = ev.waypoint_errors_mm(ro)
-        status = "completed" if ro["steps"] == tr.EPISODE_STEPS and not ro["failure"] else f"failed at step {ro['steps']}"
+        status = (
+            "completed"
+            if ro["steps"] == tr.EPISODE_STEPS and not ro["failure"]
+            else f"failed at step {ro['steps']}"
+        )
         err = f"waypoint error {e.mean():.2f} ± {e.std():.2f} mm" if e.size else "no waypoint reached"
-        lines.append(html.escape(f"{tr.selector_name(ro['selector'])}, scale {ro['scale']:g}: {status}, {err}"))
-    lines.append("blue: desired path and its 25 waypoints; red: fingertip trace; the 1 s episode loops in real time")
-    style = ("position:absolute;left:8px;top:8px;z-index:10;font:11px sans-serif;color:#222;"
-             "background:rgba(255,255,255,0.85);padding:4px 8px;border-radius:4px;max-width:45vw")
-    return (f'<details open id="finger-rl-legend" style="{style}"><summary><b>{html.escape(title)}</b></summary>'
-            + "<br>".join(lines) + "</details>")
+        lines.append(
+            html.escape(f"{tr.selector_name(ro['selector'])}, scale {ro['scale']:g}: {status}, {err}")
+        )
+    lines.append(
+        "blue: desired path and its 25 waypoints; red: fingertip trace; the 1 s episode loops in real time"
+    )
+    style = (
+        "position:absolute;left:8px;top:8px;z-index:10;font:11px sans-serif;color:#222;"
+        "background:rgba(255,255,255,0.85);padding:4px 8px;border-radius:4px;max-width:45vw"
+    )
+    return (
+        f'<details open id="finger-rl-legend" style="{style}"><summary><b>{html.escape(title)}</b></summary>'
+        + "<br>".join(lines)
+        + "</details>"
+    )
 
 
-def replay_html(rollouts, labels, scales, title="finger_rl replay", frames=FRAMES, server_command=None):
+# the keyword server_command (here and in write_replay) is public, and so is the function of that
+# name imported above: the parameter shadows it in these two functions
+def replay_html(
+    rollouts,
+    labels,
+    scales,
+    title="finger_rl replay",
+    frames=FRAMES,
+    server_command=None,  # noqa: F811
+):
     """The HTML of a replay of rollouts[(label, scale)] (label as evaluate.selector_label gives
     it), one column per label and one row per scale."""
     cells = []
@@ -294,9 +349,15 @@ def replay_html(rollouts, labels, scales, title="finger_rl replay", frames=FRAME
     # what the file shows, for tools and tests: frames, camera, each finger's model->world map
     meta = json.dumps(summary).replace("</", "<\\/")
     page = page.replace("<title>MeshCat</title>", f"<title>{html.escape(title)}</title>", 1)
-    page = page.replace('<div id="meshcat-pane">', _legend(cells, labels, scales, title) + '\n<div id="meshcat-pane">', 1)
-    return page.replace('<script id="embedded-json"></script>',
-                        f'<script id="embedded-json"></script>\n<script id="{META_ID}" type="application/json">{meta}</script>', 1)
+    page = page.replace(
+        '<div id="meshcat-pane">', _legend(cells, labels, scales, title) + '\n<div id="meshcat-pane">', 1
+    )
+    return page.replace(
+        '<script id="embedded-json"></script>',
+        '<script id="embedded-json"></script>\n<script '
+        f'id="{META_ID}" type="application/json">{meta}</script>',
+        1,
+    )
 
 
 def replay_metadata(page: str) -> dict:
@@ -307,7 +368,15 @@ def replay_metadata(page: str) -> dict:
     return json.loads(m.group(1))  # JSON reads the escaped <\/ back as </
 
 
-def write_replay(policy, out_path, selectors=("sinusoidal",), scales=(1.0,), title=None, frames=FRAMES, server_command=None) -> Path:
+def write_replay(
+    policy,
+    out_path,
+    selectors=("sinusoidal",),
+    scales=(1.0,),
+    title=None,
+    frames=FRAMES,
+    server_command=None,  # noqa: F811
+) -> Path:
     """Roll out `policy` (deterministic, 1 s) for each selector and scale and write one HTML
     replay to out_path (atomically). Several selectors and scales become a grid of fingers,
     one column per selector and one row per scale. Returns the path."""
@@ -320,7 +389,10 @@ def write_replay(policy, out_path, selectors=("sinusoidal",), scales=(1.0,), tit
     chosen = {selector_label(s): s for s in selectors}  # label -> the selector as given (a name or weights)
     scales = list(dict.fromkeys(fg.validate_scale(s) for s in scales))
     keys = [(label, s) for s in scales for label in chosen]
-    rollouts = dict(zip(keys, ev.rollouts(policy, [(chosen[label], s) for label, s in keys])))  # all at once
+    # all at once
+    rollouts = dict(zip(keys, ev.rollouts(policy, [(chosen[label], s) for label, s in keys]), strict=True))
     source = getattr(policy, "source", None) or type(policy).__name__
-    page = replay_html(rollouts, list(chosen), scales, title or f"finger_rl replay: {source}", frames, server_command)
+    page = replay_html(
+        rollouts, list(chosen), scales, title or f"finger_rl replay: {source}", frames, server_command
+    )
     return atomic_write_text(out_path, page)

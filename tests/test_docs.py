@@ -30,17 +30,28 @@ def _section(text: str, command: str) -> str:
 def test_every_cli_flag_is_in_the_api_page():
     text = API.read_text()
     parser, commands = _subcommands()
-    missing = [o for a in parser._actions for o in a.option_strings if o not in ("-h", "--help") and f"`{o}`" not in text]
+    missing = [
+        o
+        for a in parser._actions
+        for o in a.option_strings
+        if o not in ("-h", "--help") and f"`{o}`" not in text
+    ]
     for name, sub in commands.items():
         section = _section(text, name)
-        missing += [f"{name} {o}" for a in sub._actions for o in a.option_strings
-                    if o not in ("-h", "--help") and f"`{o}`" not in section]
+        missing += [
+            f"{name} {o}"
+            for a in sub._actions
+            for o in a.option_strings
+            if o not in ("-h", "--help") and f"`{o}`" not in section
+        ]
     assert not missing, f"flags missing from docs/api.md: {missing}"
 
 
 def test_every_script_is_listed_and_every_named_script_exists():
     listing = (ROOT / "docs" / "benchmarks.md").read_text() + (ROOT / "scripts" / "README.md").read_text()
-    scripts = sorted(p.relative_to(ROOT).as_posix() for p in (ROOT / "scripts").rglob("*.py") if p.name != "record.py")
+    scripts = sorted(
+        p.relative_to(ROOT).as_posix() for p in (ROOT / "scripts").rglob("*.py") if p.name != "record.py"
+    )
     assert not [s for s in scripts if s not in listing]
     named = set()
     for doc in [ROOT / "README.md", ROOT / "scripts" / "README.md", *sorted((ROOT / "docs").glob("*.md"))]:
@@ -54,4 +65,8 @@ def test_readme_is_short_and_opens_with_the_two_commands():
     commands = [line.split("#")[0].strip() for line in lines if line.startswith("make ")]
     assert commands[:2] == ["make run", "make test"]
     first_block = next(i for i, line in enumerate(lines) if line.startswith("```"))
-    assert first_block < 12 and lines[first_block + 1].startswith("make run") and lines[first_block + 2].startswith("make test")
+    assert (
+        first_block < 12
+        and lines[first_block + 1].startswith("make run")
+        and lines[first_block + 2].startswith("make test")
+    )

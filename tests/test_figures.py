@@ -12,9 +12,24 @@ from conftest import SPEC_L, spec_desired_joints, spec_fingertip
 from finger_rl import figures
 from finger_rl.controllers import ComputedTorqueController
 
-FIGURES = ["fig02_fingertip_paths", "fig03_joint_torques", "fig04_joint_angles", "fig05_joint_velocities",
-           "fig06_mixture_M2575", "fig07_mixture_M5050", "fig08_mixture_M7525", "fig09_fingertip_xy", "fig10_torque_j1_scales"]
-SPEC_WEIGHTS = {"sinusoidal": (1.0, 0.0), "linear": (0.0, 1.0), "M2575": (0.25, 0.75), "M5050": (0.5, 0.5), "M7525": (0.75, 0.25)}
+FIGURES = [
+    "fig02_fingertip_paths",
+    "fig03_joint_torques",
+    "fig04_joint_angles",
+    "fig05_joint_velocities",
+    "fig06_mixture_M2575",
+    "fig07_mixture_M5050",
+    "fig08_mixture_M7525",
+    "fig09_fingertip_xy",
+    "fig10_torque_j1_scales",
+]
+SPEC_WEIGHTS = {
+    "sinusoidal": (1.0, 0.0),
+    "linear": (0.0, 1.0),
+    "M2575": (0.25, 0.75),
+    "M5050": (0.5, 0.5),
+    "M7525": (0.75, 0.25),
+}
 
 
 @pytest.fixture(scope="module")
@@ -37,7 +52,7 @@ def test_one_figure_per_paper_figure(data):
 
 
 def test_fig2_paths_are_the_rollout_fingertip_in_mm(rollouts, data):
-    for panel, sel in zip(data["fig02_fingertip_paths"].panels, ("sinusoidal", "linear")):
+    for panel, sel in zip(data["fig02_fingertip_paths"].panels, ("sinusoidal", "linear"), strict=True):
         ro = rollouts[(sel, 1.0)]
         tip = series(panel, "fingertip")
         np.testing.assert_array_equal(tip.x, ro["fingertip"][:, 0] * 1e3)
@@ -66,7 +81,9 @@ def test_fig3_torques_in_nmm(rollouts, data):
         np.testing.assert_allclose(np.interp(ro["time"][late], d.x, d.y), s.y[late], atol=0.5)
 
 
-@pytest.mark.parametrize("name, key, unit", [("fig04_joint_angles", "q", "rad"), ("fig05_joint_velocities", "v", "rad/s")])
+@pytest.mark.parametrize(
+    "name, key, unit", [("fig04_joint_angles", "q", "rad"), ("fig05_joint_velocities", "v", "rad/s")]
+)
 def test_fig4_5_angles_and_velocities(rollouts, data, name, key, unit):
     for i, panel in enumerate(data[name].panels):
         sel = ("sinusoidal", "linear")[i // 3]
@@ -108,7 +125,7 @@ def test_fig9_fingertip_xy_over_time(rollouts, data):
 
 def test_fig10_joint1_torque_by_scale(rollouts, data):
     panels = data["fig10_torque_j1_scales"].panels
-    for panel, sel in zip(panels, ("sinusoidal", "linear")):
+    for panel, sel in zip(panels, ("sinusoidal", "linear"), strict=True):
         for k in (0.9, 1.1, 1.25):
             ro = rollouts[(sel, k)]
             assert ro["scale"] == k
@@ -122,10 +139,10 @@ def test_drawing_draws_exactly_the_series(data):
         mpl = figures.draw(fig)
         axes = [ax for ax in mpl.axes if ax.get_visible()]
         assert len(axes) == len(fig.panels)
-        for ax, panel in zip(axes, fig.panels):
+        for ax, panel in zip(axes, fig.panels, strict=True):
             lines = ax.get_lines()
             assert [ln.get_label() for ln in lines] == [s.label for s in panel.series]
-            for ln, s in zip(lines, panel.series):
+            for ln, s in zip(lines, panel.series, strict=True):
                 np.testing.assert_array_equal(ln.get_xdata(), s.x)
                 np.testing.assert_array_equal(ln.get_ydata(), s.y)
             assert ax.get_xlabel() == panel.xlabel and ax.get_ylabel() == panel.ylabel
@@ -139,7 +156,10 @@ def _run_dir(tmp_path):
     c = load_config("fast")
     run = tmp_path / "run"
     run.mkdir()
-    torch.save({"format": "finger_rl/policy-v1", "actor": make_actor(c).state_dict(), "config": c.to_dict()}, run / "best.pt")
+    torch.save(
+        {"format": "finger_rl/policy-v1", "actor": make_actor(c).state_dict(), "config": c.to_dict()},
+        run / "best.pt",
+    )
     return run
 
 
@@ -156,10 +176,13 @@ def test_cli_writes_one_png_per_figure_into_the_run(tmp_path, capsys):
     assert not list(run.glob(".*.tmp"))  # atomic writes leave no temporaries
 
 
-@pytest.mark.parametrize("args, message", [
-    (["/no/such/run"], "no run directory or checkpoint"),
-    (["--controller", "computed-torque", "--out", "/proc/no-such-dir"], "cannot write"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["/no/such/run"], "no run directory or checkpoint"),
+        (["--controller", "computed-torque", "--out", "/proc/no-such-dir"], "cannot write"),
+    ],
+)
 def test_cli_bad_input_is_one_line_and_exit_2(args, message, capsys):
     from finger_rl import cli
 

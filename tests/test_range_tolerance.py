@@ -28,12 +28,16 @@ def test_tolerance_is_the_documented_value_and_fails_just_beyond_it():
     assert failure.tolist() == [False, True] and excess[1] == pytest.approx(2e-9)
 
 
-@pytest.mark.parametrize("make", [
-    lambda: FingerTrajectoryEnv(),
-    lambda: FingerTrajectoryEnv(gravity_compensation=True),
-    lambda: gym.make("finger_rl/FingerTrajectory-v0"),
-    lambda: gym.make("finger_rl/FingerTrajectoryLearnable-v0"),
-], ids=["default", "gravity-compensation", "paper-id", "learnable-id"])
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda: FingerTrajectoryEnv(),
+        lambda: FingerTrajectoryEnv(gravity_compensation=True),
+        lambda: gym.make("finger_rl/FingerTrajectory-v0"),
+        lambda: gym.make("finger_rl/FingerTrajectoryLearnable-v0"),
+    ],
+    ids=["default", "gravity-compensation", "paper-id", "learnable-id"],
+)
 def test_zero_action_from_rest_does_not_fail_the_single_env(make):
     env = make()
     env.reset(seed=0)

@@ -9,7 +9,7 @@ from __future__ import annotations
 import torch
 
 from finger_rl.agents.base import Agent, _tensors, soft_update
-from finger_rl.agents.buffer import ReplayBuffer  # noqa: F401  (their old import path)
+from finger_rl.agents.buffer import ReplayBuffer  # noqa: F401  (re-exported: importable from here too)
 from finger_rl.agents.networks import INIT_RANGE, Actor, Critic  # noqa: F401
 from finger_rl.agents.noise import OUNoise  # noqa: F401
 
@@ -20,7 +20,11 @@ class DDPG(Agent):
     def __init__(self, config):
         super().__init__(config)
         c = config
-        self._make_networks(lambda: Actor(c.observation_norm, c.action_scale, int(c.observe_scale)), actor_target=True, twin=False)
+        self._make_networks(
+            lambda: Actor(c.observation_norm, c.action_scale, int(c.observe_scale)),
+            actor_target=True,
+            twin=False,
+        )
         self.target_pairs = self.critic_pairs + [(self.actor_target, self.actor)]
 
     def update(self, batch, demo_batch=None, update_actor=True):
@@ -34,4 +38,3 @@ class DDPG(Agent):
         soft_update(self.target_pairs, self.config.tau)
         self.updates += 1
         return info
-

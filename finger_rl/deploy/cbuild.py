@@ -9,7 +9,6 @@ checks its arrays by numpy only, and says so).
 from __future__ import annotations
 
 import ctypes
-import os
 import shutil
 import subprocess
 from pathlib import Path
@@ -38,7 +37,7 @@ int main(void)
         printf("%.9g %.9g %.9g\\n", torque[0], torque[1], torque[2]);
     }}
 }}
-"""
+"""  # noqa: E501 (C source, emitted line for line)
 
 
 def find_compiler() -> list | None:
@@ -65,7 +64,19 @@ def build_harness(src_dir, out_dir=None, flags=C_FLAGS) -> Path:
     out_dir = Path(out_dir or src_dir)
     (out_dir / "harness.c").write_text(HARNESS)
     exe = out_dir / "finger_policy_harness"
-    _compile([*flags, "-I", str(src_dir), str(out_dir / "harness.c"), str(src_dir / SOURCE), "-o", str(exe), "-lm"], "C harness")
+    _compile(
+        [
+            *flags,
+            "-I",
+            str(src_dir),
+            str(out_dir / "harness.c"),
+            str(src_dir / SOURCE),
+            "-o",
+            str(exe),
+            "-lm",
+        ],
+        "C harness",
+    )
     return exe
 
 
@@ -79,7 +90,9 @@ def build_object(src_dir, out_dir, flags=C_FLAGS) -> Path:
 def build_shared(src_dir, out_dir, flags=C_FLAGS) -> Path:
     """SOURCE as a shared library (for ctypes); returns its path."""
     lib = Path(out_dir) / "libfinger_policy.so"
-    _compile([*flags, "-shared", "-fPIC", str(Path(src_dir) / SOURCE), "-o", str(lib), "-lm"], "C shared library")
+    _compile(
+        [*flags, "-shared", "-fPIC", str(Path(src_dir) / SOURCE), "-o", str(lib), "-lm"], "C shared library"
+    )
     return lib
 
 

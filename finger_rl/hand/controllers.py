@@ -1,6 +1,7 @@
 """The hand's model-based reference: computed torque (RNEA over the whole tree) plus PD.
 
-    tau = RNEA(theta, theta_dot, a_ref),  a_ref = theta_ddot_ref + Kd (theta_dot_ref - theta_dot) + Kp (theta_ref - theta)
+    tau = RNEA(theta, theta_dot, a_ref),
+    a_ref = theta_ddot_ref + Kd (theta_dot_ref - theta_dot) + Kp (theta_ref - theta)
 
 with the single finger's gains (omega_n = 150 rad/s, critically damped) and its saturation
 (finger_rl.controllers): within each digit, tau(alpha) = bias + alpha D a_ref with the largest
@@ -50,7 +51,7 @@ def reference(selectors, t, margin=DEFAULT_MARGIN, beta=2000.0):
         for m in np.unique(uppers):
             joints = np.flatnonzero(uppers == m) + s.start
             braked = braked_reference(selectors[i], t, (float(lower), float(m)), beta)
-            for out, x in zip((q, v, a), braked):
+            for out, x in zip((q, v, a), braked, strict=True):
                 out[..., joints] = x[..., joints - s.start]
     return q, v, a
 
@@ -72,8 +73,18 @@ class HandComputedTorqueController:
     follows the env's reset. For N hands pass `hands` (a list of anthropometry.Hand) and a
     selector per hand, or use reset_batch."""
 
-    def __init__(self, selector="sinusoidal", scale=1.0, finger_scales=None, inertia=None, omega_n: float = 150.0,
-                 margin=DEFAULT_MARGIN, beta: float = 2000.0, torque_limit: float = TORQUE_SCALE, hands=None):
+    def __init__(
+        self,
+        selector="sinusoidal",
+        scale=1.0,
+        finger_scales=None,
+        inertia=None,
+        omega_n: float = 150.0,
+        margin=DEFAULT_MARGIN,
+        beta: float = 2000.0,
+        torque_limit: float = TORQUE_SCALE,
+        hands=None,
+    ):
         self.inertia = inertia
         self.kp, self.kd = omega_n**2, 2.0 * omega_n
         self.margin, self.beta = margin, beta
@@ -99,7 +110,11 @@ class HandComputedTorqueController:
     def reset(self, selector=None, scale=None, finger_scales=None):
         if scale is not None or finger_scales is not None:
             hand = self.dynamics.hand
-            self.dynamics.set_hand(hand.at_scales(scale, finger_scales if finger_scales is not None else ({} if scale is not None else None)))
+            self.dynamics.set_hand(
+                hand.at_scales(
+                    scale, finger_scales if finger_scales is not None else ({} if scale is not None else None)
+                )
+            )
         if selector is not None:
             self._set_selectors(task.selector_table(selector))
 
@@ -123,11 +138,13 @@ class HandComputedTorqueController:
         push = d.rnea(q, zero, a_ref) - d.rnea(q, zero, zero)  # D a_ref
         limit = self.limit
         with np.errstate(divide="ignore", invalid="ignore"):
-            room = np.where(push > 0, (limit - bias) / push, np.where(push < 0, (-limit - bias) / push, np.inf))
+            room = np.where(
+                push > 0, (limit - bias) / push, np.where(push < 0, (-limit - bias) / push, np.inf)
+            )
         return np.clip(bias + _digit_alpha(room) * push, -limit, limit)
 
     def __call__(self, obs):
         obs = np.asarray(obs, float)
         k = np.rint(obs[..., 0] / tr.CONTROL_DT).astype(int)
-        q, v = obs[..., 11:11 + an.NQ], obs[..., 11 + an.NQ:]
+        q, v = obs[..., 11 : 11 + an.NQ], obs[..., 11 + an.NQ :]
         return self.torque(q, v, k) / TORQUE_SCALE

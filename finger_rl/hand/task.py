@@ -10,15 +10,16 @@ abduction and flexion at the CMC joint, flexion at MCP and IP. Its joints follow
 
     theta_thumb(t) = THUMB_PATH_END * u(t),   u(t) = w_s sin(pi t / 2) + w_l t,  t in [0, 1] s,
 
-the long fingers' own time profile and selector blend, so one selector means the same timing
-for every digit. A selector stream (finger_rl.trajectory) blends the thumb as it blends a long
+the long fingers' own time profile and selector blend, so one selector means the same timing for
+every digit. A selector stream (finger_rl.trajectory) blends the thumb as it blends a long
 finger: u(t) = w_s(t) sin(pi t / 2) + w_l(t) t with the weights in force at t (linear between
 the steps), u' and u'' including the weights' change (w_s' sin(pi t / 2) + w_l' t + ...), so a
 digit's stream means the same thing on every digit. Computed as the long fingers' theta2 /
-(pi/2) from trajectory.desired_joints, not re-derived here. THUMB_PATH_END = (25, 25, 35, 55) deg (CMC flexion, CMC abduction, MCP, IP)
-lies inside the thumb's ranges (anthropometry.THUMB_LOWER/UPPER: -20..33, -10..32, -10..50,
--20..80 deg) by 7-25 deg at the end and 10-20 deg at the start, so unlike the long fingers the
-thumb's path never touches a range edge. Where its tip ends is in the README (measured).
+(pi/2) from trajectory.desired_joints, not re-derived here. THUMB_PATH_END = (25, 25, 35, 55)
+deg (CMC flexion, CMC abduction, MCP, IP) lies inside the thumb's ranges
+(anthropometry.THUMB_LOWER/UPPER: -20..33, -10..32, -10..50, -20..80 deg) by 7-25 deg at the end
+and 10-20 deg at the start, so unlike the long fingers the thumb's path never touches a range
+edge. Where its tip ends is in the README (measured).
 
 The reward is the paper's per fingertip (SPEC §5, finger_rl.env's functions): in range
 5 exp(ln(0.001)/0.2 |e|) - 5 with e the digit's 3-D fingertip error (m); a digit with a joint
@@ -33,8 +34,8 @@ from pathlib import Path
 
 import numpy as np
 
-from finger_rl import trajectory as tr
 from finger_rl import reward
+from finger_rl import trajectory as tr
 from finger_rl.env import failure_reward, tracking_reward
 from finger_rl.errors import SelectorError
 from finger_rl.hand import anthropometry as an
@@ -58,13 +59,15 @@ def selector_table(selector):
     {digit: selector} (digits not named: sinusoidal), five (w_s, w_l) pairs or a (5, 1000, 2)
     array (a stream per digit).
 
-    All constant: a (5, 2) array, as before streams existed. Any stream: a list of five arrays,
+    All constant: a (5, 2) array. Any stream: a list of five arrays,
     each (2,) or (1000, 2) as trajectory.selector_weights gives them (the finger vector env's
     `selectors` convention); selector_streams turns either into per-step weights."""
     if isinstance(selector, dict):
         unknown = set(selector) - set(an.DIGITS)
         if unknown:
-            raise SelectorError(f"unknown digit(s) {sorted(unknown)} in the selector; use {', '.join(an.DIGITS)}")
+            raise SelectorError(
+                f"unknown digit(s) {sorted(unknown)} in the selector; use {', '.join(an.DIGITS)}"
+            )
         rows = [_digit_weights(d, selector.get(d, "sinusoidal")) for d in an.DIGITS]
     else:
         w = np.asarray(selector, dtype=object) if not isinstance(selector, (str, Path)) else None
@@ -72,9 +75,13 @@ def selector_table(selector):
             return np.array([tr.selector_weights(list(row)) for row in w.astype(float)])
         if w is not None and w.shape == (len(an.DIGITS), tr.EPISODE_STEPS, 2):  # one stream per digit
             return [_digit_weights(d, w[i].astype(float)) for i, d in enumerate(an.DIGITS)]
-        if w is not None and w.ndim == 2 and w.shape[0] < 2 * len(an.DIGITS):  # meant as a table, not a stream
-            raise SelectorError(f"a selector table must be 5 pairs (w_s, w_l), one per digit, or one ({tr.EPISODE_STEPS}, 2) "
-                                f"stream, got shape {w.shape}")
+        if (
+            w is not None and w.ndim == 2 and w.shape[0] < 2 * len(an.DIGITS)
+        ):  # meant as a table, not a stream
+            raise SelectorError(
+                f"a selector table must be 5 pairs (w_s, w_l), one per digit, or one ({tr.EPISODE_STEPS}, 2) "
+                f"stream, got shape {w.shape}"
+            )
         rows = [tr.selector_weights(selector)] * len(an.DIGITS)
     if not any(tr.is_stream(w) for w in rows):
         return np.array(rows)
@@ -95,7 +102,7 @@ def desired_joints(selectors, t):
         q, v, a = tr.desired_joints(selectors[i], t)
         if d == "thumb":  # u(t) is the long fingers' theta2 / (pi/2)
             q, v, a = (x[..., 1:2] / (math.pi / 2) * THUMB_PATH_END for x in (q, v, a))
-        for o, x in zip(out, (q, v, a)):
+        for o, x in zip(out, (q, v, a), strict=True):
             o[..., an.DOF_SLICES[d]] = x
     return tuple(out)
 

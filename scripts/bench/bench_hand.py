@@ -33,6 +33,7 @@ def _best(fn, steps, repeats):
 def _stepper(env, q, action, batched):
     """Step `env` with `action`, put back to the mid-range pose q every 900 steps, and where a
     single env's episode ended (the finger falls out of its range under gravity)."""
+
     def run(steps):
         ended = False
         for k in range(steps):
@@ -44,6 +45,7 @@ def _stepper(env, q, action, batched):
                     env.set_state(q, np.zeros_like(q))
             _, _, terminated, truncated, _ = env.step(action)
             ended = not batched and (terminated or truncated)
+
     return run
 
 
@@ -58,10 +60,30 @@ def main():
     finger = _best(_stepper(FingerTrajectoryEnv(), mid_finger, np.zeros(3), False), args.steps, args.repeats)
     hand = _best(_stepper(HandTrajectoryEnv(), mid_hand, np.zeros(an.NQ), False), args.steps, args.repeats)
     n = args.batch
-    fvec = _best(_stepper(FingerTrajectoryVectorEnv(n, threads=1), mid_finger, np.zeros((n, 3)), True), args.steps // 5, args.repeats) / n
-    hvec = _best(_stepper(HandTrajectoryVectorEnv(n), mid_hand, np.zeros((n, an.NQ)), True), args.steps // 5, args.repeats) / n
-    print(f"single env step: hand / finger = {hand / finger:.2f}x  (hand {hand:.1f} us, finger {finger:.1f} us; goal <= 3x)")
-    print(f"batched, {n} at once, per env: hand / finger = {hvec / fvec:.2f}x  (hand {hvec:.1f} us, finger {fvec:.1f} us)")
+    fvec = (
+        _best(
+            _stepper(FingerTrajectoryVectorEnv(n, threads=1), mid_finger, np.zeros((n, 3)), True),
+            args.steps // 5,
+            args.repeats,
+        )
+        / n
+    )
+    hvec = (
+        _best(
+            _stepper(HandTrajectoryVectorEnv(n), mid_hand, np.zeros((n, an.NQ)), True),
+            args.steps // 5,
+            args.repeats,
+        )
+        / n
+    )
+    print(
+        f"single env step: hand / finger = {hand / finger:.2f}x  "
+        f"(hand {hand:.1f} us, finger {finger:.1f} us; goal <= 3x)"
+    )
+    print(
+        f"batched, {n} at once, per env: hand / finger = "
+        f"{hvec / fvec:.2f}x  (hand {hvec:.1f} us, finger {fvec:.1f} us)"
+    )
 
 
 if __name__ == "__main__":

@@ -41,15 +41,15 @@ def machine() -> str:
         torch_version = f", torch {torch.__version__}"
     except ImportError:
         torch_version = ""
-    return (f"{cpu_model()}, {os.cpu_count()} logical CPUs, {platform.system()} {platform.machine()}, "
-            f"Python {platform.python_version()}{torch_version}")
+    return (
+        f"{cpu_model()}, {os.cpu_count()} logical CPUs, {platform.system()} {platform.machine()}, "
+        f"Python {platform.python_version()}{torch_version}"
+    )
 
 
 def header(script, argv) -> str:
     command = " ".join(["python", f"scripts/bench/{Path(script).name}", *argv])
-    return (f"# {command}\n"
-            f"# machine: {machine()}\n"
-            f"# date: {datetime.date.today().isoformat()}\n\n")
+    return f"# {command}\n# machine: {machine()}\n# date: {datetime.date.today().isoformat()}\n\n"
 
 
 def write(script, text: str, argv=None) -> Path:
