@@ -23,7 +23,7 @@ $(STAMP): pyproject.toml
 	$(UV_INSTALL) "torch==2.13.0+cpu"
 	$(UV_INSTALL) "torch==2.13.0+cpu" -e ".[test,sweep,sb3,export,demos,hand,docs,lint]"
 	# the control step in C++ around Pinocchio's ABA, built once into ~/.cache/finger_rl (the Python step runs without it)
-	$(PY) -m finger_rl.native_step
+	$(PY) -m finger_rl.sim.native_step
 	touch $(STAMP)
 
 install: $(STAMP)

@@ -1,9 +1,9 @@
 """finger_rl: deep-RL control of a prosthetic index finger.
 
-The finger model is in `finger_rl.finger` (Table 1, ranges, frames) with its URDF in
-`finger_rl.urdf`; the dynamics in `finger_rl.dynamics`; the task in `finger_rl.env`; the
-agents in `finger_rl.agents`; training in `finger_rl.training`; the command line in
-`finger_rl.cli`.
+The finger model is in `finger_rl.model.finger` (Table 1, ranges, frames) with its URDF in
+`finger_rl.model.urdf`; the dynamics in `finger_rl.sim.dynamics`; the task in `finger_rl.tasks.env`; the
+agents in `finger_rl.agents`; training in `finger_rl.learn`; the command line in
+`finger_rl.cli.app`.
 """
 
 from gymnasium.envs.registration import register, registry
@@ -20,8 +20,8 @@ for _id, _kwargs in (
     if _id not in registry:
         register(
             id=_id,
-            entry_point="finger_rl.env:FingerTrajectoryEnv",
-            vector_entry_point="finger_rl.vector_env:FingerTrajectoryVectorEnv",
+            entry_point="finger_rl.tasks.env:FingerTrajectoryEnv",
+            vector_entry_point="finger_rl.tasks.vector_env:FingerTrajectoryVectorEnv",
             max_episode_steps=1000,
             reward_threshold=-650.0,  # SPEC §5
             disable_env_checker=False,
@@ -31,8 +31,8 @@ HAND_ENV_ID = "finger_rl/HandTrajectory-v0"  # the whole hand (finger_rl.hand)
 if HAND_ENV_ID not in registry:
     register(
         id=HAND_ENV_ID,
-        entry_point="finger_rl.hand.env:HandTrajectoryEnv",
-        vector_entry_point="finger_rl.hand.env:HandTrajectoryVectorEnv",
+        entry_point="finger_rl.tasks.hand_env:HandTrajectoryEnv",
+        vector_entry_point="finger_rl.tasks.hand_env:HandTrajectoryVectorEnv",
         disable_env_checker=False,
     )
 
@@ -42,7 +42,7 @@ __version__ = "0.1.0"
 def load_policy(source="pretrained", threads=1):
     """A deterministic policy callable (obs (8,) -> action (3,)) of a shipped name ("pretrained",
     the generalist; "generalist"; "specialist"), a run directory or a .pt file; sets torch to
-    `threads` intra-op threads (None: leave them); see finger_rl.policy."""
-    from finger_rl.policy import load_policy as _load
+    `threads` intra-op threads (None: leave them); see finger_rl.learn.policy."""
+    from finger_rl.learn.policy import load_policy as _load
 
     return _load(source, threads)

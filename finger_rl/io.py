@@ -161,7 +161,7 @@ def load_safe(path, what="checkpoint") -> object:
         raise CheckpointError(
             f"{path} is an exported {kind} policy (for controllers, "
             "not for finger-rl); give the run directory or "
-            f"checkpoint it was exported from, or read it with finger_rl.export.load_exported"
+            f"checkpoint it was exported from, or read it with finger_rl.deploy.export.load_exported"
         )
     try:
         with torch.serialization.safe_globals(_legacy_numpy_globals()):

@@ -1,5 +1,5 @@
 """What builds code on this machine and where it is kept: shared by the C++ control step
-(finger_rl.native_step) and the exported C policies and controller (finger_rl.deploy).
+(finger_rl.sim.native_step) and the exported C policies and controller (finger_rl.deploy).
 """
 
 from __future__ import annotations

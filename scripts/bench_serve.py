@@ -78,7 +78,7 @@ def main(argv=None) -> int:
             [
                 sys.executable,
                 "-m",
-                "finger_rl.cli",
+                "finger_rl.cli.app",
                 "serve",
                 *what,
                 "--udp-port",

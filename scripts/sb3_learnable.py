@@ -23,7 +23,7 @@ import torch
 import yaml
 
 import finger_rl
-from finger_rl import evaluate as ev
+from finger_rl.eval import evaluate as ev
 
 HERE = Path(__file__).resolve().parent.parent
 

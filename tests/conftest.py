@@ -109,12 +109,12 @@ def anthropometry_toml(name, phalanges, density=None, last_name=None):
 
 
 def run_cli_process(*args, timeout=120):
-    """Run `python -m finger_rl.cli ARGS` in a fresh process; returns CompletedProcess. For the
+    """Run `python -m finger_rl.cli.app ARGS` in a fresh process; returns CompletedProcess. For the
     tests of the process itself; the others use run_cli, which saves the 2-3 s of imports."""
     env = dict(os.environ)
     env.pop("PYTHONWARNINGS", None)
     return subprocess.run(
-        [sys.executable, "-m", "finger_rl.cli", *map(str, args)],
+        [sys.executable, "-m", "finger_rl.cli.app", *map(str, args)],
         capture_output=True,
         text=True,
         env=env,
@@ -123,7 +123,7 @@ def run_cli_process(*args, timeout=120):
 
 
 def run_cli(*args):
-    """`finger-rl ARGS` in this process, as `python -m finger_rl.cli ARGS` would run: its stdout
+    """`finger-rl ARGS` in this process, as `python -m finger_rl.cli.app ARGS` would run: its stdout
     and stderr, its exit code (an uncaught exception prints its traceback and exits 1, SystemExit
     its code), and the warnings a fresh process shows (Python's default filters) on stderr.
     Returns a CompletedProcess like run_cli_process."""
@@ -132,7 +132,7 @@ def run_cli(*args):
     import traceback
     import warnings
 
-    from finger_rl.cli import main
+    from finger_rl.cli.app import main
 
     argv = [str(a) for a in args]
     out, err = io.StringIO(), io.StringIO()
@@ -155,7 +155,7 @@ def run_cli(*args):
         warnings.formatwarning(w.message, w.category, w.filename, w.lineno) for w in shown
     )
     return subprocess.CompletedProcess(
-        [sys.executable, "-m", "finger_rl.cli", *argv], code, out.getvalue(), text
+        [sys.executable, "-m", "finger_rl.cli.app", *argv], code, out.getvalue(), text
     )
 
 

@@ -8,7 +8,7 @@ import argparse
 import re
 from pathlib import Path
 
-from finger_rl.cli import build_parser
+from finger_rl.cli.app import build_parser
 
 ROOT = Path(__file__).resolve().parents[1]
 API = ROOT / "docs" / "api.md"

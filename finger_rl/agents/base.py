@@ -3,7 +3,7 @@ critics frozen, the behaviour-cloning anchor and pre-training, the soft target u
 checkpoint layout. Each algorithm (ddpg.py, td3.py, sac.py) builds its own networks and writes
 its own update() on top.
 
-Two savings, bit-identical to the plain version (tests/test_ddpg_parts.py checks it against a
+Two savings, bit-identical to the plain version (tests/agents/test_ddpg_parts.py checks it against a
 reference update): the critics' parameters do not require grad during the actor's forward and
 backward pass (no gradient of theirs is ever used there), and every target network follows its
 source in one foreach soft update.

@@ -1,7 +1,7 @@
 """DDPG as the paper describes it (§2.2, Algorithm 1): one critic, deterministic actor, OU
 exploration (the loop's), soft targets. The networks are in networks.py, the buffer in
 buffer.py, the noise in noise.py, the shared parts in base.py; the loop that drives it is
-finger_rl/training/loop.py.
+finger_rl/learn/loop.py.
 """
 
 from __future__ import annotations

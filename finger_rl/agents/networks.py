@@ -17,7 +17,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from finger_rl import finger as fg
+from finger_rl.model import finger as fg
 
 OBS_DIM, SELECTOR_DIM, STATE_DIM, ACTION_DIM = 8, 2, 6, 3
 INIT_RANGE = 0.05  # all initial weights uniform in [-0.05, 0.05]

@@ -72,7 +72,7 @@ def _cached_shared(src_dir: Path, flags) -> Path:
 
 def _c_backend(source, tmp: Path, policy):
     from finger_rl.deploy import cbuild, cexport
-    from finger_rl.export import ExportError
+    from finger_rl.deploy.export import ExportError
 
     if cbuild.find_compiler() is None:
         raise ExportError("no C compiler")
@@ -95,7 +95,7 @@ def _c_backend(source, tmp: Path, policy):
 
 
 def _onnx_backend(source, tmp: Path, obs_dim: int, policy):
-    from finger_rl import export as ex
+    from finger_rl.deploy import export as ex
 
     result = ex.export_policy(source, "onnx", tmp / "policy.onnx", policy=policy)
     session = ex.onnx_session(result.path, threads=1)
@@ -118,7 +118,7 @@ def _torch_backend(policy, obs_dim: int):
     obs = np.zeros(obs_dim, np.float32)
     tensor = torch.from_numpy(obs)
     from finger_rl.deploy.residual import GeneralistTorque
-    from finger_rl.env import TORQUE_SCALE
+    from finger_rl.tasks.env import TORQUE_SCALE
 
     # bound now: a generalist's control later puts this backend in policy.actor's place; a residual
     # generalist's torque is its actor's plus its base, as the exports compute it
@@ -136,9 +136,9 @@ def make_backend(source, name: str = "auto"):
     what was skipped. A generalist's C backend also names the library of its whole step
     (backend.controller_library; torque_sources.generalist_control)."""
     from finger_rl.deploy import network as nw
-    from finger_rl.env import TORQUE_SCALE
     from finger_rl.errors import FingerRLError
-    from finger_rl.policy import load_policy
+    from finger_rl.learn.policy import load_policy
+    from finger_rl.tasks.env import TORQUE_SCALE
 
     if name not in BACKENDS:
         raise FingerRLError(f"unknown backend {name!r}; use one of {', '.join(BACKENDS)}")

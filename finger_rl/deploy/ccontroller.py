@@ -1,6 +1,6 @@
 """The generalist's whole 1 kHz step in C: its network input built on the device, not in Python.
 
-A generalist's torch actor reads the policy's own network input (finger_rl.generalist.INPUTS,
+A generalist's torch actor reads the policy's own network input (finger_rl.agents.generalist.INPUTS,
 28 numbers), which GeneralistPolicy builds each step from the 8 numbers the prosthesis measures
 and what it keeps itself (its size, clock, last action, last observation, disturbance
 estimate). The C export of a generalist therefore writes, beside `finger_policy(obs, torque)`,
@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 RAW_DIM = 8  # w_s, w_l, theta1-3, theta_dot1-3: the env's observation
-INPUTS = 28  # finger_rl.generalist.INPUTS (a first-generation actor reads the first 25)
+INPUTS = 28  # finger_rl.agents.generalist.INPUTS (a first-generation actor reads the first 25)
 STATUS = {"OK": 0, "BAD_INPUT": 1, "EPISODE_OVER": 2}
 # the caller-owned state, in this order (the C struct and ControllerState are both written from it)
 STATE_FIELDS = (
@@ -92,11 +92,11 @@ class ControllerParameters:
 
 def parameters(policy) -> ControllerParameters:
     """The controller of a GeneralistPolicy: its reference (launch, margin) and finger_rl's constants."""
-    from finger_rl import finger as fg
-    from finger_rl import generalist as gen
-    from finger_rl import trajectory as tr
-    from finger_rl.demonstrator import BRAKE_BETA, OFFSET
-    from finger_rl.env import TORQUE_SCALE, observation_space
+    from finger_rl.agents import generalist as gen
+    from finger_rl.control.demonstrator import BRAKE_BETA, OFFSET
+    from finger_rl.model import finger as fg
+    from finger_rl.tasks import trajectory as tr
+    from finger_rl.tasks.env import TORQUE_SCALE, observation_space
 
     launch, margin = policy.reference
     margin = np.broadcast_to(np.asarray(margin, float), 3)
@@ -128,7 +128,7 @@ def header_comment(p: ControllerParameters) -> str:
  *   int finger_controller_step(finger_controller_state *s, const float raw[8], float torque_Nm[3]);
  *   int finger_controller_inputs(const finger_controller_state *s, const float raw[8], float x[28]);  x, no commit
  * raw = w_s, w_l, theta1, theta2, theta3 (rad), theta_dot1-3 (rad/s): obs[0..7] above, as measured now.
- * The step builds the network input obs[0..{INPUTS - 1}] as finger_rl.generalist.GeneralistPolicy does (raw clipped to the
+ * The step builds the network input obs[0..{INPUTS - 1}] as finger_rl.agents.generalist.GeneralistPolicy does (raw clipped to the
  * env's bounds; the clock step / {p.rate_hz:g} s; the reference at (step + 0.5) / {p.rate_hz:g} s from the selector now and one
  * step before; the disturbance estimate updated with gain {p.gain:g} from the nominal chain at size s), computes the torque
  * as finger_policy does, and commits the step into *s. The state is the caller's (no malloc, no static state):
@@ -141,7 +141,7 @@ def header_comment(p: ControllerParameters) -> str:
  * Float32 throughout; libm's cosf and expf besides tanhf (log1p by its own series). Per step besides finger_policy:
  * about {STEP_FLOPS} FLOPs, {STEP_TRIG} cosf and 3 expf (counted by hand). It agrees with the Python policy (float64 inputs,
  * torch actor) to float32: each step from the policy's state on the same readings, and each driving its own finger,
- * within 1e-5 N m per step over whole episodes with float32 weights (tests/test_ccontroller.py; the export's own
+ * within 1e-5 N m per step over whole episodes with float32 weights (tests/deploy/test_ccontroller.py; the export's own
  * check); with int8 weights the network's own error (about 8e-3 N m) dominates. Kept on
  * another run's readings with its own state, its disturbance estimate integrates the float32 differences: up to ~5e-5 N m."""  # noqa: E501 (C source, emitted line for line)
 
@@ -200,7 +200,7 @@ static float ctrl_log1p(float z)
 }}
 
 /* joint j's reference (theta, theta_dot, theta_ddot) at time t for the weights w and their rates dw:
- * finger_rl.demonstrator.warped_reference_1 (launch warp, path, soft clip below CTRL_EDGE) */
+ * finger_rl.control.demonstrator.warped_reference_1 (launch warp, path, soft clip below CTRL_EDGE) */
 static void ctrl_reference(int j, const float w[2], const float dw[2], float t, float ref[3])
 {{
     const float T = CTRL_LAUNCH[j] > 1e-12f ? CTRL_LAUNCH[j] : 1e-12f, h = BASE_HALF_PI;
@@ -225,7 +225,7 @@ static void ctrl_reference(int j, const float w[2], const float dw[2], float t, 
     }}
 }}
 
-/* the disturbance estimate after observing o (finger_rl.generalist.disturbance_update): the last action less what the nominal
+/* the disturbance estimate after observing o (finger_rl.agents.generalist.disturbance_update): the last action less what the nominal
  * chain needs for the observed motion, M (v - v_prev) / dt + C v + g at the interval's midpoint, low-passed */
 static void ctrl_disturbance(const finger_controller_state *s, const float o[8], float d[3])
 {{
@@ -245,7 +245,7 @@ static void ctrl_disturbance(const finger_controller_state *s, const float o[8],
         d[j] = s->disturbance[j] + CTRL_GAIN * ((s->previous_action[j] - needed[j] * BASE_INV_TORQUE_SCALE) - s->disturbance[j]);
 }}
 
-/* the step's clipped observation o and network input x (finger_rl.generalist.network_input), or a status */
+/* the step's clipped observation o and network input x (finger_rl.agents.generalist.network_input), or a status */
 static int ctrl_inputs(const finger_controller_state *s, const float raw[8], float o[8], float x[FINGER_CONTROLLER_INPUTS])
 {{
     const float *p = s->step > 0 ? s->previous_obs : o;

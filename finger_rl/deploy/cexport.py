@@ -80,10 +80,10 @@ def export_c(
     import finger_rl
     from finger_rl.deploy import cbuild, ccontroller, csource, cstep
     from finger_rl.deploy import network as nw
-    from finger_rl.env import TORQUE_SCALE
-    from finger_rl.export import ExportError
+    from finger_rl.deploy.export import ExportError
     from finger_rl.io import atomic_write_text, check_writable_dir
-    from finger_rl.policy import load_policy
+    from finger_rl.learn.policy import load_policy
+    from finger_rl.tasks.env import TORQUE_SCALE
 
     if weights not in WEIGHTS:
         raise ExportError(f"unknown --c-weights {weights!r}; use one of {', '.join(WEIGHTS)}")

@@ -106,8 +106,9 @@ def header_text(net: ActorNetwork, provenance: dict, checked: str) -> str:
     kind = {
         "sac-mean": "tanh(mean) of SAC's Gaussian head (its deterministic action)",
         "generalist": (
-            "the generalist's (finger_rl.generalist.Actor). Its input is the policy's network input, which\n"
-            " * finger_rl.generalist.network_input builds each "
+            "the generalist's (finger_rl.agents.generalist.Actor). "
+            "Its input is the policy's network input, which\n"
+            " * finger_rl.agents.generalist.network_input builds each "
             "step from the observation and the policy's own history"
         ),
     }.get(net.kind, "the DDPG/TD3 actor")

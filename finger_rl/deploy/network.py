@@ -13,10 +13,10 @@ Every actor finger_rl trains has the same shape (finger_rl/agents/ddpg.py, sac.p
 
 The observation's width is read from the actor (norm.center), not assumed to be 8, so a policy
 that observes more (the scale with observe_scale) is exported the same way. The generalist's
-actor (finger_rl.generalist.Actor: tanh(net((x @ expand.T - mean) / std)) x action_scale) has
+actor (finger_rl.agents.generalist.Actor: tanh(net((x @ expand.T - mean) / std)) x action_scale) has
 no branch: its fixed expansion and normalisation fold (in float64) into its first Linear, which
 becomes the "selector branch" over the whole input vector, and the rest is the trunk; its input
-is the policy's own network input (finger_rl.generalist_step.network_input), named in the
+is the policy's own network input (finger_rl.agents.generalist_step.network_input), named in the
 header. The torque is TORQUE_SCALE x clip(action, -1, 1), as the env applies it; for a residual
 generalist the action is the actor's plus its base (finger_rl.deploy.residual),
 which the C computes after the network (`base`).
@@ -34,7 +34,7 @@ import torch
 from torch import nn
 
 from finger_rl.deploy import residual
-from finger_rl.export import ExportError
+from finger_rl.deploy.export import ExportError
 
 ACTION_DIM = 3
 # layers with at least this many weights get int8 weights in the int8 variant: all but the trunk's first
@@ -177,7 +177,7 @@ def _dense_layers(module, where):
 
 
 def input_names(policy):
-    """The names of a generalist policy's network inputs (finger_rl.generalist.INPUTS), else None
+    """The names of a generalist policy's network inputs (finger_rl.agents.generalist.INPUTS), else None
     (the env's observation, OBS_NAMES): the policy's own input_names."""
     return getattr(policy, "input_names", None)
 
@@ -333,7 +333,7 @@ def torque(net: ActorNetwork, obs) -> np.ndarray:
 def torch_torque(actor: nn.Module, obs, torque_scale: float) -> np.ndarray:
     """The reference: torque_scale x clip(action, -1, 1) for the actor's own input (N, obs_dim),
     the action being actor(obs), plus the base in float64 for a residual generalist (the policy's
-    own arithmetic, finger_rl.generalist_step.base_action)."""
+    own arithmetic, finger_rl.agents.generalist_step.base_action)."""
     with torch.no_grad():
         action = actor(torch.as_tensor(np.asarray(obs, np.float32))).double().numpy()
     kind = getattr(actor, "base", "none")
@@ -343,11 +343,11 @@ def torch_torque(actor: nn.Module, obs, torque_scale: float) -> np.ndarray:
 
 
 def check_observations(net: ActorNetwork, n: int = 1000, seed: int = 0) -> np.ndarray:
-    """n deterministic float32 observations of the actor's width: finger_rl.export's (named
+    """n deterministic float32 observations of the actor's width: finger_rl.deploy.export's (named
     selectors, angles over the range and beyond, velocities to +-30 rad/s, scales 0.9-1.25 as
     the 9th input), and any further inputs drawn within centre +- 2 spread of the actor's norm
     (a generalist's: of the inputs it was trained on)."""
-    from finger_rl import export as ex
+    from finger_rl.deploy import export as ex
 
     base = ex.check_observations(n, seed=seed, with_scale=net.obs_dim >= 9)
     if net.obs_dim <= base.shape[1]:

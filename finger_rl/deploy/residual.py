@@ -1,7 +1,7 @@
 """The base of a residual generalist in the exports: the whole torque from the network input.
 
-A residual generalist's action is clip(actor(x) + base(x), -1, 1) (finger_rl.generalist,
-base_action): base(x) is the robust computed torque of finger_rl.demonstrator on the nominal
+A residual generalist's action is clip(actor(x) + base(x), -1, 1) (finger_rl.agents.generalist,
+base_action): base(x) is the robust computed torque of finger_rl.control.demonstrator on the nominal
 Table 1 chain at the policy's size x[8], from q = x[2:5], v = x[5:8] and the reference
 x[13:22], plus, for base "computed-torque+disturbance", the disturbance estimate x[25:28].
 An export of `policy.actor` alone would give the residual only; the exports (TorchScript, ONNX,
@@ -32,7 +32,7 @@ from torch import nn
 
 BASE_FORMULA = (
     "base(x) = computed torque on the nominal Table 1 chain "
-    "at size x[8] (finger_rl.demonstrator.computed_torque): "
+    "at size x[8] (finger_rl.control.demonstrator.computed_torque): "
     "a = x[19:22] + kd (x[16:19] - x[5:8]) + kp (x[13:16] - "
     "x[2:5]); tau = clip(bias + alpha M a, -limit, limit), "
     "M = M(q), bias = C(q, v) v + g(q) at q = x[2:5], v = "
@@ -70,9 +70,9 @@ class BaseParameters:
 def base_parameters(kind: str) -> BaseParameters | None:
     """The parameters of base `kind` (generalist.BASES), None for "none": the ones
     generalist_step.base_action uses (computed_torque's default gains and limit, ChainBatch at size 1)."""
-    from finger_rl.demonstrator import LABEL_LIMIT, OMEGA_N
-    from finger_rl.env import TORQUE_SCALE
-    from finger_rl.randomised import ChainBatch
+    from finger_rl.control.demonstrator import LABEL_LIMIT, OMEGA_N
+    from finger_rl.tasks.env import TORQUE_SCALE
+    from finger_rl.tasks.randomised import ChainBatch
 
     if kind == "none":
         return None
@@ -98,8 +98,8 @@ def actor_base(actor) -> BaseParameters | None:
 def reference_base(x, kind: str) -> np.ndarray:
     """The policy's own base action (N, 3) for inputs x, in float64: generalist_step.base_action on the
     nominal chains at the rows' sizes x[:, 8]."""
-    from finger_rl.generalist_step import base_action
-    from finger_rl.randomised import ChainBatch
+    from finger_rl.agents.generalist_step import base_action
+    from finger_rl.tasks.randomised import ChainBatch
 
     x = np.asarray(x, float)
     model = ChainBatch(x[:, 8])  # the chains are built once per size (randomised.chain_parameters keeps them)

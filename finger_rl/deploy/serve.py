@@ -6,7 +6,7 @@ driving the simulated finger, with the selector streamed over UDP by an sEMG dec
 
 Each 1 ms step: read every pending datagram (selector_link: LibEMG's OnlineEMGRegressor format
 or "w_s,w_l"; bad ones counted and ignored), compute the torque from the finger's state and
-the selector in force, integrate the simulated finger one control step (finger_rl.dynamics,
+the selector in force, integrate the simulated finger one control step (finger_rl.sim.dynamics,
 rk4-2), log the row (servelog), then sleep until ~SPIN_NS before the next deadline and
 busy-wait the rest (time.perf_counter_ns). The deadlines are absolute (start + k ms), so
 lateness does not accumulate; a step whose work ends after the next deadline is a missed
@@ -77,9 +77,9 @@ class ServeLoop:
     """The 1 kHz loop; run() returns the summary dict."""
 
     def __init__(self, control, receiver, log, options: ServeOptions):
-        from finger_rl import dynamics as dy
-        from finger_rl import finger as fg
-        from finger_rl.env import TORQUE_SCALE
+        from finger_rl.model import finger as fg
+        from finger_rl.sim import dynamics as dy
+        from finger_rl.tasks.env import TORQUE_SCALE
 
         self.control, self.receiver, self.log, self.opt = control, receiver, log, options
         self.dynamics = dy.FingerDynamics(fg.PAPER_FINGER.at_scale(options.scale))
@@ -100,8 +100,8 @@ class ServeLoop:
 
     def warm_up(self, steps: int = 50):
         """Run each path of a step once off the clock (first calls allocate and import lazily)."""
-        from finger_rl import finger as fg
-        from finger_rl import trajectory as tr
+        from finger_rl.model import finger as fg
+        from finger_rl.tasks import trajectory as tr
 
         q, v = fg.REST.copy(), np.zeros(3)
         for k in range(steps):
@@ -129,8 +129,8 @@ class ServeLoop:
         return self._summary(steps)
 
     def _loop(self) -> int:
-        from finger_rl import finger as fg
-        from finger_rl import trajectory as tr
+        from finger_rl.model import finger as fg
+        from finger_rl.tasks import trajectory as tr
 
         dyn, control, hold, log, rx = self.dynamics, self.control, self.hold, self.log, self.receiver
         lengths, dt, limit = dyn.lengths, tr.CONTROL_DT, self.limit
@@ -311,7 +311,7 @@ def _realtime() -> str:
 
 
 def add_arguments(p):
-    """`finger-rl serve`'s arguments (its parser is built by finger_rl.cli)."""
+    """`finger-rl serve`'s arguments (its parser is built by finger_rl.cli.app)."""
     p.add_argument(
         "source",
         nargs="?",
@@ -394,12 +394,12 @@ _nonnegative = _checked(float, lambda v: math.isfinite(v) and v >= 0, "expected 
 
 
 def run(args) -> int:
-    from finger_rl import finger as fg
-    from finger_rl import trajectory as tr
     from finger_rl.deploy import backends, servelog
     from finger_rl.deploy.selector_link import SelectorReceiver
     from finger_rl.errors import ConfigError
     from finger_rl.io import atomic_write_text
+    from finger_rl.model import finger as fg
+    from finger_rl.tasks import trajectory as tr
 
     given = [x for x in (args.source, args.pretrained or None, args.controller) if x is not None]
     if len(given) != 1:

@@ -6,7 +6,7 @@ the file is fsynced and renamed to FILE.csv in one step (os.replace), so FILE.cs
 half-written.
 
 `finger-rl replay --log FILE.csv --out replay.html [--cycle N]` turns one 1 s cycle of the log
-into the rollout dict finger_rl.replay.replay_html draws (the existing meshcat replay), the
+into the rollout dict finger_rl.eval.replay.replay_html draws (the existing meshcat replay), the
 cycle's selector being the one in force at its end.
 """
 
@@ -134,11 +134,11 @@ def read_log(path) -> dict:
 
 
 def cycle_rollout(log: dict, cycle=None, scale: float = 1.0) -> dict:
-    """One cycle of the log as a finger_rl.evaluate.rollout-style dict: q, fingertip, steps,
+    """One cycle of the log as a finger_rl.eval.evaluate.rollout-style dict: q, fingertip, steps,
     selector, scale, lengths, failure. cycle None: the last cycle of 1000 steps, else the longest."""
-    from finger_rl import finger as fg
-    from finger_rl import trajectory as tr
     from finger_rl.errors import FingerRLError
+    from finger_rl.model import finger as fg
+    from finger_rl.tasks import trajectory as tr
 
     cycles = log["cycle"].astype(int)
     numbers, counts = np.unique(cycles, return_counts=True)
@@ -173,8 +173,8 @@ def cycle_rollout(log: dict, cycle=None, scale: float = 1.0) -> dict:
 
 
 def write_log_replay(log_path, out_path, cycle=None, scale: float = 1.0) -> Path:
-    """A meshcat HTML replay (finger_rl.replay) of one cycle of a serve log."""
-    from finger_rl import replay
+    """A meshcat HTML replay (finger_rl.eval.replay) of one cycle of a serve log."""
+    from finger_rl.eval import replay
     from finger_rl.io import atomic_write_text
 
     ro = cycle_rollout(read_log(log_path), cycle, scale)

@@ -14,7 +14,7 @@ class SafeHold:
     g(q_hold) if that is not finite, zero if that is not either (see finger_rl/deploy/serve.py)."""
 
     def __init__(self, dynamics, limit_nm: float):
-        from finger_rl import finger as fg
+        from finger_rl.model import finger as fg
 
         self.dynamics, self.limit = dynamics, float(limit_nm)
         self.lower, self.upper = fg.JOINT_LOWER + HOLD_MARGIN, fg.JOINT_UPPER - HOLD_MARGIN
@@ -62,14 +62,14 @@ class PolicyControl:
 
 
 class GeneralistControl(PolicyControl):
-    """A generalist (finger_rl.generalist.GeneralistPolicy) on its backend: the policy builds its
+    """A generalist (finger_rl.agents.generalist.GeneralistPolicy) on its backend: the policy builds its
     network input from the selector, angles, velocities and its own history (size, clock, past
     actions), and the backend computes the torque from that input. A cycle's first step (t
     within the first 1 ms) resets the policy's history; a safe hold pauses it with the cycle's clock."""
 
     def __init__(self, backend, policy, scale: float):
-        from finger_rl import trajectory as tr
-        from finger_rl.env import TORQUE_SCALE
+        from finger_rl.tasks import trajectory as tr
+        from finger_rl.tasks.env import TORQUE_SCALE
 
         self.backend, self.obs, self.scale = backend, backend.obs, float(scale)
         self.dt, self.torque_scale = tr.CONTROL_DT, TORQUE_SCALE  # looked up once: torque() runs at 1 kHz
@@ -99,7 +99,7 @@ class CGeneralistControl(PolicyControl):
     struct. Python does no per-step policy work. A cycle's first step resets it, as GeneralistControl."""
 
     def __init__(self, controller, scale: float):
-        from finger_rl import trajectory as tr
+        from finger_rl.tasks import trajectory as tr
 
         self.controller, self.scale, self.dt = controller, float(scale), tr.CONTROL_DT
         self.raw, self.out, self.ok = controller.raw, controller.out, 0
@@ -133,10 +133,10 @@ def generalist_control(backend, policy, scale: float):
 
 class _BackendActor:
     """Stands in for a generalist's torch actor: its input (1, n), numpy -> the backend's action
-    (1, 3), numpy (finger_rl.generalist_step.act passes a stand-in numpy, no torch)."""
+    (1, 3), numpy (finger_rl.agents.generalist_step.act passes a stand-in numpy, no torch)."""
 
     def __init__(self, backend):
-        from finger_rl.env import TORQUE_SCALE
+        from finger_rl.tasks.env import TORQUE_SCALE
 
         self.backend, self.torque_scale = backend, TORQUE_SCALE
 
@@ -146,12 +146,12 @@ class _BackendActor:
 
 
 class ReferenceControl:
-    """The computed-torque reference (finger_rl.controllers), at the cycle's time."""
+    """The computed-torque reference (finger_rl.control.controllers), at the cycle's time."""
 
     name = "computed-torque reference"
 
     def __init__(self, selector, scale: float):
-        from finger_rl.controllers import ComputedTorqueController
+        from finger_rl.control.controllers import ComputedTorqueController
 
         self.controller = ComputedTorqueController(selector, scale)
 

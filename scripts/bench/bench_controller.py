@@ -22,8 +22,8 @@ import time
 
 import numpy as np
 
-from finger_rl import controllers as ct
-from finger_rl import trajectory as tr
+from finger_rl.control import controllers as ct
+from finger_rl.tasks import trajectory as tr
 
 
 def episode(controller, obs, afresh=False):

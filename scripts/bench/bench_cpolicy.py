@@ -13,7 +13,7 @@ Each backend gets the same one observation and returns the (3,) torque in N m:
 Figures: median over R repeats of N calls after a warm-up, the backends taking turns within
 each repeat, with the ratio C / ONNX Runtime
 (goal: <= 2), and the CPU steal seen in /proc/stat during the runs. --rollouts
-also runs the closed loop (finger_rl.evaluate.rollout, scale 1) on the arrays the C holds,
+also runs the closed loop (finger_rl.eval.evaluate.rollout, scale 1) on the arrays the C holds,
 float32 and int8, and prints their waypoint errors beside each other.
 """
 
@@ -32,8 +32,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_policy import bound_session, cpu_times  # noqa: E402
 
-from finger_rl import export as ex  # noqa: E402
 from finger_rl.deploy import cbuild, cexport  # noqa: E402
+from finger_rl.deploy import export as ex  # noqa: E402
 from finger_rl.deploy import network as nw  # noqa: E402
 from finger_rl.deploy.csource import HEADER, SOURCE  # noqa: E402
 
@@ -181,9 +181,9 @@ def main(argv=None) -> int:
 def closed_loop(source):
     """Waypoint error (mm) of the rollouts (the specialist by default) at scale 1 with the C's
     arithmetic, float32 and int8."""
-    from finger_rl import evaluate as ev
-    from finger_rl.env import TORQUE_SCALE
-    from finger_rl.policy import load_policy
+    from finger_rl.eval import evaluate as ev
+    from finger_rl.learn.policy import load_policy
+    from finger_rl.tasks.env import TORQUE_SCALE
 
     actor = load_policy(source).actor
     float32 = nw.read_actor(actor, TORQUE_SCALE)

@@ -6,7 +6,7 @@ Usage: python scripts/bench/bench_dynamics.py [--quick]
 Targets (a 2-core machine, the default integrator): >= 5,000 control steps/s single,
 >= 50,000 env-steps/s batched at N = 1024, within 1 um of `paper`. Section 1 also prints, timed
 in the same run (best of interleaved rounds), the default integrator's step (in C++ where
-finger_rl.native_step is built) against the Python lean step and the generic numpy step it
+finger_rl.sim.native_step is built) against the Python lean step and the generic numpy step it
 replaced (FingerDynamics.step_floats and generic_step, the same numbers), the floor of the Python
 step's 8 pin.aba calls, and MuJoCo's RK4 with 2 substeps on the same URDF (skipped without MuJoCo).
 """
@@ -20,9 +20,9 @@ from pathlib import Path
 
 import numpy as np
 
-from finger_rl import dynamics as dy
-from finger_rl import finger as fg
-from finger_rl import native_step
+from finger_rl.model import finger as fg
+from finger_rl.sim import dynamics as dy
+from finger_rl.sim import native_step
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(1, str(Path(__file__).resolve().parents[1] / "studies"))  # integrator_study.py
@@ -93,7 +93,7 @@ def compare_single():
     world = pin.Convention.WORLD
     python = dy.FingerDynamics()
     python.use_native(False)
-    print(f"the C++ step (finger_rl.native_step): {native_step.status()}")
+    print(f"the C++ step (finger_rl.sim.native_step): {native_step.status()}")
     candidates = {
         "lean step (FingerDynamics.step)": repeat(lambda: dyn.step(q, v, tau)),
         "Python lean step": repeat(lambda: python.step(q, v, tau)),

@@ -7,7 +7,7 @@ Usage: python scripts/bench/bench_env.py [--quick] [--batched N [N ...]] [--spli
      numpy arithmetic, a closure per step), checked to give the same numbers;
    - the same env on the Python step (FingerDynamics.use_native(False)), and that step's floor,
      the 8 pin.aba calls of an RK4-2 step from Python; the default steps in C++ around the same
-     compiled ABA where finger_rl.native_step is built (the first line says which);
+     compiled ABA where finger_rl.sim.native_step is built (the first line says which);
    - MuJoCo's RK4 with 2 substeps on the same URDF (scripts/bench/mujoco_finger.py; skipped with a
      note without MuJoCo: pip install -e ".[bench]").
    Goals: >= 4x the previous step and >= 0.5x MuJoCo.
@@ -38,13 +38,13 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from finger_rl import dynamics as dy
-from finger_rl import finger as fg
-from finger_rl import integrators, native_step
-from finger_rl import trajectory as tr
-from finger_rl.controllers import ComputedTorqueController
-from finger_rl.env import FingerTrajectoryEnv, failure_reward, range_excess, tracking_reward
-from finger_rl.vector_env import FingerTrajectoryVectorEnv
+from finger_rl.control.controllers import ComputedTorqueController
+from finger_rl.model import finger as fg
+from finger_rl.sim import dynamics as dy
+from finger_rl.sim import integrators, native_step
+from finger_rl.tasks import trajectory as tr
+from finger_rl.tasks.env import FingerTrajectoryEnv, failure_reward, range_excess, tracking_reward
+from finger_rl.tasks.vector_env import FingerTrajectoryVectorEnv
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import mujoco_finger  # noqa: E402
@@ -200,7 +200,7 @@ def split(actions, rounds=5, block_s=0.3):
     """Where one env step's time goes: env.step on the replayed actions (resets included), its
     dynamics.step_floats on the same torques (the C++ step where it is built), and the 8 pin.aba
     calls from Python that the Python step makes (aba_floor), per step."""
-    print(f"\n   the C++ step (finger_rl.native_step): {native_step.status()}")
+    print(f"\n   the C++ step (finger_rl.sim.native_step): {native_step.status()}")
     env = FingerTrajectoryEnv(selector="sinusoidal")
     dyn = env.dynamics
     torques = [tuple(0.1 * float(x) for x in a) for a in actions]
@@ -248,7 +248,7 @@ def single(actions, rounds, block_s):
         "1) single env step (reward, observation and info included), default integrator",
         repr(dy.DEFAULT_INTEGRATOR),
     )
-    print(f"   the C++ step (finger_rl.native_step): {native_step.status()}")
+    print(f"   the C++ step (finger_rl.sim.native_step): {native_step.status()}")
     print(
         "   this step vs the previous one, same actions, scale "
         f"1.1: max |difference| {check_previous(actions):.1e}"
@@ -422,7 +422,7 @@ def batched(actions, sizes, rounds, block_s):
     )
     print(
         "   C++/numpy: the 1-thread env on the C++ step "
-        "(finger_rl.native_step, one call for all N) against its numpy"
+        "(finger_rl.sim.native_step, one call for all N) against its numpy"
     )
     print(
         "   and abaInParallel step (use_native(False)), which "

@@ -33,14 +33,14 @@ import torch
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
-from finger_rl import evaluate as ev  # noqa: E402
-from finger_rl import finger as fg  # noqa: E402
-from finger_rl import imitation as im  # noqa: E402
-from finger_rl import randomised as rd  # noqa: E402
-from finger_rl import robustness as rb  # noqa: E402
-from finger_rl.generalist import BatchedStudent  # noqa: E402
-from finger_rl.policy import load_policy  # noqa: E402
-from finger_rl.training.config import load_config  # noqa: E402
+from finger_rl.agents.generalist import BatchedStudent  # noqa: E402
+from finger_rl.eval import evaluate as ev  # noqa: E402
+from finger_rl.eval import robustness as rb  # noqa: E402
+from finger_rl.learn import imitation as im  # noqa: E402
+from finger_rl.learn.config import load_config  # noqa: E402
+from finger_rl.learn.policy import load_policy  # noqa: E402
+from finger_rl.model import finger as fg  # noqa: E402
+from finger_rl.tasks import randomised as rd  # noqa: E402
 
 
 def timed(fn):

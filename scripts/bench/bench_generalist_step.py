@@ -21,10 +21,10 @@ import time
 
 import numpy as np
 
-from finger_rl import finger as fg
 from finger_rl.deploy import backends
 from finger_rl.deploy import torque_sources as ts
-from finger_rl.policy import load_policy
+from finger_rl.learn.policy import load_policy
+from finger_rl.model import finger as fg
 
 
 def run(control, steps):

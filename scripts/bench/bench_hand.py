@@ -15,10 +15,10 @@ import time
 
 import numpy as np
 
-from finger_rl import finger as fg
-from finger_rl.env import FingerTrajectoryEnv, FingerTrajectoryVectorEnv
-from finger_rl.hand import anthropometry as an
-from finger_rl.hand.env import HandTrajectoryEnv, HandTrajectoryVectorEnv
+from finger_rl.model import finger as fg
+from finger_rl.model import hand as an
+from finger_rl.tasks.env import FingerTrajectoryEnv, FingerTrajectoryVectorEnv
+from finger_rl.tasks.hand_env import HandTrajectoryEnv, HandTrajectoryVectorEnv
 
 
 def _best(fn, steps, repeats):

@@ -5,7 +5,7 @@ Usage: python scripts/bench/bench_policy.py [RUN_DIR|CHECKPOINT|pretrained] [--c
 Without a source it times a freshly initialised actor of the `fast` config: latency does not
 depend on the weights, only on the network's shape. Each backend gets the same (1, 8) float32
 observation and returns the (1, 3) joint torque in N m:
-  - eager torch: finger_rl.export.TorquePolicy (the actor x 0.1) under torch.inference_mode, and
+  - eager torch: finger_rl.deploy.export.TorquePolicy (the actor x 0.1) under torch.inference_mode, and
     FoldedTorquePolicy, the same function with the normalisation folded in (what is exported);
   - the Policy API: finger_rl.load_policy(...)(obs), numpy in and out (action, not torque);
   - TorchScript: the `finger-rl export --format torchscript` file, torch.jit.load;
@@ -28,8 +28,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from finger_rl import export as ex
-from finger_rl.policy import load_policy
+from finger_rl.deploy import export as ex
+from finger_rl.learn.policy import load_policy
 
 TARGET_US = 20.0
 BOUND, UNFOLDED = "ONNX Runtime IOBinding", "ONNX IOBinding, unfolded (reference)"
@@ -75,7 +75,7 @@ def bound_session(session, obs):
 
 def fresh_policy_file(folder: Path) -> Path:
     from finger_rl.agents import make_actor
-    from finger_rl.config import load_config
+    from finger_rl.learn.config import load_config
 
     torch.manual_seed(0)
     config = load_config("fast")

@@ -8,7 +8,7 @@ The trials use a small config (TINY below: few demonstrations, a small buffer) s
 benchmark takes a few minutes; --steps sets each trial's env-step budget. The Ray figure is end
 to end as a user sees it: ray.init, the trials, ray.shutdown (the driver's status checks and
 aggregation, which a sequential run needs too, are timed apart). Both sides run the same
-function, finger_rl.sweep.run_trial.
+function, finger_rl.learn.sweep.run_trial.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from finger_rl import sweep
+from finger_rl.learn import sweep
 
 TINY = (Path(__file__).resolve().parents[2] / "configs" / "smoke.toml").read_text()  # the smoke-test config
 WORKERS = 2
@@ -47,7 +47,7 @@ def ray_startup():
     t1 = time.perf_counter()
     ray.get(ray.remote(lambda: 1).remote())
     t2 = time.perf_counter()
-    ray.get(ray.remote(lambda: __import__("finger_rl.train").__name__).remote())
+    ray.get(ray.remote(lambda: __import__("finger_rl.learn.trainer").__name__).remote())
     t3 = time.perf_counter()
     ray.shutdown()
     return t1 - t0, t2 - t1, t3 - t2, time.perf_counter() - t3

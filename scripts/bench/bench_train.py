@@ -9,7 +9,7 @@ config and algorithm, in one process (one torch thread).
 as it was before (the critics' weight gradients computed and dropped, a per-parameter soft
 update), the previous implementation restored in this process, in alternating blocks (median of
 5 each). "new / old" is their ratio; the
-two give bit-identical parameters (tests/test_ddpg_parts.py). "env-steps/s" times the whole loop
+two give bit-identical parameters (tests/agents/test_ddpg_parts.py). "env-steps/s" times the whole loop
 step (policy, OU noise, vector env step, buffer insert, updates) per transition; with num_envs 8,
 8 fingers step together. The last column is each loop's ratio to the paper config's.
 
@@ -39,8 +39,8 @@ import numpy as np
 import torch
 
 from finger_rl.agents import base
-from finger_rl.config import load_config
-from finger_rl.train import Trainer
+from finger_rl.learn.config import load_config
+from finger_rl.learn.trainer import Trainer
 
 AGENT_MODULES = ("finger_rl.agents.ddpg", "finger_rl.agents.td3", "finger_rl.agents.sac")
 

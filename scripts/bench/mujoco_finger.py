@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from finger_rl import finger as fg
-from finger_rl import urdf
+from finger_rl.model import finger as fg
+from finger_rl.model import urdf
 
 SUBSTEPS = 2  # per 1 ms control step
 

@@ -21,10 +21,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from finger_rl.config import FAST, FAST_DEVIATIONS, PAPER
 from finger_rl.io import atomic_write_text
-from finger_rl.train import Trainer
-from finger_rl.training.config import get
+from finger_rl.learn.config import FAST, FAST_DEVIATIONS, PAPER, get
+from finger_rl.learn.trainer import Trainer
 
 GROUPS = {"demonstrations": ("bc.episodes", "bc.noise", "bc.updates", "bc.weight", "bc.margin")}
 

@@ -22,10 +22,10 @@ from pathlib import Path
 import numpy as np
 
 import finger_rl
-from finger_rl import randomised as rd
 from finger_rl.deploy import backends, cbuild, cexport, cstep
 from finger_rl.deploy.torque_sources import _BackendActor
-from finger_rl.env import TORQUE_SCALE, FingerTrajectoryEnv
+from finger_rl.tasks import randomised as rd
+from finger_rl.tasks.env import TORQUE_SCALE, FingerTrajectoryEnv
 
 PHYS = rd.PHYSIOLOGICAL
 RANDOMISED = dict(

@@ -39,10 +39,10 @@ import sys
 import time
 from pathlib import Path
 
-from finger_rl import evaluate as ev
-from finger_rl import trajectory as tr
-from finger_rl.config import load_config
+from finger_rl.eval import evaluate as ev
 from finger_rl.io import atomic_write_text, load_safe
+from finger_rl.learn.config import load_config
+from finger_rl.tasks import trajectory as tr
 
 SELECTORS = ev.PAPER_SELECTORS
 FIELDS = [
@@ -78,7 +78,8 @@ def _row(algo, seed, minutes, threshold_s, env_steps, best: dict, last: dict) ->
 
 # -- our algorithms: a train run directory per trial ---------------------------------------------
 def run_ours(algo, seed, marks, config, trial_dir: Path):
-    from finger_rl.train import BEST, Trainer
+    from finger_rl.learn.state import BEST
+    from finger_rl.learn.trainer import Trainer
 
     c = load_config(config).replace(algo=algo, seed=seed, stop_at_threshold=False)
     trainer = Trainer.resume(trial_dir) if (trial_dir / "checkpoint.pt").exists() else Trainer(c, trial_dir)

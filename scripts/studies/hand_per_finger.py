@@ -4,7 +4,7 @@
 
 Each long finger of the hand is an independent planar chain on a fixed palm, so the shipped
 finger policy (finger_rl/pretrained/specialist.pt, the paper's 8 inputs, trained on the index at scale 1)
-can drive each chain alone; tests/test_hand_model.py shows that a chain in the tree and the
+can drive each chain alone; tests/model/test_hand_model.py shows that a chain in the tree and the
 single-finger model of the same digit agree to 1e-9, so the single-finger env with the digit's
 own Finger is that chain. Prints, per digit, selector and hand scale: steps survived and the
 mean waypoint error (mm).
@@ -15,8 +15,8 @@ from __future__ import annotations
 import torch
 
 import finger_rl
-from finger_rl import evaluate as ev
-from finger_rl.hand import anthropometry as an
+from finger_rl.eval import evaluate as ev
+from finger_rl.model import hand as an
 
 
 def main():

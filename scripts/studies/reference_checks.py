@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from finger_rl.controllers import ComputedTorqueController
-from finger_rl.env import FingerTrajectoryEnv
+from finger_rl.control.controllers import ComputedTorqueController
+from finger_rl.tasks.env import FingerTrajectoryEnv
 
 STREAMS = ("ramp", "swing", "swing:linear->sinusoidal@0.25", "step")
 SCALES = (0.9, 1.0, 1.25)

@@ -41,12 +41,11 @@ from pathlib import Path
 
 import torch
 
-from finger_rl.config import FAST
 from finger_rl.io import atomic_write_text
-from finger_rl.train import Trainer
-from finger_rl.training.config import config_toml
-from finger_rl.training.rundir import CONFIG
-from finger_rl.training.state import CHECKPOINT, LoopState, finished, load_checkpoint
+from finger_rl.learn.config import FAST, config_toml
+from finger_rl.learn.rundir import CONFIG
+from finger_rl.learn.state import CHECKPOINT, LoopState, finished, load_checkpoint
+from finger_rl.learn.trainer import Trainer
 
 ROOT = Path(__file__).resolve().parents[2]
 REF = (1, 256)
@@ -146,8 +145,8 @@ def generalist_fit_rates(batches, updates: int, blocks: int) -> dict:
 
     import numpy as np
 
-    from finger_rl import imitation as im
-    from finger_rl.generalist import Actor
+    from finger_rl.agents.generalist import Actor
+    from finger_rl.learn import imitation as im
 
     rng = np.random.default_rng(0)
     n = 50_000

@@ -1,0 +1,296 @@
+"""`finger-rl serve`: the UDP selector (formats, validation, counts) and the 1 kHz loop run for
+a few seconds as the CLI, with a sender on a real socket feeding good and bad datagrams, then
+going silent (safe hold); the CSV, the exit codes on --seconds and SIGINT, and the replay.
+
+libemg itself does not install here (it pins numpy<2.0 and pulls pygame, opencv, librosa...),
+so the sender writes its datagrams as OnlineEMGRegressor.write_output does (libemg 2.0.3:
+f"{str(predictions)} {str(time_stamp)}\\n"), through selector_link.libemg_message, checked
+against that f-string below."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from finger_rl.deploy import cbuild, servelog
+from finger_rl.deploy import selector_link as sl
+from finger_rl.sim import native_step
+
+REQUIRED = (
+    "t",
+    "w_s",
+    "w_l",
+    "tau1",
+    "tau2",
+    "tau3",
+    "theta1",
+    "theta2",
+    "theta3",
+    "tip_x",
+    "tip_y",
+    "target_x",
+    "target_y",
+    "mode",
+)
+LOWER, UPPER = np.array([math.pi / 2, 0, 0]), np.array([math.pi, math.pi / 2, math.pi / 2])
+
+
+def free_port():
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def serve(*args, tmp_path):
+    cache = tmp_path.parent / "cpolicy-cache"  # the C policy is built afresh, into a folder of the session's
+    _with_the_native_step(cache)
+    env = dict(os.environ, FINGER_RL_CACHE=str(cache))
+    env.pop("PYTHONWARNINGS", None)
+    return subprocess.Popen(
+        [sys.executable, "-m", "finger_rl.cli.app", "serve", *map(str, args)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
+
+
+def _with_the_native_step(cache):
+    """The C++ control step (finger_rl.sim.native_step) is cached in the same folder as the C
+    policies: link in the one this process loaded, so that the command does not compile it
+    again (about 15 s of compiler) just because its cache is new."""
+    built = native_step.build(quiet=True)
+    if built is not None and not (cache / built.name).exists():
+        cache.mkdir(parents=True, exist_ok=True)
+        (cache / built.name).symlink_to(built)
+
+
+def wait_serving(proc):
+    line = proc.stdout.readline()
+    assert line.startswith("serving"), line + proc.stderr.read()
+
+
+def read_csv(path):
+    with open(path, newline="") as fh:
+        reader = csv.DictReader(fh)
+        return reader.fieldnames, list(reader)
+
+
+# -- the datagrams ------------------------------------------------------------------------------
+def test_libemg_message_is_write_outputs_format():
+    stamp = 1765790000.25
+    predictions = np.array([0.3, 0.7])
+    assert sl.libemg_message(predictions, stamp) == bytes(f"{str(predictions)} {str(stamp)}\n", "utf-8")
+    assert sl.parse(sl.libemg_message(predictions, stamp)) == ((0.3, 0.7), stamp)
+
+
+@pytest.mark.parametrize(
+    "data, reason",
+    [
+        (b"\xff\xfe\x00", "malformed"),
+        (b"hello", "malformed"),
+        (b"[0.3 x] 1.0", "malformed"),
+        (b"", "malformed"),
+        (b"nan,0.5", "non_finite"),
+        (b"[inf 0.5] 1.0", "non_finite"),
+        (b"[0.5 0.5] nan", "non_finite"),
+        (b"0.2,0.3,0.5", "wrong_count"),
+        (b"[0.2 0.3 0.5] 1.0", "wrong_count"),
+        (b"[0.5] 1.0", "wrong_count"),
+        (b"0.9,0.9", "outside_simplex"),
+        (b"-0.5,1.5", "outside_simplex"),
+        (b"[1.2 -0.2] 1.0", "outside_simplex"),
+    ],
+)
+def test_bad_datagrams_name_their_reason(data, reason):
+    with pytest.raises(sl.BadDatagram) as info:
+        sl.parse(data)
+    assert info.value.reason == reason
+
+
+def test_good_datagrams_land_on_the_simplex():
+    assert sl.parse(b"0.25,0.75") == ((0.25, 0.75), None)
+    ws, wl = sl.parse(b"[0.301 0.7] 5.0")[0]  # a regressor's outputs are only nearly on the simplex
+    assert abs(ws + wl - 1) < 1e-12 and abs(ws - 0.301 / 1.001) < 1e-12
+    assert sl.parse(b" 1 , 0 \n")[0] == (1.0, 0.0)
+
+
+def test_receiver_counts_and_keeps_the_last_good():
+    port = free_port()
+    rx = sl.SelectorReceiver(port, max_age_s=0.1)
+    try:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
+            now = time.time()
+            for data in (
+                sl.libemg_message([0.2, 0.8], now),
+                b"garbage",
+                sl.libemg_message([0.6, 0.4], now - 5.0),
+                sl.libemg_message([0.4, 0.6], now + 0.001),
+                sl.libemg_message([0.9, 0.1], now),
+                b"nan,1",
+            ):
+                tx.sendto(data, ("127.0.0.1", port))
+            time.sleep(0.05)
+        weights, arrival_ns = rx.poll()
+        assert weights == (0.4, 0.6)  # the 0.9 one is time-stamped before the 0.4 one: stale
+        assert (
+            rx.counts["good"] == 2
+            and rx.counts["stale"] == 2
+            and rx.counts["malformed"] == 1
+            and rx.counts["non_finite"] == 1
+        )
+        assert abs(arrival_ns / 1e9 - time.time()) < 1.0
+        assert rx.poll() is None
+    finally:
+        rx.close()
+
+
+# -- the loop -----------------------------------------------------------------------------------
+BAD = [b"\x00\xff garbage", b"nan,0.5", b"0.9,0.9", b"[0.2 0.3 0.5] 1.0", "STALE"]
+
+
+def sender(port, stop_after_s, bad_every=5):
+    """LibEMG datagrams at 50 Hz (w_s 0.3), one bad one of each kind in between, then silence."""
+    sent = {"good": 0, "bad": 0}
+
+    def run():
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
+            t0, i = time.monotonic(), 0
+            while time.monotonic() - t0 < stop_after_s:
+                tx.sendto(sl.libemg_message(np.array([0.3, 0.7])), ("127.0.0.1", port))
+                sent["good"] += 1
+                if i % bad_every == 0 and sent["bad"] < len(BAD):
+                    bad = BAD[sent["bad"]]
+                    tx.sendto(
+                        sl.libemg_message([0.5, 0.5], time.time() - 10.0) if bad == "STALE" else bad,
+                        ("127.0.0.1", port),
+                    )
+                    sent["bad"] += 1
+                i += 1
+                time.sleep(0.02)
+
+    thread = threading.Thread(target=run, daemon=True)
+    return thread, sent
+
+
+@pytest.mark.heavy(5)
+@pytest.mark.skipif(
+    cbuild.find_compiler() is None, reason="no C compiler for the C backend: set $CC or put `cc` on PATH"
+)
+def test_serve_pretrained_with_a_sender_bad_datagrams_and_a_dead_sender(tmp_path):
+    port, log = free_port(), tmp_path / "serve.csv"
+    proc = serve(
+        "--pretrained",
+        "--backend",
+        "c",
+        "--udp-port",
+        port,
+        "--seconds",
+        2.5,
+        "--log",
+        log,
+        "--timeout-ms",
+        300,
+        "--selector",
+        "linear",
+        tmp_path=tmp_path,
+    )
+    wait_serving(proc)
+    time.sleep(0.5)  # some steps on --selector linear first
+    thread, sent = sender(port, stop_after_s=1.0)
+    thread.start()
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0, err
+    assert "[serve] t" in err  # the live status line
+    columns, rows = read_csv(log)
+    assert set(REQUIRED) <= set(columns)
+    assert len(rows) == 2500  # one row per control step
+    tau = np.array([[float(r[f"tau{i}"]) for i in (1, 2, 3)] for r in rows])
+    assert np.all(np.isfinite(tau)) and np.abs(tau).max() <= 0.1 + 1e-12
+    mode = np.array([r["mode"] for r in rows])
+    ws = np.array([float(r["w_s"]) for r in rows])
+    assert np.all(ws[:10] == 0.0)  # --selector linear until the first datagram
+    assert np.any((ws == 0.3) & (mode == "policy"))  # the sender's selector took over
+    assert mode[-1] == "hold"  # the sender died: safe hold, the last good selector still shown
+    assert ws[-1] == 0.3
+    summary = json.loads((tmp_path / "serve.summary.json").read_text())
+    assert summary["bad_datagrams"] == sent["bad"] == len(BAD)
+    for reason in ("malformed", "non_finite", "outside_simplex", "wrong_count", "stale"):
+        assert summary["datagrams"][reason] == 1, reason
+    assert (
+        summary["datagrams"]["good"] >= sent["good"] - 2
+    )  # all the good ones (the first may predate the loop)
+    assert int(rows[-1]["bad_datagrams"]) == len(BAD)
+    q = np.array([[float(r[f"theta{i}"]) for i in (1, 2, 3)] for r in rows])
+    held = q[mode == "hold"]
+    assert np.all(held >= LOWER - 0.01) and np.all(held <= UPPER + 0.01)  # the hold keeps the finger in range
+    assert np.ptp(held[-100:], axis=0).max() < 1e-3  # and still
+    assert summary["datagram_to_torque_us"]["max"] < 1e6
+    latencies = [float(r["datagram_latency_us"]) for r in rows if r["datagram_latency_us"]]
+    assert len(latencies) == summary["datagram_to_torque_us"]["n"] > 10
+    ro = servelog.cycle_rollout(servelog.read_log(log))  # what the meshcat replay draws
+    assert ro["steps"] >= 1 and ro["q"].shape == (ro["steps"], 3) and np.isfinite(ro["q"]).all()
+    from finger_rl.eval import replay
+
+    page = servelog.write_log_replay(log, tmp_path / "replay.html").read_text()  # the existing meshcat replay
+    cell = replay.replay_metadata(page)["cells"][0]
+    assert cell["steps"] == ro["steps"] and cell["weights"] == [float(w) for w in ro["selector"]]
+
+
+@pytest.mark.heavy(2)
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_serve_ends_cleanly_on_a_signal(tmp_path, signum):
+    port, log = free_port(), tmp_path / "ct.csv"
+    proc = serve(
+        "--controller", "computed-torque", "--udp-port", port, "--log", log, "--quiet", tmp_path=tmp_path
+    )
+    wait_serving(proc)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
+        for _ in range(20):
+            tx.sendto(b"0.5,0.5", ("127.0.0.1", port))
+            time.sleep(0.02)
+    time.sleep(0.3)
+    proc.send_signal(signum)
+    out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 0, err
+    assert f"({signum.name})" in out
+    columns, rows = read_csv(log)
+    assert set(REQUIRED) <= set(columns) and len(rows) > 300
+    assert not (tmp_path / "ct.csv.partial").exists()
+    assert any(r["w_s"] == "0.500000" for r in rows)
+    assert all(math.isfinite(float(r["tau1"])) for r in rows)
+
+
+def test_serve_bad_arguments_are_one_line(tmp_path, capsys):
+    from finger_rl.cli.app import main
+
+    assert (
+        main(
+            [
+                "serve",
+                "--pretrained",
+                "--controller",
+                "computed-torque",
+                "--udp-port",
+                "5",
+                "--log",
+                str(tmp_path / "x.csv"),
+            ]
+        )
+        == 2
+    )
+    err = capsys.readouterr().err
+    assert "exactly one of" in err and len(err.strip().splitlines()) == 1
+    assert main(["serve", "--pretrained", "--udp-port", "0", "--log", str(tmp_path / "x.csv")]) == 2
+    assert "port" in capsys.readouterr().err

@@ -1,0 +1,418 @@
+"""The generalist: its simulator against Pinocchio and the env, the
+demonstrator, the policy's inputs and interface, the robustness table, a tiny training run."""
+
+import json
+import math
+
+import numpy as np
+import pinocchio as pin
+import pytest
+import torch
+
+import finger_rl
+from finger_rl.agents import generalist as gen
+from finger_rl.control.controllers import ComputedTorqueController
+from finger_rl.control.demonstrator import Demonstrator, nominal_reference, stream_weights, warped_reference
+from finger_rl.errors import ActionError, CheckpointError, ConfigError, FingerRLError, SelectorError
+from finger_rl.eval import robustness as rb
+from finger_rl.learn import imitation as im
+from finger_rl.model import finger as fg
+from finger_rl.sim import dynamics as dy
+from finger_rl.tasks import randomised as rd
+from finger_rl.tasks.env import FingerTrajectoryEnv
+
+torch.set_num_threads(1)
+
+
+def _patched(scale, mass, inertia, damping, stiffness):
+    """A Pinocchio finger with per-phalanx mass/inertia factors, on a copy of the cached model."""
+    d = dy.FingerDynamics(fg.PAPER_FINGER.at_scale(scale), damping=damping, stiffness=stiffness)
+    m = pin.Model(d.model)
+    for j in range(1, 4):
+        y = m.inertias[j]
+        m.inertias[j] = pin.Inertia(y.mass * mass[j - 1], y.lever, y.inertia * inertia[j - 1])
+    d.set_model(m)
+    return d
+
+
+def test_chain_matches_pinocchio_with_mismatch_and_passive_torque():
+    rng = np.random.default_rng(1)
+    n = 4
+    sc, f, g = rng.uniform(0.9, 1.25, n), rng.uniform(0.75, 1.25, (n, 3)), rng.uniform(0.75, 1.25, (n, 3))
+    b = rng.uniform(0, 1, (n, 1)) * rd.PHYSIOLOGICAL["damping"]
+    k = rng.uniform(0, 1, (n, 1)) * rd.PHYSIOLOGICAL["stiffness"]
+    chain = rd.ChainBatch(sc, f, g, b, k)
+    q, v, tau = fg.REST + rng.uniform(0, 1, (n, 3)), rng.normal(0, 3, (n, 3)), rng.normal(0, 0.02, (n, 3))
+    q1, v1 = chain.step(q, v, tau)
+    for i in range(n):
+        d = _patched(sc[i], f[i], g[i], b[i], k[i])
+        np.testing.assert_allclose(chain.mass_matrix(q)[i], d.mass_matrix(q[i]), rtol=1e-12, atol=1e-18)
+        qp, vp = d.step(q[i], v[i], tau[i])
+        np.testing.assert_allclose(q1[i], qp, atol=1e-12)
+        np.testing.assert_allclose(v1[i], vp, atol=1e-9)
+
+
+def test_episodes_give_the_envs_observations_and_errors():
+    """A nominal finger in the batch is the env: same observations, fingertips, waypoint errors."""
+    env = FingerTrajectoryEnv(selector="swing", scale=1.1)
+    obs, _ = env.reset()
+    ep = rd.Episodes([rd.Case("swing", 1.1)])
+    ct = ComputedTorqueController("swing", 1.1)
+    for _ in range(200):
+        np.testing.assert_allclose(ep.observe()[0], obs, atol=1e-9)
+        a = ct(obs)
+        obs, _, _, _, info = env.step(a)
+        ep.step(a[None])
+        np.testing.assert_allclose(ep.tips[0, ep.k - 1], info["fingertip"], atol=1e-12)
+
+
+def test_sensor_noise_and_delay_are_seeded_and_delay_shows_the_past():
+    case = rd.Case("linear", noise_rad=1e-3, noise_rad_s=0.02, delay=1)
+    runs = []
+    for _ in range(2):
+        ep = rd.Episodes([case, rd.Case("linear", delay=1)], seed=3)
+        seen, states = [], []
+        for _ in range(5):
+            seen.append(ep.observe())
+            states.append(np.concatenate(ep.state(), 1))
+            ep.step(np.full((2, 3), 0.3))
+        runs.append(np.array(seen))
+    np.testing.assert_array_equal(runs[0], runs[1])
+    np.testing.assert_allclose(runs[0][2:, 1, 2:], np.array(states)[1:-1, 1], atol=1e-15)  # one step late
+    assert np.std(runs[0][:, 0, 2:] - runs[0][:, 1, 2:]) > 1e-4  # the noisy finger differs
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [
+        dict(mass=(1, 1, -1)),
+        dict(inertia=(1, np.nan, 1)),
+        dict(noise_rad=-1e-3),
+        dict(delay=1.5),
+        dict(damping=(-1, 0, 0)),
+        dict(scale=7.0),
+        dict(selector=(0.7, 0.7)),
+    ],
+)
+def test_bad_case_values_raise_one_line_errors(bad):
+    with pytest.raises(FingerRLError):
+        rd.Case(**bad)
+
+
+def test_batched_nominal_reference_is_todays_controller():
+    cases = [rd.Case("sinusoidal", 0.9), rd.Case("step", 1.25)]
+    ep = rd.Episodes(cases)
+    ref = nominal_reference()
+    ref.start(ep)
+    cts = [ComputedTorqueController(c.stream, c.scale) for c in cases]
+    for _ in range(120):
+        obs = ep.observe()
+        expected = np.stack([c(o) for c, o in zip(cts, obs, strict=True)])
+        np.testing.assert_allclose(ref.act(ep, obs), expected, atol=1e-9)
+        ep.step(expected)
+
+
+def test_demonstrator_launch_survives_a_heavier_distal_with_the_nominal_model():
+    """The step-1 failure: the computed-torque controller leaves the range at once, the warped
+    launch does not."""
+    cases = [rd.Case("sinusoidal", mass=(1, 1, 1.2), inertia=(1, 1, 1.2))] * 2
+    ep = rd.Episodes(cases)
+    ctl = [nominal_reference(), Demonstrator("nominal")]
+    for c in ctl:
+        c.start(ep)
+    for _ in range(30):
+        obs = ep.observe()
+        ep.step(np.stack([ctl[0].act(ep, obs)[0], ctl[1].act(ep, obs)[1]]))
+    assert ep.failure_step[0] in (1, 2, 3) and ep.failure_step[1] == 0
+
+
+def test_warp_and_reference_follow_the_path_after_the_launch():
+    w = np.array([[0.3, 0.7]])
+    q, v, a = warped_reference(w, np.zeros_like(w), 0.5)
+    t = 0.5
+    u = 0.3 * math.sin(math.pi / 2 * t) + 0.7 * t
+    np.testing.assert_allclose(
+        q[0], [math.pi / 2 + math.pi / 2 * u, math.pi / 2 * u, math.pi / 2 * u], atol=1e-9
+    )
+    q0, v0, _ = warped_reference(w, np.zeros_like(w), 0.0)
+    np.testing.assert_allclose(v0, 0.0, atol=1e-12)  # starts at rest
+    streams = rd.Case("step@0.3").stream[None]
+    mid, rate = stream_weights(streams, 299)  # w(299) = sinusoidal, w(300) = linear (step k >= 300)
+    np.testing.assert_allclose(mid[0], [0.5, 0.5])
+    np.testing.assert_allclose(rate[0], [-1000.0, 1000.0])
+
+
+def _tiny_actor(seed=0):
+    torch.manual_seed(seed)
+    x = np.random.default_rng(seed).normal(size=(64, len(gen.INPUTS)))
+    return gen.Actor.fitted((16, 16), x)
+
+
+def test_policy_input_is_the_envs_observation_plus_its_own_history():
+    policy = gen.GeneralistPolicy(_tiny_actor())
+    env = FingerTrajectoryEnv(selector="ramp", scale=1.2)
+    obs, _ = env.reset()
+    policy.reset(scale=1.2)
+    prev, prev_obs = np.zeros(3), obs
+    driver = ComputedTorqueController("ramp", 1.2)  # keeps the finger in range; the policy only watches
+    for k in range(30):
+        a = policy(obs)
+        x = policy.last_input
+        np.testing.assert_array_equal(x[:8], obs)
+        assert x[8] == 1.2 and x[9] == pytest.approx(k * 1e-3)
+        np.testing.assert_array_equal(x[10:13], prev)
+        np.testing.assert_allclose(x[13:22], gen.reference_features(obs[:2], prev_obs[:2], k)[0])
+        np.testing.assert_array_equal(x[22:25], prev_obs[5:8])
+        assert a.shape == (3,) and np.all(np.abs(a) <= 1)
+        prev, prev_obs = a, obs
+        obs, *_ = env.step(driver(obs))
+    # the batch form builds the same input
+    ep = rd.Episodes([rd.Case("ramp", 1.2)])
+    st = gen.BatchedStudent(policy.actor)
+    st.start(ep)
+    policy.reset(scale=1.2)
+    for _ in range(5):
+        o = ep.observe()
+        x = st.inputs(ep, o)
+        a = policy(o[0])
+        np.testing.assert_allclose(policy.last_input, x[0])
+        st.advance(o, a[None])
+        ep.step(a[None])
+
+
+def test_policy_interface_and_bad_inputs(tmp_path):
+    policy = gen.GeneralistPolicy(_tiny_actor())
+    policy.reset(scale=0.9)
+    with pytest.raises(ActionError):
+        policy(np.zeros(9))
+    with pytest.raises(ActionError):
+        policy(np.full(8, np.nan))
+    with pytest.raises(FingerRLError):
+        policy.reset(scale=-1)
+    path = tmp_path / "g.pt"
+    gen.save(path, policy.actor, {"note": "tiny"})
+    data = torch.load(path, weights_only=True)  # tensors and JSON-able metadata only
+    assert data["format"] == gen.FORMAT
+    again = gen.load(path)
+    obs = np.array([1.0, 0.0, *fg.REST, 0, 0, 0])
+    policy.reset(scale=1.0)
+    again.reset(scale=1.0)
+    np.testing.assert_array_equal(policy(obs), again(obs))
+    (tmp_path / "junk.pt").write_bytes(b"not a policy")
+    with pytest.raises(CheckpointError):
+        gen.load(tmp_path / "junk.pt")
+    with pytest.raises(CheckpointError):
+        gen.load(tmp_path / "missing.pt")
+    with pytest.raises(ConfigError):
+        im.GeneralistConfig.from_dict({"nope": 1})
+    with pytest.raises(SelectorError):
+        rd.Case((0.5, 0.6))
+
+
+def test_robustness_table_structure_and_strict_json():
+    rows = [
+        r for r in rb.cases() if r["case"] in ("sinusoidal @ 1", "sinusoidal m,I x(1, 1, 1.2)", "step @ 0.9")
+    ]
+    assert len(rows) == 3
+    policy = gen.GeneralistPolicy(_tiny_actor())
+    table = rb.robustness_table(policy, rows=rows)
+    assert [r["case"] for r in table] == [r["case"] for r in rows]
+    for r in table:
+        for who in ("policy", "reference"):
+            assert set(r[who]) == {"completed", "failure_step", "mean_mm", "std_mm", "final_mm"}
+            assert r[who]["completed"] == (r[who]["failure_step"] is None)
+    heavy = next(r for r in table if r["group"] == "mass")
+    assert heavy["reference"]["failure_step"] in (1, 2, 3)  # today's controller, heavier distal
+    data = json.loads(rb.to_json(table))  # strict: NaN written as null
+    assert data["summary"]["rows"] == 3 and len(data["rows"]) == 3
+    assert "NaN" not in rb.to_json(table)
+    text = rb.format_table(table)
+    assert "sinusoidal @ 1" in text and "fail@" in text
+
+
+def test_tiny_training_run_is_reproducible():
+    cfg = im.GeneralistConfig.from_dict(
+        dict(
+            demos=3,
+            dagger_rounds=1,
+            dagger_episodes=2,
+            bc_updates=4,
+            round_updates=2,
+            batch=32,
+            hidden=[8, 8],
+            select_every=4,
+            validation=2,
+            horizon=60,
+        )
+    )
+    a1, s1 = im.train(cfg, log=lambda s: None)
+    a2, s2 = im.train(cfg, log=lambda s: None)
+    for (k, v), w in zip(a1.state_dict().items(), a2.state_dict().values(), strict=True):
+        assert torch.equal(v, w), k
+    strip = lambda checks: [{k: v for k, v in c.items() if k != "wall_s"} for c in checks]  # noqa: E731
+    assert strip(s1["checks"]) == strip(s2["checks"]) and len(s1["checks"]) == 2
+    assert s1["samples"] == s2["samples"] >= 3 * 60  # the three demonstrations complete their 60 steps
+
+
+def test_episodes_equal_the_envs_own_mismatch_passive_and_delay_options():
+    """The adapter against lane D's env options: mass/inertia factors, physiological damping and
+    stiffness, a 1-step observation delay; the same observations and fingertips."""
+    phys = rd.PHYSIOLOGICAL
+    case = rd.Case(
+        "swing", 1.1, (0.9, 1.1, 1.2), (1.2, 0.8, 1.1), phys["damping"], phys["stiffness"], delay=1
+    )
+    env = FingerTrajectoryEnv(
+        selector="swing",
+        scale=1.1,
+        mass_factors=(0.9, 1.1, 1.2),
+        inertia_factors=(1.2, 0.8, 1.1),
+        damping="physiological",
+        stiffness="physiological",
+        observation_delay=1,
+    )
+    obs, _ = env.reset(seed=0)
+    ep = rd.Episodes([case])
+    teacher = Demonstrator("nominal")
+    teacher.start(ep)
+    for k in range(300):
+        np.testing.assert_allclose(ep.observe()[0], obs, atol=1e-12)
+        a = teacher.act(ep, ep.observe())
+        ep.step(a)
+        obs, _, _, _, info = env.step(a[0])
+        np.testing.assert_allclose(ep.tips[0, k], info["fingertip"], atol=1e-14)
+
+
+def test_the_shipped_generalist_loads_by_name_through_load_policy():
+    import finger_rl
+    from finger_rl.agents.generalist import GeneralistPolicy
+
+    policy = finger_rl.load_policy("generalist")
+    assert isinstance(policy, GeneralistPolicy)
+    policy.reset(scale=1.1)
+    obs, _ = FingerTrajectoryEnv(selector="M5050", scale=1.1).reset()
+    action = policy(obs)
+    assert action.shape == (3,) and np.all(np.abs(action) <= 1)
+
+
+def test_evaluate_robustness_refuses_a_bad_source_in_one_line(tmp_path):
+    from conftest import run_cli
+
+    done = run_cli("evaluate", str(tmp_path / "nothing.pt"), "--robustness", "--json")
+    assert (
+        done.returncode == 2 and len(done.stderr.strip().splitlines()) == 1 and "Traceback" not in done.stderr
+    )
+
+
+def test_absurd_but_finite_readings_give_a_finite_action():
+    import finger_rl
+
+    policy = finger_rl.load_policy("generalist")
+    policy.reset(scale=1.0)
+    obs = np.array([1.0, 0.0, math.pi / 2, 0.0, 0.0, 0.0, 0.0, 0.0])
+    action = policy(obs * 1e300)
+    assert np.all(np.isfinite(action)) and np.all(np.abs(action) <= 1)
+
+
+def test_disturbance_estimate_follows_the_passive_torque_it_cannot_see():
+    """The policy's own estimate (INPUTS 26-28) against the true passive torque, on physiologically
+    stiff fingers (one also heavier at the distal, with 1 mrad noise), driven by the nominal teacher."""
+    phys = rd.PHYSIOLOGICAL
+    cases = [
+        rd.Case("sinusoidal", 1.0, damping=phys["damping"], stiffness=phys["stiffness"]),
+        rd.Case(
+            "linear",
+            1.2,
+            (1.0, 1.0, 1.2),
+            (1.0, 1.0, 1.2),
+            phys["damping"],
+            phys["stiffness"],
+            noise_rad=1e-3,
+            noise_rad_s=0.02,
+        ),
+    ]
+    ep = rd.Episodes(cases, horizon=300)
+    teacher = Demonstrator("nominal")
+    teacher.start(ep)
+    memory = gen._Memory([c.scale for c in cases], gen.reference_of({}))
+    true, nominal = rd.ChainBatch.of(cases), rd.ChainBatch.of(cases, nominal=True, passive=False)
+    errors = []
+    while not ep.done:
+        obs = ep.observe()
+        x = memory.inputs(obs, ep.k)
+        a = teacher.act(ep, obs)
+        memory.advance(obs, a)
+        if ep.k >= 50:
+            q, v = ep.state()
+            errors.append(x[:, 25:28] - (true.bias(q, v) - nominal.bias(q, v)) / 0.1)
+        ep.step(a)
+    # the second also holds the mass error's share, (M - M_nominal) theta_ddot
+    errors = np.abs(np.array(errors))
+    assert errors[:, 0].max() < 0.01 and errors[:, 1].mean() < 0.01  # action units
+    assert np.all(memory.disturbance[:, 0] > 0.15)  # the stiffness torque it estimates, by 0.3 s
+
+
+def test_a_residual_actor_that_outputs_zero_is_the_nominal_teacher_on_the_sensors():
+    actor = gen.Actor.fitted(
+        (8,), np.random.default_rng(0).normal(size=(32, len(gen.INPUTS))), base="computed-torque"
+    )
+    with torch.no_grad():
+        actor.net[-1].weight.zero_()
+        actor.net[-1].bias.zero_()
+    cases = [rd.Case("swing", 1.2, noise_rad=1e-3, noise_rad_s=0.02), rd.Case("M5050", 0.9, delay=1)]
+    got, want = [], []
+    rd.run(cases, gen.BatchedStudent(actor), seed=3, horizon=60, record=lambda ep, o, a: got.append(a))
+    rd.run(
+        cases,
+        Demonstrator("nominal", observed=True),
+        seed=3,
+        horizon=60,
+        record=lambda ep, o, a: want.append(a),
+    )
+    np.testing.assert_allclose(np.array(got), np.array(want), atol=1e-12)
+    # the shipped base adds the disturbance estimate (INPUTS 26-28) to that computed torque
+    plus = gen.Actor(actor.hidden, actor.mean, actor.std, base="computed-torque+disturbance")
+    plus.load_state_dict(actor.state_dict())
+    p1, p2 = gen.GeneralistPolicy(actor), gen.GeneralistPolicy(plus)
+    env = FingerTrajectoryEnv(selector="linear", scale=1.0, stiffness="physiological")
+    obs, _ = env.reset()
+    p1.reset(scale=1.0)
+    p2.reset(scale=1.0)
+    for _ in range(120):
+        a1, a2 = p1(obs), p2(obs)
+        np.testing.assert_allclose(a2 - a1, p2.last_input[25:28], atol=1e-12)
+        obs, *_ = env.step(a2)
+    assert p2.last_input[25] > 0.02  # the stiffness torque it adds by 0.12 s
+    with pytest.raises(ConfigError):
+        im.GeneralistConfig.from_dict({"base": "nope"})
+
+
+def test_a_first_generation_file_reads_its_25_inputs(tmp_path):
+    actor = gen.Actor.fitted(
+        (8,), np.random.default_rng(0).normal(size=(32, len(gen.INPUTS))), n_inputs=len(gen.INPUTS_V1)
+    )
+    gen.save(tmp_path / "v1.pt", actor, {})
+    policy = gen.load(tmp_path / "v1.pt")
+    assert policy.actor.n_inputs == 25 and not policy.actor.residual
+    policy.reset(scale=1.0)
+    obs = np.array([1.0, 0.0, *fg.REST, 0, 0, 0])
+    a = policy(obs)
+    want = gen.act(actor, policy.last_input[None, :25])[0]
+    np.testing.assert_allclose(a, np.clip(want, -1, 1))
+
+
+def test_the_goal_skips_the_waypoint_after_a_selector_jump_only():
+    step = rd.Case("step").stream  # jumps between t = 499 and 500 ms: the 520 ms waypoint is the 13th
+    assert list(rb.settling_waypoints(step)) == [12]
+    for smooth in ("swing@0.25", "ramp", "sinusoidal", "M5050"):
+        assert rb.settling_waypoints(rd.Case(smooth).stream).size == 0
+    r = {"completed": True, "waypoint_errors_mm": np.r_[np.ones(12), 30.0, np.ones(12)]}
+    assert rb.goal_mean(r, [12]) == 1.0
+
+
+@pytest.mark.heavy(15)
+def test_the_shipped_generalist_meets_every_row_of_its_table():
+    """What the shipped file must do, on any CPU: complete every row of the robustness table and
+    meet each row's goal (its weights are not compared with a retrain; docs/reproducibility.md)."""
+    table = rb.robustness_table(finger_rl.load_policy("generalist"), reference=False)
+    missed = [(r["case"], r["policy"]) for r in table if not r["meets_goal"]]
+    assert len(table) == len(rb.cases()) and missed == []
