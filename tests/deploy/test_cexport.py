@@ -12,13 +12,13 @@ import re
 import numpy as np
 import pytest
 import torch
+from conftest import run_cli
 
 import finger_rl
 from finger_rl.deploy import cbuild, cexport
 from finger_rl.deploy import network as nw
-from finger_rl.deploy.export import ExportError
+from finger_rl.errors import ExportError
 from finger_rl.learn.config import load_config
-from tests.conftest import run_cli
 
 TORQUE_SCALE = 0.1  # N m per unit action (SPEC: the actor's x0.1)
 DECLARATION = "void finger_policy(const float obs[FINGER_POLICY_OBS_DIM], float torque_Nm[3]);"

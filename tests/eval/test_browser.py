@@ -19,78 +19,21 @@ install one.
 
 from __future__ import annotations
 
-import colorsys
 import math
-import shutil
 
 import numpy as np
 import pytest
 from conftest import SPEC_L, chromium_screenshots
+from helpers import BUDGETS_MS, CHROMIUM, FLAGS, HEIGHT, WIDTH, most_moved, project, skin_mask
 
 from finger_rl.control.controllers import ComputedTorqueController
 from finger_rl.eval import replay
-from finger_rl.model.urdf import PHALANX_COLOR
 
-CHROMIUM = next(
-    (shutil.which(n) for n in ("chromium", "chromium-browser", "google-chrome") if shutil.which(n)), None
-)
 pytestmark = pytest.mark.skipif(
     CHROMIUM is None,
     reason="no Chromium on PATH: `make browser` (run by `make "
     "test`) could not install Debian's chromium here",
 )
-
-WIDTH, HEIGHT = 800, 600
-BUDGETS_MS = (300, 633, 966)  # three virtual times, a third of the 1 s loop apart
-FLAGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--enable-unsafe-swiftshader",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--no-first-run",
-    "--hide-scrollbars",
-    "--host-resolver-rules=MAP * ~NOTFOUND",  # no network: the file must be self-contained
-    f"--window-size={WIDTH},{HEIGHT}",
-]
-
-
-def skin_mask(rgb):
-    """Pixels of the phalanx colour under meshcat's white lights: its hue and saturation,
-    any brightness from shade to full light."""
-    h0, s0, _ = colorsys.rgb_to_hsv(*PHALANX_COLOR[:3])
-    x = rgb.astype(float) / 255
-    mx, mn = x.max(-1), x.min(-1)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        s = np.where(mx > 0, (mx - mn) / mx, 0)
-        r, g, b = x[..., 0], x[..., 1], x[..., 2]
-        h = (
-            np.where(
-                mx == r,
-                ((g - b) / (mx - mn)) % 6,
-                np.where(mx == g, (b - r) / (mx - mn) + 2, (r - g) / (mx - mn) + 4),
-            )
-            / 6
-        )
-    return (np.abs(h - h0) < 0.02) & (np.abs(s - s0) < 0.08) & (mx > 0.3)
-
-
-def project(points_world, camera):
-    """Pixel (column, row) of world points for meshcat's perspective camera looking at its
-    target with world z up, the image WIDTH x HEIGHT."""
-    eye, target = np.array(camera["position"]), np.array(camera["target"])
-    forward = (target - eye) / np.linalg.norm(target - eye)
-    right = np.cross(forward, [0.0, 0.0, 1.0])
-    right /= np.linalg.norm(right)
-    up = np.cross(right, forward)
-    rel = np.atleast_2d(points_world) - eye
-    depth = rel @ forward
-    f = 1 / math.tan(math.radians(camera["fov_deg"]) / 2)
-    ndc_x = (rel @ right) * f / (depth * WIDTH / HEIGHT)
-    ndc_y = (rel @ up) * f / depth
-    return np.stack([(ndc_x + 1) / 2 * WIDTH, (1 - ndc_y) / 2 * HEIGHT], axis=-1)
 
 
 @pytest.fixture(scope="module")
@@ -126,16 +69,6 @@ def test_finger_colour_where_the_finger_is(shots):
         assert skin[dist < max(near, 4)].mean() > 0.3, (base, skin[dist < 20].mean())
         # and nowhere the finger cannot reach
         assert skin[dist > disc_radius * 1.05].sum() < 0.01 * skin.sum()
-
-
-def most_moved(images):
-    """The largest number of skin pixels that change between any two of the screenshots, and
-    that pair's number of changed pixels of any colour."""
-    masks = [skin_mask(img) for img in images]
-    pairs = [(i, j) for i in range(len(images)) for j in range(i + 1, len(images))]
-    moved = [int((masks[i] ^ masks[j]).sum()) for i, j in pairs]
-    i, j = pairs[int(np.argmax(moved))]
-    return max(moved), int(np.abs(images[i].astype(int) - images[j].astype(int)).sum(-1).astype(bool).sum())
 
 
 def test_the_motion_plays(shots):

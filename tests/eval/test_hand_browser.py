@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from conftest import chromium_screenshots
-from test_browser import BUDGETS_MS, CHROMIUM, FLAGS, HEIGHT, WIDTH, most_moved, project, skin_mask
+from helpers import BUDGETS_MS, CHROMIUM, FLAGS, HEIGHT, WIDTH, most_moved, project, skin_mask
 
 from finger_rl.control.hand_controllers import HandComputedTorqueController
 from finger_rl.eval import hand_replay, replay

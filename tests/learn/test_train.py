@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from helpers import same_nets, smoke_toml, train_cli
 
 from finger_rl.cli import app as cli
 from finger_rl.errors import ConfigError
@@ -23,19 +24,10 @@ from finger_rl.learn.pretrain import NOISE_FADE_STEPS
 from finger_rl.learn.state import CHECKPOINT, load_checkpoint
 from finger_rl.learn.trainer import Trainer
 
-TINY = (Path(__file__).resolve().parents[2] / "configs" / "smoke.toml").read_text()  # the smoke-test config
-
-
-def _toml(tmp_path, extra="", name="tiny.toml"):
-    """The smoke config with top-level fields `extra` (written before its tables)."""
-    path = tmp_path / name
-    path.write_text(extra + TINY)
-    return path
-
 
 @pytest.fixture
 def tiny(tmp_path):
-    return _toml(tmp_path)
+    return smoke_toml(tmp_path)
 
 
 def _rl_only_toml(folder):
@@ -43,7 +35,9 @@ def _rl_only_toml(folder):
 
     path = folder / "rl.toml"
     path.write_text(
-        config_toml(load_config(_toml(folder)).replace(bc_episodes=0, bc_updates=0, eval_every_iterations=25))
+        config_toml(
+            load_config(smoke_toml(folder)).replace(bc_episodes=0, bc_updates=0, eval_every_iterations=25)
+        )
     )
     return path
 
@@ -57,19 +51,6 @@ def rl_only(tmp_path):
     return _rl_only_toml(tmp_path)
 
 
-def _train(argv):
-    return cli.main(["train", "--no-progress", *map(str, argv)])
-
-
-def _same_nets(a, b):
-    for key, part in a["agent"].items():
-        if key.endswith("_opt") or not isinstance(part, dict):
-            continue
-        assert part.keys() == b["agent"][key].keys()
-        for k in part:
-            assert torch.equal(part[k], b["agent"][key][k]), f"{key}.{k} differs"
-
-
 def _rows(path):
     return [{**r, "wall_s": 0} for r in csv.DictReader(open(path))]
 
@@ -80,17 +61,17 @@ def test_resume_is_bit_identical_to_an_uninterrupted_run(rl_only, tmp_path, algo
     straight, split, tiny = tmp_path / "straight", tmp_path / "split", rl_only
     # the split falls after the critic warm-up (60 steps), where the actor learns too, and
     # between two evaluations (every 25 iterations: the untrained episodes last a step or two)
-    assert _train(["--config", tiny, "--algo", algo, "--out", straight, "--max-steps", 120]) == 0
-    assert _train(["--config", tiny, "--algo", algo, "--out", split, "--max-steps", 80]) == 0
+    assert train_cli(["--config", tiny, "--algo", algo, "--out", straight, "--max-steps", 120]) == 0
+    assert train_cli(["--config", tiny, "--algo", algo, "--out", split, "--max-steps", 80]) == 0
     mid = load_checkpoint(split / CHECKPOINT)
     assert mid["loop"]["env_steps"] == 80 and mid["loop"]["stop_reason"] == "max_steps"
-    assert _train(["--out", split, "--resume", "--max-steps", 120]) == 0  # the budget is a total
+    assert train_cli(["--out", split, "--resume", "--max-steps", 120]) == 0  # the budget is a total
     a, b = load_checkpoint(straight / CHECKPOINT), load_checkpoint(split / CHECKPOINT)
     assert a["loop"]["env_steps"] == b["loop"]["env_steps"] == 120 and a["config"]["algo"] == algo
     assert (
         len(_rows(split / "evaluations.csv")) >= 2
     )  # evaluations before and after the split are compared below
-    _same_nets(a, b)
+    same_nets(a, b)
     if algo == "sac":
         assert torch.equal(a["agent"]["log_alpha"], b["agent"]["log_alpha"])
     for opt in ("actor_opt", "critic_opt"):
@@ -106,16 +87,18 @@ def test_resume_is_bit_identical_to_an_uninterrupted_run(rl_only, tmp_path, algo
 
 def test_same_seed_same_numbers_and_other_seed_differs(rl_only, tmp_path):
     for name, seed in (("a", 3), ("b", 3), ("c", 4)):
-        assert _train(["--config", rl_only, "--seed", seed, "--out", tmp_path / name, "--max-steps", 70]) == 0
+        assert (
+            train_cli(["--config", rl_only, "--seed", seed, "--out", tmp_path / name, "--max-steps", 70]) == 0
+        )
     a, b, c = (load_checkpoint(tmp_path / n / CHECKPOINT) for n in "abc")
-    _same_nets(a, b)
+    same_nets(a, b)
     assert not all(torch.equal(v, c["agent"]["actor"][k]) for k, v in a["agent"]["actor"].items())
 
 
 def test_config_toml_records_only_what_is_in_force(tmp_path):
-    path = _toml(tmp_path, "tau = 0.01\n")
+    path = smoke_toml(tmp_path, "tau = 0.01\n")
     out = tmp_path / "run"
-    assert _train(["--config", path, "--out", out, "--max-steps", 1]) == 0
+    assert train_cli(["--config", path, "--out", out, "--max-steps", 1]) == 0
     text = (out / "config.toml").read_text()
     # the top-level table
     lines = {line.split(" = ")[0]: line for line in text.split("\n[")[0].splitlines() if " = " in line}
@@ -170,13 +153,13 @@ def test_sigterm_checkpoints_and_exits_cleanly(rl_only, tmp_path):
     ckpt = load_checkpoint(out / CHECKPOINT)
     assert ckpt["loop"]["stop_reason"] == "signal SIGTERM"
     steps = ckpt["loop"]["env_steps"]
-    assert _train(["--out", out, "--resume", "--max-steps", steps + 5]) == 0
+    assert train_cli(["--out", out, "--resume", "--max-steps", steps + 5]) == 0
     assert load_checkpoint(out / CHECKPOINT)["loop"]["env_steps"] == steps + 5
 
 
 @pytest.mark.heavy(13)
 def test_a_signal_during_pretraining_keeps_the_start_and_the_resume_is_exact(tmp_path):
-    config = _toml(tmp_path, "", "slow.toml")
+    config = smoke_toml(tmp_path, "", "slow.toml")
     config.write_text(config.read_text().replace("updates = 40", "updates = 400"))
     out, straight = tmp_path / "run", tmp_path / "straight"
     proc = _start(config, out)
@@ -186,9 +169,9 @@ def test_a_signal_during_pretraining_keeps_the_start_and_the_resume_is_exact(tmp
     assert proc.returncode == 0 and b"Traceback" not in stderr, stderr.decode()
     stopped = load_checkpoint(out / CHECKPOINT)["loop"]
     assert stopped["stop_reason"] == "signal SIGINT during pretraining" and stopped["elapsed_s"] > 0
-    assert _train(["--out", out, "--resume", "--max-steps", 30]) == 0
-    assert _train(["--config", config, "--out", straight, "--max-steps", 30]) == 0
-    _same_nets(load_checkpoint(out / CHECKPOINT), load_checkpoint(straight / CHECKPOINT))
+    assert train_cli(["--out", out, "--resume", "--max-steps", 30]) == 0
+    assert train_cli(["--config", config, "--out", straight, "--max-steps", 30]) == 0
+    same_nets(load_checkpoint(out / CHECKPOINT), load_checkpoint(straight / CHECKPOINT))
 
 
 def test_a_signal_between_the_start_checkpoint_and_the_loop_still_stops_cleanly(tmp_path, monkeypatch):
@@ -204,7 +187,7 @@ def test_a_signal_between_the_start_checkpoint_and_the_loop_still_stops_cleanly(
 
     monkeypatch.setattr(Trainer, "__init__", build_then_signal)
     out = tmp_path / "run"
-    assert _train(["--config", _toml(tmp_path), "--out", out, "--max-steps", 30]) == 0
+    assert train_cli(["--config", smoke_toml(tmp_path), "--out", out, "--max-steps", 30]) == 0
     assert load_checkpoint(out / CHECKPOINT)["loop"]["stop_reason"] == "signal SIGINT during pretraining"
 
 
@@ -213,7 +196,7 @@ def saved_run(tmp_path_factory):
     root = tmp_path_factory.mktemp("saved")
     tiny = _rl_only_toml(root)  # any saved run will do: no demonstrations to record
     out = root / "run"
-    assert _train(["--config", tiny, "--out", out, "--max-steps", 20]) == 0
+    assert train_cli(["--config", tiny, "--out", out, "--max-steps", 20]) == 0
     corrupt = root / "corrupt"
     corrupt.mkdir()
     (corrupt / CHECKPOINT).write_bytes((out / CHECKPOINT).read_bytes()[:5000])
@@ -298,34 +281,34 @@ def test_budget_in_minutes_is_a_total(tiny, tmp_path):
 
 
 def test_the_minutes_budget_counts_pretraining(tmp_path, capsys):
-    config = _toml(tmp_path)
+    config = smoke_toml(tmp_path)
     config.write_text(config.read_text().replace("updates = 40", "updates = 100000"))  # minutes of cloning
     out = tmp_path / "run"
     start = time.perf_counter()
-    assert _train(["--config", config, "--out", out, "--max-minutes", 0.005]) == 0  # 0.3 s
+    assert train_cli(["--config", config, "--out", out, "--max-minutes", 0.005]) == 0  # 0.3 s
     assert time.perf_counter() - start < 20
     loop = load_checkpoint(out / CHECKPOINT)["loop"]
     assert loop["stop_reason"] == "max_minutes during pretraining" and 0.3 <= loop["elapsed_s"] < 10
     assert "max_minutes during pretraining" in capsys.readouterr().out
     start = time.perf_counter()  # the budget is used up: a resume under it stops at once
-    assert _train(["--out", out, "--resume", "--max-minutes", 0.005]) == 0
+    assert train_cli(["--out", out, "--resume", "--max-minutes", 0.005]) == 0
     assert time.perf_counter() - start < 5
 
 
 @pytest.mark.parametrize("edit", ["edited", "broken", "deleted"])
 def test_resume_refuses_an_edited_config_toml(rl_only, tmp_path, edit, capsys):
     out = tmp_path / "run"
-    assert _train(["--config", rl_only, "--out", out, "--max-steps", 20]) == 0
+    assert train_cli(["--config", rl_only, "--out", out, "--max-steps", 20]) == 0
     path = out / "config.toml"
     text = path.read_text()
     if edit == "deleted":
         path.unlink()
-        assert _train(["--out", out, "--resume", "--max-steps", 25]) == 0
+        assert train_cli(["--out", out, "--resume", "--max-steps", 25]) == 0
         assert path.read_text() == text and "was missing" in capsys.readouterr().err
         return
     path.write_text(text.replace("tau = 0.005", "tau = 0.5") if edit == "edited" else "not = = toml")
     capsys.readouterr()
-    assert _train(["--out", out, "--resume", "--max-steps", 25]) == 2
+    assert train_cli(["--out", out, "--resume", "--max-steps", 25]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and (
         "tau: 0.005 -> 0.5" in err if edit == "edited" else "no longer reads as a config" in err
@@ -373,7 +356,9 @@ def test_batched_demonstrations_match_one_episode_after_another(tiny, tmp_path):
 
 
 def test_evaluation_at_several_scales_ranks_by_the_worst(tmp_path):
-    path = _toml(tmp_path, "scale_range = [0.9, 1.25]\nobserve_scale = true\neval_scales = [0.9, 1.25]\n")
+    path = smoke_toml(
+        tmp_path, "scale_range = [0.9, 1.25]\nobserve_scale = true\neval_scales = [0.9, 1.25]\n"
+    )
     trainer = Trainer(load_config(path), tmp_path / "run")
     trainer.run(max_steps=0, progress=False)
     res = trainer.state.last_eval
@@ -399,7 +384,7 @@ def test_evaluation_at_several_scales_ranks_by_the_worst(tmp_path):
 
 
 def test_evaluation_selectors_come_from_the_config(tmp_path):
-    path = _toml(tmp_path, 'eval_selectors = ["M5050", [0.3, 0.7]]\n')
+    path = smoke_toml(tmp_path, 'eval_selectors = ["M5050", [0.3, 0.7]]\n')
     trainer = Trainer(load_config(path), tmp_path / "run")
     trainer.run(max_steps=0, progress=False)
     assert list(trainer.state.last_eval) == ["M5050", "w_s=0.3,w_l=0.7"]
@@ -426,20 +411,20 @@ def test_scale_randomised_runs_resume_bit_identically_with_one_or_several_finger
     path.write_text(extra + base)
     straight, split = tmp_path / "straight", tmp_path / "split"
     total = 200 if num_envs == 1 else 120
-    assert _train(["--config", path, "--out", straight, "--max-steps", total]) == 0
+    assert train_cli(["--config", path, "--out", straight, "--max-steps", total]) == 0
     rows = list(csv.DictReader(open(straight / "episodes.csv")))
     ends = [int(r["env_steps"]) for r in rows]
     cut = ends[1] if num_envs > 1 else ends[1] + 7  # mid-episode for one finger
-    assert _train(["--config", path, "--out", split, "--max-steps", cut]) == 0
+    assert train_cli(["--config", path, "--out", split, "--max-steps", cut]) == 0
     mid = load_checkpoint(split / CHECKPOINT)["loop"]
     assert mid["env_steps"] == cut
     assert (
         (not all(mid["fingers"]["in_episode"])) if num_envs > 1 else (mid["fingers"]["in_episode"] == [True])
     )
-    assert _train(["--out", split, "--resume", "--max-steps", total]) == 0
+    assert train_cli(["--out", split, "--resume", "--max-steps", total]) == 0
     a, b = load_checkpoint(straight / CHECKPOINT), load_checkpoint(split / CHECKPOINT)
     assert a["loop"]["env_steps"] == b["loop"]["env_steps"] == total
-    _same_nets(a, b)
+    same_nets(a, b)
     assert a["loop"]["fingers"] == b["loop"]["fingers"]
     np.testing.assert_array_equal(a["env"]["q"], b["env"]["q"])
     assert _rows(straight / "episodes.csv") == _rows(split / "episodes.csv")
@@ -479,7 +464,7 @@ def _as_v1(ckpt):
 
 def test_a_checkpoint_of_the_earlier_layout_resumes_and_converts(tiny, tmp_path):
     now, old, converted = tmp_path / "now", tmp_path / "old", tmp_path / "converted"
-    assert _train(["--config", tiny, "--out", now, "--max-steps", 70]) == 0
+    assert train_cli(["--config", tiny, "--out", now, "--max-steps", 70]) == 0
     for d in (old, converted):
         d.mkdir()
         for name in ("config.toml", "episodes.csv", "evaluations.csv"):
@@ -488,10 +473,10 @@ def test_a_checkpoint_of_the_earlier_layout_resumes_and_converts(tiny, tmp_path)
     assert cli.main(["convert", str(old / CHECKPOINT), "--out", str(converted / CHECKPOINT)]) == 0
     torch.load(converted / CHECKPOINT, weights_only=True)  # plain safe torch.load reads the converted file
     for d in (now, old, converted):
-        assert _train(["--out", d, "--resume", "--max-steps", 100]) == 0
+        assert train_cli(["--out", d, "--resume", "--max-steps", 100]) == 0
     ref = load_checkpoint(now / CHECKPOINT)
     for d in (old, converted):
-        _same_nets(ref, load_checkpoint(d / CHECKPOINT))
+        same_nets(ref, load_checkpoint(d / CHECKPOINT))
 
 
 def test_clone_selection_keeps_the_best_checked_clone_without_changing_the_updates(tiny, tmp_path):
@@ -550,7 +535,7 @@ def test_train_seed_1_meets_the_specialists_goal(tmp_path):
     differ between CPU kinds, so a retrain is bit-identical only on one machine (the same-seed
     tests above) and the shipped file is checked by what it does (tests/learn/test_policy.py)."""
     out = tmp_path / "run"
-    assert _train(["--seed", 1, "--out", out, "--max-steps", 0]) == 0
+    assert train_cli(["--seed", 1, "--out", out, "--max-steps", 0]) == 0
     ours = load_policy(out / "best.pt")
     for selector in ("sinusoidal", "linear"):
         m = ev.metrics(ev.rollout(ours, selector, 1.0))

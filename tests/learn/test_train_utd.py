@@ -2,7 +2,7 @@
 all fingers, a resume keeps the count, and a bad value is one line naming the knob."""
 
 import pytest
-from test_train import _same_nets, _toml, _train
+from helpers import same_nets, smoke_toml, train_cli
 
 from finger_rl.cli import app as cli
 from finger_rl.errors import ConfigError
@@ -24,7 +24,7 @@ def test_updates_fall_on_every_kth_transition(k, n, ups):
 
 
 def test_a_run_makes_one_update_per_k_transitions(tmp_path):
-    config = load_config(_toml(tmp_path)).replace(
+    config = load_config(smoke_toml(tmp_path)).replace(
         bc_episodes=0, bc_updates=0, env_steps_per_update=4, num_envs=3
     )
     t = Trainer(config, tmp_path / "run")
@@ -41,16 +41,16 @@ def test_a_run_makes_one_update_per_k_transitions(tmp_path):
 
 
 def test_resume_keeps_the_update_count(tmp_path):
-    path = _toml(tmp_path, "env_steps_per_update = 3\nnum_envs = 2\n")
+    path = smoke_toml(tmp_path, "env_steps_per_update = 3\nnum_envs = 2\n")
     # updates before and after the split
     config = load_config(path).replace(bc_episodes=0, bc_updates=0, batch_size=8)
     rl = tmp_path / "rl.toml"
     rl.write_text(config_toml(config))
     split, straight = tmp_path / "split", tmp_path / "straight"
-    assert _train(["--config", rl, "--out", split, "--max-steps", 31]) == 0
-    assert _train(["--out", split, "--resume", "--max-steps", 61]) == 0
-    assert _train(["--config", rl, "--out", straight, "--max-steps", 61]) == 0
-    _same_nets(load_checkpoint(split / CHECKPOINT), load_checkpoint(straight / CHECKPOINT))
+    assert train_cli(["--config", rl, "--out", split, "--max-steps", 31]) == 0
+    assert train_cli(["--out", split, "--resume", "--max-steps", 61]) == 0
+    assert train_cli(["--config", rl, "--out", straight, "--max-steps", 61]) == 0
+    same_nets(load_checkpoint(split / CHECKPOINT), load_checkpoint(straight / CHECKPOINT))
 
 
 @pytest.mark.parametrize(

@@ -1,0 +1,103 @@
+"""Helpers that several test modules share (the SPEC restatements and the process helpers are
+in conftest.py): the browser tests' camera, colours and Chromium flags; the training tests'
+smoke config and their `finger-rl train` call."""
+
+from __future__ import annotations
+
+import colorsys
+import math
+import shutil
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from finger_rl.cli import app as cli
+from finger_rl.model.urdf import PHALANX_COLOR
+
+TINY = (Path(__file__).resolve().parents[1] / "configs" / "smoke.toml").read_text()  # the smoke-test config
+
+CHROMIUM = next(
+    (shutil.which(n) for n in ("chromium", "chromium-browser", "google-chrome") if shutil.which(n)), None
+)
+WIDTH, HEIGHT = 800, 600
+BUDGETS_MS = (300, 633, 966)  # three virtual times, a third of the 1 s loop apart
+FLAGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--enable-unsafe-swiftshader",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+    "--hide-scrollbars",
+    "--host-resolver-rules=MAP * ~NOTFOUND",  # no network: the file must be self-contained
+    f"--window-size={WIDTH},{HEIGHT}",
+]
+
+
+def skin_mask(rgb):
+    """Pixels of the phalanx colour under meshcat's white lights: its hue and saturation,
+    any brightness from shade to full light."""
+    h0, s0, _ = colorsys.rgb_to_hsv(*PHALANX_COLOR[:3])
+    x = rgb.astype(float) / 255
+    mx, mn = x.max(-1), x.min(-1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = np.where(mx > 0, (mx - mn) / mx, 0)
+        r, g, b = x[..., 0], x[..., 1], x[..., 2]
+        h = (
+            np.where(
+                mx == r,
+                ((g - b) / (mx - mn)) % 6,
+                np.where(mx == g, (b - r) / (mx - mn) + 2, (r - g) / (mx - mn) + 4),
+            )
+            / 6
+        )
+    return (np.abs(h - h0) < 0.02) & (np.abs(s - s0) < 0.08) & (mx > 0.3)
+
+
+def project(points_world, camera):
+    """Pixel (column, row) of world points for meshcat's perspective camera looking at its
+    target with world z up, the image WIDTH x HEIGHT."""
+    eye, target = np.array(camera["position"]), np.array(camera["target"])
+    forward = (target - eye) / np.linalg.norm(target - eye)
+    right = np.cross(forward, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
+    up = np.cross(right, forward)
+    rel = np.atleast_2d(points_world) - eye
+    depth = rel @ forward
+    f = 1 / math.tan(math.radians(camera["fov_deg"]) / 2)
+    ndc_x = (rel @ right) * f / (depth * WIDTH / HEIGHT)
+    ndc_y = (rel @ up) * f / depth
+    return np.stack([(ndc_x + 1) / 2 * WIDTH, (1 - ndc_y) / 2 * HEIGHT], axis=-1)
+
+
+def most_moved(images):
+    """The largest number of skin pixels that change between any two of the screenshots, and
+    that pair's number of changed pixels of any colour."""
+    masks = [skin_mask(img) for img in images]
+    pairs = [(i, j) for i in range(len(images)) for j in range(i + 1, len(images))]
+    moved = [int((masks[i] ^ masks[j]).sum()) for i, j in pairs]
+    i, j = pairs[int(np.argmax(moved))]
+    return max(moved), int(np.abs(images[i].astype(int) - images[j].astype(int)).sum(-1).astype(bool).sum())
+
+
+def smoke_toml(tmp_path, extra="", name="tiny.toml"):
+    """The smoke config with top-level fields `extra` (written before its tables)."""
+    path = tmp_path / name
+    path.write_text(extra + TINY)
+    return path
+
+
+def train_cli(argv):
+    return cli.main(["train", "--no-progress", *map(str, argv)])
+
+
+def same_nets(a, b):
+    for key, part in a["agent"].items():
+        if key.endswith("_opt") or not isinstance(part, dict):
+            continue
+        assert part.keys() == b["agent"][key].keys()
+        for k in part:
+            assert torch.equal(part[k], b["agent"][key][k]), f"{key}.{k} differs"
