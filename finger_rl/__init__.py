@@ -1,9 +1,11 @@
 """finger_rl: deep-RL control of a prosthetic index finger.
 
-The finger model is in `finger_rl.model.finger` (Table 1, ranges, frames) with its URDF in
-`finger_rl.model.urdf`; the dynamics in `finger_rl.sim.dynamics`; the task in `finger_rl.tasks.env`; the
-agents in `finger_rl.agents`; training in `finger_rl.learn`; the command line in
-`finger_rl.cli.app`.
+The package is in layers, each a subpackage importing only the ones below it
+(docs/architecture.md): model (the finger and the hand as data), sim (their dynamics), tasks
+(trajectories, reward, the Gymnasium envs), control (computed torque), agents (DDPG, TD3, SAC,
+the generalist's actor), eval (rollouts, metrics, figures, replays), learn (training, policies),
+deploy (export, C, the serve loop) and cli (the `finger-rl` command). Here: the env ids, their
+registration, and `load_policy`.
 """
 
 from gymnasium.envs.registration import register, registry
@@ -27,7 +29,7 @@ for _id, _kwargs in (
             disable_env_checker=False,
             kwargs=_kwargs,
         )
-HAND_ENV_ID = "finger_rl/HandTrajectory-v0"  # the whole hand (finger_rl.hand)
+HAND_ENV_ID = "finger_rl/HandTrajectory-v0"  # the whole hand (finger_rl.tasks.hand_env)
 if HAND_ENV_ID not in registry:
     register(
         id=HAND_ENV_ID,
@@ -43,6 +45,7 @@ def load_policy(source="pretrained", threads=1):
     """A deterministic policy callable (obs (8,) -> action (3,)) of a shipped name ("pretrained",
     the generalist; "generalist"; "specialist"), a run directory or a .pt file; sets torch to
     `threads` intra-op threads (None: leave them); see finger_rl.learn.policy."""
+    # here, not at the top: `import finger_rl` (the env registration) does not load torch
     from finger_rl.learn.policy import load_policy as _load
 
     return _load(source, threads)

@@ -8,7 +8,7 @@ import os
 import tempfile
 from pathlib import Path
 
-from finger_rl.errors import OutputError
+from finger_rl.errors import CheckpointError, OutputError
 
 
 def _umask_mode() -> int:
@@ -51,6 +51,7 @@ def atomic_write_text(path, text: str):
 
 
 def atomic_torch_save(path, obj):
+    # torch takes seconds to import: only where it is used
     import torch
 
     return _atomic(path, lambda fh: torch.save(obj, fh))
@@ -149,9 +150,8 @@ def load_safe(path, what="checkpoint") -> object:
     CheckpointError. Never executes code from the file."""
     import pickle
 
+    # torch takes seconds to import: only where it is used
     import torch
-
-    from finger_rl.errors import CheckpointError
 
     path = Path(path)
     if not path.is_file():

@@ -43,7 +43,7 @@ def soft_update(pairs, tau: float):
         torch._foreach_add_(targets, sources, alpha=tau)
 
 
-def _tensors(batch):
+def as_tensors(batch):
     return tuple(torch.as_tensor(x, dtype=torch.float32) for x in batch)
 
 
@@ -125,7 +125,7 @@ class Agent:
         the Q term divided by its own scale, so both weights mean the same throughout training)."""
         c = self.config
         if c.bc.weight > 0 and demo_batch is not None:
-            demo_obs, demo_action = _tensors(demo_batch)
+            demo_obs, demo_action = as_tensors(demo_batch)
             bc_loss = self._bc_loss(demo_obs, demo_action)
             loss = c.q_weight * loss / q.abs().mean().detach().clamp_min(1e-6) + c.bc.weight * bc_loss
             info["bc_loss"] = float(bc_loss.detach())

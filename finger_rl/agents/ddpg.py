@@ -8,10 +8,8 @@ from __future__ import annotations
 
 import torch
 
-from finger_rl.agents.base import Agent, _tensors, soft_update
-from finger_rl.agents.buffer import ReplayBuffer  # noqa: F401  (re-exported: importable from here too)
-from finger_rl.agents.networks import INIT_RANGE, Actor, Critic  # noqa: F401
-from finger_rl.agents.noise import OUNoise  # noqa: F401
+from finger_rl.agents.base import Agent, as_tensors, soft_update
+from finger_rl.agents.networks import Actor
 
 
 class DDPG(Agent):
@@ -29,7 +27,7 @@ class DDPG(Agent):
 
     def update(self, batch, demo_batch=None, update_actor=True):
         """One critic and one actor update (Algorithm 1), then the soft target updates."""
-        obs, action, reward, next_obs, failure = _tensors(batch)
+        obs, action, reward, next_obs, failure = as_tensors(batch)
         with torch.no_grad():  # y = r + gamma Q'(s', mu'(s')); the paper bootstraps failures too (no mask)
             y = self._target(self.critic_target(next_obs, self.actor_target(next_obs)), reward, failure)
         info = self._critic_step(((y - self.critic(obs, action)) ** 2).mean())

@@ -23,7 +23,7 @@ had only the one-step acceleration, missed it by 4.5-6 mm); in that estimate it 
 A residual actor (the shipped one; `actor.residual`) adds its output to the policy's own base
 action: the robust computed torque of finger_rl.control.demonstrator on the nominal Table 1 model at
 its size, from the observed state and the reference inputs, i.e. the nominal teacher's action
-had it only these sensors (_Memory.base). The launch from rest lies on the range edges, where
+had it only these sensors (EpisodeMemory.base). The launch from rest lies on the range edges, where
 a 2 % error of the MCP torque flips the PIP's first acceleration negative; the base gives it
 exactly, and the network learns what the base lacks (mostly the passive torque, from the
 disturbance estimate). A first-generation file (INPUTS_V1, 25 inputs, not residual) still loads.
@@ -44,21 +44,16 @@ import numpy as np
 import torch
 from torch import nn
 
-from finger_rl.agents.generalist_step import (  # noqa: F401 marks re-exports
-    DISTURBANCE_GAIN,  # noqa: F401
-    _Finger,
-    _Memory,
-    act,  # noqa: F401
-    base_action,  # noqa: F401
-    disturbance_update,  # noqa: F401
-    network_input,  # noqa: F401 (re-exported: importable from here too)
-    reference_features,  # noqa: F401
+from finger_rl.agents.generalist_step import (
+    EpisodeMemory,
+    FingerMemory,
 )
 from finger_rl.control.demonstrator import ACTION_SCALE, LAUNCH_S, UPPER_MARGIN_RAD
 from finger_rl.errors import ActionError, CheckpointError
-from finger_rl.io import atomic_torch_save, first_line
+from finger_rl.io import atomic_torch_save, first_line, load_safe
 from finger_rl.model import finger as fg
 from finger_rl.tasks import trajectory as tr
+from finger_rl.tasks.env_checks import input_bounds
 
 FORMAT = "finger_rl/generalist-v1"
 INPUTS = (
@@ -127,9 +122,8 @@ class Actor(nn.Module):
         super().__init__()
         if base not in BASES:
             raise CheckpointError(f"unknown base {base!r}; use one of {', '.join(BASES)}")
-        self.base = (
-            base  # what its output is added to (_Memory.base): nothing, or the policy's own computed torque
-        )
+        # what its output is added to (EpisodeMemory.base): nothing, or the policy's own computed torque
+        self.base = base
         self.register_buffer("expand", _expansion(n_inputs))
         n = self.expand.shape[0]
         self.register_buffer(
@@ -174,8 +168,8 @@ class GeneralistPolicy:
     reset(scale=s) starts an episode for a finger of size s (default 1.0); the policy keeps its
     size, clock, previous action and disturbance estimate itself. `last_input` is the network
     input of the last call (all of INPUTS; a first-generation actor reads the first 25).
-    lean (default True) builds it in plain floats (_Finger); False: with the batch's arrays
-    (_Memory, N = 1), the reference the lean one is tested and timed against.
+    lean (default True) builds it in plain floats (FingerMemory); False: with the batch's arrays
+    (EpisodeMemory, N = 1), the reference the lean one is tested and timed against.
     """
 
     lean = True
@@ -196,8 +190,6 @@ class GeneralistPolicy:
         }
         self.reference = reference_of(self.metadata)
         self.base = actor.base  # kept: a deployment may stand its backend in for self.actor
-        from finger_rl.learn.policy import input_bounds  # here, not at the top: policy imports this module
-
         self._bounds = input_bounds(8)
         self.reset()
 
@@ -260,16 +252,16 @@ class GeneralistPolicy:
 
 class _Episodes:
     """N episodes of a GeneralistPolicy stepped together, one actor call per step for all: each
-    finger's history (_Memory; one finger: the lean _Finger, the same inputs to 1e-12), the clock
+    finger's history (EpisodeMemory; one finger: the lean FingerMemory, the same inputs to 1e-12), the clock
     and the last network inputs. The policy's own call is a batch of one."""
 
     def __init__(self, policy: GeneralistPolicy, scales):
         self.policy, self.n = policy, len(scales)
         lean = policy.lean and self.n == 1
         self.memory = (
-            _Finger(scales[0], policy.reference, policy.base)
+            FingerMemory(scales[0], policy.reference, policy.base)
             if lean
-            else _Memory(scales, policy.reference, policy.base)
+            else EpisodeMemory(scales, policy.reference, policy.base)
         )
         self.step = 0
         self.last_input = None
@@ -291,7 +283,7 @@ class _Episodes:
 
 class BatchedStudent:
     """The policy for a batch of finger_rl.tasks.randomised.Episodes: start(episodes), act(episodes, obs).
-    Each finger's input is built exactly as GeneralistPolicy builds it (_Memory). Without an actor
+    Each finger's input is built exactly as GeneralistPolicy builds it (EpisodeMemory). Without an actor
     (actor None, `base` given) it only builds the inputs and the base, for a teacher that drives
     (finger_rl.learn.imitation)."""
 
@@ -302,7 +294,7 @@ class BatchedStudent:
         self.base = actor.base if base is None else base
 
     def start(self, episodes):
-        self.memory = _Memory([c.scale for c in episodes.cases], self.reference, self.base)
+        self.memory = EpisodeMemory([c.scale for c in episodes.cases], self.reference, self.base)
 
     def inputs(self, episodes, obs):
         return self.memory.inputs(obs, episodes.k)
@@ -347,8 +339,6 @@ def is_generalist_data(data) -> bool:
 
 def load(path=PRETRAINED) -> GeneralistPolicy:
     """The GeneralistPolicy in a policy file, or a one-line CheckpointError."""
-    from finger_rl.io import load_safe
-
     data = load_safe(path, "generalist policy file")  # never runs code from the file
     if not is_generalist_data(data):
         raise CheckpointError(f"{path} is not a finger_rl generalist policy file")

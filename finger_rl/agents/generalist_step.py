@@ -4,7 +4,7 @@ history it keeps itself (finger_rl.agents.generalist's docstring says why each i
 network_input builds the INPUTS rows from the observation, the size, the clock, the last action,
 the reference (reference_features), the previous velocities and the disturbance estimate
 (disturbance_update); base_action is a residual actor's base, and act calls the actor on the
-rows. _Memory keeps that history for N fingers on arrays; _Finger is the same for one finger in
+rows. EpisodeMemory keeps that history for N fingers on arrays; FingerMemory is the same for one finger in
 plain floats, a control loop's step. GeneralistPolicy, BatchedStudent and the imitation training
 (finger_rl.agents.generalist, finger_rl.learn.imitation) all step through these, and the exports compute the
 same (finger_rl.deploy).
@@ -108,7 +108,7 @@ def base_action(model, x, base) -> np.ndarray:
     return action + x[:, 25:28] if base == "computed-torque+disturbance" else action
 
 
-class _Memory:
+class EpisodeMemory:
     """What the policy keeps itself across the steps of an episode, for N fingers: its size,
     clock, last applied action, last observation and disturbance estimate (module docstring).
     inputs(obs, step) builds the step's INPUTS; advance(obs, applied) commits the step."""
@@ -144,12 +144,12 @@ class _Memory:
         self.disturbance = self.pending
 
 
-class _Finger(_Memory):
-    """_Memory for one finger (GeneralistPolicy's), in plain Python floats: the same input, to
+class FingerMemory(EpisodeMemory):
+    """EpisodeMemory for one finger (GeneralistPolicy's), in plain Python floats: the same input, to
     1e-12 (math.cos and math.tanh may differ from numpy's in the last bit), with a fraction of
     the (1, n) arrays' overhead, which was most of a 1 kHz control step's time. The formulas are
     the batch's own, in their single-finger forms: ChainBatch.mass_matrix_1 and bias_1,
-    demonstrator.warped_reference_1. Same interface and shapes as _Memory with N = 1."""
+    demonstrator.warped_reference_1. Same interface and shapes as EpisodeMemory with N = 1."""
 
     def __init__(self, scale, reference, base="none"):
         super().__init__([scale], reference, base)

@@ -14,7 +14,7 @@ import math
 import numpy as np
 import torch
 
-from finger_rl.agents.base import Agent, _tensors, soft_update
+from finger_rl.agents.base import Agent, as_tensors, soft_update
 from finger_rl.agents.networks import ACTION_DIM, SACActor
 
 
@@ -58,7 +58,7 @@ class SAC(Agent):
 
     def update(self, batch, demo_batch=None, update_actor=True):
         c = self.config
-        obs, action, reward, next_obs, failure = _tensors(batch)
+        obs, action, reward, next_obs, failure = as_tensors(batch)
         alpha = self.log_alpha.exp().detach()
         with torch.no_grad():
             next_a, next_logp = self.actor.sample(next_obs)

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import torch
 
-from finger_rl.agents.base import Agent, _tensors, soft_update
+from finger_rl.agents.base import Agent, as_tensors, soft_update
 from finger_rl.agents.networks import Actor
 
 
@@ -25,7 +25,7 @@ class TD3(Agent):
 
     def update(self, batch, demo_batch=None, update_actor=True):
         c, t = self.config, self.config.td3
-        obs, action, reward, next_obs, failure = _tensors(batch)
+        obs, action, reward, next_obs, failure = as_tensors(batch)
         scale = self.actor.action_scale
         with torch.no_grad():
             # target-policy smoothing: clipped Gaussian noise in the actor's output units

@@ -4,11 +4,16 @@ one line on stderr and no traceback."""
 from __future__ import annotations
 
 import argparse
+import json
 import sys
+import time
 from pathlib import Path
 
-from finger_rl.cli import args as arg
 from finger_rl.errors import FingerRLError
+from finger_rl.learn import arg_types as arg
+
+# The commands import what they run inside their functions, so that `finger-rl --help` and a bad
+# flag answer without loading torch, Pinocchio or the rest of the package.
 
 
 def cmd_urdf(args):
@@ -112,7 +117,6 @@ def _one_torch_thread(policy):
 
 def cmd_evaluate(args):
     """Deterministic rollouts of a policy: SPEC §8 metrics, results.json and report.md."""
-    import json
 
     from finger_rl.errors import ConfigError
     from finger_rl.eval import evaluate as ev
@@ -121,8 +125,8 @@ def cmd_evaluate(args):
     if args.pretrained == (args.source is not None):
         raise ConfigError("give exactly one of RUN_DIR|CHECKPOINT or --pretrained")
     source = "pretrained" if args.pretrained else args.source
-    if args.robustness:  # the robustness table (finger_rl/eval/robustness.py)
-        from finger_rl.eval import robustness
+    if args.robustness:  # the robustness table (finger_rl/cli/robustness.py)
+        from finger_rl.cli import robustness
 
         print(robustness.run_cli(source, args.json))
         return 0
@@ -204,7 +208,6 @@ def _shown_policy(args):
 
 def cmd_replay(args):
     """A self-contained meshcat HTML replay of deterministic rollouts (finger_rl/eval/replay.py)."""
-    import time
 
     from finger_rl.eval import replay
     from finger_rl.io import check_writable_dir

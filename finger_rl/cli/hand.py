@@ -25,6 +25,9 @@ from pathlib import Path
 
 from finger_rl.errors import ConfigError, FingerRLError
 
+# imported by the parser: the hand's modules are imported inside the hooks that use them, so that
+# `finger-rl --help` stays quick
+
 CONTROLLER_HELP = "with --hand: computed-torque, learned (the shipped hand policy) or a hand policy file"
 
 
@@ -48,7 +51,7 @@ def _finger_scales(args) -> dict:
 
 
 def _finger_selector(text):
-    from finger_rl.cli import args as arg
+    from finger_rl.learn import arg_types as arg
     from finger_rl.model import hand as an
 
     digit, sep, value = text.partition("=")

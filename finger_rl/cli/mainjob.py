@@ -34,6 +34,9 @@ from pathlib import Path
 
 from finger_rl.errors import CheckpointError, ConfigError, FingerRLError
 
+# imported by the parser (SHIPPED_SEED): the job's modules are imported inside its functions, so
+# that `finger-rl --help` stays quick
+
 SHIPPED_SEED = 0  # the seed of finger_rl/pretrained/generalist.pt (its metadata records it)
 POLICY_FILE = "best.pt"  # the name load_policy(run_dir) resolves first
 

@@ -1,1 +1,6 @@
-"""The control layer."""
+"""The control layer: model-based controllers, no learning.
+
+- controllers.py: computed torque (RNEA) plus PD, the reference every policy is held against
+- demonstrator.py: the generalist's teacher, computed torque made robust at the range edges
+- hand_controllers.py: computed torque over the whole hand
+"""

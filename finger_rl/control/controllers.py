@@ -28,7 +28,7 @@ import numpy as np
 from finger_rl.model import finger as fg
 from finger_rl.sim import dynamics as dy
 from finger_rl.tasks import trajectory as tr
-from finger_rl.tasks.env import TORQUE_SCALE
+from finger_rl.tasks.env_checks import TORQUE_SCALE
 
 # braked_reference at the middle of each control step, per (selector, margin, beta): computed once,
 # and shared by the controllers that follow it (a selector's demonstrations at several noise
@@ -72,7 +72,7 @@ def _sigmoid(x):
     return 0.5 * (1.0 + np.tanh(0.5 * x))
 
 
-def _softplus_1(x, beta):
+def softplus_1(x, beta):
     """_softplus of a float, in math: np.logaddexp(0, y)'s own branches, so the two agree bit for bit."""
     y = beta * x
     if y == 0.0:
@@ -80,7 +80,7 @@ def _softplus_1(x, beta):
     return (math.log1p(math.exp(y)) if y < 0 else y + math.log1p(math.exp(-y))) / beta
 
 
-def _sigmoid_1(x):
+def sigmoid_1(x):
     """_sigmoid of a float, in math (math.tanh may differ from np.tanh in the last bit)."""
     return 0.5 * (1.0 + math.tanh(0.5 * x))
 
@@ -102,7 +102,7 @@ def braked_reference(selector, t, margin=1e-3, beta=2000.0):
 def brake(q, v, a, edge, sign, beta, sigmoid=_sigmoid, softplus=_softplus):
     """(q, v, a) softly clipped at `edge`, v and a by its slope: sign 1 below an upper edge,
     q <- edge - sp(edge - q); sign -1 above a lower one, q <- edge + sp(q - edge). Arrays, or
-    one joint's floats with _sigmoid_1 and _softplus_1 (finger_rl.control.demonstrator)."""
+    one joint's floats with sigmoid_1 and softplus_1 (finger_rl.control.demonstrator)."""
     gap = sign * (edge - q)
     s = sigmoid(beta * gap)  # d softplus / dx
     q = edge - sign * softplus(gap, beta)

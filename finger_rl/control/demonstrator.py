@@ -28,11 +28,11 @@ import math
 
 import numpy as np
 
-from finger_rl.control.controllers import ComputedTorqueController, _sigmoid_1, _softplus_1, brake
+from finger_rl.control.controllers import ComputedTorqueController, brake, sigmoid_1, softplus_1
 from finger_rl.errors import FingerRLError
 from finger_rl.model import finger as fg
 from finger_rl.tasks import trajectory as tr
-from finger_rl.tasks.env import TORQUE_SCALE
+from finger_rl.tasks.env_checks import TORQUE_SCALE
 from finger_rl.tasks.randomised import ChainBatch
 
 # the student's tanh range per joint: the distal torques are small, but the physiological stiffness needs
@@ -62,7 +62,7 @@ def _warp(t, T):
 
 def _warp_1(t, T):
     """_warp for one joint's T (a float), in plain floats: warped_reference_1's, where the (3,)
-    arrays' overhead is most of a single finger's step (finger_rl.agents.generalist_step._Finger)."""
+    arrays' overhead is most of a single finger's step (finger_rl.agents.generalist_step.FingerMemory)."""
     T = max(float(T), 1e-12)
     if not t < T:
         return t, 1.0, 0.0
@@ -97,9 +97,9 @@ def warped_reference_1(
     w, dw, t, launch=LAUNCH_S, margin=UPPER_MARGIN_RAD, beta=BRAKE_BETA, lower_margin=None
 ):
     """warped_reference for one finger (w, dw: 2 floats each), as three tuples of 3 floats: the
-    same formulas (_warp_1, _path, controllers.brake) joint by joint in plain floats and math, for a single
-    controller's step (finger_rl.agents.generalist_step._Finger); math.tanh may differ from np.tanh in the
-    last bit (tests hold the two to 1e-12)."""
+    same formulas (_warp_1, _path, controllers.brake) joint by joint in plain floats and math, for a
+    single controller's step (finger_rl.agents.generalist_step.FingerMemory); math.tanh may differ
+    from np.tanh in the last bit (tests hold the two to 1e-12)."""
     (ws, wl), (dws, dwl), h = w, dw, math.pi / 2
     edges = _edges(margin, lower_margin)
     rows = []
@@ -108,7 +108,7 @@ def warped_reference_1(
         sine = math.sin(h * te), h * math.cos(h * te), -h * h * math.sin(h * te)
         q, v, a = _path(OFFSET[j], ws, wl, dws, dwl, sine, (te, 1.0, 0.0), d1, d2)
         for edge, sign in edges:
-            q, v, a = brake(q, v, a, edge[j], sign, beta, _sigmoid_1, _softplus_1)
+            q, v, a = brake(q, v, a, edge[j], sign, beta, sigmoid_1, softplus_1)
         rows.append((q, v, a))
     return tuple(zip(*rows, strict=True))
 

@@ -19,8 +19,18 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+import torch
 
+from finger_rl.deploy import cbuild, cexport
+from finger_rl.deploy import export as ex
+from finger_rl.deploy import network as nw
+from finger_rl.deploy.csource import SOURCE
+from finger_rl.deploy.export_formats import INPUT_NAME, OUTPUT_NAME, onnx_session
+from finger_rl.deploy.residual import GeneralistTorque
+from finger_rl.errors import ExportError, FingerRLError
 from finger_rl.io import first_line
+from finger_rl.learn.policy import load_policy
+from finger_rl.tasks.env_checks import TORQUE_SCALE
 from finger_rl.toolchain import cache_root
 
 BACKENDS = ("auto", "c", "onnx", "torch")
@@ -52,8 +62,6 @@ def cache_dir() -> Path:
 def _cached_shared(src_dir: Path, flags) -> Path:
     """The shared library of the C in src_dir built with flags, reused when the same source was
     built before by the same compiler (the cache key hashes all three); built atomically."""
-    from finger_rl.deploy import cbuild
-    from finger_rl.deploy.csource import SOURCE
 
     key = hashlib.sha256(
         "\0".join([(src_dir / SOURCE).read_text(), *flags, *cbuild.find_compiler()]).encode()
@@ -71,9 +79,6 @@ def _cached_shared(src_dir: Path, flags) -> Path:
 
 
 def _c_backend(source, tmp: Path, policy):
-    from finger_rl.deploy import cbuild, cexport
-    from finger_rl.deploy.export import ExportError
-
     if cbuild.find_compiler() is None:
         raise ExportError("no C compiler")
     # checked below, as every backend
@@ -95,14 +100,12 @@ def _c_backend(source, tmp: Path, policy):
 
 
 def _onnx_backend(source, tmp: Path, obs_dim: int, policy):
-    from finger_rl.deploy import export as ex
-
     result = ex.export_policy(source, "onnx", tmp / "policy.onnx", policy=policy)
-    session = ex.onnx_session(result.path, threads=1)
+    session = onnx_session(result.path, threads=1)
     binding = session.io_binding()
     inp, out = np.zeros((1, obs_dim), np.float32), np.zeros((1, 3), np.float32)
-    binding.bind_input(ex.INPUT_NAME, "cpu", 0, np.float32, inp.shape, inp.ctypes.data)
-    binding.bind_output(ex.OUTPUT_NAME, "cpu", 0, np.float32, out.shape, out.ctypes.data)
+    binding.bind_input(INPUT_NAME, "cpu", 0, np.float32, inp.shape, inp.ctypes.data)
+    binding.bind_output(OUTPUT_NAME, "cpu", 0, np.float32, out.shape, out.ctypes.data)
 
     def call():
         session.run_with_iobinding(binding)
@@ -112,13 +115,10 @@ def _onnx_backend(source, tmp: Path, obs_dim: int, policy):
 
 
 def _torch_backend(policy, obs_dim: int):
-    import torch
 
     torch.set_num_threads(1)
     obs = np.zeros(obs_dim, np.float32)
     tensor = torch.from_numpy(obs)
-    from finger_rl.deploy.residual import GeneralistTorque
-    from finger_rl.tasks.env import TORQUE_SCALE
 
     # bound now: a generalist's control later puts this backend in policy.actor's place; a residual
     # generalist's torque is its actor's plus its base, as the exports compute it
@@ -135,10 +135,6 @@ def make_backend(source, name: str = "auto"):
     """(backend, policy, note): the policy of `source` (loaded once) on backend `name`; note says
     what was skipped. A generalist's C backend also names the library of its whole step
     (backend.controller_library; torque_sources.generalist_control)."""
-    from finger_rl.deploy import network as nw
-    from finger_rl.errors import FingerRLError
-    from finger_rl.learn.policy import load_policy
-    from finger_rl.tasks.env import TORQUE_SCALE
 
     if name not in BACKENDS:
         raise FingerRLError(f"unknown backend {name!r}; use one of {', '.join(BACKENDS)}")

@@ -17,7 +17,7 @@ import numpy as np
 
 from finger_rl import toolchain
 from finger_rl.deploy.csource import FUNCTION, HEADER, SOURCE
-from finger_rl.deploy.export import ExportError
+from finger_rl.errors import ExportError
 
 C_FLAGS = ("-std=c99", "-O2", "-Wall", "-Wextra", "-pedantic", "-Werror")
 COMPILE_TIMEOUT_S = 300

@@ -26,6 +26,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from finger_rl.agents.generalist_step import DISTURBANCE_GAIN
+from finger_rl.control.demonstrator import BRAKE_BETA, OFFSET
+from finger_rl.deploy.cliteral import float_literal
+from finger_rl.model import finger as fg
+from finger_rl.tasks import trajectory as tr
+from finger_rl.tasks.env_checks import TORQUE_SCALE, observation_space
+
 RAW_DIM = 8  # w_s, w_l, theta1-3, theta_dot1-3: the env's observation
 INPUTS = 28  # finger_rl.agents.generalist.INPUTS (a first-generation actor reads the first 25)
 STATUS = {"OK": 0, "BAD_INPUT": 1, "EPISODE_OVER": 2}
@@ -92,12 +99,6 @@ class ControllerParameters:
 
 def parameters(policy) -> ControllerParameters:
     """The controller of a GeneralistPolicy: its reference (launch, margin) and finger_rl's constants."""
-    from finger_rl.agents import generalist as gen
-    from finger_rl.control.demonstrator import BRAKE_BETA, OFFSET
-    from finger_rl.model import finger as fg
-    from finger_rl.tasks import trajectory as tr
-    from finger_rl.tasks.env import TORQUE_SCALE, observation_space
-
     launch, margin = policy.reference
     margin = np.broadcast_to(np.asarray(margin, float), 3)
     space = observation_space(observe_scale=False)
@@ -106,7 +107,7 @@ def parameters(policy) -> ControllerParameters:
         tuple((fg.JOINT_UPPER - margin).tolist()),
         tuple(float(o) for o in OFFSET),
         float(BRAKE_BETA),
-        float(gen.DISTURBANCE_GAIN),
+        float(DISTURBANCE_GAIN),
         tuple(space.low.tolist()),
         tuple(space.high.tolist()),
         (float(fg.SCALE_MIN), float(fg.SCALE_MAX)),
@@ -170,19 +171,17 @@ int finger_controller_step(finger_controller_state *s, const float raw[FINGER_CO
 
 def c_source(p: ControllerParameters) -> str:
     """The controller's C (after policy_action and nominal_chain in finger_policy.c)."""
-    from finger_rl.deploy.csource import _float_literal
-
     consts = []
     for name, value, note in p.constants():
         if isinstance(value, tuple):
             decl = (
                 f"static const float {name}[{len(value)}] = "
-                f"{{{', '.join(_float_literal(np.float32(v)) for v in value)}}};"
+                f"{{{', '.join(float_literal(np.float32(v)) for v in value)}}};"
             )
         else:
-            decl = f"static const float {name} = {_float_literal(np.float32(value))};"
+            decl = f"static const float {name} = {float_literal(np.float32(value))};"
         consts.append(decl + (f" /* {note} */" if note else ""))
-    torque = _float_literal(np.float32(p.torque_scale))
+    torque = float_literal(np.float32(p.torque_scale))
     return (
         "/* ---- the generalist's controller: its network input "
         "built here (finger_rl.deploy.ccontroller) ---- */\n"

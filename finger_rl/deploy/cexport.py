@@ -14,10 +14,21 @@ written atomically.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
+
+import numpy as np
+
+import finger_rl
+from finger_rl.deploy import cbuild, ccontroller, csource, cstep
+from finger_rl.deploy import network as nw
+from finger_rl.errors import ExportError
+from finger_rl.io import atomic_write_text, check_writable_dir
+from finger_rl.learn.policy import load_policy
+from finger_rl.tasks.env_checks import TORQUE_SCALE
 
 # light imports only at module level: the CLI builds its parser from add_arguments below
 
@@ -37,8 +48,6 @@ class CExportResult:
     error_bound_nm: float | None  # the int8 variant's stated bound
 
     def summary(self) -> str:
-        from finger_rl.deploy import csource
-
         n = self.network
         bound = (
             f"; stated {INT8_BOUND_LABEL} {self.error_bound_nm:.2g} N m"
@@ -73,17 +82,6 @@ def export_c(
     policy: the already loaded policy of `source` (finger_rl.load_policy), not loaded again.
     A generalist's export holds its whole per-step controller too (ccontroller.py); the compiled
     check then also runs it against the Python policy over cstep.CHECK_STEPS steps."""
-    import dataclasses
-
-    import numpy as np
-
-    import finger_rl
-    from finger_rl.deploy import cbuild, ccontroller, csource, cstep
-    from finger_rl.deploy import network as nw
-    from finger_rl.deploy.export import ExportError
-    from finger_rl.io import atomic_write_text, check_writable_dir
-    from finger_rl.learn.policy import load_policy
-    from finger_rl.tasks.env import TORQUE_SCALE
 
     if weights not in WEIGHTS:
         raise ExportError(f"unknown --c-weights {weights!r}; use one of {', '.join(WEIGHTS)}")

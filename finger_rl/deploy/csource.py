@@ -24,6 +24,7 @@ import textwrap
 import numpy as np
 
 from finger_rl.deploy import ccontroller, residual
+from finger_rl.deploy.cliteral import float_literal
 from finger_rl.deploy.network import INT8_MIN_WEIGHTS, ActorNetwork
 
 HEADER, SOURCE = "finger_policy.h", "finger_policy.c"
@@ -74,16 +75,8 @@ def m7_time_us(net: ActorNetwork) -> float:
     return m7_cycles(net) / M7_CLOCK_HZ * 1e6
 
 
-def _float_literal(v) -> str:
-    """A C float literal that reads back as exactly this float32 (9 significant digits)."""
-    if not np.isfinite(v):
-        raise ValueError(f"non-finite weight {v}")
-    text = f"{float(v):.9g}"
-    return (text if any(c in text for c in ".e") else text + ".0") + "f"
-
-
 def _floats(values) -> str:
-    return _wrap([_float_literal(v) for v in np.asarray(values, np.float32).ravel()])
+    return _wrap([float_literal(v) for v in np.asarray(values, np.float32).ravel()])
 
 
 def _ints(values) -> str:
@@ -242,7 +235,7 @@ def _layer_function(i: int, d) -> str:
         ]
     if d.slope is not None:
         lines.append(
-            f"    for (j = 0; j < {n_out}; ++j) y[j] = y[j] > 0.0f ? y[j] : y[j] * {_float_literal(d.slope)};"
+            f"    for (j = 0; j < {n_out}; ++j) y[j] = y[j] > 0.0f ? y[j] : y[j] * {float_literal(d.slope)};"
         )
     return "\n".join(lines + ["}", ""])
 
@@ -348,7 +341,7 @@ def _body(net: ActorNetwork) -> str:
         "    float action[3];",
         "    int j;",
         "    policy_action(obs, action);",
-        f"    for (j = 0; j < 3; ++j) torque_Nm[j] = {_float_literal(net.torque_scale)} * action[j];",
+        f"    for (j = 0; j < 3; ++j) torque_Nm[j] = {float_literal(net.torque_scale)} * action[j];",
         "}",
         "",
     ]

@@ -22,6 +22,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from finger_rl.deploy.ccontroller import INPUTS, RAW_DIM, STATE_FIELDS, STATUS
+from finger_rl.errors import ExportError, ScaleError
+from finger_rl.tasks import trajectory as tr
+from finger_rl.tasks.env import FingerTrajectoryEnv
+from finger_rl.tasks.env_checks import TORQUE_SCALE
 
 CHECK_STEPS = 200
 TOLERANCE_NM = 1e-5
@@ -64,8 +68,6 @@ class CController:
         )
 
     def reset(self, scale: float):
-        from finger_rl.errors import ScaleError
-
         if self._reset(self._s, float(scale)) != STATUS["OK"]:
             raise ScaleError(f"the C controller refuses the scale {scale!r}")
 
@@ -131,8 +133,6 @@ def _episode(env, seed, steps, act):
 def recorded_episode(policy, env, scale: float, seed: int = 0, steps: int | None = None) -> Recording:
     """The Python GeneralistPolicy (torch actor) driving `env` (a FingerTrajectoryEnv of a finger
     of size `scale`), its sensors' readings rounded to float32: what the C is given."""
-    from finger_rl.tasks import trajectory as tr
-    from finger_rl.tasks.env import TORQUE_SCALE
 
     policy.reset(scale=scale)
     rec = Recording(None, [], [], [])
@@ -151,9 +151,6 @@ def recorded_episode(policy, env, scale: float, seed: int = 0, steps: int | None
 
 def driven_episode(controller: CController, env, scale: float, seed: int = 0, steps: int | None = None):
     """The C step driving `env` on its own (closed loop): (readings (n, 8) float32, torques (n, 3) N m)."""
-    from finger_rl.tasks import trajectory as tr
-    from finger_rl.tasks.env import TORQUE_SCALE
-
     controller.reset(scale)
     torques = []
 
@@ -182,8 +179,6 @@ def check(controller: CController, policy, scale: float = 1.0, steps: int = CHEC
     """max |C step - Python policy| (N m) over `steps` steps of the Python policy driving a swing
     stream at `scale`, each C step from the policy's state on the same float32 readings
     (replayed, forced). ExportError beyond TOLERANCE_NM."""
-    from finger_rl.deploy.export import ExportError
-    from finger_rl.tasks.env import FingerTrajectoryEnv
 
     rec = recorded_episode(policy, FingerTrajectoryEnv("swing", scale), scale, steps=steps)
     got, _ = replayed(controller, rec, scale)

@@ -41,31 +41,30 @@ import numpy as np
 import torch
 from torch import nn
 
-from finger_rl.deploy.export_formats import (  # noqa: F401 marks re-exports
+import finger_rl
+from finger_rl.agents.networks import LEAK, SELECTOR_DIM
+from finger_rl.deploy import network as nw
+from finger_rl.deploy import residual
+from finger_rl.deploy.export_formats import (
+    CHECK_OBSERVATIONS,
     INPUT_NAME,
-    INSTALL_HINT,  # noqa: F401
-    META_FILE,  # noqa: F401
-    ONNX_OPSET,  # noqa: F401
     OUTPUT_NAME,
-    load_exported,  # noqa: F401
+    check_observations,
     onnx_bytes,
     onnx_exporter,
     onnx_runner,
-    onnx_session,  # noqa: F401
-    read_metadata,  # noqa: F401
     require,
     torchscript_bytes,
     torchscript_runner,
 )
 from finger_rl.errors import ExportError
 from finger_rl.io import atomic_write_bytes, first_line
-from finger_rl.model import finger as fg
+from finger_rl.learn.policy import load_policy
+from finger_rl.tasks.env_checks import TORQUE_SCALE
 
 FORMATS = ("torchscript", "onnx")
 EXPORT_FORMAT = "finger_rl/exported-policy-v1"
 TOLERANCE_NM = 1e-6
-CHECK_OBSERVATIONS = 512
-CHECK_SCALES = (0.9, 1.0, 1.1, 1.25)  # the 9th input of the check observations, for observe_scale policies
 
 
 class TorquePolicy(nn.Module):
@@ -74,7 +73,6 @@ class TorquePolicy(nn.Module):
 
     def __init__(self, actor: nn.Module):
         super().__init__()
-        from finger_rl.tasks.env import TORQUE_SCALE
 
         self.actor = copy.deepcopy(actor).eval()
         self.register_buffer("torque_scale", torch.tensor(TORQUE_SCALE, dtype=torch.float32))
@@ -100,8 +98,6 @@ class FoldedTorquePolicy(nn.Module):
 
     def __init__(self, actor: nn.Module):
         super().__init__()
-        from finger_rl.agents.networks import LEAK, SELECTOR_DIM
-        from finger_rl.tasks.env import TORQUE_SCALE
 
         actor = copy.deepcopy(actor).eval()
         scale = actor.action_scale.detach().double()
@@ -178,30 +174,10 @@ class ExportResult:
         )
 
 
-def check_observations(n: int = CHECK_OBSERVATIONS, seed: int = 0, with_scale: bool = False) -> np.ndarray:
-    """Deterministic float32 observations: each named selector, angles over the joint range and
-    a little beyond, velocities up to +-30 rad/s, and the rest state first; with_scale appends
-    a finger-scale column cycling through CHECK_SCALES."""
-    from finger_rl.tasks import trajectory as tr
-
-    rng = np.random.default_rng(seed)
-    names = ("sinusoidal", "linear", "M2575", "M5050", "M7525")
-    weights = np.stack([tr.selector_weights(names[i % len(names)]) for i in range(n)])
-    span = fg.JOINT_UPPER - fg.JOINT_LOWER
-    q = rng.uniform(fg.JOINT_LOWER - 0.1 * span, fg.JOINT_UPPER + 0.1 * span, (n, 3))
-    v = rng.uniform(-30.0, 30.0, (n, 3))
-    q[0], v[0] = fg.REST, 0.0
-    columns = [weights, q, v]
-    if with_scale:
-        columns.append(np.resize(np.array(CHECK_SCALES), n)[:, None])
-    return np.concatenate(columns, axis=1).astype(np.float32)
-
-
 def _policy_torque(policy, obs) -> np.ndarray:
     """The torch policy's torque for (N, 8) or, with observe_scale, (N, 9) observations: its
     action through the Policy API (the 9th column passed as each row's scale), clipped and
     x TORQUE_SCALE as the env applies it."""
-    from finger_rl.tasks.env import TORQUE_SCALE
 
     scale = obs[:, 8].astype(float) if obs.shape[1] == 9 else None
     return TORQUE_SCALE * np.clip(policy(obs[:, :8], scale=scale), -1.0, 1.0)
@@ -214,9 +190,6 @@ def export_policy(source, fmt: str, out, exporter: str | None = None, policy=Non
     "torchscript", default onnx_exporter()). Raises ExportError if the export disagrees with the
     torch policy by more than TOLERANCE_NM; nothing is written then. policy: the already loaded
     policy of `source` (finger_rl.load_policy), not loaded again."""
-    import finger_rl
-    from finger_rl.learn.policy import load_policy
-    from finger_rl.tasks.env import TORQUE_SCALE
 
     if fmt not in FORMATS:
         raise ExportError(f"unknown export format {fmt!r}; use one of {', '.join(FORMATS)}")
@@ -230,7 +203,6 @@ def export_policy(source, fmt: str, out, exporter: str | None = None, policy=Non
             require("onnxscript", "The dynamo ONNX exporter")
     else:
         exporter = "torch.jit.trace+optimize_for_inference"
-    from finger_rl.deploy import network as nw
 
     policy = load_policy(source) if policy is None else policy
     names = nw.input_names(policy)
@@ -238,8 +210,6 @@ def export_policy(source, fmt: str, out, exporter: str | None = None, policy=Non
     if (
         names is not None
     ):  # a generalist: its actor (and a residual's base) over its own network input, unfolded
-        from finger_rl.deploy import residual
-
         module = residual.GeneralistTorque(policy.actor, TORQUE_SCALE).eval()
         obs = nw.check_observations(nw.read_actor(policy.actor, TORQUE_SCALE, names), CHECK_OBSERVATIONS)
         reference = nw.torch_torque(policy.actor, obs, TORQUE_SCALE)

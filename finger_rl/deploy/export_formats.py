@@ -24,11 +24,15 @@ import numpy as np
 import torch
 
 from finger_rl.errors import ExportError
+from finger_rl.model import finger as fg
+from finger_rl.tasks import trajectory as tr
 
 INPUT_NAME, OUTPUT_NAME = "observation", "torque"
 META_FILE = "finger_rl.json"  # TorchScript extra file with the metadata
 ONNX_OPSET = 18
 INSTALL_HINT = "pip install .[export]"
+CHECK_OBSERVATIONS = 512  # what an export is checked on
+CHECK_SCALES = (0.9, 1.0, 1.1, 1.25)  # the 9th input of the check observations, for observe_scale policies
 
 
 def onnx_exporter() -> str:
@@ -178,3 +182,20 @@ def _json_or_text(text):
 
 def _is_onnx(data: bytes) -> bool:
     return not data.startswith(b"PK")  # TorchScript files are zip archives; ONNX is a protobuf
+
+
+def check_observations(n: int = CHECK_OBSERVATIONS, seed: int = 0, with_scale: bool = False) -> np.ndarray:
+    """Deterministic float32 observations: each named selector, angles over the joint range and
+    a little beyond, velocities up to +-30 rad/s, and the rest state first; with_scale appends
+    a finger-scale column cycling through CHECK_SCALES."""
+    rng = np.random.default_rng(seed)
+    names = ("sinusoidal", "linear", "M2575", "M5050", "M7525")
+    weights = np.stack([tr.selector_weights(names[i % len(names)]) for i in range(n)])
+    span = fg.JOINT_UPPER - fg.JOINT_LOWER
+    q = rng.uniform(fg.JOINT_LOWER - 0.1 * span, fg.JOINT_UPPER + 0.1 * span, (n, 3))
+    v = rng.uniform(-30.0, 30.0, (n, 3))
+    q[0], v[0] = fg.REST, 0.0
+    columns = [weights, q, v]
+    if with_scale:
+        columns.append(np.resize(np.array(CHECK_SCALES), n)[:, None])
+    return np.concatenate(columns, axis=1).astype(np.float32)

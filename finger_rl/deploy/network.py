@@ -34,7 +34,8 @@ import torch
 from torch import nn
 
 from finger_rl.deploy import residual
-from finger_rl.deploy.export import ExportError
+from finger_rl.deploy.export_formats import check_observations as export_observations
+from finger_rl.errors import ExportError
 
 ACTION_DIM = 3
 # layers with at least this many weights get int8 weights in the int8 variant: all but the trunk's first
@@ -347,9 +348,7 @@ def check_observations(net: ActorNetwork, n: int = 1000, seed: int = 0) -> np.nd
     selectors, angles over the range and beyond, velocities to +-30 rad/s, scales 0.9-1.25 as
     the 9th input), and any further inputs drawn within centre +- 2 spread of the actor's norm
     (a generalist's: of the inputs it was trained on)."""
-    from finger_rl.deploy import export as ex
-
-    base = ex.check_observations(n, seed=seed, with_scale=net.obs_dim >= 9)
+    base = export_observations(n, seed=seed, with_scale=net.obs_dim >= 9)
     if net.obs_dim <= base.shape[1]:
         return np.ascontiguousarray(base[:, : net.obs_dim])
     extra = net.obs_dim - base.shape[1]

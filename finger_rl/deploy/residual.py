@@ -30,6 +30,12 @@ import numpy as np
 import torch
 from torch import nn
 
+from finger_rl.agents.generalist_step import base_action
+from finger_rl.control.demonstrator import LABEL_LIMIT, OMEGA_N
+from finger_rl.deploy.cliteral import float_literal
+from finger_rl.tasks.env_checks import TORQUE_SCALE
+from finger_rl.tasks.randomised import ChainBatch
+
 BASE_FORMULA = (
     "base(x) = computed torque on the nominal Table 1 chain "
     "at size x[8] (finger_rl.control.demonstrator.computed_torque): "
@@ -70,9 +76,6 @@ class BaseParameters:
 def base_parameters(kind: str) -> BaseParameters | None:
     """The parameters of base `kind` (generalist.BASES), None for "none": the ones
     generalist_step.base_action uses (computed_torque's default gains and limit, ChainBatch at size 1)."""
-    from finger_rl.control.demonstrator import LABEL_LIMIT, OMEGA_N
-    from finger_rl.tasks.env import TORQUE_SCALE
-    from finger_rl.tasks.randomised import ChainBatch
 
     if kind == "none":
         return None
@@ -98,8 +101,6 @@ def actor_base(actor) -> BaseParameters | None:
 def reference_base(x, kind: str) -> np.ndarray:
     """The policy's own base action (N, 3) for inputs x, in float64: generalist_step.base_action on the
     nominal chains at the rows' sizes x[:, 8]."""
-    from finger_rl.agents.generalist_step import base_action
-    from finger_rl.tasks.randomised import ChainBatch
 
     x = np.asarray(x, float)
     model = ChainBatch(x[:, 8])  # the chains are built once per size (randomised.chain_parameters keeps them)
@@ -203,9 +204,7 @@ class GeneralistTorque(nn.Module):
 
 
 def _c_float(v) -> str:
-    from finger_rl.deploy.csource import _float_literal
-
-    return _float_literal(np.float32(v))
+    return float_literal(np.float32(v))
 
 
 def c_chain_constants(p: BaseParameters) -> str:

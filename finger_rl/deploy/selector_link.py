@@ -31,6 +31,10 @@ import struct
 import time
 from collections import Counter
 
+import numpy as np
+
+from finger_rl.errors import OutputError
+
 HOST = "127.0.0.1"  # only the loopback interface: a decoder on this machine
 SIMPLEX_TOLERANCE = 0.01
 MAX_AGE_S = 0.1
@@ -95,7 +99,6 @@ class SelectorReceiver:
             self.sock.bind((host, int(port)))
         except OSError as exc:
             self.sock.close()
-            from finger_rl.errors import OutputError
 
             raise OutputError(f"cannot bind UDP {host}:{port}: {exc.strerror or exc}") from None
         self.sock.setblocking(False)
@@ -155,7 +158,6 @@ class SelectorReceiver:
 def libemg_message(predictions, stamp=None) -> bytes:
     """A datagram as OnlineEMGRegressor.write_output builds it (for tests and demo senders):
     str() of the numpy predictions, a space, str() of time.time()."""
-    import numpy as np
 
     stamp = time.time() if stamp is None else stamp
     return bytes(f"{str(np.asarray(predictions).squeeze())} {str(stamp)}\n", "utf-8")

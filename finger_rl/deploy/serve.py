@@ -42,9 +42,11 @@ exits 0. A live status line goes to stderr.
 
 from __future__ import annotations
 
+import argparse
 import gc
 import json
 import math
+import os
 import signal
 import sys
 import time
@@ -53,7 +55,15 @@ from pathlib import Path
 
 import numpy as np
 
+from finger_rl.deploy import backends, servelog
+from finger_rl.deploy.selector_link import SelectorReceiver
 from finger_rl.deploy.torque_sources import PolicyControl, ReferenceControl, SafeHold, generalist_control
+from finger_rl.errors import ConfigError
+from finger_rl.io import atomic_write_text
+from finger_rl.model import finger as fg
+from finger_rl.sim import dynamics as dy
+from finger_rl.tasks import trajectory as tr
+from finger_rl.tasks.env_checks import TORQUE_SCALE
 
 PERIOD_NS = 1_000_000  # 1 kHz
 SPIN_NS = 200_000  # busy-wait the last 0.2 ms before each deadline
@@ -77,10 +87,6 @@ class ServeLoop:
     """The 1 kHz loop; run() returns the summary dict."""
 
     def __init__(self, control, receiver, log, options: ServeOptions):
-        from finger_rl.model import finger as fg
-        from finger_rl.sim import dynamics as dy
-        from finger_rl.tasks.env import TORQUE_SCALE
-
         self.control, self.receiver, self.log, self.opt = control, receiver, log, options
         self.dynamics = dy.FingerDynamics(fg.PAPER_FINGER.at_scale(options.scale))
         self.hold = SafeHold(self.dynamics, TORQUE_SCALE)
@@ -100,9 +106,6 @@ class ServeLoop:
 
     def warm_up(self, steps: int = 50):
         """Run each path of a step once off the clock (first calls allocate and import lazily)."""
-        from finger_rl.model import finger as fg
-        from finger_rl.tasks import trajectory as tr
-
         q, v = fg.REST.copy(), np.zeros(3)
         for k in range(steps):
             tau = self.control.torque(q, v, tuple(self.opt.selector), (k + 0.5) * tr.CONTROL_DT)
@@ -129,9 +132,6 @@ class ServeLoop:
         return self._summary(steps)
 
     def _loop(self) -> int:
-        from finger_rl.model import finger as fg
-        from finger_rl.tasks import trajectory as tr
-
         dyn, control, hold, log, rx = self.dynamics, self.control, self.hold, self.log, self.receiver
         lengths, dt, limit = dyn.lengths, tr.CONTROL_DT, self.limit
         weights = tuple(float(w) for w in self.opt.selector)
@@ -301,7 +301,6 @@ def _realtime() -> str:
     """SCHED_FIFO where this process may have it: the loop sleeps most of each period, so it
     leaves the CPU to others, and is woken on time instead of after another task's time slice.
     (No mlockall: with torch mapped it would pin hundreds of MB.)"""
-    import os
 
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(RT_PRIORITY))
@@ -375,8 +374,6 @@ def _checked(kind, ok, what):
     """An argparse type: text -> kind(text) where ok(value), else a one-line usage error."""
 
     def parse(text):
-        import argparse
-
         try:
             value = kind(text)
         except ValueError:
@@ -394,13 +391,6 @@ _nonnegative = _checked(float, lambda v: math.isfinite(v) and v >= 0, "expected 
 
 
 def run(args) -> int:
-    from finger_rl.deploy import backends, servelog
-    from finger_rl.deploy.selector_link import SelectorReceiver
-    from finger_rl.errors import ConfigError
-    from finger_rl.io import atomic_write_text
-    from finger_rl.model import finger as fg
-    from finger_rl.tasks import trajectory as tr
-
     given = [x for x in (args.source, args.pretrained or None, args.controller) if x is not None]
     if len(given) != 1:
         raise ConfigError(

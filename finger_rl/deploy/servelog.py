@@ -20,6 +20,12 @@ from pathlib import Path
 
 import numpy as np
 
+from finger_rl.errors import FingerRLError, OutputError
+from finger_rl.eval import replay
+from finger_rl.io import atomic_write_text, check_writable_dir
+from finger_rl.model import finger as fg
+from finger_rl.tasks import trajectory as tr
+
 COLUMNS = (
     "t",
     "wall_s",
@@ -70,12 +76,8 @@ class LogWriter:
     preempts it while holding it)."""
 
     def __init__(self, path):
-        from finger_rl.io import check_writable_dir
-
         self.path = Path(path)
         if self.path.is_dir():
-            from finger_rl.errors import OutputError
-
             raise OutputError(f"--log {self.path} is a folder; give the CSV file to write")
         check_writable_dir(self.path.parent)
         self.partial = self.path.with_name(self.path.name + ".partial")
@@ -110,8 +112,6 @@ class LogWriter:
 
 def read_log(path) -> dict:
     """The log's columns as arrays (mode as strings); a FingerRLError for a file that is not one."""
-    from finger_rl.errors import FingerRLError
-
     path = Path(path)
     try:
         with open(path, newline="") as fh:
@@ -136,9 +136,6 @@ def read_log(path) -> dict:
 def cycle_rollout(log: dict, cycle=None, scale: float = 1.0) -> dict:
     """One cycle of the log as a finger_rl.eval.evaluate.rollout-style dict: q, fingertip, steps,
     selector, scale, lengths, failure. cycle None: the last cycle of 1000 steps, else the longest."""
-    from finger_rl.errors import FingerRLError
-    from finger_rl.model import finger as fg
-    from finger_rl.tasks import trajectory as tr
 
     cycles = log["cycle"].astype(int)
     numbers, counts = np.unique(cycles, return_counts=True)
@@ -174,9 +171,6 @@ def cycle_rollout(log: dict, cycle=None, scale: float = 1.0) -> dict:
 
 def write_log_replay(log_path, out_path, cycle=None, scale: float = 1.0) -> Path:
     """A meshcat HTML replay (finger_rl.eval.replay) of one cycle of a serve log."""
-    from finger_rl.eval import replay
-    from finger_rl.io import atomic_write_text
-
     ro = cycle_rollout(read_log(log_path), cycle, scale)
     weights = tuple(float(w) for w in ro["selector"])
     page = replay.replay_html(

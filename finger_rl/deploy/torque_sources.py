@@ -5,6 +5,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from finger_rl.control.controllers import ComputedTorqueController
+from finger_rl.deploy import cstep
+from finger_rl.errors import ConfigError
+from finger_rl.model import finger as fg
+from finger_rl.tasks import trajectory as tr
+from finger_rl.tasks.env_checks import TORQUE_SCALE
+
 HOLD_OMEGA_N = 150.0  # rad/s, as the computed-torque reference
 HOLD_MARGIN = 1e-3  # rad inside the range edges
 
@@ -14,8 +21,6 @@ class SafeHold:
     g(q_hold) if that is not finite, zero if that is not either (see finger_rl/deploy/serve.py)."""
 
     def __init__(self, dynamics, limit_nm: float):
-        from finger_rl.model import finger as fg
-
         self.dynamics, self.limit = dynamics, float(limit_nm)
         self.lower, self.upper = fg.JOINT_LOWER + HOLD_MARGIN, fg.JOINT_UPPER - HOLD_MARGIN
         self.kp, self.kd = HOLD_OMEGA_N**2, 2.0 * HOLD_OMEGA_N
@@ -42,8 +47,6 @@ class PolicyControl:
         self.backend, self.obs = backend, backend.obs
         self.name = f"policy via {backend.name}"
         if self.obs.size > 9:
-            from finger_rl.errors import ConfigError
-
             raise ConfigError(
                 "serve feeds the selector, angles, velocities and "
                 f"scale; this policy observes {self.obs.size} inputs"
@@ -68,14 +71,11 @@ class GeneralistControl(PolicyControl):
     within the first 1 ms) resets the policy's history; a safe hold pauses it with the cycle's clock."""
 
     def __init__(self, backend, policy, scale: float):
-        from finger_rl.tasks import trajectory as tr
-        from finger_rl.tasks.env import TORQUE_SCALE
-
         self.backend, self.obs, self.scale = backend, backend.obs, float(scale)
         self.dt, self.torque_scale = tr.CONTROL_DT, TORQUE_SCALE  # looked up once: torque() runs at 1 kHz
         self.name = f"generalist via {backend.name}"
         self.policy = policy
-        policy.actor = _BackendActor(backend)  # the policy's own input building, the backend's arithmetic
+        policy.actor = BackendActor(backend)  # the policy's own input building, the backend's arithmetic
         policy.base = (
             "none"  # the backend's torque already holds a residual generalist's base (deploy.residual)
         )
@@ -99,8 +99,6 @@ class CGeneralistControl(PolicyControl):
     struct. Python does no per-step policy work. A cycle's first step resets it, as GeneralistControl."""
 
     def __init__(self, controller, scale: float):
-        from finger_rl.tasks import trajectory as tr
-
         self.controller, self.scale, self.dt = controller, float(scale), tr.CONTROL_DT
         self.raw, self.out, self.ok = controller.raw, controller.out, 0
         self.nan = np.full(3, np.nan)
@@ -124,20 +122,17 @@ def generalist_control(backend, policy, scale: float):
     policy's Python input building around the backend's network)."""
     if backend.controller_library is None:
         return GeneralistControl(backend, policy, scale)
-    from finger_rl.deploy import cstep
 
     controller = cstep.CController(backend.controller_library)
     cstep.check(controller, policy, scale)  # ExportError (a FingerRLError) if it disagrees: not served
     return CGeneralistControl(controller, scale)
 
 
-class _BackendActor:
+class BackendActor:
     """Stands in for a generalist's torch actor: its input (1, n), numpy -> the backend's action
     (1, 3), numpy (finger_rl.agents.generalist_step.act passes a stand-in numpy, no torch)."""
 
     def __init__(self, backend):
-        from finger_rl.tasks.env import TORQUE_SCALE
-
         self.backend, self.torque_scale = backend, TORQUE_SCALE
 
     def __call__(self, x):
@@ -151,8 +146,6 @@ class ReferenceControl:
     name = "computed-torque reference"
 
     def __init__(self, selector, scale: float):
-        from finger_rl.control.controllers import ComputedTorqueController
-
         self.controller = ComputedTorqueController(selector, scale)
 
     def select(self, weights):

@@ -7,6 +7,7 @@ reported beside it (SPEC §8, a choice the paper leaves open). Errors are in mm,
 
 from __future__ import annotations
 
+import inspect
 import math
 from pathlib import Path
 
@@ -15,7 +16,8 @@ import numpy as np
 from finger_rl.io import atomic_write_text, strict_json
 from finger_rl.model import finger as fg
 from finger_rl.tasks import trajectory as tr
-from finger_rl.tasks.env import FingerTrajectoryEnv, FingerTrajectoryVectorEnv
+from finger_rl.tasks.env import FingerTrajectoryEnv
+from finger_rl.tasks.vector_env import FingerTrajectoryVectorEnv
 
 # SPEC §8, for the report.
 PAPER_ERRORS_MM = {  # scale: {selector: (mean, std)}
@@ -168,8 +170,6 @@ def _roll(act, episodes, threads, env_kwargs) -> list:
 
 
 def _takes_kwargs(fn):
-    import inspect
-
     try:
         params = inspect.signature(fn).parameters
     except (TypeError, ValueError):

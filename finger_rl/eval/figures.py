@@ -34,8 +34,11 @@ from pathlib import Path
 
 import numpy as np
 
+from finger_rl.eval import evaluate as ev
 from finger_rl.eval.evaluate import MIXTURES, PAPER_SELECTORS, selector_label
 from finger_rl.io import atomic_write_bytes, check_writable_dir
+from finger_rl.model import finger as fg
+from finger_rl.sim import dynamics as dy
 from finger_rl.tasks import trajectory as tr
 
 M_TO_MM = 1e3
@@ -85,7 +88,6 @@ def figure_selectors(policy) -> tuple:
 def rollouts_for_figures(policy, scales=FIG10_SCALES, selectors=None) -> dict:
     """The rollouts the figures need, keyed (selector name, scale): each of `selectors`
     (figure_selectors by default) at scale 1 and at `scales`, the mixtures at scale 1."""
-    from finger_rl.eval import evaluate as ev
 
     pure = figure_selectors(policy) if selectors is None else tuple(selectors)
     keys = [(s, 1.0) for s in pure + MIXTURES] + [(s, float(k)) for k in scales for s in pure]
@@ -95,9 +97,6 @@ def rollouts_for_figures(policy, scales=FIG10_SCALES, selectors=None) -> dict:
 
 def _desired_torque_nmm(selector, scale, t):
     """RNEA along the desired path at time(s) t, N mm, shape (len(t), 3)."""
-    from finger_rl.model import finger as fg
-    from finger_rl.sim import dynamics as dy
-
     dyn = dy.FingerDynamics(fg.paper_finger(scale))
     q, v, a = tr.desired_joints(selector, t)
     return np.array([dyn.rnea(qi, vi, ai) for qi, vi, ai in zip(q, v, a, strict=True)]) * NM_TO_NMM

@@ -18,10 +18,12 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+import pinocchio as pin
 
 from finger_rl.errors import FingerRLError
 from finger_rl.eval import hand_evaluate as he
 from finger_rl.eval import replay
+from finger_rl.eval.meshcat_server import meshcat_server
 from finger_rl.io import atomic_write_text, check_writable_dir
 from finger_rl.model import hand as an
 from finger_rl.model import hand_urdf
@@ -60,7 +62,6 @@ class _Kinematics:
     """Pinocchio's model and visual model of one hand's URDF (its own scales)."""
 
     def __init__(self, hand, work_dir):
-        import pinocchio as pin
 
         path = hand_urdf.write_urdf(hand, Path(work_dir) / f"hand_{id(hand)}")
         self.model, self.visual = pin.buildModelsFromUrdf(
@@ -70,7 +71,6 @@ class _Kinematics:
         self.perm = np.array([self.model.joints[self.model.getJointId(n)].idx_q for n in an.JOINT_NAMES])
 
     def placements(self, q_hand):
-        import pinocchio as pin
 
         q = np.empty(an.NQ)
         q[self.perm] = q_hand
@@ -88,6 +88,7 @@ def _frames(ro, steps):
 
 def build_scene(vis, cells, frames=replay.FRAMES):
     """Draw the hands and their looping animation; returns the scene summary (as finger_rl.eval.replay's)."""
+    # a heavy dependency, imported only where it is used
     import meshcat.geometry as g
     from meshcat.animation import Animation
 
@@ -245,7 +246,7 @@ def write_replay(
             label = "per_digit" if isinstance(sel, dict) else tr.selector_name(tr.selector_weights(sel))
             name = re.sub(r"[^A-Za-z0-9_]", "_", f"{label}_scale_{s:g}")
             cells.append(replay.Cell(name, he.rollout(policy, sel, s, finger_scales), column, row))
-    with replay.meshcat_server(server_command) as (vis, _):
+    with meshcat_server(server_command) as (vis, _):
         summary = build_scene(vis, cells, frames)
         page = vis.static_html()
     summary["title"] = title
@@ -266,9 +267,11 @@ def write_figures(
 ):
     """PNGs: per digit the fingertip path, joint angles and torques at hand scale 1 (desired
     dashed), and the waypoint errors at each of `scales`. Returns the paths written."""
+    # a heavy dependency, imported only where it is used
     import matplotlib
 
     matplotlib.use("Agg")
+    # a heavy dependency, imported only where it is used
     import matplotlib.pyplot as plt
 
     out_dir = check_writable_dir(out_dir)

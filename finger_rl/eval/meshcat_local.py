@@ -16,6 +16,7 @@ import ctypes
 import os
 import signal
 import sys
+import warnings
 
 HOST = "127.0.0.1"
 WATCH_S = 0.5
@@ -32,8 +33,6 @@ def _die_with_parent(parent: int) -> None:
 
 
 def main(argv=None) -> int:
-    import warnings
-
     parser = argparse.ArgumentParser(
         description="meshcat's server on 127.0.0.1, ending with its parent process"
     )
@@ -44,10 +43,12 @@ def main(argv=None) -> int:
     _die_with_parent(args.parent)
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))
 
+    # a heavy dependency, imported only where it is used
     import tornado.ioloop
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)  # meshcat 0.3.2 imports zmq.eventloop.ioloop
+        # a heavy dependency, imported only where it is used
         from meshcat.servers.zmqserver import ZMQWebSocketBridge
 
     class LocalBridge(ZMQWebSocketBridge):

@@ -90,10 +90,12 @@ def meshcat_server(command=None, timeout_s=SERVER_START_TIMEOUT_S):
 
     Yields (visualizer, process). MeshcatServerError if the server does not start within
     timeout_s or stops answering."""
+    # a heavy dependency, imported only where it is used
     import zmq
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)  # meshcat 0.3.2 imports zmq.eventloop.ioloop
+        # a heavy dependency, imported only where it is used
         import meshcat
 
     command = server_command() if command is None else command
@@ -147,6 +149,7 @@ class _Window:
     """meshcat.visualizer.ViewerWindow's client half, with reply timeouts, for a server we own."""
 
     def __init__(self, zmq_url):
+        # a heavy dependency, imported only where it is used
         import zmq
         from meshcat.visualizer import ViewerWindow
 

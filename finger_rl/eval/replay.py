@@ -40,12 +40,15 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import pinocchio as pin
 
 from finger_rl.errors import FingerRLError
+from finger_rl.eval import evaluate as ev
 from finger_rl.eval.evaluate import selector_label
-from finger_rl.eval.meshcat_server import MeshcatServerError, meshcat_server, server_command  # noqa: F401  (re-exported: importable from here too)
+from finger_rl.eval.meshcat_server import meshcat_server
 from finger_rl.io import atomic_write_text, check_writable_dir
 from finger_rl.model import finger as fg
+from finger_rl.model import urdf
 from finger_rl.tasks import trajectory as tr
 
 FRAMES = 100  # animation key frames over the 1 s episode, one every 10 ms (plus the start pose)
@@ -115,9 +118,6 @@ class _Kinematics:
     """Pinocchio's model and visual model of the finger's URDF at one scale."""
 
     def __init__(self, scale, work_dir):
-        import pinocchio as pin
-
-        from finger_rl.model import urdf
 
         path = urdf.write_urdf(fg.paper_finger(scale), Path(work_dir) / f"scale_{scale:g}")
         self.model, self.visual = pin.buildModelsFromUrdf(
@@ -127,7 +127,6 @@ class _Kinematics:
 
     def placements(self, q):
         """Each visual geometry's 4x4 placement in the model (base) frame."""
-        import pinocchio as pin
 
         pin.forwardKinematics(self.model, self.data, np.asarray(q, float))
         pin.updateGeometryPlacements(self.model, self.data, self.visual, self.visual_data)
@@ -181,6 +180,7 @@ def layout(cells, extents):
 def build_scene(vis, cells, frames=FRAMES):
     """Draw the cells into the visualizer and set their looping animation. Returns a summary
     dict (frame count, camera distance, cell transforms) for tests and reports."""
+    # a heavy dependency, imported only where it is used
     import meshcat.geometry as g
     from meshcat.animation import Animation
 
@@ -298,7 +298,6 @@ def _legend(cells, labels, scales, title):
             + "; rows (top down): scale "
             + html.escape(" | ".join(f"{s:g}" for s in scales))
         )
-    from finger_rl.eval import evaluate as ev
 
     for c in cells:
         ro = c.rollout
@@ -380,7 +379,6 @@ def write_replay(
     """Roll out `policy` (deterministic, 1 s) for each selector and scale and write one HTML
     replay to out_path (atomically). Several selectors and scales become a grid of fingers,
     one column per selector and one row per scale. Returns the path."""
-    from finger_rl.eval import evaluate as ev
 
     out_path = Path(out_path)
     if out_path.is_dir():

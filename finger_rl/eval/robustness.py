@@ -29,6 +29,7 @@ per step (swing@0.25), so only the step streams have one.
 
 from __future__ import annotations
 
+import io as _io
 import json
 import math
 
@@ -367,6 +368,7 @@ def to_json(table) -> str:
 
 def stream_figure(policy, path, selector="swing", scale=1.0):
     """A PNG of one stream: the selector over time (top), the desired and achieved fingertip x, y."""
+    # a heavy dependency, imported only where it is used
     from matplotlib.figure import Figure
 
     case = rd.Case(selector, scale)
@@ -395,59 +397,7 @@ def stream_figure(policy, path, selector="swing", scale=1.0):
         f"stream {tr.selector_name(case.stream) if isinstance(selector, np.ndarray) else selector}, "
         f"scale {scale:g}"
     )
-    import io as _io
 
     buf = _io.BytesIO()
     fig.savefig(buf, format="png", dpi=100)
     return atomic_write_bytes(path, buf.getvalue())
-
-
-def main(argv=None):
-    """CLI entry: `python -m finger_rl.eval.robustness [POLICY] [--json] [--figure PNG]` (the
-    integrator hooks it as `finger-rl evaluate --robustness [--json]`)."""
-    import argparse
-    import sys
-
-    import torch
-
-    torch.set_num_threads(1)
-
-    from finger_rl.errors import FingerRLError
-
-    p = argparse.ArgumentParser(prog="finger-rl-robustness")
-    p.add_argument("policy", nargs="?", default=None, help="a policy source (default the shipped generalist)")
-    p.add_argument("--json", action="store_true")
-    p.add_argument("--no-reference", action="store_true")
-    p.add_argument("--figure", default=None, help="also write the stream figure to this PNG")
-    p.add_argument(
-        "--specialist", default=None, help="a policy source run on the paper's rows beside the generalist"
-    )
-    args = p.parse_args(argv)
-    try:
-        print(run_cli(args.policy, args.json, not args.no_reference, args.figure, args.specialist))
-    except FingerRLError as exc:
-        print(f"finger-rl-robustness: error: {exc}", file=sys.stderr)
-        return 2
-    return 0
-
-
-def run_cli(source=None, as_json=False, reference=True, figure=None, specialist=None) -> str:
-    """What `finger-rl evaluate --robustness [--json]` prints; specialist: a policy source
-    (e.g. the scale-1 policy.pt) to run on the paper's rows beside the generalist."""
-    from finger_rl.learn.policy import load_policy
-
-    policy = load_policy(source or "generalist")  # any policy: the generalist's batch form, others per scale
-    table = robustness_table(policy, reference)
-    if specialist:
-        from finger_rl.learn.policy import load_policy
-
-        beside_specialist(table, load_policy(specialist))
-    if figure:
-        stream_figure(policy, figure)
-    if as_json:
-        return to_json(table)
-    return format_table(table) + ("\n\n" + format_paper_rows(table) if specialist else "")
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

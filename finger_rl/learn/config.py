@@ -13,15 +13,15 @@ force, with the `why` beside each fast deviation still in force.
 from __future__ import annotations
 
 import dataclasses
-import functools
 import json
 import math
 import tomllib
-import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from finger_rl.errors import ConfigError
+from finger_rl.learn import config_checks
+from finger_rl.model import finger as fg
 
 SEED_MAX = 2**32 - 1  # numpy and torch both take seeds up to here
 
@@ -217,8 +217,6 @@ class TrainConfig:
     )
 
     def validate(self) -> TrainConfig:
-        from finger_rl.learn import config_checks
-
         config_checks.validate(self)
         return self
 
@@ -241,8 +239,6 @@ class TrainConfig:
         """The unscaled finger trained on: the anthropometry file's, or None for the paper's."""
         if not self.anthropometry:
             return None
-        from finger_rl.model import finger as fg
-
         return fg.load_anthropometry(self.anthropometry)
 
     def to_dict(self) -> dict:
@@ -401,8 +397,6 @@ def config_from_dict(data: dict, where: str = "config") -> TrainConfig:
     """A config from TOML or checkpoint data: nested tables or the flat keys of earlier
     versions, on top of its preset. A `deviations` table (earlier config.toml files) is prose
     only and ignored."""
-    from finger_rl.learn import config_checks
-
     data = dict(data)
     data.pop("deviations", None)
     preset = data.pop("preset", data.get("name", "fast"))
@@ -477,10 +471,3 @@ def _flatten(d: dict, prefix="") -> dict:
         else:
             out[prefix + k] = v
     return out
-
-
-@functools.cache
-def field_types(cls) -> dict:
-    """The fields' types of a config class, read once: get_type_hints evaluates every string
-    annotation anew, about 0.3 ms a field, and each config read or validated asks. Read-only."""
-    return typing.get_type_hints(cls)

@@ -5,9 +5,20 @@ between fields. Every failure is a one-line ConfigError naming the field."""
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
+import typing
 
 from finger_rl.errors import ConfigError, FingerRLError
+from finger_rl.model import finger as fg
+from finger_rl.tasks import trajectory as tr
+
+
+@functools.cache
+def field_types(cls) -> dict:
+    """The fields' types of a config class, read once: get_type_hints evaluates every string
+    annotation anew, about 0.3 ms a field, and each config read or validated asks. Read-only."""
+    return typing.get_type_hints(cls)
 
 
 def _is_number(v) -> bool:
@@ -70,8 +81,6 @@ def _check_field(name, v, kind, meta):
 
 
 def _scale(name, v):
-    from finger_rl.model import finger as fg
-
     if not _is_number(v):
         raise ConfigError(f"{name} must be a number, got {v!r}")
     fg.validate_scale(v)
@@ -97,8 +106,6 @@ def _eval_scales(name, v):
 
 
 def _selectors(name, v):
-    from finger_rl.tasks import trajectory as tr
-
     if name == "selectors" and not v:
         raise ConfigError("selectors must name at least one trajectory")
     for s in v:
@@ -106,14 +113,10 @@ def _selectors(name, v):
 
 
 def _passive(name, v):
-    from finger_rl.model import finger as fg
-
     fg.passive_values(v, name)
 
 
 def _anthropometry(name, v):
-    from finger_rl.model import finger as fg
-
     if not isinstance(v, str):
         raise ConfigError(f"{name} must be the path of a TOML file, got {v!r}")
     if v:
@@ -131,8 +134,6 @@ CHECKS = {
 
 
 def validate(config) -> None:
-    from finger_rl.learn.config import field_types
-
     where = f"config {config.name!r}"
     try:
         for cls_obj, prefix in [(config, "")] + [
@@ -160,8 +161,6 @@ def validate(config) -> None:
 def coerce(base, key: str, value, where: str):
     """A TOML or checkpoint value as the field `key` holds it (lists to tuples, ints to floats
     for float fields); unknown keys are a ConfigError."""
-    from finger_rl.learn.config import field_types
-
     head, _, sub = key.partition(".")
     owner = getattr(base, head, None) if sub else base
     name = sub or head

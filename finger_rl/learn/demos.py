@@ -23,6 +23,7 @@ import os
 import shutil
 import tempfile
 import warnings
+from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
 import gymnasium as gym
@@ -31,6 +32,7 @@ import numpy as np
 from finger_rl import ENV_ID
 from finger_rl.control.controllers import ComputedTorqueController
 from finger_rl.errors import ConfigError, OutputError
+from finger_rl.learn import arg_types as arg
 from finger_rl.model import finger as fg
 from finger_rl.tasks import trajectory as tr
 
@@ -38,8 +40,6 @@ DATASET_ID = "finger_rl/computed-torque-v0"
 
 
 def _version() -> str:
-    from importlib.metadata import PackageNotFoundError, version
-
     try:
         return version("finger_rl")
     except PackageNotFoundError:
@@ -48,6 +48,7 @@ def _version() -> str:
 
 def _minari():
     try:
+        # an optional extra (pyproject), imported where it is used
         import minari
     except ImportError:
         raise ConfigError("Minari is not installed: pip install '.[demos]' (minari with h5py)") from None
@@ -171,8 +172,6 @@ def _datasets_root(path):
 
 def add_arguments(p):
     """`finger-rl demos`'s flags (the parser lives here, beside what it drives)."""
-    from finger_rl.cli import args as arg
-
     p.add_argument(
         "--out", type=Path, required=True, help="datasets root: the dataset goes to OUT/" + DATASET_ID
     )

@@ -30,6 +30,7 @@ Seeded (numpy, torch), one torch thread: same seed, same weights.
 
 from __future__ import annotations
 
+import copy
 import math
 import time
 from dataclasses import asdict, dataclass
@@ -187,8 +188,6 @@ class _Cloner:
     at three checks 1000 updates apart)."""
 
     def __init__(self, cfg, long_net, thumb_net, gen):
-        import copy
-
         self.cfg, self.gen = cfg, gen
         self.nets = (long_net, thumb_net)
         self.averaged = tuple(copy.deepcopy(n) for n in self.nets)

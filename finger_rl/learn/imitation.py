@@ -68,8 +68,8 @@ class GeneralistConfig:
     launch: tuple = LAUNCH_S  # s, the demonstrator's per-joint launch warp
     horizon: int = tr.EPISODE_STEPS  # steps per episode: fewer only for quick tests
     disturbance: bool = True  # the student reads its own disturbance estimate (generalist.INPUTS 26-28)
-    # the student learns the teacher's action minus this base of its own (generalist.BASES, _Memory.base;
-    # measured best)
+    # the student learns the teacher's action minus this base of its own (generalist.BASES,
+    # EpisodeMemory.base; measured best)
     base: str = "computed-torque+disturbance"
 
     @classmethod

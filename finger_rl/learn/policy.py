@@ -31,15 +31,18 @@ torch's setting alone (e.g. when the same process trains big models), or another
 
 from __future__ import annotations
 
-import functools
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from finger_rl.agents import generalist, make_actor
+from finger_rl.agents.networks import network_input
 from finger_rl.errors import ActionError, CheckpointError
 from finger_rl.io import first_line, load_safe
+from finger_rl.learn.config import config_from_dict
 from finger_rl.learn.state import checked_format, is_policy_file, read_file
+from finger_rl.tasks.env_checks import input_bounds
 
 PRETRAINED_DIR = Path(__file__).parents[1] / "pretrained"
 ALIASES = {"pretrained": "generalist"}  # the name `--pretrained` and load_policy("pretrained") mean
@@ -108,8 +111,6 @@ class Policy:
             self.scale = float(scale)
 
     def __call__(self, obs, scale=None) -> np.ndarray:
-        from finger_rl.agents.networks import network_input
-
         x = np.asarray(obs, dtype=float)
         width = (
             9 if self.observe_scale and x.shape[-1:] == (9,) else 8
@@ -130,7 +131,6 @@ class Policy:
     def trained_finger(self):
         """The unscaled finger it was trained around: its config's anthropometry file's, or None
         for the paper's (finger_rl.learn.config.TrainConfig.finger)."""
-        from finger_rl.learn.config import config_from_dict
 
         return config_from_dict(self.config).finger()
 
@@ -144,28 +144,15 @@ class Policy:
         return f"Policy({self.source!r}, algo={self.config.get('algo', 'ddpg')!r})"
 
 
-@functools.cache
-def input_bounds(width):
-    """(low, high) of an observation of `width` entries: env.observation_space's bounds (built
-    once per width: the policies clip every call's input to them)."""
-    from finger_rl.tasks.env import observation_space
-
-    space = observation_space(observe_scale=width == 9)
-    return space.low, space.high
-
-
 def load_policy(source="pretrained", threads: int | None = 1) -> Policy:
     """The deterministic policy of a shipped name, a run directory, a checkpoint or a policy file.
 
     Sets torch.set_num_threads(threads) unless threads is None (see the module doc)."""
-    from finger_rl.agents import make_actor
-    from finger_rl.learn.config import config_from_dict
 
     if threads is not None:
         if not (isinstance(threads, int) and threads >= 1):
             raise ActionError(f"threads must be an integer >= 1 or None, got {threads!r}")
         torch.set_num_threads(threads)
-    from finger_rl.agents import generalist
 
     path = resolve(source)
     data = load_safe(path)  # read once, without executing code

@@ -21,7 +21,8 @@ from finger_rl.agents.networks import network_input
 from finger_rl.control.controllers import ComputedTorqueController
 from finger_rl.eval import evaluate as ev
 from finger_rl.tasks import trajectory as tr
-from finger_rl.tasks.env import TORQUE_SCALE, FingerTrajectoryVectorEnv
+from finger_rl.tasks.env_checks import TORQUE_SCALE
+from finger_rl.tasks.vector_env import FingerTrajectoryVectorEnv
 
 START_STEPS, START_REPEATS = 10, 50
 NOISE_FREE_STEPS, NOISE_FADE_STEPS = 20, 100

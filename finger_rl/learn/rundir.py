@@ -118,6 +118,7 @@ class RunDir:
     # -- TensorBoard -------------------------------------------------------------------------------
     def open_tensorboard(self):
         try:
+            # an optional extra (pyproject), imported where it is used
             from torch.utils.tensorboard import SummaryWriter
 
             self.tb = SummaryWriter(str(Path(self.path) / "tensorboard"))
@@ -146,6 +147,7 @@ class Progress:
         """Start the stage `text`: `total` `unit`s (a pretraining stage), or RL when no unit."""
         if not self.enabled:
             return
+        # a heavy dependency, imported only where it is used
         from tqdm import tqdm
 
         self.close()

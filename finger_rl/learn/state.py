@@ -14,7 +14,8 @@ from pathlib import Path
 import numpy as np
 
 from finger_rl.errors import CheckpointError
-from finger_rl.io import load_safe
+from finger_rl.io import atomic_safe_save, load_safe
+from finger_rl.learn.config import config_from_dict
 
 CHECKPOINT = "checkpoint.pt"
 BEST = "best.pt"
@@ -145,8 +146,6 @@ def convert_file(source, out) -> str:
     """Rewrite a checkpoint or policy file of an earlier finger_rl in today's layout: the config
     as nested tables, numpy arrays as tensors (so plain torch.load(weights_only=True) reads it),
     policy-v1 as policy-v2. Checkpoints keep their format name: resume reads both."""
-    from finger_rl.io import atomic_safe_save
-    from finger_rl.learn.config import config_from_dict
 
     data = read_file(source)
     before = data["format"]

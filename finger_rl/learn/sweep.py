@@ -38,13 +38,14 @@ Failures can be provoked without any test hook: a trial folder holding a damaged
 fails on resume with a CheckpointError, as a real damaged checkpoint would (tests/learn/test_sweep.py).
 
 This module runs the trials; finger_rl/learn/sweep_report.py reads their run directories into
-sweep.csv, summary.md and the plots, and the CLI (cli_args.py) parses --seeds, --scales and
+sweep.csv, summary.md and the plots, and the CLI (arg_types.py) parses --seeds, --scales and
 --algos. A trial's "finished" is training/state.finished, the stop rule train itself uses.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import logging
 import math
 import os
 import signal
@@ -56,20 +57,20 @@ from pathlib import Path
 
 from finger_rl.errors import CheckpointError, FingerRLError
 from finger_rl.io import atomic_write_text, check_writable_dir
+from finger_rl.learn import arg_types as arg
 from finger_rl.learn import sweep_report
 from finger_rl.learn.state import CHECKPOINT, finished
-from finger_rl.learn.sweep_spec import (  # those marked noqa: F401 are re-exported (importable from here too)
+from finger_rl.learn.sweep_spec import (
     ERROR_FILE,
-    SPEC_FILE,  # noqa: F401
-    TRIALS,  # noqa: F401
+    MAX_TRIALS,
     SweepError,
     SweepSpec,
     Trial,
     last_line,
-    load_spec,  # noqa: F401
     save_or_check_spec,
     trial_status,
 )
+from finger_rl.learn.trainer import Trainer
 
 LOCK_FILE = ".sweep.lock"
 INSTALL_HINT = "pip install '.[sweep]'"
@@ -82,7 +83,6 @@ def run_trial(trial: Trial | dict) -> dict:
 
     Never raises for a failing trial: the traceback goes to RUN_DIR/error.txt and the result
     says 'failed'. (A KeyboardInterrupt, which is how Ray cancels a task, still propagates.)"""
-    from finger_rl.learn.trainer import Trainer
 
     trial = trial if isinstance(trial, Trial) else Trial(**trial)
     run_dir = Path(trial.dir)
@@ -150,6 +150,7 @@ class SweepOutcome:
 
 def require_ray():
     try:
+        # an optional extra (pyproject), imported where it is used
         import ray
     except ImportError:
         raise SweepError(f"sweep runs its trials on Ray, which is not installed: {INSTALL_HINT}") from None
@@ -222,8 +223,6 @@ def run_sweep(
 
 
 def _run_on_ray(ray, todo, outcome, address, num_cpus, cpus_per_trial, log):
-    import logging
-
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # no phoning home from a research tool
     if address is not None:
         _check_reachable(address)
@@ -377,9 +376,6 @@ def _result_line(r: dict, t: Trial) -> str:
 # -- the command line (finger-rl sweep) ------------------------------------------------------------------
 def add_arguments(p) -> None:
     """`finger-rl sweep`'s flags (cli.py calls this)."""
-    from finger_rl.cli import args as arg
-    from finger_rl.learn.sweep_spec import MAX_TRIALS
-
     p.add_argument(
         "--config", default="fast", help="fast (default), paper, or a TOML file, shared by every trial"
     )

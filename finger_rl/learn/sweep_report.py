@@ -262,9 +262,11 @@ def _png(fig, path) -> Path:
 
 
 def plot_learning_curves(rows, spec, path) -> Path:
+    # a heavy dependency, imported only where it is used
     import matplotlib
 
     matplotlib.use("Agg", force=False)
+    # a heavy dependency, imported only where it is used
     from matplotlib.figure import Figure
 
     sels = selectors(spec)
@@ -289,9 +291,11 @@ def plot_learning_curves(rows, spec, path) -> Path:
 
 
 def plot_error_vs_scale(rows, spec, path) -> Path:
+    # a heavy dependency, imported only where it is used
     import matplotlib
 
     matplotlib.use("Agg", force=False)
+    # a heavy dependency, imported only where it is used
     from matplotlib.figure import Figure
 
     sels = selectors(spec)

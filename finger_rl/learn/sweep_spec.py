@@ -50,7 +50,7 @@ class SweepSpec:
         max_trials=MAX_TRIALS,
     ) -> SweepSpec:
         """From a config (preset, TOML path or TrainConfig) and lists (the CLI parses its strings:
-        cli_args.seeds, scales, algos); scales and algos default to the config's own. More than
+        arg_types.seeds, scales, algos); scales and algos default to the config's own. More than
         max_trials trials is a SweepError."""
         base = load_config(config) if not isinstance(config, TrainConfig) else config
         seeds, scales = list(seeds), [base.scale] if scales is None else list(scales)

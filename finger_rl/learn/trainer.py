@@ -27,7 +27,7 @@ from finger_rl.learn.state import (
     load_checkpoint,
     run_dir_checkpoint,
 )
-from finger_rl.tasks.env import FingerTrajectoryVectorEnv
+from finger_rl.tasks.vector_env import FingerTrajectoryVectorEnv
 
 
 class Trainer(loop.Stepping):

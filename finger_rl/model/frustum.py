@@ -80,6 +80,7 @@ def frustum_mesh(length, a0, b0, a1, b1, segments: int = MESH_SEGMENTS):
     makes each polygonal cross-section's area equal the ellipse's. That removes the polygon's
     leading O(1/n^2) error in mass and inertia.
     """
+    # a heavy dependency, imported only where it is used
     import trimesh
 
     n = int(segments)
@@ -123,6 +124,7 @@ def fit_to_targets(length, mass, lc, izz, density, semi_axis_bounds, aspect_boun
     where all three cannot be met (the distal phalanx) the fit keeps mass and COM and leaves
     the residual in I_zz, where it is reported. Returns (semi_axes, analytic MassProperties).
     """
+    # a heavy dependency, imported only where it is used
     from scipy.optimize import least_squares
 
     (a_lo, a_hi), (k_lo, k_hi) = semi_axis_bounds, aspect_bounds

@@ -15,6 +15,7 @@ mass, centred on the joint) rather than massless: MuJoCo rejects moving bodies w
 
 from __future__ import annotations
 
+import os
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
@@ -78,6 +79,7 @@ def _pivot_inertial(thumb, metacarpal_mass) -> urdf.Inertial:
 
 
 def thumb_rpy() -> tuple:
+    # a heavy dependency, imported only where it is used
     import pinocchio as pin
 
     return tuple(float(a) for a in pin.rpy.matrixToRpy(an.THUMB_ROTATION))
@@ -147,6 +149,7 @@ def urdf_string(hand: an.Hand, inertia: str | None = None, mesh_prefix: str | No
 
 def meshes(hand: an.Hand) -> dict:
     """{file name: trimesh} of every link drawn: the palm box and each digit's frusta."""
+    # a heavy dependency, imported only where it is used
     import trimesh
 
     centre, size = an.palm_dimensions(hand.scale)
@@ -164,7 +167,6 @@ def meshes(hand: an.Hand) -> dict:
 def write_urdf(hand: an.Hand, out_dir, inertia: str | None = None, mesh_dir=None) -> Path:
     """Write out_dir/hand.urdf and its meshes (default out_dir/meshes), each file atomically,
     the meshes first so the URDF never names a missing one. Returns the URDF's path."""
-    import os
 
     out_dir = Path(out_dir)
     mesh_dir = out_dir / "meshes" if mesh_dir is None else Path(mesh_dir)

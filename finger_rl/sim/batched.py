@@ -34,17 +34,8 @@ import pinocchio as pin
 from finger_rl.errors import FingerRLError
 from finger_rl.model import finger as fg
 from finger_rl.sim import lagrange, native_step
-from finger_rl.sim.dynamics import (
-    _WORLD,
-    DEFAULT_INTEGRATOR,
-    _control_step,
-    _factors,
-    _passive,
-    _Scaling,
-    load_model,
-    parse_integrator,
-    varied_inertia,
-)
+from finger_rl.sim.dynamics import WORLD, Scaling, check_factors, control_step, load_model, varied_inertia
+from finger_rl.sim.integrators import DEFAULT_INTEGRATOR, parse_integrator
 
 BACKENDS = ("aba", "lagrange")  # Pinocchio's ABA (the default), or the paper's Eq. 1-4 in closed form
 MIN_PARALLEL_N = 64
@@ -141,8 +132,8 @@ class BatchedDynamics:
         self.pool = pin.ModelPool(self.model, self.threads) if self._chain is None else None
         self.integrator = integrator
         self._method, self._substeps = parse_integrator(integrator)
-        self.damping = np.tile(_passive(damping, "damping"), (self.n, 1))
-        self.stiffness = np.tile(_passive(stiffness, "stiffness"), (self.n, 1))
+        self.damping = np.tile(fg.passive_values(damping, "damping"), (self.n, 1))
+        self.stiffness = np.tile(fg.passive_values(stiffness, "stiffness"), (self.n, 1))
         self.mass_factors, self.inertia_factors = np.ones((self.n, 3)), np.ones((self.n, 3))
         self._varied = np.zeros(self.n, dtype=bool)  # fingers with factors other than 1
         self._forests = None  # [(start, stop, model, data)], built when a finger first varies
@@ -175,7 +166,7 @@ class BatchedDynamics:
     def set_factors(self, i, mass_factors, inertia_factors):
         """Finger i's phalanx mass and inertia factors (three each)."""
         self.set_finger(
-            i, _factors(mass_factors, "mass_factors"), _factors(inertia_factors, "inertia_factors")
+            i, check_factors(mass_factors, "mass_factors"), check_factors(inertia_factors, "inertia_factors")
         )
 
     def set_finger(self, i, mass, inertia, damping=None, stiffness=None):
@@ -215,9 +206,9 @@ class BatchedDynamics:
     def set_scales(self, scales):
         scales = np.asarray([fg.validate_scale(s) for s in np.broadcast_to(scales, (self.n,))])
         self.scales = scales
-        k = _Scaling(scales[:, None])
+        k = Scaling(scales[:, None])
         self._k = k
-        # the C++ step's per-finger constants, as _control_step's: sqrt(s), 1/s^4, the substep in unit time
+        # the C++ step's per-finger constants, as control_step's: sqrt(s), 1/s^4, the substep in unit time
         self._constants = np.hstack([k.sqrt_s, k.inv_s4, k.substep(self._substeps)])
         if self._native is not None:
             self._native.set_constants(self._constants, self._substeps, _REST)
@@ -243,7 +234,7 @@ class BatchedDynamics:
                     q[start:stop].ravel(),
                     v[start:stop].ravel(),
                     tau[start:stop].ravel(),
-                    _WORLD,
+                    WORLD,
                 ).reshape(-1, 3)
             return out
         out = pin.abaInParallel(
@@ -269,10 +260,10 @@ class BatchedDynamics:
     def step(self, q, v, tau):
         """Hold tau (N, 3) for one 1 ms control step; returns the new (q, v), each (N, 3)."""
         if self._native is not None:
-            if self.damping.any() or self.stiffness.any():  # the passive torque as _control_step's
+            if self.damping.any() or self.stiffness.any():  # the passive torque as control_step's
                 return self._native.step(q, v, tau, *self._k.passive(self.damping, self.stiffness))
             return self._native.step(q, v, tau)
-        return _control_step(
+        return control_step(
             self._unit_aba,
             self._method,
             self._substeps,

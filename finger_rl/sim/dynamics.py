@@ -30,18 +30,16 @@ from finger_rl.errors import FingerRLError
 from finger_rl.model import finger as fg
 from finger_rl.model import urdf
 from finger_rl.sim import native_step
-from finger_rl.sim.integrators import (  # those marked noqa: F401 are re-exported (importable from here too)
+from finger_rl.sim.integrators import (
     CONTROL_DT,
     DEFAULT_INTEGRATOR,
     METHODS,
-    PAPER_DT,  # noqa: F401
-    IntegratorError,  # noqa: F401
     parse_integrator,
 )
 from finger_rl.sim.variations import VariationError
 
 # abaInParallel runs ABA in the WORLD convention; the single step uses it too, so both agree to the bit.
-_WORLD = pin.Convention.WORLD
+WORLD = pin.Convention.WORLD
 _REST = tuple(fg.REST.tolist())
 
 
@@ -74,7 +72,7 @@ def varied_inertia(body, mass_factor, inertia_factor):
     return pin.Inertia(body.mass * mass_factor, body.lever.copy(), body.inertia * inertia_factor)
 
 
-class _Scaling:
+class Scaling:
     """Per-finger constants of the scaling law; works for a scalar or an array of scales."""
 
     def __init__(self, scale):
@@ -132,7 +130,7 @@ class FingerDynamics:
     def set_factors(self, mass_factors, inertia_factors):
         """Phalanx mass and inertia factors (three each); all 1 is the model itself."""
         mass, inertia = (
-            _factors(x, what)
+            check_factors(x, what)
             for x, what in ((mass_factors, "mass_factors"), (inertia_factors, "inertia_factors"))
         )
         self.mass_factors, self.inertia_factors = mass, inertia
@@ -184,7 +182,7 @@ class FingerDynamics:
     def set_scale(self, scale):
         """Change the finger's size without rebuilding the model."""
         self.finger = self.finger.at_scale(scale)
-        self._k = _Scaling(self.finger.scale)
+        self._k = Scaling(self.finger.scale)
         self.lengths = self.finger.lengths
         self._lean_constants()
 
@@ -210,7 +208,7 @@ class FingerDynamics:
     def aba(self, q, v, tau):
         """Forward dynamics qdd = D^-1 (tau - C qd - g), by the articulated-body algorithm."""
         k = self._k
-        return pin.aba(self.model, self.data, q, k.sqrt_s * v, tau * k.inv_s4, _WORLD) * k.inv_s
+        return pin.aba(self.model, self.data, q, k.sqrt_s * v, tau * k.inv_s4, WORLD) * k.inv_s
 
     def mass_matrix(self, q):
         """D(q), by the composite-rigid-body algorithm."""
@@ -256,14 +254,14 @@ class FingerDynamics:
         return self.generic_step(q, v, tau)
 
     def generic_step(self, q, v, tau):
-        """The control step through _control_step, on numpy arrays (any integrator; the
+        """The control step through control_step, on numpy arrays (any integrator; the
         reference the lean step is tested against)."""
         model, data = self.model, self.data
 
         def unit_aba(qq, vv, tt):
-            return pin.aba(model, data, qq, vv, tt, _WORLD)
+            return pin.aba(model, data, qq, vv, tt, WORLD)
 
-        return _control_step(
+        return control_step(
             unit_aba,
             self._method,
             self._substeps,
@@ -289,7 +287,7 @@ class FingerDynamics:
 
 class _LeanStep:
     """FingerDynamics.step_floats' RK4 for "rk4-N" on plain floats: integrators.rk4 in
-    _control_step written out per component, the same operations in the same order (so the
+    control_step written out per component, the same operations in the same order (so the
     same numbers), with Pinocchio's ABA reading three preallocated arrays: no numpy
     temporaries, no closures, one Python call per ABA. native_step.NativeChain is the same step
     in C++, with the same set_constants arguments."""
@@ -298,7 +296,7 @@ class _LeanStep:
         self.qa, self.va, self.ta = np.empty(3), np.empty(3), np.empty(3)  # the ABA arguments
         self.qm, self.vm = memoryview(self.qa), memoryview(self.va)
 
-    def set_constants(self, k: _Scaling, substeps, damping, stiffness):
+    def set_constants(self, k: Scaling, substeps, damping, stiffness):
         """The constants for the scaling k, substeps and the passive torque (N m s/rad, N m/rad)."""
         self.sqrt_s, self.inv_s4 = float(k.sqrt_s), float(k.inv_s4)
         self.h = float(k.substep(substeps))
@@ -325,22 +323,22 @@ class _LeanStep:
             vm[0], vm[1], vm[2] = v0, v1, v2
             if passive:
                 passive(d0, d1, d2)
-            a0, a1, a2 = aba(model, data, qa, va, ta, _WORLD).tolist()
+            a0, a1, a2 = aba(model, data, qa, va, ta, WORLD).tolist()
             qm[0], qm[1], qm[2] = q0 + half * v0, q1 + half * v1, q2 + half * v2
             vm[0], vm[1], vm[2] = V0, V1, V2 = v0 + half * a0, v1 + half * a1, v2 + half * a2
             if passive:
                 passive(d0, d1, d2)
-            b0, b1, b2 = aba(model, data, qa, va, ta, _WORLD).tolist()
+            b0, b1, b2 = aba(model, data, qa, va, ta, WORLD).tolist()
             qm[0], qm[1], qm[2] = q0 + half * V0, q1 + half * V1, q2 + half * V2
             vm[0], vm[1], vm[2] = U0, U1, U2 = v0 + half * b0, v1 + half * b1, v2 + half * b2
             if passive:
                 passive(d0, d1, d2)
-            c0, c1, c2 = aba(model, data, qa, va, ta, _WORLD).tolist()
+            c0, c1, c2 = aba(model, data, qa, va, ta, WORLD).tolist()
             qm[0], qm[1], qm[2] = q0 + h * U0, q1 + h * U1, q2 + h * U2
             vm[0], vm[1], vm[2] = T0, T1, T2 = v0 + h * c0, v1 + h * c1, v2 + h * c2
             if passive:
                 passive(d0, d1, d2)
-            e0, e1, e2 = aba(model, data, qa, va, ta, _WORLD).tolist()
+            e0, e1, e2 = aba(model, data, qa, va, ta, WORLD).tolist()
             q0 = q0 + sixth * (v0 + 2.0 * (V0 + U0) + T0)
             q1 = q1 + sixth * (v1 + 2.0 * (V1 + U1) + T1)
             q2 = q2 + sixth * (v2 + 2.0 * (V2 + U2) + T2)
@@ -351,7 +349,7 @@ class _LeanStep:
 
     def _passive_torque(self, d0, d1, d2):
         """The ABA torque of a lean stage with the passive joints: drive - b v - c (q - rest), in
-        unit time, as _control_step's accel, from the stage's (q, v) already in the arguments."""
+        unit time, as control_step's accel, from the stage's (q, v) already in the arguments."""
         (q0, q1, q2), (v0, v1, v2) = self.qa.tolist(), self.va.tolist()
         (b0, b1, b2), (c0, c1, c2), (r0, r1, r2) = self.b, self.c, _REST
         ta = self.ta
@@ -360,7 +358,7 @@ class _LeanStep:
         ta[2] = d2 - b2 * v2 - c2 * (q2 - r2)
 
 
-def _control_step(unit_aba, method, substeps, k, damping, stiffness, q, v, tau):
+def control_step(unit_aba, method, substeps, k, damping, stiffness, q, v, tau):
     """One control step of the scale-s finger, integrated as the unit finger in slowed time.
 
     With v' = sqrt(s) v and t' = t / sqrt(s), the unit model driven by (tau + passive) / s^4
@@ -389,17 +387,8 @@ def _passive(values, what):
     return fg.passive_values(values, what)
 
 
-def _factors(values, what):
+def check_factors(values, what):
     arr = np.broadcast_to(np.asarray(values, float), (3,)).copy()
     if not np.all(np.isfinite(arr)) or np.any(arr <= 0):
         raise VariationError(f"{what} must be three finite factors > 0, got {values!r}")
     return arr
-
-
-def __getattr__(name):
-    # the batched dynamics live in their own module; importable from here too
-    if name == "BatchedDynamics":
-        from finger_rl.sim.batched import BatchedDynamics
-
-        return BatchedDynamics
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

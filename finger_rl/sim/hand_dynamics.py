@@ -28,7 +28,7 @@ from finger_rl.errors import FingerRLError
 from finger_rl.model import finger as fg
 from finger_rl.model import hand as an
 from finger_rl.model import hand_urdf
-from finger_rl.sim import dynamics as dy
+from finger_rl.sim.integrators import CONTROL_DT, DEFAULT_INTEGRATOR, parse_integrator
 
 _WORLD = pin.Convention.WORLD
 
@@ -38,11 +38,11 @@ class HandIntegratorError(FingerRLError, ValueError):
 
 
 def _rk4_substeps(integrator) -> int:
-    method, substeps = dy.parse_integrator(integrator)
+    method, substeps = parse_integrator(integrator)
     if method != "rk4":
         raise HandIntegratorError(
             "the hand integrates with classical RK4 only ('rk4-N', "
-            f"default {dy.DEFAULT_INTEGRATOR}), got {integrator!r}"
+            f"default {DEFAULT_INTEGRATOR}), got {integrator!r}"
         )
     return substeps
 
@@ -162,7 +162,7 @@ class _HandDynamicsBase:
         q = self._to_pin(np.asarray(q, float))
         vs = self._to_pin(np.asarray(v, float)) * k.sqrt_s  # unit-time velocity
         drive = self._to_pin(np.asarray(tau, float)) * k.inv_s4
-        h = (dy.CONTROL_DT / n) * k.inv_s * k.sqrt_s  # dt / (n sqrt(s)), per joint
+        h = (CONTROL_DT / n) * k.inv_s * k.sqrt_s  # dt / (n sqrt(s)), per joint
         half, sixth = 0.5 * h, h / 6.0
         accel = self._unit_aba
         for _ in range(n):  # classical RK4 in each chain's slowed time
@@ -184,7 +184,7 @@ class HandDynamics(_HandDynamicsBase):
     _single = True
 
     def __init__(
-        self, hand: an.Hand | None = None, inertia: str | None = None, integrator: str = dy.DEFAULT_INTEGRATOR
+        self, hand: an.Hand | None = None, inertia: str | None = None, integrator: str = DEFAULT_INTEGRATOR
     ):
         super().__init__(inertia, integrator)
         self.data = self.model.createData()
@@ -221,7 +221,7 @@ class BatchedHandDynamics(_HandDynamicsBase):
         self,
         hands,
         inertia: str | None = None,
-        integrator: str = dy.DEFAULT_INTEGRATOR,
+        integrator: str = DEFAULT_INTEGRATOR,
         threads: int | None = None,
     ):
         super().__init__(inertia, integrator)

@@ -393,7 +393,7 @@ class NativeBatch:
 
     def step(self, q, v, tau, b=None, c=None):
         """(q, v), each (n, 3), after one control step from q, v under tau (N m), each (n, 3);
-        with the passive joints, b and c (n, 3) are the passive torque's factors (_Scaling.passive)."""
+        with the passive joints, b and c (n, 3) are the passive torque's factors (Scaling.passive)."""
         x, bc = self._x, self._bc
         x[:, 0:3], x[:, 3:6], x[:, 6:9] = q, v, tau
         passive = b is not None

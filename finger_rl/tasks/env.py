@@ -151,32 +151,25 @@ from finger_rl.errors import FingerRLError
 from finger_rl.model import finger as fg
 from finger_rl.sim import dynamics as dy
 from finger_rl.sim import variations as va
+from finger_rl.sim.integrators import DEFAULT_INTEGRATOR
 from finger_rl.tasks import trajectory as tr
-from finger_rl.tasks.env_checks import (  # those marked noqa: F401 are re-exported (importable from here too)
-    ANGLE_MARGIN,  # noqa: F401
+from finger_rl.tasks.env_checks import (
     TORQUE_SCALE,
-    VELOCITY_BOUND,  # noqa: F401
     action_floats,
     check_learnable,
-    check_state,  # noqa: F401
+    check_state,
     check_step_count,
     clip_torque,
     nonnegative,
     observation_space,
     start_state,
 )
-from finger_rl.tasks.reward import (  # those marked noqa: F401 are re-exported (importable from here too)
-    FAIL_RATE,  # noqa: F401
-    FAILURE_REWARD_RANGE,  # noqa: F401
-    TRACK_RATE,  # noqa: F401
-    WORST_TRACKING_REWARD,  # noqa: F401
-    failure_charge,  # noqa: F401
-    failure_reward,  # noqa: F401
-    range_excess,  # noqa: F401
+from finger_rl.tasks.render import FingerRenderer
+from finger_rl.tasks.reward import (
+    failure_charge,
     reward_1,
-    tracking_reward,  # noqa: F401
 )
-from finger_rl.tasks.trajectory import waypoint_targets  # noqa: F401 (importable from here too)
+from finger_rl.tasks.trajectory import waypoint_targets
 
 RESET_OPTIONS = ("selector", "init_noise") + va.OPTIONS
 _STEPS, _DT = tr.EPISODE_STEPS, tr.CONTROL_DT
@@ -211,7 +204,7 @@ class FingerTrajectoryEnv(gym.Env):
         selector="sinusoidal",
         scale=1.0,
         inertia=None,
-        integrator=dy.DEFAULT_INTEGRATOR,
+        integrator=DEFAULT_INTEGRATOR,
         finger: fg.Finger | None = None,
         damping=(0.0, 0.0, 0.0),
         stiffness=(0.0, 0.0, 0.0),
@@ -412,7 +405,6 @@ class FingerTrajectoryEnv(gym.Env):
     def render(self):
         if self.render_mode != "rgb_array":
             return None
-        from finger_rl.tasks.render import FingerRenderer
 
         if self._renderer is None:
             self._renderer = FingerRenderer()
@@ -449,12 +441,3 @@ def _step_info(time_s, vectors, error_norm, failure, excess_norm, reward) -> dic
         "reward_tracking": 0.0 if failure else reward,
         "reward_failure": reward if failure else 0.0,
     }
-
-
-def __getattr__(name):
-    # the batched env lives in its own module; registered and importable from here too
-    if name == "FingerTrajectoryVectorEnv":
-        from finger_rl.tasks.vector_env import FingerTrajectoryVectorEnv
-
-        return FingerTrajectoryVectorEnv
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -4,6 +4,7 @@ state."""
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -103,6 +104,16 @@ def observation_space(observe_scale=False):
     if observe_scale:
         low, high = np.append(low, fg.SCALE_MIN), np.append(high, fg.SCALE_MAX)
     return spaces.Box(low, high, dtype=np.float64)
+
+
+@functools.cache
+def input_bounds(width):
+    """(low, high) of an observation of `width` entries: env.observation_space's bounds (built
+    once per width: the policies clip every call's input to them)."""
+    from finger_rl.tasks.env_checks import observation_space
+
+    space = observation_space(observe_scale=width == 9)
+    return space.low, space.high
 
 
 def start_state(rng, noise):

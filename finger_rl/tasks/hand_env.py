@@ -16,8 +16,8 @@ from gymnasium.vector.utils import batch_space
 from finger_rl.errors import ActionError, FingerRLError
 from finger_rl.model import finger as fg
 from finger_rl.model import hand as an
-from finger_rl.sim import dynamics as dy
 from finger_rl.sim.hand_dynamics import BatchedHandDynamics, HandDynamics
+from finger_rl.sim.integrators import DEFAULT_INTEGRATOR
 from finger_rl.tasks import hand_task as task
 from finger_rl.tasks import trajectory as tr
 
@@ -167,7 +167,7 @@ class HandTrajectoryEnv(gym.Env):
         scale=1.0,
         finger_scales=None,
         inertia=None,
-        integrator=dy.DEFAULT_INTEGRATOR,
+        integrator=DEFAULT_INTEGRATOR,
     ):
         self.dynamics = HandDynamics(an.Hand(scale, finger_scales), inertia, integrator)
         self.action_space = spaces.Box(-1.0, 1.0, (an.NQ,), dtype=np.float32)
@@ -278,7 +278,7 @@ class HandTrajectoryVectorEnv(VectorEnv):
         scales=1.0,
         finger_scales=None,
         inertia=None,
-        integrator=dy.DEFAULT_INTEGRATOR,
+        integrator=DEFAULT_INTEGRATOR,
         autoreset_mode=AutoresetMode.NEXT_STEP,
         threads=None,
         selector=None,

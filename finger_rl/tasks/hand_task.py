@@ -39,7 +39,7 @@ from finger_rl.model import hand as an
 from finger_rl.sim.hand_dynamics import fingertips
 from finger_rl.tasks import reward
 from finger_rl.tasks import trajectory as tr
-from finger_rl.tasks.env import failure_reward, tracking_reward
+from finger_rl.tasks.reward import failure_reward, tracking_reward
 
 THUMB_PATH_END = np.radians([25.0, 25.0, 35.0, 55.0])
 

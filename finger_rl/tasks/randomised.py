@@ -26,8 +26,9 @@ from finger_rl.errors import FingerRLError
 from finger_rl.model import finger as fg
 from finger_rl.sim import lagrange as lg
 from finger_rl.tasks import trajectory as tr
-from finger_rl.tasks.env import TORQUE_SCALE, range_excess, waypoint_targets
-from finger_rl.tasks.reward import beyond_tolerance
+from finger_rl.tasks.env_checks import TORQUE_SCALE
+from finger_rl.tasks.reward import beyond_tolerance, range_excess
+from finger_rl.tasks.trajectory import waypoint_targets
 
 SUBSTEPS = 2  # the env's default integrator, rk4-2
 PHYSIOLOGICAL = fg.PASSIVE_PRESETS["physiological"]
@@ -138,7 +139,7 @@ class ChainBatch:
         """mass_matrix of a one-finger batch at q (3 floats), as three rows of floats: the same
         formula (_mass_entries) on plain Python floats and math.cos, for a controller's single
         step, where the (1, 3) arrays' overhead is most of the time
-        (finger_rl.agents.generalist_step._Finger)."""
+        (finger_rl.agents.generalist_step.FingerMemory)."""
         c = self._one  # the batch's only finger's constants, as floats
         d11, d12, d13, d22, d23, d33 = self._mass_entries(
             math.cos(q[1]), math.cos(q[2]), math.cos(q[1] + q[2]), c

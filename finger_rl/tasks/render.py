@@ -17,6 +17,7 @@ class FingerRenderer:
     """One env's figure: draw(q, lengths, desired_path, target, time) -> (H, W, 3) uint8."""
 
     def __init__(self, size_px: int = FRAME_PX):
+        # a heavy dependency, imported only where it is used
         from matplotlib.backends.backend_agg import FigureCanvasAgg
         from matplotlib.figure import Figure
 

@@ -43,16 +43,11 @@ from gymnasium.vector.utils import batch_space
 
 from finger_rl.errors import FingerRLError
 from finger_rl.model import finger as fg
-from finger_rl.sim import dynamics as dy
 from finger_rl.sim import variations as va
+from finger_rl.sim.batched import BatchedDynamics
+from finger_rl.sim.integrators import DEFAULT_INTEGRATOR
 from finger_rl.tasks import trajectory as tr
-from finger_rl.tasks.env import (
-    RESET_OPTIONS,
-    FingerTrajectoryEnv,
-    observation_space,
-    start_state,
-    waypoint_targets,
-)
+from finger_rl.tasks.env import RESET_OPTIONS, FingerTrajectoryEnv
 from finger_rl.tasks.env_checks import (
     TORQUE_SCALE,
     check_action,
@@ -60,8 +55,11 @@ from finger_rl.tasks.env_checks import (
     check_state,
     check_step_count,
     nonnegative,
+    observation_space,
+    start_state,
 )
 from finger_rl.tasks.reward import batch_reward
+from finger_rl.tasks.trajectory import waypoint_targets
 
 
 class FingerTrajectoryVectorEnv(VectorEnv):
@@ -78,7 +76,7 @@ class FingerTrajectoryVectorEnv(VectorEnv):
         selectors="sinusoidal",
         scales=1.0,
         inertia=None,
-        integrator=dy.DEFAULT_INTEGRATOR,
+        integrator=DEFAULT_INTEGRATOR,
         finger: fg.Finger | None = None,
         damping=(0.0, 0.0, 0.0),
         stiffness=(0.0, 0.0, 0.0),
@@ -112,7 +110,7 @@ class FingerTrajectoryVectorEnv(VectorEnv):
         )
         centers = [spec.center() for spec in self._specs]  # the finger before the first reset
         self.finger = fg.PAPER_FINGER if finger is None else finger
-        self.dynamics = dy.BatchedDynamics(
+        self.dynamics = BatchedDynamics(
             self.num_envs,
             self.finger,
             inertia,

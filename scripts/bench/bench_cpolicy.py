@@ -36,6 +36,7 @@ from finger_rl.deploy import cbuild, cexport  # noqa: E402
 from finger_rl.deploy import export as ex  # noqa: E402
 from finger_rl.deploy import network as nw  # noqa: E402
 from finger_rl.deploy.csource import HEADER, SOURCE  # noqa: E402
+from finger_rl.deploy.export_formats import load_exported, onnx_session
 
 GOAL_RATIO = 2.0
 FAST_FLAGS = ("-std=c99", "-O3", "-march=native", "-Wall")
@@ -144,7 +145,7 @@ def main(argv=None) -> int:
                 c_rows.append(name)
         onnx = ex.export_policy(args.source, "onnx", tmp / "policy.onnx")
         obs1 = obs[None, :].copy()
-        rows.append(("ONNX Runtime IOBinding", bound_session(ex.onnx_session(onnx.path, threads=1), obs1)))
+        rows.append(("ONNX Runtime IOBinding", bound_session(onnx_session(onnx.path, threads=1), obs1)))
         print(
             f"policy: {result.network.kind}, obs dim {result.network.obs_dim}; one observation per call; "
             f"median of {args.repeats} x {args.calls} calls"
@@ -171,7 +172,7 @@ def main(argv=None) -> int:
                 f"CPU steal during the runs: {100 * (after[0] - before[0]) / (after[1] - before[1]):.1f} %; "
                 f"load average {Path('/proc/loadavg').read_text().split()[0]}"
             )
-        ref = ex.load_exported(onnx.path)(obs1)[0]
+        ref = load_exported(onnx.path)(obs1)[0]
         print(f"max |C float32 - ONNX| on this observation: {np.abs(rows[0][1](obs1) - ref).max():.2e} N m")
     if args.rollouts:
         closed_loop(args.source)
@@ -183,7 +184,7 @@ def closed_loop(source):
     arithmetic, float32 and int8."""
     from finger_rl.eval import evaluate as ev
     from finger_rl.learn.policy import load_policy
-    from finger_rl.tasks.env import TORQUE_SCALE
+    from finger_rl.tasks.env_checks import TORQUE_SCALE
 
     actor = load_policy(source).actor
     float32 = nw.read_actor(actor, TORQUE_SCALE)

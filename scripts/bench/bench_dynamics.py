@@ -23,6 +23,8 @@ import numpy as np
 from finger_rl.model import finger as fg
 from finger_rl.sim import dynamics as dy
 from finger_rl.sim import native_step
+from finger_rl.sim.batched import BatchedDynamics
+from finger_rl.sim.integrators import DEFAULT_INTEGRATOR
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(1, str(Path(__file__).resolve().parents[1] / "studies"))  # integrator_study.py
@@ -59,10 +61,10 @@ def time_single(integrator, min_time=0.4, max_steps=2000):
             return elapsed / n
 
 
-def time_batched(n, integrator=dy.DEFAULT_INTEGRATOR, min_time=0.5):
+def time_batched(n, integrator=DEFAULT_INTEGRATOR, min_time=0.5):
     rng = np.random.default_rng(1)
     scales = rng.uniform(0.9, 1.25, n)
-    batch = dy.BatchedDynamics(n, scales=scales, integrator=integrator)
+    batch = BatchedDynamics(n, scales=scales, integrator=integrator)
     q, v, tau = _states(rng, n)
     batch.step(q, v, tau)  # warm up
     steps, start = 0, time.perf_counter()
@@ -128,8 +130,8 @@ def main():
     parser.add_argument("--quick", action="store_true", help="200-step episodes for the deviation study")
     args = parser.parse_args()
     steps = 200 if args.quick else 1000
-    integrators = list(dict.fromkeys(INTEGRATORS + [dy.DEFAULT_INTEGRATOR]))
-    default = dy.DEFAULT_INTEGRATOR
+    integrators = list(dict.fromkeys(INTEGRATORS + [DEFAULT_INTEGRATOR]))
+    default = DEFAULT_INTEGRATOR
 
     print(f"default integrator: {default!r}")
     print("\n1) time per 1 ms control step, single finger (FingerDynamics.step)")

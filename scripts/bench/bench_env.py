@@ -42,8 +42,10 @@ from finger_rl.control.controllers import ComputedTorqueController
 from finger_rl.model import finger as fg
 from finger_rl.sim import dynamics as dy
 from finger_rl.sim import integrators, native_step
+from finger_rl.sim.integrators import DEFAULT_INTEGRATOR
 from finger_rl.tasks import trajectory as tr
-from finger_rl.tasks.env import FingerTrajectoryEnv, failure_reward, range_excess, tracking_reward
+from finger_rl.tasks.env import FingerTrajectoryEnv
+from finger_rl.tasks.reward import failure_reward, range_excess, tracking_reward
 from finger_rl.tasks.vector_env import FingerTrajectoryVectorEnv
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -246,7 +248,7 @@ def aba_floor(dyn):
 def single(actions, rounds, block_s):
     print(
         "1) single env step (reward, observation and info included), default integrator",
-        repr(dy.DEFAULT_INTEGRATOR),
+        repr(DEFAULT_INTEGRATOR),
     )
     print(f"   the C++ step (finger_rl.sim.native_step): {native_step.status()}")
     print(

@@ -17,8 +17,9 @@ import numpy as np
 
 from finger_rl.model import finger as fg
 from finger_rl.model import hand as an
-from finger_rl.tasks.env import FingerTrajectoryEnv, FingerTrajectoryVectorEnv
+from finger_rl.tasks.env import FingerTrajectoryEnv
 from finger_rl.tasks.hand_env import HandTrajectoryEnv, HandTrajectoryVectorEnv
+from finger_rl.tasks.vector_env import FingerTrajectoryVectorEnv
 
 
 def _best(fn, steps, repeats):

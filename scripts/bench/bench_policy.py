@@ -29,6 +29,15 @@ import numpy as np
 import torch
 
 from finger_rl.deploy import export as ex
+from finger_rl.deploy.export_formats import (
+    INPUT_NAME,
+    OUTPUT_NAME,
+    check_observations,
+    load_exported,
+    onnx_bytes,
+    onnx_session,
+)
+from finger_rl.errors import ExportError
 from finger_rl.learn.policy import load_policy
 
 TARGET_US = 20.0
@@ -62,8 +71,8 @@ def bound_session(session, obs):
     control loop would: copy the observation in, run, read the torque out."""
     binding = session.io_binding()
     inp, out = np.zeros(obs.shape, np.float32), np.zeros((1, 3), np.float32)
-    binding.bind_input(ex.INPUT_NAME, "cpu", 0, np.float32, inp.shape, inp.ctypes.data)
-    binding.bind_output(ex.OUTPUT_NAME, "cpu", 0, np.float32, out.shape, out.ctypes.data)
+    binding.bind_input(INPUT_NAME, "cpu", 0, np.float32, inp.shape, inp.ctypes.data)
+    binding.bind_output(OUTPUT_NAME, "cpu", 0, np.float32, out.shape, out.ctypes.data)
 
     def run(x):
         np.copyto(inp, x)
@@ -110,7 +119,7 @@ def main(argv=None) -> int:
         policy = load_policy(source)
         with_scale = bool(getattr(policy, "observe_scale", False))
         # one observation, (1, 8) float32 ((1, 9) with the scale)
-        obs = ex.check_observations(8, with_scale=with_scale)[3:4]
+        obs = check_observations(8, with_scale=with_scale)[3:4]
         module = ex.TorquePolicy(policy.actor).eval()
         folded = ex.FoldedTorquePolicy(policy.actor).eval()
 
@@ -127,20 +136,20 @@ def main(argv=None) -> int:
             ("Policy API (numpy, eager)", lambda x: policy(x[0, :8])),
         ]
         ts = ex.export_policy(source, "torchscript", tmp / "policy.pt")
-        rows.append(("TorchScript (trace, frozen)", ex.load_exported(ts.path)))
+        rows.append(("TorchScript (trace, frozen)", load_exported(ts.path)))
         onnx_note = None
         try:
             onnx_path = ex.export_policy(source, "onnx", tmp / "policy.onnx")
             rows.append(
-                (f"ONNX Runtime run() ({onnx_path.exporter})", ex.load_exported(onnx_path.path, threads=1))
+                (f"ONNX Runtime run() ({onnx_path.exporter})", load_exported(onnx_path.path, threads=1))
             )
-            rows.append((BOUND, bound_session(ex.onnx_session(onnx_path.path, threads=1), obs)))
+            rows.append((BOUND, bound_session(onnx_session(onnx_path.path, threads=1), obs)))
             # the same network exported without folding (TorquePolicy as written): the reference
             # the folded export is measured against, in this process
             with torch.no_grad():
-                unfolded = ex.onnx_bytes(module, torch.from_numpy(obs), {}, onnx_path.exporter)
-            rows.append((UNFOLDED, bound_session(ex.onnx_session(unfolded, threads=1), obs)))
-        except ex.ExportError as exc:
+                unfolded = onnx_bytes(module, torch.from_numpy(obs), {}, onnx_path.exporter)
+            rows.append((UNFOLDED, bound_session(onnx_session(unfolded, threads=1), obs)))
+        except ExportError as exc:
             onnx_note = str(exc)
 
         print(

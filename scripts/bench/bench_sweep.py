@@ -21,6 +21,7 @@ import time
 from pathlib import Path
 
 from finger_rl.learn import sweep
+from finger_rl.learn.sweep_spec import SweepSpec
 
 TINY = (Path(__file__).resolve().parents[2] / "configs" / "smoke.toml").read_text()  # the smoke-test config
 WORKERS = 2
@@ -62,7 +63,7 @@ def main():
     root.mkdir(parents=True, exist_ok=True)
     config = root / "tiny.toml"
     config.write_text(TINY)
-    spec = sweep.SweepSpec.build(str(config), [0, 1], [1.0, 1.1], None, args.steps, None)
+    spec = SweepSpec.build(str(config), [0, 1], [1.0, 1.1], None, args.steps, None)
     print(f"bench_sweep: {spec.describe()}; {os.cpu_count()} CPUs, load average {load()} before")
 
     init_s, first_s, import_s, shutdown_s = ray_startup()

@@ -23,9 +23,10 @@ import numpy as np
 
 import finger_rl
 from finger_rl.deploy import backends, cbuild, cexport, cstep
-from finger_rl.deploy.torque_sources import _BackendActor
+from finger_rl.deploy.torque_sources import BackendActor
 from finger_rl.tasks import randomised as rd
-from finger_rl.tasks.env import TORQUE_SCALE, FingerTrajectoryEnv
+from finger_rl.tasks.env import FingerTrajectoryEnv
+from finger_rl.tasks.env_checks import TORQUE_SCALE
 
 PHYS = rd.PHYSIOLOGICAL
 RANDOMISED = dict(
@@ -57,7 +58,7 @@ def main(argv=None) -> int:
     backend, python_input, _ = backends.make_backend("pretrained", "c")
     # as GeneralistControl: the C network's torque holds the base
     python_input.actor, python_input.base = (
-        _BackendActor(backend),
+        BackendActor(backend),
         "none",
     )
     with tempfile.TemporaryDirectory(prefix="c-controller-") as tmp:

@@ -22,6 +22,7 @@ import numpy as np
 from finger_rl.control.controllers import ComputedTorqueController
 from finger_rl.model import finger as fg
 from finger_rl.sim import dynamics as dy
+from finger_rl.sim.integrators import DEFAULT_INTEGRATOR
 from finger_rl.tasks import trajectory as tr
 
 CANDIDATES = ["euler-10", "euler-50", "rk4-1", "rk4-2", "rk4-3", "rk4-4", "rk4-5", "dopri5-1", "dopri5-2"]
@@ -108,7 +109,7 @@ def main():
     best = min(passing)[1] if passing else None
     print(
         f"fastest within {TOLERANCE_M * 1e6:g} um: {best} "
-        f"(finger_rl.sim.dynamics.DEFAULT_INTEGRATOR = {dy.DEFAULT_INTEGRATOR!r})"
+        f"(finger_rl.sim.dynamics.DEFAULT_INTEGRATOR = {DEFAULT_INTEGRATOR!r})"
     )
 
 

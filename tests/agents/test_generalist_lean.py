@@ -1,4 +1,4 @@
-"""The generalist's lean single-finger path (generalist_step._Finger: plain floats and math) against the
+"""The generalist's lean single-finger path (generalist_step.FingerMemory: plain floats and math) against the
 batch arrays it stands in for: ChainBatch.mass_matrix_1 / bias_1, demonstrator.warped_reference_1,
 and whole episodes of GeneralistPolicy (lean) against lean = False, to 1e-12."""
 
@@ -8,6 +8,7 @@ import torch
 
 import finger_rl
 from finger_rl.agents import generalist as gen
+from finger_rl.agents.generalist_step import FingerMemory
 from finger_rl.control.demonstrator import Demonstrator, warped_reference, warped_reference_1
 from finger_rl.errors import FingerRLError
 from finger_rl.model import finger as fg
@@ -128,7 +129,7 @@ def test_a_lean_episode_is_the_arrays_episode(case):
     lean, arrays = gen.GeneralistPolicy(actor), gen.GeneralistPolicy(actor)
     arrays.lean = False
     (a1, x1), (a2, x2) = _watch([lean, arrays], case)
-    assert isinstance(lean.memory, gen._Finger) and not isinstance(arrays.memory, gen._Finger)
+    assert isinstance(lean.memory, FingerMemory) and not isinstance(arrays.memory, FingerMemory)
     assert len(a1) == 1000 and np.abs(a1).max() > 0.1  # the whole episode ran, with real actions
     np.testing.assert_allclose(a1, a2, rtol=0, atol=TOL)
     np.testing.assert_allclose(x1, x2, rtol=TOL, atol=TOL)

@@ -67,7 +67,7 @@ def test_policy_refuses_non_finite_and_clips_absurd_inputs():
     for absurd in (obs * 1e300, -obs * 1e300, np.full(8, 1e30), np.stack([obs, obs * 1e300])):
         action = policy(absurd)
         assert np.all(np.isfinite(action)) and np.all(np.abs(action) <= 1)
-    low, high = finger_rl.learn.policy.input_bounds(8)
+    low, high = finger_rl.tasks.env_checks.input_bounds(8)
     assert np.array_equal(policy(obs * 1e300), policy(np.clip(obs * 1e300, low, high)))
     assert np.array_equal(policy(obs), policy(np.clip(obs, low, high)))  # in-range inputs are untouched
     for bad in (np.full(8, np.nan), np.where(obs > 0, np.inf, 0.0)):

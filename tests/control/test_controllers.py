@@ -11,6 +11,7 @@ from conftest import SPEC_L, spec_desired_joints, spec_fingertip
 from finger_rl.control import controllers as ct
 from finger_rl.tasks import env as fenv
 from finger_rl.tasks import trajectory as tr
+from finger_rl.tasks.env_checks import TORQUE_SCALE
 
 WEIGHTS = {"sinusoidal": (1.0, 0.0), "linear": (0.0, 1.0), "M5050": (0.5, 0.5)}
 WAYPOINT_MS = np.arange(40, 1001, 40)
@@ -128,7 +129,7 @@ def test_controllers_of_the_same_settings_share_each_steps_reference_and_act_as_
         controller.margin = changes.get("margin", controller.margin)
         for k in range(60):
             obs = np.r_[0.5, 0.5, rng.uniform(0.0, 1.5, 3), rng.normal(0, 2, 3)]
-            expected = controller.torque(obs[2:5], obs[5:8], (k + 0.5) * tr.CONTROL_DT) / fenv.TORQUE_SCALE
+            expected = controller.torque(obs[2:5], obs[5:8], (k + 0.5) * tr.CONTROL_DT) / TORQUE_SCALE
             assert np.array_equal(controller(obs), expected), (changes, k)
     assert computed[:60].all() and not computed[60:].any()  # the sinusoidal rows: filled once, by the first
     with pytest.raises(ValueError):  # in place, an edit would change what others sharing the table read
@@ -136,7 +137,7 @@ def test_controllers_of_the_same_settings_share_each_steps_reference_and_act_as_
     mine = np.array([0.5, 0.5])
     second.selector = mine  # assigned: the controller follows a read-only copy of it
     second.reset()
-    expected = second.torque(np.full(3, 0.4), np.zeros(3), 0.5 * tr.CONTROL_DT) / fenv.TORQUE_SCALE
+    expected = second.torque(np.full(3, 0.4), np.zeros(3), 0.5 * tr.CONTROL_DT) / TORQUE_SCALE
     mine[:] = (0.0, 1.0)
     assert np.array_equal(second(np.r_[0.5, 0.5, np.full(3, 0.4), np.zeros(3)]), expected)
     for i in range(ct.SHARED_REFERENCES + 1):  # only the most recent settings are kept

@@ -161,7 +161,7 @@ def test_bad_readings_and_scales_are_refused_and_leave_the_state(shipped):
 
 def test_the_export_check_refuses_a_controller_that_disagrees(shipped, monkeypatch):
     """cstep.check's one-line ExportError (serve and export refuse with it, exit 2)."""
-    from finger_rl.deploy.export import ExportError
+    from finger_rl.errors import ExportError
 
     policy, controller, _ = shipped
     assert cstep.check(controller, policy, steps=20) <= TOL_NM
@@ -188,13 +188,13 @@ def test_a_one_hidden_layer_generalist_compiles_under_werror_and_agrees(tmp_path
 
 
 def test_serve_builds_the_generalist_once_and_runs_its_whole_step_in_c(tmp_path, monkeypatch, shipped):
-    import finger_rl.learn.policy as fp
-    from finger_rl.deploy import backends, torque_sources
+    from finger_rl.deploy import backends, export, torque_sources
+    from finger_rl.learn.policy import load_policy
 
     monkeypatch.setenv("FINGER_RL_CACHE", str(tmp_path))
     loads = []
-    real = fp.load_policy
-    monkeypatch.setattr(fp, "load_policy", lambda *a, **k: loads.append(a) or real(*a, **k))
+    for module in (backends, cexport, export):  # every deploy module that may load a policy
+        monkeypatch.setattr(module, "load_policy", lambda *a, **k: loads.append(a) or load_policy(*a, **k))
     backend, policy, _ = backends.make_backend("pretrained", "c")
     assert len(loads) == 1  # loaded once: the export takes the loaded policy
     control = torque_sources.generalist_control(backend, policy, 1.1)

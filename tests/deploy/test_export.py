@@ -15,6 +15,8 @@ from conftest import REPO, SPEC_LOWER, SPEC_UPPER
 
 from finger_rl.agents import make_actor
 from finger_rl.deploy import export as ex
+from finger_rl.deploy.export_formats import load_exported, read_metadata
+from finger_rl.errors import ExportError
 from finger_rl.learn.config import load_config
 from finger_rl.learn.policy import load_policy
 from finger_rl.tasks.env import FingerTrajectoryEnv
@@ -107,7 +109,7 @@ def test_torchscript_matches_torch_policy(policy_file, tmp_path):
             got = module(torch.from_numpy(batch))
         assert got.dtype == torch.float32 and got.shape == (len(batch), 3)
         np.testing.assert_allclose(got.numpy(), want[: len(batch)], rtol=0, atol=1e-6)
-    meta = ex.read_metadata(out)
+    meta = read_metadata(out)
     assert meta["format"] == ex.EXPORT_FORMAT and meta["torque_scale_nm"] == pytest.approx(0.1)
     assert meta["config"] == load_policy(policy_file).config["name"]
 
@@ -133,7 +135,7 @@ def test_onnx_matches_torch_policy(policy_file, tmp_path, exporter, request):
         got = session.run(None, {"observation": batch})[0]
         assert got.dtype == np.float32 and got.shape == (len(batch), 3)
         np.testing.assert_allclose(got, want[: len(batch)], rtol=0, atol=1e-6)
-    meta = ex.read_metadata(out)
+    meta = read_metadata(out)
     assert meta["exporter"] == exporter and meta["output"].endswith("(N m)")
 
 
@@ -172,7 +174,7 @@ def test_sources_checkpoint_and_run_dir(tmp_path, kind):
     source = path if kind == "checkpoint" else run
     result = ex.export_policy(source, "torchscript", tmp_path / "out.ts")
     np.testing.assert_allclose(
-        ex.load_exported(result.path)(test_observations()),
+        load_exported(result.path)(test_observations()),
         reference_torque(path, test_observations()),
         atol=1e-6,
         rtol=0,
@@ -188,7 +190,7 @@ def test_the_shipped_specialist_exports(tmp_path):
     assert result.max_abs_diff_nm <= 1e-6
     obs = observations_for(specialist)
     np.testing.assert_allclose(
-        ex.load_exported(result.path)(obs), reference_torque(specialist, obs), atol=1e-6, rtol=0
+        load_exported(result.path)(obs), reference_torque(specialist, obs), atol=1e-6, rtol=0
     )
 
 
@@ -218,7 +220,7 @@ def test_disagreeing_export_writes_nothing(tmp_path, monkeypatch):
     out = tmp_path / "p.ts"
     out.write_bytes(b"previous")
     monkeypatch.setattr(ex, "TOLERANCE_NM", -1.0)
-    with pytest.raises(ex.ExportError, match="disagrees"):
+    with pytest.raises(ExportError, match="disagrees"):
         ex.export_policy(policy, "torchscript", out)
     assert out.read_bytes() == b"previous"
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []
@@ -226,10 +228,10 @@ def test_disagreeing_export_writes_nothing(tmp_path, monkeypatch):
 
 def test_unknown_format_and_exporter(tmp_path):
     policy = write_policy(tmp_path / "p.pt")
-    with pytest.raises(ex.ExportError, match="unknown export format"):
+    with pytest.raises(ExportError, match="unknown export format"):
         ex.export_policy(policy, "tflite", tmp_path / "x")
     if HAS_ORT:
-        with pytest.raises(ex.ExportError, match="unknown ONNX exporter"):
+        with pytest.raises(ExportError, match="unknown ONNX exporter"):
             ex.export_policy(policy, "onnx", tmp_path / "x", exporter="magic")
     assert not (tmp_path / "x").exists()
 
@@ -241,7 +243,7 @@ def test_cli_export(tmp_path, capsys):
     assert result.returncode == 0, result.stderr
     assert "N m" in result.stdout and out.is_file()
     np.testing.assert_allclose(
-        ex.load_exported(out)(test_observations()),
+        load_exported(out)(test_observations()),
         reference_torque(policy, test_observations()),
         atol=1e-6,
         rtol=0,
@@ -258,7 +260,7 @@ def test_cli_export(tmp_path, capsys):
         result = cli_in_process(capsys, "export", tmp_path / "p.pt", "--format", "onnx", "--out", out)
         assert result.returncode == 0, result.stderr
         np.testing.assert_allclose(
-            ex.load_exported(out)(test_observations()),
+            load_exported(out)(test_observations()),
             reference_torque(policy, test_observations()),
             atol=1e-6,
             rtol=0,
@@ -345,5 +347,5 @@ def test_folded_module_is_the_torque_policy(policy_file):
 def test_folded_module_refuses_an_action_scale_above_one(tmp_path):
     actor = load_policy(write_policy(tmp_path / "p.pt")).actor
     actor.action_scale.fill_(1.5)
-    with pytest.raises(ex.ExportError, match="action_scale"):
+    with pytest.raises(ExportError, match="action_scale"):
         ex.FoldedTorquePolicy(actor)

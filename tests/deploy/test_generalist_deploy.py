@@ -8,8 +8,10 @@ import finger_rl
 from finger_rl.agents.generalist import INPUTS, GeneralistPolicy
 from finger_rl.deploy import backends, cbuild, cexport
 from finger_rl.deploy import export as ex
+from finger_rl.deploy.export_formats import load_exported, read_metadata
 from finger_rl.deploy.torque_sources import GeneralistControl
-from finger_rl.tasks.env import TORQUE_SCALE, FingerTrajectoryEnv
+from finger_rl.tasks.env import FingerTrajectoryEnv
+from finger_rl.tasks.env_checks import TORQUE_SCALE
 
 STEPS = 60
 
@@ -42,10 +44,10 @@ def test_exported_network_reproduces_the_policy(tmp_path, rollout, fmt):
         "pretrained", fmt, tmp_path / f"g.{fmt}", exporter="torchscript" if fmt == "onnx" else None
     )
     assert result.max_abs_diff_nm <= ex.TOLERANCE_NM
-    meta = ex.read_metadata(result.path)
+    meta = read_metadata(result.path)
     assert meta["input_names"] == list(INPUTS) and meta["config"] == "generalist"
     assert f"(N, {len(INPUTS)})" in meta["input"]
-    np.testing.assert_allclose(ex.load_exported(result.path)(inputs), torques, atol=1e-6, rtol=0)
+    np.testing.assert_allclose(load_exported(result.path)(inputs), torques, atol=1e-6, rtol=0)
 
 
 def test_c_export_of_the_generalist_names_its_inputs_and_agrees(tmp_path, rollout):

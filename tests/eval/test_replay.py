@@ -20,6 +20,7 @@ from conftest import SPEC_L, run_cli, spec_desired_joints, spec_fingertip
 from finger_rl.control.controllers import ComputedTorqueController
 from finger_rl.errors import FingerRLError
 from finger_rl.eval import replay
+from finger_rl.eval.meshcat_server import MeshcatServerError, meshcat_server
 
 MAX_BYTES = 5_000_000
 # Only XML namespace names may appear; they are identifiers, never fetched.
@@ -156,7 +157,7 @@ def test_view_faces_the_default_camera(one):
 
 def test_no_server_survives(one):
     assert server_pids() <= one["servers_before"]
-    with replay.meshcat_server() as (vis, proc):
+    with meshcat_server() as (vis, proc):
         assert proc.poll() is None
         assert str(proc.pid) in server_pids()
     assert proc.poll() is not None
@@ -164,21 +165,19 @@ def test_no_server_survives(one):
 
 
 def test_server_that_fails_to_start_is_a_clear_error(tmp_path):
-    with pytest.raises(
-        replay.MeshcatServerError, match="could not start the meshcat server: it exited with code 1"
-    ):
-        with replay.meshcat_server(command=["/bin/false"]):
+    with pytest.raises(MeshcatServerError, match="could not start the meshcat server: it exited with code 1"):
+        with meshcat_server(command=["/bin/false"]):
             pass
     sleeper = "import time; time.sleep(30)  # finger-rl-test-silent-server"
-    with pytest.raises(replay.MeshcatServerError, match="did not answer within 0.5 s"):
-        with replay.meshcat_server(command=[sys.executable, "-c", sleeper], timeout_s=0.5):
+    with pytest.raises(MeshcatServerError, match="did not answer within 0.5 s"):
+        with meshcat_server(command=[sys.executable, "-c", sleeper], timeout_s=0.5):
             pass
     # the process that never answered was ended too
     assert subprocess.run(["pgrep", "-f", "finger-rl-test-silent-server"], capture_output=True).stdout == b""
-    with pytest.raises(replay.MeshcatServerError, match="could not start the meshcat server"):
-        with replay.meshcat_server(command=[str(tmp_path / "no-such-program")]):
+    with pytest.raises(MeshcatServerError, match="could not start the meshcat server"):
+        with meshcat_server(command=[str(tmp_path / "no-such-program")]):
             pass
-    assert issubclass(replay.MeshcatServerError, FingerRLError)
+    assert issubclass(MeshcatServerError, FingerRLError)
 
 
 def test_cli_two_selectors_side_by_side(tmp_path):

@@ -11,6 +11,7 @@ import torch
 
 import finger_rl
 from finger_rl.agents import generalist as gen
+from finger_rl.agents.generalist_step import EpisodeMemory, act, reference_features
 from finger_rl.control.controllers import ComputedTorqueController
 from finger_rl.control.demonstrator import Demonstrator, nominal_reference, stream_weights, warped_reference
 from finger_rl.errors import ActionError, CheckpointError, ConfigError, FingerRLError, SelectorError
@@ -161,7 +162,7 @@ def test_policy_input_is_the_envs_observation_plus_its_own_history():
         np.testing.assert_array_equal(x[:8], obs)
         assert x[8] == 1.2 and x[9] == pytest.approx(k * 1e-3)
         np.testing.assert_array_equal(x[10:13], prev)
-        np.testing.assert_allclose(x[13:22], gen.reference_features(obs[:2], prev_obs[:2], k)[0])
+        np.testing.assert_allclose(x[13:22], reference_features(obs[:2], prev_obs[:2], k)[0])
         np.testing.assert_array_equal(x[22:25], prev_obs[5:8])
         assert a.shape == (3,) and np.all(np.abs(a) <= 1)
         prev, prev_obs = a, obs
@@ -333,7 +334,7 @@ def test_disturbance_estimate_follows_the_passive_torque_it_cannot_see():
     ep = rd.Episodes(cases, horizon=300)
     teacher = Demonstrator("nominal")
     teacher.start(ep)
-    memory = gen._Memory([c.scale for c in cases], gen.reference_of({}))
+    memory = EpisodeMemory([c.scale for c in cases], gen.reference_of({}))
     true, nominal = rd.ChainBatch.of(cases), rd.ChainBatch.of(cases, nominal=True, passive=False)
     errors = []
     while not ep.done:
@@ -396,7 +397,7 @@ def test_a_first_generation_file_reads_its_25_inputs(tmp_path):
     policy.reset(scale=1.0)
     obs = np.array([1.0, 0.0, *fg.REST, 0, 0, 0])
     a = policy(obs)
-    want = gen.act(actor, policy.last_input[None, :25])[0]
+    want = act(actor, policy.last_input[None, :25])[0]
     np.testing.assert_allclose(a, np.clip(want, -1, 1))
 
 

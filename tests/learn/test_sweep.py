@@ -26,12 +26,13 @@ import pytest
 from conftest import run_cli
 
 from finger_rl.cli import app as cli
-from finger_rl.cli import args as cli_args
 from finger_rl.errors import ConfigError
+from finger_rl.learn import arg_types as cli_args
 from finger_rl.learn import sweep, sweep_report
 from finger_rl.learn.config import load_config
 from finger_rl.learn.rundir import EVAL_LOG
 from finger_rl.learn.state import CHECKPOINT, finished, load_checkpoint
+from finger_rl.learn.sweep_spec import SweepError, SweepSpec, save_or_check_spec
 
 TINY = (Path(__file__).resolve().parents[2] / "configs" / "smoke.toml").read_text()  # the smoke-test config
 STEPS = 60
@@ -295,8 +296,8 @@ def test_a_failing_trial_is_reported_while_the_others_complete(tmp_path):
     out = tmp_path / "sw"
     # straight to RL: no demonstrations to record
     rl_only = load_config(config).replace(bc_episodes=0, bc_updates=0)
-    spec = sweep.SweepSpec.build(rl_only, [0], [1.0, 1.1], None, 5, None)
-    sweep.save_or_check_spec(spec, out)
+    spec = SweepSpec.build(rl_only, [0], [1.0, 1.1], None, 5, None)
+    save_or_check_spec(spec, out)
     good, broken = spec.trials(out)
     Path(broken.dir).mkdir(parents=True)
     # a damaged checkpoint: resuming it raises
@@ -336,13 +337,13 @@ def test_spec_parsing_and_the_finished_rule():
     with pytest.raises(argparse.ArgumentTypeError):
         cli_args.scales("1.0,3.0")  # outside the accepted finger scales
     with pytest.raises(ConfigError):
-        sweep.SweepSpec.build("fast", [0], algos=["nope"])  # every trial's config is validated up front
+        SweepSpec.build("fast", [0], algos=["nope"])  # every trial's config is validated up front
     several = load_config("fast").replace(eval_scales=(0.9, 1.25))
     with pytest.raises(
-        sweep.SweepError, match="eval_scales"
+        SweepError, match="eval_scales"
     ):  # its trials would not be evaluated at their own scale
-        sweep.SweepSpec.build(several, [0], scales=[0.9, 1.0])
-    assert sweep.SweepSpec.build(several, [0, 1]).scales == [1.0]
+        SweepSpec.build(several, [0], scales=[0.9, 1.0])
+    assert SweepSpec.build(several, [0, 1]).scales == [1.0]
     assert finished({"done": True, "env_steps": 5}, 100, None)  # the threshold stopped it
     assert finished({"env_steps": 100}, 100, None)
     assert not finished({"env_steps": 99, "stop_reason": "signal SIGINT"}, 100, None)
@@ -354,9 +355,9 @@ def test_the_report_follows_the_evaluation_selectors_of_the_config(tmp_path):
     """A sweep whose config evaluates other trajectories gets their columns; nothing needs to
     have run (every trial is pending)."""
     config = load_config("fast").replace(eval_selectors=("M5050", (0.3, 0.7), "linear"))
-    spec = sweep.SweepSpec.build(config, [0, 1])
+    spec = SweepSpec.build(config, [0, 1])
     out = tmp_path / "sw"
-    sweep.save_or_check_spec(spec, out)
+    save_or_check_spec(spec, out)
     rows, paths = sweep_report.aggregate(out)
     assert [r["status"] for r in rows] == ["pending", "pending"]
     header = next(csv.reader(open(out / "sweep.csv")))

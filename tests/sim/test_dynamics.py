@@ -18,6 +18,8 @@ from finger_rl.model import finger as fg
 from finger_rl.model import urdf
 from finger_rl.sim import dynamics as dy
 from finger_rl.sim import lagrange as lg
+from finger_rl.sim.batched import BatchedDynamics
+from finger_rl.sim.integrators import CONTROL_DT, DEFAULT_INTEGRATOR, IntegratorError, parse_integrator
 
 SOURCES = ("paper", "mesh")
 REL = 1e-9
@@ -140,7 +142,7 @@ def test_scaling_law_matches_urdf_at_scale(source, s, rng):
     # and a full control step of the scaled unit model equals integrating the scale-s model
     q0, v0, t0 = q[0], v[0] * 0.1, tau[0]
     k = 5
-    h = dy.CONTROL_DT / k
+    h = CONTROL_DT / k
     qq, vv = q0.copy(), v0.copy()
     for _ in range(k):  # classical RK4 on the direct model
 
@@ -209,7 +211,7 @@ def test_rest_is_an_equilibrium():
 @pytest.mark.parametrize("s", [1.0, 1.25])
 def test_energy_conserved_without_gravity(s):
     dyn = zero_gravity(dy.FingerDynamics(fg.paper_finger(s)))
-    assert dyn.integrator == dy.DEFAULT_INTEGRATOR
+    assert dyn.integrator == DEFAULT_INTEGRATOR
     assert np.all(dyn.gravity(np.array([2.0, 0.3, 0.2])) == 0)
     q, v = np.array([2.0, 0.4, 0.3]), np.array([3.0, -5.0, 8.0])
     e0 = dyn.energy(q, v, gravity=False)
@@ -266,7 +268,7 @@ def test_damping_dissipates_and_stiffness_stores():
 
 
 # -- the integrators against an independent ODE solver -------------------------------------------------------
-@pytest.mark.parametrize("integrator", ["paper", dy.DEFAULT_INTEGRATOR])
+@pytest.mark.parametrize("integrator", ["paper", DEFAULT_INTEGRATOR])
 @pytest.mark.parametrize("passive", [False, True])
 def test_control_step_matches_scipy_on_lagrange(integrator, passive):
     """5 control steps (torque held per step) against scipy's DOP853 at rtol 1e-12 on the
@@ -294,7 +296,7 @@ def test_control_step_matches_scipy_on_lagrange(integrator, passive):
                 [vv, lg.forward_dynamics(qq, vv, tau - b * vv - k * (qq - fg.REST), params)]
             )
 
-        x = solve_ivp(f, (0, dy.CONTROL_DT), x, method="DOP853", rtol=1e-12, atol=1e-14).y[:, -1]
+        x = solve_ivp(f, (0, CONTROL_DT), x, method="DOP853", rtol=1e-12, atol=1e-14).y[:, -1]
         q, v = dyn.step(q, v, tau)
     # `paper` is converged; the default's (rk4-2) truncation error here (torques jumping by up
     # to 0.2 N m between steps, thousands of rad/s^2 at the distal joint) is ~1.7e-6 rad, ~40 nm
@@ -308,7 +310,7 @@ def test_default_integrator_within_1um_of_paper_on_smooth_sequence():
     """100 steps of the computed-torque controller on the sinusoidal path, closed loop with each
     integrator: the fingertips stay within 1 um."""
     paths = {}
-    for integrator in ("paper", dy.DEFAULT_INTEGRATOR):
+    for integrator in ("paper", DEFAULT_INTEGRATOR):
         dyn = dy.FingerDynamics(integrator=integrator)
         ctrl = ComputedTorqueController("sinusoidal")
         q, v = fg.REST.copy(), np.zeros(3)
@@ -321,16 +323,16 @@ def test_default_integrator_within_1um_of_paper_on_smooth_sequence():
         paths[integrator] = np.array(tips)
     moved = np.linalg.norm(paths["paper"][-1] - paths["paper"][0])
     assert moved > 1e-3  # the sequence does something
-    deviation = np.linalg.norm(paths["paper"] - paths[dy.DEFAULT_INTEGRATOR], axis=1).max()
+    deviation = np.linalg.norm(paths["paper"] - paths[DEFAULT_INTEGRATOR], axis=1).max()
     assert deviation <= 1e-6
 
 
 def test_integrator_names():
-    assert dy.parse_integrator("paper") == ("dopri5", 100)
-    assert dy.parse_integrator("rk4-5") == ("rk4", 5)
+    assert parse_integrator("paper") == ("dopri5", 100)
+    assert parse_integrator("rk4-5") == ("rk4", 5)
     for bad in ("rk4", "rk4-0", "rk2-3", "paper2", "", "rk4--1"):
-        with pytest.raises(dy.IntegratorError, match="unknown integrator"):
-            dy.parse_integrator(bad)
+        with pytest.raises(IntegratorError, match="unknown integrator"):
+            parse_integrator(bad)
     with pytest.raises(ValueError):
         dy.FingerDynamics(integrator="bogus")
 
@@ -340,7 +342,7 @@ def test_passive_parameters_validated():
         with pytest.raises(FingerRLError, match="damping"):
             dy.FingerDynamics(damping=bad)
     with pytest.raises(FingerRLError, match="stiffness"):
-        dy.BatchedDynamics(2, stiffness=(0, -1, 0))
+        BatchedDynamics(2, stiffness=(0, -1, 0))
 
 
 # -- the batched step ----------------------------------------------------------------------------------------
@@ -351,7 +353,7 @@ def test_batched_step_equals_single(passive, threads, rng):
     n = len(scales)
     damping = (2e-5, 1e-5, 5e-6) if passive else (0.0, 0.0, 0.0)
     stiffness = (3e-3, 2e-3, 1e-3) if passive else (0.0, 0.0, 0.0)
-    batch = dy.BatchedDynamics(n, scales=scales, damping=damping, stiffness=stiffness, threads=threads)
+    batch = BatchedDynamics(n, scales=scales, damping=damping, stiffness=stiffness, threads=threads)
     singles = [dy.FingerDynamics(fg.paper_finger(s), damping=damping, stiffness=stiffness) for s in scales]
     q, v, _ = random_states(rng, n)
     v *= 0.1
@@ -384,7 +386,7 @@ def test_batched_step_equals_single(passive, threads, rng):
 
 def test_batched_paper_integrator_equals_single(rng):
     scales = np.array([0.9, 1.25])
-    batch = dy.BatchedDynamics(2, scales=scales, integrator="paper")
+    batch = BatchedDynamics(2, scales=scales, integrator="paper")
     singles = [dy.FingerDynamics(fg.paper_finger(s), integrator="paper") for s in scales]
     q, v, tau = random_states(rng, 2)
     qb, vb = batch.step(q, v, tau)
@@ -396,9 +398,9 @@ def test_batched_paper_integrator_equals_single(rng):
 
 def test_batched_rejects_bad_scales():
     with pytest.raises(ValueError, match="scale"):
-        dy.BatchedDynamics(3, scales=[1.0, 0.0, 1.0])
+        BatchedDynamics(3, scales=[1.0, 0.0, 1.0])
     with pytest.raises(ValueError, match="scale"):
-        dy.BatchedDynamics(2, scales=[1.0, float("nan")])
+        BatchedDynamics(2, scales=[1.0, float("nan")])
 
 
 def test_set_scale_is_equivalent_to_a_new_model(rng):
@@ -417,7 +419,7 @@ def test_batched_fingers_with_their_own_masses_equal_single_fingers(rng):
     scales = rng.uniform(0.8, 1.4, n)
     mass, inertia = rng.uniform(0.8, 1.2, (n, 3)), rng.uniform(0.7, 1.3, (n, 3))
     mass[::5], inertia[::5] = 1.0, 1.0
-    batch = dy.BatchedDynamics(n, scales=scales, damping=(2e-5, 1e-5, 5e-6))
+    batch = BatchedDynamics(n, scales=scales, damping=(2e-5, 1e-5, 5e-6))
     for i in range(n):
         batch.set_factors(i, mass[i], inertia[i])
     singles = [
@@ -447,7 +449,7 @@ def test_batched_fingers_with_their_own_masses_equal_single_fingers(rng):
 @pytest.mark.parametrize("integrator", ["rk4-2", "rk4-3"])
 @pytest.mark.parametrize("passive", [False, True])
 def test_lean_step_equals_the_generic_numpy_step(integrator, passive, rng):
-    """The plain-float step against _control_step on arrays: the same numbers."""
+    """The plain-float step against control_step on arrays: the same numbers."""
     kwargs = dict(damping="physiological", stiffness="physiological") if passive else {}
     for s in (0.5, 1.0, 1.37):
         dyn = dy.FingerDynamics(

@@ -18,7 +18,10 @@ from finger_rl.errors import FingerRLError
 from finger_rl.model import finger as fg
 from finger_rl.model import urdf
 from finger_rl.sim import dynamics as dy
-from finger_rl.tasks.env import FingerTrajectoryEnv, FingerTrajectoryVectorEnv
+from finger_rl.sim.batched import BatchedDynamics
+from finger_rl.sim.integrators import CONTROL_DT
+from finger_rl.tasks.env import FingerTrajectoryEnv
+from finger_rl.tasks.vector_env import FingerTrajectoryVectorEnv
 
 PHYSIOLOGICAL = fg.PASSIVE_PRESETS["physiological"]
 
@@ -53,7 +56,7 @@ def test_presets_none_is_zero_and_default_everywhere():
     assert np.all(np.array(fg.PASSIVE_PRESETS["none"]["stiffness"]) == 0)
     env = FingerTrajectoryEnv()
     assert not env.dynamics.damping.any() and not env.dynamics.stiffness.any()
-    assert not dy.BatchedDynamics(2).damping.any()
+    assert not BatchedDynamics(2).damping.any()
     robot = ET.fromstring(urdf.urdf_string(fg.PAPER_FINGER, mesh_prefix=None))
     assert [float(d.get("damping")) for d in robot.iter("dynamics")] == [0.0, 0.0, 0.0]
 
@@ -108,7 +111,7 @@ def test_physiological_env_runs_and_springs_back():
 def test_bad_damping_and_stiffness_rejected(bad):
     for make in (
         lambda: FingerTrajectoryEnv(damping=bad),
-        lambda: dy.BatchedDynamics(2, damping=bad),
+        lambda: BatchedDynamics(2, damping=bad),
         lambda: urdf.urdf_string(fg.PAPER_FINGER, damping=bad),
     ):
         if len(bad) == 2 and make.__code__.co_names[0] == "FingerTrajectoryEnv":
@@ -172,7 +175,7 @@ def test_energy_balance_with_gravity(case):
     q, v = q0, v0
     for _ in range(200):
         q, v = dyn.step(q, v, np.zeros(3))
-    dissipated = dissipated_work(dyn, q0, v0, b, k, 200 * dy.CONTROL_DT)
+    dissipated = dissipated_work(dyn, q0, v0, b, k, 200 * CONTROL_DT)
     assert dissipated > 1e-5  # the dampers did real work
     assert energy(q, v) - energy(q0, v0) == pytest.approx(-dissipated, rel=1e-9)
 
@@ -182,7 +185,7 @@ def test_energy_balance_batched_at_scale():
     b = np.array(PHYSIOLOGICAL["damping"])
     k = np.array(PHYSIOLOGICAL["stiffness"])
     scales = np.array([0.9, 1.25])
-    batch = dy.BatchedDynamics(2, scales=scales, integrator="paper", damping=b, stiffness=k, threads=1)
+    batch = BatchedDynamics(2, scales=scales, integrator="paper", damping=b, stiffness=k, threads=1)
     q0 = np.tile(SPEC_LOWER + np.array([0.5, 0.4, 0.3]), (2, 1))
     v0 = np.tile([2.0, -3.0, 4.0], (2, 1))
     q, v = q0, v0
@@ -194,7 +197,7 @@ def test_energy_balance_batched_at_scale():
         def energy(qq, vv, single=single):
             return single.energy(qq, vv) + 0.5 * k @ (qq - SPEC_LOWER) ** 2
 
-        dissipated = dissipated_work(single, q0[i], v0[i], b, k, 100 * dy.CONTROL_DT)
+        dissipated = dissipated_work(single, q0[i], v0[i], b, k, 100 * CONTROL_DT)
         assert energy(q[i], v[i]) - energy(q0[i], v0[i]) == pytest.approx(-dissipated, rel=1e-9)
 
 
@@ -212,7 +215,7 @@ def test_small_oscillations_match_the_linearised_solution(scale):
     amplitude = 1e-4
     x0 = np.concatenate([amplitude * np.array([1.0, -0.5, 0.8]), np.zeros(3)])
     q, v = fg.REST + x0[:3], x0[3:]
-    step = expm(a * dy.CONTROL_DT)
+    step = expm(a * CONTROL_DT)
     x = x0.copy()
     worst = 0.0
     for _ in range(300):

@@ -23,8 +23,11 @@ from gymnasium.vector import AutoresetMode
 import finger_rl
 from finger_rl.control.controllers import ComputedTorqueController
 from finger_rl.errors import ActionError, FingerRLError, InertiaSourceError, ScaleError, SelectorError
-from finger_rl.sim import dynamics as dy
+from finger_rl.sim.integrators import DEFAULT_INTEGRATOR, IntegratorError
 from finger_rl.tasks import env as fenv
+from finger_rl.tasks.env_checks import TORQUE_SCALE
+from finger_rl.tasks.reward import failure_reward, range_excess, tracking_reward
+from finger_rl.tasks.vector_env import FingerTrajectoryVectorEnv
 
 WEIGHTS = {
     "sinusoidal": (1.0, 0.0),
@@ -91,7 +94,7 @@ def test_make_and_make_vec():
         scales=scales,
         selectors=selectors,
     )
-    assert isinstance(venv, fenv.FingerTrajectoryVectorEnv)
+    assert isinstance(venv, FingerTrajectoryVectorEnv)
     assert venv.num_envs == 4
     np.testing.assert_array_equal(venv.scales, scales)
     np.testing.assert_array_equal(venv.selectors, [(1, 0), (0, 1), (0.5, 0.5), (0.3, 0.7)])
@@ -116,7 +119,7 @@ def test_docstrings_are_manuals():
         "NaN",
     ):
         assert section in doc, section
-    vdoc = fenv.FingerTrajectoryVectorEnv.__doc__
+    vdoc = FingerTrajectoryVectorEnv.__doc__
     assert "NEXT_STEP" in vdoc and "SAME_STEP" in vdoc
 
 
@@ -125,18 +128,18 @@ def test_reward_formulas():
     assert spec_tracking_reward(0.0) == 0.0
     assert spec_tracking_reward(0.2) == pytest.approx(-4.995, abs=1e-12)
     assert spec_failure_reward(0.0) == -10.0
-    assert float(fenv.tracking_reward(0.0)) == pytest.approx(spec_tracking_reward(0.0), abs=1e-15)
-    assert float(fenv.tracking_reward(0.2)) == pytest.approx(spec_tracking_reward(0.2), abs=1e-12)
-    assert float(fenv.failure_reward(0.0)) == pytest.approx(spec_failure_reward(0.0), abs=1e-12)
+    assert float(tracking_reward(0.0)) == pytest.approx(spec_tracking_reward(0.0), abs=1e-15)
+    assert float(tracking_reward(0.2)) == pytest.approx(spec_tracking_reward(0.2), abs=1e-12)
+    assert float(failure_reward(0.0)) == pytest.approx(spec_failure_reward(0.0), abs=1e-12)
     for e in np.linspace(0, 0.3, 31):
-        assert float(fenv.tracking_reward(e)) == pytest.approx(spec_tracking_reward(e), abs=1e-12)
-        assert -5 < float(fenv.tracking_reward(e)) <= 0
+        assert float(tracking_reward(e)) == pytest.approx(spec_tracking_reward(e), abs=1e-12)
+        assert -5 < float(tracking_reward(e)) <= 0
     for x in np.linspace(0, 5, 51):
-        assert float(fenv.failure_reward(x)) == pytest.approx(spec_failure_reward(x), abs=1e-12)
-        assert -20 <= float(fenv.failure_reward(x)) <= -10
+        assert float(failure_reward(x)) == pytest.approx(spec_failure_reward(x), abs=1e-12)
+        assert -20 <= float(failure_reward(x)) <= -10
     rng = np.random.default_rng(5)
     for q in rng.uniform(-4, 4, (200, 3)):
-        np.testing.assert_allclose(fenv.range_excess(q), spec_excess(q), rtol=0, atol=1e-15)
+        np.testing.assert_allclose(range_excess(q), spec_excess(q), rtol=0, atol=1e-15)
 
 
 def test_reward_zero_at_zero_error():
@@ -146,7 +149,7 @@ def test_reward_zero_at_zero_error():
     env.reset()
     q = spec_desired_joints(1.0, 0.0, 0.04)[0]
     env.unwrapped.set_state(q, np.zeros(3))
-    action = env.dynamics.gravity(q) / fenv.TORQUE_SCALE
+    action = env.dynamics.gravity(q) / TORQUE_SCALE
     assert np.abs(action).max() < 1
     _, reward, term, trunc, info = env.step(action)
     assert not term and not trunc
@@ -341,7 +344,7 @@ def test_paper_integrator_env_agrees_with_default():
         of, rf, *_ = fast.step(action)
     assert np.abs(op[2:5] - of[2:5]).max() < 1e-7
     assert abs(rp - rf) < 1e-6
-    assert paper.dynamics.integrator == "paper" and fast.dynamics.integrator == dy.DEFAULT_INTEGRATOR
+    assert paper.dynamics.integrator == "paper" and fast.dynamics.integrator == DEFAULT_INTEGRATOR
 
 
 # -- bad input -----------------------------------------------------------------------------------------------
@@ -356,7 +359,7 @@ def test_paper_integrator_env_agrees_with_default():
         ({"scale": 2.5}, ScaleError, "scale"),
         ({"scale": float("nan")}, ScaleError, "scale"),
         ({"inertia": "table"}, InertiaSourceError, "inertia"),
-        ({"integrator": "rk9"}, dy.IntegratorError, "integrator"),
+        ({"integrator": "rk9"}, IntegratorError, "integrator"),
     ],
 )
 def test_bad_constructor_arguments(kwargs, error, match):
@@ -369,7 +372,7 @@ def test_bad_constructor_arguments(kwargs, error, match):
         ("selectors" if k == "selector" else "scales" if k == "scale" else k): v for k, v in kwargs.items()
     }
     with pytest.raises(error, match=match):
-        fenv.FingerTrajectoryVectorEnv(num_envs=2, **vkwargs)
+        FingerTrajectoryVectorEnv(num_envs=2, **vkwargs)
 
 
 @pytest.mark.parametrize("action", [[np.nan, 0, 0], [0, np.inf, 0], [0, 0, -np.inf]])
@@ -379,7 +382,7 @@ def test_nan_actions_raise(action):
     with pytest.raises(ActionError, match="finite"):
         env.step(np.array(action, dtype=np.float32))
     assert env.unwrapped.step_count == 0  # nothing happened
-    venv = fenv.FingerTrajectoryVectorEnv(num_envs=2)
+    venv = FingerTrajectoryVectorEnv(num_envs=2)
     venv.reset()
     with pytest.raises(ActionError, match="finite"):
         venv.step(np.array([[0, 0, 0], action]))
@@ -390,7 +393,7 @@ def test_wrong_action_shape_raises():
     env.reset()
     with pytest.raises(ActionError, match="shape"):
         env.step(np.zeros(2))
-    venv = fenv.FingerTrajectoryVectorEnv(num_envs=3)
+    venv = FingerTrajectoryVectorEnv(num_envs=3)
     venv.reset()
     with pytest.raises(ActionError, match="shape"):
         venv.step(np.zeros((2, 3)))
@@ -398,11 +401,11 @@ def test_wrong_action_shape_raises():
 
 def test_vector_env_bad_lists():
     with pytest.raises(FingerRLError, match="3 values"):
-        fenv.FingerTrajectoryVectorEnv(num_envs=3, scales=[1.0, 1.1])
+        FingerTrajectoryVectorEnv(num_envs=3, scales=[1.0, 1.1])
     with pytest.raises(SelectorError):
-        fenv.FingerTrajectoryVectorEnv(num_envs=2, selectors=["linear", "nope"])
+        FingerTrajectoryVectorEnv(num_envs=2, selectors=["linear", "nope"])
     with pytest.raises(ScaleError):
-        fenv.FingerTrajectoryVectorEnv(num_envs=2, scales=[1.0, 0.1])
+        FingerTrajectoryVectorEnv(num_envs=2, scales=[1.0, 0.1])
 
 
 # -- the vector env against N single envs --------------------------------------------------------------------
@@ -500,7 +503,7 @@ def test_vector_env_equals_single_envs(mode):
 
 
 def test_vector_reset_options_and_mask():
-    venv = fenv.FingerTrajectoryVectorEnv(num_envs=3, selectors="linear", scales=1.0)
+    venv = FingerTrajectoryVectorEnv(num_envs=3, selectors="linear", scales=1.0)
     venv.reset(seed=0)
     venv.step(np.zeros((3, 3)))
     obs, _ = venv.reset(
@@ -523,9 +526,7 @@ def test_vector_env_init_noise_matches_seeded_single_envs():
     """With init_noise, finger i of a vector env reset with seed s starts as a single env reset
     with seed s + i, and keeps matching through autoresets (each draws from its own generator)."""
     n = 3
-    venv = fenv.FingerTrajectoryVectorEnv(
-        num_envs=n, selectors=["linear", "M5050", "sinusoidal"], init_noise=0.05
-    )
+    venv = FingerTrajectoryVectorEnv(num_envs=n, selectors=["linear", "M5050", "sinusoidal"], init_noise=0.05)
     singles = [
         fenv.FingerTrajectoryEnv(selector=s, init_noise=0.05) for s in ("linear", "M5050", "sinusoidal")
     ]
@@ -610,12 +611,12 @@ def test_bad_streams_raise_at_make_and_reset():
         with pytest.raises(ValueError, match=match):
             env.reset(options={"selector": bad})
         with pytest.raises(ValueError, match=match):
-            fenv.FingerTrajectoryVectorEnv(num_envs=2, selectors=["linear", bad])
+            FingerTrajectoryVectorEnv(num_envs=2, selectors=["linear", bad])
 
 
 def test_vector_env_streams_per_finger():
     sels = ["ramp", hand_swing(), "M5050"]
-    venv = fenv.FingerTrajectoryVectorEnv(num_envs=3, selectors=sels, scales=[0.9, 1.0, 1.2])
+    venv = FingerTrajectoryVectorEnv(num_envs=3, selectors=sels, scales=[0.9, 1.0, 1.2])
     singles = [venv.sub_env(i) for i in range(3)]
     ctrls = [ComputedTorqueController(s, scale=sc) for s, sc in zip(sels, (0.9, 1.0, 1.2), strict=True)]
     vobs, _ = venv.reset(seed=0)
@@ -626,7 +627,7 @@ def test_vector_env_streams_per_finger():
         vobs, *_ = venv.step(act)
         _close(vobs, obs, "obs")
     assert isinstance(venv.selectors, list) and venv.selectors[0].shape == (1000, 2)
-    one = fenv.FingerTrajectoryVectorEnv(num_envs=2, selectors=hand_swing())  # one stream for every finger
+    one = FingerTrajectoryVectorEnv(num_envs=2, selectors=hand_swing())  # one stream for every finger
     np.testing.assert_array_equal(one.selectors[1], hand_swing())
 
 
@@ -634,12 +635,12 @@ def test_a_list_of_1000_weight_pairs_for_1000_fingers_is_theirs_not_one_stream()
     """A (1000, 2) list has a stream's shape; with 1000 fingers it is one pair per finger (the
     rule evaluate.rollouts relies on), while an array of that shape stays one stream."""
     pairs = [(1.0, 0.0)] * 500 + [(0.25, 0.75)] * 500
-    venv = fenv.FingerTrajectoryVectorEnv(num_envs=1000, selectors=pairs)
+    venv = FingerTrajectoryVectorEnv(num_envs=1000, selectors=pairs)
     obs, _ = venv.reset(seed=0)
     np.testing.assert_array_equal(
         obs[[0, 499, 500, 999], :2], [[1.0, 0.0], [1.0, 0.0], [0.25, 0.75], [0.25, 0.75]]
     )
     assert all(np.all(venv.selectors[i] == pairs[i]) for i in (0, 999))
     # not 1000 fingers: the list is one stream
-    stream = fenv.FingerTrajectoryVectorEnv(num_envs=3, selectors=pairs)
+    stream = FingerTrajectoryVectorEnv(num_envs=3, selectors=pairs)
     np.testing.assert_array_equal(stream.selectors[2], np.array(pairs))

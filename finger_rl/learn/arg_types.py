@@ -7,7 +7,12 @@ from __future__ import annotations
 import argparse
 import math
 
+import numpy as np
+
 from finger_rl.errors import FingerRLError
+from finger_rl.learn.config import SEED_MAX
+from finger_rl.model import finger as fg
+from finger_rl.tasks import trajectory as tr
 
 INT_MAX = 2**63 - 1  # env steps, CPUs: what numpy and torch counters hold
 
@@ -28,8 +33,6 @@ def count(text, high=INT_MAX, what="an integer"):
 
 
 def seed(text):
-    from finger_rl.learn.config import SEED_MAX
-
     return count(text, SEED_MAX, "a seed")
 
 
@@ -64,8 +67,6 @@ noise_level = _number("the noise", zero_ok=True)
 
 
 def scale(text):
-    from finger_rl.model import finger as fg
-
     try:
         return fg.validate_scale(float(text))
     except (ValueError, FingerRLError) as exc:
@@ -77,8 +78,6 @@ def passive(what, symbol, unit):
     comma-separated values."""
 
     def parse(text):
-        from finger_rl.model import finger as fg
-
         value = text.strip()
         if value not in fg.PASSIVE_PRESETS:
             try:
@@ -104,9 +103,6 @@ stiffness = passive("stiffness", "K", "N m/rad")
 def selector(text):
     """A trajectory: weights w_s,w_l as a pair of numbers; a name, stream or CSV path as given
     (checked by trajectory.parse_selector)."""
-    import numpy as np
-
-    from finger_rl.tasks import trajectory as tr
 
     try:
         weights = tr.parse_selector(text)
