@@ -113,6 +113,55 @@ def test_receiver_counts_and_keeps_the_last_good():
         rx.close()
 
 
+def _receive_all(rx, datagrams):
+    """Send the datagrams to rx's port from another socket, wait for them to arrive, poll once."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
+        for data in datagrams:
+            tx.sendto(data, ("127.0.0.1", rx.sock.getsockname()[1]))
+    time.sleep(0.05)
+    return rx.poll()
+
+
+def test_a_stamp_in_the_future_is_bad_and_locks_nothing_out():
+    rx = sl.SelectorReceiver(free_port(), max_age_s=0.1)
+    try:
+        ahead = sl.libemg_message([0.6, 0.4], time.time() + 10 * sl.FUTURE_TOLERANCE_S)
+        got = _receive_all(rx, [b"[0.5 0.5] 1e300\n", ahead, sl.libemg_message([0.2, 0.8])])
+        assert got is not None and got[0] == (0.2, 0.8)  # the real datagram after them is used
+        assert rx.counts["future"] == 2 and rx.counts["stale"] == 0 and rx.counts["good"] == 1
+        assert rx.last_stamp < time.time()
+        got = _receive_all(rx, [sl.libemg_message([0.7, 0.3])])  # and so is every later one
+        assert got[0] == (0.7, 0.3) and rx.counts["good"] == 2 and rx.bad == 2
+    finally:
+        rx.close()
+
+
+def test_a_datagram_longer_than_the_limit_is_bad_not_cut():
+    rx = sl.SelectorReceiver(free_port())
+    try:
+        assert _receive_all(rx, [b"1,0" + b" " * 3000 + b",5"]) is None  # cut at 2048 bytes it would read (1, 0)
+        assert rx.counts["truncated"] == 1 and rx.counts["good"] == 0
+        longest = b"0.25,0.75".ljust(sl.MAX_DATAGRAM)
+        assert _receive_all(rx, [longest])[0] == (0.25, 0.75)
+        assert rx.counts["good"] == 1 and rx.bad == 1
+    finally:
+        rx.close()
+
+
+def test_a_poll_reads_a_bounded_number_of_datagrams_and_keeps_the_newest():
+    k = sl.MAX_PER_POLL
+    rx = sl.SelectorReceiver(free_port())
+    try:
+        sent = [f"{i / 100:.2f},{1 - i / 100:.2f}".encode() for i in range(2 * k + 3)]
+        assert _receive_all(rx, sent)[0] == pytest.approx((0.01 * (k - 1), 1 - 0.01 * (k - 1)))
+        assert rx.counts["good"] == k and rx.flow["superseded"] == k - 1 and rx.flow["capped_polls"] == 1
+        assert rx.poll()[0] == pytest.approx((0.01 * (2 * k - 1), 1 - 0.01 * (2 * k - 1)))  # the rest waited
+        assert rx.poll()[0] == pytest.approx((0.01 * (2 * k + 2), 1 - 0.01 * (2 * k + 2)))
+        assert rx.poll() is None and rx.counts["good"] == 2 * k + 3 and rx.flow["capped_polls"] == 2
+    finally:
+        rx.close()
+
+
 # -- the loop -----------------------------------------------------------------------------------
 BAD = [b"\x00\xff garbage", b"nan,0.5", b"0.9,0.9", b"[0.2 0.3 0.5] 1.0", "STALE"]
 

@@ -9,13 +9,24 @@ Two datagram formats are accepted, one selector (w_s, w_l) each:
 - Plain text "w_s,w_l", e.g. b"0.3,0.7" (no time stamp).
 
 A datagram is bad, counted under its reason and otherwise ignored (the last good selector
-holds), when it is: not UTF-8 text of either form (`malformed`); not exactly two weights
-(`wrong_count`); NaN or inf (`non_finite`); outside the simplex, i.e. a weight below
+holds), when it is: longer than MAX_DATAGRAM bytes (`truncated`: the kernel cut it, so what
+arrived is not what was sent); not UTF-8 text of either form (`malformed`); not exactly two
+weights (`wrong_count`); NaN or inf (`non_finite`); outside the simplex, i.e. a weight below
 -SIMPLEX_TOLERANCE or a sum off 1 by more than SIMPLEX_TOLERANCE (`outside_simplex`; within
 it, the weights are clipped at 0 and renormalised, since a regressor's outputs are only
 approximately on the simplex); or, for LibEMG's, time-stamped more than max_age_s before its
-arrival, or not after the previous good one (`stale`). The age test compares clocks of sender
-and receiver, so it is meant for a sender on the same machine; max_age_s = 0 turns it off.
+arrival, or not after the previous good one (`stale`), or more than FUTURE_TOLERANCE_S after
+its arrival (`future`). A bad datagram never moves the newest time stamp seen, so one stamped
+in the future cannot make the real ones after it stale; a good one stamped up to
+FUTURE_TOLERANCE_S ahead can, for at most that long. The age and future tests compare clocks of
+sender and receiver, so they are meant for a sender on the same machine; max_age_s = 0 turns
+both off (the stamps are then only compared with each other).
+
+Each poll() reads at most MAX_PER_POLL datagrams, so a flood costs a control step a bounded
+time: what is left waits in the socket's receive buffer for the next steps, and what does not
+fit there is dropped by the kernel (counted in `flow["kernel_dropped"]` where Linux reports it,
+SO_RXQ_OVFL). Of the good datagrams read in one poll only the newest is used; the others are
+counted in `flow["superseded"]`, and the polls that stopped at the limit in `flow["capped_polls"]`.
 
 Each datagram's arrival time is the kernel's receive time stamp (SO_TIMESTAMPNS, on the
 CLOCK_REALTIME of time.time_ns()), so the loop can measure the time from arrival to the torque
@@ -28,16 +39,28 @@ import math
 import re
 import socket
 import struct
+import sys
 import time
 from collections import Counter
 
 HOST = "127.0.0.1"  # only the loopback interface: a decoder on this machine
 SIMPLEX_TOLERANCE = 0.01
 MAX_AGE_S = 0.1
-REASONS = ("malformed", "wrong_count", "non_finite", "outside_simplex", "stale")
+# a sender on this machine stamps before it sends, so its stamp is never after the arrival; the
+# tolerance leaves room for a clock adjusted between the two, and bounds how long one stamp ahead
+# of time can make the real datagrams after it stale
+FUTURE_TOLERANCE_S = 0.02
+REASONS = ("truncated", "malformed", "wrong_count", "non_finite", "outside_simplex", "stale", "future")
 MAX_DATAGRAM = 2048
+# one recvmsg and parse cost ~5-10 us in Python: 16 of them keep a flooded step well inside its
+# 1 ms, and still drain a decoder sending bursts of up to 16 datagrams per millisecond
+MAX_PER_POLL = 16
 _LIBEMG = re.compile(r"^\s*\[([^\[\]]*)\]\s+(\S+)\s*$")
 _TIMESPEC = struct.Struct("qq")
+_DROPS = struct.Struct("I")
+# Linux's SO_RXQ_OVFL (socket.h): each datagram then carries the socket's count of datagrams
+# dropped for a full receive buffer; Python's socket module does not name it
+SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40 if sys.platform.startswith("linux") else None)
 
 
 class BadDatagram(ValueError):
@@ -84,11 +107,13 @@ def simplex(weights):
 
 
 class SelectorReceiver:
-    """A non-blocking UDP socket on 127.0.0.1:port; poll() drains it once per control step."""
+    """A non-blocking UDP socket on 127.0.0.1:port; poll() reads it once per control step."""
 
-    def __init__(self, port: int, max_age_s: float = MAX_AGE_S, host: str = HOST):
+    def __init__(self, port: int, max_age_s: float = MAX_AGE_S, host: str = HOST, max_per_poll: int = MAX_PER_POLL):
         self.max_age_s = float(max_age_s)
+        self.max_per_poll = int(max_per_poll)
         self.counts = Counter({"good": 0, **{r: 0 for r in REASONS}})
+        self.flow = Counter({"superseded": 0, "capped_polls": 0, "kernel_dropped": 0})
         self.last_stamp = -math.inf
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
@@ -99,51 +124,87 @@ class SelectorReceiver:
 
             raise OutputError(f"cannot bind UDP {host}:{port}: {exc.strerror or exc}") from None
         self.sock.setblocking(False)
-        self.kernel_stamps = hasattr(socket, "SO_TIMESTAMPNS")
-        if self.kernel_stamps:
-            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_TIMESTAMPNS, 1)
+        self.kernel_stamps = _enable(self.sock, getattr(socket, "SO_TIMESTAMPNS", None))
+        self.kernel_drops = _enable(self.sock, SO_RXQ_OVFL)
+        self.ancillary = socket.CMSG_SPACE(_TIMESPEC.size) + socket.CMSG_SPACE(_DROPS.size)
+        self.with_recvmsg = hasattr(self.sock, "recvmsg")
 
     @property
     def bad(self) -> int:
         return sum(self.counts[r] for r in REASONS)
 
     def _receive(self):
-        """(bytes, arrival time_ns) of one pending datagram, or None."""
+        """(bytes or None if the datagram was longer than MAX_DATAGRAM, arrival time_ns) of one
+        pending datagram, or None."""
         try:
-            if self.kernel_stamps:
-                data, ancillary, _, _ = self.sock.recvmsg(MAX_DATAGRAM, socket.CMSG_SPACE(_TIMESPEC.size))
-                for level, kind, payload in ancillary:
-                    if level == socket.SOL_SOCKET and kind == socket.SO_TIMESTAMPNS and len(payload) >= _TIMESPEC.size:
-                        sec, nsec = _TIMESPEC.unpack_from(payload)
-                        return data, sec * 1_000_000_000 + nsec
-                return data, time.time_ns()
-            data, _ = self.sock.recvfrom(MAX_DATAGRAM)
-            return data, time.time_ns()
+            if not self.with_recvmsg:
+                data, _ = self.sock.recvfrom(MAX_DATAGRAM + 1)  # one byte more shows a longer datagram
+                return (data if len(data) <= MAX_DATAGRAM else None), time.time_ns()
+            data, ancillary, flags, _ = self.sock.recvmsg(MAX_DATAGRAM, self.ancillary)
         except (BlockingIOError, InterruptedError):
             return None
+        arrival_ns = None
+        for level, kind, payload in ancillary:
+            if level != socket.SOL_SOCKET:
+                continue
+            if self.kernel_stamps and kind == socket.SO_TIMESTAMPNS and len(payload) >= _TIMESPEC.size:
+                sec, nsec = _TIMESPEC.unpack_from(payload)
+                arrival_ns = sec * 1_000_000_000 + nsec
+            elif self.kernel_drops and kind == SO_RXQ_OVFL and len(payload) >= _DROPS.size:
+                self.flow["kernel_dropped"] = _DROPS.unpack_from(payload)[0]  # the socket's running total
+        return (None if flags & socket.MSG_TRUNC else data), arrival_ns or time.time_ns()
+
+    def _check_stamp(self, stamp: float, arrival_ns: int):
+        """BadDatagram unless a LibEMG time stamp is after the last good one and, with the age
+        test on, neither older than max_age_s nor more than FUTURE_TOLERANCE_S ahead."""
+        if self.max_age_s > 0:
+            age = arrival_ns / 1e9 - stamp
+            if age < -FUTURE_TOLERANCE_S:
+                raise BadDatagram("future", f"time stamp {-age:.3g} s after its arrival")
+            if age > self.max_age_s:
+                raise BadDatagram("stale", f"time stamp {age * 1e3:.0f} ms old")
+        if stamp <= self.last_stamp:
+            raise BadDatagram("stale", "time stamp not after the previous good one")
 
     def poll(self):
-        """The last good selector among the pending datagrams, as ((w_s, w_l), arrival time_ns),
-        or None; every bad one is counted."""
+        """The newest good selector among at most max_per_poll pending datagrams, as
+        ((w_s, w_l), arrival time_ns), or None; every bad one is counted."""
         good = None
-        while (got := self._receive()) is not None:
+        for _ in range(self.max_per_poll):
+            got = self._receive()
+            if got is None:
+                break
             data, arrival_ns = got
             try:
+                if data is None:
+                    raise BadDatagram("truncated", f"longer than {MAX_DATAGRAM} bytes")
                 weights, stamp = parse(data)
                 if stamp is not None:
-                    age = arrival_ns / 1e9 - stamp
-                    if stamp <= self.last_stamp or (self.max_age_s > 0 and age > self.max_age_s):
-                        raise BadDatagram("stale", f"time stamp {age * 1e3:.0f} ms old or not after the previous one")
+                    self._check_stamp(stamp, arrival_ns)
                     self.last_stamp = stamp
             except BadDatagram as bad:
                 self.counts[bad.reason] += 1
                 continue
             self.counts["good"] += 1
+            self.flow["superseded"] += good is not None
             good = (weights, arrival_ns)
+        else:
+            self.flow["capped_polls"] += 1
         return good
 
     def close(self):
         self.sock.close()
+
+
+def _enable(sock, option) -> bool:
+    """Turn a SOL_SOCKET flag on; False where the platform has not got it."""
+    if option is None:
+        return False
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, option, 1)
+    except OSError:
+        return False
+    return True
 
 
 def libemg_message(predictions, stamp=None) -> bytes:

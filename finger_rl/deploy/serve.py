@@ -4,8 +4,9 @@ driving the simulated finger, with the selector streamed over UDP by an sEMG dec
     finger-rl serve --pretrained --udp-port 12346 --seconds 60 --log serve.csv
     finger-rl serve --controller computed-torque --udp-port 12346 --log serve.csv   # until Ctrl-C
 
-Each 1 ms step: read every pending datagram (selector_link: LibEMG's OnlineEMGRegressor format
-or "w_s,w_l"; bad ones counted and ignored), compute the torque from the finger's state and
+Each 1 ms step: read the pending datagrams, at most selector_link.MAX_PER_POLL of them (LibEMG's
+OnlineEMGRegressor format or "w_s,w_l"; bad ones counted and ignored, the newest good one used),
+compute the torque from the finger's state and
 the selector in force, integrate the simulated finger one control step (finger_rl.dynamics,
 rk4-2), log the row (servelog), then sleep until ~SPIN_NS before the next deadline and
 busy-wait the rest (time.perf_counter_ns). The deadlines are absolute (start + k ms), so
@@ -227,6 +228,7 @@ class ServeLoop:
                 "wake_late_us": stats(self.late_ns[:steps] / 1e3), "missed_deadlines": self.missed,
                 "missed_pct": 100.0 * self.missed / max(steps, 1), "reanchors": self.reanchors,
                 "datagram_to_torque_us": stats(self.latencies_us), "datagrams": dict(self.receiver.counts),
+                "datagram_flow": dict(self.receiver.flow),
                 "bad_datagrams": self.receiver.bad, "safe_holds": self.holds, "range_exits": self.range_exits,
                 "nonfinite_replaced": self.nonfinite, "kernel_timestamps": self.receiver.kernel_stamps}
 
@@ -352,6 +354,8 @@ def report(s: dict) -> str:
         f"period: {fmt(s['period_us'])}; missed deadlines {s['missed_deadlines']} ({s['missed_pct']:.3f} %)",
         f"datagram to torque: {fmt(s['datagram_to_torque_us'])}",
         f"datagrams: {s['datagrams']['good']} good, {s['bad_datagrams']} bad "
-        + str({k: n for k, n in s['datagrams'].items() if k != 'good' and n}),
+        + str({k: n for k, n in s['datagrams'].items() if k != 'good' and n})
+        + f"; superseded {s['datagram_flow']['superseded']}, polls at the limit {s['datagram_flow']['capped_polls']}, "
+        f"dropped by the kernel {s['datagram_flow']['kernel_dropped']}",
         f"safe holds {s['safe_holds']}, range exits {s['range_exits']}, non-finite torques replaced {s['nonfinite_replaced']}",
         f"wrote {s['log']}"])
