@@ -263,3 +263,42 @@ def test_serve_bad_arguments_are_one_line(tmp_path, capsys):
     assert "exactly one of" in err and len(err.strip().splitlines()) == 1
     assert main(["serve", "--pretrained", "--udp-port", "0", "--log", str(tmp_path / "x.csv")]) == 2
     assert "port" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("seconds", ["1e12", "inf", "86400.5"])
+def test_serve_seconds_beyond_a_day_is_one_line_exit_2_and_writes_nothing(tmp_path, capsys, seconds):
+    from finger_rl.cli import main
+
+    out = tmp_path / "out"
+    argv = ["serve", "--controller", "computed-torque", "--udp-port", str(free_port()), "--log", str(out / "x.csv")]
+    assert main(argv + ["--seconds", seconds]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--seconds" in err[0] and "86400" in err[0] and "Traceback" not in err[0]
+    assert not out.exists() or not any(out.iterdir())  # no log, no *.partial
+
+
+def test_serve_loop_that_cannot_start_leaves_no_partial_log(tmp_path, capsys, monkeypatch):
+    from finger_rl.cli import main
+    from finger_rl.deploy import serve as sv
+
+    def refuse(*args, **kwargs):
+        raise MemoryError("no memory for the step timings")
+
+    monkeypatch.setattr(sv, "ServeLoop", refuse)
+    log = tmp_path / "x.csv"
+    with pytest.raises(MemoryError):
+        main(["serve", "--controller", "computed-torque", "--udp-port", str(free_port()), "--log", str(log), "--seconds", "1"])
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_serve_loop_preallocates_a_bounded_number_of_steps():
+    from finger_rl.deploy import serve as sv
+    from finger_rl.deploy.torque_sources import ReferenceControl
+
+    rx = sl.SelectorReceiver(free_port())
+    try:
+        loop = sv.ServeLoop(ReferenceControl((1.0, 0.0), 1.0), rx, None, sv.ServeOptions(sv.MAX_SECONDS))
+        assert loop.periods_ns.size == sv.PREALLOC_STEPS and loop.total == 86_400_000
+        assert sv.ServeLoop(ReferenceControl((1.0, 0.0), 1.0), rx, None, sv.ServeOptions(2.0)).periods_ns.size == 2001
+    finally:
+        rx.close()

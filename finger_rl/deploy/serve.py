@@ -36,6 +36,10 @@ Scheduling: the loop asks for SCHED_FIFO (--no-realtime: not) and 1 ns timer sla
 runs each code path once before the clock starts (warm_up). On a shared machine CFS wakes a
 sleeping task late by up to a time slice; scripts/bench_serve.py measures both ways.
 
+--seconds is at most MAX_SECONDS (one day): the loop keeps 24 bytes of timing per step in memory
+for its summary (2 GB for a day; allocated PREALLOC_STEPS at a time), and its log grows by about
+0.2 kB per step. A larger value is a usage error before anything is written.
+
 SIGINT and SIGTERM end the loop at the end of the current step; the log is flushed, fsynced
 and renamed into place, a summary printed and written to FILE.summary.json, and the command
 exits 0. A live status line goes to stderr.
@@ -62,6 +66,8 @@ REANCHOR_PERIODS = 20  # further behind than this, the schedule restarts from no
 TIMEOUT_S = 0.25
 STATUS_EVERY_NS = 500_000_000
 RT_PRIORITY = 10
+MAX_SECONDS = 86_400.0
+PREALLOC_STEPS = 600_000  # 10 min of step timings, grown by doubling (a few ms, once per doubling)
 
 
 @dataclass
@@ -87,7 +93,8 @@ class ServeLoop:
         self.hold = SafeHold(self.dynamics, TORQUE_SCALE)
         self.limit = TORQUE_SCALE
         self.stop_reason = None
-        capacity = int(options.seconds * 1000) + 1 if options.seconds else 600_000  # 10 min, doubled as needed
+        self.total = int(round(options.seconds * 1000)) if options.seconds else None
+        capacity = min(self.total + 1, PREALLOC_STEPS) if self.total is not None else PREALLOC_STEPS
         self.periods_ns = np.zeros(capacity, np.int64)
         self.work_ns = np.zeros(capacity, np.int64)  # from the step's start to its log row
         self.late_ns = np.zeros(capacity, np.int64)  # the step's start after its deadline (wake-up lateness)
@@ -139,7 +146,7 @@ class ServeLoop:
         control_mode = "policy" if isinstance(control, PolicyControl) else "computed-torque"
         k_cycle, cycle, mode = 0, 0, control_mode
         timeout_ns, spin_ns = int(self.opt.timeout_s * 1e9), self.opt.spin_ns
-        total = int(round(self.opt.seconds * 1000)) if self.opt.seconds else None
+        total = self.total
         start = time.perf_counter_ns()
         deadline, last_good, prev_tick, next_status = start, start, start, start + STATUS_EVERY_NS
         step, target_key, target = 0, None, None
@@ -181,8 +188,9 @@ class ServeLoop:
             error_mm = 1e3 * math.hypot(target[0] - tip[0], target[1] - tip[1])
             period, work = tick - prev_tick, time.perf_counter_ns() - tick
             prev_tick = tick
-            if step == self.periods_ns.size:  # an open-ended run past its preallocation: double it (rare)
-                self.periods_ns, self.work_ns, self.late_ns = (np.resize(a, 2 * a.size) for a in (self.periods_ns, self.work_ns, self.late_ns))
+            if step == self.periods_ns.size:  # a run past its preallocation: double it (rare)
+                size = 2 * step if total is None else min(2 * step, total + 1)
+                self.periods_ns, self.work_ns, self.late_ns = (np.resize(a, size) for a in (self.periods_ns, self.work_ns, self.late_ns))
             self.periods_ns[step], self.work_ns[step], self.late_ns[step] = period, work, tick - deadline
             step += 1
             log.write((step * dt, (tick - start) / 1e9, cycle, k_cycle * dt, mode, weights[0], weights[1], *q, *v, *tau,
@@ -270,7 +278,8 @@ def add_arguments(p):
     p.add_argument("--pretrained", action="store_true", help="serve the policy shipped with finger_rl")
     p.add_argument("--controller", choices=("computed-torque",), default=None, help="serve the model-based reference instead of a policy")
     p.add_argument("--udp-port", type=_port, required=True, help="UDP port on 127.0.0.1 for the selector datagrams")
-    p.add_argument("--seconds", type=_positive, default=None, help="run this long (default: until Ctrl-C)")
+    p.add_argument("--seconds", type=_seconds, default=None,
+                   help=f"run this long, at most {MAX_SECONDS:g} (one day; default: until Ctrl-C)")
     p.add_argument("--log", type=Path, required=True, help="CSV file: one row per control step")
     p.add_argument("--scale", type=float, default=1.0, help="finger scale (default 1)")
     p.add_argument("--selector", default="sinusoidal", help="the selector before the first datagram: a name or w_s,w_l (default sinusoidal)")
@@ -303,6 +312,9 @@ def _checked(kind, ok, what):
 _port = _checked(int, lambda v: 1 <= v <= 65535, "a UDP port is 1-65535")
 _positive = _checked(float, lambda v: math.isfinite(v) and v > 0, "expected a positive number")
 _nonnegative = _checked(float, lambda v: math.isfinite(v) and v >= 0, "expected a number >= 0")
+_seconds = _checked(float, lambda v: 0 < v <= MAX_SECONDS,
+                    f"expected a positive number of seconds up to {MAX_SECONDS:g} (one day: the loop keeps each step's timing "
+                    f"in memory)")
 
 
 def run(args) -> int:
@@ -328,10 +340,15 @@ def run(args) -> int:
             print(f"backends skipped: {note}", file=sys.stderr)
     receiver = SelectorReceiver(args.udp_port, args.max_age_ms / 1e3)
     log = servelog.LogWriter(args.log)
+    try:
+        loop = ServeLoop(control, receiver, log, ServeOptions(args.seconds, scale, selector, args.timeout_ms / 1e3,
+                                                              not args.quiet, int(args.spin_us * 1e3)))
+    except BaseException:
+        receiver.close()
+        log.discard()
+        raise
     _tighten_timer_slack()
     rt = _realtime() if args.realtime else "off"
-    loop = ServeLoop(control, receiver, log, ServeOptions(args.seconds, scale, selector, args.timeout_ms / 1e3, not args.quiet,
-                                                          int(args.spin_us * 1e3)))
     print(f"serving {control.name} at 1 kHz on udp://127.0.0.1:{args.udp_port} (realtime {rt}); log {args.log}", flush=True)
     try:
         summary = loop.run()

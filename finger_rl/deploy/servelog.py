@@ -73,6 +73,13 @@ class LogWriter:
         os.replace(self.partial, self.path)
         return self.path
 
+    def discard(self):
+        """Stop the writer and remove FILE.partial: for a loop that never started."""
+        self.queue.put(None)
+        self.thread.join()
+        os.close(self.fd)
+        self.partial.unlink(missing_ok=True)
+
 
 def read_log(path) -> dict:
     """The log's columns as arrays (mode as strings); a FingerRLError for a file that is not one."""
