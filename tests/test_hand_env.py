@@ -92,6 +92,25 @@ def test_failure_terminates_with_the_failure_reward():
     assert info["rewards"][3] == pytest.approx(spec_failure_reward(float(np.linalg.norm(np.maximum(excess, 0)))), rel=1e-9)
 
 
+def test_step_after_termination_raises_until_reset():
+    env = HandTrajectoryEnv()
+    env.reset()
+    action = np.zeros(16)
+    action[an.DOF_SLICES["ring"].start] = -1.0
+    terminated = env.step(action)[2]
+    assert terminated and env.step_count == 1
+    q, v = env.get_state()
+    with pytest.raises(FingerRLError, match=r"after the episode ended \(terminated or truncated\); call reset\(\)"):
+        env.step(np.zeros(16))
+    assert env.step_count == 1 and np.array_equal(env.get_state()[0], q) and np.array_equal(env.get_state()[1], v)
+    obs, _ = env.reset()
+    env.step(HandComputedTorqueController()(obs))
+    assert env.step_count == 1
+    assert env.step(action)[2]
+    env.set_state((an.LOWER + an.UPPER) / 2, np.zeros(an.NQ))  # as the finger env: continues from the state it sets
+    assert env.step(np.zeros(16))[2] is False and env.step_count == 3
+
+
 def test_batched_equals_single():
     selectors = ["sinusoidal", {"thumb": "linear", "little": (0.3, 0.7)}, "M7525"]
     scales = [0.9, 1.25, 1.0]

@@ -119,6 +119,8 @@ class HandTrajectoryEnv(gym.Env):
 
     ## Episode end
     terminated: any joint left its range (info["failure"]); truncated: 1000 steps (1 s).
+    step() after either raises FingerRLError until reset() (set_state() continues a terminated
+    episode from the state it sets, as the finger env's does).
 
     ## Selectors and selector streams
     Each digit has its own selector, constant or streamed, with exactly the finger env's
@@ -159,6 +161,7 @@ class HandTrajectoryEnv(gym.Env):
         self._selectors = task.selector_table(selector)
         self._refresh()
         self._q, self._v, self._k = an.REST.copy(), np.zeros(an.NQ), 0
+        self._ended = False
 
     @property
     def hand(self) -> an.Hand:
@@ -187,6 +190,7 @@ class HandTrajectoryEnv(gym.Env):
         if q.shape != (an.NQ,) or v.shape != (an.NQ,) or not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
             raise FingerRLError(f"set_state needs finite q and v of shape ({an.NQ},)")
         self._q, self._v = q.copy(), v.copy()
+        self._ended = self._k >= tr.EPISODE_STEPS
 
     def _obs(self):
         self._head[0] = self._k * tr.CONTROL_DT
@@ -204,18 +208,21 @@ class HandTrajectoryEnv(gym.Env):
         if options:
             self._refresh()
         self._q, self._v, self._k = an.REST.copy(), np.zeros(an.NQ), 0
+        self._ended = False
         return self._obs(), {"fingertips": self.dynamics.fingertips(self._q), "time": 0.0}
 
     def step(self, action):
-        if self._k >= tr.EPISODE_STEPS:
-            raise FingerRLError("step() after the episode ended; call reset()")
+        if self._ended or self._k >= tr.EPISODE_STEPS:
+            raise FingerRLError("step() after the episode ended (terminated or truncated); call reset()")
         tau = TORQUE_SCALE * _check_action(action, (an.NQ,))
         self._q, self._v = self.dynamics.step(self._q, self._v, tau)
         self._k += 1
         info = _terms(self._q, self._k, self._targets, self.dynamics)
         failure = bool(info["failed_digits"].any())
         info.update(time=self._k * tr.CONTROL_DT, torque=tau, failure=failure)
-        return self._obs(), float(info["rewards"].sum()), failure, self._k >= tr.EPISODE_STEPS and not failure, info
+        truncated = self._k >= tr.EPISODE_STEPS and not failure
+        self._ended = failure or truncated
+        return self._obs(), float(info["rewards"].sum()), failure, truncated, info
 
 
 def _per_env(value, n, what):
