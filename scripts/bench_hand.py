@@ -31,16 +31,20 @@ def _best(fn, steps, repeats):
 
 
 def _stepper(env, q, action, batched):
-    """Step `env` with `action`, put back to the mid-range pose q every 900 steps (no episode ends)."""
+    """Step `env` with `action`, put back to the mid-range pose q every 900 steps and whenever a
+    single env's episode ends (a joint drifts out of its range under zero torque; the vector envs
+    reset themselves)."""
     def run(steps):
+        ended = False
         for k in range(steps):
-            if k % 900 == 0:
+            if ended or k % 900 == 0:
                 env.reset()
                 if batched:
                     env._q[:] = q
                 else:
                     env.set_state(q, np.zeros_like(q))
-            env.step(action)
+            _, _, terminated, truncated, _ = env.step(action)
+            ended = not batched and (terminated or truncated)
     return run
 
 
