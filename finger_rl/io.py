@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import tempfile
 from pathlib import Path
 
@@ -139,6 +140,11 @@ def exported_kind(path) -> str | None:
     return "ONNX" if head[:1] == b"\x08" else None  # ONNX's ModelProto starts with ir_version (field 1, varint)
 
 
+# torch names the global its weights_only unpickler refuses as "GLOBAL module.name" ("Unsupported
+# global: GLOBAL x" before 2.6, "Trying to load unsupported GLOBAL x whose module ..." since)
+_REFUSED_GLOBAL = re.compile(r"\bGLOBAL ([A-Za-z_][\w.]*)")
+
+
 def load_safe(path, what="checkpoint") -> object:
     """A file written by atomic_safe_save (or by finger_rl before it), unpacked, or a one-line
     CheckpointError. Never executes code from the file."""
@@ -160,9 +166,9 @@ def load_safe(path, what="checkpoint") -> object:
             data = torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as exc:
         text = str(exc)
-        marker = "Unsupported global: GLOBAL "
-        if marker in text:
-            name = text.split(marker, 1)[1].split()[0]
+        refused = _REFUSED_GLOBAL.search(text)
+        if refused:
+            name = refused.group(1).rstrip(".")
             raise CheckpointError(f"{path} is not a finger_rl {what}: loading it would call {name}, which finger_rl never saves "
                                   f"and will not run") from None
         first = first_line(text)
