@@ -166,6 +166,41 @@ def test_bad_policy_file(tmp_path):
         learned.load(tmp_path / "missing.pt")
 
 
+class _RunsAShell:
+    """A pickle whose loading by plain pickle runs `touch marker` (os.system)."""
+
+    def __init__(self, marker):
+        self.marker = str(marker)
+
+    def __reduce__(self):
+        import os
+
+        return (os.system, (f"touch '{self.marker}'",))
+
+
+@pytest.mark.parametrize("command", ["load", "evaluate", "replay", "figures"])
+def test_a_malicious_hand_policy_runs_nothing_and_gets_one_line(tmp_path, command):
+    import torch
+
+    marker, path = tmp_path / "created-by-the-pickle", tmp_path / "hand.pt"
+    torch.save({"format": learned.POLICY_FORMAT, "hidden": [16], "payload": _RunsAShell(marker)}, path)
+    if command == "load":
+        with pytest.raises(FingerRLError) as exc:
+            learned.load(path)
+        text = str(exc.value)
+        assert "\n" not in text and str(path) in text and "would call posix.system" in text
+    else:
+        out = tmp_path / ("hand.html" if command == "replay" else "out")
+        given = ["--controller", path] if command == "evaluate" else [path]  # replay, figures: PATH
+        result = run_cli(command, "--hand", *given, "--out", out)
+        assert result.returncode == 2, result.stderr
+        err = result.stderr.strip()
+        assert "\n" not in err and str(path) in err and "would call posix.system" in err
+        assert "Traceback" not in result.stderr
+        assert not out.exists()
+    assert not marker.exists()
+
+
 def test_cli_evaluate_computed_torque(tmp_path):
     result = run_cli("evaluate", "--hand", "--controller", "computed-torque", "--scale", "1.0", "--selector", "linear", "--out", tmp_path)
     assert result.returncode == 0, result.stderr

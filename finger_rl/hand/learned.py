@@ -32,7 +32,7 @@ from torch import nn
 
 from finger_rl.errors import CheckpointError
 from finger_rl.hand import anthropometry as an
-from finger_rl.io import first_line
+from finger_rl.io import first_line, load_safe
 
 POLICY_FORMAT = "finger_rl/hand-policy-v1"
 SHIPPED = Path(__file__).parent / "hand_policy.pt"
@@ -155,21 +155,18 @@ def _hidden(net):
 
 def load(source="shipped") -> HandPolicy:
     """The shipped hand policy ("shipped") or a file written by training.train; a one-line
-    CheckpointError for anything else."""
+    CheckpointError for anything else. Never executes code from the file (io.load_safe)."""
     path = SHIPPED if str(source) == "shipped" else Path(source)
     if not path.is_file():
         raise CheckpointError(f"no hand policy file at {path}" + (" (train one: see README, 'The whole hand')" if path == SHIPPED else ""))
-    try:
-        data = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as exc:  # torch raises many types for a truncated or foreign file
-        raise CheckpointError(f"{path} is not a readable hand policy ({type(exc).__name__})") from None
+    data = load_safe(path, "hand policy file")
     if not isinstance(data, dict) or data.get("format") != POLICY_FORMAT:
         raise CheckpointError(f"{path} is not a finger_rl hand policy file")
-    hidden = tuple(data["hidden"])
-    long_net, thumb_net = make_nets(hidden)
     try:
+        long_net, thumb_net = make_nets(tuple(int(h) for h in data["hidden"]))
         long_net.load_state_dict(data["long"])
         thumb_net.load_state_dict(data["thumb"])
-    except (RuntimeError, KeyError) as exc:
-        raise CheckpointError(f"{path} does not match the hand policy's networks ({first_line(exc, 100)})") from None
+    except (RuntimeError, KeyError, TypeError, ValueError) as exc:
+        why = f"{type(exc).__name__}: {first_line(exc, 100)}"
+        raise CheckpointError(f"{path} does not match the hand policy's networks ({why})") from None
     return HandPolicy(long_net, thumb_net, data.get("info"), str(path))

@@ -45,7 +45,7 @@ from finger_rl.hand import evaluate as he
 from finger_rl.hand import learned
 from finger_rl.hand.controllers import HandComputedTorqueController
 from finger_rl.hand.env import HandTrajectoryVectorEnv
-from finger_rl.io import atomic_torch_save
+from finger_rl.io import atomic_safe_save
 
 START_STEPS, NOISE_FREE_STEPS, NOISE_FADE_STEPS, END_STEPS = 10, 20, 30, 200
 
@@ -248,7 +248,7 @@ def train(cfg: HandBCConfig, out_path, log=print) -> learned.HandPolicy:
     policy.long_net.load_state_dict(best[2])
     policy.thumb_net.load_state_dict(best[3])
     policy.info = {"config": asdict(cfg), "kept_after_updates": best[1], "checks": checks, "train_seconds": time.perf_counter() - start}
-    atomic_torch_save(out_path, policy.state())
+    atomic_safe_save(out_path, policy.state())  # numpy values packed: learned.load reads it safely
     policy.source = str(out_path)
     log(f"kept the check after {best[1]} updates; wrote {out_path} ({time.perf_counter() - start:.0f} s)")
     return policy
