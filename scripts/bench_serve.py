@@ -44,6 +44,62 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def serve_command(port, log, seconds, controller=None, policy="pretrained", backend="auto", realtime=True, spin_us=None):
+    """`python -m finger_rl.cli serve ...` serving a policy (or the reference) on 127.0.0.1:port."""
+    what = ["--controller", controller] if controller else [policy, "--backend", backend]
+    return [sys.executable, "-m", "finger_rl.cli", "serve", *what, "--udp-port", str(port), "--seconds", str(seconds),
+            "--log", str(log), "--quiet"] + ([] if realtime else ["--no-realtime"]) + \
+        ([] if spin_us is None else ["--spin-us", str(spin_us)])
+
+
+def selector_sender(rate_hz):
+    """send(sock, port, t) -> datagrams sent: one LibEMG datagram, the selector sweeping sinusoidal ->
+    linear and back every 4 s; then sleeps 1 / rate_hz."""
+    def send(sock, port, t):
+        ws = 0.5 + 0.5 * math.cos(2 * math.pi * t / 4.0)
+        try:
+            sock.sendto(libemg_message([ws, 1.0 - ws]), ("127.0.0.1", port))
+        except OSError:
+            return 0
+        finally:
+            time.sleep(1.0 / rate_hz)
+        return 1
+    return send
+
+
+def run_serve(serve_args: dict, send, seconds: float):
+    """Run `finger-rl serve` as a child for `seconds`, calling send(sock, port, t) (t: seconds since
+    the loop started) until it exits. Returns (summary, its "serving" line, sent, CPU stats before
+    and after, load average), or (None, the error text, ...) if it failed."""
+    port = free_port()
+    with tempfile.TemporaryDirectory(prefix="bench-serve-") as tmp:
+        log = Path(tmp) / "serve.csv"
+        child = subprocess.Popen(serve_command(port, log, seconds, **serve_args), stdout=subprocess.PIPE,
+                                 stderr=subprocess.PIPE, text=True)
+        first = child.stdout.readline()  # "serving ..." once the loop is about to start
+        if not first.startswith("serving"):
+            child.kill()
+            return None, f"serve did not start: {first}{child.stderr.read()}", 0, None, None, None
+        before, t0 = cpu_stat(), time.monotonic()
+        sent = 0
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+            while child.poll() is None:
+                sent += send(sock, port, time.monotonic() - t0)
+        after, load = cpu_stat(), os.getloadavg()
+        out, err = child.communicate()
+        if child.returncode != 0:
+            return None, f"serve exited {child.returncode}: {err.strip()[-300:]}", sent, before, after, load
+        return json.loads((Path(tmp) / "serve.summary.json").read_text()), first, sent, before, after, load
+
+
+def machine_line(before, after, load) -> str:
+    """The CPU steal, busy share and load average between two cpu_stat() readings."""
+    steal = 100 * (after[0] - before[0]) / max(after[2] - before[2], 1)
+    busy = 100 * (1 - (after[1] - before[1]) / max(after[2] - before[2], 1))
+    return (f"machine during the run: CPU steal {steal:.1f} %, all CPUs busy {busy:.0f} %, load average {load[0]:.2f} "
+            f"(1 min) on {os.cpu_count()} CPUs")
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=60.0)
@@ -54,40 +110,14 @@ def main(argv=None) -> int:
     parser.add_argument("--no-realtime", action="store_true", help="pass --no-realtime to serve (no SCHED_FIFO)")
     parser.add_argument("--spin-us", type=float, default=None, help="pass --spin-us to serve (1000: busy-wait the whole period)")
     args = parser.parse_args(argv)
-    port = free_port()
-    with tempfile.TemporaryDirectory(prefix="bench-serve-") as tmp:
-        log = Path(tmp) / "serve.csv"
-        what = ["--controller", args.controller] if args.controller else [args.policy, "--backend", args.backend]
-        cmd = [sys.executable, "-m", "finger_rl.cli", "serve", *what, "--udp-port", str(port), "--seconds", str(args.seconds),
-               "--log", str(log), "--quiet"] + (["--no-realtime"] if args.no_realtime else []) + \
-            ([] if args.spin_us is None else ["--spin-us", str(args.spin_us)])
-        child = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        first = child.stdout.readline()  # "serving ..." once the loop is about to start
-        if not first.startswith("serving"):
-            print(f"serve did not start: {first}{child.stderr.read()}")
-            return 1
-        before, t0 = cpu_stat(), time.monotonic()
-        sent = 0
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-            while child.poll() is None:
-                ws = 0.5 + 0.5 * math.cos(2 * math.pi * (time.monotonic() - t0) / 4.0)
-                try:
-                    sock.sendto(libemg_message([ws, 1.0 - ws]), ("127.0.0.1", port))
-                    sent += 1
-                except OSError:
-                    pass
-                time.sleep(1.0 / args.rate_hz)
-        after, load = cpu_stat(), os.getloadavg()
-        out, err = child.communicate()
-        if child.returncode != 0:
-            print(f"serve exited {child.returncode}: {err.strip()[-300:]}")
-            return 1
-        s = json.loads((Path(tmp) / "serve.summary.json").read_text())
-    steal = 100 * (after[0] - before[0]) / max(after[2] - before[2], 1)
-    busy = 100 * (1 - (after[1] - before[1]) / max(after[2] - before[2], 1))
+    serve_args = {"controller": args.controller, "policy": args.policy, "backend": args.backend,
+                  "realtime": not args.no_realtime, "spin_us": args.spin_us}
+    s, first, sent, before, after, load = run_serve(serve_args, selector_sender(args.rate_hz), args.seconds)
+    if s is None:
+        print(first)
+        return 1
     print(f"finger-rl serve, {s['controller']}, {s['steps']} steps; {sent} LibEMG datagrams sent at {args.rate_hz:g} Hz; realtime {first.split('(realtime ')[1].split(')')[0]}")
-    print(f"machine during the run: CPU steal {steal:.1f} %, all CPUs busy {busy:.0f} %, load average {load[0]:.2f} "
-          f"(1 min) on {os.cpu_count()} CPUs")
+    print(machine_line(before, after, load))
     p, lat = s["period_us"], s["datagram_to_torque_us"] or {"p50": math.nan, "p99": math.nan, "max": math.nan, "n": 0}
     print("| figure | p50 | p99 | max |")
     print("|---|---|---|---|")
