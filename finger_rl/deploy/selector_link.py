@@ -27,6 +27,7 @@ time: what is left waits in the socket's receive buffer for the next steps, and 
 fit there is dropped by the kernel (counted in `flow["kernel_dropped"]` where Linux reports it,
 SO_RXQ_OVFL). Of the good datagrams read in one poll only the newest is used; the others are
 counted in `flow["superseded"]`, and the polls that stopped at the limit in `flow["capped_polls"]`.
+scripts/bench/serve_flood.py measures the loop's missed deadlines under a flood against a quiet run.
 
 Each datagram's arrival time is the kernel's receive time stamp (SO_TIMESTAMPNS, on the
 CLOCK_REALTIME of time.time_ns()), so the loop can measure the time from arrival to the torque
@@ -52,9 +53,9 @@ MAX_AGE_S = 0.1
 FUTURE_TOLERANCE_S = 0.02
 REASONS = ("truncated", "malformed", "wrong_count", "non_finite", "outside_simplex", "stale", "future")
 MAX_DATAGRAM = 2048
-# one recvmsg and parse cost ~5-10 us in Python: 16 of them keep a flooded step well inside its
-# 1 ms, and still drain a decoder sending bursts of up to 16 datagrams per millisecond
-MAX_PER_POLL = 16
+# one recvmsg and parse cost ~10 us in Python on a busy machine: 8 of them take ~0.1 ms of a
+# flooded step's 1 ms, and still keep up with a decoder sending up to 8 datagrams per millisecond
+MAX_PER_POLL = 8
 _LIBEMG = re.compile(r"^\s*\[([^\[\]]*)\]\s+(\S+)\s*$")
 _TIMESPEC = struct.Struct("qq")
 _DROPS = struct.Struct("I")
