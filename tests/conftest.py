@@ -102,6 +102,17 @@ def anthropometry_toml(name, phalanges, density=None, last_name=None):
     return "\n".join(lines) + "\n"
 
 
+class RunsAShell:
+    """A pickle that, when loaded by plain pickle, runs `touch path` (os.system: torch's safe
+    unpickler blocks its whole module, and says so in other words than for one refused global)."""
+
+    def __init__(self, path):
+        self.path = str(path)
+
+    def __reduce__(self):
+        return (os.system, (f"touch '{self.path}'",))
+
+
 def run_cli_process(*args, timeout=120):
     """Run `python -m finger_rl.cli ARGS` in a fresh process; returns CompletedProcess. For the
     tests of the process itself; the others use run_cli, which saves the 2-3 s of imports."""

@@ -9,7 +9,8 @@ import math
 import gymnasium as gym
 import numpy as np
 import pytest
-from conftest import assert_batched_equals_singles, run_cli, spec_desired_joints, spec_failure_reward, spec_tracking_reward
+from conftest import (RunsAShell, assert_batched_equals_singles, run_cli, spec_desired_joints, spec_failure_reward,
+                      spec_tracking_reward)
 from gymnasium.utils.env_checker import check_env
 
 import finger_rl  # noqa: F401  (registers the envs)
@@ -166,24 +167,12 @@ def test_bad_policy_file(tmp_path):
         learned.load(tmp_path / "missing.pt")
 
 
-class _RunsAShell:
-    """A pickle whose loading by plain pickle runs `touch marker` (os.system)."""
-
-    def __init__(self, marker):
-        self.marker = str(marker)
-
-    def __reduce__(self):
-        import os
-
-        return (os.system, (f"touch '{self.marker}'",))
-
-
 @pytest.mark.parametrize("command", ["load", "evaluate", "replay", "figures"])
 def test_a_malicious_hand_policy_runs_nothing_and_gets_one_line(tmp_path, command):
     import torch
 
     marker, path = tmp_path / "created-by-the-pickle", tmp_path / "hand.pt"
-    torch.save({"format": learned.POLICY_FORMAT, "hidden": [16], "payload": _RunsAShell(marker)}, path)
+    torch.save({"format": learned.POLICY_FORMAT, "hidden": [16], "payload": RunsAShell(marker)}, path)
     if command == "load":
         with pytest.raises(FingerRLError) as exc:
             learned.load(path)

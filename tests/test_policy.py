@@ -3,11 +3,11 @@ executing code, and the evaluation stored in the shipped file is what the env gi
 
 import json
 import math
-import os
 
 import numpy as np
 import pytest
 import torch
+from conftest import RunsAShell
 
 import finger_rl
 from finger_rl import cli
@@ -94,20 +94,9 @@ def test_a_malicious_pickle_runs_nothing_and_gets_one_line(tmp_path, command, ca
     assert not marker.exists()
 
 
-class _RunsAShell:
-    """A pickle that, when loaded by plain pickle, runs `touch path` (os.system: torch blocks its
-    whole module, and says so in other words than for a single refused global)."""
-
-    def __init__(self, path):
-        self.path = str(path)
-
-    def __reduce__(self):
-        return (os.system, (f"touch '{self.path}'",))
-
-
 def test_a_pickle_calling_a_blocked_module_is_named_in_one_line(tmp_path):
     marker, path = tmp_path / "created-by-the-pickle", tmp_path / "best.pt"
-    torch.save({"format": "finger_rl/policy-v1", "actor": _RunsAShell(marker)}, path)
+    torch.save({"format": "finger_rl/policy-v1", "actor": RunsAShell(marker)}, path)
     with pytest.raises(CheckpointError) as exc:
         finger_rl.load_policy(path)
     text = str(exc.value)
