@@ -44,12 +44,13 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def serve_command(port, log, seconds, controller=None, policy="pretrained", backend="auto", realtime=True, spin_us=None):
+def serve_command(port, log, seconds, controller=None, policy="pretrained", backend="auto", realtime=True,
+                  spin_us=None):
     """`python -m finger_rl.cli serve ...` serving a policy (or the reference) on 127.0.0.1:port."""
     what = ["--controller", controller] if controller else [policy, "--backend", backend]
-    return [sys.executable, "-m", "finger_rl.cli", "serve", *what, "--udp-port", str(port), "--seconds", str(seconds),
-            "--log", str(log), "--quiet"] + ([] if realtime else ["--no-realtime"]) + \
-        ([] if spin_us is None else ["--spin-us", str(spin_us)])
+    return [sys.executable, "-m", "finger_rl.cli", "serve", *what, "--udp-port", str(port),
+            "--seconds", str(seconds), "--log", str(log), "--quiet"] + \
+        ([] if realtime else ["--no-realtime"]) + ([] if spin_us is None else ["--spin-us", str(spin_us)])
 
 
 def selector_sender(rate_hz):
@@ -96,8 +97,8 @@ def machine_line(before, after, load) -> str:
     """The CPU steal, busy share and load average between two cpu_stat() readings."""
     steal = 100 * (after[0] - before[0]) / max(after[2] - before[2], 1)
     busy = 100 * (1 - (after[1] - before[1]) / max(after[2] - before[2], 1))
-    return (f"machine during the run: CPU steal {steal:.1f} %, all CPUs busy {busy:.0f} %, load average {load[0]:.2f} "
-            f"(1 min) on {os.cpu_count()} CPUs")
+    return (f"machine during the run: CPU steal {steal:.1f} %, all CPUs busy {busy:.0f} %, "
+            f"load average {load[0]:.2f} (1 min) on {os.cpu_count()} CPUs")
 
 
 def main(argv=None) -> int:

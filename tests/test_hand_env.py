@@ -9,8 +9,8 @@ import math
 import gymnasium as gym
 import numpy as np
 import pytest
-from conftest import (RunsAShell, assert_batched_equals_singles, run_cli, spec_desired_joints, spec_failure_reward,
-                      spec_tracking_reward)
+from conftest import (RunsAShell, assert_batched_equals_singles, run_cli, spec_desired_joints,
+                      spec_failure_reward, spec_tracking_reward)
 from gymnasium.utils.env_checker import check_env
 
 import finger_rl  # noqa: F401  (registers the envs)
@@ -101,14 +101,15 @@ def test_step_after_termination_raises_until_reset():
     terminated = env.step(action)[2]
     assert terminated and env.step_count == 1
     q, v = env.get_state()
-    with pytest.raises(FingerRLError, match=r"after the episode ended \(terminated or truncated\); call reset\(\)"):
+    with pytest.raises(FingerRLError, match=r"episode ended \(terminated or truncated\); call reset"):
         env.step(np.zeros(16))
-    assert env.step_count == 1 and np.array_equal(env.get_state()[0], q) and np.array_equal(env.get_state()[1], v)
+    assert env.step_count == 1
+    assert np.array_equal(env.get_state()[0], q) and np.array_equal(env.get_state()[1], v)
     obs, _ = env.reset()
     env.step(HandComputedTorqueController()(obs))
     assert env.step_count == 1
     assert env.step(action)[2]
-    env.set_state((an.LOWER + an.UPPER) / 2, np.zeros(an.NQ))  # as the finger env: continues from the state it sets
+    env.set_state((an.LOWER + an.UPPER) / 2, np.zeros(an.NQ))  # as the finger env: continues from there
     assert env.step(np.zeros(16))[2] is False and env.step_count == 3
 
 

@@ -139,7 +139,7 @@ def test_a_stamp_in_the_future_is_bad_and_locks_nothing_out():
 def test_a_datagram_longer_than_the_limit_is_bad_not_cut():
     rx = sl.SelectorReceiver(free_port())
     try:
-        assert _receive_all(rx, [b"1,0" + b" " * 3000 + b",5"]) is None  # cut at 2048 bytes it would read (1, 0)
+        assert _receive_all(rx, [b"1,0" + b" " * 3000 + b",5"]) is None  # cut at 2048 bytes: (1, 0)
         assert rx.counts["truncated"] == 1 and rx.counts["good"] == 0
         longest = b"0.25,0.75".ljust(sl.MAX_DATAGRAM)
         assert _receive_all(rx, [longest])[0] == (0.25, 0.75)
@@ -270,7 +270,8 @@ def test_serve_seconds_beyond_a_day_is_one_line_exit_2_and_writes_nothing(tmp_pa
     from finger_rl.cli import main
 
     out = tmp_path / "out"
-    argv = ["serve", "--controller", "computed-torque", "--udp-port", str(free_port()), "--log", str(out / "x.csv")]
+    argv = ["serve", "--controller", "computed-torque", "--udp-port", str(free_port()),
+            "--log", str(out / "x.csv")]
     assert main(argv + ["--seconds", seconds]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--seconds" in err[0] and "86400" in err[0] and "Traceback" not in err[0]
@@ -287,7 +288,8 @@ def test_serve_loop_that_cannot_start_leaves_no_partial_log(tmp_path, capsys, mo
     monkeypatch.setattr(sv, "ServeLoop", refuse)
     log = tmp_path / "x.csv"
     with pytest.raises(MemoryError):
-        main(["serve", "--controller", "computed-torque", "--udp-port", str(free_port()), "--log", str(log), "--seconds", "1"])
+        main(["serve", "--controller", "computed-torque", "--udp-port", str(free_port()), "--log", str(log),
+              "--seconds", "1"])
     assert list(tmp_path.iterdir()) == []
 
 
@@ -299,6 +301,7 @@ def test_serve_loop_preallocates_a_bounded_number_of_steps():
     try:
         loop = sv.ServeLoop(ReferenceControl((1.0, 0.0), 1.0), rx, None, sv.ServeOptions(sv.MAX_SECONDS))
         assert loop.periods_ns.size == sv.PREALLOC_STEPS and loop.total == 86_400_000
-        assert sv.ServeLoop(ReferenceControl((1.0, 0.0), 1.0), rx, None, sv.ServeOptions(2.0)).periods_ns.size == 2001
+        short = sv.ServeLoop(ReferenceControl((1.0, 0.0), 1.0), rx, None, sv.ServeOptions(2.0))
+        assert short.periods_ns.size == 2001
     finally:
         rx.close()

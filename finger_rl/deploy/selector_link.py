@@ -110,7 +110,8 @@ def simplex(weights):
 class SelectorReceiver:
     """A non-blocking UDP socket on 127.0.0.1:port; poll() reads it once per control step."""
 
-    def __init__(self, port: int, max_age_s: float = MAX_AGE_S, host: str = HOST, max_per_poll: int = MAX_PER_POLL):
+    def __init__(self, port: int, max_age_s: float = MAX_AGE_S, host: str = HOST,
+                 max_per_poll: int = MAX_PER_POLL):
         self.max_age_s = float(max_age_s)
         self.max_per_poll = int(max_per_poll)
         self.counts = Counter({"good": 0, **{r: 0 for r in REASONS}})

@@ -190,7 +190,8 @@ class ServeLoop:
             prev_tick = tick
             if step == self.periods_ns.size:  # a run past its preallocation: double it (rare)
                 size = 2 * step if total is None else min(2 * step, total + 1)
-                self.periods_ns, self.work_ns, self.late_ns = (np.resize(a, size) for a in (self.periods_ns, self.work_ns, self.late_ns))
+                arrays = (self.periods_ns, self.work_ns, self.late_ns)
+                self.periods_ns, self.work_ns, self.late_ns = (np.resize(a, size) for a in arrays)
             self.periods_ns[step], self.work_ns[step], self.late_ns[step] = period, work, tick - deadline
             step += 1
             log.write((step * dt, (tick - start) / 1e9, cycle, k_cycle * dt, mode, weights[0], weights[1], *q, *v, *tau,
@@ -313,8 +314,8 @@ _port = _checked(int, lambda v: 1 <= v <= 65535, "a UDP port is 1-65535")
 _positive = _checked(float, lambda v: math.isfinite(v) and v > 0, "expected a positive number")
 _nonnegative = _checked(float, lambda v: math.isfinite(v) and v >= 0, "expected a number >= 0")
 _seconds = _checked(float, lambda v: 0 < v <= MAX_SECONDS,
-                    f"expected a positive number of seconds up to {MAX_SECONDS:g} (one day: the loop keeps each step's timing "
-                    f"in memory)")
+                    f"expected a positive number of seconds up to {MAX_SECONDS:g} (one day: the loop keeps "
+                    f"each step's timing in memory)")
 
 
 def run(args) -> int:
@@ -341,8 +342,9 @@ def run(args) -> int:
     receiver = SelectorReceiver(args.udp_port, args.max_age_ms / 1e3)
     log = servelog.LogWriter(args.log)
     try:
-        loop = ServeLoop(control, receiver, log, ServeOptions(args.seconds, scale, selector, args.timeout_ms / 1e3,
-                                                              not args.quiet, int(args.spin_us * 1e3)))
+        options = ServeOptions(args.seconds, scale, selector, args.timeout_ms / 1e3, not args.quiet,
+                               int(args.spin_us * 1e3))
+        loop = ServeLoop(control, receiver, log, options)
     except BaseException:
         receiver.close()
         log.discard()
@@ -372,7 +374,7 @@ def report(s: dict) -> str:
         f"datagram to torque: {fmt(s['datagram_to_torque_us'])}",
         f"datagrams: {s['datagrams']['good']} good, {s['bad_datagrams']} bad "
         + str({k: n for k, n in s['datagrams'].items() if k != 'good' and n})
-        + f"; superseded {s['datagram_flow']['superseded']}, polls at the limit {s['datagram_flow']['capped_polls']}, "
-        f"dropped by the kernel {s['datagram_flow']['kernel_dropped']}",
+        + "; superseded {superseded}, polls at the limit {capped_polls}, dropped by the kernel "
+        "{kernel_dropped}".format(**s["datagram_flow"]),
         f"safe holds {s['safe_holds']}, range exits {s['range_exits']}, non-finite torques replaced {s['nonfinite_replaced']}",
         f"wrote {s['log']}"])

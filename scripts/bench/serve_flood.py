@@ -66,20 +66,26 @@ class FloodSender:
 
 
 def figures(s: dict) -> dict:
-    return {"missed fraction": s["missed_deadlines"] / max(s["steps"], 1), "worst step work (us)": s["work_us"]["max"],
-            "p99 step work (us)": s["work_us"]["p99"], "worst period (us)": s["period_us"]["max"]}
+    return {"missed fraction": s["missed_deadlines"] / max(s["steps"], 1),
+            "worst step work (us)": s["work_us"]["max"], "p99 step work (us)": s["work_us"]["p99"],
+            "worst period (us)": s["period_us"]["max"]}
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=5.0, help="length of each run (default 5)")
-    parser.add_argument("--flood-seconds", type=float, default=3.0, help="the flood's length at most (default 3)")
-    parser.add_argument("--flood-max", type=int, default=400_000, help="the flood's datagrams at most (default 400000)")
-    parser.add_argument("--rate-hz", type=float, default=50.0, help="the regular sender's datagrams per second")
+    parser.add_argument("--flood-seconds", type=float, default=3.0,
+                        help="the flood's length at most (default 3 s)")
+    parser.add_argument("--flood-max", type=int, default=400_000,
+                        help="the flood's datagrams at most (default 400000)")
+    parser.add_argument("--rate-hz", type=float, default=50.0,
+                        help="the decoder's datagrams per second (default 50)")
     parser.add_argument("--controller", choices=("computed-torque",), default=None)
-    parser.add_argument("--policy", default="pretrained", help="the policy served (pretrained, specialist or a path)")
+    parser.add_argument("--policy", default="pretrained",
+                        help="the policy served (pretrained, specialist or a path)")
     parser.add_argument("--backend", default="auto")
-    parser.add_argument("--no-realtime", action="store_true", help="pass --no-realtime to serve (no SCHED_FIFO)")
+    parser.add_argument("--no-realtime", action="store_true",
+                        help="pass --no-realtime to serve (no SCHED_FIFO)")
     args = parser.parse_args(argv)
     if not 0 < args.flood_seconds <= 60 or not 0 < args.flood_max <= 10_000_000:
         parser.error("--flood-seconds is 0-60 and --flood-max 1-10000000 (the flood is bounded)")
@@ -97,8 +103,9 @@ def main(argv=None) -> int:
         print(f"{name}: {s['controller']}, {s['steps']} steps; {sent} datagrams sent{flooded}; "
               f"realtime {first.split('(realtime ')[1].split(')')[0]}")
         print(f"  {machine_line(before, after, load)}")
-        print(f"  datagrams {s['datagrams']['good']} good, {s['bad_datagrams']} bad; "
-              f"{s.get('datagram_flow', 'no flow counts (a serve without a bounded poll)')}; safe holds {s['safe_holds']}")
+        flow = s.get("datagram_flow", "no flow counts (a serve without a bounded poll)")
+        print(f"  datagrams {s['datagrams']['good']} good, {s['bad_datagrams']} bad; {flow}; "
+              f"safe holds {s['safe_holds']}")
     print("| figure | quiet | flood | flood / quiet |")
     print("|---|---|---|---|")
     for key in runs["quiet"]:
