@@ -275,6 +275,9 @@ def _realtime() -> str:
 
 def add_arguments(p):
     """`finger-rl serve`'s arguments (its parser is built by finger_rl.cli)."""
+    from finger_rl.deploy.selector_link import FUTURE_TOLERANCE_S
+
+    future_ms = FUTURE_TOLERANCE_S * 1e3
     p.add_argument("source", nargs="?", default=None, metavar="RUN_DIR|CHECKPOINT", help="a run directory (its best policy) or a .pt file")
     p.add_argument("--pretrained", action="store_true", help="serve the policy shipped with finger_rl")
     p.add_argument("--controller", choices=("computed-torque",), default=None, help="serve the model-based reference instead of a policy")
@@ -285,7 +288,9 @@ def add_arguments(p):
     p.add_argument("--scale", type=float, default=1.0, help="finger scale (default 1)")
     p.add_argument("--selector", default="sinusoidal", help="the selector before the first datagram: a name or w_s,w_l (default sinusoidal)")
     p.add_argument("--timeout-ms", type=_positive, default=TIMEOUT_S * 1e3, help=f"no good datagram for this long -> safe hold (default {TIMEOUT_S * 1e3:g})")
-    p.add_argument("--max-age-ms", type=_nonnegative, default=100.0, help="LibEMG datagrams time-stamped longer ago are stale (default 100; 0: no age test)")
+    p.add_argument("--max-age-ms", type=_nonnegative, default=100.0,
+                   help=f"LibEMG datagrams time-stamped longer ago are stale, and more than {future_ms:g} ms "
+                        "ahead bad (default 100; 0: neither test, for a sender on another clock)")
     p.add_argument("--backend", choices=("auto", "c", "onnx", "torch"), default="auto", help="policy path (default auto: C via ctypes, else ONNX Runtime, else torch)")
     p.add_argument("--no-realtime", dest="realtime", action="store_false",
                    help="do not ask for SCHED_FIFO (by default the loop asks, and runs without it where refused)")
