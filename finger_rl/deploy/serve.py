@@ -34,7 +34,7 @@ same hold replaces any torque that is not finite, so the loop never applies or l
 
 Scheduling: the loop asks for SCHED_FIFO (--no-realtime: not) and 1 ns timer slack, and
 runs each code path once before the clock starts (warm_up). On a shared machine CFS wakes a
-sleeping task late by up to a time slice; scripts/bench_serve.py measures both ways.
+sleeping task late by up to a time slice; scripts/bench/bench_serve.py measures both ways.
 
 --seconds is at most MAX_SECONDS (one day): the loop keeps 24 bytes of timing per step in memory
 for its summary (2 GB for a day; allocated PREALLOC_STEPS at a time), and its log grows by about

@@ -14,7 +14,7 @@ load average are printed beside it.
 (A busy-waiting probe would not measure the machine here: under SCHED_FIFO the kernel's RT
 throttling, sched_rt_runtime_us = 950000 of 1000000, takes 50 ms of every second away from it.)
 
-With --serve it then runs scripts/bench_serve.py for the same length, so the serve loop's
+With --serve it then runs scripts/bench/bench_serve.py for the same length, so the serve loop's
 missed-deadline share is printed as a ratio to this floor (measured minutes apart on the same
 machine: the floor moves with the host's load, so compare within one run).
 """
@@ -29,11 +29,9 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+from bench_serve import cpu_stat
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # scripts/: bench_serve.py
-from bench_serve import cpu_stat  # noqa: E402
-
-from finger_rl.deploy.cbuild import find_compiler  # noqa: E402
+from finger_rl.deploy.cbuild import find_compiler
 
 PERIOD_NS = 1_000_000
 C_SOURCE = r"""
@@ -102,7 +100,7 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=60.0)
     parser.add_argument(
-        "--serve", action="store_true", help="then run scripts/bench_serve.py for as long, and compare"
+        "--serve", action="store_true", help="then run scripts/bench/bench_serve.py for as long, and compare"
     )
     parser.add_argument(
         "--policy",
@@ -127,7 +125,7 @@ def main(argv=None) -> int:
         )
     if args.serve:
         print("\nfinger-rl serve, same length, right after:", flush=True)
-        bench = Path(__file__).resolve().parents[1] / "bench_serve.py"
+        bench = Path(__file__).with_name("bench_serve.py")
         done = subprocess.run(
             [sys.executable, str(bench), "--seconds", str(args.seconds), "--policy", args.policy],
             capture_output=True,

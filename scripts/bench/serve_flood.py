@@ -23,10 +23,8 @@ import argparse
 import math
 import sys
 import time
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # bench_serve lives in scripts/
-from bench_serve import machine_line, run_serve, selector_sender  # noqa: E402
+from bench_serve import machine_line, run_serve, selector_sender
 
 FLOOD_START_S = 1.0
 BATCH = 256  # flood datagrams between two looks at the clock
@@ -135,4 +133,7 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    import record  # scripts/bench/record.py: writes results/bench/NAME.txt
+
+    with record.recorded(__file__):
+        sys.exit(main())

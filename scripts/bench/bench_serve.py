@@ -1,7 +1,7 @@
 """Latency and jitter of `finger-rl serve`: the period's distribution, missed deadlines, and the
 time from a datagram's arrival to the torque that uses it, over one run (60 s by default).
 
-Usage: python scripts/bench_serve.py [--seconds 60] [--rate-hz 50] [--policy NAME|PATH]
+Usage: python scripts/bench/bench_serve.py [--seconds 60] [--rate-hz 50] [--policy NAME|PATH]
                                      [--controller computed-torque] [--no-realtime] [--spin-us 1000]
 
 It starts `finger-rl serve POLICY` (default pretrained, the generalist; or the reference) as a
@@ -198,4 +198,7 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    import record  # scripts/bench/record.py: writes results/bench/NAME.txt
+
+    with record.recorded(__file__):
+        sys.exit(main())

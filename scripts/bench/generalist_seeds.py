@@ -1,0 +1,62 @@
+"""The generalist's default config trained with several seeds, each held to its robustness table.
+
+Usage: python scripts/bench/generalist_seeds.py [--seeds 0 1 2] [--out DIR]
+
+Each seed trains the default GeneralistConfig exactly as `make run` does
+(finger_rl.mainjob.train_generalist; seed 0 is `make run`'s), then runs the 71-row robustness table
+on it. A row per seed: rows completed, rows meeting their goal, the training's wall time and the
+rows missed with their settled mean and final-point error (mm). The trained weights depend on the
+CPU kind (docs/reproducibility.md), so the results file names the machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from finger_rl import mainjob
+from finger_rl import robustness as rb
+from finger_rl.policy import load_policy
+
+
+def one_seed(seed: int, out: Path) -> str:
+    start = time.perf_counter()
+    path, _, _ = mainjob.train_generalist(out / f"seed{seed}", seed, say=lambda _text: None)
+    wall = time.perf_counter() - start
+    table = rb.robustness_table(load_policy(path), reference=False)
+    s = rb.summary(table)
+    missed = []
+    for r in table:
+        if not r["meets_goal"]:
+            p = r["policy"]
+            mean = (r["settling"] or {}).get("policy_mean_mm", p["mean_mm"])
+            status = "completed" if p["completed"] else f"fail@{p['failure_step']}"
+            missed.append(f"{r['case']} ({status}, mean {mean:.3f}, final {p['final_mm']:.3f})")
+    return (
+        f"| {seed} | {s['completed']}/{s['rows']} | {s['meet_goal']}/{s['rows']} | {wall:.0f} s | "
+        f"{'; '.join(missed) or '-'} |"
+    )
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    p.add_argument("--out", type=Path, default=None, help="where the policies go (default: a temp dir)")
+    args = p.parse_args(argv)
+    print("| seed | completed | meet their goal | training | rows missed (settled mean, final; mm) |")
+    print("|---|---|---|---|---|")
+    with tempfile.TemporaryDirectory() as tmp:
+        out = args.out or Path(tmp)
+        for seed in args.seeds:
+            print(one_seed(seed, out), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    import record  # scripts/bench/record.py: writes results/bench/NAME.txt
+
+    with record.recorded(__file__):
+        sys.exit(main())
