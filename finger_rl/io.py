@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import tempfile
 from pathlib import Path
 
@@ -145,6 +146,11 @@ def exported_kind(path) -> str | None:
     )  # ONNX's ModelProto starts with ir_version (field 1, varint)
 
 
+# torch names the global its weights_only unpickler refuses as "GLOBAL module.name" ("Unsupported
+# global: GLOBAL x" before 2.6, "Trying to load unsupported GLOBAL x whose module ..." since)
+_REFUSED_GLOBAL = re.compile(r"\bGLOBAL ([A-Za-z_][\w.]*)")
+
+
 def load_safe(path, what="checkpoint") -> object:
     """A file written by atomic_safe_save (or by finger_rl before it), unpacked, or a one-line
     CheckpointError. Never executes code from the file."""
@@ -168,9 +174,9 @@ def load_safe(path, what="checkpoint") -> object:
             data = torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as exc:
         text = str(exc)
-        marker = "Unsupported global: GLOBAL "
-        if marker in text:
-            name = text.split(marker, 1)[1].split()[0]
+        refused = _REFUSED_GLOBAL.search(text)
+        if refused:
+            name = refused.group(1).rstrip(".")
             raise CheckpointError(
                 f"{path} is not a finger_rl {what}: loading it "
                 f"would call {name}, which finger_rl never saves "

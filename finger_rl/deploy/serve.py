@@ -4,8 +4,9 @@ driving the simulated finger, with the selector streamed over UDP by an sEMG dec
     finger-rl serve --pretrained --udp-port 12346 --seconds 60 --log serve.csv
     finger-rl serve --controller computed-torque --udp-port 12346 --log serve.csv   # until Ctrl-C
 
-Each 1 ms step: read every pending datagram (selector_link: LibEMG's OnlineEMGRegressor format
-or "w_s,w_l"; bad ones counted and ignored), compute the torque from the finger's state and
+Each 1 ms step: read the pending datagrams, at most selector_link.MAX_PER_POLL of them (LibEMG's
+OnlineEMGRegressor format or "w_s,w_l"; bad ones counted and ignored, the newest good one used),
+compute the torque from the finger's state and
 the selector in force, integrate the simulated finger one control step (finger_rl.sim.dynamics,
 rk4-2), log the row (servelog), then sleep until ~SPIN_NS before the next deadline and
 busy-wait the rest (time.perf_counter_ns). The deadlines are absolute (start + k ms), so
@@ -33,7 +34,11 @@ same hold replaces any torque that is not finite, so the loop never applies or l
 
 Scheduling: the loop asks for SCHED_FIFO (--no-realtime: not) and 1 ns timer slack, and
 runs each code path once before the clock starts (warm_up). On a shared machine CFS wakes a
-sleeping task late by up to a time slice; scripts/bench_serve.py measures both ways.
+sleeping task late by up to a time slice; scripts/bench/bench_serve.py measures both ways.
+
+--seconds is at most MAX_SECONDS (one day): the loop keeps 24 bytes of timing per step in memory
+for its summary (2 GB for a day; allocated PREALLOC_STEPS at a time), and its log grows by about
+0.2 kB per step. A larger value is a usage error before anything is written.
 
 SIGINT and SIGTERM end the loop at the end of the current step; the log is flushed, fsynced
 and renamed into place, a summary printed and written to FILE.summary.json, and the command
@@ -56,7 +61,7 @@ from pathlib import Path
 import numpy as np
 
 from finger_rl.deploy import backends, servelog
-from finger_rl.deploy.selector_link import SelectorReceiver
+from finger_rl.deploy.selector_link import FUTURE_TOLERANCE_S, SelectorReceiver
 from finger_rl.deploy.torque_sources import PolicyControl, ReferenceControl, SafeHold, generalist_control
 from finger_rl.errors import ConfigError
 from finger_rl.io import atomic_write_text
@@ -64,6 +69,7 @@ from finger_rl.model import finger as fg
 from finger_rl.sim import dynamics as dy
 from finger_rl.tasks import trajectory as tr
 from finger_rl.tasks.env_checks import TORQUE_SCALE
+from finger_rl.tasks.reward import out_of_range
 
 PERIOD_NS = 1_000_000  # 1 kHz
 SPIN_NS = 200_000  # busy-wait the last 0.2 ms before each deadline
@@ -71,6 +77,8 @@ REANCHOR_PERIODS = 20  # further behind than this, the schedule restarts from no
 TIMEOUT_S = 0.25
 STATUS_EVERY_NS = 500_000_000
 RT_PRIORITY = 10
+MAX_SECONDS = 86_400.0
+PREALLOC_STEPS = 600_000  # 10 min of step timings, grown by doubling (a few ms, once per doubling)
 
 
 @dataclass
@@ -92,9 +100,8 @@ class ServeLoop:
         self.hold = SafeHold(self.dynamics, TORQUE_SCALE)
         self.limit = TORQUE_SCALE
         self.stop_reason = None
-        capacity = (
-            int(options.seconds * 1000) + 1 if options.seconds else 600_000
-        )  # 10 min, doubled as needed
+        self.total = int(round(options.seconds * 1000)) if options.seconds else None
+        capacity = min(self.total + 1, PREALLOC_STEPS) if self.total is not None else PREALLOC_STEPS
         self.periods_ns = np.zeros(capacity, np.int64)
         self.work_ns = np.zeros(capacity, np.int64)  # from the step's start to its log row
         self.late_ns = np.zeros(capacity, np.int64)  # the step's start after its deadline (wake-up lateness)
@@ -140,7 +147,7 @@ class ServeLoop:
         control_mode = "policy" if isinstance(control, PolicyControl) else "computed-torque"
         k_cycle, cycle, mode = 0, 0, control_mode
         timeout_ns, spin_ns = int(self.opt.timeout_s * 1e9), self.opt.spin_ns
-        total = int(round(self.opt.seconds * 1000)) if self.opt.seconds else None
+        total = self.total
         start = time.perf_counter_ns()
         deadline, last_good, prev_tick, next_status = start, start, start, start + STATUS_EVERY_NS
         step, target_key, target = 0, None, None
@@ -184,10 +191,10 @@ class ServeLoop:
             error_mm = 1e3 * math.hypot(target[0] - tip[0], target[1] - tip[1])
             period, work = tick - prev_tick, time.perf_counter_ns() - tick
             prev_tick = tick
-            if step == self.periods_ns.size:  # an open-ended run past its preallocation: double it (rare)
-                self.periods_ns, self.work_ns, self.late_ns = (
-                    np.resize(a, 2 * a.size) for a in (self.periods_ns, self.work_ns, self.late_ns)
-                )
+            if step == self.periods_ns.size:  # a run past its preallocation: double it (rare)
+                size = 2 * step if total is None else min(2 * step, total + 1)
+                arrays = (self.periods_ns, self.work_ns, self.late_ns)
+                self.periods_ns, self.work_ns, self.late_ns = (np.resize(a, size) for a in arrays)
             self.periods_ns[step], self.work_ns[step], self.late_ns[step] = period, work, tick - deadline
             step += 1
             log.write(
@@ -216,9 +223,7 @@ class ServeLoop:
             if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
                 self.nonfinite += 1
                 k_cycle = tr.EPISODE_STEPS  # a state that blew up: start a fresh cycle
-            if mode != "hold" and (
-                k_cycle >= tr.EPISODE_STEPS or np.any(q < fg.JOINT_LOWER) or np.any(q > fg.JOINT_UPPER)
-            ):
+            if mode != "hold" and (k_cycle >= tr.EPISODE_STEPS or out_of_range(q)):
                 self.range_exits += k_cycle < tr.EPISODE_STEPS
                 q, v, k_cycle, cycle = fg.REST.copy(), np.zeros(3), 0, cycle + 1
             if self.opt.status and tick >= next_status:
@@ -271,6 +276,7 @@ class ServeLoop:
             "reanchors": self.reanchors,
             "datagram_to_torque_us": stats(self.latencies_us),
             "datagrams": dict(self.receiver.counts),
+            "datagram_flow": dict(self.receiver.flow),
             "bad_datagrams": self.receiver.bad,
             "safe_holds": self.holds,
             "range_exits": self.range_exits,
@@ -311,6 +317,8 @@ def _realtime() -> str:
 
 def add_arguments(p):
     """`finger-rl serve`'s arguments (its parser is built by finger_rl.cli.app)."""
+
+    future_ms = FUTURE_TOLERANCE_S * 1e3
     p.add_argument(
         "source",
         nargs="?",
@@ -328,7 +336,12 @@ def add_arguments(p):
     p.add_argument(
         "--udp-port", type=_port, required=True, help="UDP port on 127.0.0.1 for the selector datagrams"
     )
-    p.add_argument("--seconds", type=_positive, default=None, help="run this long (default: until Ctrl-C)")
+    p.add_argument(
+        "--seconds",
+        type=_seconds,
+        default=None,
+        help=f"run this long, at most {MAX_SECONDS:g} (one day; default: until Ctrl-C)",
+    )
     p.add_argument("--log", type=Path, required=True, help="CSV file: one row per control step")
     p.add_argument("--scale", type=float, default=1.0, help="finger scale (default 1)")
     p.add_argument(
@@ -346,7 +359,8 @@ def add_arguments(p):
         "--max-age-ms",
         type=_nonnegative,
         default=100.0,
-        help="LibEMG datagrams time-stamped longer ago are stale (default 100; 0: no age test)",
+        help=f"LibEMG datagrams time-stamped longer ago are stale, and more than {future_ms:g} ms "
+        "ahead bad (default 100; 0: neither test, for a sender on another clock)",
     )
     p.add_argument(
         "--backend",
@@ -388,6 +402,12 @@ def _checked(kind, ok, what):
 _port = _checked(int, lambda v: 1 <= v <= 65535, "a UDP port is 1-65535")
 _positive = _checked(float, lambda v: math.isfinite(v) and v > 0, "expected a positive number")
 _nonnegative = _checked(float, lambda v: math.isfinite(v) and v >= 0, "expected a number >= 0")
+_seconds = _checked(
+    float,
+    lambda v: 0 < v <= MAX_SECONDS,
+    f"expected a positive number of seconds up to {MAX_SECONDS:g} (one day: the loop keeps "
+    f"each step's timing in memory)",
+)
 
 
 def run(args) -> int:
@@ -410,16 +430,17 @@ def run(args) -> int:
             print(f"backends skipped: {note}", file=sys.stderr)
     receiver = SelectorReceiver(args.udp_port, args.max_age_ms / 1e3)
     log = servelog.LogWriter(args.log)
+    try:
+        options = ServeOptions(
+            args.seconds, scale, selector, args.timeout_ms / 1e3, not args.quiet, int(args.spin_us * 1e3)
+        )
+        loop = ServeLoop(control, receiver, log, options)
+    except BaseException:
+        receiver.close()
+        log.discard()
+        raise
     _tighten_timer_slack()
     rt = _realtime() if args.realtime else "off"
-    loop = ServeLoop(
-        control,
-        receiver,
-        log,
-        ServeOptions(
-            args.seconds, scale, selector, args.timeout_ms / 1e3, not args.quiet, int(args.spin_us * 1e3)
-        ),
-    )
     print(
         f"serving {control.name} at 1 kHz on udp://127.0.0.1:{args.udp_port} (realtime {rt}); log {args.log}",
         flush=True,
@@ -452,7 +473,9 @@ def report(s: dict) -> str:
             f"{s['missed_deadlines']} ({s['missed_pct']:.3f} %)",
             f"datagram to torque: {fmt(s['datagram_to_torque_us'])}",
             f"datagrams: {s['datagrams']['good']} good, {s['bad_datagrams']} bad "
-            + str({k: n for k, n in s["datagrams"].items() if k != "good" and n}),
+            + str({k: n for k, n in s["datagrams"].items() if k != "good" and n})
+            + "; superseded {superseded}, polls at the limit {capped_polls}, dropped by the kernel "
+            "{kernel_dropped}".format(**s["datagram_flow"]),
             f"safe holds {s['safe_holds']}, range exits {s['range_exits']}, "
             f"non-finite torques replaced {s['nonfinite_replaced']}",
             f"wrote {s['log']}",

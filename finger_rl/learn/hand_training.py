@@ -42,7 +42,7 @@ from finger_rl.agents import hand_learned as learned
 from finger_rl.control.hand_controllers import HandComputedTorqueController
 from finger_rl.errors import ConfigError
 from finger_rl.eval import hand_evaluate as he
-from finger_rl.io import atomic_torch_save
+from finger_rl.io import atomic_safe_save
 from finger_rl.model import finger as fg
 from finger_rl.model import hand as an
 from finger_rl.tasks import trajectory as tr
@@ -309,7 +309,7 @@ def train(cfg: HandBCConfig, out_path, log=print) -> learned.HandPolicy:
         "checks": checks,
         "train_seconds": time.perf_counter() - start,
     }
-    atomic_torch_save(out_path, policy.state())
+    atomic_safe_save(out_path, policy.state())  # numpy values packed: learned.load reads it safely
     policy.source = str(out_path)
     log(f"kept the check after {best[1]} updates; wrote {out_path} ({time.perf_counter() - start:.0f} s)")
     return policy

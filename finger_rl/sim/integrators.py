@@ -2,7 +2,7 @@
 Dormand-Prince 5(4), each at a fixed step, on an acceleration function accel(q, v).
 
 They work on numpy arrays of shape (3,) for one finger or (N, 3) for a batch, so the single and
-the batched step share them (dynamics._control_step). FingerDynamics.step_floats and
+the batched step share them (dynamics.control_step). FingerDynamics.step_floats and
 native_step.cpp write RK4 out again on floats, with the same operations in the same order.
 """
 

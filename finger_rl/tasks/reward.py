@@ -27,6 +27,7 @@ RANGE_TOLERANCE = 1e-9  # rad: how far beyond an edge a joint may be before it f
 _LOWER = tuple((fg.JOINT_LOWER - RANGE_TOLERANCE).tolist())
 _UPPER = tuple((fg.JOINT_UPPER + RANGE_TOLERANCE).tolist())
 _EDGE_LOWER, _EDGE_UPPER = tuple(fg.JOINT_LOWER.tolist()), tuple(fg.JOINT_UPPER.tolist())
+_LOWER_ARRAY, _UPPER_ARRAY = np.array(_LOWER), np.array(_UPPER)
 
 
 def tracking_reward(error_norm):
@@ -43,6 +44,11 @@ def range_excess(q, lower=fg.JOINT_LOWER, upper=fg.JOINT_UPPER):
     """E (SPEC §5): how far each joint is beyond its range [lower, upper], 0 inside; shape of q."""
     q = np.asarray(q, float)
     return np.maximum(lower - q, 0.0) + np.maximum(q - upper, 0.0)
+
+
+def out_of_range(q) -> bool:
+    """Whether one finger's angles q (3,) fail the range rule: a joint beyond RANGE_TOLERANCE."""
+    return bool(np.any(q < _LOWER_ARRAY) or np.any(q > _UPPER_ARRAY))
 
 
 def beyond_tolerance(excess):

@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 import torch
+from conftest import RunsAShell
 
 import finger_rl
 from finger_rl.cli import app as cli
@@ -97,6 +98,16 @@ def test_a_malicious_pickle_runs_nothing_and_gets_one_line(tmp_path, command, ca
         assert cli.main(argv) == 2
         err = capsys.readouterr().err.strip()
         assert "\n" not in err and "would call io.open" in err and "Traceback" not in err
+    assert not marker.exists()
+
+
+def test_a_pickle_calling_a_blocked_module_is_named_in_one_line(tmp_path):
+    marker, path = tmp_path / "created-by-the-pickle", tmp_path / "best.pt"
+    torch.save({"format": "finger_rl/policy-v1", "actor": RunsAShell(marker)}, path)
+    with pytest.raises(CheckpointError) as exc:
+        finger_rl.load_policy(path)
+    text = str(exc.value)
+    assert "\n" not in text and str(path) in text and "would call posix.system" in text
     assert not marker.exists()
 
 

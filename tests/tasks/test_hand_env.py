@@ -10,6 +10,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from conftest import (
+    RunsAShell,
     assert_batched_equals_singles,
     run_cli,
     spec_desired_joints,
@@ -103,6 +104,26 @@ def test_failure_terminates_with_the_failure_reward():
     )
 
 
+def test_step_after_termination_raises_until_reset():
+    env = HandTrajectoryEnv()
+    env.reset()
+    action = np.zeros(16)
+    action[an.DOF_SLICES["ring"].start] = -1.0
+    terminated = env.step(action)[2]
+    assert terminated and env.step_count == 1
+    q, v = env.get_state()
+    with pytest.raises(FingerRLError, match=r"episode ended \(terminated or truncated\); call reset"):
+        env.step(np.zeros(16))
+    assert env.step_count == 1
+    assert np.array_equal(env.get_state()[0], q) and np.array_equal(env.get_state()[1], v)
+    obs, _ = env.reset()
+    env.step(HandComputedTorqueController()(obs))
+    assert env.step_count == 1
+    assert env.step(action)[2]
+    env.set_state((an.LOWER + an.UPPER) / 2, np.zeros(an.NQ))  # as the finger env: continues from there
+    assert env.step(np.zeros(16))[2] is False and env.step_count == 3
+
+
 def test_batched_equals_single():
     selectors = ["sinusoidal", {"thumb": "linear", "little": (0.3, 0.7)}, "M7525"]
     scales = [0.9, 1.25, 1.0]
@@ -167,6 +188,29 @@ def test_bad_policy_file(tmp_path):
     assert "\n" not in str(exc.value)
     with pytest.raises(FingerRLError, match="no hand policy file"):
         learned.load(tmp_path / "missing.pt")
+
+
+@pytest.mark.parametrize("command", ["load", "evaluate", "replay", "figures"])
+def test_a_malicious_hand_policy_runs_nothing_and_gets_one_line(tmp_path, command):
+    import torch
+
+    marker, path = tmp_path / "created-by-the-pickle", tmp_path / "hand.pt"
+    torch.save({"format": learned.POLICY_FORMAT, "hidden": [16], "payload": RunsAShell(marker)}, path)
+    if command == "load":
+        with pytest.raises(FingerRLError) as exc:
+            learned.load(path)
+        text = str(exc.value)
+        assert "\n" not in text and str(path) in text and "would call posix.system" in text
+    else:
+        out = tmp_path / ("hand.html" if command == "replay" else "out")
+        given = ["--controller", path] if command == "evaluate" else [path]  # replay, figures: PATH
+        result = run_cli(command, "--hand", *given, "--out", out)
+        assert result.returncode == 2, result.stderr
+        err = result.stderr.strip()
+        assert "\n" not in err and str(path) in err and "would call posix.system" in err
+        assert "Traceback" not in result.stderr
+        assert not out.exists()
+    assert not marker.exists()
 
 
 def test_cli_evaluate_computed_torque(tmp_path):
