@@ -110,8 +110,6 @@ def observation_space(observe_scale=False):
 def input_bounds(width):
     """(low, high) of an observation of `width` entries: env.observation_space's bounds (built
     once per width: the policies clip every call's input to them)."""
-    from finger_rl.tasks.env_checks import observation_space
-
     space = observation_space(observe_scale=width == 9)
     return space.low, space.high
 
