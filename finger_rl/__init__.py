@@ -9,11 +9,14 @@ agents in `finger_rl.agents`; training in `finger_rl.training`; the command line
 from gymnasium.envs.registration import register, registry
 
 ENV_ID = "finger_rl/FingerTrajectory-v0"
-# the paper's task with a failure cost that charges the steps it cuts off and gravity
-# compensation, so that standard RL libraries (masked bootstrapping, zero-mean exploration) learn
-LEARNABLE_ENV_ID = "finger_rl/FingerTrajectoryLearnable-v0"
+# the learnable variant for standard RL libraries (finger_rl.learnable): joint-position targets
+# around the paper's path through a computed-torque servo, a start inside the range, an alive bonus
+LEARNABLE_ENV_ID = "finger_rl/FingerTrajectoryLearnable-v1"
+# its first version, kept as it was: raw torques with gravity compensation and a failure cost that
+# charges the steps it cuts off (masked bootstrapping); random exploration leaves the range at once
+LEARNABLE_V0_ENV_ID = "finger_rl/FingerTrajectoryLearnable-v0"
 
-for _id, _kwargs in ((ENV_ID, {}), (LEARNABLE_ENV_ID, {"failure_cost": "steps_left", "gravity_compensation": True})):
+for _id, _kwargs in ((ENV_ID, {}), (LEARNABLE_V0_ENV_ID, {"failure_cost": "steps_left", "gravity_compensation": True})):
     if _id not in registry:
         register(
             id=_id,
@@ -24,6 +27,10 @@ for _id, _kwargs in ((ENV_ID, {}), (LEARNABLE_ENV_ID, {"failure_cost": "steps_le
             disable_env_checker=False,
             kwargs=_kwargs,
         )
+if LEARNABLE_ENV_ID not in registry:
+    # no vector entry point: make_vec steps copies of it (SyncVectorEnv)
+    register(id=LEARNABLE_ENV_ID, entry_point="finger_rl.learnable:FingerTrajectoryLearnableEnv", max_episode_steps=1000,
+             reward_threshold=4350.0, disable_env_checker=False)  # SPEC §5's -650 plus the alive bonus, 5 a step
 HAND_ENV_ID = "finger_rl/HandTrajectory-v0"  # the whole hand (finger_rl.hand)
 if HAND_ENV_ID not in registry:
     register(id=HAND_ENV_ID, entry_point="finger_rl.hand.env:HandTrajectoryEnv",

@@ -18,7 +18,7 @@ from finger_rl.env import FingerTrajectoryEnv
 from finger_rl.errors import FingerRLError
 from finger_rl.vector_env import FingerTrajectoryVectorEnv
 
-IDS = (finger_rl.ENV_ID, finger_rl.LEARNABLE_ENV_ID)
+IDS = (finger_rl.ENV_ID, finger_rl.LEARNABLE_V0_ENV_ID, finger_rl.LEARNABLE_ENV_ID)
 
 
 def test_step_after_termination_raises():
@@ -45,7 +45,8 @@ def test_init_noise_keeps_the_start_in_range(noise):
 @pytest.mark.parametrize("env_id", IDS)
 def test_spec_has_episode_length_and_threshold(env_id):
     spec = gym.spec(env_id)
-    assert spec.max_episode_steps == 1000 and spec.reward_threshold == -650.0
+    bonus = 5.0 * 1000 if env_id == finger_rl.LEARNABLE_ENV_ID else 0.0  # v1's alive bonus over an episode
+    assert spec.max_episode_steps == 1000 and spec.reward_threshold == -650.0 + bonus
 
 
 @pytest.mark.parametrize("env_id", IDS)
@@ -117,7 +118,7 @@ def test_record_video_writes_a_video(tmp_path):
 
 # -- the learnable variant ------------------------------------------------------------------------------------------
 def test_learnable_failure_charges_the_steps_cut_off():
-    env = gym.make(finger_rl.LEARNABLE_ENV_ID)
+    env = gym.make(finger_rl.LEARNABLE_V0_ENV_ID)
     env.reset()
     env.unwrapped.set_state([math.pi / 2 + 1e-4, 0.5, 0.5], np.zeros(3), step_count=299)
     obs, reward, term, _, info = env.step(np.array([-1.0, 0.0, 0.0]))
@@ -138,7 +139,7 @@ def test_learnable_failure_charges_the_steps_cut_off():
 
 def test_gravity_compensation_holds_a_tilted_finger_with_zero_action():
     q0 = np.array([2.2, 0.6, 0.5])
-    held, free = gym.make(finger_rl.LEARNABLE_ENV_ID).unwrapped, FingerTrajectoryEnv()
+    held, free = gym.make(finger_rl.LEARNABLE_V0_ENV_ID).unwrapped, FingerTrajectoryEnv()
     for env in (held, free):
         env.reset()
         env.set_state(q0, np.zeros(3))
