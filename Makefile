@@ -19,7 +19,7 @@ $(STAMP): pyproject.toml
 	# exactly torch 2.13.0's CPU wheel (on this disk) first, and pinned again with the rest; "+cpu" so
 	# that a machine without it stops here instead of downloading the multi-GB CUDA build
 	$(UV_INSTALL) "torch==2.13.0+cpu"
-	$(UV_INSTALL) "torch==2.13.0+cpu" -e ".[test,sweep,sb3,export,demos,hand]"
+	$(UV_INSTALL) "torch==2.13.0+cpu" -e ".[test,sweep,sb3,zoo,export,demos,hand]"
 	# the control step in C++ around Pinocchio's ABA, built once into ~/.cache/finger_rl (the Python step runs without it)
 	$(PY) -m finger_rl.native_step
 	touch $(STAMP)

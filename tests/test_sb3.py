@@ -1,5 +1,7 @@
 """Stable-Baselines3 (an optional extra) trains on the registered env unchanged: its checker
-accepts the env, and a short TD3 run stores the env's own transitions and changes its actor."""
+accepts the env, and a short TD3 run stores the env's own transitions and changes its actor. On
+the learnable variant, SB3's SAC and rl-zoo3 (with the shipped config) train for a tiny budget and
+their policies run on from rest."""
 
 import gymnasium as gym
 import numpy as np
@@ -36,3 +38,50 @@ def test_sb3_td3_learns_from_the_envs_own_transitions():
     assert np.all((rewards <= 0) & (rewards >= -20))  # SPEC: tracking in [-5, 0], failure in [-20, -10]
     action, _ = model.predict(first, deterministic=True)
     assert action.shape == (3,) and np.all(np.abs(action) <= 1.0)
+
+
+def _steps_from_rest(model, env_id, steps=50):
+    """How many steps the model's deterministic policy lasts from the env's start (at most `steps`)."""
+    env = gym.make(env_id)
+    obs, _ = env.reset(seed=0)
+    for k in range(1, steps + 1):
+        obs, _, terminated, _, _ = env.step(model.predict(obs, deterministic=True)[0])
+        if terminated:
+            return k
+    return steps
+
+
+@pytest.fixture
+def one_thread():
+    """torch on one thread: on a shared machine its second one spins, at 10x the CPU time an update."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def test_sb3_sac_on_the_learnable_variant_runs_past_step_1(one_thread):
+    # SB3's SAC defaults but for the warm-up, so a tiny budget learns at all; the learning result
+    # itself takes minutes (scripts/bench/learnable_sb3.py)
+    env = gym.make(finger_rl.LEARNABLE_ENV_ID)
+    model = sb3.SAC("MlpPolicy", env, learning_starts=100, seed=0, verbose=0, device="cpu")
+    model.learn(total_timesteps=200)
+    buf = model.replay_buffer
+    assert buf.size() == 200 and not buf.dones[:200].any()  # the first episode, explored, is still going
+    assert _steps_from_rest(model, finger_rl.LEARNABLE_ENV_ID) == 50
+
+
+@pytest.mark.heavy(10)
+def test_rl_zoo3_trains_the_shipped_config(tmp_path):
+    pytest.importorskip("rl_zoo3", reason="rl-zoo3 is an optional extra: pip install '.[zoo]'")
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    conf = Path(__file__).resolve().parent.parent / "configs" / "rl_zoo3" / "td3.yml"
+    subprocess.run([sys.executable, "-m", "rl_zoo3.train", "--algo", "td3", "--env", finger_rl.LEARNABLE_ENV_ID,
+                    "--gym-packages", "finger_rl", "--conf-file", str(conf), "-n", "110", "--eval-freq", "-1",
+                    "-f", str(tmp_path), "--device", "cpu", "--seed", "0", "--num-threads", "1", "--verbose", "0"],
+                   check=True, capture_output=True, timeout=600)
+    (saved,) = tmp_path.glob("td3/*/*.zip")
+    assert _steps_from_rest(sb3.TD3.load(saved, device="cpu"), finger_rl.LEARNABLE_ENV_ID) == 50

@@ -1,7 +1,12 @@
-# rl-zoo3 hyperparameters for the learnable variant (python -m rl_zoo3.train --algo sac
-# --env finger_rl/FingerTrajectoryLearnable-v0 --gym-packages finger_rl --conf-file configs/rl_zoo3/sac.yml).
-# A narrow initial policy (log_std_init -3): a full random action ends an episode in a few steps
-# on this finger (CALIBRATION.md). Otherwise SB3's SAC defaults.
+# rl-zoo3 hyperparameters for the learnable variant (docs/learnable.md):
+#   python -m rl_zoo3.train --algo sac --env finger_rl/FingerTrajectoryLearnable-v1 --gym-packages finger_rl \
+#     --conf-file configs/rl_zoo3/sac.yml
+# v1's joint-target servo makes exploration safe, so these are SB3's SAC defaults.
+finger_rl/FingerTrajectoryLearnable-v1:
+  n_timesteps: !!float 3e5
+  policy: 'MlpPolicy'
+# v0 (raw torques) kept for its earlier runs: a narrow initial policy, since a full random torque
+# ends an episode in a few steps on this finger (CALIBRATION.md).
 finger_rl/FingerTrajectoryLearnable-v0:
   n_timesteps: !!float 3e5
   policy: 'MlpPolicy'

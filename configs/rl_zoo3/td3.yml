@@ -1,5 +1,12 @@
-# rl-zoo3 hyperparameters for the learnable variant (see sac.yml). Small exploration noise:
-# 0.1 of full scale ends an episode within a few steps on this finger (CALIBRATION.md).
+# rl-zoo3 hyperparameters for the learnable variant (see sac.yml). SB3's TD3 defaults, with the
+# Gaussian exploration noise of 0.1 that rl-zoo3's own TD3 files use (SB3's default has none).
+finger_rl/FingerTrajectoryLearnable-v1:
+  n_timesteps: !!float 3e5
+  policy: 'MlpPolicy'
+  noise_type: 'normal'
+  noise_std: 0.1
+# v0 (raw torques) kept for its earlier runs: small exploration noise, since 0.1 of full scale
+# ends an episode within a few steps on this finger (CALIBRATION.md).
 finger_rl/FingerTrajectoryLearnable-v0:
   n_timesteps: !!float 3e5
   policy: 'MlpPolicy'
