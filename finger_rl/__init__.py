@@ -16,7 +16,8 @@ LEARNABLE_ENV_ID = "finger_rl/FingerTrajectoryLearnable-v1"
 # charges the steps it cuts off (masked bootstrapping); random exploration leaves the range at once
 LEARNABLE_V0_ENV_ID = "finger_rl/FingerTrajectoryLearnable-v0"
 
-for _id, _kwargs in ((ENV_ID, {}), (LEARNABLE_V0_ENV_ID, {"failure_cost": "steps_left", "gravity_compensation": True})):
+_V0_KWARGS = {"failure_cost": "steps_left", "gravity_compensation": True}
+for _id, _kwargs in ((ENV_ID, {}), (LEARNABLE_V0_ENV_ID, _V0_KWARGS)):
     if _id not in registry:
         register(
             id=_id,
@@ -29,8 +30,9 @@ for _id, _kwargs in ((ENV_ID, {}), (LEARNABLE_V0_ENV_ID, {"failure_cost": "steps
         )
 if LEARNABLE_ENV_ID not in registry:
     # no vector entry point: make_vec steps copies of it (SyncVectorEnv)
-    register(id=LEARNABLE_ENV_ID, entry_point="finger_rl.learnable:FingerTrajectoryLearnableEnv", max_episode_steps=1000,
-             reward_threshold=4350.0, disable_env_checker=False)  # SPEC §5's -650 plus the alive bonus, 5 a step
+    # reward_threshold: SPEC §5's -650 plus the alive bonus, 5 a step
+    register(id=LEARNABLE_ENV_ID, entry_point="finger_rl.learnable:FingerTrajectoryLearnableEnv",
+             max_episode_steps=1000, reward_threshold=4350.0, disable_env_checker=False)
 HAND_ENV_ID = "finger_rl/HandTrajectory-v0"  # the whole hand (finger_rl.hand)
 if HAND_ENV_ID not in registry:
     register(id=HAND_ENV_ID, entry_point="finger_rl.hand.env:HandTrajectoryEnv",

@@ -116,10 +116,31 @@ so a video of every 1 ms step (gymnasium.wrappers.RecordVideo) plays 20x slowed 
   episode's finger) to the action's 0.1 a N m; the sum is clipped to +-0.1 N m. Zero action
   then holds the finger still (default False).
 - render_mode: None or "rgb_array".
-The registered id finger_rl/FingerTrajectoryLearnable-v0 is this env with
-failure_cost="steps_left" and gravity_compensation=True, for standard RL libraries.
 `reset(options={...})` takes selector, init_noise and any of the variation options; they
 replace the constructor's from then on.
+
+## The learnable variant (finger_rl/FingerTrajectoryLearnable-v1)
+For standard RL libraries (SB3, rl-zoo3, CleanRL), whose uniform exploration a raw torque of
+0.1 N m throws out of the range within a few ms. finger_rl.learnable.FingerTrajectoryLearnableEnv,
+this env with (user's page: docs/learnable.md):
+- action: Box(-1, 1, (3,)), a joint-position target theta* = theta_d(t) + target_scale a rad
+  around the desired angles of the step (t its middle), softly clipped `margin` rad inside both
+  edges; the computed-torque controller (finger_rl.controllers, omega_n 150 rad/s, the desired
+  path's velocity and acceleration as feedforward, the episode's true finger and state) turns it
+  into the step's torque, within 0.1 N m. a = 0 tracks the desired path (about 0.13 mm).
+- start: rest raised by `margin` on every joint (with init_noise, then up to init_noise more).
+- reward: Eq. 14 against the desired fingertip at the step ("path"; `tracking="waypoint"`: the
+  paper's 40 ms target, whose lead a policy that sees no clock can only chase by running ahead)
+  plus alive_bonus in range, so each step in range earns (0, 5]; a failure earns Eq. 11 (failure_cost
+  "steps_left" also works) and ends the episode, so leaving the range never pays.
+- observation: the paper's 8 numbers (observe_scale as here); info adds joint_target,
+  reward_alive and error_path (m).
+- arguments: target_scale (rad, in (0, pi/2], default 0.5), margin (rad, [0, pi/20], 0.01),
+  alive_bonus ([0, 100], 5), omega_n (rad/s, (0, 1000], 150), tracking ("path"), and this env's
+  others but gravity_compensation (the servo compensates gravity); bad values raise FingerRLError.
+  reward_threshold is 4350 (SPEC §5's -650 plus 5 a step).
+finger_rl/FingerTrajectoryLearnable-v0 stays as it was: this env with failure_cost="steps_left"
+and gravity_compensation=True (raw torques; uniform random actions end its episodes at step 1).
 
 ## Version history
 - v0: the paper's task (Rubio et al. 2025), 8-number observation, waypoints every 40 ms.
@@ -127,6 +148,9 @@ replace the constructor's from then on.
   factors, sensor noise, delays and ranges of them (domain randomisation); observe_scale;
   set_state(q, v, step_count); step() after termination raises; init_noise clipped to the
   range; finite observation bounds; rgb_array rendering; the learnable variant's options.
+- Learnable-v0: the learnable options above (raw torques). Learnable-v1: its action interface,
+  start, reward and threshold changed (the section above), so a new version, as Gymnasium's
+  versioning asks of changes that change results; v0 is kept and warns that it is out of date.
 
 ## Where the parts are
 The reward (SPEC §5) and the range rule are functions in finger_rl.reward that work on a scalar

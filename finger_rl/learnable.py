@@ -33,7 +33,8 @@ from finger_rl.reward import tracking_reward
 TARGET_SCALE = 0.5  # rad of target offset per unit action (docs/learnable.md: why this much)
 MARGIN = 0.01  # rad inside each edge: the start and the targets' soft clip
 ALIVE_BONUS = 5.0  # per step in range: Eq. 14 + 5 is in (0, 5], so staying always beats Eq. 11's [-20, -10]
-TRACKING = ("path", "waypoint")  # what Eq. 14 scores: the desired path at the step, or the paper's 40 ms waypoint
+# what Eq. 14 scores: the desired fingertip at the step, or the paper's 40 ms waypoint
+TRACKING = ("path", "waypoint")
 OMEGA_N = 150.0  # rad/s, the servo's critically damped bandwidth (the controller's default)
 BETA = 2000.0  # 1/rad, the soft clip's sharpness (the controller's default)
 
@@ -82,7 +83,8 @@ class JointTargetServo:
     def torque(self, q, v, k, action):
         """(torque (3,) in N m, the target (theta*, theta*_dot, theta*_ddot)) at state (q, v), step k."""
         target = self.target(k, action)
-        return self.controller.torque(np.asarray(q, float), np.asarray(v, float), (k + 0.5) * tr.CONTROL_DT, target), target
+        t = (k + 0.5) * tr.CONTROL_DT
+        return self.controller.torque(np.asarray(q, float), np.asarray(v, float), t, target), target
 
 
 class FingerTrajectoryLearnableEnv(FingerTrajectoryEnv):
@@ -90,10 +92,11 @@ class FingerTrajectoryLearnableEnv(FingerTrajectoryEnv):
     joint-target action through JointTargetServo, a start `margin` inside the range and an alive
     bonus. The manual is finger_rl.env's docstring (its learnable variant section)."""
 
-    def __init__(self, selector="sinusoidal", target_scale=TARGET_SCALE, margin=MARGIN, alive_bonus=ALIVE_BONUS,
-                 omega_n=OMEGA_N, tracking="path", **kwargs):
+    def __init__(self, selector="sinusoidal", target_scale=TARGET_SCALE, margin=MARGIN,
+                 alive_bonus=ALIVE_BONUS, omega_n=OMEGA_N, tracking="path", **kwargs):
         if "gravity_compensation" in kwargs:
-            raise FingerRLError("the learnable variant's servo compensates gravity itself; drop gravity_compensation")
+            raise FingerRLError("the learnable variant's servo compensates gravity itself; "
+                                "drop gravity_compensation")
         if tracking not in TRACKING:
             raise FingerRLError(f"tracking must be one of {', '.join(TRACKING)}, got {tracking!r}")
         self.tracking = tracking
@@ -106,8 +109,8 @@ class FingerTrajectoryLearnableEnv(FingerTrajectoryEnv):
         self.servo.reset(self._selector, self.variation)
         self.set_state(self.servo.start(self._q), np.zeros(3))  # the sensors read the start, as at any reset
         if self.tracking == "path":
-            self._path_tip = tr.desired_fingertip(self._selector, np.arange(1, tr.EPISODE_STEPS + 1) * tr.CONTROL_DT,
-                                                  self.dynamics.lengths)
+            times = np.arange(1, tr.EPISODE_STEPS + 1) * tr.CONTROL_DT
+            self._path_tip = tr.desired_fingertip(self._selector, times, self.dynamics.lengths)
         info["fingertip"] = self.dynamics.fingertip(self._q)
         return self._obs(), info
 

@@ -37,7 +37,7 @@ def test_uniform_random_actions_survive():
 def test_zero_action_completes_the_episode_on_the_path(selector):
     env = gym.make(finger_rl.LEARNABLE_ENV_ID, selector=selector)
     obs, _ = env.reset(seed=0)
-    np.testing.assert_allclose(obs[2:5], SPEC_LOWER + lr.MARGIN, atol=1e-15)  # the start, MARGIN inside the range
+    np.testing.assert_allclose(obs[2:5], SPEC_LOWER + lr.MARGIN, atol=1e-15)  # the start, inside the range
     tips, rewards = [], []
     for _ in range(tr.EPISODE_STEPS):
         obs, reward, terminated, truncated, info = env.step(np.zeros(3))
@@ -46,7 +46,8 @@ def test_zero_action_completes_the_episode_on_the_path(selector):
         rewards.append(reward)
     assert truncated
     assert np.all(obs[2:5] <= SPEC_UPPER - lr.MARGIN + 1e-3)  # braked inside the upper edges
-    desired = tr.desired_fingertip(selector, tr.WAYPOINT_STEPS * tr.CONTROL_DT, env.unwrapped.dynamics.lengths)
+    lengths = env.unwrapped.dynamics.lengths
+    desired = tr.desired_fingertip(selector, tr.WAYPOINT_STEPS * tr.CONTROL_DT, lengths)
     assert np.linalg.norm(np.array(tips)[tr.WAYPOINT_STEPS - 1] - desired, axis=1).mean() < 0.5e-3  # m
     assert min(rewards) > 0 and max(rewards) <= lr.ALIVE_BONUS  # Eq. 14 + the bonus: staying always pays
     assert sum(rewards) > 0.99 * lr.ALIVE_BONUS * tr.EPISODE_STEPS  # scored against the path it tracks
@@ -69,7 +70,7 @@ def test_the_servo_tracks_the_offset_target():
         obs, _, terminated, _, info = env.step(action)
         assert not terminated
     np.testing.assert_allclose(obs[2:5], info["joint_target"], atol=5e-3)  # within ~1 ms of lag
-    middle = tr.desired_joints("sinusoidal", np.array(399.5e-3))[0]  # the desired angles in the middle of step 400
+    middle = tr.desired_joints("sinusoidal", np.array(399.5e-3))[0]  # the desired angles mid-step 400
     np.testing.assert_allclose(info["joint_target"], middle + lr.TARGET_SCALE * action, atol=1e-9)
     assert np.all(np.abs(info["torque"]) <= 0.1)
 
@@ -93,7 +94,8 @@ def test_bad_arguments_raise_one_line(kwargs, match):
 
 def test_the_paper_task_is_unchanged():
     spec = gym.spec(finger_rl.ENV_ID)
-    assert spec.id == "finger_rl/FingerTrajectory-v0" and spec.entry_point == "finger_rl.env:FingerTrajectoryEnv"
+    assert spec.id == "finger_rl/FingerTrajectory-v0"
+    assert spec.entry_point == "finger_rl.env:FingerTrajectoryEnv"
     assert spec.kwargs == {} and spec.max_episode_steps == 1000 and spec.reward_threshold == -650.0
     env = gym.make(finger_rl.ENV_ID)
     obs, _ = env.reset(seed=0)
@@ -108,4 +110,4 @@ def test_the_paper_task_is_unchanged():
         np.testing.assert_array_equal(a[0], b[0])
         assert a[1:4] == b[1:4] and np.array_equal(a[4]["torque"], 0.1 * np.array(action))  # raw torques
     v0 = gym.spec(finger_rl.LEARNABLE_V0_ENV_ID)
-    assert v0.kwargs == {"failure_cost": "steps_left", "gravity_compensation": True}  # the earlier variant as it was
+    assert v0.kwargs == {"failure_cost": "steps_left", "gravity_compensation": True}  # as it was

@@ -79,9 +79,11 @@ def test_rl_zoo3_trains_the_shipped_config(tmp_path):
     from pathlib import Path
 
     conf = Path(__file__).resolve().parent.parent / "configs" / "rl_zoo3" / "td3.yml"
-    subprocess.run([sys.executable, "-m", "rl_zoo3.train", "--algo", "td3", "--env", finger_rl.LEARNABLE_ENV_ID,
+    subprocess.run([sys.executable, "-m", "rl_zoo3.train", "--algo", "td3",
+                    "--env", finger_rl.LEARNABLE_ENV_ID,
                     "--gym-packages", "finger_rl", "--conf-file", str(conf), "-n", "110", "--eval-freq", "-1",
-                    "-f", str(tmp_path), "--device", "cpu", "--seed", "0", "--num-threads", "1", "--verbose", "0"],
+                    "-f", str(tmp_path), "--device", "cpu", "--seed", "0", "--num-threads", "1",
+                    "--verbose", "0"],
                    check=True, capture_output=True, timeout=600)
     (saved,) = tmp_path.glob("td3/*/*.zip")
     assert _steps_from_rest(sb3.TD3.load(saved, device="cpu"), finger_rl.LEARNABLE_ENV_ID) == 50

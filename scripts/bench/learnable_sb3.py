@@ -1,95 +1,278 @@
-"""How far Stable-Baselines3 gets on the learnable variant in a fixed wall-clock budget.
+"""How soon standard libraries learn the learnable variant, beside the project's own TD3.
 
-    python scripts/sb3_learnable.py --algo sac --minutes 60 --out runs/sb3-learnable-sac
+    python scripts/bench/learnable_sb3.py probe                      # random and zero actions
+    python scripts/bench/learnable_sb3.py train --algo sac --minutes 30
+    python scripts/bench/learnable_sb3.py train --algo td3 --minutes 30
+    python scripts/bench/learnable_sb3.py train --algo own-td3 --minutes 30
+    python scripts/bench/learnable_sb3.py table                      # the side-by-side table
 
-Trains SB3's SAC or TD3 on finger_rl/FingerTrajectoryLearnable-v0 (the paper's task with a
-failure that charges the discounted steps it cuts off, and gravity compensation) with the
-hyperparameters of configs/rl_zoo3/<algo>.yml, and every --eval-minutes runs the deterministic
-policy through the noiseless check the trainer uses (both paper trajectories, scale 1, the
-paper's reward: failure_cost "paper", gravity compensation kept since the policy acts through
-it). Writes evaluations.csv and prints one row per evaluation: env steps, steps completed,
-return, waypoint error (mm).
+`train` runs SB3's SAC or TD3 with SB3's defaults, or the project's own TD3 agent
+(finger_rl.agents.td3 on the paper's networks, settings in OWN_TD3), on
+finger_rl/FingerTrajectoryLearnable-v1, alternating the paper's two paths by episode as the
+paper's Algorithm 1 does. Every --eval-steps env steps (and before the first) it runs the
+deterministic policy once on each path, noiseless, and logs the steps completed and the mean
+waypoint error (mm, SPEC §8). The clocks (wall and process CPU) count training only, not the
+evaluations. It stops at the first evaluation after training started where both paths complete
+with a mean error <= --pass-mm, or at --minutes; the untrained policy's check is reported beside
+it (the servo's zero action already tracks the path, so an untrained net near 0 may pass).
+Each run writes results/learnable/<algo>.txt (the machine, the CPU load and the date are in it)
+with the log; `table` prints and writes results/learnable/table.txt.
 """
 
 from __future__ import annotations
 
 import argparse
-import csv
+import datetime
+import os
+import platform
+import statistics
 import time
 from pathlib import Path
 
 import gymnasium as gym
-import torch
-import yaml
+import numpy as np
 
 import finger_rl
 from finger_rl import evaluate as ev
+from finger_rl import trajectory as tr
 
-HERE = Path(__file__).resolve().parent.parent
+HERE = Path(__file__).resolve().parents[2]
+RESULTS = HERE / "results" / "learnable"
+ALGOS = ("sac", "td3", "own-td3")
 
 
-def hyperparameters(algo: str) -> dict:
-    """The rl-zoo3 file's entry for the learnable env, as SB3 keyword arguments."""
-    spec = yaml.safe_load((HERE / "configs" / "rl_zoo3" / f"{algo}.yml").read_text())[finger_rl.LEARNABLE_ENV_ID]
-    spec = {k: v for k, v in spec.items() if k not in ("n_timesteps", "policy")}
-    if spec.pop("noise_type", None) == "normal":  # rl-zoo3's way of naming TD3's action noise
-        import numpy as np
-        from stable_baselines3.common.noise import NormalActionNoise
+def machine() -> str:
+    cpu = next((line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
+                if line.startswith("model name")), platform.processor())
+    load = " ".join(f"{x:.2f}" for x in os.getloadavg())
+    date = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    return f"# machine: {cpu}, {os.cpu_count()} cores; load average (1, 5, 15 min) {load}; {date}"
 
-        spec["action_noise"] = NormalActionNoise(np.zeros(3), np.full(3, spec.pop("noise_std")))
-    return spec
+
+def episode(policy, selector, seed=0, **env_kwargs):
+    """One episode on the variant: (steps, completed, mean waypoint error in mm over those reached)."""
+    env = gym.make(finger_rl.LEARNABLE_ENV_ID, selector=selector, **env_kwargs)
+    obs, _ = env.reset(seed=seed)
+    tips, steps = [], 0
+    while True:
+        obs, _, terminated, truncated, info = env.step(policy(obs))
+        steps += 1
+        tips.append(info["fingertip"])
+        if terminated or truncated:
+            break
+    reached = tr.WAYPOINT_STEPS[tr.WAYPOINT_STEPS <= steps]
+    desired = tr.desired_fingertip(selector, reached * tr.CONTROL_DT, env.unwrapped.dynamics.lengths)
+    err = np.linalg.norm(np.array(tips)[reached - 1] - desired, axis=1) * 1e3
+    mean = float(err.mean()) if err.size else float("nan")
+    return steps, bool(steps == tr.EPISODE_STEPS and not terminated), mean
+
+
+def check(policy) -> dict:
+    """The noiseless check: {path: (steps, completed, mean waypoint mm)} on the paper's two paths."""
+    return {sel: episode(policy, sel) for sel in ev.PAPER_SELECTORS}
+
+
+def probe(episodes=10):
+    lines = [machine(), f"# {episodes} episodes per path from the variant's start, seeds 0-{episodes - 1}"]
+    for sel in ev.PAPER_SELECTORS:
+        rng = np.random.default_rng(0)
+        runs = [episode(lambda obs: rng.uniform(-1, 1, 3), sel, seed=s) for s in range(episodes)]
+        lengths = [r[0] for r in runs]
+        lines.append(f"uniform random actions, {sel}: median {statistics.median(lengths):g} steps "
+                     f"(min {min(lengths)}), {sum(r[1] for r in runs)}/{episodes} complete, "
+                     f"mean waypoint error {np.mean([r[2] for r in runs]):.2f} mm")
+        steps, done, mm = episode(lambda obs: np.zeros(3), sel)
+        lines.append(f"zero action, {sel}: {steps} steps, {'complete' if done else 'FAILED'}, "
+                     f"mean waypoint error {mm:.3f} mm")
+    write("probe", lines)
+
+
+def write(name, lines):
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    (RESULTS / f"{name}.txt").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines), flush=True)
+
+
+class Alternate(gym.Wrapper):
+    """Each reset takes the next of the paper's paths, as the paper's Algorithm 1 alternates them."""
+
+    def __init__(self, env):
+        super().__init__(env)
+        self.episodes = 0
+
+    def reset(self, *, seed=None, options=None):
+        options = {"selector": ev.PAPER_SELECTORS[self.episodes % 2], **(options or {})}
+        self.episodes += 1
+        return self.env.reset(seed=seed, options=options)
+
+
+class Log:
+    """The evaluations of one run: the clock of training alone, the rows and the first passes."""
+
+    def __init__(self, algo, pass_mm, how):
+        self.algo, self.pass_mm, self.how = algo, pass_mm, how
+        columns = " ".join(f"{s}_steps {s}_mm" for s in ev.PAPER_SELECTORS)
+        self.lines = [machine(), f"# {how}", f"# wall_s cpu_s env_steps {columns}"]
+        self.train_s, self.since = 0.0, time.perf_counter()
+        self.cpu_s, self.cpu_since = 0.0, time.process_time()
+        self.first_complete = self.first_pass = self.untrained = None
+
+    def evaluate(self, policy, env_steps) -> bool:
+        """Evaluate (its time off the clock); whether the run passed."""
+        self.train_s += time.perf_counter() - self.since
+        self.cpu_s += time.process_time() - self.cpu_since
+        result = check(policy)
+        row = f"{self.train_s:8.1f} {self.cpu_s:8.1f} {env_steps:9d} "
+        row += " ".join(f"{r[0]:5d} {r[2]:7.3f}" for r in result.values())
+        self.lines.append(row)
+        print(row, flush=True)
+        self.since, self.cpu_since = time.perf_counter(), time.process_time()
+        if env_steps == 0:  # the untrained policy: reported, but nothing learnt yet
+            self.untrained = result
+            return False
+        complete = all(r[1] for r in result.values())
+        worst = max(r[2] for r in result.values())
+        if complete and self.first_complete is None:
+            self.first_complete = (self.train_s, self.cpu_s, env_steps, result)
+        passed = complete and worst <= self.pass_mm
+        if passed and self.first_pass is None:
+            self.first_pass = (self.train_s, self.cpu_s, env_steps, result)
+        return passed
+
+    def finish(self):
+        if self.untrained is not None:
+            entries = (f"{sel} {r[0]} steps {r[2]:.3f} mm" for sel, r in self.untrained.items())
+            self.lines.append("# untrained: " + ", ".join(entries))
+        passing = f"first pass (<= {self.pass_mm:g} mm)"
+        for what, hit in (("first complete", self.first_complete), (passing, self.first_pass)):
+            if hit is None:
+                self.lines.append(f"# {what}: none within {self.train_s / 60:.1f} min")
+            else:
+                s, cpu, n, r = hit
+                mm = ", ".join(f"{sel} {v[2]:.3f} mm" for sel, v in r.items())
+                self.lines.append(f"# {what}: {s / 60:.2f} min wall, {cpu / 60:.2f} min CPU, "
+                                  f"{n} env steps: {mm}")
+        self.lines.append(f"# load average at the end: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+        write(self.algo, self.lines)
+
+
+def train_sb3(args):
+    import stable_baselines3 as sb3
+    import torch
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    torch.set_num_threads(1)
+    how = f"SB3 {sb3.__version__} {args.algo.upper()}, SB3's defaults, seed {args.seed}"
+    log = Log(args.algo, args.pass_mm, how)
+    env = Alternate(gym.make(finger_rl.LEARNABLE_ENV_ID))
+    model = getattr(sb3, args.algo.upper())("MlpPolicy", env, seed=args.seed, verbose=0, device="cpu")
+
+    class Evaluate(BaseCallback):
+        """Evaluates every eval_steps; stops at a pass or the budget."""
+
+        def _on_training_start(self):
+            # the clocks start with training, after the model is built
+            log.since, log.cpu_since = time.perf_counter(), time.process_time()
+            log.evaluate(self.policy_fn, 0)
+
+        def policy_fn(self, obs):
+            return self.model.predict(obs, deterministic=True)[0]
+
+        def _on_step(self) -> bool:
+            if self.num_timesteps % args.eval_steps == 0:
+                passed = log.evaluate(self.policy_fn, self.num_timesteps)
+                return not passed and log.train_s < 60 * args.minutes
+            return True
+
+    model.learn(total_timesteps=10**9, callback=Evaluate())
+    log.finish()
+
+
+# The project's TD3 agent on the paper's networks: the `paper` preset (finger_rl.training.config)
+# but for what its printed tau (1e-5, targets that move over ~1e5 steps) and minibatch of 32 would
+# not learn in a 30-minute budget; the `fast` preset's other changes clone torque demonstrations,
+# which the variant's joint-target actions are not. TD3's own defaults otherwise.
+OWN_TD3 = {"algo": "td3", "tau": 5e-3, "batch_size": 256, "observation_norm": True, "mask_failures": True,
+           "failure_fraction": 0.0}
+
+
+def train_own_td3(args):
+    import torch
+
+    from finger_rl.agents import make_agent
+    from finger_rl.agents.buffer import ReplayBuffer
+    from finger_rl.agents.noise import OUNoise
+    from finger_rl.training.config import load_config
+
+    config = load_config("paper").replace(**OWN_TD3, seed=args.seed)
+    torch.manual_seed(args.seed)
+    torch.set_num_threads(1)
+    rng = np.random.default_rng(args.seed)
+    agent, buffer = make_agent(config), ReplayBuffer(config.buffer_size, config.failure_cap)
+    noise = OUNoise(rng, config.ou.theta, config.ou.sigma, config.ou.dt)
+    settings = ", ".join(f"{k} {v}" for k, v in OWN_TD3.items())
+    log = Log(args.algo, args.pass_mm, f"finger_rl TD3 (finger_rl.agents.td3), the paper preset with "
+                                        f"{settings}; OU noise sigma {config.ou.sigma}, seed {args.seed}")
+    env, steps, episodes = Alternate(gym.make(finger_rl.LEARNABLE_ENV_ID)), 0, 0
+    log.since, log.cpu_since = time.perf_counter(), time.process_time()
+    log.evaluate(agent.act, 0)
+    while log.train_s < 60 * args.minutes:
+        obs, _ = env.reset(seed=args.seed + episodes)
+        noise.reset()
+        episodes += 1
+        done = False
+        while not done:
+            action = agent.explore(obs, noise())
+            next_obs, reward, terminated, truncated, _ = env.step(action)
+            buffer.add(obs, action, reward, next_obs, terminated)
+            obs, done, steps = next_obs, terminated or truncated, steps + 1
+            if len(buffer) >= config.batch_size:
+                agent.update(buffer.sample(rng, config.batch_size, config.failure_fraction))
+            if steps % args.eval_steps == 0:
+                if log.evaluate(agent.act, steps) or log.train_s >= 60 * args.minutes:
+                    log.finish()
+                    return
+    log.finish()
 
 
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--algo", choices=("sac", "td3"), default="sac")
-    p.add_argument("--minutes", type=float, default=60.0)
-    p.add_argument("--eval-minutes", type=float, default=5.0)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", type=Path, required=True)
+    sub = p.add_subparsers(dest="command", required=True)
+    sub.add_parser("probe", help="uniform random and zero actions from the variant's start")
+    t = sub.add_parser("train", help="train and evaluate until the first pass or the budget")
+    t.add_argument("--algo", choices=ALGOS, default="sac")
+    t.add_argument("--minutes", type=float, default=30.0, help="training budget (evaluations not counted)")
+    t.add_argument("--eval-steps", type=int, default=5000)
+    t.add_argument("--pass-mm", type=float, default=2.0)
+    t.add_argument("--seed", type=int, default=0)
+    sub.add_parser("table", help="the side-by-side table of the runs' results files")
     args = p.parse_args()
-    import stable_baselines3 as sb3
-    from stable_baselines3.common.callbacks import BaseCallback
+    if args.command == "probe":
+        probe()
+    elif args.command == "train":
+        (train_own_td3 if args.algo == "own-td3" else train_sb3)(args)
+    else:
+        table()
 
-    torch.set_num_threads(1)
-    args.out.mkdir(parents=True, exist_ok=True)
-    env = gym.make(finger_rl.LEARNABLE_ENV_ID, selector="sinusoidal")
-    model = getattr(sb3, args.algo.upper())("MlpPolicy", env, seed=args.seed, verbose=0, device="cpu", **hyperparameters(args.algo))
-    log = args.out / "evaluations.csv"
-    fields = ["wall_min", "env_steps"] + [f"{s}_{k}" for s in ev.PAPER_SELECTORS for k in ("steps", "return", "waypoint_mm")]
-    with open(log, "w", newline="") as fh:
-        csv.DictWriter(fh, fields).writeheader()
 
-    def evaluate(wall_min):
-        check = ev.noiseless_check(lambda obs: model.predict(obs, deterministic=True)[0], 1.0, gravity_compensation=True)
-        row = {"wall_min": round(wall_min, 2), "env_steps": model.num_timesteps}
-        for sel, r in check.items():
-            row.update({f"{sel}_steps": r["steps"], f"{sel}_return": round(r["return"], 1), f"{sel}_waypoint_mm": round(r["waypoint_mm"], 3)})
-        with open(log, "a", newline="") as fh:
-            csv.DictWriter(fh, fields).writerow(row)
-        print(row, flush=True)
-
-    class Budget(BaseCallback):
-        """Stops at the wall-clock budget; evaluates every eval_minutes; alternates the trajectory."""
-
-        def __init__(self):
-            super().__init__()
-            self.t0 = time.perf_counter()
-            self.next_eval = args.eval_minutes
-            self.episodes = 0
-
-        def _on_step(self) -> bool:
-            if self.locals["dones"][0]:  # the paper's Algorithm 1 alternates the two trajectories
-                self.episodes += 1
-                self.training_env.env_method("reset", options={"selector": ev.PAPER_SELECTORS[self.episodes % 2]})
-            minutes = (time.perf_counter() - self.t0) / 60
-            if minutes >= self.next_eval:
-                self.next_eval += args.eval_minutes
-                evaluate(minutes)
-            return minutes < args.minutes
-
-    model.learn(total_timesteps=10**9, callback=Budget())
-    evaluate(args.minutes)
+def table():
+    """The runs' first complete episode and first pass side by side, from their results files."""
+    lines = [machine(), "", "| algorithm | untrained | first complete episodes: wall, CPU, env steps, "
+             "errors | first pass (<= 2 mm): wall, CPU, env steps, errors |", "|---|---|---|---|"]
+    for algo in ALGOS:
+        path = RESULTS / f"{algo}.txt"
+        if not path.is_file():
+            lines.append(f"| {algo} | not run | | |")
+            continue
+        text = path.read_text().splitlines()
+        found = {key: next((line.split(": ", 1)[1] for line in text if line.startswith(f"# {key}")), "-")
+                 for key in ("untrained", "first complete", "first pass")}
+        how = text[1].lstrip("# ")
+        lines.append(f"| {how} | {found['untrained']} | {found['first complete']} | {found['first pass']} |")
+    probe_file = RESULTS / "probe.txt"
+    if probe_file.is_file():
+        lines += ["", *probe_file.read_text().splitlines()[1:]]
+    write("table", lines)
 
 
 if __name__ == "__main__":
