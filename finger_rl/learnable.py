@@ -30,7 +30,7 @@ from finger_rl.env_checks import TORQUE_SCALE, action_floats
 from finger_rl.errors import FingerRLError
 from finger_rl.reward import tracking_reward
 
-TARGET_SCALE = 0.5  # rad of target offset per unit action (docs/learnable.md: why this much)
+TARGET_SCALE = 0.25  # rad of target offset per unit action (docs/learnable.md: why this much)
 MARGIN = 0.01  # rad inside each edge: the start and the targets' soft clip
 ALIVE_BONUS = 5.0  # per step in range: Eq. 14 + 5 is in (0, 5], so staying always beats Eq. 11's [-20, -10]
 # what Eq. 14 scores: the desired fingertip at the step, or the paper's 40 ms waypoint

@@ -6,7 +6,8 @@
     python scripts/bench/learnable_sb3.py train --algo own-td3 --minutes 30
     python scripts/bench/learnable_sb3.py table                      # the side-by-side table
 
-`train` runs SB3's SAC or TD3 with SB3's defaults, or the project's own TD3 agent
+`train` runs SB3's SAC or TD3 with SB3's defaults (--zoo: with the settings of the shipped
+configs/rl_zoo3/<algo>.yml), or the project's own TD3 agent
 (finger_rl.agents.td3 on the paper's networks, settings in OWN_TD3), on
 finger_rl/FingerTrajectoryLearnable-v1, alternating the paper's two paths by episode as the
 paper's Algorithm 1 does. Every --eval-steps env steps (and before the first) it runs the
@@ -39,6 +40,7 @@ from finger_rl import trajectory as tr
 HERE = Path(__file__).resolve().parents[2]
 RESULTS = HERE / "results" / "learnable"
 ALGOS = ("sac", "td3", "own-td3")
+RUNS = ("sac", "td3", "sac-zoo", "td3-zoo", "own-td3")  # the results files `table` reads
 
 
 def machine() -> str:
@@ -81,9 +83,10 @@ def probe(episodes=10):
         lines.append(f"uniform random actions, {sel}: median {statistics.median(lengths):g} steps "
                      f"(min {min(lengths)}), {sum(r[1] for r in runs)}/{episodes} complete, "
                      f"mean waypoint error {np.mean([r[2] for r in runs]):.2f} mm")
-        steps, done, mm = episode(lambda obs: np.zeros(3), sel)
-        lines.append(f"zero action, {sel}: {steps} steps, {'complete' if done else 'FAILED'}, "
-                     f"mean waypoint error {mm:.3f} mm")
+        for value in (0.0, 0.05, 0.1, 1.0):  # an untrained net's bias, and saturation
+            steps, done, mm = episode(lambda obs: np.full(3, value), sel)
+            lines.append(f"constant action {value:g}, {sel}: {steps} steps, "
+                         f"{'complete' if done else 'FAILED'}, mean waypoint error {mm:.3f} mm")
     write("probe", lines)
 
 
@@ -156,16 +159,35 @@ class Log:
         write(self.algo, self.lines)
 
 
+def zoo_hyperparameters(algo: str) -> dict:
+    """The shipped rl-zoo3 file's entry for the variant, as SB3 keyword arguments (noise_std kept)."""
+    import yaml
+
+    files = yaml.safe_load((HERE / "configs" / "rl_zoo3" / f"{algo}.yml").read_text())
+    spec = files[finger_rl.LEARNABLE_ENV_ID]
+    spec = {k: v for k, v in spec.items() if k not in ("n_timesteps", "policy")}
+    if spec.pop("noise_type", "normal") != "normal":
+        raise SystemExit(f"configs/rl_zoo3/{algo}.yml: only normal action noise is read here")
+    return spec
+
+
 def train_sb3(args):
     import stable_baselines3 as sb3
     import torch
     from stable_baselines3.common.callbacks import BaseCallback
 
     torch.set_num_threads(1)
-    how = f"SB3 {sb3.__version__} {args.algo.upper()}, SB3's defaults, seed {args.seed}"
-    log = Log(args.algo, args.pass_mm, how)
+    kwargs = zoo_hyperparameters(args.algo) if args.zoo else {}
+    settings = f"configs/rl_zoo3/{args.algo}.yml {kwargs}" if args.zoo else "SB3's defaults"
+    how = f"SB3 {sb3.__version__} {args.algo.upper()}, {settings}, seed {args.seed}"
+    log = Log(f"{args.algo}-zoo" if args.zoo else args.algo, args.pass_mm, how)
     env = Alternate(gym.make(finger_rl.LEARNABLE_ENV_ID))
-    model = getattr(sb3, args.algo.upper())("MlpPolicy", env, seed=args.seed, verbose=0, device="cpu")
+    if "noise_std" in kwargs:  # rl-zoo3's way of naming TD3's Gaussian action noise
+        from stable_baselines3.common.noise import NormalActionNoise
+
+        kwargs["action_noise"] = NormalActionNoise(np.zeros(3), np.full(3, kwargs.pop("noise_std")))
+    model = getattr(sb3, args.algo.upper())("MlpPolicy", env, seed=args.seed, verbose=0, device="cpu",
+                                            **kwargs)
 
     class Evaluate(BaseCallback):
         """Evaluates every eval_steps; stops at a pass or the budget."""
@@ -245,6 +267,8 @@ def main():
     t.add_argument("--eval-steps", type=int, default=5000)
     t.add_argument("--pass-mm", type=float, default=2.0)
     t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--zoo", action="store_true",
+                   help="SB3 with the settings of the shipped configs/rl_zoo3/<algo>.yml")
     sub.add_parser("table", help="the side-by-side table of the runs' results files")
     args = p.parse_args()
     if args.command == "probe":
@@ -259,10 +283,9 @@ def table():
     """The runs' first complete episode and first pass side by side, from their results files."""
     lines = [machine(), "", "| algorithm | untrained | first complete episodes: wall, CPU, env steps, "
              "errors | first pass (<= 2 mm): wall, CPU, env steps, errors |", "|---|---|---|---|"]
-    for algo in ALGOS:
+    for algo in RUNS:
         path = RESULTS / f"{algo}.txt"
         if not path.is_file():
-            lines.append(f"| {algo} | not run | | |")
             continue
         text = path.read_text().splitlines()
         found = {key: next((line.split(": ", 1)[1] for line in text if line.startswith(f"# {key}")), "-")
