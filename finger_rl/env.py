@@ -135,7 +135,7 @@ this env with (user's page: docs/learnable.md):
   "steps_left" also works) and ends the episode, so leaving the range never pays.
 - observation: the paper's 8 numbers (observe_scale as here); info adds joint_target,
   reward_alive and error_path (m).
-- arguments: target_scale (rad, in (0, pi/2], default 0.5), margin (rad, [0, pi/20], 0.01),
+- arguments: target_scale (rad, in (0, pi/2], default 0.25), margin (rad, [0, pi/20], 0.01),
   alive_bonus ([0, 100], 5), omega_n (rad/s, (0, 1000], 150), tracking ("path"), and this env's
   others but gravity_compensation (the servo compensates gravity); bad values raise FingerRLError.
   reward_threshold is 4350 (SPEC §5's -650 plus 5 a step).

@@ -23,10 +23,13 @@ with the log; `table` prints and writes results/learnable/table.txt.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import datetime
 import os
 import platform
+import signal
 import statistics
+import sys
 import time
 from pathlib import Path
 
@@ -52,13 +55,14 @@ def machine() -> str:
 
 
 def episode(policy, selector, seed=0, **env_kwargs):
-    """One episode on the variant: (steps, completed, mean waypoint error in mm over those reached)."""
+    """One episode on the variant: (steps, completed, mean waypoint error in mm over those reached,
+    return)."""
     env = gym.make(finger_rl.LEARNABLE_ENV_ID, selector=selector, **env_kwargs)
     obs, _ = env.reset(seed=seed)
-    tips, steps = [], 0
+    tips, steps, ret = [], 0, 0.0
     while True:
-        obs, _, terminated, truncated, info = env.step(policy(obs))
-        steps += 1
+        obs, reward, terminated, truncated, info = env.step(policy(obs))
+        steps, ret = steps + 1, ret + reward
         tips.append(info["fingertip"])
         if terminated or truncated:
             break
@@ -66,7 +70,7 @@ def episode(policy, selector, seed=0, **env_kwargs):
     desired = tr.desired_fingertip(selector, reached * tr.CONTROL_DT, env.unwrapped.dynamics.lengths)
     err = np.linalg.norm(np.array(tips)[reached - 1] - desired, axis=1) * 1e3
     mean = float(err.mean()) if err.size else float("nan")
-    return steps, bool(steps == tr.EPISODE_STEPS and not terminated), mean
+    return steps, bool(steps == tr.EPISODE_STEPS and not terminated), mean, ret
 
 
 def check(policy) -> dict:
@@ -83,10 +87,12 @@ def probe(episodes=10):
         lines.append(f"uniform random actions, {sel}: median {statistics.median(lengths):g} steps "
                      f"(min {min(lengths)}), {sum(r[1] for r in runs)}/{episodes} complete, "
                      f"mean waypoint error {np.mean([r[2] for r in runs]):.2f} mm")
-        for value in (0.0, 0.05, 0.1, 1.0):  # an untrained net's bias, and saturation
-            steps, done, mm = episode(lambda obs: np.full(3, value), sel)
+        for value in (0.0, 0.05, 0.1, -0.05, 1.0):  # an untrained net's bias, and saturation
+            steps, done, mm, ret = episode(lambda obs: np.full(3, value), sel)
+            waypoint = episode(lambda obs: np.full(3, value), sel, tracking="waypoint")[3]
             lines.append(f"constant action {value:g}, {sel}: {steps} steps, "
-                         f"{'complete' if done else 'FAILED'}, mean waypoint error {mm:.3f} mm")
+                         f"{'complete' if done else 'FAILED'}, mean waypoint error {mm:.3f} mm, "
+                         f"return {ret:.1f} (tracking=\"waypoint\": {waypoint:.1f})")
     write("probe", lines)
 
 
@@ -141,6 +147,15 @@ class Log:
         if passed and self.first_pass is None:
             self.first_pass = (self.train_s, self.cpu_s, env_steps, result)
         return passed
+
+    @contextlib.contextmanager
+    def finishing(self):
+        """finish() however the run ends: its budget, a pass, an error, Ctrl-C or a kill (SIGTERM)."""
+        signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
+        try:
+            yield
+        finally:
+            self.finish()
 
     def finish(self):
         if self.untrained is not None:
@@ -206,8 +221,8 @@ def train_sb3(args):
                 return not passed and log.train_s < 60 * args.minutes
             return True
 
-    model.learn(total_timesteps=10**9, callback=Evaluate())
-    log.finish()
+    with log.finishing():
+        model.learn(total_timesteps=10**9, callback=Evaluate())
 
 
 # The project's TD3 agent on the paper's networks: the `paper` preset (finger_rl.training.config)
@@ -238,23 +253,22 @@ def train_own_td3(args):
     env, steps, episodes = Alternate(gym.make(finger_rl.LEARNABLE_ENV_ID)), 0, 0
     log.since, log.cpu_since = time.perf_counter(), time.process_time()
     log.evaluate(agent.act, 0)
-    while log.train_s < 60 * args.minutes:
-        obs, _ = env.reset(seed=args.seed + episodes)
-        noise.reset()
-        episodes += 1
-        done = False
-        while not done:
-            action = agent.explore(obs, noise())
-            next_obs, reward, terminated, truncated, _ = env.step(action)
-            buffer.add(obs, action, reward, next_obs, terminated)
-            obs, done, steps = next_obs, terminated or truncated, steps + 1
-            if len(buffer) >= config.batch_size:
-                agent.update(buffer.sample(rng, config.batch_size, config.failure_fraction))
-            if steps % args.eval_steps == 0:
-                if log.evaluate(agent.act, steps) or log.train_s >= 60 * args.minutes:
-                    log.finish()
-                    return
-    log.finish()
+    with log.finishing():
+        while log.train_s < 60 * args.minutes:
+            obs, _ = env.reset(seed=args.seed + episodes)
+            noise.reset()
+            episodes += 1
+            done = False
+            while not done:
+                action = agent.explore(obs, noise())
+                next_obs, reward, terminated, truncated, _ = env.step(action)
+                buffer.add(obs, action, reward, next_obs, terminated)
+                obs, done, steps = next_obs, terminated or truncated, steps + 1
+                if len(buffer) >= config.batch_size:
+                    agent.update(buffer.sample(rng, config.batch_size, config.failure_fraction))
+                if steps % args.eval_steps == 0:
+                    if log.evaluate(agent.act, steps) or log.train_s >= 60 * args.minutes:
+                        return
 
 
 def main():
