@@ -12,8 +12,10 @@ softly clipped `margin` rad inside both edges of the range (controllers.brake), 
 path's velocity and acceleration as feedforward. ComputedTorqueController.torque turns it into
 the step's torque, held for the 1 ms step as the paper's is, saturated in acceleration space at
 0.1 N m. The servo knows the episode's true finger and reads the true joint state, as a
-simulated joint controller does. a = 0 tracks the paper's path; the agent learns the residual
-that scores better against the 40 ms targets.
+simulated joint controller does. a = 0 tracks the paper's path (about 0.13 mm), and the agent
+learns a residual on it. The reward scores Eq. 14 against the desired fingertip of the step
+(tracking="path"), so the zero residual is also the best one. Against the paper's 40 ms
+waypoints ("waypoint"), a policy that sees no clock does best by running ahead of the path.
 """
 
 from __future__ import annotations
