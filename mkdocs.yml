@@ -14,6 +14,7 @@ nav:
   - Getting started: getting-started.md
   - The finger and its dynamics: finger.md
   - The environment: env.md
+  - The learnable variant: learnable.md
   - Training: training.md
   - Evaluation: evaluation.md
   - Replays and figures: replay.md
