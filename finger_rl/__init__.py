@@ -11,14 +11,15 @@ registration, and `load_policy`.
 from gymnasium.envs.registration import register, registry
 
 ENV_ID = "finger_rl/FingerTrajectory-v0"
-# the paper's task with a failure cost that charges the steps it cuts off and gravity
-# compensation, so that standard RL libraries (masked bootstrapping, zero-mean exploration) learn
-LEARNABLE_ENV_ID = "finger_rl/FingerTrajectoryLearnable-v0"
+# the learnable variant for standard RL libraries (finger_rl.control.learnable): joint-position targets
+# around the paper's path through a computed-torque servo, a start inside the range, an alive bonus
+LEARNABLE_ENV_ID = "finger_rl/FingerTrajectoryLearnable-v1"
+# its first version, kept as it was: raw torques with gravity compensation and a failure cost that
+# charges the steps it cuts off (masked bootstrapping); random exploration leaves the range at once
+LEARNABLE_V0_ENV_ID = "finger_rl/FingerTrajectoryLearnable-v0"
 
-for _id, _kwargs in (
-    (ENV_ID, {}),
-    (LEARNABLE_ENV_ID, {"failure_cost": "steps_left", "gravity_compensation": True}),
-):
+_V0_KWARGS = {"failure_cost": "steps_left", "gravity_compensation": True}
+for _id, _kwargs in ((ENV_ID, {}), (LEARNABLE_V0_ENV_ID, _V0_KWARGS)):
     if _id not in registry:
         register(
             id=_id,
@@ -29,7 +30,17 @@ for _id, _kwargs in (
             disable_env_checker=False,
             kwargs=_kwargs,
         )
-HAND_ENV_ID = "finger_rl/HandTrajectory-v0"  # the whole hand (finger_rl.tasks.hand_env)
+if LEARNABLE_ENV_ID not in registry:
+    # no vector entry point: make_vec steps copies of it (SyncVectorEnv)
+    # reward_threshold: SPEC §5's -650 plus the alive bonus, 5 a step
+    register(
+        id=LEARNABLE_ENV_ID,
+        entry_point="finger_rl.control.learnable:FingerTrajectoryLearnableEnv",
+        max_episode_steps=1000,
+        reward_threshold=4350.0,
+        disable_env_checker=False,
+    )
+HAND_ENV_ID = "finger_rl/HandTrajectory-v0"  # the whole hand (finger_rl.hand)
 if HAND_ENV_ID not in registry:
     register(
         id=HAND_ENV_ID,

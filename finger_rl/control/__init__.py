@@ -3,4 +3,6 @@
 - controllers.py: computed torque (RNEA) plus PD, the reference every policy is held against
 - demonstrator.py: the generalist's teacher, computed torque made robust at the range edges
 - hand_controllers.py: computed torque over the whole hand
+- learnable.py: `finger_rl/FingerTrajectoryLearnable-v1`, the paper's task driven through the
+  computed-torque servo (joint-position offsets as actions), so it sits above the controller
 """
