@@ -89,7 +89,7 @@ def test_rl_zoo3_trains_the_shipped_config(tmp_path):
     import sys
     from pathlib import Path
 
-    conf = Path(__file__).resolve().parent.parent / "configs" / "rl_zoo3" / "td3.yml"
+    conf = Path(__file__).resolve().parents[2] / "configs" / "rl_zoo3" / "td3.yml"
     subprocess.run(
         [
             sys.executable,
