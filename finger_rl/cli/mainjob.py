@@ -154,7 +154,7 @@ def robustness_section(table) -> str:
     s = rb.summary(table)
     return "\n".join(
         [
-            "## Robustness (issue 15)",
+            "## Robustness",
             "",
             f"{s['completed']}/{s['rows']} cases completed, {s['meet_goal']}/{s['rows']} meet their goal "
             f"(all goals met: {'yes' if s['all_goals_met'] else 'no'}). "

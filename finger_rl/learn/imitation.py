@@ -318,9 +318,7 @@ def train_policy(cfg: GeneralistConfig, out, log=print, command: str | None = No
 
 
 def main(argv=None):
-    p = argparse.ArgumentParser(
-        prog="finger-rl-generalist", description="Train the generalist policy (issue 15)."
-    )
+    p = argparse.ArgumentParser(prog="finger-rl-generalist", description="Train the generalist policy.")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument(
         "--out", required=True, help="policy file to write (e.g. finger_rl/pretrained/generalist.pt)"

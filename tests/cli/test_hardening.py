@@ -1,4 +1,4 @@
-"""Issue 19's remaining findings: python -m finger_rl, --version, help texts, huge seeds,
+"""Hardening: python -m finger_rl, --version, help texts, huge seeds,
 policies on absurd inputs and their torch threads."""
 
 import argparse

@@ -127,7 +127,7 @@ def test_the_report_gets_the_robustness_table_and_the_specialist_beside(tmp_path
     results = {"scales": {}, "table2": None, "finger": {}}
     _, report = ev.write_results(results, tmp_path, "t", policy.source, sections=[section])
     text = report.read_text()
-    assert "## Robustness (issue 15)" in text and rb.format_paper_rows(table) in text
+    assert "## Robustness\n" in text and rb.format_paper_rows(table) in text
     assert (tmp_path / "robustness.txt").read_text().startswith(rb.format_table(table).splitlines()[0])
     assert '"rows": 3' in (tmp_path / "robustness.json").read_text()
     assert np.isfinite(paper["policy"]["mean_mm"])
