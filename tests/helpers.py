@@ -1,6 +1,6 @@
 """Helpers that several test modules share (the SPEC restatements and the process helpers are
 in conftest.py): the browser tests' camera, colours and Chromium flags; the training tests'
-smoke config and their `finger-rl train` call."""
+smoke configs and their `finger-rl train` call."""
 
 from __future__ import annotations
 
@@ -16,6 +16,19 @@ from finger_rl.cli import app as cli
 from finger_rl.model.urdf import PHALANX_COLOR
 
 TINY = (Path(__file__).resolve().parents[1] / "configs" / "smoke.toml").read_text()  # the smoke-test config
+# the generalist's training shrunk to seconds (finger_rl.learn.imitation.GeneralistConfig fields)
+TINY_GENERALIST = dict(
+    demos=3,
+    dagger_rounds=1,
+    dagger_episodes=2,
+    bc_updates=4,
+    round_updates=2,
+    batch=32,
+    hidden=[8, 8],
+    select_every=4,
+    validation=2,
+    horizon=60,
+)
 
 CHROMIUM = next(
     (shutil.which(n) for n in ("chromium", "chromium-browser", "google-chrome") if shutil.which(n)), None

@@ -7,6 +7,7 @@ import shutil
 import numpy as np
 import pytest
 import torch
+from helpers import TINY_GENERALIST
 
 import finger_rl
 from finger_rl.agents.generalist import GeneralistPolicy, is_generalist_data
@@ -17,19 +18,6 @@ from finger_rl.eval import robustness as rb
 from finger_rl.io import load_safe
 from finger_rl.learn import imitation
 from finger_rl.learn.policy import PRETRAINED, named_policy
-
-TINY = dict(
-    demos=3,
-    dagger_rounds=1,
-    dagger_episodes=2,
-    bc_updates=4,
-    round_updates=2,
-    batch=32,
-    hidden=[8, 8],
-    select_every=4,
-    validation=2,
-    horizon=60,
-)
 
 
 def _quiet(_text):
@@ -54,9 +42,9 @@ def test_make_run_trains_what_ships():
 
 
 def test_same_seed_same_file_and_a_finished_run_is_kept(tmp_path):
-    a, summary, trained = mainjob.train_generalist(tmp_path / "a", 5, overrides=TINY, say=_quiet)
-    b, _, _ = mainjob.train_generalist(tmp_path / "b", 5, overrides=TINY, say=_quiet)
-    c, _, _ = mainjob.train_generalist(tmp_path / "c", 6, overrides=TINY, say=_quiet)
+    a, summary, trained = mainjob.train_generalist(tmp_path / "a", 5, overrides=TINY_GENERALIST, say=_quiet)
+    b, _, _ = mainjob.train_generalist(tmp_path / "b", 5, overrides=TINY_GENERALIST, say=_quiet)
+    c, _, _ = mainjob.train_generalist(tmp_path / "c", 6, overrides=TINY_GENERALIST, say=_quiet)
     assert trained and a.name == "best.pt" and summary["config"]["seed"] == 5
     ta, tb, tc = (load_safe(p)["actor"] for p in (a, b, c))
     assert all(torch.equal(ta[k], tb[k]) for k in ta)
@@ -65,7 +53,9 @@ def test_same_seed_same_file_and_a_finished_run_is_kept(tmp_path):
     # a run directory resolves to best.pt
     assert isinstance(finger_rl.load_policy(tmp_path / "a"), GeneralistPolicy)
     stamp = a.stat().st_mtime_ns
-    again, kept_summary, trained = mainjob.train_generalist(tmp_path / "a", 5, overrides=TINY, say=_quiet)
+    again, kept_summary, trained = mainjob.train_generalist(
+        tmp_path / "a", 5, overrides=TINY_GENERALIST, say=_quiet
+    )
     assert (
         again == a
         and not trained
@@ -73,19 +63,19 @@ def test_same_seed_same_file_and_a_finished_run_is_kept(tmp_path):
         and kept_summary["config"] == summary["config"]
     )
     with pytest.raises(ConfigError, match="seed"):  # another seed never silently replaces a finished run
-        mainjob.train_generalist(tmp_path / "a", 7, overrides=TINY, say=_quiet)
+        mainjob.train_generalist(tmp_path / "a", 7, overrides=TINY_GENERALIST, say=_quiet)
 
 
 def test_a_run_directory_holding_another_policy_is_refused(tmp_path):
     (tmp_path / "run").mkdir()
     shutil.copy(named_policy("specialist"), tmp_path / "run" / "best.pt")
     with pytest.raises(CheckpointError, match="not a generalist"):
-        mainjob.train_generalist(tmp_path / "run", 2, overrides=TINY, say=_quiet)
+        mainjob.train_generalist(tmp_path / "run", 2, overrides=TINY_GENERALIST, say=_quiet)
 
 
 def test_past_its_minutes_the_training_stops_and_writes_nothing(tmp_path):
     with pytest.raises(mainjob.BudgetExceeded, match="budget"):
-        mainjob.train_generalist(tmp_path / "run", 2, minutes=1e-9, overrides=TINY, say=_quiet)
+        mainjob.train_generalist(tmp_path / "run", 2, minutes=1e-9, overrides=TINY_GENERALIST, say=_quiet)
     assert not (tmp_path / "run" / "best.pt").exists()
 
 

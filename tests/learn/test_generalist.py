@@ -8,6 +8,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 import torch
+from helpers import TINY_GENERALIST
 
 import finger_rl
 from finger_rl.agents import generalist as gen
@@ -232,20 +233,7 @@ def test_robustness_table_structure_and_strict_json():
 
 
 def test_tiny_training_run_is_reproducible():
-    cfg = im.GeneralistConfig.from_dict(
-        dict(
-            demos=3,
-            dagger_rounds=1,
-            dagger_episodes=2,
-            bc_updates=4,
-            round_updates=2,
-            batch=32,
-            hidden=[8, 8],
-            select_every=4,
-            validation=2,
-            horizon=60,
-        )
-    )
+    cfg = im.GeneralistConfig.from_dict(TINY_GENERALIST)
     a1, s1 = im.train(cfg, log=lambda s: None)
     a2, s2 = im.train(cfg, log=lambda s: None)
     for (k, v), w in zip(a1.state_dict().items(), a2.state_dict().values(), strict=True):
