@@ -69,7 +69,7 @@ from finger_rl.model import finger as fg
 from finger_rl.sim import dynamics as dy
 from finger_rl.tasks import trajectory as tr
 from finger_rl.tasks.env_checks import TORQUE_SCALE
-from finger_rl.tasks.reward import out_of_range
+from finger_rl.tasks.reward import in_range_1
 
 PERIOD_NS = 1_000_000  # 1 kHz
 SPIN_NS = 200_000  # busy-wait the last 0.2 ms before each deadline
@@ -223,7 +223,7 @@ class ServeLoop:
             if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
                 self.nonfinite += 1
                 k_cycle = tr.EPISODE_STEPS  # a state that blew up: start a fresh cycle
-            if mode != "hold" and (k_cycle >= tr.EPISODE_STEPS or out_of_range(q)):
+            if mode != "hold" and (k_cycle >= tr.EPISODE_STEPS or not in_range_1(*q)):
                 self.range_exits += k_cycle < tr.EPISODE_STEPS
                 q, v, k_cycle, cycle = fg.REST.copy(), np.zeros(3), 0, cycle + 1
             if self.opt.status and tick >= next_status:

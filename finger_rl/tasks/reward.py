@@ -27,7 +27,6 @@ RANGE_TOLERANCE = 1e-9  # rad: how far beyond an edge a joint may be before it f
 _LOWER = tuple((fg.JOINT_LOWER - RANGE_TOLERANCE).tolist())
 _UPPER = tuple((fg.JOINT_UPPER + RANGE_TOLERANCE).tolist())
 _EDGE_LOWER, _EDGE_UPPER = tuple(fg.JOINT_LOWER.tolist()), tuple(fg.JOINT_UPPER.tolist())
-_LOWER_ARRAY, _UPPER_ARRAY = np.array(_LOWER), np.array(_UPPER)
 
 
 def tracking_reward(error_norm):
@@ -46,9 +45,11 @@ def range_excess(q, lower=fg.JOINT_LOWER, upper=fg.JOINT_UPPER):
     return np.maximum(lower - q, 0.0) + np.maximum(q - upper, 0.0)
 
 
-def out_of_range(q) -> bool:
-    """Whether one finger's angles q (3,) fail the range rule: a joint beyond RANGE_TOLERANCE."""
-    return bool(np.any(q < _LOWER_ARRAY) or np.any(q > _UPPER_ARRAY))
+def in_range_1(q0, q1, q2) -> bool:
+    """The range rule on one finger's three angles as plain floats: no joint beyond its range by
+    more than RANGE_TOLERANCE."""
+    (lo0, lo1, lo2), (hi0, hi1, hi2) = _LOWER, _UPPER
+    return lo0 <= q0 <= hi0 and lo1 <= q1 <= hi1 and lo2 <= q2 <= hi2
 
 
 def beyond_tolerance(excess):
@@ -81,8 +82,7 @@ def reward_1(q0, q1, q2, error_norm):
     components numpy's per-call cost is most of a step): (failure, |E|, reward), the reward
     Eq. 14 of error_norm (m) in range, else Eq. 11 of |E| (rad, E as range_excess), without
     steps_left's failure_charge. A joint fails only beyond RANGE_TOLERANCE."""
-    (lo0, lo1, lo2), (hi0, hi1, hi2) = _LOWER, _UPPER
-    if lo0 <= q0 <= hi0 and lo1 <= q1 <= hi1 and lo2 <= q2 <= hi2:
+    if in_range_1(q0, q1, q2):
         return False, 0.0, 5.0 * math.exp(TRACK_RATE * error_norm) - 5.0  # Eq. 14
     (lo0, lo1, lo2), (hi0, hi1, hi2) = _EDGE_LOWER, _EDGE_UPPER
     e0 = lo0 - q0 if q0 < lo0 else (q0 - hi0 if q0 > hi0 else 0.0)
