@@ -248,14 +248,7 @@ def cmd_figures(args):
 
 
 def _shown_policy_arguments(p, verb):
-    p.add_argument(
-        "source",
-        nargs="?",
-        default=None,
-        metavar="RUN_DIR|CHECKPOINT",
-        help="a run directory (its best policy) or a .pt file",
-    )
-    p.add_argument("--pretrained", action="store_true", help=f"{verb} the policy shipped with finger_rl")
+    arg.policy_source(p, verb)
     p.add_argument(
         "--controller",
         choices=("computed-torque",),
@@ -357,14 +350,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("evaluate", help="evaluate a policy: the paper's metrics, results.json and report.md")
-    p.add_argument(
-        "source",
-        nargs="?",
-        default=None,
-        metavar="RUN_DIR|CHECKPOINT",
-        help="a run directory (its best policy) or a .pt file",
-    )
-    p.add_argument("--pretrained", action="store_true", help="evaluate the policy shipped with finger_rl")
+    arg.policy_source(p, "evaluate")
     p.add_argument(
         "--scale",
         type=arg.scale,
@@ -411,14 +397,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser(
         "export", help="export a policy as a standalone TorchScript or ONNX actor (torque in N m)"
     )
-    p.add_argument(
-        "source",
-        nargs="?",
-        default=None,
-        metavar="RUN_DIR|CHECKPOINT",
-        help="a run directory (its best policy) or a .pt file",
-    )
-    p.add_argument("--pretrained", action="store_true", help="export the policy shipped with finger_rl")
+    arg.policy_source(p, "export")
     p.add_argument(
         "--format",
         choices=("torchscript", "onnx", "c"),

@@ -65,6 +65,7 @@ from finger_rl.deploy.selector_link import FUTURE_TOLERANCE_S, SelectorReceiver
 from finger_rl.deploy.torque_sources import PolicyControl, ReferenceControl, SafeHold, generalist_control
 from finger_rl.errors import ConfigError
 from finger_rl.io import atomic_write_text
+from finger_rl.learn import arg_types
 from finger_rl.model import finger as fg
 from finger_rl.sim import dynamics as dy
 from finger_rl.tasks import trajectory as tr
@@ -319,14 +320,7 @@ def add_arguments(p):
     """`finger-rl serve`'s arguments (its parser is built by finger_rl.cli.app)."""
 
     future_ms = FUTURE_TOLERANCE_S * 1e3
-    p.add_argument(
-        "source",
-        nargs="?",
-        default=None,
-        metavar="RUN_DIR|CHECKPOINT",
-        help="a run directory (its best policy) or a .pt file",
-    )
-    p.add_argument("--pretrained", action="store_true", help="serve the policy shipped with finger_rl")
+    arg_types.policy_source(p, "serve")
     p.add_argument(
         "--controller",
         choices=("computed-torque",),

@@ -144,3 +144,15 @@ def algos(text) -> list[str]:
     if not all(out) or len(set(out)) != len(out):
         _fail(f"expected distinct comma-separated names, got {text!r}")
     return out
+
+
+def policy_source(parser, verb):
+    """A command's policy to VERB: the optional RUN_DIR|CHECKPOINT and --pretrained."""
+    parser.add_argument(
+        "source",
+        nargs="?",
+        default=None,
+        metavar="RUN_DIR|CHECKPOINT",
+        help="a run directory (its best policy) or a .pt file",
+    )
+    parser.add_argument("--pretrained", action="store_true", help=f"{verb} the policy shipped with finger_rl")
