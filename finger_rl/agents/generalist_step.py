@@ -23,9 +23,9 @@ from finger_rl.control.demonstrator import (
     warped_reference,
     warped_reference_1,
 )
+from finger_rl.sim.chain import ChainBatch
 from finger_rl.tasks import trajectory as tr
 from finger_rl.tasks.env_checks import TORQUE_SCALE
-from finger_rl.tasks.randomised import ChainBatch
 
 DISTURBANCE_GAIN = 0.1  # per step: the estimate's low-pass time constant is about 10 ms
 
@@ -72,7 +72,7 @@ def disturbance_update(
 ) -> np.ndarray:
     """The policy's estimate of the torque its nominal model does not explain (N, 3), in action
     units (torque / TORQUE_SCALE), after observing obs: the last applied action minus what the
-    nominal Table 1 finger at the policy's size (model, a randomised.ChainBatch) needs for the
+    nominal Table 1 finger at the policy's size (model, a chain.ChainBatch) needs for the
     observed motion, M(q) (theta_dot - previous theta_dot) / 1 ms + C v + g, at the interval's
     midpoint; low-passed with `gain` per step. A stiffer, damped or heavier finger shows in it
     (the stiffness as k (theta - rest), nearly all of it on the physiological preset); at the

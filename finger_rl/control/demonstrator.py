@@ -31,9 +31,9 @@ import numpy as np
 from finger_rl.control.controllers import ComputedTorqueController, brake, sigmoid_1, softplus_1
 from finger_rl.errors import FingerRLError
 from finger_rl.model import finger as fg
+from finger_rl.sim.chain import ChainBatch
 from finger_rl.tasks import trajectory as tr
 from finger_rl.tasks.env_checks import TORQUE_SCALE
-from finger_rl.tasks.randomised import ChainBatch
 
 # the student's tanh range per joint: the distal torques are small, but the physiological stiffness needs
 # ~0.47 and ~0.26 of 0.1 N m

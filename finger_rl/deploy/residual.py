@@ -33,8 +33,8 @@ from torch import nn
 from finger_rl.agents.generalist_step import base_action
 from finger_rl.control.demonstrator import LABEL_LIMIT, OMEGA_N
 from finger_rl.deploy.cliteral import float_literal
+from finger_rl.sim.chain import ChainBatch
 from finger_rl.tasks.env_checks import TORQUE_SCALE
-from finger_rl.tasks.randomised import ChainBatch
 
 BASE_FORMULA = (
     "base(x) = computed torque on the nominal Table 1 chain "
@@ -103,7 +103,7 @@ def reference_base(x, kind: str) -> np.ndarray:
     nominal chains at the rows' sizes x[:, 8]."""
 
     x = np.asarray(x, float)
-    model = ChainBatch(x[:, 8])  # the chains are built once per size (randomised.chain_parameters keeps them)
+    model = ChainBatch(x[:, 8])  # the chains are built once per size (chain.chain_parameters keeps them)
     return base_action(model, x, kind)
 
 
@@ -144,7 +144,7 @@ class ComputedTorqueBase(nn.Module):
             [d11 * a1 + d12 * a2 + d13 * a3, d12 * a1 + d22 * a2 + d23 * a3, d13 * a1 + d23 * a2 + d33 * a3],
             1,
         )
-        # C(q, v) v = Ddot v - 1/2 (v^T dD/dq_k v)_k, as randomised.ChainBatch.bias (D depends on theta2,
+        # C(q, v) v = Ddot v - 1/2 (v^T dD/dq_k v)_k, as chain.ChainBatch.bias (D depends on theta2,
         # theta3 only). dD/dtheta2: entries 11, 12, 13 (the rest 0)
         p2 = (-2 * A * sn2 - 2 * B * sn23, -A * sn2 - B * sn23, -B * sn23)
         # dD/dtheta3: entries 11 12 13 22 23

@@ -4,7 +4,7 @@
 
 Written in closed form, independently of Pinocchio, so the tests can hold one against the other;
 BatchedChain (the end of the module) evaluates them over N fingers at once as the batched env's
-faster backend (batched.py, backend="lagrange"). randomised.ChainBatch, the generalist's
+faster backend (batched.py, backend="lagrange"). chain.ChainBatch, the generalist's
 simulator, has its own vectorised form of the same equations, kept as it is because the shipped
 generalist's numbers were made with its rounding.
 With COM i at distance lc_i along phalanx i, and c_ij... = cos(theta_i + theta_j + ...):

@@ -12,6 +12,7 @@ from finger_rl.agents.generalist_step import FingerMemory
 from finger_rl.control.demonstrator import Demonstrator, warped_reference, warped_reference_1
 from finger_rl.errors import FingerRLError
 from finger_rl.model import finger as fg
+from finger_rl.sim.chain import ChainBatch
 from finger_rl.tasks import randomised as rd
 
 TOL = 1e-12
@@ -20,7 +21,7 @@ TOL = 1e-12
 def _random_finger(rng):
     """A one-finger ChainBatch of random size (of four: building a size meshes it), factors and
     passive torques."""
-    return rd.ChainBatch(
+    return ChainBatch(
         [rng.choice([0.8, 1.0, 1.1, 1.3])],
         rng.uniform(0.7, 1.3, (1, 3)),
         rng.uniform(0.7, 1.3, (1, 3)),
@@ -44,7 +45,7 @@ def test_single_finger_dynamics_are_the_batch_arrays():
         )
     assert np.abs(b).max() > 1e-3  # real torques, not zeros
     with pytest.raises(FingerRLError, match="batch of one"):
-        rd.ChainBatch([1.0, 1.1]).bias_1([2.0, 0.1, 0.1], [0.0, 0.0, 0.0])
+        ChainBatch([1.0, 1.1]).bias_1([2.0, 0.1, 0.1], [0.0, 0.0, 0.0])
 
 
 @pytest.mark.parametrize(

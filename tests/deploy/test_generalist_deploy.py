@@ -107,7 +107,7 @@ def demonstrator_base(x, kind):
     """demonstrator.computed_torque (+ the disturbance estimate) on the nominal chains at the rows'
     sizes, in float64: the base as the policy's teacher defines it."""
     from finger_rl.control.demonstrator import computed_torque
-    from finger_rl.tasks.randomised import ChainBatch
+    from finger_rl.sim.chain import ChainBatch
 
     x = x.astype(float)
     action = computed_torque(

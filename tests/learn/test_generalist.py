@@ -20,6 +20,7 @@ from finger_rl.eval import robustness as rb
 from finger_rl.learn import imitation as im
 from finger_rl.model import finger as fg
 from finger_rl.sim import dynamics as dy
+from finger_rl.sim.chain import ChainBatch
 from finger_rl.tasks import randomised as rd
 from finger_rl.tasks.env import FingerTrajectoryEnv
 
@@ -43,7 +44,7 @@ def test_chain_matches_pinocchio_with_mismatch_and_passive_torque():
     sc, f, g = rng.uniform(0.9, 1.25, n), rng.uniform(0.75, 1.25, (n, 3)), rng.uniform(0.75, 1.25, (n, 3))
     b = rng.uniform(0, 1, (n, 1)) * rd.PHYSIOLOGICAL["damping"]
     k = rng.uniform(0, 1, (n, 1)) * rd.PHYSIOLOGICAL["stiffness"]
-    chain = rd.ChainBatch(sc, f, g, b, k)
+    chain = ChainBatch(sc, f, g, b, k)
     q, v, tau = fg.REST + rng.uniform(0, 1, (n, 3)), rng.normal(0, 3, (n, 3)), rng.normal(0, 0.02, (n, 3))
     q1, v1 = chain.step(q, v, tau)
     for i in range(n):
@@ -323,7 +324,7 @@ def test_disturbance_estimate_follows_the_passive_torque_it_cannot_see():
     teacher = Demonstrator("nominal")
     teacher.start(ep)
     memory = EpisodeMemory([c.scale for c in cases], gen.reference_of({}))
-    true, nominal = rd.ChainBatch.of(cases), rd.ChainBatch.of(cases, nominal=True, passive=False)
+    true, nominal = ChainBatch.of(cases), ChainBatch.of(cases, nominal=True, passive=False)
     errors = []
     while not ep.done:
         obs = ep.observe()
