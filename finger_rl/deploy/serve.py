@@ -38,7 +38,9 @@ sleeping task late by up to a time slice; scripts/bench/bench_serve.py measures 
 
 --seconds is at most MAX_SECONDS (one day): the loop keeps 24 bytes of timing per step in memory
 for its summary (2 GB for a day; allocated PREALLOC_STEPS at a time), and its log grows by about
-0.2 kB per step. A larger value is a usage error before anything is written.
+0.2 kB per step. A larger value is a usage error before anything is written. Without --seconds
+the loop runs until a signal or for MAX_SECONDS, whichever comes first ("stopped_by":
+"MAX_SECONDS" in the summary), so that its memory stays bounded.
 
 SIGINT and SIGTERM end the loop at the end of the current step; the log is flushed, fsynced
 and renamed into place, a summary printed and written to FILE.summary.json, and the command
@@ -101,8 +103,9 @@ class ServeLoop:
         self.hold = SafeHold(self.dynamics, TORQUE_SCALE)
         self.limit = TORQUE_SCALE
         self.stop_reason = None
-        self.total = int(round(options.seconds * 1000)) if options.seconds else None
-        capacity = min(self.total + 1, PREALLOC_STEPS) if self.total is not None else PREALLOC_STEPS
+        self.timed = bool(options.seconds)
+        self.total = int(round((options.seconds if self.timed else MAX_SECONDS) * 1000))
+        capacity = min(self.total + 1, PREALLOC_STEPS)
         self.periods_ns = np.zeros(capacity, np.int64)
         self.work_ns = np.zeros(capacity, np.int64)  # from the step's start to its log row
         self.late_ns = np.zeros(capacity, np.int64)  # the step's start after its deadline (wake-up lateness)
@@ -152,7 +155,7 @@ class ServeLoop:
         start = time.perf_counter_ns()
         deadline, last_good, prev_tick, next_status = start, start, start, start + STATUS_EVERY_NS
         step, target_key, target = 0, None, None
-        while self.stop_reason is None and (total is None or step < total):
+        while self.stop_reason is None and step < total:
             _wait_until(deadline, spin_ns)
             tick = time.perf_counter_ns()
             got = rx.poll()
@@ -193,7 +196,7 @@ class ServeLoop:
             period, work = tick - prev_tick, time.perf_counter_ns() - tick
             prev_tick = tick
             if step == self.periods_ns.size:  # a run past its preallocation: double it (rare)
-                size = 2 * step if total is None else min(2 * step, total + 1)
+                size = min(2 * step, total + 1)
                 arrays = (self.periods_ns, self.work_ns, self.late_ns)
                 self.periods_ns, self.work_ns, self.late_ns = (np.resize(a, size) for a in arrays)
             self.periods_ns[step], self.work_ns[step], self.late_ns[step] = period, work, tick - deadline
@@ -267,7 +270,7 @@ class ServeLoop:
 
         return {
             "steps": steps,
-            "stopped_by": self.stop_reason or "--seconds",
+            "stopped_by": self.stop_reason or ("--seconds" if self.timed else "MAX_SECONDS"),
             "controller": self.control.name,
             "period_us": stats(periods),
             "work_us": stats(self.work_ns[:steps] / 1e3),
@@ -334,7 +337,7 @@ def add_arguments(p):
         "--seconds",
         type=_seconds,
         default=None,
-        help=f"run this long, at most {MAX_SECONDS:g} (one day; default: until Ctrl-C)",
+        help=f"run this long, at most {MAX_SECONDS:g} (one day; default: until Ctrl-C, at most one day)",
     )
     p.add_argument("--log", type=Path, required=True, help="CSV file: one row per control step")
     p.add_argument("--scale", type=float, default=1.0, help="finger scale (default 1)")

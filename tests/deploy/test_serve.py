@@ -403,3 +403,21 @@ def test_serve_loop_preallocates_a_bounded_number_of_steps():
         assert short.periods_ns.size == 2001
     finally:
         rx.close()
+
+
+def test_an_untimed_serve_loop_stops_at_max_seconds(monkeypatch):
+    """Without --seconds the loop ends at MAX_SECONDS (here patched to 30 ms), so memory is bounded."""
+    from finger_rl.deploy import serve as sv
+    from finger_rl.deploy.torque_sources import ReferenceControl
+
+    class Rows(list):
+        write = list.append
+
+    monkeypatch.setattr(sv, "MAX_SECONDS", 0.03)
+    rx, rows = sl.SelectorReceiver(free_port()), Rows()
+    try:
+        opts = sv.ServeOptions(None, status=False)
+        summary = sv.ServeLoop(ReferenceControl((1.0, 0.0), 1.0), rx, rows, opts).run()
+    finally:
+        rx.close()
+    assert summary["steps"] == len(rows) == 30 and summary["stopped_by"] == "MAX_SECONDS"
