@@ -28,6 +28,7 @@ import numpy as np
 
 from finger_rl.agents.generalist_step import DISTURBANCE_GAIN
 from finger_rl.control.demonstrator import BRAKE_BETA, OFFSET
+from finger_rl.deploy import residual
 from finger_rl.deploy.cliteral import float_literal
 from finger_rl.model import finger as fg
 from finger_rl.tasks import trajectory as tr
@@ -51,11 +52,12 @@ STATE_FIELDS = (
 )
 LOG1P_TERMS = 9  # 2 atanh(u) = 2 (u + u^3/3 + ... + u^17/17), u <= 1/3: the rest is below 1e-9 relative
 # per step besides finger_policy's arithmetic, counted by hand: clip 16, selector and clock 11,
-# reference 3 x 95 (warp 21, path 37, soft clip 36 with ctrl_log1p), disturbance 51 + its nominal_chain 125,
-# torque 3
-STEP_FLOPS = 491
-# cosf per step besides finger_policy's (6 in the reference, 9 in the disturbance's nominal_chain); and 3 expf
-STEP_TRIG = 15
+# reference 3 x 95 (warp 21, path 37, soft clip 36 with ctrl_log1p), disturbance 51, torque 3; then
+# the disturbance's nominal_chain, counted by its trace (residual.CHAIN_FLOPS)
+STEP_FLOPS = 366 + residual.CHAIN_FLOPS
+# cosf per step besides finger_policy's (6 in the reference, the rest in the disturbance's
+# nominal_chain); and 3 expf
+STEP_TRIG = 6 + residual.CHAIN_TRIG
 
 
 @dataclass(frozen=True)
@@ -140,7 +142,7 @@ def header_comment(p: ControllerParameters) -> str:
  * outside [{p.scale_range[0]:g}, {p.scale_range[1]:g}] (from reset, or in a state never reset); FINGER_CONTROLLER_EPISODE_OVER (2) after {p.episode_steps} steps:
  * then torque_Nm is zero and *s unchanged, and the caller holds the finger (finger-rl serve: its safe hold).
  * Float32 throughout; libm's cosf and expf besides tanhf (log1p by its own series). Per step besides finger_policy:
- * about {STEP_FLOPS} FLOPs, {STEP_TRIG} cosf and 3 expf (counted by hand). It agrees with the Python policy (float64 inputs,
+ * about {STEP_FLOPS} FLOPs, {STEP_TRIG} cosf and 3 expf (counted by hand and by the chain's trace). It agrees with the Python policy (float64 inputs,
  * torch actor) to float32: each step from the policy's state on the same readings, and each driving its own finger,
  * within 1e-5 N m per step over whole episodes with float32 weights (tests/deploy/test_ccontroller.py; the export's own
  * check); with int8 weights the network's own error (about 8e-3 N m) dominates. Kept on
