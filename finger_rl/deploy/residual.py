@@ -13,9 +13,8 @@ The chain's constants are baked at size 1 and scaled by the size x[8]: Table 1 s
 by s, masses by s^3 and inertias by s^5 (finger.Finger.mass_properties, source "paper"), so
 every mass-matrix and Coriolis constant (A, B, E, k11, k22, k33: mass x length^2) is s^5 times
 its size-1 value and the gravity constants (mass x length) s^4 times (finger_rl.sim.equations.scaled);
-exact, no fit (the tests
-hold the base against demonstrator.computed_torque at random sizes to 1e-5 N m, and every
-export checks itself on inputs of sizes 0.9-1.25). So one export serves every finger size;
+exact, no fit (the tests hold the base against demonstrator.computed_torque at random sizes to
+1e-5 N m, and every export checks itself on inputs of sizes 0.9-1.25). So one export serves every finger size;
 what x[8] says is what it computes for.
 
 ComputedTorqueBase is the base in torch ops (float64 inside: the exports agree with the float64
@@ -68,10 +67,8 @@ CHAIN_FLOPS, CHAIN_TRIG = _CHAIN[0].flops, _CHAIN[0].cosf  # what nominal_chain 
 # alpha 16, the torque's clip and scale 15, the disturbance 3), then nominal_chain's
 BASE_FLOPS = 67 + CHAIN_FLOPS
 BASE_TRIG = CHAIN_TRIG  # cosf calls per call of c_function, all in nominal_chain (sines as shifted cosines)
-CHAIN_CONSTANTS, BASE_CONSTANTS = (
-    len(CHAIN_NAMES) + 2,
-    5,
-)  # floats c_chain_constants and c_base_constants write
+# floats c_chain_constants writes (the chain's, 1 / TORQUE_SCALE, pi / 2) and c_base_constants
+CHAIN_CONSTANTS, BASE_CONSTANTS = len(CHAIN_NAMES) + 2, 5
 
 
 @dataclass(frozen=True)

@@ -1,6 +1,6 @@
-"""Pinocchio dynamics against the hand-derived Euler-Lagrange equations, the scaling law against
-URDFs generated at each scale, falling under gravity, energy conservation, the batched step and
-the integrators."""
+"""Pinocchio dynamics against the closed-form Euler-Lagrange equations (sim/equations.py, with C
+and g derived in sim/lagrange.py), the scaling law against URDFs generated at each scale, falling
+under gravity, energy conservation, the batched step and the integrators."""
 
 from __future__ import annotations
 
@@ -50,7 +50,7 @@ def model_at_scale(finger, inertia):
     return model
 
 
-# -- Pinocchio against the hand-derived equations ------------------------------------------------
+# -- Pinocchio against the closed-form equations and their derivation ------------------------------
 @pytest.mark.parametrize("source", SOURCES)
 @pytest.mark.parametrize("s", SCALES)
 def test_pinocchio_matches_lagrange(source, s, rng):
@@ -74,8 +74,8 @@ def test_pinocchio_matches_lagrange(source, s, rng):
 
 
 def test_christoffel_symbols_are_consistent(rng):
-    """The hand-derived partials equal finite differences of Pinocchio's D, and dD/dt - 2C is
-    skew-symmetric (the Christoffel form's defining property)."""
+    """The partials differentiated from equations.mass_entries equal finite differences of
+    Pinocchio's D, and dD/dt - 2C is skew-symmetric (the Christoffel form's defining property)."""
     finger = fg.paper_finger(1.1)
     dyn = dy.FingerDynamics(finger, "mesh")
     params = lg.ChainParameters.of(finger, "mesh")
@@ -272,7 +272,7 @@ def test_damping_dissipates_and_stiffness_stores():
 @pytest.mark.parametrize("passive", [False, True])
 def test_control_step_matches_scipy_on_lagrange(integrator, passive):
     """5 control steps (torque held per step) against scipy's DOP853 at rtol 1e-12 on the
-    hand-derived equations at scale 1.25, with the passive torque -b v - k (q - rest)."""
+    closed-form equations at scale 1.25, with the passive torque -b v - k (q - rest)."""
     s = 1.25
     finger = fg.paper_finger(s)
     b = np.array([2e-5, 1e-5, 5e-6]) if passive else np.zeros(3)

@@ -1,6 +1,6 @@
 """A finger that is not quite the model: mass and inertia factors, sensor noise, delays, ranges
 drawn at reset (domain randomisation), observe_scale and set_state(step_count), single and
-batched. Expected dynamics come from the hand-derived Lagrange model with Table 1 restated."""
+batched. Expected dynamics come from the Euler-Lagrange reference (sim/lagrange.py) with Table 1 restated."""
 
 from __future__ import annotations
 
