@@ -21,7 +21,7 @@ With COM i at distance lc_i along phalanx i, c_ij... = cos(theta_i + theta_j + .
     d11 = k11 + 2 (A c2 + B c23 + E c3)     d12 = k22 + 2 E c3 + A c2 + B c23     d13 = k33 + E c3 + B c23
     d22 = k22 + 2 E c3                      d23 = k33 + E c3                      d33 = k33
 
-    P  = G1 s1 + G2 s12 + G3 s123 (the potential),   g = dP/dtheta:
+    V  = G1 s1 + G2 s12 + G3 s123 (the potential),   g = dV/dtheta:
     g3 = G3 c123,  g2 = G2 c12 + g3,  g1 = G1 c1 + g2,
     G1 = g (m1 lc1 + (m2 + m3) l1),  G2 = g (m2 lc2 + m3 l2),  G3 = g m3 lc3
 
@@ -98,7 +98,7 @@ def mass_entries(k: ChainConstants, q, ops):
 
 
 def gravity_entries(k: ChainConstants, q, ops):
-    """g(theta) = dP/dtheta, per joint."""
+    """g(theta) = dV/dtheta, per joint."""
     _, _, _, _, _, _, k1, k2, k3 = k
     t1 = q[0]
     t12 = t1 + q[1]
@@ -108,7 +108,7 @@ def gravity_entries(k: ChainConstants, q, ops):
 
 
 def potential_energy(k: ChainConstants, q, ops):
-    """P(theta), the potential whose gradient gravity_entries is (lagrange checks one by the other)."""
+    """V(theta), the potential whose gradient gravity_entries is (lagrange checks one by the other)."""
     _, _, _, _, _, _, k1, k2, k3 = k
     t1 = q[0]
     t12 = t1 + q[1]

@@ -3,12 +3,12 @@
     D(theta) theta_ddot + C(theta, theta_dot) theta_dot + g(theta) = tau
 
 The chain's closed-form terms are written once, in finger_rl.sim.equations; here D (its
-mass_entries) and the potential P (its potential_energy) are taken from there and C and g are
+mass_entries) and the potential V (its potential_energy) are taken from there and C and g are
 derived from them as the Euler-Lagrange equations do, by differentiation (exact, forward-mode
 dual numbers, no hand-written derivative):
 
     c_ijk = 1/2 (d d_kj / d theta_i + d d_ki / d theta_j - d d_ij / d theta_k),  C_kj = sum_i c_ijk qd_i
-    g_k = dP / d theta_k
+    g_k = dV / d theta_k
 
 so the tests can hold the closed form's C theta_dot and g (equations.bias_entries) against this
 derivation, and all of it against Pinocchio. BatchedChain (the end of the module) evaluates the
@@ -150,7 +150,7 @@ def coriolis_matrix(theta, theta_dot, p: ChainParameters) -> np.ndarray:
 
 
 def gravity_vector(theta, p: ChainParameters) -> np.ndarray:
-    """g_k = dP/d theta_k, differentiated from equations.potential_energy."""
+    """g_k = dV/d theta_k, differentiated from equations.potential_energy."""
     k = p.constants()
     return np.array([g[0] for g in _gradients(lambda q: eq.potential_energy(k, q, _DualOps), theta)])
 

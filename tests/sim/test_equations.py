@@ -1,5 +1,5 @@
 """The chain's equations, written once (finger_rl.sim.equations): their closed-form C theta_dot
-and g against the Euler-Lagrange derivation (lagrange.py differentiates D and P), the size
+and g against the Euler-Lagrange derivation (lagrange.py differentiates D and V), the size
 scaling law, the cofactor solve, and every form (floats, numpy, torch) giving the same numbers."""
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ def states(rng, n):
 
 @pytest.mark.parametrize("source", ["paper", "mesh"])
 def test_closed_form_bias_equals_the_euler_lagrange_derivation(source, rng):
-    """h + g of the closed form against Christoffel symbols of D's derivatives plus dP/dtheta."""
+    """h + g of the closed form against Christoffel symbols of D's derivatives plus dV/dtheta."""
     params = lg.ChainParameters.of(fg.paper_finger(1.13), source)
     k = params.constants()
     for qi, vi in zip(*states(rng, 200), strict=True):
