@@ -238,8 +238,9 @@ class BatchedChain:
         if self._stale:
             self._constants()
         q, tau = np.asarray(q, float).T, np.asarray(tau, float).T
-        h = eq.bias_entries(self.k, q, np.asarray(v, float).T, np)
-        x = eq.solve(eq.mass_entries(self.k, q, np), (tau[0] - h[0], tau[1] - h[1], tau[2] - h[2]))
+        h1, h2, h3 = eq.velocity_entries(self.k, q, np.asarray(v, float).T, np)
+        g1, g2, g3 = eq.gravity_entries(self.k, q, np)
+        x = eq.solve(eq.mass_entries(self.k, q, np), (tau[0] - h1 - g1, tau[1] - h2 - g2, tau[2] - h3 - g3))
         out = np.empty((q.shape[1], 3))
         out[:, 0], out[:, 1], out[:, 2] = x
         return out

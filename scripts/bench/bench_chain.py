@@ -10,8 +10,8 @@ Forms (finger_rl.sim.equations is where the equations are written; each form eva
   - torch: the residual generalist's base (finger_rl.deploy.residual.ComputedTorqueBase), N rows.
 Pinocchio's pin.crba and pin.aba on one finger are timed in the same rounds, and every form is
 given as us per call and as its ratio to them (per finger for the batched forms). The figure is
-the best of `rounds` interleaved rounds (each a loop of calls), which is the least disturbed by
-other work on the machine.
+the best of `rounds` interleaved rounds (each a loop of calls) in this process's CPU time (one
+thread), which other work on a loaded machine disturbs least.
 """
 
 from __future__ import annotations
@@ -32,11 +32,11 @@ from finger_rl.sim.chain import ChainBatch
 
 
 def per_call(fn, calls: int) -> float:
-    """us per call of fn() over `calls` calls."""
-    start = time.perf_counter()
+    """us of this process's CPU time per call of fn() over `calls` calls."""
+    start = time.process_time()
     for _ in range(calls):
         fn()
-    return (time.perf_counter() - start) / calls * 1e6
+    return (time.process_time() - start) / calls * 1e6
 
 
 def cases(n_batch: int, rng):
@@ -78,7 +78,9 @@ def main(argv=None):
     rounds = 3 if args.quick else args.rounds
     batches = (64,) if args.quick else (1, 64, 1024)
     rng = np.random.default_rng(0)
-    print(f"best of {rounds} interleaved rounds; one thread; ratios to pin.crba / pin.aba on one finger")
+    print(
+        f"best of {rounds} interleaved rounds, CPU time, one thread; ratios to one finger's pin.crba, pin.aba"
+    )
     print(f"{'form':34s} {'us/call':>9s} {'us/finger':>10s} {'/crba':>7s} {'/aba':>7s}")
     for n in batches:
         forms = cases(n, rng)
