@@ -50,7 +50,7 @@ BASE_FORMULA = (
     "x[5:8], alpha in [0, 1] the largest keeping every joint "
     "within limit; base = tau / TORQUE_SCALE"
 )
-CHAIN_NAMES = tuple(f"BASE_{name.upper()}" for name in eq.ChainConstants._fields)  # the C constants
+CHAIN_NAMES = tuple(f"BASE_{name.upper()}" for name in eq.CONSTANT_NAMES)  # the C constants
 
 
 def _traced_chain() -> tuple[CTrace, tuple, tuple]:

@@ -57,6 +57,9 @@ class ChainConstants(NamedTuple):
     g3: Any
 
 
+CONSTANT_NAMES = ChainConstants._fields  # a, b, e, k11, k22, k33, g1, g2, g3
+
+
 def chain_constants(l, lc, m, inertia, gravity) -> ChainConstants:  # noqa: E741 (l as in the equations)
     """The constants from per-phalanx lengths l, COM distances lc, masses m and inertias about the
     COM (each 3 entries, floats or (N,) arrays) and the gravity (m/s^2). l3 does not enter."""
