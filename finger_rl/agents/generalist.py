@@ -282,10 +282,11 @@ class _Episodes:
 
 
 class BatchedStudent:
-    """The policy for a batch of finger_rl.tasks.randomised.Episodes: start(episodes), act(episodes, obs).
-    Each finger's input is built exactly as GeneralistPolicy builds it (EpisodeMemory). Without an actor
-    (actor None, `base` given) it only builds the inputs and the base, for a teacher that drives
-    (finger_rl.learn.imitation)."""
+    """The policy for a batch of the vector env (finger_rl.tasks.fleet.Batch): start(batch),
+    act(batch, obs). Each finger's input is built exactly as GeneralistPolicy builds it
+    (EpisodeMemory), from its observation and its size (batch.scales, as reset(scale=...) is told
+    it). Without an actor (actor None, `base` given) it only builds the inputs and the base, for a
+    teacher that drives (finger_rl.learn.imitation)."""
 
     def __init__(
         self, actor: Actor | None, launch=LAUNCH_S, margin=UPPER_MARGIN_RAD, base: str | None = None
@@ -293,18 +294,18 @@ class BatchedStudent:
         self.actor, self.reference = actor, (launch, margin)
         self.base = actor.base if base is None else base
 
-    def start(self, episodes):
-        self.memory = EpisodeMemory([c.scale for c in episodes.cases], self.reference, self.base)
+    def start(self, batch):
+        self.memory = EpisodeMemory(list(batch.scales), self.reference, self.base)
 
-    def inputs(self, episodes, obs):
-        return self.memory.inputs(obs, episodes.k)
+    def inputs(self, batch, obs):
+        return self.memory.inputs(obs, batch.k)
 
     def advance(self, obs, applied):
         """Remember what this step observed and applied, for the next step's input."""
         self.memory.advance(obs, applied)
 
-    def act(self, episodes, obs):
-        a = self.memory.action(self.actor, self.inputs(episodes, obs))
+    def act(self, batch, obs):
+        a = self.memory.action(self.actor, self.inputs(batch, obs))
         self.advance(obs, a)
         return a
 

@@ -157,8 +157,11 @@ def computed_torque(model, q, v, reference, kp=OMEGA_N**2, kd=2.0 * OMEGA_N, lim
 
 
 class Demonstrator:
-    """Robust computed torque for a batch (finger_rl.tasks.randomised.Episodes): start(episodes), then
-    act(episodes, obs) -> (N, 3) actions from the true state; label(q, v, k) for any state."""
+    """Robust computed torque for a batch of the vector env (finger_rl.tasks.fleet.Batch):
+    start(batch), then act(batch, obs) -> (N, 3) actions from the true state; label(q, v, k) for
+    any state. It reads the finger from the episode's values the env documents (its
+    `variations`): "true" all of them, "nominal-masses" the scale, damping and stiffness,
+    "nominal" the scale."""
 
     def __init__(
         self,
@@ -177,10 +180,9 @@ class Demonstrator:
         self.launch, self.margin, self.limit = launch, margin, np.asarray(limit, float)
         self.lower_margin, self.observed = lower_margin, observed
 
-    def start(self, episodes):
-        kind = self.model_kind
-        self.model = ChainBatch.of(episodes.cases, nominal=kind != "true", passive=kind != "nominal")
-        self.streams = episodes.streams
+    def start(self, batch):
+        self.model = finger_models(batch.variations, self.model_kind)
+        self.streams = batch.streams
 
     def label(self, q, v, k):
         """Actions for states (N, 3) at step k (the torque is held from t_k to t_k+1)."""
@@ -190,9 +192,26 @@ class Demonstrator:
         )
         return computed_torque(self.model, q, v, ref, self.kp, self.kd, self.limit)
 
-    def act(self, episodes, obs):
-        q, v = (obs[:, 2:5], obs[:, 5:8]) if self.observed else episodes.state()
-        return self.label(q, v, episodes.k)
+    def act(self, batch, obs):
+        q, v = (obs[:, 2:5], obs[:, 5:8]) if self.observed else batch.state()
+        return self.label(q, v, batch.k)
+
+
+def finger_models(variations, kind="true") -> ChainBatch:
+    """The closed-form chains a teacher computes with, from each finger's episode values
+    (finger_rl.sim.variations.Variation, as the vector env's `variations`): "true" the finger
+    as it is, "nominal-masses" Table 1 masses with its damping and stiffness, "nominal" Table 1
+    at its scale."""
+    if kind not in MODELS:
+        raise FingerRLError(f"demonstrator model must be one of {', '.join(MODELS)}, got {kind!r}")
+    scales = [v.scale for v in variations]
+    col = lambda what: np.array([getattr(v, what) for v in variations], float)  # noqa: E731
+    if kind == "nominal":
+        return ChainBatch(scales)
+    passive = {"damping": col("damping"), "stiffness": col("stiffness")}
+    if kind == "nominal-masses":
+        return ChainBatch(scales, **passive)
+    return ChainBatch(scales, col("mass_factors"), col("inertia_factors"), **passive)
 
 
 def nominal_reference():

@@ -9,7 +9,9 @@ factors drawn afresh from a fixed seed. Each row gives completed or the failure 
 +- std waypoint error (mm, the 25 waypoints, SPEC §8) and the final-point error (mm), for the
 policy and for the computed-torque reference with the nominal Table 1 model
 (finger_rl.control.controllers.ComputedTorqueController, which knows the finger's size, not its masses).
-All cases run side by side (finger_rl.tasks.randomised), so the whole table takes seconds.
+Each row is one finger of the registered vector env, its case given as that env's options
+(a selector and finger_rl.sim.variations' per-finger options: finger_rl.tasks.fleet); all rows
+run side by side in one `gymnasium.make_vec(...)` env, so the whole table takes seconds.
 
 Goals: nominal finger, any scale 0.9-1.25, blend or stream: mean <= 0.5 mm and final
 <= 1.0 mm; mass mismatch within +-20 %, physiological damping, 1 mrad noise, 1-step delay: both
@@ -38,11 +40,12 @@ import numpy as np
 from finger_rl.control.demonstrator import nominal_reference
 from finger_rl.eval.evaluate import PAPER_ERRORS_MM, PAPER_TABLE2_MM, batch_form
 from finger_rl.io import atomic_write_bytes
-from finger_rl.tasks import randomised as rd
+from finger_rl.model import finger as fg
+from finger_rl.tasks import fleet
 from finger_rl.tasks import trajectory as tr
 
-PHYS = rd.PHYSIOLOGICAL
-NOISE = dict(noise_rad=1e-3, noise_rad_s=0.02)  # "about 1 mrad"; velocities 0.02 rad/s
+PHYS = fg.PASSIVE_PRESETS["physiological"]
+NOISE = dict(angle_noise=1e-3, velocity_noise=0.02)  # "about 1 mrad"; velocities 0.02 rad/s
 HELD_OUT_SEED = 15
 NOMINAL_GOAL_MM, MISMATCH_GOAL_MM = (0.5, 1.0), (1.0, 1.0)  # (mean, final)
 JUMP = 0.05  # a selector weight change larger than this in one step is a jump of the desired path
@@ -73,12 +76,14 @@ def _chirp():
     return np.stack([ws, 1 - ws], 1)
 
 
-def _row(group, name, goal, held_out=False, **case):
-    return {"group": group, "case": name, "goal": goal, "held_out": held_out, "spec": rd.Case(**case)}
+def _row(group, name, goal, held_out=False, **finger):
+    """A row; `finger` the vector env's options for its finger (finger_rl.tasks.fleet)."""
+    return {"group": group, "case": name, "goal": goal, "held_out": held_out, "spec": finger}
 
 
 def cases() -> list:
-    """The table's rows: group, case name, which goal applies, held out or not, and the Case."""
+    """The table's rows: group, case name, which goal applies, held out or not, and the finger
+    ("spec": its selector and variation options, as finger_rl.tasks.fleet takes them)."""
     rows = []
     for s in (0.9, 1.0, 1.1, 1.25):
         for sel in ("sinusoidal", "linear"):
@@ -108,18 +113,20 @@ def cases() -> list:
         (0.8, 0.8, 0.8),
     ):
         for sel in ("sinusoidal", "linear"):
-            rows.append(_row("mass", f"{sel} m,I x{f}", "mismatch", selector=sel, mass=f, inertia=f))
+            rows.append(
+                _row("mass", f"{sel} m,I x{f}", "mismatch", selector=sel, mass_factors=f, inertia_factors=f)
+            )
     for what, kw in (
-        ("damping+stiffness", dict(damping=PHYS["damping"], stiffness=PHYS["stiffness"])),
-        ("damping", dict(damping=PHYS["damping"])),
-        ("stiffness", dict(stiffness=PHYS["stiffness"])),
+        ("damping+stiffness", dict(damping="physiological", stiffness="physiological")),
+        ("damping", dict(damping="physiological")),
+        ("stiffness", dict(stiffness="physiological")),
     ):
         for sel in ("sinusoidal", "linear"):
             rows.append(_row("passive", f"{sel} physiological {what}", "mismatch", selector=sel, **kw))
     for sel in ("sinusoidal", "linear", "swing"):
         rows.append(_row("noise", f"{sel} 1 mrad, 0.02 rad/s", "mismatch", selector=sel, **NOISE))
-        rows.append(_row("delay", f"{sel} 1-step delay", "mismatch", selector=sel, delay=1))
-    every = dict(damping=PHYS["damping"], stiffness=PHYS["stiffness"], delay=1, **NOISE)
+        rows.append(_row("delay", f"{sel} 1-step delay", "mismatch", selector=sel, observation_delay=1))
+    every = dict(damping="physiological", stiffness="physiological", observation_delay=1, **NOISE)
     for sel, s, f in (
         ("sinusoidal", 1.25, (1.2, 0.8, 1.2)),
         ("linear", 0.9, (0.8, 1.2, 1.2)),
@@ -134,8 +141,8 @@ def cases() -> list:
                 "mismatch",
                 selector=sel,
                 scale=s,
-                mass=f,
-                inertia=f,
+                mass_factors=f,
+                inertia_factors=f,
                 **every,
             )
         )
@@ -151,11 +158,11 @@ def cases() -> list:
                 True,
                 selector=sel,
                 scale=float(rng.uniform(0.9, 1.25)),
-                mass=tuple(rng.uniform(0.8, 1.2, 3)),
-                inertia=tuple(rng.uniform(0.8, 1.2, 3)),
+                mass_factors=tuple(rng.uniform(0.8, 1.2, 3)),
+                inertia_factors=tuple(rng.uniform(0.8, 1.2, 3)),
                 damping=tuple(rng.uniform() * np.array(PHYS["damping"])),
                 stiffness=tuple(rng.uniform() * np.array(PHYS["stiffness"])),
-                delay=int(rng.integers(0, 2)),
+                observation_delay=int(rng.integers(0, 2)),
                 **NOISE,
             )
         )
@@ -169,11 +176,11 @@ class PerScale:
     def __init__(self, policy):
         self.policy = policy
 
-    def start(self, episodes):
-        scales = np.array([c.scale for c in episodes.cases])
+    def start(self, batch):
+        scales = batch.scales
         self.groups = [(s, np.flatnonzero(scales == s)) for s in np.unique(scales)]
 
-    def act(self, episodes, obs):
+    def act(self, batch, obs):
         out = np.zeros((len(obs), 3))
         for s, idx in self.groups:
             self.policy.reset(scale=float(s))
@@ -188,10 +195,10 @@ class Batched:
     def __init__(self, policy):
         self.policy = policy
 
-    def start(self, episodes):
-        self.call = batch_form(self.policy, [c.scale for c in episodes.cases])
+    def start(self, batch):
+        self.call = batch_form(self.policy, batch.scales)
 
-    def act(self, episodes, obs):
+    def act(self, batch, obs):
         return self.call(obs)
 
 
@@ -202,7 +209,7 @@ def batch_controller(policy):
 
 def _paper(row):
     name = row["case"].split(" @ ")[0]
-    scale = row["spec"].scale
+    scale = row["spec"].get("scale", 1.0)
     if name in PAPER_TABLE2_MM:
         return PAPER_TABLE2_MM[name]["own"][0]
     return PAPER_ERRORS_MM.get(scale, {}).get(name, (None,))[0]
@@ -233,11 +240,11 @@ def robustness_table(policy, reference=True, rows=None, seed=0) -> list:
     """Every row of cases() (or `rows`) for the policy and, beside it, the nominal-model reference."""
     rows = cases() if rows is None else rows
     specs = [r["spec"] for r in rows]
-    mine = rd.run(specs, batch_controller(policy), seed=seed)
-    ref = rd.run(specs, nominal_reference(), seed=seed) if reference else [None] * len(rows)
+    mine = fleet.run(specs, batch_controller(policy), seed=seed)
+    ref = fleet.run(specs, nominal_reference(), seed=seed) if reference else [None] * len(rows)
     out = []
     for row, r, c in zip(rows, mine, ref, strict=True):
-        skip = settling_waypoints(row["spec"].stream)
+        skip = settling_waypoints(tr.selector_stream(row["spec"]["selector"]))
         settle = (
             None
             if skip.size == 0
@@ -270,7 +277,7 @@ def beside_specialist(table, specialist, seed=0) -> list:
     got = {
         row["case"]: _result(r)
         for row, r in zip(
-            rows, rd.run([r["spec"] for r in rows], batch_controller(specialist), seed=seed), strict=True
+            rows, fleet.run([r["spec"] for r in rows], batch_controller(specialist), seed=seed), strict=True
         )
     }
     for r in table:
@@ -371,20 +378,19 @@ def stream_figure(policy, path, selector="swing", scale=1.0):
     # a heavy dependency, imported only where it is used
     from matplotlib.figure import Figure
 
-    case = rd.Case(selector, scale)
-    tips = []
-    ep = rd.Episodes([case])
+    batch = fleet.episodes([{"selector": selector, "scale": scale}])
     ctl = batch_controller(policy)
-    ctl.start(ep)
-    while not ep.done:
-        ep.step(ctl.act(ep, ep.observe()))
-    tips = ep.tips[0] * 1e3
+    ctl.start(batch)
+    while not batch.done:
+        batch.step(ctl.act(batch, batch.obs))
+    tips = batch.tips[0] * 1e3
     t = np.arange(1, tr.EPISODE_STEPS + 1) * tr.CONTROL_DT
-    desired = tr.desired_fingertip(case.stream, t, ep.chain.l[0]) * 1e3
+    stream = batch.streams[0]
+    desired = tr.desired_fingertip(stream, t, batch.env.dynamics.lengths[0]) * 1e3
     fig = Figure(figsize=(7, 6))
     ax = fig.subplots(3, 1, sharex=True)
-    ax[0].plot(t, case.stream[:, 0], label="w_s")
-    ax[0].plot(t, case.stream[:, 1], label="w_l")
+    ax[0].plot(t, stream[:, 0], label="w_s")
+    ax[0].plot(t, stream[:, 1], label="w_l")
     ax[0].set_ylabel("selector")
     ax[0].legend(loc="upper right")
     for i, axis in enumerate("xy"):
@@ -394,7 +400,7 @@ def stream_figure(policy, path, selector="swing", scale=1.0):
         ax[i + 1].legend(loc="best")
     ax[2].set_xlabel("time (s)")
     ax[0].set_title(
-        f"stream {tr.selector_name(case.stream) if isinstance(selector, np.ndarray) else selector}, "
+        f"stream {tr.selector_name(stream) if isinstance(selector, np.ndarray) else selector}, "
         f"scale {scale:g}"
     )
 

@@ -37,10 +37,11 @@ import torch
 from finger_rl.agents.generalist import BASES, INPUTS, INPUTS_V1, Actor, BatchedStudent, save
 from finger_rl.control.demonstrator import ACTION_SCALE, LAUNCH_S, MODELS, UPPER_MARGIN_RAD, Demonstrator
 from finger_rl.errors import ConfigError, FingerRLError
-from finger_rl.tasks import randomised as rd
+from finger_rl.model import finger as fg
+from finger_rl.tasks import fleet
 from finger_rl.tasks import trajectory as tr
 
-PHYS = rd.PHYSIOLOGICAL
+PHYS = fg.PASSIVE_PRESETS["physiological"]
 START_STEPS, START_REPEAT, END_STEPS, END_REPEAT = 30, 20, 150, 4
 VALIDATION_SEED = 20261215
 DART_SCALE = np.array([1.0, 0.3, 0.1])  # DART noise per joint, x dart: the distal is light
@@ -109,22 +110,24 @@ def draw_stream(rng) -> np.ndarray:
     return np.stack([ws, 1 - ws], 1)
 
 
-def draw_case(rng, nominal_fraction=0.25) -> rd.Case:
-    """One finger and selector from the training distribution (module docstring, item 1)."""
+def draw_case(rng, nominal_fraction=0.25) -> dict:
+    """One finger and selector from the training distribution (module docstring, item 1), as the
+    vector env's options for one finger (finger_rl.tasks.fleet: "selector" and the variation
+    options of finger_rl.sim.variations, fixed values)."""
     stream, scale = draw_stream(rng), float(rng.uniform(0.9, 1.25))
     if rng.uniform() < nominal_fraction:
-        return rd.Case(stream, scale)
-    return rd.Case(
-        stream,
-        scale,
-        tuple(rng.uniform(0.75, 1.25, 3)),
-        tuple(rng.uniform(0.75, 1.25, 3)),
-        tuple(rng.uniform() * np.array(PHYS["damping"])),
-        tuple(rng.uniform() * np.array(PHYS["stiffness"])),
-        noise_rad=float(rng.uniform(0, 1.5e-3)),
-        noise_rad_s=float(rng.uniform(0, 0.03)),
-        delay=int(rng.integers(0, 2)),
-    )
+        return {"selector": stream, "scale": scale}
+    return {
+        "selector": stream,
+        "scale": scale,
+        "mass_factors": tuple(rng.uniform(0.75, 1.25, 3)),
+        "inertia_factors": tuple(rng.uniform(0.75, 1.25, 3)),
+        "damping": tuple(rng.uniform() * np.array(PHYS["damping"])),
+        "stiffness": tuple(rng.uniform() * np.array(PHYS["stiffness"])),
+        "angle_noise": float(rng.uniform(0, 1.5e-3)),
+        "velocity_noise": float(rng.uniform(0, 0.03)),
+        "observation_delay": int(rng.integers(0, 2)),
+    }
 
 
 def validation_cases(n) -> list:
@@ -143,19 +146,19 @@ class _Recorder:
         self.inputs = BatchedStudent(None, demonstrator.launch, demonstrator.margin, base)
         self.x, self.y = [], []
 
-    def start(self, ep):
-        self.demo.start(ep)
-        self.inputs.start(ep)
+    def start(self, batch):
+        self.demo.start(batch)
+        self.inputs.start(batch)
 
-    def act(self, ep, obs):
-        x = self.inputs.inputs(ep, obs)
-        q, v = ep.state()
-        label = self.demo.label(q, v, ep.k)
+    def act(self, batch, obs):
+        x = self.inputs.inputs(batch, obs)
+        q, v = batch.state()
+        label = self.demo.label(q, v, batch.k)
         own = self.inputs.memory.base if self.inputs.memory.residual else 0.0
-        self.x.append(x[ep.alive].astype(np.float32))
-        self.y.append(((label - own)[ep.alive] / ACTION_SCALE).astype(np.float32))
+        self.x.append(x[batch.alive].astype(np.float32))
+        self.y.append(((label - own)[batch.alive] / ACTION_SCALE).astype(np.float32))
         base = label if self.student is None else self.inputs.memory.action(self.student, x)
-        k = ep.k
+        k = batch.k
         ramp = (
             min(1.0, max(0.0, (k - 20) / 20), (tr.EPISODE_STEPS - k) / 100) if self.student is None else 1.0
         )
@@ -172,7 +175,7 @@ def collect(
     """Data of every alive step of every case (inputs, labels in units of the action scale,
     step index) and the episodes' metrics; residual: labels minus the student's own base."""
     rec = _Recorder(demonstrator, student_actor, noise_levels, rng, base)
-    metrics = rd.run(cases, rec, seed=int(rng.integers(2**31)), horizon=horizon)
+    metrics = fleet.run(cases, rec, seed=int(rng.integers(2**31)), horizon=horizon)
     steps = np.concatenate([np.full(len(x), k) for k, x in enumerate(rec.x)])
     return Data(np.concatenate(rec.x), np.concatenate(rec.y), steps), metrics
 
@@ -197,7 +200,7 @@ class Data:
 
 def check(actor, cases, horizon=tr.EPISODE_STEPS, reference=(LAUNCH_S, UPPER_MARGIN_RAD)) -> dict:
     """The noiseless check: the student alone on the validation cases (fixed sensor seed)."""
-    m = rd.run(cases, BatchedStudent(actor, *reference), seed=VALIDATION_SEED, horizon=horizon)
+    m = fleet.run(cases, BatchedStudent(actor, *reference), seed=VALIDATION_SEED, horizon=horizon)
     fails = sum(r["failure_step"] is not None for r in m)
     done = [r for r in m if r["completed"]]
     mean = float(np.mean([r["mean_mm"] for r in done])) if done else float("inf")

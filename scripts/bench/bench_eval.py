@@ -40,7 +40,7 @@ from finger_rl.learn import imitation as im  # noqa: E402
 from finger_rl.learn.config import load_config  # noqa: E402
 from finger_rl.learn.policy import load_policy  # noqa: E402
 from finger_rl.model import finger as fg  # noqa: E402
-from finger_rl.tasks import randomised as rd  # noqa: E402
+from finger_rl.tasks import fleet  # noqa: E402
 
 
 def timed(fn):
@@ -79,8 +79,8 @@ def evaluation(policy, name):
     print(f"{'':<4}(evaluate_policy, metrics included: {full_s:.2f} s)")
 
 
-def _noise_free(spec) -> bool:
-    return spec.noise_rad == 0 and spec.noise_rad_s == 0
+def _noise_free(finger) -> bool:
+    return not finger.get("angle_noise") and not finger.get("velocity_noise")
 
 
 def robustness(policy, specialist):
@@ -95,8 +95,8 @@ def robustness(policy, specialist):
     ]
     line(f"robustness table ({len(rows)} rows x policy, reference)", together_s, alone_s, agreement(pairs))
     paper = [r["spec"] for r in rows if r["group"] == "paper"]
-    s_together, got = timed(lambda: rd.run(paper, rb.batch_controller(specialist)))
-    s_alone, one = timed(lambda: [rd.run([c], rb.batch_controller(specialist))[0] for c in paper])
+    s_together, got = timed(lambda: fleet.run(paper, rb.batch_controller(specialist)))
+    s_alone, one = timed(lambda: [fleet.run([c], rb.batch_controller(specialist))[0] for c in paper])
     pairs = [
         ((g["waypoint_errors_mm"], g["failure_step"]), (o["waypoint_errors_mm"], o["failure_step"]))
         for g, o in zip(got, one, strict=True)
@@ -108,8 +108,8 @@ def robustness(policy, specialist):
 def clone_checks(policy, specialist):
     cases = im.validation_cases(im.GeneralistConfig().validation)
     student = lambda: BatchedStudent(policy.actor, *policy.reference)  # noqa: E731
-    together_s, got = timed(lambda: rd.run(cases, student(), seed=im.VALIDATION_SEED))
-    alone_s, one = timed(lambda: [rd.run([c], student(), seed=im.VALIDATION_SEED)[0] for c in cases])
+    together_s, got = timed(lambda: fleet.run(cases, student(), seed=im.VALIDATION_SEED))
+    alone_s, one = timed(lambda: [fleet.run([c], student(), seed=im.VALIDATION_SEED)[0] for c in cases])
     pairs = [
         ((g["waypoint_errors_mm"], g["failure_step"]), (o["waypoint_errors_mm"], o["failure_step"]))
         for c, g, o in zip(cases, got, one, strict=True)

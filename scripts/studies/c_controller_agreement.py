@@ -24,16 +24,14 @@ import numpy as np
 import finger_rl
 from finger_rl.deploy import backends, cbuild, cexport, cstep
 from finger_rl.deploy.torque_sources import BackendActor
-from finger_rl.tasks import randomised as rd
 from finger_rl.tasks.env import FingerTrajectoryEnv
 from finger_rl.tasks.env_checks import TORQUE_SCALE
 
-PHYS = rd.PHYSIOLOGICAL
 RANDOMISED = dict(
     mass_factors=(1.1, 0.9, 1.2),
     inertia_factors=(0.8, 1.2, 1.1),
-    damping=PHYS["damping"],
-    stiffness=PHYS["stiffness"],
+    damping="physiological",
+    stiffness="physiological",
     angle_noise=1e-3,
     velocity_noise=0.02,
     observation_delay=1,

@@ -13,7 +13,7 @@ from finger_rl.control.demonstrator import Demonstrator, warped_reference, warpe
 from finger_rl.errors import FingerRLError
 from finger_rl.model import finger as fg
 from finger_rl.sim.chain import ChainBatch
-from finger_rl.tasks import randomised as rd
+from finger_rl.tasks import fleet
 
 TOL = 1e-12
 
@@ -77,16 +77,17 @@ def test_single_finger_reference_is_the_batch_arrays(options):
 
 
 def _watch(policies, case):
-    """The actions (1000, 3) and inputs of each GeneralistPolicy watching one randomised.Episodes
-    finger that the privileged teacher drives (it stays in range whatever the policies say)."""
-    ep = rd.Episodes([case])
+    """The actions (1000, 3) and inputs of each GeneralistPolicy watching one finger of the vector
+    env (finger_rl.tasks.fleet) that the privileged teacher drives (it stays in range whatever the
+    policies say)."""
+    ep = fleet.episodes([case])
     teacher = Demonstrator("true")
     teacher.start(ep)
     for p in policies:
-        p.reset(scale=case.scale)
+        p.reset(scale=case.get("scale", 1.0))
     seen = [([], []) for _ in policies]
     while not ep.done:
-        obs = ep.observe()
+        obs = ep.obs
         for p, (actions, inputs) in zip(policies, seen, strict=True):
             actions.append(p(obs[0]))
             inputs.append(p.last_input.copy())
@@ -95,12 +96,12 @@ def _watch(policies, case):
 
 
 def _drive(policy, case, seed=0):
-    """The actions (1000, 3) and inputs of a GeneralistPolicy driving one randomised.Episodes finger."""
-    ep = rd.Episodes([case], seed=seed)
-    policy.reset(scale=case.scale)
+    """The actions (1000, 3) and inputs of a GeneralistPolicy driving one finger of the vector env."""
+    ep = fleet.episodes([case], seed=seed)
+    policy.reset(scale=case.get("scale", 1.0))
     actions, inputs = [], []
     while not ep.done:
-        actions.append(policy(ep.observe()[0]))
+        actions.append(policy(ep.obs[0]))
         inputs.append(policy.last_input.copy())
         ep.step(actions[-1][None])
     return np.array(actions), np.array(inputs)
@@ -117,10 +118,16 @@ def _tiny_residual_actor():
     return actor
 
 
-PHYS = rd.PHYSIOLOGICAL
 CASES = [
-    rd.Case("swing", 1.1, (1.0, 1.0, 1.2), (1.0, 1.0, 1.2), PHYS["damping"], PHYS["stiffness"]),  # a stream
-    rd.Case("step", 0.9, noise_rad=1e-3, noise_rad_s=0.02, delay=2),
+    {
+        "selector": "swing",
+        "scale": 1.1,
+        "mass_factors": (1.0, 1.0, 1.2),
+        "inertia_factors": (1.0, 1.0, 1.2),
+        "damping": "physiological",
+        "stiffness": "physiological",
+    },  # a stream
+    {"selector": "step", "scale": 0.9, "angle_noise": 1e-3, "velocity_noise": 0.02, "observation_delay": 2},
 ]  # a jumping stream, noisy and late
 
 
@@ -142,9 +149,14 @@ def test_a_lean_episode_is_the_arrays_episode(case):
 def test_the_shipped_generalist_lean_equals_arrays_over_an_episode():
     lean, arrays = finger_rl.load_policy("pretrained"), finger_rl.load_policy("pretrained")
     arrays.lean = False
-    case = rd.Case(
-        "swing@0.25", 1.1, damping=PHYS["damping"], stiffness=PHYS["stiffness"], noise_rad=1e-3, delay=1
-    )
+    case = {
+        "selector": "swing@0.25",
+        "scale": 1.1,
+        "damping": "physiological",
+        "stiffness": "physiological",
+        "angle_noise": 1e-3,
+        "observation_delay": 1,
+    }
     (a1, x1), (a2, x2) = _drive(lean, case, seed=4), _drive(arrays, case, seed=4)
     assert len(a1) == 1000  # it kept the finger in range
     np.testing.assert_allclose(a1, a2, rtol=0, atol=TOL)

@@ -18,14 +18,12 @@ import finger_rl
 from finger_rl.agents.generalist import INPUTS
 from finger_rl.deploy import cbuild, ccontroller, cexport, cstep
 from finger_rl.errors import ScaleError
-from finger_rl.tasks import randomised as rd
 from finger_rl.tasks.env import FingerTrajectoryEnv
 
 pytestmark = pytest.mark.skipif(
     cbuild.find_compiler() is None, reason="no C compiler: set $CC or put `cc` on PATH"
 )
 TOL_NM = 1e-5
-PHYS = rd.PHYSIOLOGICAL
 # (selector, scale, env options): a fixed selector off scale 1, a moving stream, a jumping stream on a
 # randomised finger
 CASES = {
@@ -37,8 +35,8 @@ CASES = {
         dict(
             mass_factors=(1.1, 0.9, 1.2),
             inertia_factors=(0.8, 1.2, 1.1),
-            damping=PHYS["damping"],
-            stiffness=PHYS["stiffness"],
+            damping="physiological",
+            stiffness="physiological",
             angle_noise=1e-3,
             velocity_noise=0.02,
             observation_delay=1,

@@ -9,7 +9,7 @@ from finger_rl.control.controllers import ComputedTorqueController
 from finger_rl.eval import evaluate as ev
 from finger_rl.eval import robustness as rb
 from finger_rl.learn.policy import load_policy
-from finger_rl.tasks import randomised as rd
+from finger_rl.tasks import fleet
 
 EPISODES = [("sinusoidal", 1.0), ("linear", 1.25), ("M5050", 0.9)]
 ARRAYS = ("time", "q", "v", "torque", "fingertip", "target", "reward")
@@ -135,17 +135,23 @@ def test_evaluate_policy_rolls_every_episode_at_once(specialist, monkeypatch):
 
 def test_robustness_batch_controller_is_the_students_and_one_call_for_the_specialist(specialist):
     cases = [
-        rd.Case("swing", 1.1, mass=(1.2, 1, 1), noise_rad=1e-3, delay=1),
-        rd.Case("linear", 0.9),
-        rd.Case("M2575", 1.25),
+        {
+            "selector": "swing",
+            "scale": 1.1,
+            "mass_factors": (1.2, 1, 1),
+            "angle_noise": 1e-3,
+            "observation_delay": 1,
+        },
+        {"selector": "linear", "scale": 0.9},
+        {"selector": "M2575", "scale": 1.25},
     ]
     generalist = load_policy("pretrained")
-    got = rd.run(cases, rb.batch_controller(generalist), seed=2, horizon=80)
-    want = rd.run(cases, BatchedStudent(generalist.actor, *generalist.reference), seed=2, horizon=80)
+    got = fleet.run(cases, rb.batch_controller(generalist), seed=2, horizon=80)
+    want = fleet.run(cases, BatchedStudent(generalist.actor, *generalist.reference), seed=2, horizon=80)
     for g, w in zip(got, want, strict=True):
         np.testing.assert_array_equal(g["waypoint_errors_mm"], w["waypoint_errors_mm"])
-    batched = rd.run(cases, rb.batch_controller(specialist), seed=2, horizon=80)
-    per_scale = rd.run(cases, rb.PerScale(specialist), seed=2, horizon=80)
+    batched = fleet.run(cases, rb.batch_controller(specialist), seed=2, horizon=80)
+    per_scale = fleet.run(cases, rb.PerScale(specialist), seed=2, horizon=80)
     for g, w in zip(batched, per_scale, strict=True):
         assert g["failure_step"] == w["failure_step"]
         np.testing.assert_allclose(g["waypoint_errors_mm"], w["waypoint_errors_mm"], rtol=0, atol=1e-5)

@@ -1,5 +1,6 @@
-"""The generalist: its simulator against Pinocchio and the env, the
-demonstrator, the policy's inputs and interface, the robustness table, a tiny training run."""
+"""The generalist: its chain against Pinocchio, its batches of the vector env (finger_rl.tasks.fleet)
+against the single env, the demonstrator, the policy's inputs and interface, the robustness
+table, a tiny training run."""
 
 import json
 import math
@@ -14,17 +15,25 @@ import finger_rl
 from finger_rl.agents import generalist as gen
 from finger_rl.agents.generalist_step import EpisodeMemory, act, reference_features
 from finger_rl.control.controllers import ComputedTorqueController
-from finger_rl.control.demonstrator import Demonstrator, nominal_reference, stream_weights, warped_reference
+from finger_rl.control.demonstrator import (
+    Demonstrator,
+    finger_models,
+    nominal_reference,
+    stream_weights,
+    warped_reference,
+)
 from finger_rl.errors import ActionError, CheckpointError, ConfigError, FingerRLError, SelectorError
 from finger_rl.eval import robustness as rb
 from finger_rl.learn import imitation as im
 from finger_rl.model import finger as fg
 from finger_rl.sim import dynamics as dy
 from finger_rl.sim.chain import ChainBatch
-from finger_rl.tasks import randomised as rd
+from finger_rl.tasks import fleet
+from finger_rl.tasks import trajectory as tr
 from finger_rl.tasks.env import FingerTrajectoryEnv
 
 torch.set_num_threads(1)
+PHYS = fg.PASSIVE_PRESETS["physiological"]
 
 
 def _patched(scale, mass, inertia, damping, stiffness):
@@ -42,8 +51,8 @@ def test_chain_matches_pinocchio_with_mismatch_and_passive_torque():
     rng = np.random.default_rng(1)
     n = 4
     sc, f, g = rng.uniform(0.9, 1.25, n), rng.uniform(0.75, 1.25, (n, 3)), rng.uniform(0.75, 1.25, (n, 3))
-    b = rng.uniform(0, 1, (n, 1)) * rd.PHYSIOLOGICAL["damping"]
-    k = rng.uniform(0, 1, (n, 1)) * rd.PHYSIOLOGICAL["stiffness"]
+    b = rng.uniform(0, 1, (n, 1)) * PHYS["damping"]
+    k = rng.uniform(0, 1, (n, 1)) * PHYS["stiffness"]
     chain = ChainBatch(sc, f, g, b, k)
     q, v, tau = fg.REST + rng.uniform(0, 1, (n, 3)), rng.normal(0, 3, (n, 3)), rng.normal(0, 0.02, (n, 3))
     q1, v1 = chain.step(q, v, tau)
@@ -55,30 +64,61 @@ def test_chain_matches_pinocchio_with_mismatch_and_passive_torque():
         np.testing.assert_allclose(v1[i], vp, atol=1e-9)
 
 
-def test_episodes_give_the_envs_observations_and_errors():
-    """A nominal finger in the batch is the env: same observations, fingertips, waypoint errors."""
-    env = FingerTrajectoryEnv(selector="swing", scale=1.1)
-    obs, _ = env.reset()
-    ep = rd.Episodes([rd.Case("swing", 1.1)])
-    ct = ComputedTorqueController("swing", 1.1)
-    for _ in range(200):
-        np.testing.assert_allclose(ep.observe()[0], obs, atol=1e-9)
-        a = ct(obs)
-        obs, _, _, _, info = env.step(a)
-        ep.step(a[None])
-        np.testing.assert_allclose(ep.tips[0, ep.k - 1], info["fingertip"], atol=1e-12)
+def test_a_batch_is_the_single_env_with_the_same_options_and_seed():
+    """Each finger of a batch (make_vec's vector env, the closed-form backend) is the single env
+    with that finger's options, reset with seed + i: the same observations (noise and delay
+    included) and fingertips, and the episode values the env documents."""
+    fingers = [
+        {"selector": "swing", "scale": 1.1},
+        {
+            "selector": "linear",
+            "scale": 1.2,
+            "mass_factors": (0.9, 1.1, 1.2),
+            "inertia_factors": (1.2, 0.8, 1.1),
+            "damping": "physiological",
+            "stiffness": "physiological",
+            "angle_noise": 1e-3,
+            "velocity_noise": 0.02,
+            "observation_delay": 1,
+        },
+    ]
+    ep = fleet.episodes(fingers, seed=7)
+    assert ep.env.spec.id == finger_rl.ENV_ID and ep.env.dynamics.backend == fleet.BACKEND
+    envs = []
+    for i, f in enumerate(fingers):
+        env = FingerTrajectoryEnv(**f)
+        envs.append([env, env.reset(seed=7 + i)[0]])
+    np.testing.assert_array_equal(ep.variations[1].mass_factors, (0.9, 1.1, 1.2))
+    np.testing.assert_array_equal(ep.scales, [1.1, 1.2])
+    teacher = Demonstrator("true")
+    teacher.start(ep)
+    for k in range(300):
+        for i, (_, obs) in enumerate(envs):
+            np.testing.assert_allclose(ep.obs[i], obs, atol=1e-9)
+        a = teacher.act(ep, ep.obs)
+        ep.step(a)
+        for i, pair in enumerate(envs):
+            pair[1], _, _, _, info = pair[0].step(a[i])
+            np.testing.assert_allclose(ep.tips[i, k], info["fingertip"], atol=1e-10)
+    assert ep.alive.all()
 
 
 def test_sensor_noise_and_delay_are_seeded_and_delay_shows_the_past():
-    case = rd.Case("linear", noise_rad=1e-3, noise_rad_s=0.02, delay=1)
+    fingers = [
+        {"selector": "linear", "angle_noise": 1e-3, "velocity_noise": 0.02, "observation_delay": 1},
+        {"selector": "linear", "observation_delay": 1},
+    ]
     runs = []
     for _ in range(2):
-        ep = rd.Episodes([case, rd.Case("linear", delay=1)], seed=3)
+        ep = fleet.episodes(fingers, seed=3)
+        teacher = Demonstrator("true")  # on the true state: both fingers stay in range
+        teacher.start(ep)
         seen, states = [], []
         for _ in range(5):
-            seen.append(ep.observe())
+            seen.append(ep.obs)
             states.append(np.concatenate(ep.state(), 1))
-            ep.step(np.full((2, 3), 0.3))
+            ep.step(teacher.act(ep, ep.obs))
+        assert ep.alive.all()
         runs.append(np.array(seen))
     np.testing.assert_array_equal(runs[0], runs[1])
     np.testing.assert_allclose(runs[0][2:, 1, 2:], np.array(states)[1:-1, 1], atol=1e-15)  # one step late
@@ -88,28 +128,29 @@ def test_sensor_noise_and_delay_are_seeded_and_delay_shows_the_past():
 @pytest.mark.parametrize(
     "bad",
     [
-        dict(mass=(1, 1, -1)),
-        dict(inertia=(1, np.nan, 1)),
-        dict(noise_rad=-1e-3),
-        dict(delay=1.5),
+        dict(mass_factors=(1, 1, -1)),
+        dict(inertia_factors=(1, np.nan, 1)),
+        dict(angle_noise=-1e-3),
+        dict(observation_delay=1.5),
         dict(damping=(-1, 0, 0)),
         dict(scale=7.0),
         dict(selector=(0.7, 0.7)),
+        dict(noise_rad=1e-3),  # the old name: the env's vocabulary is the only one
     ],
 )
-def test_bad_case_values_raise_one_line_errors(bad):
-    with pytest.raises(FingerRLError):
-        rd.Case(**bad)
+def test_bad_finger_values_raise_one_line_errors(bad):
+    with pytest.raises(FingerRLError) as err:
+        fleet.make_env([{"selector": "linear", **bad}, {}])
+    assert "\n" not in str(err.value)
 
 
 def test_batched_nominal_reference_is_todays_controller():
-    cases = [rd.Case("sinusoidal", 0.9), rd.Case("step", 1.25)]
-    ep = rd.Episodes(cases)
+    ep = fleet.episodes([{"selector": "sinusoidal", "scale": 0.9}, {"selector": "step", "scale": 1.25}])
     ref = nominal_reference()
     ref.start(ep)
-    cts = [ComputedTorqueController(c.stream, c.scale) for c in cases]
+    cts = [ComputedTorqueController(w, s) for w, s in zip(ep.streams, ep.scales, strict=True)]
     for _ in range(120):
-        obs = ep.observe()
+        obs = ep.obs
         expected = np.stack([c(o) for c, o in zip(cts, obs, strict=True)])
         np.testing.assert_allclose(ref.act(ep, obs), expected, atol=1e-9)
         ep.step(expected)
@@ -118,15 +159,44 @@ def test_batched_nominal_reference_is_todays_controller():
 def test_demonstrator_launch_survives_a_heavier_distal_with_the_nominal_model():
     """The step-1 failure: the computed-torque controller leaves the range at once, the warped
     launch does not."""
-    cases = [rd.Case("sinusoidal", mass=(1, 1, 1.2), inertia=(1, 1, 1.2))] * 2
-    ep = rd.Episodes(cases)
+    ep = fleet.episodes(
+        [{"selector": "sinusoidal", "mass_factors": (1, 1, 1.2), "inertia_factors": (1, 1, 1.2)}] * 2
+    )
     ctl = [nominal_reference(), Demonstrator("nominal")]
     for c in ctl:
         c.start(ep)
     for _ in range(30):
-        obs = ep.observe()
+        obs = ep.obs
         ep.step(np.stack([ctl[0].act(ep, obs)[0], ctl[1].act(ep, obs)[1]]))
     assert ep.failure_step[0] in (1, 2, 3) and ep.failure_step[1] == 0
+
+
+def test_the_teachers_models_read_the_episode_values_the_env_draws():
+    """A finger given ranges: the "true" teacher's model is the finger the env drew
+    (env.variations, as info["variation"]), the nominal ones keep Table 1's masses."""
+    fingers = [
+        {
+            "selector": "M5050",
+            "scale": (0.9, 1.25),
+            "mass_factors": (0.8, 1.2),
+            "stiffness": ("none", "physiological"),
+        }
+    ] * 3
+    ep = fleet.episodes(fingers, seed=5)
+    drawn = ep.env.reset(seed=5)[1]["variation"]
+    assert len({v["scale"] for v in drawn}) == 3  # each finger its own draw
+    q, v = np.tile(fg.REST + 0.2, (3, 1)), np.full((3, 3), 0.5)
+    true = finger_models(ep.variations, "true")
+    for i, d in enumerate(drawn):
+        env = FingerTrajectoryEnv(scale=d["scale"], mass_factors=d["mass_factors"], stiffness=d["stiffness"])
+        np.testing.assert_allclose(true.mass_matrix(q)[i], env.dynamics.mass_matrix(q[i]), rtol=1e-10)
+    masses = finger_models(ep.variations, "nominal-masses")
+    np.testing.assert_allclose(masses.mass_matrix(q), ChainBatch(ep.scales).mass_matrix(q))
+    np.testing.assert_allclose(
+        masses.bias(q, v) - ChainBatch(ep.scales).bias(q, v), np.stack([d["stiffness"] for d in drawn]) * 0.2
+    )
+    with pytest.raises(FingerRLError):
+        finger_models(ep.variations, "exact")
 
 
 def test_warp_and_reference_follow_the_path_after_the_launch():
@@ -139,7 +209,7 @@ def test_warp_and_reference_follow_the_path_after_the_launch():
     )
     q0, v0, _ = warped_reference(w, np.zeros_like(w), 0.0)
     np.testing.assert_allclose(v0, 0.0, atol=1e-12)  # starts at rest
-    streams = rd.Case("step@0.3").stream[None]
+    streams = tr.selector_stream("step@0.3")[None]
     mid, rate = stream_weights(streams, 299)  # w(299) = sinusoidal, w(300) = linear (step k >= 300)
     np.testing.assert_allclose(mid[0], [0.5, 0.5])
     np.testing.assert_allclose(rate[0], [-1000.0, 1000.0])
@@ -170,12 +240,12 @@ def test_policy_input_is_the_envs_observation_plus_its_own_history():
         prev, prev_obs = a, obs
         obs, *_ = env.step(driver(obs))
     # the batch form builds the same input
-    ep = rd.Episodes([rd.Case("ramp", 1.2)])
+    ep = fleet.episodes([{"selector": "ramp", "scale": 1.2}])
     st = gen.BatchedStudent(policy.actor)
     st.start(ep)
     policy.reset(scale=1.2)
     for _ in range(5):
-        o = ep.observe()
+        o = ep.obs
         x = st.inputs(ep, o)
         a = policy(o[0])
         np.testing.assert_allclose(policy.last_input, x[0])
@@ -209,7 +279,7 @@ def test_policy_interface_and_bad_inputs(tmp_path):
     with pytest.raises(ConfigError):
         im.GeneralistConfig.from_dict({"nope": 1})
     with pytest.raises(SelectorError):
-        rd.Case((0.5, 0.6))
+        fleet.make_env([{"selector": (0.5, 0.6)}])
 
 
 def test_robustness_table_structure_and_strict_json():
@@ -242,34 +312,6 @@ def test_tiny_training_run_is_reproducible():
     strip = lambda checks: [{k: v for k, v in c.items() if k != "wall_s"} for c in checks]  # noqa: E731
     assert strip(s1["checks"]) == strip(s2["checks"]) and len(s1["checks"]) == 2
     assert s1["samples"] == s2["samples"] >= 3 * 60  # the three demonstrations complete their 60 steps
-
-
-def test_episodes_equal_the_envs_own_mismatch_passive_and_delay_options():
-    """The adapter against lane D's env options: mass/inertia factors, physiological damping and
-    stiffness, a 1-step observation delay; the same observations and fingertips."""
-    phys = rd.PHYSIOLOGICAL
-    case = rd.Case(
-        "swing", 1.1, (0.9, 1.1, 1.2), (1.2, 0.8, 1.1), phys["damping"], phys["stiffness"], delay=1
-    )
-    env = FingerTrajectoryEnv(
-        selector="swing",
-        scale=1.1,
-        mass_factors=(0.9, 1.1, 1.2),
-        inertia_factors=(1.2, 0.8, 1.1),
-        damping="physiological",
-        stiffness="physiological",
-        observation_delay=1,
-    )
-    obs, _ = env.reset(seed=0)
-    ep = rd.Episodes([case])
-    teacher = Demonstrator("nominal")
-    teacher.start(ep)
-    for k in range(300):
-        np.testing.assert_allclose(ep.observe()[0], obs, atol=1e-12)
-        a = teacher.act(ep, ep.observe())
-        ep.step(a)
-        obs, _, _, _, info = env.step(a[0])
-        np.testing.assert_allclose(ep.tips[0, k], info["fingertip"], atol=1e-14)
 
 
 def test_the_shipped_generalist_loads_by_name_through_load_policy():
@@ -306,28 +348,27 @@ def test_absurd_but_finite_readings_give_a_finite_action():
 def test_disturbance_estimate_follows_the_passive_torque_it_cannot_see():
     """The policy's own estimate (INPUTS 26-28) against the true passive torque, on physiologically
     stiff fingers (one also heavier at the distal, with 1 mrad noise), driven by the nominal teacher."""
-    phys = rd.PHYSIOLOGICAL
-    cases = [
-        rd.Case("sinusoidal", 1.0, damping=phys["damping"], stiffness=phys["stiffness"]),
-        rd.Case(
-            "linear",
-            1.2,
-            (1.0, 1.0, 1.2),
-            (1.0, 1.0, 1.2),
-            phys["damping"],
-            phys["stiffness"],
-            noise_rad=1e-3,
-            noise_rad_s=0.02,
-        ),
+    passive = {"damping": "physiological", "stiffness": "physiological"}
+    fingers = [
+        {"selector": "sinusoidal", "scale": 1.0, **passive},
+        {
+            "selector": "linear",
+            "scale": 1.2,
+            "mass_factors": (1.0, 1.0, 1.2),
+            "inertia_factors": (1.0, 1.0, 1.2),
+            **passive,
+            "angle_noise": 1e-3,
+            "velocity_noise": 0.02,
+        },
     ]
-    ep = rd.Episodes(cases, horizon=300)
+    ep = fleet.episodes(fingers, horizon=300)
     teacher = Demonstrator("nominal")
     teacher.start(ep)
-    memory = EpisodeMemory([c.scale for c in cases], gen.reference_of({}))
-    true, nominal = ChainBatch.of(cases), ChainBatch.of(cases, nominal=True, passive=False)
+    memory = EpisodeMemory(ep.scales, gen.reference_of({}))
+    true, nominal = finger_models(ep.variations, "true"), finger_models(ep.variations, "nominal")
     errors = []
     while not ep.done:
-        obs = ep.observe()
+        obs = ep.obs
         x = memory.inputs(obs, ep.k)
         a = teacher.act(ep, obs)
         memory.advance(obs, a)
@@ -348,10 +389,13 @@ def test_a_residual_actor_that_outputs_zero_is_the_nominal_teacher_on_the_sensor
     with torch.no_grad():
         actor.net[-1].weight.zero_()
         actor.net[-1].bias.zero_()
-    cases = [rd.Case("swing", 1.2, noise_rad=1e-3, noise_rad_s=0.02), rd.Case("M5050", 0.9, delay=1)]
+    cases = [
+        {"selector": "swing", "scale": 1.2, "angle_noise": 1e-3, "velocity_noise": 0.02},
+        {"selector": "M5050", "scale": 0.9, "observation_delay": 1},
+    ]
     got, want = [], []
-    rd.run(cases, gen.BatchedStudent(actor), seed=3, horizon=60, record=lambda ep, o, a: got.append(a))
-    rd.run(
+    fleet.run(cases, gen.BatchedStudent(actor), seed=3, horizon=60, record=lambda ep, o, a: got.append(a))
+    fleet.run(
         cases,
         Demonstrator("nominal", observed=True),
         seed=3,
@@ -391,10 +435,10 @@ def test_a_first_generation_file_reads_its_25_inputs(tmp_path):
 
 
 def test_the_goal_skips_the_waypoint_after_a_selector_jump_only():
-    step = rd.Case("step").stream  # jumps between t = 499 and 500 ms: the 520 ms waypoint is the 13th
+    step = tr.selector_stream("step")  # jumps between t = 499 and 500 ms: the 520 ms waypoint is the 13th
     assert list(rb.settling_waypoints(step)) == [12]
     for smooth in ("swing@0.25", "ramp", "sinusoidal", "M5050"):
-        assert rb.settling_waypoints(rd.Case(smooth).stream).size == 0
+        assert rb.settling_waypoints(tr.selector_stream(smooth)).size == 0
     r = {"completed": True, "waypoint_errors_mm": np.r_[np.ones(12), 30.0, np.ones(12)]}
     assert rb.goal_mean(r, [12]) == 1.0
 
