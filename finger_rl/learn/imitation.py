@@ -5,14 +5,18 @@
 1. Draw fingers and selectors from the generalist's distribution (draw_case): constant blends over the
    whole simplex, random streams (ramps, swings, steps, piecewise-linear), scales 0.9-1.25, mass
    and inertia factors 0.75-1.25 per phalanx, damping and stiffness from 0 to the physiological
-   presets, sensor noise up to 1.5 mrad (0.03 rad/s), observation delay 0 or 1 step.
+   presets, sensor noise up to 1.5 mrad (0.03 rad/s), observation delay 0 or 1 step. Each finger
+   is a dict of the vector env's options, and every batch of them one
+   `gymnasium.make_vec("finger_rl/FingerTrajectory-v0", ...)` env (finger_rl.tasks.fleet).
 2. Record demonstrations of the demonstrator (finger_rl.control.demonstrator) driving each finger with
-   DART noise on its actions; the student's input is what the finger's sensors emit plus what it
-   keeps itself (finger_rl.agents.generalist.INPUTS), the label the demonstrator's action at the true
-   state, minus the student's own base action for a residual student. The teacher is
-   "nominal-masses": Table 1 masses (so its launch from the range edges is the robust nominal
-   one, which no student can improve on without knowing the masses) with the finger's own
-   damping and stiffness (which the student sees in its disturbance estimate).
+   DART noise on its actions (the demonstrator reads the finger from the env's episode values,
+   env.variations, and the true state from env.get_state()); the student's input is what the
+   finger's sensors emit plus what it keeps itself (finger_rl.agents.generalist.INPUTS), the label
+   the demonstrator's action at the true state, minus the student's own base action for a
+   residual student. The teacher is "nominal-masses": Table 1 masses (so its launch from the
+   range edges is the robust nominal one, which no student can improve on without knowing the
+   masses) with the finger's own damping and stiffness (which the student sees in its
+   disturbance estimate).
 3. Fit the student (MSE in units of the action scale), the first steps repeated START_REPEAT
    times and the last END_STEPS steps END_REPEAT times: the start lies on the range edge.
 4. DAgger: the student drives (with a little noise), the demonstrator labels, the data grows.

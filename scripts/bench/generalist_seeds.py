@@ -3,9 +3,10 @@
 Usage: python scripts/bench/generalist_seeds.py [--seeds 0 1 2] [--out DIR]
 
 Each seed trains the default GeneralistConfig exactly as `make run` does
-(finger_rl.cli.mainjob.train_generalist; seed 0 is `make run`'s), then runs the 71-row robustness table
-on it. A row per seed: rows completed, rows meeting their goal, the training's wall time and the
-rows missed with their settled mean and final-point error (mm). The trained weights depend on the
+(finger_rl.cli.mainjob.train_generalist; seed 0 is `make run`'s; a finished policy of the same
+config in --out is kept, as `make run` keeps it), then runs the 71-row robustness table on it. A
+row per seed: rows completed, rows meeting their goal, the training's wall time (as the policy
+file records it) and the rows missed with their settled mean and final-point error (mm). The trained weights depend on the
 CPU kind (docs/reproducibility.md), so the results file names the machine.
 """
 
@@ -14,7 +15,6 @@ from __future__ import annotations
 import argparse
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 from finger_rl.cli import mainjob
@@ -23,9 +23,8 @@ from finger_rl.learn.policy import load_policy
 
 
 def one_seed(seed: int, out: Path) -> str:
-    start = time.perf_counter()
-    path, _, _ = mainjob.train_generalist(out / f"seed{seed}", seed, say=lambda _text: None)
-    wall = time.perf_counter() - start
+    path, summary, _ = mainjob.train_generalist(out / f"seed{seed}", seed, say=lambda _text: None)
+    wall = summary["wall_s"]  # the training's own time, as its policy file records it
     table = rb.robustness_table(load_policy(path), reference=False)
     s = rb.summary(table)
     missed = []
