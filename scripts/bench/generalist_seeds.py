@@ -6,8 +6,9 @@ Each seed trains the default GeneralistConfig exactly as `make run` does
 (finger_rl.cli.mainjob.train_generalist; seed 0 is `make run`'s; a finished policy of the same
 config in --out is kept, as `make run` keeps it), then runs the 71-row robustness table on it. A
 row per seed: rows completed, rows meeting their goal, the training's wall time (as the policy
-file records it) and the rows missed with their settled mean and final-point error (mm). The trained weights depend on the
-CPU kind (docs/reproducibility.md), so the results file names the machine.
+file records it) and the rows missed with their settled mean and final-point error (mm). The
+trained weights depend on the CPU kind (docs/reproducibility.md), so the results file names the
+machine.
 """
 
 from __future__ import annotations
