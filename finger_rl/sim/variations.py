@@ -14,6 +14,9 @@ the env's own generator (`self.np_random`; in the batched env each finger's own)
 | velocity_noise    | std >= 0                        | (lo, hi): U(lo, hi)                      | rad/s     |
 | observation_delay | whole steps >= 0                | (lo, hi): integers lo..hi                | steps     |
 | action_delay      | whole steps >= 0                | (lo, hi): integers lo..hi                | steps     |
+| action_lag        | time constant in [0, 30]        | (lo, hi): U(lo, hi)                      | ms        |
+| joint_friction    | one value or three, [0, 5e-3]   | (lo, hi) per joint, or three (lo, hi)    | N m       |
+| gravity_angle     | angle in [-pi, pi]              | (lo, hi): U(lo, hi)                      | rad       |
 
 A mass factor scales a phalanx's mass, its COM kept; an inertia factor scales its rotational
 inertia about the COM. `("none", "physiological")` draws each joint's damping or stiffness
@@ -24,7 +27,21 @@ The sensors (class Sensors): each observed angle and velocity gets Gaussian nois
 episode's std, then the observation is delayed by observation_delay steps (before the episode
 the sensors read the start). The action of step k is applied at step k + action_delay; in the
 steps before that the first action acts (the actuator holds the first command; zero torque
-would let the finger, at rest on the lower edge, leave its range at step 1).
+would let the finger, at rest on the lower edge, leave its range at step 1). observation_delay is
+at most OBSERVATION_DELAY_MAX (10) steps, action_delay at most DELAY_MAX.
+
+The actuator and the joints (finger_rl.sim.actuator; the envs apply them around the dynamics
+step, so the C++ step is the same with or without them):
+- action_lag tau (ms): a first-order motor and gearbox. Each 1 ms step the applied torque moves
+  u <- u + (1 - exp(-1/tau)) (u_cmd - u), from u = 0 at reset; u_cmd is the command after
+  action_delay, before the gravity compensation is added; tau = 0 is no lag (u = u_cmd).
+- joint_friction f (N m per joint): Coulomb friction in the gearbox, stick-slip
+  (coulomb_friction below).
+- gravity_angle phi (rad): gravity turned by phi in the finger's plane (counterclockwise: 0 is
+  along -y0, pi/2 along +x0). Every joint axis is normal to the plane, so the inertia and
+  Coriolis terms do not depend on theta1, and the finger under the turned gravity is the model
+  at theta1 - phi: the step runs there and adds phi back (the joint-1 stiffness, which would
+  see the shift, gets the constant torque -k1 phi that undoes it).
 """
 
 from __future__ import annotations
@@ -39,6 +56,9 @@ from finger_rl.model import finger as fg
 
 FACTOR_MAX = 10.0  # mass and inertia factors in (0, FACTOR_MAX]
 DELAY_MAX = 100  # steps
+OBSERVATION_DELAY_MAX = 10  # steps: an encoder's few ms, and the calibration's largest
+LAG_MAX_MS = 30.0  # a DC motor and gearbox: 10-30 ms
+FRICTION_MAX = 5e-3  # N m, gearbox Coulomb friction (5 % of the 0.1 N m effort limit)
 # std, rad and rad/s: far inside the observation bounds
 NOISE_MAX = {"angle_noise": 0.1, "velocity_noise": 100.0}
 OPTIONS = (
@@ -51,6 +71,9 @@ OPTIONS = (
     "velocity_noise",
     "observation_delay",
     "action_delay",
+    "action_lag",
+    "joint_friction",
+    "gravity_angle",
 )
 
 
@@ -71,6 +94,14 @@ class Variation:
     velocity_noise: float = 0.0  # rad/s, std
     observation_delay: int = 0  # steps
     action_delay: int = 0  # steps
+    action_lag: float = 0.0  # ms, the actuator's time constant (0: none)
+    joint_friction: np.ndarray = field(default_factory=lambda: np.zeros(3))  # N m, Coulomb
+    gravity_angle: float = 0.0  # rad, gravity turned in the plane
+
+    @property
+    def ideal_joints(self) -> bool:
+        """No actuator lag, no friction and gravity along -y0: the env can skip finger_rl.sim.actuator."""
+        return self.action_lag == 0 and self.gravity_angle == 0 and not np.any(self.joint_friction)
 
     @property
     def ideal_sensors(self) -> bool:
@@ -149,14 +180,46 @@ def _noise_option(value, what, unit):
     return float(arr) if arr.shape == () else _range(float(arr[0]), float(arr[1]), what, value)
 
 
-def _delay_option(value, what):
+def _delay_option(value, what, most=DELAY_MAX):
     ends = value if isinstance(value, (list, tuple)) and len(value) == 2 else None
     for x in ends or (value,):
-        if isinstance(x, bool) or not isinstance(x, (int, np.integer)) or not 0 <= x <= DELAY_MAX:
+        if isinstance(x, bool) or not isinstance(x, (int, np.integer)) or not 0 <= x <= most:
             raise VariationError(
-                f"{what} must be whole steps in [0, {DELAY_MAX}] or a range (lo, hi) of them, got {value!r}"
+                f"{what} must be whole steps in [0, {most}] or a range (lo, hi) of them, got {value!r}"
             )
     return int(value) if ends is None else _range(int(ends[0]), int(ends[1]), what, value)
+
+
+def _bounded_option(value, what, lo, hi, unit):
+    """One number in [lo, hi] or a range (lo, hi) of them (action_lag, gravity_angle)."""
+    arr = _array(value, what)
+    if arr.shape not in ((), (2,)) or not np.all(np.isfinite(arr)) or np.any(arr < lo) or np.any(arr > hi):
+        raise VariationError(
+            f"{what} must be a number in [{lo:g}, {hi:g}] {unit} or a range (lo, hi) of them, got {value!r}"
+        )
+    return float(arr) if arr.shape == () else _range(float(arr[0]), float(arr[1]), what, value)
+
+
+def _friction_option(value):
+    """joint_friction: one value or three (per joint), a range (lo, hi) or three, in [0, FRICTION_MAX] N m."""
+    arr = _array(value, "joint_friction")
+    if arr.shape not in ((), (3,), (2,), (3, 2)):
+        raise VariationError(
+            "joint_friction must be one value, three (per joint), a range (lo, hi) or three ranges, "
+            f"got shape {arr.shape}"
+        )
+    if not np.all(np.isfinite(arr)) or np.any(arr < 0) or np.any(arr > FRICTION_MAX):
+        raise VariationError(
+            f"joint_friction must be finite values in [0, {FRICTION_MAX:g}] N m, got {value!r}"
+        )
+    if arr.shape in ((), (3,)):
+        return np.broadcast_to(arr, (3,)).copy()
+    lo, hi = (
+        (np.full(3, arr[0]), np.full(3, arr[1]))
+        if arr.shape == (2,)
+        else (arr[:, 0].copy(), arr[:, 1].copy())
+    )
+    return _range(lo, hi, "joint_friction", value)
 
 
 def _scale_option(value):
@@ -174,8 +237,11 @@ _PARSERS = {
     "stiffness": lambda v: _passive_option(v, "stiffness"),
     "angle_noise": lambda v: _noise_option(v, "angle_noise", "rad"),
     "velocity_noise": lambda v: _noise_option(v, "velocity_noise", "rad/s"),
-    "observation_delay": lambda v: _delay_option(v, "observation_delay"),
+    "observation_delay": lambda v: _delay_option(v, "observation_delay", OBSERVATION_DELAY_MAX),
     "action_delay": lambda v: _delay_option(v, "action_delay"),
+    "action_lag": lambda v: _bounded_option(v, "action_lag", 0.0, LAG_MAX_MS, "ms"),
+    "joint_friction": _friction_option,
+    "gravity_angle": lambda v: _bounded_option(v, "gravity_angle", -np.pi, np.pi, "rad"),
 }
 
 

@@ -173,6 +173,7 @@ from gymnasium import spaces
 
 from finger_rl.errors import FingerRLError
 from finger_rl.model import finger as fg
+from finger_rl.sim import actuator as ac
 from finger_rl.sim import dynamics as dy
 from finger_rl.sim import variations as va
 from finger_rl.sim.integrators import DEFAULT_INTEGRATOR
@@ -236,6 +237,9 @@ class FingerTrajectoryEnv(gym.Env):
         velocity_noise=0.0,
         observation_delay=0,
         action_delay=0,
+        action_lag=0.0,
+        joint_friction=0.0,
+        gravity_angle=0.0,
         observe_scale=False,
         failure_cost="paper",
         discount=0.99,
@@ -260,6 +264,9 @@ class FingerTrajectoryEnv(gym.Env):
             velocity_noise=velocity_noise,
             observation_delay=observation_delay,
             action_delay=action_delay,
+            action_lag=action_lag,
+            joint_friction=joint_friction,
+            gravity_angle=gravity_angle,
         )
         self.variation = self._spec.center()
         v = self.variation
@@ -281,6 +288,7 @@ class FingerTrajectoryEnv(gym.Env):
         self._q, self._v = fg.REST.copy(), np.zeros(3)
         self._k = 0
         self._sensors = None
+        self._joints = None  # actuator lag, friction, turned gravity (finger_rl.sim.actuator), if any
         self._ended = False
 
     # -- configuration ------------------------------------------------------------------------
@@ -378,6 +386,9 @@ class FingerTrajectoryEnv(gym.Env):
             if self.variation.ideal_sensors
             else va.Sensors(self.variation, self.np_random, self._q, self._v)
         )
+        self._joints = None if self.variation.ideal_joints else ac.Joints(1)
+        if self._joints is not None:
+            self._joints.set(0, self.variation)
         info = {
             "fingertip": self.dynamics.fingertip(self._q),
             "time": 0.0,
@@ -394,10 +405,30 @@ class FingerTrajectoryEnv(gym.Env):
         if sensors is not None:
             a0, a1, a2 = sensors.delay_action((a0, a1, a2))
         t0, t1, t2 = TORQUE_SCALE * a0, TORQUE_SCALE * a1, TORQUE_SCALE * a2
+        joints = self._joints
+        if joints is not None:  # the actuator's lag acts on the command, before the compensation
+            t0, t1, t2 = joints.lagged(np.array([[t0, t1, t2]]), 0)[0].tolist()
         if self.gravity_compensation:
-            g0, g1, g2 = self.dynamics.gravity(self._q).tolist()
+            g0, g1, g2 = (
+                self.dynamics.gravity(self._q)
+                if joints is None
+                else joints.gravity(self._gravity, self._q[None])[0]
+            ).tolist()
             t0, t1, t2 = clip_torque(t0 + g0), clip_torque(t1 + g1), clip_torque(t2 + g2)
-        self._qf, self._vf = self.dynamics.step_floats(self._qf, self._vf, (t0, t1, t2))
+        if joints is None:
+            self._qf, self._vf = self.dynamics.step_floats(self._qf, self._vf, (t0, t1, t2))
+        else:
+            d = self.dynamics
+            q, v = joints.step(
+                self._step,
+                self._aba,
+                d.damping[None],
+                d.stiffness[None],
+                self._q[None],
+                self._v[None],
+                np.array([[t0, t1, t2]]),
+            )
+            self._qf, self._vf = q[0].tolist(), v[0].tolist()
         (q0, q1, q2), (v0, v1, v2) = self._qf, self._vf
         self._k = k = self._k + 1
         x, y = fg.fingertip_1(q0, q1, q2, self._lengths)  # SPEC §2, and the error against this step's target
@@ -422,6 +453,17 @@ class FingerTrajectoryEnv(gym.Env):
         if sensors is not None:
             sensors.observe(self._qf, self._vf)
         return self._obs(), reward, failure, truncated, info
+
+    # the dynamics as a batch of one, for finger_rl.sim.actuator.Joints (as the vector env's)
+    def _step(self, q, v, tau):
+        q, v = self.dynamics.step_floats(q[0].tolist(), v[0].tolist(), tau[0].tolist())
+        return np.array([q]), np.array([v])
+
+    def _aba(self, q, v, tau):
+        return self.dynamics.aba(q[0], v[0], tau[0])[None]
+
+    def _gravity(self, q):
+        return self.dynamics.gravity(q[0])[None]
 
     def render(self):
         if self.render_mode != "rgb_array":

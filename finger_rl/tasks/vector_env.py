@@ -43,6 +43,7 @@ from gymnasium.vector.utils import batch_space
 
 from finger_rl.errors import FingerRLError
 from finger_rl.model import finger as fg
+from finger_rl.sim import actuator as ac
 from finger_rl.sim import variations as va
 from finger_rl.sim.batched import BatchedDynamics
 from finger_rl.sim.integrators import DEFAULT_INTEGRATOR
@@ -120,6 +121,7 @@ class FingerTrajectoryVectorEnv(VectorEnv):
             backend=backend,
         )
         self.variations = [None] * self.num_envs
+        self._joints = ac.Joints(self.num_envs)  # lag, friction, turned gravity (finger_rl.sim.actuator)
         self._apply(range(self.num_envs), centers)
         self.init_noise = nonnegative(init_noise, "init_noise")
         self.observe_scale = bool(observe_scale)
@@ -170,6 +172,8 @@ class FingerTrajectoryVectorEnv(VectorEnv):
                 i, variation.mass_factors, variation.inertia_factors, variation.damping, variation.stiffness
             )
             self.variations[i] = variation
+            self._joints.set(i, variation)
+        self._joints_on = not all(v.ideal_joints for v in self.variations)
         resized = scales != self.dynamics.scales
         if resized.any():
             self.dynamics.set_scales(scales)
@@ -241,6 +245,7 @@ class FingerTrajectoryVectorEnv(VectorEnv):
             self._sensed[i] = self._sensors[i] is not None
         resized |= self._apply(idx, drawn)
         self._v[idx] = 0.0
+        self._joints.restart(idx)
         self._refresh_targets(np.flatnonzero(resized))
         self._k[idx] = 0
         self._needs_reset[idx] = False
@@ -269,9 +274,21 @@ class FingerTrajectoryVectorEnv(VectorEnv):
         for i in delayed:
             a[i] = self._sensors[i].delay_action(a[i])
         tau = TORQUE_SCALE * a
+        joints = self._joints if self._joints_on else None
+        if joints is not None:  # the actuator's lag acts on the command, before the compensation
+            tau = joints.lagged(tau, active)
         if self.gravity_compensation:
-            tau = np.clip(tau + self.dynamics.gravity(self._q), -TORQUE_SCALE, TORQUE_SCALE)
-        q, v = self.dynamics.step(self._q, self._v, tau)
+            g = (
+                self.dynamics.gravity(self._q)
+                if joints is None
+                else joints.gravity(self.dynamics.gravity, self._q)
+            )
+            tau = np.clip(tau + g, -TORQUE_SCALE, TORQUE_SCALE)
+        if joints is None:
+            q, v = self.dynamics.step(self._q, self._v, tau)
+        else:
+            d = self.dynamics
+            q, v = joints.step(d.step, d.aba, d.damping, d.stiffness, self._q, self._v, tau)
         self._q[active], self._v[active] = q[active], v[active]
         self._k[active] += 1
         for i in delayed:
