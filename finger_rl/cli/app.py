@@ -122,6 +122,10 @@ def cmd_evaluate(args):
     from finger_rl.eval import evaluate as ev
     from finger_rl.learn import policy as policy_io
 
+    if (
+        args.controller is not None
+    ):  # a model-based controller on the finger (finger_rl/cli/hand.py lets it by)
+        return _evaluate_controller(args)
     if args.pretrained == (args.source is not None):
         raise ConfigError("give exactly one of RUN_DIR|CHECKPOINT or --pretrained")
     source = "pretrained" if args.pretrained else args.source
@@ -151,10 +155,63 @@ def cmd_evaluate(args):
         args.selector or policy.config.get("selectors") or ev.PAPER_SELECTORS
     )  # the policy's own trajectories by default
     results = ev.evaluate_policy(
-        policy, scales=args.scale, selectors=selectors, mixtures=not args.no_mixtures, **finger
+        policy,
+        scales=args.scale,
+        selectors=selectors,
+        mixtures=not args.no_mixtures,
+        **finger,
+        **_hardware_options(args),
     )
     results["policy"] = policy.source
     json_path, report_path = ev.write_results(results, out, "finger_rl evaluation", policy.source)
+    if args.json:
+        print(json.dumps(results, indent=2, default=float))
+    else:
+        print(ev.summary_table(results))
+        print(f"wrote {json_path} and {report_path}")
+    return 0
+
+
+def _hardware_options(args) -> dict:
+    """The env options of evaluate's hardware flags that were given (finger_rl.sim.variations)."""
+    names = ("observation_delay", "action_lag", "joint_friction", "mass_factors", "gravity_angle")
+    return {name: getattr(args, name) for name in names if getattr(args, name) is not None}
+
+
+def _evaluate_controller(args):
+    """evaluate --controller computed-torque|computed-torque-hw: the finger's model-based
+    controllers, in the env of the hardware flags; computed-torque-hw assumes their delay and lag."""
+    from finger_rl.errors import ConfigError
+    from finger_rl.eval import evaluate as ev
+    from finger_rl.io import check_writable_dir
+
+    if args.pretrained or args.source is not None or args.robustness:
+        raise ConfigError("--controller takes no RUN_DIR|CHECKPOINT, --pretrained or --robustness")
+    hardware = _hardware_options(args)
+    passive = {"damping": args.damping or "none", "stiffness": args.stiffness or "none"}
+    if args.controller == "computed-torque-hw":
+        from finger_rl.control.hardware import HardwareComputedTorqueController
+
+        policy = HardwareComputedTorqueController(
+            observation_delay=hardware.get("observation_delay", 0),
+            action_lag=hardware.get("action_lag", 0.0),
+            **passive,
+        )
+    else:
+        from finger_rl.control.controllers import ComputedTorqueController
+
+        policy = ComputedTorqueController(**passive)
+    out = check_writable_dir(args.out if args.out is not None else Path("results") / args.controller)
+    results = ev.evaluate_policy(
+        policy,
+        scales=args.scale,
+        selectors=args.selector or ev.PAPER_SELECTORS,
+        mixtures=not args.no_mixtures,
+        **passive,
+        **hardware,
+    )
+    results["policy"] = f"{args.controller} controller"
+    json_path, report_path = ev.write_results(results, out, "finger_rl evaluation", results["policy"])
     if args.json:
         print(json.dumps(results, indent=2, default=float))
     else:
@@ -378,6 +435,42 @@ def build_parser() -> argparse.ArgumentParser:
         type=arg.stiffness,
         default=None,
         help="joint stiffness of the evaluated finger (default: what the policy trained with)",
+    )
+    p.add_argument(
+        "--observation-delay",
+        type=arg.count,
+        default=None,
+        metavar="STEPS",
+        help="env option: the observation shows the state of that many 1 ms steps ago (0-10)",
+    )
+    p.add_argument(
+        "--action-lag",
+        type=arg.noise_level,
+        default=None,
+        metavar="MS",
+        help="env option: a first-order actuator lag with this time constant, ms (0-30)",
+    )
+    p.add_argument(
+        "--joint-friction",
+        type=arg.noise_level,
+        default=None,
+        metavar="NM",
+        help="env option: Coulomb friction at every joint, N m (0-5e-3)",
+    )
+    p.add_argument(
+        "--mass-factors",
+        type=float,
+        nargs=3,
+        default=None,
+        metavar="F",
+        help="env option: the phalanges' masses times these factors (proximal, medial, distal)",
+    )
+    p.add_argument(
+        "--gravity-angle",
+        type=float,
+        default=None,
+        metavar="RAD",
+        help="env option: gravity turned in the finger's plane, rad (-pi to pi)",
     )
     p.add_argument("--json", action="store_true", help="print the results as JSON")
     p.add_argument(

@@ -28,7 +28,11 @@ from finger_rl.errors import ConfigError, FingerRLError
 # imported by the parser: the hand's modules are imported inside the hooks that use them, so that
 # `finger-rl --help` stays quick
 
-CONTROLLER_HELP = "with --hand: computed-torque, learned (the shipped hand policy) or a hand policy file"
+CONTROLLER_HELP = (
+    "with --hand: computed-torque, learned (the shipped hand policy) or a hand policy file; "
+    "without: computed-torque or computed-torque-hw (the finger's model-based controllers)"
+)
+FINGER_CONTROLLERS = ("computed-torque", "computed-torque-hw")  # finger-rl evaluate --controller
 
 
 def _finger_scale(text):
@@ -125,10 +129,10 @@ def _dispatch(finger_cmd, hand_cmd, name):
         for option in ("finger_scale", "finger_selector"):
             if getattr(args, option, None):
                 raise ConfigError(f"--{option.replace('_', '-')} needs --hand (finger-rl {name} --hand ...)")
-        if name == "evaluate" and args.controller is not None:
+        if name == "evaluate" and args.controller not in (None, *FINGER_CONTROLLERS):
             raise ConfigError(
-                "--controller needs --hand here; the finger's "
-                "evaluate takes RUN_DIR|CHECKPOINT or --pretrained"
+                f"--controller {args.controller} needs --hand; the finger's evaluate takes "
+                f"RUN_DIR|CHECKPOINT, --pretrained or --controller {' or '.join(FINGER_CONTROLLERS)}"
             )
         return finger_cmd(args)
 

@@ -18,9 +18,10 @@ friction or the direction of gravity. Each step, in order:
 4. computed torque on the predicted state (omega_n 150 rad/s), saturated in acceleration space
    within the torque the lag can reach this step;
 5. an edge guard: where the predicted next state of any corner of the mass range
-   [0.7, 1.3]^3 (and the nominal finger) would leave the joint range, a small linear programme
-   picks the reachable torque nearest (in acceleration) to the computed one that keeps every
-   corner inside;
+   [0.7, 1.3]^3 (and the nominal finger; in the first steps, before the estimate has seen
+   gravity, also the finger under gravity turned by 90, 180 and -90 degrees) would leave the
+   joint range, a small linear programme picks the reachable torque nearest (in acceleration)
+   to the computed one that keeps every model inside (or, where none can, the least outside);
 6. the exact inversion of the first-order lag: the command whose filtered torque is the chosen one.
 
 The controller is stateful (its clock, the applied torques, the lag state, the estimate):
@@ -47,9 +48,16 @@ from finger_rl.tasks.env_checks import TORQUE_SCALE
 
 MASS_RANGE = (0.7, 1.3)  # the factors the edge guard is robust to, per phalanx
 CATCH_UP_S = 0.030  # the fade-in from rest, plus the lag's time constant
-EDGE_MARGIN = 1e-8  # rad: the guard keeps the predicted next state this far inside the edges
+EDGE_MARGIN = 3e-7  # rad: the guard keeps the predicted next state this far inside the edges
+# until the disturbance estimate has had this many steps, the guard also keeps the finger in range
+# under gravity turned by each of these angles (rad), the direction being unknown
+GRAVITY_UNKNOWN_STEPS = 15
+GRAVITY_TURNS = (math.pi / 2, math.pi, -math.pi / 2)
 _DT = tr.CONTROL_DT
-_LP = {"method": "highs", "options": {"primal_feasibility_tolerance": 1e-10, "dual_feasibility_tolerance": 1e-10}}
+_LP = {
+    "method": "highs",
+    "options": {"primal_feasibility_tolerance": 1e-10, "dual_feasibility_tolerance": 1e-10},
+}
 
 
 def _fade(t, duration):
@@ -91,7 +99,8 @@ class HardwareComputedTorqueController:
             or not 0 <= observation_delay <= OBSERVATION_DELAY_MAX
         ):
             raise FingerRLError(
-                f"observation_delay must be whole steps in [0, {OBSERVATION_DELAY_MAX}], got {observation_delay!r}"
+                f"observation_delay must be whole steps in [0, {OBSERVATION_DELAY_MAX}], "
+                f"got {observation_delay!r}"
             )
         lag = float(action_lag) if isinstance(action_lag, (int, float, np.number)) else math.nan
         if not 0 <= lag <= LAG_MAX_MS:
@@ -131,6 +140,7 @@ class HardwareComputedTorqueController:
         self._shown = -1
         self._start = None
         self._disturbance = np.zeros(3)
+        self._updates = 0  # disturbance updates so far
 
     def __call__(self, obs):
         obs = np.asarray(obs, float)
@@ -161,6 +171,7 @@ class HardwareComputedTorqueController:
         _, v_pred = self.nominal.step(q0, v0, applied + self._disturbance)
         residual = self.nominal.mass_matrix(q0) @ (v - v_pred) / _DT
         self._disturbance = self._disturbance + self.gain * residual
+        self._updates += 1
 
     def _history_seen(self, shown):
         """Drop the applied torques up to step `shown` (the observation has seen their effect)."""
@@ -198,42 +209,63 @@ class HardwareComputedTorqueController:
         return self._guard(q, v, wanted, lo, hi, mass)
 
     def _next_states(self, q, v):
-        """For the nominal finger and each mass corner: (c, G) with the next angles c + G u for
-        an applied torque u (to second order in the step)."""
-        passive = -self.damping * v - self.stiffness * (q - fg.REST) + self._disturbance
+        """For the nominal finger and each mass corner (and, until the disturbance estimate has
+        seen GRAVITY_UNKNOWN_STEPS steps, the nominal finger under gravity turned by each of
+        GRAVITY_TURNS, without the estimate): (c, G) with the next angles c + G u for an applied
+        torque u (to second order in the step), in two groups: the mass corners, which the guard
+        keeps in range first, and the turned gravity."""
+        passive = -self.damping * v - self.stiffness * (q - fg.REST)
+        groups = [[(d, q, self._disturbance) for d in (self.nominal, *self.corners)]]
+        if self._updates < GRAVITY_UNKNOWN_STEPS:  # (the inertia terms do not depend on theta1)
+            groups.append([(self.nominal, q - np.array([phi, 0.0, 0.0]), 0.0) for phi in GRAVITY_TURNS])
         out = []
-        for d in (self.nominal, *self.corners):
-            minv = np.linalg.inv(d.mass_matrix(q))
-            acc0 = minv @ (passive - d.bias(q, v))
-            out.append((q + _DT * v + 0.5 * _DT**2 * acc0, 0.5 * _DT**2 * minv))
+        for group in groups:
+            out.append([])
+            for d, qm, disturbance in group:
+                minv = np.linalg.inv(d.mass_matrix(qm))
+                acc0 = minv @ (passive + disturbance - d.bias(qm, v))
+                out[-1].append((q + _DT * v + 0.5 * _DT**2 * acc0, 0.5 * _DT**2 * minv))
         return out
 
     def _guard(self, q, v, wanted, lo, hi, mass):
         lower, upper = fg.JOINT_LOWER + EDGE_MARGIN, fg.JOINT_UPPER - EDGE_MARGIN
-        models = self._next_states(q, v)
-        if all(np.all((c + g @ wanted >= lower) & (c + g @ wanted <= upper)) for c, g in models):
+        groups = self._next_states(q, v)
+        if all(
+            np.all((c + g @ wanted >= lower) & (c + g @ wanted <= upper))
+            for group in groups
+            for c, g in group
+        ):
             return wanted
         self.guard_calls += 1
-        # variables x = (a, t, s), a = u / 0.1 N m: min sum t with |minv (u - wanted)| <= t
-        # (acceleration space) and every model's next angles inside the range up to the slack s >= 0;
-        # each row scaled to a largest coefficient of 1, as the solver's tolerances are absolute
+        # variables x = (a, t, s_1, ..., s_G), a = u / 0.1 N m: |minv (u - wanted)| <= t
+        # (acceleration space), and the next angles of group i's models inside the range up to the
+        # slack s_i >= 0; each row scaled to a largest coefficient of 1 (the solver's tolerances are
+        # absolute). First each group's least violation in turn (none where the range can be
+        # kept), then the nearest torque.
+        n = 6 + 3 * len(groups)
         minv = np.linalg.inv(mass) * TORQUE_SCALE
-        eye3, zero3 = np.eye(3), np.zeros((3, 3))
-        a_ub = [np.hstack([minv, -eye3, zero3]), np.hstack([-minv, -eye3, zero3])]
+        rows = [np.zeros((3, n)), np.zeros((3, n))]
+        rows[0][:, :3], rows[0][:, 3:6], rows[1][:, :3], rows[1][:, 3:6] = minv, -np.eye(3), -minv, -np.eye(3)
         b_ub = [minv @ wanted / TORQUE_SCALE, -(minv @ wanted) / TORQUE_SCALE]
-        for c, g in models:
-            g = g * TORQUE_SCALE
-            a_ub += [np.hstack([g, zero3, -eye3]), np.hstack([-g, zero3, -eye3])]
-            b_ub += [upper - c, c - lower]
-        a_ub, b_ub = np.vstack(a_ub), np.concatenate(b_ub)
+        for i, group in enumerate(groups):
+            for c, g in group:
+                for sign, bound in ((1.0, upper - c), (-1.0, c - lower)):
+                    row = np.zeros((3, n))
+                    row[:, :3], row[:, 6 + 3 * i : 9 + 3 * i] = sign * g * TORQUE_SCALE, -np.eye(3)
+                    rows.append(row)
+                    b_ub.append(bound)
+        a_ub, b_ub = np.vstack(rows), np.concatenate(b_ub)
         norm = np.max(np.abs(a_ub[:, :3]), axis=1)
         a_ub, b_ub = a_ub / norm[:, None], b_ub / norm
-        # first the least violation (none where the range can be kept), then the nearest torque
-        bounds = [(lo[j] / TORQUE_SCALE, hi[j] / TORQUE_SCALE) for j in range(3)] + [(0, None)] * 6
-        least = linprog(np.repeat([0.0, 0.0, 1.0], 3), a_ub, b_ub, bounds=bounds, **_LP)
-        if least.status != 0:
-            return wanted
-        bounds[6:] = [(0, x + 1e-12) for x in least.x[6:]]
-        result = linprog(np.repeat([0.0, 1.0, 0.0], 3), a_ub, b_ub, bounds=bounds, **_LP)
-        result = result if result.status == 0 else least
-        return np.clip(result.x[:3] * TORQUE_SCALE, lo, hi)
+        bounds = [(lo[j] / TORQUE_SCALE, hi[j] / TORQUE_SCALE) for j in range(3)] + [(0, None)] * (n - 3)
+        best = None
+        for i in [*range(len(groups)), None]:  # the groups' slacks, then the distance t
+            cost = np.zeros(n)
+            cost[slice(3, 6) if i is None else slice(6 + 3 * i, 9 + 3 * i)] = 1.0
+            result = linprog(cost, a_ub, b_ub, bounds=bounds, **_LP)
+            if result.status != 0:
+                break
+            best = result.x
+            if i is not None:
+                bounds[6 + 3 * i : 9 + 3 * i] = [(0, x + 1e-12) for x in best[6 + 3 * i : 9 + 3 * i]]
+        return wanted if best is None else np.clip(best[:3] * TORQUE_SCALE, lo, hi)

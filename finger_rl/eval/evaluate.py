@@ -331,6 +331,8 @@ def _recorded(value):
         return value
     if isinstance(value, fg.Finger):
         return {"name": value.name, "lengths_mm": [round(p.length * 1000, 6) for p in value.phalanges]}
+    if np.ndim(value) == 0:  # a delay, a lag, one friction value, an angle
+        return float(value)
     return list(map(float, value))
 
 
