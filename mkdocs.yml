@@ -17,6 +17,7 @@ nav:
   - The learnable variant: learnable.md
   - Training: training.md
   - Evaluation: evaluation.md
+  - The hardware reference: hardware.md
   - Replays and figures: replay.md
   - Export, C and serve: deploy.md
   - The whole hand: hand.md

@@ -89,7 +89,7 @@ class HardwareComputedTorqueController:
         damping="none",
         stiffness="none",
         omega_n=150.0,
-        upper_margin=2e-3,
+        upper_margin=1e-3,
         gain=None,
         finger: fg.Finger | None = None,
     ):

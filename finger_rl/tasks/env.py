@@ -59,9 +59,17 @@ table, the units and the forms are in finger_rl.sim.variations. In short:
 - damping, stiffness: as below, or a range such as ("none", "physiological");
 - angle_noise (rad), velocity_noise (rad/s): the std of Gaussian noise on each observed
   angle and velocity, drawn at every step;
-- observation_delay: the observed angles and velocities are those of that many steps ago
-  (the start before the episode); action_delay: an action acts that many steps later (the
-  first action acts until then), in whole steps;
+- observation_delay: the observation returned at step k holds the angles and velocities
+  after step k - d (the start before the episode), d in 0-10 whole steps; action_delay: an
+  action acts that many steps later (the first action acts until then), in whole steps;
+- action_lag (ms, 0-30): a first-order actuator; each 1 ms step the applied torque moves
+  u <- u + (1 - exp(-1/tau)) (u_cmd - u), from u = 0 at reset, u_cmd the command after
+  action_delay and before the gravity compensation is added; 0 is none;
+- joint_friction (N m, 0-5e-3, one value or three): Coulomb friction, stick-slip: at each
+  step's start a joint that the other torques cannot move sticks (and ends the step where it
+  began), else it slides against -f sign(v), never reversed within the step
+  (finger_rl.sim.actuator);
+- gravity_angle (rad, -pi to pi): gravity turned in the plane, counterclockwise (pi/2: +x0);
 - scale: also a range, e.g. (0.9, 1.25).
 The episode's values are `env.variation` (a variations.Variation) and `info["variation"]`
 at reset: a computed-torque demonstrator for the true finger is
@@ -112,7 +120,8 @@ so a video of every 1 ms step (gymnasium.wrappers.RecordVideo) plays 20x slowed 
   finger_rl.model.finger.PassiveError.
 - init_noise: rad, default 0.
 - mass_factors, inertia_factors, angle_noise, velocity_noise, observation_delay,
-  action_delay: above (defaults 1, 1, 0, 0, 0, 0: the model itself, ideal sensors).
+  action_delay, action_lag, joint_friction, gravity_angle: above (defaults 1, 1, 0, 0, 0, 0, 0,
+  0, 0: the model itself, ideal sensors and actuator). A bad value is a one-line VariationError.
 - observe_scale: append the scale to the observation (default False).
 - failure_cost: "paper" (Eq. 11, default) or "steps_left" (above); discount: its gamma.
 - gravity_compensation: add the finger's own gravity torque g(q) (N m, the current
@@ -148,7 +157,8 @@ and gravity_compensation=True (raw torques; uniform random actions end its episo
 ## Version history
 - v0: the paper's task (Rubio et al. 2025), 8-number observation, waypoints every 40 ms.
   Later additions keep the default task's numbers: selector streams; mass and inertia
-  factors, sensor noise, delays and ranges of them (domain randomisation); observe_scale;
+  factors, sensor noise, delays and ranges of them (domain randomisation); actuator lag,
+  joint friction and turned gravity; observe_scale;
   set_state(q, v, step_count); step() after termination raises; init_noise clipped to the
   range; finite observation bounds; rgb_array rendering; the learnable variant's options.
 - Learnable-v0: the learnable options above (raw torques). Learnable-v1: its action interface,

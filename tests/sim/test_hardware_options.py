@@ -27,7 +27,9 @@ def test_lag_follows_the_first_order_formula_on_a_known_command_sequence(lag_ms)
     env = FingerTrajectoryEnv(action_lag=lag_ms)
     env.reset()
     env.set_state(MID, np.zeros(3))
-    commands = np.array([[0.3, 0.1, 0.05], [0.3, 0.1, 0.05], [-0.2, 0.0, 0.1], [0.0, 0.0, 0.0], [0.5, -0.1, 0.0]])
+    commands = np.array(
+        [[0.3, 0.1, 0.05], [0.3, 0.1, 0.05], [-0.2, 0.0, 0.1], [0.0, 0.0, 0.0], [0.5, -0.1, 0.0]]
+    )
     gain = 1.0 - math.exp(-1.0 / lag_ms)
     applied = np.zeros(3)  # the lag starts at zero torque
     for a in commands:
