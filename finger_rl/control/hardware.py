@@ -12,7 +12,7 @@ friction or the direction of gravity. Each step, in order:
    lag). It absorbs friction, unknown gravity and most of a mass error;
 2. a Smith-style predictor: the nominal model (plus the disturbance) rolled from the observed
    state over the d torques applied since, to the state the next torque acts on;
-3. the reference: the desired path softly clipped a few mrad inside the upper edge
+3. the reference: the desired path softly clipped about 1 mrad inside the upper edge
    (controllers.braked_reference), faded in from the start over 30 ms + tau with a blend of zero
    slope, curvature and jerk at t = 0, so the lagging torque can follow it from rest;
 4. computed torque on the predicted state (omega_n 150 rad/s), saturated in acceleration space

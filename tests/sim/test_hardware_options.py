@@ -154,7 +154,7 @@ def test_gravity_angle_zero_is_the_model_itself():
         np.testing.assert_array_equal(zero.step(a)[0], obs)
 
 
-# -- the errors at the waypoints use the true state -----------------------------------------------------------
+# -- the errors at the waypoints use the true state ------------------------------------------------------
 def test_reward_and_errors_use_the_true_state_under_delay():
     env, twin = FingerTrajectoryEnv(observation_delay=5), FingerTrajectoryEnv()
     env.reset()
