@@ -17,9 +17,10 @@ N = 1024 (slower below about 64 fingers), equal to the "aba" numbers to 1e-10 ov
 episodes rather than bit for bit (batched.py).
 
 The variation options of the single env (mass_factors, ..., action_delay, action_lag,
-joint_friction, gravity_angle) are one value or range for every finger; each finger draws its
-ranges from its own generator (finger i of a vector env reset with seed s draws as a single
-env reset with seed s + i). Per-finger values: `finger_options`, a list of N dicts of those options (and "scale"), e.g.
+joint_friction, gravity_angle; finger_rl.sim.actuator) are one value or
+range for every finger; each finger draws its ranges from its own generator (finger i of a
+vector env reset with seed s draws as a single env reset with seed s + i). Per-finger
+values: `finger_options`, a list of N dicts of those options (and "scale"), e.g.
 `finger_options=[{"mass_factors": (1, 1, 1.2)}, {}, {"action_delay": 1}]`. The episode's
 values are `variations` (a list) and `info["variation"]` at reset.
 
