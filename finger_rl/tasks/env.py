@@ -70,6 +70,8 @@ table, the units and the forms are in finger_rl.sim.variations. In short:
   began), else it slides against -f sign(v), never reversed within the step
   (finger_rl.sim.actuator);
 - gravity_angle (rad, -pi to pi): gravity turned in the plane, counterclockwise (pi/2: +x0);
+  info["torque"] is the actuator's torque applied (after the lag and any compensation), the
+  friction's not included;
 - scale: also a range, e.g. (0.9, 1.25).
 The episode's values are `env.variation` (a variations.Variation) and `info["variation"]`
 at reset: a computed-torque demonstrator for the true finger is
