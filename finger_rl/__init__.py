@@ -52,11 +52,13 @@ if HAND_ENV_ID not in registry:
 __version__ = "0.1.0"
 
 
-def load_policy(source="pretrained", threads=1):
+def load_policy(source="pretrained", threads=1, residual=True):
     """A deterministic policy callable (obs (8,) -> action (3,)) of a shipped name ("pretrained",
     the generalist; "generalist"; "specialist"), a run directory or a .pt file; sets torch to
-    `threads` intra-op threads (None: leave them); see finger_rl.learn.policy."""
+    `threads` intra-op threads (None: leave them). residual=False: the same policy with its
+    learned residual's output zeroed, its base alone (a one-line CheckpointError for a policy
+    without a residual, e.g. the specialist); see finger_rl.learn.policy."""
     # here, not at the top: `import finger_rl` (the env registration) does not load torch
     from finger_rl.learn.policy import load_policy as _load
 
-    return _load(source, threads)
+    return _load(source, threads, residual)

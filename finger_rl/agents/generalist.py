@@ -170,12 +170,24 @@ class GeneralistPolicy:
     input of the last call (all of INPUTS; a first-generation actor reads the first 25).
     lean (default True) builds it in plain floats (FingerMemory); False: with the batch's arrays
     (EpisodeMemory, N = 1), the reference the lean one is tested and timed against.
+
+    residual (default True): whether a residual actor's learned output is added to its base.
+    False is the base alone (the same policy with the network's output zeroed: the robust
+    computed torque on the nominal model, from the same inputs; finger_rl.load_policy(name,
+    residual=False)); a CheckpointError for an actor that is not residual.
     """
 
     lean = True
 
-    def __init__(self, actor: Actor, metadata: dict | None = None, source: str = ""):
+    def __init__(self, actor: Actor, metadata: dict | None = None, source: str = "", residual: bool = True):
+        if not residual and not actor.residual:
+            raise CheckpointError(
+                f"{source or 'this generalist'} has no residual (its actor acts alone): residual=False "
+                "asks for a base it does not have"
+            )
         self.actor = actor.eval()
+        # whether the learned residual is added to the base (False: the base alone)
+        self.residual = bool(residual)
         self.metadata = dict(metadata or {})
         self.source = source
         self.observe_scale = True
@@ -274,8 +286,9 @@ class _Episodes:
             )
         x = self.policy._checked(x, self.step)
         self.last_input = self.memory.inputs(x, self.step)
-        # the actor read each step: a deployment may stand in
-        a = self.memory.action(self.policy.actor, self.last_input)
+        # the actor read each step: a deployment may stand in; with residual=False, zeros
+        actor = self.policy.actor if self.policy.residual else no_residual
+        a = self.memory.action(actor, self.last_input)
         self.memory.advance(x, a)
         self.step += 1
         return a
@@ -310,6 +323,11 @@ class BatchedStudent:
         return a
 
 
+def no_residual(x) -> np.ndarray:
+    """The actor's stand-in for the base alone (GeneralistPolicy residual=False): zeros (N, 3)."""
+    return np.zeros((len(x), 3))
+
+
 def reference_of(metadata) -> tuple:
     """(launch, upper margin) of the reference a policy file's actor was trained on."""
     cfg = metadata.get("config", {})
@@ -338,16 +356,18 @@ def is_generalist_data(data) -> bool:
     return isinstance(data, dict) and data.get("format") == FORMAT
 
 
-def load(path=PRETRAINED) -> GeneralistPolicy:
-    """The GeneralistPolicy in a policy file, or a one-line CheckpointError."""
+def load(path=PRETRAINED, residual=True) -> GeneralistPolicy:
+    """The GeneralistPolicy in a policy file (residual=False: its base alone), or a one-line
+    CheckpointError."""
     data = load_safe(path, "generalist policy file")  # never runs code from the file
     if not is_generalist_data(data):
         raise CheckpointError(f"{path} is not a finger_rl generalist policy file")
-    return from_data(data, path)
+    return from_data(data, path, residual)
 
 
-def from_data(data: dict, path) -> GeneralistPolicy:
-    """The GeneralistPolicy of a loaded generalist policy file's contents."""
+def from_data(data: dict, path, residual=True) -> GeneralistPolicy:
+    """The GeneralistPolicy of a loaded generalist policy file's contents (residual=False: its
+    base alone)."""
     inputs = tuple(data.get("inputs", ()))
     if inputs not in (INPUTS, INPUTS_V1):
         raise CheckpointError(f"{path} was made for the inputs {data.get('inputs')}, not {list(INPUTS)}")
@@ -359,4 +379,4 @@ def from_data(data: dict, path) -> GeneralistPolicy:
         raise CheckpointError(
             f"{path} does not hold a usable actor ({type(exc).__name__}: {first_line(exc)})"
         ) from None
-    return GeneralistPolicy(actor, data.get("metadata", {}), str(path))
+    return GeneralistPolicy(actor, data.get("metadata", {}), str(path), residual)

@@ -23,6 +23,11 @@ the joint ranges plus a margin, +-VELOCITY_BOUND rad/s) are clipped to them, sin
 finger gets there and an unclipped 1e300 overflows float32 into a NaN action. The action is
 then always finite and in [-1, 1].
 
+The base alone: load_policy(source, residual=False) is a generalist whose actor is residual (the
+shipped one) with the learned residual's output zeroed, i.e. its computed-torque base on the
+nominal model from the same inputs (finger_rl.agents.generalist). A policy without a residual
+(the specialist, a first-generation generalist) refuses it with a one-line CheckpointError.
+
 Threads: load_policy sets torch to one intra-op thread (threads=1, the default), because one
 call per env step on a small net is fastest on one thread: torch's default of one thread per
 core made a user's own gym loop about 9x slower than the CLI. Pass threads=None to leave
@@ -144,10 +149,12 @@ class Policy:
         return f"Policy({self.source!r}, algo={self.config.get('algo', 'ddpg')!r})"
 
 
-def load_policy(source="pretrained", threads: int | None = 1) -> Policy:
+def load_policy(source="pretrained", threads: int | None = 1, residual: bool = True) -> Policy:
     """The deterministic policy of a shipped name, a run directory, a checkpoint or a policy file.
 
-    Sets torch.set_num_threads(threads) unless threads is None (see the module doc)."""
+    Sets torch.set_num_threads(threads) unless threads is None (see the module doc).
+    residual=False: the same policy with its learned residual's output zeroed, i.e. its base
+    alone (a generalist with a residual actor only; others get a one-line CheckpointError)."""
 
     if threads is not None:
         if not (isinstance(threads, int) and threads >= 1):
@@ -157,7 +164,11 @@ def load_policy(source="pretrained", threads: int | None = 1) -> Policy:
     path = resolve(source)
     data = load_safe(path)  # read once, without executing code
     if generalist.is_generalist_data(data):  # its own inputs and history (finger_rl/agents/generalist.py)
-        return generalist.from_data(data, path)
+        return generalist.from_data(data, path, residual)
+    if not residual:
+        raise CheckpointError(
+            f"{path} has no learned residual (no base to run alone); residual=False needs one"
+        )
     data = checked_format(data, path)
     try:
         config = config_from_dict(data["config"], where=str(path))

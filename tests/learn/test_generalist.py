@@ -445,8 +445,11 @@ def test_the_goal_skips_the_waypoint_after_a_selector_jump_only():
 
 @pytest.mark.heavy(15)
 def test_the_shipped_generalist_meets_every_row_of_its_table():
-    """What the shipped file must do, on any CPU: complete every row of the robustness table and
-    meet each row's goal (its weights are not compared with a retrain; docs/reproducibility.md)."""
-    table = rb.robustness_table(finger_rl.load_policy("generalist"), reference=False)
+    """What the shipped file must do, on any CPU: complete every original row of the robustness
+    table and meet each row's goal (its weights are not compared with a retrain;
+    docs/reproducibility.md)."""
+    table = rb.robustness_table(
+        finger_rl.load_policy("generalist"), reference=False, rows=rb.original_cases()
+    )
     missed = [(r["case"], r["policy"]) for r in table if not r["meets_goal"]]
-    assert len(table) == len(rb.cases()) and missed == []
+    assert len(table) == 71 and missed == []  # the original rows; the hardware group is a later policy's
