@@ -47,6 +47,15 @@ def test_every_cli_flag_is_in_the_api_page():
     assert not missing, f"flags missing from docs/api.md: {missing}"
 
 
+def test_every_robustness_flag_is_on_its_line_of_the_api_page():
+    from finger_rl.cli import robustness
+
+    line = next(ln for ln in API.read_text().splitlines() if "python -m finger_rl.cli.robustness" in ln)
+    flags = [o for a in robustness.parser()._actions for o in a.option_strings if o not in ("-h", "--help")]
+    assert "--hw-reference" in flags
+    assert not [o for o in flags if o not in line], f"robustness flags missing from docs/api.md: {flags}"
+
+
 def test_every_script_is_listed_and_every_named_script_exists():
     listing = (ROOT / "docs" / "benchmarks.md").read_text() + (ROOT / "scripts" / "README.md").read_text()
     scripts = sorted(

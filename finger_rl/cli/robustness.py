@@ -21,18 +21,7 @@ def main(argv=None):
     integrator hooks it as `finger-rl evaluate --robustness [--json]`)."""
     torch.set_num_threads(1)
 
-    p = argparse.ArgumentParser(prog="finger-rl-robustness")
-    p.add_argument("policy", nargs="?", default=None, help="a policy source (default the shipped generalist)")
-    p.add_argument("--json", action="store_true")
-    p.add_argument("--no-reference", action="store_true")
-    p.add_argument(
-        "--hw-reference", action="store_true", help="also run computed-torque-hw on every row (slow)"
-    )
-    p.add_argument("--figure", default=None, help="also write the stream figure to this PNG")
-    p.add_argument(
-        "--specialist", default=None, help="a policy source run on the paper's rows beside the generalist"
-    )
-    args = p.parse_args(argv)
+    args = parser().parse_args(argv)
     try:
         print(
             run_cli(
@@ -61,6 +50,22 @@ def run_cli(
     if as_json:
         return rb.to_json(table)
     return rb.format_table(table) + ("\n\n" + rb.format_paper_rows(table) if specialist else "")
+
+
+def parser() -> argparse.ArgumentParser:
+    """The command's argument parser (its flags are listed in docs/api.md)."""
+    p = argparse.ArgumentParser(prog="finger-rl-robustness")
+    p.add_argument("policy", nargs="?", default=None, help="a policy source (default the shipped generalist)")
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--no-reference", action="store_true")
+    p.add_argument(
+        "--hw-reference", action="store_true", help="also run computed-torque-hw on every row (slow)"
+    )
+    p.add_argument("--figure", default=None, help="also write the stream figure to this PNG")
+    p.add_argument(
+        "--specialist", default=None, help="a policy source run on the paper's rows beside the generalist"
+    )
+    return p
 
 
 def base_of(source, policy):

@@ -186,3 +186,21 @@ def test_hardware_statistic_and_worse_count_on_a_hand_made_table():
     text = "\n".join(rb.summary_lines(s))
     assert "3/3 original rows met; hardware rows 2/4 met" in text and "NOT met" in text
     assert rb.hardware_set([r for r in table if r["group"] != "hardware"]) is None
+
+
+def test_the_hw_reference_column_and_the_cli():
+    from finger_rl.cli import robustness as cli
+
+    rows = [r for r in rb.cases() if r["case"] == "linear lag 10 ms"]
+    table = rb.robustness_table(
+        finger_rl.load_policy("specialist"), reference=False, rows=rows, hw_reference=True
+    )
+    assert "base" not in table[0]  # the specialist has no residual: no base column
+    hw = table[0]["hw_reference"]
+    assert hw["completed"] and hw["mean_mm"] < 0.1 and table[0]["hw_reference_meets_goal"]
+    assert rb.summary(table)["hw_reference"]["hardware"] == {"rows": 1, "met": 1}
+    assert "CT-hw" in rb.format_table(table)
+    args = cli.parser().parse_args(["generalist", "--hw-reference", "--json"])
+    assert args.hw_reference and args.json
+    assert cli.base_of("specialist", finger_rl.load_policy("specialist")) is None
+    assert cli.main(["no/such/policy.pt"]) == 2
