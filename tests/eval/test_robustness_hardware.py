@@ -85,7 +85,8 @@ def test_the_hardware_rows_cover_the_axes_and_validate():
         -90,
     }
     masses = [s["mass_factors"] for s in specs if len(s) == 3 and "mass_factors" in s]
-    assert {min(m) for m in masses} == {0.7, 1.3} | {0.7} and {max(m) for m in masses} == {1.3, 0.7}
+    assert {min(m) for m in masses} == {max(m) for m in masses} == {0.7, 1.3}  # +-30 %, mixed and uniform
+    assert len(masses) == 4
     assert all(s["inertia_factors"] == s["mass_factors"] for s in specs if "mass_factors" in s)
     stiff = [s for s in specs if s.get("stiffness") not in (None, "physiological")]
     assert np.allclose(stiff[0]["stiffness"], 2 * np.array(fg.PASSIVE_PRESETS["physiological"]["stiffness"]))
