@@ -156,8 +156,7 @@ def robustness_section(table) -> str:
         [
             "## Robustness",
             "",
-            f"{s['completed']}/{s['rows']} cases completed, {s['meet_goal']}/{s['rows']} meet their goal "
-            f"(all goals met: {'yes' if s['all_goals_met'] else 'no'}). "
+            "; ".join(rb.summary_lines(s)) + ". "
             "CT nominal: the computed-torque reference with the "
             "nominal Table 1 model. Also in robustness.txt and robustness.json; "
             "`finger-rl evaluate POLICY --robustness [--json]` prints it.",

@@ -26,7 +26,7 @@ from finger_rl.learn.policy import load_policy
 def one_seed(seed: int, out: Path) -> str:
     path, summary, _ = mainjob.train_generalist(out / f"seed{seed}", seed, say=lambda _text: None)
     wall = summary["wall_s"]  # the training's own time, as its policy file records it
-    table = rb.robustness_table(load_policy(path), reference=False)
+    table = rb.robustness_table(load_policy(path), reference=False, rows=rb.original_cases())
     s = rb.summary(table)
     missed = []
     for r in table:
