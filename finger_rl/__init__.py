@@ -11,9 +11,13 @@ registration, and `load_policy`.
 from gymnasium.envs.registration import register, registry
 
 ENV_ID = "finger_rl/FingerTrajectory-v0"
-# the learnable variant for standard RL libraries (finger_rl.control.learnable): joint-position targets
-# around the paper's path through a computed-torque servo, a start inside the range, an alive bonus
-LEARNABLE_ENV_ID = "finger_rl/FingerTrajectoryLearnable-v1"
+# the learnable variant for standard RL libraries (finger_rl.control.learnable_v2): normalised
+# absolute joint-position targets through a computed-torque servo, the phase and the desired joint
+# angles in the observation, a start inside the range, an alive bonus
+LEARNABLE_ENV_ID = "finger_rl/FingerTrajectoryLearnable-v2"
+# its second version, kept as it was (finger_rl.control.learnable): joint-position targets offset
+# from the paper's path, whose zero action already tracks the path
+LEARNABLE_V1_ENV_ID = "finger_rl/FingerTrajectoryLearnable-v1"
 # its first version, kept as it was: raw torques with gravity compensation and a failure cost that
 # charges the steps it cuts off (masked bootstrapping); random exploration leaves the range at once
 LEARNABLE_V0_ENV_ID = "finger_rl/FingerTrajectoryLearnable-v0"
@@ -30,16 +34,22 @@ for _id, _kwargs in ((ENV_ID, {}), (LEARNABLE_V0_ENV_ID, _V0_KWARGS)):
             disable_env_checker=False,
             kwargs=_kwargs,
         )
-if LEARNABLE_ENV_ID not in registry:
-    # no vector entry point: make_vec steps copies of it (SyncVectorEnv)
-    # reward_threshold: SPEC §5's -650 plus the alive bonus, 5 a step
-    register(
-        id=LEARNABLE_ENV_ID,
-        entry_point="finger_rl.control.learnable:FingerTrajectoryLearnableEnv",
-        max_episode_steps=1000,
-        reward_threshold=4350.0,
-        disable_env_checker=False,
-    )
+# no vector entry point: make_vec steps copies of them (SyncVectorEnv)
+# reward_threshold: SPEC §5's -650 plus the alive bonus, 5 a step
+for _id, _entry in (
+    (LEARNABLE_V1_ENV_ID, "finger_rl.control.learnable:FingerTrajectoryLearnableEnv"),
+    (LEARNABLE_ENV_ID, "finger_rl.control.learnable_v2:FingerTrajectoryLearnableV2Env"),
+):
+    if _id not in registry:
+        # v2 holds each action for 10 of the 1 ms steps (finger_rl.control.learnable_v2.HOLD): 100 actions
+        steps = 100 if _id == LEARNABLE_ENV_ID else 1000
+        register(
+            id=_id,
+            entry_point=_entry,
+            max_episode_steps=steps,
+            reward_threshold=4350.0,
+            disable_env_checker=False,
+        )
 HAND_ENV_ID = "finger_rl/HandTrajectory-v0"  # the whole hand (finger_rl.hand)
 if HAND_ENV_ID not in registry:
     register(

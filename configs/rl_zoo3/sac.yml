@@ -1,7 +1,11 @@
 # rl-zoo3 hyperparameters for the learnable variant (docs/learnable.md):
-#   python -m rl_zoo3.train --algo sac --env finger_rl/FingerTrajectoryLearnable-v1 --gym-packages finger_rl \
-#     --conf-file configs/rl_zoo3/sac.yml
-# v1's joint-target servo makes exploration safe, so these are SB3's SAC defaults.
+#   python -m rl_zoo3.train --algo sac --env finger_rl/FingerTrajectoryLearnable-v2 --gym-packages finger_rl \
+#     --conf-file configs/rl_zoo3/sac.yml --num-threads 1
+# v2's position-target servo makes exploration safe, so these are SB3's SAC defaults.
+finger_rl/FingerTrajectoryLearnable-v2:
+  n_timesteps: !!float 3e5
+  policy: 'MlpPolicy'
+# v1 (targets offset from the paper's path) kept for its earlier runs: SB3's SAC defaults.
 finger_rl/FingerTrajectoryLearnable-v1:
   n_timesteps: !!float 3e5
   policy: 'MlpPolicy'

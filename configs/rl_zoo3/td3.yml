@@ -1,5 +1,11 @@
 # rl-zoo3 hyperparameters for the learnable variant (see sac.yml). SB3's TD3 defaults, with the
 # Gaussian exploration noise of 0.1 that rl-zoo3's own TD3 files use (SB3's default has none).
+finger_rl/FingerTrajectoryLearnable-v2:
+  n_timesteps: !!float 3e5
+  policy: 'MlpPolicy'
+  noise_type: 'normal'
+  noise_std: 0.1
+# v1 (targets offset from the paper's path) kept for its earlier runs: the same settings.
 finger_rl/FingerTrajectoryLearnable-v1:
   n_timesteps: !!float 3e5
   policy: 'MlpPolicy'

@@ -22,7 +22,7 @@ from finger_rl.tasks.env import FingerTrajectoryEnv
 def test_uniform_random_actions_survive():
     lengths = []
     for seed in range(5):
-        env = gym.make(finger_rl.LEARNABLE_ENV_ID, selector=("sinusoidal", "linear")[seed % 2])
+        env = gym.make(finger_rl.LEARNABLE_V1_ENV_ID, selector=("sinusoidal", "linear")[seed % 2])
         env.reset(seed=seed)
         env.action_space.seed(seed)
         for k in range(1, 201):  # noqa: B007 (k after the loop is the episode's length)
@@ -35,7 +35,7 @@ def test_uniform_random_actions_survive():
 
 @pytest.mark.parametrize("selector", ["sinusoidal", "linear"])
 def test_zero_action_completes_the_episode_on_the_path(selector):
-    env = gym.make(finger_rl.LEARNABLE_ENV_ID, selector=selector)
+    env = gym.make(finger_rl.LEARNABLE_V1_ENV_ID, selector=selector)
     obs, _ = env.reset(seed=0)
     np.testing.assert_allclose(obs[2:5], SPEC_LOWER + lr.MARGIN, atol=1e-15)  # the start, inside the range
     tips, rewards = [], []
@@ -54,7 +54,7 @@ def test_zero_action_completes_the_episode_on_the_path(selector):
 
 
 def test_failure_forfeits_the_bonus_and_costs_eq_11():
-    env = gym.make(finger_rl.LEARNABLE_ENV_ID, target_scale=math.pi / 2, margin=0.0).unwrapped
+    env = gym.make(finger_rl.LEARNABLE_V1_ENV_ID, target_scale=math.pi / 2, margin=0.0).unwrapped
     env.reset(seed=0)
     env.set_state([math.pi / 2, 1e-6, 0.0], [-50.0, 0.0, 0.0])  # falling through the lower edge of joint 1
     _, reward, terminated, _, info = env.step(-np.ones(3))
@@ -63,7 +63,7 @@ def test_failure_forfeits_the_bonus_and_costs_eq_11():
 
 
 def test_the_servo_tracks_the_offset_target():
-    env = gym.make(finger_rl.LEARNABLE_ENV_ID).unwrapped
+    env = gym.make(finger_rl.LEARNABLE_V1_ENV_ID).unwrapped
     env.reset(seed=0)
     action = np.array([0.4, -0.2, 0.2])  # held: theta* = theta_d + 0.5 a, inside the range from step ~150
     for _ in range(400):
@@ -92,9 +92,9 @@ def test_the_servo_tracks_the_offset_target():
 )
 def test_bad_arguments_raise_one_line(kwargs, match):
     with pytest.raises(FingerRLError, match=match) as caught:
-        gym.make(finger_rl.LEARNABLE_ENV_ID, **kwargs)
+        gym.make(finger_rl.LEARNABLE_V1_ENV_ID, **kwargs)
     assert "\n" not in str(caught.value)
-    env = gym.make(finger_rl.LEARNABLE_ENV_ID)
+    env = gym.make(finger_rl.LEARNABLE_V1_ENV_ID)
     env.reset()
     with pytest.raises(ActionError):
         env.step(np.array([np.nan, 0.0, 0.0]))

@@ -18,7 +18,12 @@ from finger_rl.errors import FingerRLError
 from finger_rl.tasks.env import FingerTrajectoryEnv
 from finger_rl.tasks.vector_env import FingerTrajectoryVectorEnv
 
-IDS = (finger_rl.ENV_ID, finger_rl.LEARNABLE_V0_ENV_ID, finger_rl.LEARNABLE_ENV_ID)
+IDS = (
+    finger_rl.ENV_ID,
+    finger_rl.LEARNABLE_V0_ENV_ID,
+    finger_rl.LEARNABLE_V1_ENV_ID,
+    finger_rl.LEARNABLE_ENV_ID,
+)
 
 
 def test_step_after_termination_raises():
@@ -45,8 +50,9 @@ def test_init_noise_keeps_the_start_in_range(noise):
 @pytest.mark.parametrize("env_id", IDS)
 def test_spec_has_episode_length_and_threshold(env_id):
     spec = gym.spec(env_id)
-    bonus = 5.0 * 1000 if env_id == finger_rl.LEARNABLE_ENV_ID else 0.0  # v1's alive bonus over an episode
-    assert spec.max_episode_steps == 1000 and spec.reward_threshold == -650.0 + bonus
+    bonus = 5.0 * 1000 if env_id in IDS[2:] else 0.0  # v1's and v2's alive bonus over an episode
+    actions = 100 if env_id == finger_rl.LEARNABLE_ENV_ID else 1000  # v2 holds each action for 10 ms
+    assert spec.max_episode_steps == actions and spec.reward_threshold == -650.0 + bonus
 
 
 @pytest.mark.parametrize("env_id", IDS)

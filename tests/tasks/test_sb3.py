@@ -1,7 +1,7 @@
 """Stable-Baselines3 (an optional extra) trains on the registered env unchanged: its checker
 accepts the env, and a short TD3 run stores the env's own transitions and changes its actor. On
 the learnable variant, SB3's SAC and rl-zoo3 (with the shipped config) train for a tiny budget and
-their policies run on from rest."""
+their policies run on from rest (the learnable variant is finger_rl.LEARNABLE_ENV_ID, v2)."""
 
 import gymnasium as gym
 import numpy as np
@@ -73,12 +73,14 @@ def one_thread():
 
 def test_sb3_sac_on_the_learnable_variant_runs_past_step_1(one_thread):
     # SB3's SAC defaults but for the warm-up, so a tiny budget learns at all; the learning result
-    # itself takes minutes (scripts/bench/learnable_sb3.py)
+    # itself takes minutes (scripts/bench/learnable_sb3.py). v2's 100 actions an episode: the
+    # first 200 are two episodes, and 50 are 500 ms
     env = gym.make(finger_rl.LEARNABLE_ENV_ID)
     model = sb3.SAC("MlpPolicy", env, learning_starts=100, seed=0, verbose=0, device="cpu")
     model.learn(total_timesteps=200)
     buf = model.replay_buffer
-    assert buf.size() == 200 and not buf.dones[:200].any()  # the first episode, explored, is still going
+    assert buf.size() == 200 and buf.dones[:200].sum() == 2  # two episodes of 100 actions ended
+    assert buf.timeouts[:200].sum() == 2  # by the time limit, neither by leaving the range
     assert _steps_from_rest(model, finger_rl.LEARNABLE_ENV_ID) == 50
 
 
