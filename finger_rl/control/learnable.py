@@ -1,5 +1,7 @@
-"""The learnable variant's action interface: a joint-position target around the paper's desired
-path, tracked by the project's computed-torque controller within the paper's 0.1 N m.
+"""The learnable variant's second version (finger_rl/FingerTrajectoryLearnable-v1, kept as it was;
+superseded by finger_rl.control.learnable_v2, whose zero action does not already track the
+path): a joint-position target around the paper's desired path, tracked by the project's
+computed-torque controller within the paper's 0.1 N m.
 
 The paper's action is a raw torque, and a torque of 0.1 N m leaves the range in a few ms, so a
 standard library's random exploration never lives long enough to learn (docs/learnable.md).

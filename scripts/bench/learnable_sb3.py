@@ -451,14 +451,29 @@ def main():
         table()
 
 
+def closest(rows) -> str:
+    """The check whose worse path came closest, and the mean of the last five checks."""
+    rows = [r for r in rows if r[2] > 0 and r[3] == r[5] == tr.EPISODE_STEPS]
+    if not rows:
+        return "-"
+    best = min(rows, key=lambda r: max(r[4], r[6]))
+    tail = rows[-5:]
+    return (
+        f"{best[4]:.2f} / {best[6]:.2f} mm at {best[2]:.0f} env steps, {best[0] / 60:.1f} min; "
+        f"last {len(tail)} checks (to {tail[-1][2]:.0f} steps) {np.mean([r[4] for r in tail]):.2f} / "
+        f"{np.mean([r[6] for r in tail]):.2f} mm"
+    )
+
+
 def table():
-    """The runs' first complete episode and first pass side by side, from their results files."""
+    """The runs' first complete episode, first pass and closest check side by side, from their
+    results files."""
     lines = [
         machine(),
         "",
-        "| algorithm | untrained | first complete episodes: wall, CPU, env steps, "
-        "errors | first pass (<= 2 mm): wall, CPU, env steps, errors |",
-        "|---|---|---|---|",
+        "| algorithm | untrained | first complete episodes: wall, CPU, env steps, errors "
+        "| first pass (<= 2 mm): wall, CPU, env steps, errors | closest check (sinusoidal / linear) |",
+        "|---|---|---|---|---|",
     ]
     for algo in RUNS:
         path = RESULTS / f"{algo}.txt"
@@ -469,8 +484,12 @@ def table():
             key: next((line.split(": ", 1)[1] for line in text if line.startswith(f"# {key}")), "-")
             for key in ("untrained", "first complete", "first pass")
         }
+        rows = [[float(x) for x in line.split()] for line in text if line and not line.startswith("#")]
         how = text[1].lstrip("# ")
-        lines.append(f"| {how} | {found['untrained']} | {found['first complete']} | {found['first pass']} |")
+        lines.append(
+            f"| {how} | {found['untrained']} | {found['first complete']} | {found['first pass']} "
+            f"| {closest(rows)} |"
+        )
     probe_file = RESULTS / "probe.txt"
     if probe_file.is_file():
         lines += ["", *probe_file.read_text().splitlines()[1:]]
