@@ -133,7 +133,12 @@ so a video of every 1 ms step (gymnasium.wrappers.RecordVideo) plays 20x slowed 
 `reset(options={...})` takes selector, init_noise and any of the variation options; they
 replace the constructor's from then on.
 
-## The learnable variant (finger_rl/FingerTrajectoryLearnable-v1)
+## The learnable variants
+finger_rl/FingerTrajectoryLearnable-v2 (finger_rl.LEARNABLE_ENV_ID) is the one for standard
+RL libraries: normalised absolute joint-position targets through a rate-limited computed-torque
+servo, each action held 10 ms, the phase and desired angles observed
+(finger_rl.control.learnable_v2; docs/learnable.md). v1 (superseded; its zero action already
+tracks the path) is:
 For standard RL libraries (SB3, rl-zoo3, CleanRL), whose uniform exploration a raw torque of
 0.1 N m throws out of the range within a few ms. finger_rl.control.learnable.FingerTrajectoryLearnableEnv,
 this env with (user's page: docs/learnable.md):
@@ -166,6 +171,8 @@ and gravity_compensation=True (raw torques; uniform random actions end its episo
 - Learnable-v0: the learnable options above (raw torques). Learnable-v1: its action interface,
   start, reward and threshold changed (the section above), so a new version, as Gymnasium's
   versioning asks of changes that change results; v0 is kept and warns that it is out of date.
+- Learnable-v2: an action that does not carry the path (absolute joint targets in the shrunk
+  range), 10 ms action hold, phase and desired angles in the observation; v1 kept.
 
 ## Where the parts are
 The reward (SPEC §5) and the range rule are functions in finger_rl.tasks.reward that work on a scalar
