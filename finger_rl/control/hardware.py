@@ -60,7 +60,7 @@ _LP = {
 }
 
 
-def _fade(t, duration):
+def fade(t, duration):
     """(s, s', s'') of the fade-in blend at time t: 35x^4 - 84x^5 + 70x^6 - 20x^7 of x = t / T,
     0 with its first three derivatives at x = 0, 1 with its first three at x = 1."""
     if t >= duration:
@@ -186,7 +186,7 @@ class HardwareComputedTorqueController:
     # -- the torque ---------------------------------------------------------------------------
     def _reference(self, t):
         qd, vd, ad = braked_reference(self.selector, t, (0.0, self.upper_margin))
-        s, ds, dds = _fade(t, CATCH_UP_S + self.lag_ms / 1000.0)
+        s, ds, dds = fade(t, CATCH_UP_S + self.lag_ms / 1000.0)
         gap = qd - self._start
         return self._start + s * gap, ds * gap + s * vd, dds * gap + 2 * ds * vd + s * ad
 

@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from finger_rl.agents import generalist, make_actor
+from finger_rl.agents import generalist, hardware_policy, make_actor
 from finger_rl.agents.networks import network_input
 from finger_rl.errors import ActionError, CheckpointError
 from finger_rl.io import first_line, load_safe
@@ -158,6 +158,10 @@ def load_policy(source="pretrained", threads: int | None = 1) -> Policy:
     data = load_safe(path)  # read once, without executing code
     if generalist.is_generalist_data(data):  # its own inputs and history (finger_rl/agents/generalist.py)
         return generalist.from_data(data, path)
+    if hardware_policy.is_hardware_data(
+        data
+    ):  # base plus residual, told d and tau (agents/hardware_policy.py)
+        return hardware_policy.from_data(data, path)
     data = checked_format(data, path)
     try:
         config = config_from_dict(data["config"], where=str(path))

@@ -1,0 +1,329 @@
+"""The hardware policy: a model-based base that knows the finger's told delay and lag, plus a
+residual network, for a finger with a late encoder, a lagging actuator and a model it does not
+quite match (docs/hardware.md, "The hardware policy").
+
+    policy = finger_rl.load_policy("runs/hardware.pt")
+    policy.reset(scale=1.0, observation_delay=3, action_lag=10.0)   # what the data sheet gives
+    action = policy(obs)                                            # the env's 8 numbers -> 3 actions
+
+It is never told the masses, the friction, the passive joints or the direction of gravity. It
+keeps its own history: its clock, its last commands (the torques the lag filter has applied, which
+it computes exactly from its own commands), the first observation (the start of the catch-up
+reference) and a disturbance estimate. Each step, for N fingers at once (HardwareMemory):
+
+1. the disturbance estimate of finger_rl.control.hardware (the newest observation against the
+   nominal step from the one before, over the torque applied then; gain 0.3, 0.1 with delay or lag);
+2. the Smith predictor: the nominal Table 1 model at the policy's scale (plus the estimate) rolled
+   from the observed state over its own last d applied torques, to the state the next torque acts on;
+3. the reference: the desired path of the observed weights, softly clipped 1 mrad inside the upper
+   edge, faded in from the first observation over 30 ms + tau (control.hardware.fade);
+4. computed torque on the predicted state (omega_n 150 rad/s), saturated in acceleration space
+   within the torque the lag can reach this step: the base torque;
+5. the residual network's output (FEATURES, below; tanh times RESIDUAL_SCALE of 0.1 N m per joint)
+   added to the base torque, clipped to what the lag can reach;
+6. the exact inversion of the lag: the command whose filtered torque is that one, in [-1, 1].
+
+There is no edge guard (computed-torque-hw's linear programmes are too slow to train through):
+keeping the finger inside the range where the model is wrong is the residual's job. A network
+with zero output is the base alone (`HardwarePolicy.base_only`).
+
+The file holds only tensors and JSON-able metadata (FORMAT; io.load_safe reads it).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+from torch import nn
+
+from finger_rl.control.demonstrator import warped_reference
+from finger_rl.control.hardware import CATCH_UP_S, fade
+from finger_rl.errors import ActionError, CheckpointError, FingerRLError
+from finger_rl.io import atomic_torch_save, first_line, load_safe
+from finger_rl.model import finger as fg
+from finger_rl.sim.actuator import lag_gain
+from finger_rl.sim.chain import ChainBatch
+from finger_rl.sim.variations import LAG_MAX_MS, OBSERVATION_DELAY_MAX
+from finger_rl.tasks import trajectory as tr
+from finger_rl.tasks.env_checks import TORQUE_SCALE, input_bounds
+
+FORMAT = "finger_rl/hardware-policy-v1"
+OMEGA_N = 150.0  # rad/s, the base's computed-torque bandwidth (computed-torque-hw's)
+UPPER_MARGIN = 1e-3  # rad: the reference stops this far inside the upper edge
+RESIDUAL_SCALE = (0.1, 0.03, 0.01)  # the residual's reach per joint, in units of 0.1 N m
+HIDDEN = (64, 64)
+FEATURES = (
+    "w_s w_l theta1 theta2 theta3 theta_dot1 theta_dot2 theta_dot3 "
+    "pred_theta1 pred_theta2 pred_theta3 pred_theta_dot1 pred_theta_dot2 pred_theta_dot3 "
+    "err_theta1 err_theta2 err_theta3 err_theta_dot1 err_theta_dot2 err_theta_dot3 "
+    "applied1 applied2 applied3 disturbance1 disturbance2 disturbance3 base1 base2 base3 "
+    "above_lower1 above_lower2 above_lower3 below_upper1 below_upper2 below_upper3 "
+    "delay lag scale time"
+).split()
+N_FEATURES = len(FEATURES)
+_DT = tr.CONTROL_DT
+_CENTER = (fg.JOINT_LOWER + fg.JOINT_UPPER) / 2
+
+
+class ResidualNet(nn.Module):
+    """FEATURES -> HIDDEN (tanh) -> 3, tanh times action_scale (RESIDUAL_SCALE): the residual torque
+    in units of 0.1 N m. The last layer starts at zero, so an untrained net is the base alone."""
+
+    def __init__(self, n_inputs=N_FEATURES, hidden=HIDDEN, action_scale=RESIDUAL_SCALE):
+        super().__init__()
+        sizes = [int(n_inputs), *(int(h) for h in hidden), 3]
+        layers = []
+        for a, b in zip(sizes[:-1], sizes[1:], strict=True):
+            layers += [nn.Linear(a, b), nn.Tanh()]
+        self.body = nn.Sequential(*layers[:-1])
+        nn.init.zeros_(self.body[-1].weight)
+        nn.init.zeros_(self.body[-1].bias)
+        self.n_inputs, self.hidden = sizes[0], tuple(sizes[1:-1])
+        self.register_buffer("action_scale", torch.tensor(action_scale, dtype=torch.float32))
+
+    def forward(self, x):
+        return torch.tanh(self.body(x)) * self.action_scale
+
+
+def _checked_delay(value):
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, (int, np.integer))
+        or not 0 <= value <= OBSERVATION_DELAY_MAX
+    ):
+        raise FingerRLError(
+            f"observation_delay must be whole steps in [0, {OBSERVATION_DELAY_MAX}], got {value!r}"
+        )
+    return int(value)
+
+
+def _checked_lag(value):
+    lag = (
+        float(value)
+        if isinstance(value, (int, float, np.number)) and not isinstance(value, bool)
+        else math.nan
+    )
+    if not 0 <= lag <= LAG_MAX_MS:
+        raise FingerRLError(f"action_lag must be in [0, {LAG_MAX_MS:g}] ms, got {value!r}")
+    return lag
+
+
+class HardwareMemory:
+    """The base and the history of N fingers (module docstring, steps 1-6), (N, ...) arrays.
+
+    features(obs) computes steps 1-4 for the step's observations and returns the network's input
+    rows; command(residual) takes the residual (N, 3, units of 0.1 N m) and returns the commands
+    in [-1, 1], committing the step (its applied torques join the history)."""
+
+    def __init__(self, scales, delays, lags):
+        self.scales = np.atleast_1d(np.asarray(scales, float))
+        n = self.scales.size
+        self.delays = np.array([_checked_delay(d) for d in np.broadcast_to(np.asarray(delays, object), (n,))])
+        self.lags = np.array([_checked_lag(x) for x in np.broadcast_to(np.asarray(lags, object), (n,))])
+        self.alpha = np.array([lag_gain(x) for x in self.lags])
+        self.gain = np.where((self.delays > 0) | (self.lags > 0), 0.1, 0.3)
+        self.fade_s = CATCH_UP_S + self.lags / 1000.0
+        self.model = ChainBatch(self.scales)  # the nominal Table 1 fingers at the policy's sizes
+        self.k = 0
+        self.applied = np.zeros((n, 3))  # N m: the lag filter's state after the last command
+        self.history = np.zeros((n, OBSERVATION_DELAY_MAX + 1, 3))  # applied torques, newest last
+        self.disturbance = np.zeros((n, 3))  # N m
+        self.previous_obs = None
+        self.start = None
+        self.weights = None  # the previous step's observed weights (the reference's rate)
+
+    @property
+    def n(self) -> int:
+        return self.scales.size
+
+    def features(self, obs) -> np.ndarray:
+        obs = np.asarray(obs, float)
+        q, v = obs[:, 2:5], obs[:, 5:8]
+        k, d = self.k, self.delays
+        if self.start is None:
+            self.start = q.copy()
+        rows = np.arange(self.n)
+        if self.previous_obs is not None:  # step 1, where the observation shows a new state
+            new = k - d >= 1
+            if new.any():
+                q0, v0 = self.previous_obs[:, 2:5], self.previous_obs[:, 5:8]
+                u = self.history[rows, -1 - d]  # applied in the step the new observation shows
+                _, v_pred = self.model.step(q0, v0, u + self.disturbance)
+                residual = np.einsum("nij,nj->ni", self.model.mass_matrix(q0), v - v_pred) / _DT
+                self.disturbance = np.where(
+                    new[:, None], self.disturbance + self.gain[:, None] * residual, self.disturbance
+                )
+        qh, vh = q.copy(), v.copy()  # step 2: the torques applied since the observed state
+        unseen = np.minimum(d, k)
+        for j in range(int(unseen.max(initial=0))):
+            pending = j < unseen
+            u = self.history[rows, np.clip(-unseen + j, -self.history.shape[1], -1)]
+            qn, vn = self.model.step(qh, vh, u + self.disturbance)
+            qh, vh = np.where(pending[:, None], qn, qh), np.where(pending[:, None], vn, vh)
+        qr, vr, ar = self._reference(obs[:, :2], k * _DT)  # step 3
+        ar = self._reference(obs[:, :2], (k + 0.5) * _DT)[2]
+        a_ref = ar + 2.0 * OMEGA_N * (vr - vh) + OMEGA_N**2 * (qr - qh)  # step 4
+        mass = self.model.mass_matrix(qh)
+        bias = self.model.bias(qh, vh) - self.disturbance
+        push = np.einsum("nij,nj->ni", mass, a_ref)
+        self.lo = (1 - self.alpha[:, None]) * self.applied - self.alpha[:, None] * TORQUE_SCALE
+        self.hi = (1 - self.alpha[:, None]) * self.applied + self.alpha[:, None] * TORQUE_SCALE
+        with np.errstate(divide="ignore", invalid="ignore"):
+            room = np.where(
+                push > 0, (self.hi - bias) / push, np.where(push < 0, (self.lo - bias) / push, np.inf)
+            )
+        alpha = np.clip(room.min(axis=1, keepdims=True), 0.0, 1.0)
+        self.base = np.clip(bias + alpha * push, self.lo, self.hi)
+        self.previous_obs = obs.copy()
+        self.weights = obs[:, :2].copy()
+        s = TORQUE_SCALE
+        return np.concatenate(
+            [
+                obs[:, :2],
+                q - _CENTER,
+                v / 10.0,
+                qh - _CENTER,
+                vh / 10.0,
+                100.0 * (qr - qh),
+                (vr - vh) / 2.0,
+                self.applied / s,
+                self.disturbance / s,
+                self.base / s,
+                10.0 * (qh - fg.JOINT_LOWER),
+                10.0 * (fg.JOINT_UPPER - qh),
+                (d / 5.0)[:, None],
+                (self.lags / 20.0)[:, None],
+                (self.scales - 1.0)[:, None],
+                np.full((self.n, 1), k * _DT),
+            ],
+            axis=1,
+        )
+
+    def _reference(self, weights, t):
+        """The faded, braked reference (q, v, a), (N, 3) each, at time t, from the weights observed
+        now and the previous step's (their rate)."""
+        rate = (
+            np.zeros_like(weights) if self.weights is None or self.k == 0 else (weights - self.weights) / _DT
+        )
+        mid = weights if self.weights is None or self.k == 0 else 0.5 * (weights + self.weights)
+        qd, vd, ad = warped_reference(mid, rate, t, (0.0, 0.0, 0.0), UPPER_MARGIN, lower_margin=0.0)
+        blend = np.array([fade(t, T) for T in self.fade_s])  # (N, 3): s, s', s''
+        s, ds, dds = blend[:, :1], blend[:, 1:2], blend[:, 2:3]
+        gap = qd - self.start
+        return self.start + s * gap, ds * gap + s * vd, dds * gap + 2 * ds * vd + s * ad
+
+    def command(self, residual) -> np.ndarray:
+        """Steps 5-6 for the step whose features were computed last; commits it."""
+        torque = np.clip(self.base + np.asarray(residual, float) * TORQUE_SCALE, self.lo, self.hi)
+        a = self.alpha[:, None]
+        command = np.clip(self.applied + (torque - self.applied) / a, -TORQUE_SCALE, TORQUE_SCALE)
+        return self.commit(command / TORQUE_SCALE)
+
+    def commit(self, command) -> np.ndarray:
+        """Commit the step with the commands (N, 3) in [-1, 1] sent (the policy's, or a teacher's
+        when the policy's memory follows it): the lag's applied torque joins the history."""
+        command = np.clip(np.asarray(command, float), -1.0, 1.0)
+        a = self.alpha[:, None]
+        u = command * TORQUE_SCALE
+        self.applied = np.where(a < 1.0, self.applied + a * (u - self.applied), u)
+        self.history = np.concatenate([self.history[:, 1:], self.applied[:, None]], axis=1)
+        self.k += 1
+        return command
+
+
+def residual_of(net, x) -> np.ndarray:
+    """The network's residual (N, 3) for feature rows x (N, len(FEATURES)), numpy in and out."""
+    with torch.no_grad():
+        return net(torch.as_tensor(x, dtype=torch.float32)).numpy().astype(float)
+
+
+class HardwarePolicy:
+    """The hardware policy (module docstring): reset(scale=, observation_delay=, action_lag=) then
+    one call per env step, obs (8,) -> action (3,) in [-1, 1]; batched(...) is the same for N
+    fingers. residual=False gives the base alone."""
+
+    input_names = None  # it reads the env's observation
+
+    def __init__(
+        self, net: ResidualNet | None = None, info: dict | None = None, source: str = "", residual=True
+    ):
+        self.net = (net or ResidualNet()).eval()
+        self.info, self.source, self.residual = dict(info or {}), source, bool(residual)
+        self.reset()
+
+    @classmethod
+    def base_only(cls):
+        return cls(residual=False)
+
+    def reset(self, selector=None, scale=1.0, observation_delay=0, action_lag=0.0, variation=None):
+        """A new episode of a finger of size `scale`, whose encoder is observation_delay whole steps
+        late and whose actuator lags action_lag ms (selector: ignored, the policy reads the weights
+        it observes; variation: an env variation's scale, delay and lag are taken from it)."""
+        if variation is not None:
+            scale = variation.scale
+            observation_delay, action_lag = variation.observation_delay, variation.action_lag
+        self.memory = HardwareMemory([scale], [observation_delay], [action_lag])
+
+    def __call__(self, obs) -> np.ndarray:
+        x = np.asarray(obs, float)
+        if x.shape != (8,):
+            raise ActionError(f"policy input must be one observation of shape (8,), got {x.shape}")
+        return self.step(self.memory, x[None])[0]
+
+    def step(self, memory, obs) -> np.ndarray:
+        """One step of `memory`'s fingers: (N, 8) observations -> (N, 3) commands."""
+        obs = np.asarray(obs, float)
+        if not np.all(np.isfinite(obs)):
+            raise ActionError("policy input holds NaN or inf")
+        x = memory.features(np.clip(obs, *input_bounds(8)))
+        residual = residual_of(self.net, x) if self.residual else np.zeros((memory.n, 3))
+        return memory.command(residual)
+
+    def batched(self, scales, observation_delay=0, action_lag=0.0):
+        """A callable (N, 8) -> (N, 3) for N fingers of sizes `scales` with their delays and lags
+        (one value or N each), its own history from its first call."""
+        memory = HardwareMemory(scales, observation_delay, action_lag)
+        return lambda obs: self.step(memory, obs)
+
+    def save(self, path, **info):
+        """The policy file (module docstring), written atomically."""
+        atomic_torch_save(
+            path,
+            {
+                "format": FORMAT,
+                "features": list(FEATURES),
+                "hidden": list(self.net.hidden),
+                "action_scale": self.net.action_scale.tolist(),
+                "net": {k: v.detach().clone() for k, v in self.net.state_dict().items()},
+                "info": {**self.info, **info},
+            },
+        )
+
+    def __repr__(self):
+        return f"HardwarePolicy({self.source!r}, residual={self.residual})"
+
+
+def is_hardware_data(data) -> bool:
+    return isinstance(data, dict) and data.get("format") == FORMAT
+
+
+def from_data(data, source="") -> HardwarePolicy:
+    """The policy of a loaded file's dict, or a one-line CheckpointError."""
+    if not is_hardware_data(data):
+        raise CheckpointError(f"{source} is no hardware policy file (format {FORMAT})")
+    try:
+        if list(data["features"]) != FEATURES:
+            raise ValueError("its features are not this version's")
+        net = ResidualNet(len(FEATURES), data["hidden"], tuple(data["action_scale"]))
+        net.load_state_dict(data["net"])
+    except Exception as exc:
+        raise CheckpointError(
+            f"{source} does not hold a usable hardware policy ({type(exc).__name__}: {first_line(exc)})"
+        ) from None
+    return HardwarePolicy(net, data.get("info"), str(source))
+
+
+def load(path) -> HardwarePolicy:
+    return from_data(load_safe(path), path)

@@ -1,0 +1,131 @@
+"""The hardware policy on the hardware reference's conditions: base alone, imitation only,
+imitation then RL, and computed-torque-hw (from results/bench/hardware_reference.txt).
+
+Usage: python scripts/bench/hardware_rl.py [--seed 0] [--policies DIR]
+
+Trains the hardware policy (finger_rl.learn.hardware, the default HardwareTrainConfig at --seed;
+or reads DIR/imitation.pt and DIR/hardware.pt, written by `python -m finger_rl.learn.hardware`),
+then runs every condition of scripts/bench/hardware_reference.py at scale 1 on the sinusoidal,
+linear and 50/50 paths, one deterministic episode each, all 48 fingers side by side in the
+vector env (finger_rl.tasks.fleet), for the base alone (the policy with no residual), the
+policy after imitation, and after imitation then TD3. Each is told the condition's delay and
+lag and the scale, nothing else. A cell: completed (or the failing step), the mean error at the
+40 ms waypoints reached and the final-point error (mm). The computed-torque-hw cells are the
+reference's own file, not re-run (its edge guard takes seconds per episode). Then a summary:
+episodes completed, completed with mean and final error <= 1 mm, the mean of the mean errors
+(failures counted as 10 mm), and each training stage's wall time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from finger_rl.agents import hardware_policy as hp
+from finger_rl.learn import hardware as hw
+from finger_rl.tasks import fleet
+
+BENCH = Path(__file__).resolve().parent
+REFERENCE = BENCH.parents[1] / "results" / "bench" / "hardware_reference.txt"
+FAILURE_MM = 10.0
+LABELS = ("base alone", "imitation", "imitation + RL", "computed-torque-hw")
+
+
+def reference_cells(conditions, paths) -> dict:
+    """(condition, path) -> (completed, mean, final) of computed-torque-hw at scale 1, from its file."""
+    out = {}
+    for line in REFERENCE.read_text().splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) >= 6 and cells[0] in conditions and cells[1] in paths and cells[2] == "1":
+            mean = float("nan") if cells[4] == "-" else float(cells[4])
+            final = float("nan") if cells[5] == "-" else float(cells[5])
+            out[(cells[0], cells[1])] = (cells[3], mean, final)
+    return out
+
+
+def run(policy, fingers) -> list:
+    class Controller:
+        def start(self, batch):
+            self.act_n = policy.batched(*hw.told(batch))
+
+        def act(self, batch, obs):
+            return self.act_n(obs)
+
+    rows = fleet.run(fingers, Controller(), seed=0)
+    return [
+        ("yes" if m["completed"] else f"fail@{m['failure_step']}", m["mean_mm"], m["final_mm"]) for m in rows
+    ]
+
+
+def cell(c) -> str:
+    done, mean, final = c
+    mean = "-" if math.isnan(mean) else f"{mean:.4f}"
+    return f"{done} | {mean} | {'-' if math.isnan(final) else f'{final:.3f}'}"
+
+
+def summary(cells) -> str:
+    done = sum(c[0] == "yes" for c in cells)
+    good = sum(c[0] == "yes" and c[1] <= 1.0 and c[2] <= 1.0 for c in cells)
+    mean = np.mean([c[1] if c[0] == "yes" else FAILURE_MM for c in cells])
+    return f"{done}/{len(cells)} completed, {good} with mean and final <= 1 mm, mean error {mean:.3f} mm"
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--policies", default=None)
+    args = parser.parse_args(argv)
+    torch.set_num_threads(1)
+    sys.path.insert(0, str(BENCH))
+    import hardware_reference as ref  # the reference's conditions and paths
+
+    if args.policies is None:
+        result = hw.train(hw.HardwareTrainConfig(seed=args.seed), log=lambda s: print(s, file=sys.stderr))
+        imitation, full, stages = result["imitation"], result["policy"], result["stages"]
+    else:
+        imitation = hp.load(Path(args.policies) / "imitation.pt")
+        full = hp.load(Path(args.policies) / "hardware.pt")
+        stages = full.info["stages"]
+    fingers, keys = [], []
+    for name, options in ref.CONDITIONS.items():
+        for path in ref.PATHS:
+            fingers.append({"selector": path, **options})
+            keys.append((name, path))
+    start = time.perf_counter()
+    results = {
+        LABELS[0]: run(hp.HardwarePolicy.base_only(), fingers),
+        LABELS[1]: run(imitation, fingers),
+        LABELS[2]: run(full, fingers),
+    }
+    reference = reference_cells(set(ref.CONDITIONS), set(ref.PATHS))
+    results[LABELS[3]] = [reference[k] for k in keys]
+    head = " | ".join(f"{label}: completed | mean mm | final mm" for label in LABELS)
+    print(f"| condition | path | {head} |")
+    print("|---|---|" + "---|---|---|" * len(LABELS))
+    for i, (name, path) in enumerate(keys):
+        print(f"| {name} | {path} | " + " | ".join(cell(results[label][i]) for label in LABELS) + " |")
+    print()
+    for label in LABELS:
+        print(f"{label}: {summary(results[label])}")
+    a, r = stages["imitation"], stages["rl"]
+    print(
+        f"training (seed {args.seed}): imitation {a['wall_s']:.0f} s "
+        f"({a['teacher_s']:.0f} s of teacher episodes, {a['samples']} samples), "
+        f"RL {r['wall_s']:.0f} s ({r['updates']} TD3 updates)"
+    )
+    print(f"(evaluation {time.perf_counter() - start:.0f} s)", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.path.insert(0, str(BENCH))
+    import record  # scripts/bench/record.py: writes results/bench/NAME.txt
+
+    with record.recorded(__file__):
+        sys.exit(main())

@@ -1,0 +1,156 @@
+"""The hardware policy (finger_rl.agents.hardware_policy): its history and the told delay and lag,
+reset, the batched form against the single one, its file and load_policy's dispatch."""
+
+import math
+
+import gymnasium
+import numpy as np
+import pytest
+import torch
+
+import finger_rl
+from finger_rl import ENV_ID
+from finger_rl.agents import hardware_policy as hp
+from finger_rl.errors import ActionError, CheckpointError, FingerRLError
+from finger_rl.sim.actuator import lag_gain
+
+
+def random_net(seed=0):
+    torch.manual_seed(seed)
+    net = hp.ResidualNet()
+    with torch.no_grad():
+        for p in net.parameters():
+            p.copy_(torch.randn_like(p) * 0.05)
+    return net
+
+
+def episode(policy, steps, **env_options):
+    """Run `policy` (reset by the caller) in the single env; returns (obs list, actions, terminated)."""
+    env = gymnasium.make(ENV_ID, **env_options)
+    obs, _ = env.reset(seed=0)
+    seen, actions = [], []
+    terminated = False
+    for _ in range(steps):
+        seen.append(obs)
+        a = policy(obs)
+        actions.append(a)
+        obs, _, terminated, _, _ = env.step(a)
+        if terminated:
+            break
+    env.close()
+    return seen, np.array(actions), terminated
+
+
+def test_the_history_is_its_own_commands_through_the_told_lag():
+    policy = hp.HardwarePolicy.base_only()
+    policy.reset(scale=1.0, observation_delay=2, action_lag=10.0)
+    _, actions, out = episode(policy, 20, observation_delay=2, action_lag=10.0)
+    assert not out
+    alpha, applied, history = lag_gain(10.0), np.zeros(3), []
+    for a in actions:  # the first-order lag of the docs (env.md), restated
+        applied = applied + alpha * (0.1 * a - applied)
+        history.append(applied)
+    m = policy.memory
+    assert m.k == len(actions) == 20
+    np.testing.assert_allclose(m.applied, [history[-1]], rtol=0, atol=1e-15)
+    np.testing.assert_allclose(m.history[0], history[-m.history.shape[1] :], rtol=0, atol=1e-15)
+
+
+def test_the_told_delay_is_what_keeps_a_late_encoder_inside():
+    """Told the delay, the base completes the nominal episode with a 3 ms late encoder and tracks as
+    without delay; told none, it leaves the range."""
+    told = hp.HardwarePolicy.base_only()
+    told.reset(observation_delay=3)
+    _, a_told, out_told = episode(told, 1000, observation_delay=3)
+    untold = hp.HardwarePolicy.base_only()
+    untold.reset(observation_delay=0)
+    _, a_untold, out_untold = episode(untold, 1000, observation_delay=3)
+    ideal = hp.HardwarePolicy.base_only()
+    ideal.reset()
+    _, a_ideal, _ = episode(ideal, 1000)
+    assert not out_told and len(a_told) == 1000
+    assert out_untold and len(a_untold) < 1000
+    np.testing.assert_allclose(a_told, a_ideal, atol=1e-6)  # the predictor makes the delay free
+
+
+def test_reset_starts_a_new_history():
+    policy = hp.HardwarePolicy.base_only()
+    policy.reset(scale=1.1, observation_delay=1, action_lag=5.0)
+    seen, first, _ = episode(policy, 8, scale=1.1, observation_delay=1, action_lag=5.0)
+    policy.reset(scale=1.1, observation_delay=1, action_lag=5.0)
+    again = np.array([policy(o) for o in seen])
+    np.testing.assert_array_equal(first, again)
+    assert policy.memory.k == 8
+    policy.reset(scale=1.0, observation_delay=4, action_lag=20.0)
+    m = policy.memory
+    assert m.k == 0 and not m.applied.any() and not m.history.any() and not m.disturbance.any()
+    assert m.delays.tolist() == [4] and m.alpha[0] == pytest.approx(lag_gain(20.0))
+    assert m.scales.tolist() == [1.0]
+
+
+def test_bad_told_values_and_observations_are_one_line_errors():
+    policy = hp.HardwarePolicy()
+    with pytest.raises(FingerRLError, match="observation_delay"):
+        policy.reset(observation_delay=2.5)
+    with pytest.raises(FingerRLError, match="action_lag"):
+        policy.reset(action_lag=-1.0)
+    policy.reset()
+    with pytest.raises(ActionError, match="shape"):
+        policy(np.zeros(7))
+    with pytest.raises(ActionError, match="NaN"):
+        policy(np.full(8, np.nan))
+
+
+def test_the_batched_form_equals_the_single_one():
+    """Three fingers of their own sizes, delays and lags, on the same observations (a drift from
+    the start, so the random residual cannot end an episode), batched and one by one."""
+    net = random_net(1)
+    told = [(1.0, 0, 0.0), (1.2, 3, 10.0), (0.9, 5, 20.0)]
+    singles = [hp.HardwarePolicy(net) for _ in told]
+    for p, (s, d, lag) in zip(singles, told, strict=True):
+        p.reset(scale=s, observation_delay=d, action_lag=lag)
+    batched = hp.HardwarePolicy(net).batched(*zip(*told, strict=True))
+    start = np.array(
+        [
+            [1.0, 0.0, math.pi / 2, 0.0, 0.0, 0, 0, 0],
+            [0.0, 1.0, 1.6, 0.01, 0.0, 0, 0, 0],
+            [0.3, 0.7, 1.5, 0.0, 0.02, 0, 0, 0],
+        ]
+    )
+    drift = np.array([0, 0, -0.01, 0.02, 0.03, -1.0, 2.0, 3.0])
+    for k in range(40):
+        obs = start + drift * np.array([0, 0, 1e-3 * k, 1e-3 * k, 1e-3 * k, 1, 1, 1]) * math.sin(0.1 * k)
+        one = np.array([p(o) for p, o in zip(singles, obs, strict=True)])
+        np.testing.assert_allclose(batched(obs), one, rtol=0, atol=1e-6)  # a float32 net
+        assert np.abs(one).max() > 0
+
+
+def test_the_file_round_trip_and_load_policy_dispatch(tmp_path):
+    policy = hp.HardwarePolicy(random_net(2), {"stage": "test"})
+    path = tmp_path / "hw.pt"
+    policy.save(path, note="x")
+    loaded = finger_rl.load_policy(path)
+    assert isinstance(loaded, hp.HardwarePolicy) and loaded.info == {"stage": "test", "note": "x"}
+    obs = np.array([0.5, 0.5, math.pi / 2, 0.0, 0.0, 0.1, 0.2, -0.1])
+    for p in (policy, loaded):
+        p.reset(scale=1.1, observation_delay=2, action_lag=8.0)
+    for _ in range(5):
+        np.testing.assert_array_equal(policy(obs), loaded(obs))
+
+
+def test_a_bad_file_is_a_one_line_error(tmp_path):
+    path = tmp_path / "hw.pt"
+    hp.HardwarePolicy(random_net()).save(path)
+    data = torch.load(path, weights_only=True)
+    data["net"] = {"body.0.weight": torch.zeros(2, 2)}
+    torch.save(data, path)
+    with pytest.raises(CheckpointError, match="does not hold a usable hardware policy") as err:
+        finger_rl.load_policy(path)
+    assert "\n" not in str(err.value)
+    junk = tmp_path / "junk.pt"
+    junk.write_text("not a policy")
+    with pytest.raises(CheckpointError) as err:
+        hp.load(junk)
+    assert "\n" not in str(err.value)
+    with pytest.raises(CheckpointError, match="no hardware policy"):
+        hp.from_data({"format": "something else"}, "x.pt")
