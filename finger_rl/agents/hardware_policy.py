@@ -20,7 +20,11 @@ reference) and a disturbance estimate. Each step, for N fingers at once (Hardwar
 4. computed torque on the predicted state (omega_n 150 rad/s), saturated in acceleration space
    within the torque the lag can reach this step: the base torque;
 5. the residual network's output (FEATURES, below; tanh times RESIDUAL_SCALE of 0.1 N m per joint)
-   added to the base torque, clipped to what the lag can reach;
+   added to the base torque, clipped to what the lag can reach; where a joint's nominal next angle
+   is within EDGE_ZONE of an edge, the residual's acceleration of that joint (through the nominal
+   D(q)) may only point inward (the residual cannot push a joint out, only in: the start and both
+   paths' ends lie on the edges, where a residual error of any sign would otherwise end the
+   episode at step 1);
 6. the exact inversion of the lag: the command whose filtered torque is that one, in [-1, 1].
 
 There is no edge guard (computed-torque-hw's linear programmes are too slow to train through):
@@ -54,6 +58,7 @@ OMEGA_N = 150.0  # rad/s, the base's computed-torque bandwidth (computed-torque-
 UPPER_MARGIN = 1e-3  # rad: the reference stops this far inside the upper edge
 RESIDUAL_SCALE = (0.1, 0.03, 0.01)  # the residual's reach per joint, in units of 0.1 N m
 HIDDEN = (64, 64)
+EDGE_ZONE = 2e-3  # rad: within this of an edge, the residual may only accelerate a joint inward
 FEATURES = (
     "w_s w_l theta1 theta2 theta3 theta_dot1 theta_dot2 theta_dot3 "
     "pred_theta1 pred_theta2 pred_theta3 pred_theta_dot1 pred_theta_dot2 pred_theta_dot3 "
@@ -176,6 +181,13 @@ class HardwareMemory:
             )
         alpha = np.clip(room.min(axis=1, keepdims=True), 0.0, 1.0)
         self.base = np.clip(bias + alpha * push, self.lo, self.hi)
+        # step 5's edge rule: where the nominal next angle is within EDGE_ZONE of an edge
+        ahead = qh + _DT * vh
+        self.mass, self.near_lower, self.near_upper = (
+            mass,
+            ahead - fg.JOINT_LOWER < EDGE_ZONE,
+            fg.JOINT_UPPER - ahead < EDGE_ZONE,
+        )
         self.previous_obs = obs.copy()
         self.weights = obs[:, :2].copy()
         s = TORQUE_SCALE
@@ -216,7 +228,11 @@ class HardwareMemory:
 
     def command(self, residual) -> np.ndarray:
         """Steps 5-6 for the step whose features were computed last; commits it."""
-        torque = np.clip(self.base + np.asarray(residual, float) * TORQUE_SCALE, self.lo, self.hi)
+        push = np.linalg.solve(self.mass, np.asarray(residual, float)[..., None] * TORQUE_SCALE)[..., 0]
+        push = np.where(self.near_lower, np.maximum(push, 0.0), push)
+        push = np.where(self.near_upper, np.minimum(push, 0.0), push)
+        torque = np.einsum("nij,nj->ni", self.mass, push)
+        torque = np.clip(self.base + torque, self.lo, self.hi)
         a = self.alpha[:, None]
         command = np.clip(self.applied + (torque - self.applied) / a, -TORQUE_SCALE, TORQUE_SCALE)
         return self.commit(command / TORQUE_SCALE)

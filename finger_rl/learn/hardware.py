@@ -64,7 +64,7 @@ class HardwareTrainConfig:
     seed: int = 0
     fingers: int = 16  # fingers per episode batch
     horizon: int = tr.EPISODE_STEPS
-    teacher_batches: int = 1  # imitation episode batches (of `fingers` each)
+    teacher_batches: int = 2  # imitation episode batches (of `fingers` each)
     bc_updates: int = 3000
     bc_lr: float = 1e-3
     batch_size: int = 256
