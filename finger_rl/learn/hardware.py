@@ -70,7 +70,7 @@ class HardwareTrainConfig:
     batch_size: int = 256
     rl_batches: int = 4  # TD3 episode batches
     updates_per_step: int = 1  # TD3 updates per vector-env step
-    actor_lr: float = 1e-4
+    actor_lr: float = 3e-5
     critic_lr: float = 1e-3
     gamma: float = 0.99
     tau: float = 0.005
@@ -78,8 +78,8 @@ class HardwareTrainConfig:
     policy_noise: float = 0.2
     noise_clip: float = 0.5
     policy_delay: int = 2
-    bc_weight: float = 1.0  # the TD3+BC anchor on the imitation data (0: none)
-    critic_warmup: int = 500  # TD3 updates of the critic alone before the actor moves
+    bc_weight: float = 10.0  # the TD3+BC anchor on the imitation data (0: none)
+    critic_warmup: int = 2000  # TD3 updates of the critic alone before the actor moves
 
     def check(self):
         for name in ("fingers", "horizon", "batch_size", "updates_per_step", "policy_delay"):
