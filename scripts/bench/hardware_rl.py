@@ -13,7 +13,8 @@ lag and the scale, nothing else. A cell: completed (or the failing step), the me
 40 ms waypoints reached and the final-point error (mm). The computed-torque-hw cells are the
 reference's own file, not re-run (its edge guard takes seconds per episode). Then a summary:
 episodes completed, completed with mean and final error <= 1 mm, the mean of the mean errors
-(failures counted as 10 mm), and each training stage's wall time.
+(failures counted as 10 mm), the mean error after imitation and after RL on the episodes both
+complete, and each training stage's wall time.
 """
 
 from __future__ import annotations
@@ -113,6 +114,15 @@ def main(argv=None) -> int:
     print()
     for label in LABELS:
         print(f"{label}: {summary(results[label])}")
+    both = [
+        i for i in range(len(keys)) if results[LABELS[1]][i][0] == "yes" and results[LABELS[2]][i][0] == "yes"
+    ]
+    if both:
+        pair = [np.mean([results[label][i][1] for i in both]) for label in LABELS[1:3]]
+        print(
+            f"on the {len(both)} episodes both complete: mean error {pair[0]:.4f} mm after imitation, "
+            f"{pair[1]:.4f} mm after imitation + RL"
+        )
     a, r = stages["imitation"], stages["rl"]
     print(
         f"training (seed {args.seed}): imitation {a['wall_s']:.0f} s "
