@@ -20,14 +20,14 @@ reference) and a disturbance estimate. Each step, for N fingers at once (Hardwar
 4. computed torque on the predicted state (omega_n 150 rad/s), saturated in acceleration space
    within the torque the lag can reach this step: the base torque;
 5. the residual network's output (FEATURES, below; tanh times RESIDUAL_SCALE of 0.1 N m per joint)
-   added to the base torque, clipped to what the lag can reach; where a joint's nominal next angle
-   is within EDGE_ZONE of an edge, the residual's acceleration of that joint (through the nominal
-   D(q)) may only point inward (the residual cannot push a joint out, only in: the start and both
-   paths' ends lie on the edges, where a residual error of any sign would otherwise end the
-   episode at step 1);
+   added to the base torque, clipped to what the lag can reach; where a joint's predicted angle,
+   run ahead at its velocity for EDGE_LOOKAHEAD_S plus the lag, is within EDGE_ZONE of an edge,
+   the residual's acceleration of that joint (through the nominal D(q)) may only point inward:
+   the start and both paths' ends lie on the edges, where a residual error of any sign would end
+   the episode at step 1;
 6. the exact inversion of the lag: the command whose filtered torque is that one, in [-1, 1].
 
-There is no edge guard (computed-torque-hw's linear programmes are too slow to train through):
+There is no edge guard (computed-torque-hw's linear programmes are kept out of the base, for speed):
 keeping the finger inside the range where the model is wrong is the residual's job. A network
 with zero output is the base alone (`HardwarePolicy.base_only`).
 
@@ -59,6 +59,7 @@ UPPER_MARGIN = 1e-3  # rad: the reference stops this far inside the upper edge
 RESIDUAL_SCALE = (0.1, 0.03, 0.01)  # the residual's reach per joint, in units of 0.1 N m
 HIDDEN = (64, 64)
 EDGE_ZONE = 2e-3  # rad: within this of an edge, the residual may only accelerate a joint inward
+EDGE_LOOKAHEAD_S = 0.005  # s, plus the lag: how far ahead at its velocity a joint is held to the zone
 FEATURES = (
     "w_s w_l theta1 theta2 theta3 theta_dot1 theta_dot2 theta_dot3 "
     "pred_theta1 pred_theta2 pred_theta3 pred_theta_dot1 pred_theta_dot2 pred_theta_dot3 "
@@ -182,7 +183,7 @@ class HardwareMemory:
         alpha = np.clip(room.min(axis=1, keepdims=True), 0.0, 1.0)
         self.base = np.clip(bias + alpha * push, self.lo, self.hi)
         # step 5's edge rule: where the nominal next angle is within EDGE_ZONE of an edge
-        ahead = qh + _DT * vh
+        ahead = qh + (EDGE_LOOKAHEAD_S + self.lags[:, None] / 1000.0) * vh
         self.mass, self.near_lower, self.near_upper = (
             mass,
             ahead - fg.JOINT_LOWER < EDGE_ZONE,

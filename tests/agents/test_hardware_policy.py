@@ -154,3 +154,29 @@ def test_a_bad_file_is_a_one_line_error(tmp_path):
     assert "\n" not in str(err.value)
     with pytest.raises(CheckpointError, match="no hardware policy"):
         hp.from_data({"format": "something else"}, "x.pt")
+
+
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_the_residual_cannot_push_a_joint_out_at_an_edge(sign):
+    """A residual at its full reach, either sign, from rest on the edges: with the edge rule the
+    finger gets through the launch's first steps (a residual held at full reach for the whole
+    episode still ends it later: the rule is local, not a guard); without it, out at step 1."""
+    net = hp.ResidualNet()
+    with torch.no_grad():
+        net.body[-1].bias.fill_(sign * 10.0)  # tanh -> +-1: the full reach on every joint
+    policy = hp.HardwarePolicy(net)
+    policy.reset()
+    _, actions, out = episode(policy, 5)
+    assert not out and len(actions) == 5
+    base = hp.HardwarePolicy.base_only()
+    base.reset()
+    _, base_actions, _ = episode(base, 5)
+    assert np.abs(actions - base_actions).max() > 1e-3  # the residual acts, inward
+    zone = hp.EDGE_ZONE
+    try:
+        hp.EDGE_ZONE = -1.0  # no joint is ever near an edge: no rule
+        policy.reset()
+        _, free, out_free = episode(policy, 5)
+    finally:
+        hp.EDGE_ZONE = zone
+    assert out_free and len(free) == 1
