@@ -149,7 +149,9 @@ class Policy:
         return f"Policy({self.source!r}, algo={self.config.get('algo', 'ddpg')!r})"
 
 
-def load_policy(source="pretrained", threads: int | None = 1, residual: bool = True) -> Policy:
+def load_policy(
+    source="pretrained", threads: int | None = 1, residual: bool = True
+) -> Policy | generalist.GeneralistPolicy | hardware_policy.HardwarePolicy:
     """The deterministic policy of a shipped name, a run directory, a checkpoint or a policy file.
 
     Sets torch.set_num_threads(threads) unless threads is None (see the module doc).
