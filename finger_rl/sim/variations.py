@@ -132,15 +132,14 @@ def _array(value, what):
         raise VariationError(f"{what} must be numbers or a range (lo, hi), got {value!r}") from None
 
 
-def _factor_option(value, what):
+def _per_joint_option(value, what, one, in_bounds, bounds):
+    """One value or three (per joint or phalanx), a range (lo, hi) or three ranges, each within
+    in_bounds (bounds: its words for the error): a (3,) array or a _range of (3,) arrays."""
     arr = _array(value, what)
     if arr.shape not in ((), (3,), (2,), (3, 2)):
-        raise VariationError(
-            f"{what} must be one factor, three (per phalanx), a "
-            f"range (lo, hi) or three ranges, got shape {arr.shape}"
-        )
-    if not np.all(np.isfinite(arr)) or np.any(arr <= 0) or np.any(arr > FACTOR_MAX):
-        raise VariationError(f"{what} must be finite factors in (0, {FACTOR_MAX:g}], got {value!r}")
+        raise VariationError(f"{what} must be {one}, a range (lo, hi) or three ranges, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)) or not np.all(in_bounds(arr)):
+        raise VariationError(f"{what} must be {bounds}, got {value!r}")
     if arr.shape in ((), (3,)):
         return np.broadcast_to(arr, (3,)).copy()
     lo, hi = (
@@ -149,6 +148,16 @@ def _factor_option(value, what):
         else (arr[:, 0].copy(), arr[:, 1].copy())
     )
     return _range(lo, hi, what, value)
+
+
+def _factor_option(value, what):
+    return _per_joint_option(
+        value,
+        what,
+        "one factor, three (per phalanx)",
+        lambda a: (a > 0) & (a <= FACTOR_MAX),
+        f"finite factors in (0, {FACTOR_MAX:g}]",
+    )
 
 
 def _range(lo, hi, what, value):
@@ -202,24 +211,13 @@ def _bounded_option(value, what, lo, hi, unit):
 
 def _friction_option(value):
     """joint_friction: one value or three (per joint), a range (lo, hi) or three, in [0, FRICTION_MAX] N m."""
-    arr = _array(value, "joint_friction")
-    if arr.shape not in ((), (3,), (2,), (3, 2)):
-        raise VariationError(
-            "joint_friction must be one value, three (per joint), a range (lo, hi) or three ranges, "
-            f"got shape {arr.shape}"
-        )
-    if not np.all(np.isfinite(arr)) or np.any(arr < 0) or np.any(arr > FRICTION_MAX):
-        raise VariationError(
-            f"joint_friction must be finite values in [0, {FRICTION_MAX:g}] N m, got {value!r}"
-        )
-    if arr.shape in ((), (3,)):
-        return np.broadcast_to(arr, (3,)).copy()
-    lo, hi = (
-        (np.full(3, arr[0]), np.full(3, arr[1]))
-        if arr.shape == (2,)
-        else (arr[:, 0].copy(), arr[:, 1].copy())
+    return _per_joint_option(
+        value,
+        "joint_friction",
+        "one value, three (per joint)",
+        lambda a: (a >= 0) & (a <= FRICTION_MAX),
+        f"finite values in [0, {FRICTION_MAX:g}] N m",
     )
-    return _range(lo, hi, "joint_friction", value)
 
 
 def _scale_option(value):
