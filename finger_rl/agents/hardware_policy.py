@@ -36,20 +36,18 @@ The file holds only tensors and JSON-able metadata (FORMAT; io.load_safe reads i
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import torch
 from torch import nn
 
 from finger_rl.control.demonstrator import warped_reference
-from finger_rl.control.hardware import CATCH_UP_S, fade
-from finger_rl.errors import ActionError, CheckpointError, FingerRLError
+from finger_rl.control.hardware import CATCH_UP_S, checked_delay, checked_lag, fade
+from finger_rl.errors import ActionError, CheckpointError
 from finger_rl.io import atomic_torch_save, first_line, load_safe
 from finger_rl.model import finger as fg
 from finger_rl.sim.actuator import lag_gain
 from finger_rl.sim.chain import ChainBatch
-from finger_rl.sim.variations import LAG_MAX_MS, OBSERVATION_DELAY_MAX
+from finger_rl.sim.variations import OBSERVATION_DELAY_MAX
 from finger_rl.tasks import trajectory as tr
 from finger_rl.tasks.env_checks import TORQUE_SCALE, input_bounds
 
@@ -93,29 +91,6 @@ class ResidualNet(nn.Module):
         return torch.tanh(self.body(x)) * self.action_scale
 
 
-def _checked_delay(value):
-    if (
-        isinstance(value, bool)
-        or not isinstance(value, (int, np.integer))
-        or not 0 <= value <= OBSERVATION_DELAY_MAX
-    ):
-        raise FingerRLError(
-            f"observation_delay must be whole steps in [0, {OBSERVATION_DELAY_MAX}], got {value!r}"
-        )
-    return int(value)
-
-
-def _checked_lag(value):
-    lag = (
-        float(value)
-        if isinstance(value, (int, float, np.number)) and not isinstance(value, bool)
-        else math.nan
-    )
-    if not 0 <= lag <= LAG_MAX_MS:
-        raise FingerRLError(f"action_lag must be in [0, {LAG_MAX_MS:g}] ms, got {value!r}")
-    return lag
-
-
 class HardwareMemory:
     """The base and the history of N fingers (module docstring, steps 1-6), (N, ...) arrays.
 
@@ -126,8 +101,8 @@ class HardwareMemory:
     def __init__(self, scales, delays, lags):
         self.scales = np.atleast_1d(np.asarray(scales, float))
         n = self.scales.size
-        self.delays = np.array([_checked_delay(d) for d in np.broadcast_to(np.asarray(delays, object), (n,))])
-        self.lags = np.array([_checked_lag(x) for x in np.broadcast_to(np.asarray(lags, object), (n,))])
+        self.delays = np.array([checked_delay(d) for d in np.broadcast_to(np.asarray(delays, object), (n,))])
+        self.lags = np.array([checked_lag(x) for x in np.broadcast_to(np.asarray(lags, object), (n,))])
         self.alpha = np.array([lag_gain(x) for x in self.lags])
         self.gain = np.where((self.delays > 0) | (self.lags > 0), 0.1, 0.3)
         self.fade_s = CATCH_UP_S + self.lags / 1000.0

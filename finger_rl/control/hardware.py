@@ -72,6 +72,31 @@ def fade(t, duration):
     return s, ds, dds
 
 
+def checked_delay(value) -> int:
+    """A told observation delay: whole 1 ms steps in [0, OBSERVATION_DELAY_MAX], else a one-line error."""
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, (int, np.integer))
+        or not 0 <= value <= OBSERVATION_DELAY_MAX
+    ):
+        raise FingerRLError(
+            f"observation_delay must be whole steps in [0, {OBSERVATION_DELAY_MAX}], got {value!r}"
+        )
+    return int(value)
+
+
+def checked_lag(value) -> float:
+    """A told actuator lag: ms in [0, LAG_MAX_MS], else a one-line error."""
+    lag = (
+        float(value)
+        if isinstance(value, (int, float, np.number)) and not isinstance(value, bool)
+        else math.nan
+    )
+    if not 0 <= lag <= LAG_MAX_MS:
+        raise FingerRLError(f"action_lag must be in [0, {LAG_MAX_MS:g}] ms, got {value!r}")
+    return lag
+
+
 class HardwareComputedTorqueController:
     """The computed-torque-hw controller (module docstring): obs (8,) in, action (3,) out.
 
@@ -93,21 +118,9 @@ class HardwareComputedTorqueController:
         gain=None,
         finger: fg.Finger | None = None,
     ):
-        if (
-            isinstance(observation_delay, bool)
-            or not isinstance(observation_delay, (int, np.integer))
-            or not 0 <= observation_delay <= OBSERVATION_DELAY_MAX
-        ):
-            raise FingerRLError(
-                f"observation_delay must be whole steps in [0, {OBSERVATION_DELAY_MAX}], "
-                f"got {observation_delay!r}"
-            )
-        lag = float(action_lag) if isinstance(action_lag, (int, float, np.number)) else math.nan
-        if not 0 <= lag <= LAG_MAX_MS:
-            raise FingerRLError(f"action_lag must be in [0, {LAG_MAX_MS:g}] ms, got {action_lag!r}")
-        self.delay, self.lag_ms = int(observation_delay), lag
-        self.alpha = lag_gain(lag)
-        self.gain = (0.1 if (self.delay or lag) else 0.3) if gain is None else float(gain)
+        self.delay, self.lag_ms = checked_delay(observation_delay), checked_lag(action_lag)
+        self.alpha = lag_gain(self.lag_ms)
+        self.gain = (0.1 if (self.delay or self.lag_ms) else 0.3) if gain is None else float(gain)
         self.kp, self.kd = omega_n**2, 2.0 * omega_n
         self.upper_margin = float(upper_margin)
         self.damping = fg.passive_values(damping, "damping")
