@@ -128,13 +128,3 @@ class ChainBatch:
 
     def fingertip(self, q):
         return fg.fingertip(q, self.l)
-
-    @classmethod
-    def of(cls, cases, nominal=False, passive=True):
-        """The fingers of `cases`; nominal=True: Table 1 masses at each case's scale, with the
-        cases' damping and stiffness if passive, else none."""
-        scales = [c.scale for c in cases]
-        col = lambda what: np.array([getattr(c, what) for c in cases], float)  # noqa: E731
-        if nominal:
-            return cls(scales, damping=col("damping"), stiffness=col("stiffness")) if passive else cls(scales)
-        return cls(scales, col("mass"), col("inertia"), col("damping"), col("stiffness"))
