@@ -1,11 +1,12 @@
 """C99 float source from Python arithmetic: the `ops` of finger_rl.sim.equations as a tracer.
 
 A function of finger_rl.sim.equations run on CExpr values, with a CTrace as its `ops`, records
-each operation as one C statement, `const float tN = <a> <op> <b>;`, in the order Python evaluates
+each operation as one C statement, `const float tN = <a> <op> <b>;` (or `const double`, with cos,
+for CTrace(ctype="double"): the hardware policy's controller), in the order Python evaluates
 them (the C compiler keeps it: no -ffast-math), and returns CExpr naming the results. So the
 exported C computes the chain's terms with the very equations, and in the very order, that the
 Python and torch forms do. An expression met twice (the same text) is written once. The trace
-counts what it writes: FLOPs (each +, -, * and negation) and cosf calls, which the export's
+counts what it writes: FLOPs (each +, -, *, / and negation) and cosf calls, which the export's
 cost estimate quotes. Sines are written as cosf(x - BASE_HALF_PI) (within 1e-7): GCC fuses a
 sinf and a cosf of one angle into sincosf, which is outside C99.
 """
@@ -14,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from finger_rl.deploy.cliteral import float_literal
+from finger_rl.deploy.cliteral import double_literal, float_literal
 
 HALF_PI = "BASE_HALF_PI"  # the C constant (residual.c_chain_constants writes it)
 
@@ -53,6 +54,12 @@ class CExpr:
     def __rmul__(self, o):
         return self._binary("*", o, reverse=True)
 
+    def __truediv__(self, o):
+        return self._binary("/", o)
+
+    def __rtruediv__(self, o):
+        return self._binary("/", o, reverse=True)
+
     def __neg__(self):
         return self.trace.emit(f"-{self}", flops=1)
 
@@ -60,8 +67,11 @@ class CExpr:
 class CTrace:
     """The recorder, and the `ops` namespace (cos, sin) of the traced functions."""
 
-    def __init__(self, prefix: str = "t"):
-        self.prefix = prefix
+    def __init__(self, prefix: str = "t", ctype: str = "float"):
+        if ctype not in ("float", "double"):
+            raise ValueError(f"ctype must be float or double, got {ctype!r}")
+        self.prefix, self.ctype = prefix, ctype
+        self._cos = "cosf" if ctype == "float" else "cos"
         self.lines: list[str] = []
         self.flops = self.cosf = 0
         self._names: dict[str, str] = {}
@@ -72,19 +82,22 @@ class CTrace:
 
     def wrap(self, value) -> CExpr:
         """value as a CExpr: a Python number becomes a float literal."""
-        return value if isinstance(value, CExpr) else CExpr(float_literal(np.float32(value)), self)
+        if isinstance(value, CExpr):
+            return value
+        text = float_literal(np.float32(value)) if self.ctype == "float" else double_literal(value)
+        return CExpr(text, self)
 
     def emit(self, text: str, flops: int = 0, cosf: int = 0) -> CExpr:
         if text not in self._names:
             name = f"{self.prefix}{len(self.lines)}"
-            self.lines.append(f"const float {name} = {text};")
+            self.lines.append(f"const {self.ctype} {name} = {text};")
             self._names[text] = name
             self.flops += flops
             self.cosf += cosf
         return CExpr(self._names[text], self)
 
     def cos(self, x) -> CExpr:
-        return self.emit(f"cosf({self.wrap(x)})", cosf=1)
+        return self.emit(f"{self._cos}({self.wrap(x)})", cosf=1)
 
     def sin(self, x) -> CExpr:
         return self.cos(self.wrap(x) - self.symbol(HALF_PI))

@@ -1,0 +1,583 @@
+"""The hardware policy's whole 1 kHz step as C99: finger_policy.h and finger_policy.c of a
+HardwarePolicy file (finger_rl.agents.hardware_policy; `finger-rl export --format c`).
+
+    int finger_hardware_reset(finger_hardware_state *s, double scale, int delay, double lag_ms);
+    int finger_hardware_step(finger_hardware_state *s, const double raw[8], double torque_Nm[3]);
+    int finger_hardware_features(const finger_hardware_state *s, const double raw[8], float x[39]);
+
+raw is the env's observation (w_s, w_l, theta1-3, theta_dot1-3) as measured now, delay the
+encoder's lateness d (whole 1 ms steps, 0-10) and lag_ms the actuator's time constant tau (0-30 ms),
+what HardwarePolicy.reset(scale=, observation_delay=, action_lag=) is told. The C mirrors the Python
+step function by function, so a change to the policy's math is a change to one function here:
+
+    HardwareMemory.features  -> hw_features (its steps 1-4: hw_disturbance, hw_predict, hw_reference
+                                with hw_fade and hw_brake, hw_base; the edge flags; the 39 features)
+    residual_of              -> hw_residual (ResidualNet: float32 weights, tanhf)
+    HardwareMemory.command   -> hw_command (step 5's residual and edge rule, step 6's lag inversion)
+    HardwareMemory.commit    -> hw_commit (the lag filter, the history ring, the clock)
+
+The nominal chain's pieces (M(q), C(q, v) v + g(q), the solve by cofactors) are generated from
+finger_rl.sim.equations by finger_rl.deploy.ctrace; hw_model_step is ChainBatch.step's RK4 around
+them. The model-based part is C double, the network float32 (as torch runs it): the base's
+arithmetic amplifies rounding (22500 s^-2 on angle differences, the disturbance estimate's
+velocity difference over 1 ms, the lag inversion's 1 / (1 - exp(-1 ms / tau)), about 20 at 20 ms),
+so float32 there would leave the Python policy by more than 1e-5 N m. The state is the caller's
+struct (no malloc, no static state); libm's cos, exp, expm1, log1p, pow, tanh and tanhf.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from finger_rl.agents import hardware_policy as hp
+from finger_rl.control.demonstrator import BRAKE_BETA, OFFSET
+from finger_rl.control.hardware import CATCH_UP_S
+from finger_rl.deploy.cliteral import double_literal, float_literal
+from finger_rl.deploy.ctrace import HALF_PI, CTrace
+from finger_rl.model import finger as fg
+from finger_rl.sim import equations as eq
+from finger_rl.sim.chain import SUBSTEPS, chain_parameters
+from finger_rl.sim.variations import LAG_MAX_MS, OBSERVATION_DELAY_MAX
+from finger_rl.tasks import trajectory as tr
+from finger_rl.tasks.env_checks import TORQUE_SCALE, input_bounds
+
+HEADER, SOURCE = "finger_policy.h", "finger_policy.c"  # the names of every C export (cbuild builds them)
+RAW_DIM = 8
+FEATURES = hp.N_FEATURES
+HISTORY = OBSERVATION_DELAY_MAX + 1  # the ring's slots; a delay d uses d + 1 of them
+STATUS = {"OK": 0, "BAD_INPUT": 1}
+CHAIN_NAMES = tuple(f"HW_{name.upper()}" for name in eq.CONSTANT_NAMES)
+# the caller-owned state, in this order (the C struct and hwcstep.HardwareState are both written from it)
+STATE_FIELDS = (
+    ("scale", "double", 1, "the finger's size s told at reset"),
+    ("delay", "int", 1, "the observation delay d told at reset (steps)"),
+    ("lag_ms", "double", 1, "the actuator lag tau told at reset (ms)"),
+    ("alpha", "double", 1, "the lag's step gain 1 - exp(-1 ms / tau) (1: no lag)"),
+    ("gain", "double", 1, "the disturbance estimate's gain (0.3; 0.1 with delay or lag)"),
+    ("fade_s", "double", 1, "the catch-up reference's fade-in, 30 ms + tau"),
+    ("step", "int", 1, "control steps since the reset: the clock is step x 1 ms"),
+    ("newest", "int", 1, "the history ring's newest slot, in 0..d"),
+    ("applied", "double", 3, "N m: the lag filter's state after the last command (from the commands)"),
+    ("history", "double", 3 * HISTORY, "N m: the last d + 1 applied torques, a ring of slots 0..d"),
+    ("disturbance", "double", 3, "N m: the disturbance estimate"),
+    ("start", "double", 3, "rad: the first observation's angles (the catch-up's start)"),
+    ("previous_obs", "double", RAW_DIM, "the last observation, clipped to the env's bounds"),
+    ("previous_weights", "double", 2, "the last observation's selector (the reference's rate)"),
+)
+
+
+def _dense_layers(net) -> list:
+    """(weight (out, in), bias (out,), tanh after it) of the ResidualNet's Linear layers."""
+    linears = [m for m in net.body if hasattr(m, "weight")]
+    return [
+        (
+            m.weight.detach().numpy().astype(np.float32),
+            m.bias.detach().numpy().astype(np.float32),
+            i + 1 < len(linears),
+        )
+        for i, m in enumerate(linears)
+    ]
+
+
+def _traced_chain() -> tuple[CTrace, tuple, tuple]:
+    """(trace, M's entries, bias) of hw_chain: finger_rl.sim.equations on a C double tracer."""
+    trace = CTrace(ctype="double")
+    k = eq.scaled(eq.ChainConstants(*map(trace.symbol, CHAIN_NAMES)), trace.symbol("s"))
+    q, v = ([trace.symbol(f"{x}[{j}]") for j in range(3)] for x in ("q", "v"))
+    return trace, eq.mass_entries(k, q, trace), eq.bias_entries(k, q, v, trace)
+
+
+def _traced_solve() -> tuple[CTrace, tuple]:
+    """(trace, x) of hw_solve: equations.solve (D x = r by D's cofactors) on a C double tracer."""
+    trace = CTrace(ctype="double")
+    d = [trace.symbol(f"m[{j}]") for j in range(6)]
+    r = [trace.symbol(f"r[{j}]") for j in range(3)]
+    return trace, eq.solve(d, r)
+
+
+def _d(v) -> str:
+    return double_literal(v)
+
+
+def _darray(name, values, note="") -> str:
+    values = np.ravel(np.asarray(values, float))
+    body = ", ".join(_d(v) for v in values)
+    return f"static const double {name}[{values.size}] = {{{body}}};" + (f" /* {note} */" if note else "")
+
+
+def _farray(name, values) -> str:
+    values = np.ravel(np.asarray(values, np.float32))
+    items = [float_literal(v) for v in values]
+    lines = [", ".join(items[i : i + 8]) for i in range(0, len(items), 8)]
+    return f"static const float {name}[{values.size}] = {{\n    " + ",\n    ".join(lines) + "\n};"
+
+
+def constants_text() -> str:
+    """The step's `static const` numbers, from finger_rl's own constants."""
+    low, high = input_bounds(RAW_DIM)
+    chain = chain_parameters(1.0).constants()
+    lines = [
+        f"static const double {name} = {_d(v)};"
+        + (" /* kg m^2, at size 1 (x s^5) */" if name == "HW_A" else "")
+        + (" /* N m, at size 1 (x s^4) */" if name == "HW_G1" else "")
+        for name, v in zip(CHAIN_NAMES, chain, strict=True)
+    ]
+    lines += [
+        f"static const double {HALF_PI} = {_d(math.pi / 2)};",
+        f"static const double HW_DT = {_d(tr.CONTROL_DT)}; /* s, one control step */",
+        f"static const double HW_TORQUE_SCALE = {_d(TORQUE_SCALE)}; /* N m per unit command */",
+        f"static const double HW_OMEGA_N = {_d(hp.OMEGA_N)}; /* rad/s, computed torque's bandwidth */",
+        f"static const double HW_BETA = {_d(BRAKE_BETA)}; /* 1/rad, the reference's soft clips */",
+        f"static const double HW_UPPER_MARGIN = {_d(hp.UPPER_MARGIN)}; /* rad inside the upper edge */",
+        f"static const double HW_EDGE_ZONE = {_d(hp.EDGE_ZONE)}; /* rad: the residual's edge rule */",
+        f"static const double HW_EDGE_LOOKAHEAD = {_d(hp.EDGE_LOOKAHEAD_S)}; /* s, plus the lag */",
+        f"static const double HW_CATCH_UP = {_d(CATCH_UP_S)}; /* s, the fade-in, plus the lag */",
+        f"static const double HW_LAG_MAX = {_d(LAG_MAX_MS)}; /* ms */",
+        _darray("HW_SCALE_RANGE", (fg.SCALE_MIN, fg.SCALE_MAX), "the sizes finger_hardware_reset accepts"),
+        _darray("HW_LOW", low, "the env's observation bounds: raw is clipped to them"),
+        _darray("HW_HIGH", high),
+        _darray("HW_LOWER", fg.JOINT_LOWER, "rad, the joint ranges"),
+        _darray("HW_UPPER", fg.JOINT_UPPER),
+        _darray("HW_OFFSET", OFFSET, "rad / (pi / 2) of each joint's path at rest"),
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def chain_text() -> str:
+    """hw_chain, hw_solve (generated), hw_accel and hw_model_step (ChainBatch.accel and .step)."""
+    trace, m, bias = _traced_chain()
+    chain = (
+        "/* the nominal Table 1 chain at size s, generated from finger_rl.sim.equations: M(q)'s entries\n"
+        " * 11, 12, 13, 22, 23, 33 into m, C(q, v) v + g(q) into bias (N m); sin x as cos(x - pi/2) */\n"
+        "static void hw_chain(double s, const double q[3], const double v[3], double m[6], "
+        "double bias[3])\n{\n"
+        + trace.body()
+        + "".join(f"    m[{j}] = {d};\n" for j, d in enumerate(m))
+        + "".join(f"    bias[{j}] = {h};\n" for j, h in enumerate(bias))
+        + "}\n"
+    )
+    trace, x = _traced_solve()
+    solve = (
+        "/* x with D x = r, D given by its entries m (finger_rl.sim.equations.solve, generated) */\n"
+        "static void hw_solve(const double m[6], const double r[3], double x[3])\n{\n"
+        + trace.body()
+        + "".join(f"    x[{j}] = {e};\n" for j, e in enumerate(x))
+        + "}\n"
+    )
+    return (
+        chain
+        + "\n"
+        + solve
+        + f"""
+/* D(q)^-1 (tau - bias(q, v)): ChainBatch.accel of the nominal chain */
+static void hw_accel(double s, const double q[3], const double v[3], const double tau[3], double acc[3])
+{{
+    double m[6], bias[3], r[3];
+    int j;
+    hw_chain(s, q, v, m, bias);
+    for (j = 0; j < 3; ++j) r[j] = tau[j] - bias[j];
+    hw_solve(m, r, acc);
+}}
+
+/* tau held for one 1 ms step: ChainBatch.step's RK4, {SUBSTEPS} substeps */
+static void hw_model_step(double s, const double q0[3], const double v0[3], const double tau[3],
+                          double qo[3], double vo[3])
+{{
+    const double h = HW_DT / {SUBSTEPS}.0;
+    double q[3], v[3], q2[3], v2[3], q3[3], v3[3], q4[3], v4[3], a1[3], a2[3], a3[3], a4[3];
+    int i, j;
+    for (j = 0; j < 3; ++j) {{ q[j] = q0[j]; v[j] = v0[j]; }}
+    for (i = 0; i < {SUBSTEPS}; ++i) {{
+        hw_accel(s, q, v, tau, a1);
+        for (j = 0; j < 3; ++j) {{ q2[j] = q[j] + 0.5 * h * v[j]; v2[j] = v[j] + 0.5 * h * a1[j]; }}
+        hw_accel(s, q2, v2, tau, a2);
+        for (j = 0; j < 3; ++j) {{ q3[j] = q[j] + 0.5 * h * v2[j]; v3[j] = v[j] + 0.5 * h * a2[j]; }}
+        hw_accel(s, q3, v3, tau, a3);
+        for (j = 0; j < 3; ++j) {{ q4[j] = q[j] + h * v3[j]; v4[j] = v[j] + h * a3[j]; }}
+        hw_accel(s, q4, v4, tau, a4);
+        for (j = 0; j < 3; ++j) {{
+            q[j] = q[j] + h / 6.0 * (v[j] + 2.0 * (v2[j] + v3[j]) + v4[j]);
+            v[j] = v[j] + h / 6.0 * (a1[j] + 2.0 * (a2[j] + a3[j]) + a4[j]);
+        }}
+    }}
+    for (j = 0; j < 3; ++j) {{ qo[j] = q[j]; vo[j] = v[j]; }}
+}}
+
+/* y = M x, M given by its entries m */
+static void hw_mul(const double m[6], const double x[3], double y[3])
+{{
+    y[0] = m[0] * x[0] + m[1] * x[1] + m[2] * x[2];
+    y[1] = m[1] * x[0] + m[3] * x[1] + m[4] * x[2];
+    y[2] = m[2] * x[0] + m[4] * x[1] + m[5] * x[2];
+}}
+"""
+    )
+
+
+def net_text(net) -> str:
+    """The ResidualNet as float32 C: its weights [in][out] and hw_residual (x -> the residual,
+    units of 0.1 N m), residual_of's arithmetic."""
+    layers = _dense_layers(net)
+    parts = []
+    for i, (w, b, _) in enumerate(layers):
+        parts += [_farray(f"HW_L{i}_W", w.T), _farray(f"HW_L{i}_B", b)]
+    parts.append(_farray("HW_RESIDUAL_SCALE", net.action_scale.detach().numpy()))
+    width = max(w.shape[0] for w, _, _ in layers)
+    body = [
+        "/* the residual network (finger_rl.agents.hardware_policy.ResidualNet): x -> tanh(body(x)) x scale,",
+        " * units of 0.1 N m per joint; float32, as torch runs it */",
+        f"static void hw_residual(const float x[{FEATURES}], double residual[3])",
+        "{",
+        f"    float a[{width}], b[{width}];",
+        "    const float *in = x;",
+        "    float *out = a;",
+        "    int i, j;",
+    ]
+    for i, (w, _, act) in enumerate(layers):
+        n_out, n_in = w.shape
+        body += [
+            f"    for (j = 0; j < {n_out}; ++j) out[j] = HW_L{i}_B[j] + HW_L{i}_W[j] * in[0];",
+            f"    for (i = 1; i < {n_in}; ++i) {{",
+            f"        for (j = 0; j < {n_out}; ++j) out[j] += HW_L{i}_W[i * {n_out} + j] * in[i];",
+            "    }",
+        ]
+        if act:
+            body.append(f"    for (j = 0; j < {n_out}; ++j) out[j] = tanhf(out[j]);")
+        if i + 1 < len(layers):
+            body.append("    in = out;")
+            body.append("    out = out == a ? b : a;")
+    body += [
+        "    for (j = 0; j < 3; ++j) residual[j] = (double)(tanhf(out[j]) * HW_RESIDUAL_SCALE[j]);",
+        "}",
+    ]
+    return "\n".join(parts) + "\n\n" + "\n".join(body) + "\n"
+
+
+def step_text() -> str:
+    """The reference, the base, the features, the command and the interface functions."""
+    return f"""
+/* the catch-up's fade-in (s, s', s'') at time t over T: finger_rl.control.hardware.fade */
+static void hw_fade(double t, double T, double f[3])
+{{
+    double x;
+    if (t >= T) {{ f[0] = 1.0; f[1] = 0.0; f[2] = 0.0; return; }}
+    x = (t > 0.0 ? t : 0.0) / T;
+    f[0] = pow(x, 4) * (35.0 - 84.0 * x + 70.0 * pow(x, 2) - 20.0 * pow(x, 3));
+    f[1] = 140.0 * pow(x, 3) * pow(1.0 - x, 3) / T;
+    f[2] = 420.0 * pow(x, 2) * pow(1.0 - x, 2) * (1.0 - 2.0 * x) / pow(T, 2);
+}}
+
+/* log(1 + e^y), numpy's logaddexp(0, y) branch for branch (controllers.softplus_1 times beta) */
+static double hw_logaddexp0(double y)
+{{
+    if (y == 0.0) return 0.69314718055994531;
+    return y < 0.0 ? log1p(exp(y)) : y + log1p(exp(-y));
+}}
+
+/* (q, v, a) softly clipped at edge: controllers.brake (sign 1 below an upper edge, -1 above a lower) */
+static void hw_brake(double r[3], double edge, double sign)
+{{
+    const double gap = sign * (edge - r[0]);
+    const double s = 0.5 * (1.0 + tanh(0.5 * (HW_BETA * gap)));
+    r[0] = edge - sign * (hw_logaddexp0(HW_BETA * gap) / HW_BETA);
+    r[2] = s * r[2] - HW_BETA * s * (1.0 - s) * r[1] * r[1] * sign;
+    r[1] = s * r[1];
+}}
+
+/* joint j's desired (q, v, a) at t for the weights w and rates dw: demonstrator.warped_reference with
+ * no launch warp, softly clipped HW_UPPER_MARGIN below the upper edge and at the lower one */
+static void hw_desired(int j, const double w[2], const double dw[2], double t, double r[3])
+{{
+    const double T = 1e-12, h = BASE_HALF_PI;
+    const double x = t / T < 1.0 ? t / T : 1.0;
+    const int inside = t < T;
+    const double te = inside ? T * (3.0 * x * x - 3.0 * pow(x, 3) + pow(x, 4)) : t;
+    const double d1 = inside ? 6.0 * x - 9.0 * x * x + 4.0 * pow(x, 3) : 1.0;
+    const double d2 = inside ? (6.0 - 18.0 * x + 12.0 * x * x) / T : 0.0;
+    const double us = cos(h * te - BASE_HALF_PI), dus = h * cos(h * te), ddus = -h * h * us;
+    r[0] = h * (HW_OFFSET[j] * (w[0] + w[1]) + w[0] * us + w[1] * te);
+    r[1] = h * (HW_OFFSET[j] * (dw[0] + dw[1]) + dw[0] * us + dw[1] * te + (w[0] * dus + w[1] * 1.0) * d1);
+    r[2] = h * (2.0 * (dw[0] * dus + dw[1] * 1.0) * d1 + w[0] * (ddus * (d1 * d1) + dus * d2) + w[1] * (0.0 * (d1 * d1) + 1.0 * d2));
+    hw_brake(r, HW_UPPER[j] - HW_UPPER_MARGIN, 1.0);
+    hw_brake(r, HW_LOWER[j] + 0.0, -1.0);
+}}
+
+/* HardwareMemory._reference: the faded, braked reference (qr, vr, ar) at t from the weights observed
+ * now (o) and the previous step's, from the start angles */
+static void hw_reference(const finger_hardware_state *s, const double o[8], const double start[3], double t, double ref[3][3])
+{{
+    double w[2], dw[2], f[3];
+    int j;
+    for (j = 0; j < 2; ++j) {{
+        dw[j] = s->step == 0 ? 0.0 : (o[j] - s->previous_weights[j]) / HW_DT;
+        w[j] = s->step == 0 ? o[j] : 0.5 * (o[j] + s->previous_weights[j]);
+    }}
+    hw_fade(t, s->fade_s, f);
+    for (j = 0; j < 3; ++j) {{
+        double r[3], gap;
+        hw_desired(j, w, dw, t, r);
+        gap = r[0] - start[j];
+        ref[0][j] = start[j] + f[0] * gap;
+        ref[1][j] = f[1] * gap + f[0] * r[1];
+        ref[2][j] = f[2] * gap + 2.0 * f[1] * r[1] + f[0] * r[2];
+    }}
+}}
+
+/* the applied torque j steps before the newest (0: the newest) in the history ring */
+static const double *hw_applied_ago(const finger_hardware_state *s, int j)
+{{
+    return s->history + 3 * ((s->newest - j + s->delay + 1) % (s->delay + 1));
+}}
+
+/* what hw_features computes for hw_command, uncommitted */
+typedef struct {{
+    double o[8], disturbance[3], m[6], base[3], lo[3], hi[3];
+    int near_lower[3], near_upper[3];
+    float x[{FEATURES}];
+}} hw_work;
+
+/* HardwareMemory.features: steps 1-4 and the network's input, or a status (nothing changed) */
+static int hw_features(const finger_hardware_state *s, const double raw[8], hw_work *w)
+{{
+    const int k = s->step, d = s->delay, unseen = d < k ? d : k;
+    const double *q, *v, *start;
+    double qh[3], vh[3], ref[3][3], ar[3][3], a_ref[3], bias[3], push[3], ahead[3], sat = INFINITY;
+    int i, j;
+    if (!(s->scale >= HW_SCALE_RANGE[0] && s->scale <= HW_SCALE_RANGE[1]) || d < 0 || d > {OBSERVATION_DELAY_MAX}
+        || !(s->alpha > 0.0 && s->alpha <= 1.0) || k < 0)
+        return FINGER_HARDWARE_BAD_INPUT; /* a state never reset */
+    for (j = 0; j < 8; ++j) {{
+        const double r = raw[j];
+        if (!isfinite(r)) return FINGER_HARDWARE_BAD_INPUT;
+        w->o[j] = r < HW_LOW[j] ? HW_LOW[j] : (r > HW_HIGH[j] ? HW_HIGH[j] : r);
+    }}
+    q = w->o + 2;
+    v = w->o + 5;
+    start = k == 0 ? q : s->start;
+    for (j = 0; j < 3; ++j) w->disturbance[j] = s->disturbance[j];
+    if (k > 0 && k - d >= 1) {{ /* step 1: the newest observation against the nominal step from the one before */
+        const double *q0 = s->previous_obs + 2, *v0 = s->previous_obs + 5, *u = hw_applied_ago(s, d);
+        double tau[3], qp[3], vp[3], m0[6], b0[3], dv[3], res[3];
+        for (j = 0; j < 3; ++j) tau[j] = u[j] + s->disturbance[j];
+        hw_model_step(s->scale, q0, v0, tau, qp, vp);
+        hw_chain(s->scale, q0, v0, m0, b0);
+        for (j = 0; j < 3; ++j) dv[j] = v[j] - vp[j];
+        hw_mul(m0, dv, res);
+        for (j = 0; j < 3; ++j) w->disturbance[j] = s->disturbance[j] + s->gain * (res[j] / HW_DT);
+    }}
+    for (j = 0; j < 3; ++j) {{ qh[j] = q[j]; vh[j] = v[j]; }}
+    for (i = 0; i < unseen; ++i) {{ /* step 2: the Smith predictor over the torques applied since */
+        const double *u = hw_applied_ago(s, unseen - 1 - i);
+        double tau[3];
+        for (j = 0; j < 3; ++j) tau[j] = u[j] + w->disturbance[j];
+        hw_model_step(s->scale, qh, vh, tau, qh, vh);
+    }}
+    hw_reference(s, w->o, start, (double)k * HW_DT, ref); /* step 3 */
+    hw_reference(s, w->o, start, ((double)k + 0.5) * HW_DT, ar);
+    for (j = 0; j < 3; ++j) /* step 4 */
+        a_ref[j] = ar[2][j] + 2.0 * HW_OMEGA_N * (ref[1][j] - vh[j]) + HW_OMEGA_N * HW_OMEGA_N * (ref[0][j] - qh[j]);
+    hw_chain(s->scale, qh, vh, w->m, bias);
+    for (j = 0; j < 3; ++j) bias[j] -= w->disturbance[j];
+    hw_mul(w->m, a_ref, push);
+    for (j = 0; j < 3; ++j) {{
+        double room = INFINITY;
+        w->lo[j] = (1.0 - s->alpha) * s->applied[j] - s->alpha * HW_TORQUE_SCALE;
+        w->hi[j] = (1.0 - s->alpha) * s->applied[j] + s->alpha * HW_TORQUE_SCALE;
+        if (push[j] > 0.0) room = (w->hi[j] - bias[j]) / push[j];
+        else if (push[j] < 0.0) room = (w->lo[j] - bias[j]) / push[j];
+        if (room < sat) sat = room;
+    }}
+    sat = sat < 0.0 ? 0.0 : (sat > 1.0 ? 1.0 : sat);
+    for (j = 0; j < 3; ++j) {{
+        const double b = bias[j] + sat * push[j];
+        w->base[j] = b < w->lo[j] ? w->lo[j] : (b > w->hi[j] ? w->hi[j] : b);
+        ahead[j] = qh[j] + (HW_EDGE_LOOKAHEAD + s->lag_ms / 1000.0) * vh[j]; /* step 5's edge rule */
+        w->near_lower[j] = ahead[j] - HW_LOWER[j] < HW_EDGE_ZONE;
+        w->near_upper[j] = HW_UPPER[j] - ahead[j] < HW_EDGE_ZONE;
+    }}
+    w->x[0] = (float)w->o[0];
+    w->x[1] = (float)w->o[1];
+    for (j = 0; j < 3; ++j) {{
+        const double center = (HW_LOWER[j] + HW_UPPER[j]) / 2.0;
+        w->x[2 + j] = (float)(q[j] - center);
+        w->x[5 + j] = (float)(v[j] / 10.0);
+        w->x[8 + j] = (float)(qh[j] - center);
+        w->x[11 + j] = (float)(vh[j] / 10.0);
+        w->x[14 + j] = (float)(100.0 * (ref[0][j] - qh[j]));
+        w->x[17 + j] = (float)((ref[1][j] - vh[j]) / 2.0);
+        w->x[20 + j] = (float)(s->applied[j] / HW_TORQUE_SCALE);
+        w->x[23 + j] = (float)(w->disturbance[j] / HW_TORQUE_SCALE);
+        w->x[26 + j] = (float)(w->base[j] / HW_TORQUE_SCALE);
+        w->x[29 + j] = (float)(10.0 * (qh[j] - HW_LOWER[j]));
+        w->x[32 + j] = (float)(10.0 * (HW_UPPER[j] - qh[j]));
+    }}
+    w->x[35] = (float)((double)d / 5.0);
+    w->x[36] = (float)(s->lag_ms / 20.0);
+    w->x[37] = (float)(s->scale - 1.0);
+    w->x[38] = (float)((double)k * HW_DT);
+    return FINGER_HARDWARE_OK;
+}}
+
+/* HardwareMemory.commit: the command (units, clipped to [-1, 1]) sent; the lag's applied torque joins the history */
+static double hw_commit(finger_hardware_state *s, int j, double command)
+{{
+    const double c = command < -1.0 ? -1.0 : (command > 1.0 ? 1.0 : command), u = c * HW_TORQUE_SCALE;
+    s->applied[j] = s->alpha < 1.0 ? s->applied[j] + s->alpha * (u - s->applied[j]) : u;
+    return c;
+}}
+
+/* HardwareMemory.command: steps 5-6 for the features in w and the residual; commits the step */
+static void hw_command(finger_hardware_state *s, const hw_work *w, const double residual[3], double torque_Nm[3])
+{{
+    double r[3], push[3], extra[3], c[3];
+    int j;
+    for (j = 0; j < 3; ++j) r[j] = residual[j] * HW_TORQUE_SCALE;
+    hw_solve(w->m, r, push);
+    for (j = 0; j < 3; ++j) {{
+        if (w->near_lower[j] && push[j] < 0.0) push[j] = 0.0;
+        if (w->near_upper[j] && push[j] > 0.0) push[j] = 0.0;
+    }}
+    hw_mul(w->m, push, extra);
+    for (j = 0; j < 3; ++j) {{
+        double t = w->base[j] + extra[j], command;
+        t = t < w->lo[j] ? w->lo[j] : (t > w->hi[j] ? w->hi[j] : t);
+        command = s->applied[j] + (t - s->applied[j]) / s->alpha; /* step 6: the lag inverted */
+        command = command < -HW_TORQUE_SCALE ? -HW_TORQUE_SCALE : (command > HW_TORQUE_SCALE ? HW_TORQUE_SCALE : command);
+        c[j] = command / HW_TORQUE_SCALE;
+    }}
+    for (j = 0; j < 3; ++j) {{
+        c[j] = hw_commit(s, j, c[j]);
+        torque_Nm[j] = c[j] * HW_TORQUE_SCALE;
+    }}
+    if (s->step == 0)
+        for (j = 0; j < 3; ++j) s->start[j] = w->o[2 + j];
+    s->newest = (s->newest + 1) % (s->delay + 1);
+    for (j = 0; j < 3; ++j) {{
+        s->history[3 * s->newest + j] = s->applied[j];
+        s->disturbance[j] = w->disturbance[j];
+    }}
+    for (j = 0; j < 8; ++j) s->previous_obs[j] = w->o[j];
+    for (j = 0; j < 2; ++j) s->previous_weights[j] = w->o[j];
+    s->step += 1;
+}}
+
+int finger_hardware_reset(finger_hardware_state *s, double scale, int delay, double lag_ms)
+{{
+    int j;
+    if (!(scale >= HW_SCALE_RANGE[0] && scale <= HW_SCALE_RANGE[1])) return FINGER_HARDWARE_BAD_INPUT;
+    if (delay < 0 || delay > {OBSERVATION_DELAY_MAX}) return FINGER_HARDWARE_BAD_INPUT;
+    if (!(lag_ms >= 0.0 && lag_ms <= HW_LAG_MAX)) return FINGER_HARDWARE_BAD_INPUT;
+    s->scale = scale;
+    s->delay = delay;
+    s->lag_ms = lag_ms;
+    s->alpha = lag_ms == 0.0 ? 1.0 : -expm1(-HW_DT * 1000.0 / lag_ms); /* finger_rl.sim.actuator.lag_gain */
+    s->gain = delay > 0 || lag_ms > 0.0 ? 0.1 : 0.3;
+    s->fade_s = HW_CATCH_UP + s->lag_ms / 1000.0;
+    s->step = 0;
+    s->newest = 0;
+    for (j = 0; j < {3 * HISTORY}; ++j) s->history[j] = 0.0;
+    for (j = 0; j < 3; ++j) s->applied[j] = s->disturbance[j] = s->start[j] = 0.0;
+    for (j = 0; j < 8; ++j) s->previous_obs[j] = 0.0;
+    for (j = 0; j < 2; ++j) s->previous_weights[j] = 0.0;
+    return FINGER_HARDWARE_OK;
+}}
+
+int finger_hardware_features(const finger_hardware_state *s, const double raw[FINGER_HARDWARE_RAW_DIM], float x[FINGER_HARDWARE_FEATURES])
+{{
+    hw_work w;
+    int j;
+    const int status = hw_features(s, raw, &w);
+    for (j = 0; j < FINGER_HARDWARE_FEATURES; ++j) x[j] = status == FINGER_HARDWARE_OK ? w.x[j] : 0.0f;
+    return status;
+}}
+
+int finger_hardware_step(finger_hardware_state *s, const double raw[FINGER_HARDWARE_RAW_DIM], double torque_Nm[3])
+{{
+    hw_work w;
+    double residual[3];
+    int j;
+    const int status = hw_features(s, raw, &w);
+    if (status != FINGER_HARDWARE_OK) {{
+        for (j = 0; j < 3; ++j) torque_Nm[j] = 0.0;
+        return status;
+    }}
+    hw_residual(w.x, residual);
+    hw_command(s, &w, residual, torque_Nm);
+    return FINGER_HARDWARE_OK;
+}}
+"""  # noqa: E501 (C source, emitted line for line)
+
+
+def header_text(policy, provenance: dict, checked: str) -> str:
+    """finger_policy.h of a hardware policy. `checked`: what the export measured."""
+    fields = "\n".join(
+        f"    {kind} {name}{f'[{n}]' if n > 1 else ''}; /* {note} */" for name, kind, n, note in STATE_FIELDS
+    )
+    codes = "\n".join(f"#define FINGER_HARDWARE_{name} {code}" for name, code in STATUS.items())
+    sizes = " -> ".join([str(FEATURES), *(str(h) for h in policy.net.hidden), "3"])
+    features = "\n".join(" *   " + " ".join(hp.FEATURES[i : i + 12]) for i in range(0, len(hp.FEATURES), 12))
+    return f"""/* {HEADER}: a finger_rl hardware policy's whole 1 kHz step as dependency-free C99 (generated; do not edit).
+ *
+ * Source: {provenance.get("source")}, finger_rl {provenance.get("finger_rl_version")}.
+ * The policy of finger_rl.agents.hardware_policy (docs/hardware.md): a model-based base told the encoder's delay
+ * d (whole 1 ms steps, 0-{OBSERVATION_DELAY_MAX}) and the actuator's lag tau (0-{LAG_MAX_MS:g} ms) - disturbance estimate, Smith predictor over its
+ * own last d applied torques, catch-up reference, computed torque within what the lag can reach - plus a residual
+ * network ({sizes}, tanh; its output x ({", ".join(f"{v:g}" for v in policy.net.action_scale.tolist())}) x 0.1 N m) with the edge rule, and the lag's exact inversion.
+ *
+ *   int finger_hardware_reset(finger_hardware_state *s, double scale, int delay, double lag_ms);  start an episode
+ *   int finger_hardware_step(finger_hardware_state *s, const double raw[8], double torque_Nm[3]);
+ *   int finger_hardware_features(const finger_hardware_state *s, const double raw[8], float x[{FEATURES}]);  no commit
+ *
+ * raw = w_s, w_l, theta1-3 (rad), theta_dot1-3 (rad/s), as the encoder reports them now (d steps late);
+ * torque_Nm = the command to send (the actuator's first-order lag then acts on it), |torque| <= {TORQUE_SCALE:g} N m.
+ * The network's input, x (finger_rl.agents.hardware_policy.FEATURES):
+{features}
+ * Returns FINGER_HARDWARE_OK (0), or FINGER_HARDWARE_BAD_INPUT (1) for a raw number that is not finite, a scale
+ * outside [{fg.SCALE_MIN:g}, {fg.SCALE_MAX:g}], a delay outside 0-{OBSERVATION_DELAY_MAX} or a lag outside [0, {LAG_MAX_MS:g}] ms (from reset, or a state never reset): then
+ * torque_Nm is zero and *s unchanged. The model-based part is double, the network float32 (as torch);
+ * libm's cos, exp, expm1, log1p, pow, tanh and tanhf.
+ * Checked at export: {checked}.
+ */
+#ifndef FINGER_POLICY_H
+#define FINGER_POLICY_H
+
+#define FINGER_HARDWARE_RAW_DIM {RAW_DIM}
+#define FINGER_HARDWARE_FEATURES {FEATURES}
+#define FINGER_HARDWARE_HISTORY {HISTORY}
+{codes}
+
+#ifdef __cplusplus
+extern "C" {{
+#endif
+
+typedef struct finger_hardware_state {{
+{fields}
+}} finger_hardware_state;
+
+int finger_hardware_reset(finger_hardware_state *s, double scale, int delay, double lag_ms);
+int finger_hardware_features(const finger_hardware_state *s, const double raw[FINGER_HARDWARE_RAW_DIM], float x[FINGER_HARDWARE_FEATURES]);
+int finger_hardware_step(finger_hardware_state *s, const double raw[FINGER_HARDWARE_RAW_DIM], double torque_Nm[3]);
+
+#ifdef __cplusplus
+}}
+#endif
+
+#endif /* FINGER_POLICY_H */
+"""  # noqa: E501 (C source, emitted line for line)
+
+
+def source_text(policy) -> str:
+    """finger_policy.c of a hardware policy (its residual net; a base-only policy's net is zero)."""
+    net = policy.net if policy.residual else hp.ResidualNet(hp.N_FEATURES, policy.net.hidden)
+    return "\n".join(
+        [
+            f"/* {SOURCE}: generated by finger_rl; see {HEADER} for the interface. */\n",
+            f'#include "{HEADER}"\n#include <math.h>\n',
+            constants_text(),
+            net_text(net),
+            chain_text(),
+            step_text(),
+        ]
+    )

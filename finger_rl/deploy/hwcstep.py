@@ -1,0 +1,205 @@
+"""The hardware policy's C step (finger_rl.deploy.hwcsource) run from Python, and held against the
+Python HardwarePolicy.
+
+CHardware calls finger_hardware_reset/step/features through ctypes, its state a ctypes Structure
+here (what `finger-rl serve` runs per 1 kHz step for a hardware policy). The comparisons, on the
+same readings:
+
+- replayed(..., forced=True): each C step starts from the Python policy's own state (load_state
+  from its HardwareMemory), so each step's arithmetic is compared alone; what `check` (the
+  export, serve's start-up) holds to TOLERANCE_NM;
+- replayed(..., forced=False): the C keeps its own state on the recorded readings;
+- driven_episode against recorded_episode: each drives its own finger (closed loop).
+"""
+
+from __future__ import annotations
+
+import ctypes
+from dataclasses import dataclass
+
+import numpy as np
+
+from finger_rl.deploy.hwcsource import FEATURES, HISTORY, RAW_DIM, STATE_FIELDS, STATUS
+from finger_rl.errors import ExportError, FingerRLError
+from finger_rl.tasks import trajectory as tr
+from finger_rl.tasks.env import FingerTrajectoryEnv
+from finger_rl.tasks.env_checks import TORQUE_SCALE
+
+CHECK_STEPS = 200
+TOLERANCE_NM = 1e-5
+_CTYPES = {"double": ctypes.c_double, "int": ctypes.c_int}
+
+
+class HardwareState(ctypes.Structure):
+    """finger_hardware_state, field for field (STATE_FIELDS)."""
+
+    _fields_ = [(name, _CTYPES[kind] * n if n > 1 else _CTYPES[kind]) for name, kind, n, _ in STATE_FIELDS]
+
+
+class CHardware:
+    """The C step in a shared library (cbuild.build_shared), through ctypes, with its state here.
+
+    step() is the control loop's allocation-free call: fill self.raw, read self.out (float64
+    buffers bound once: neither the reading nor the command is rounded to float32, a rounding the
+    closed loop's gains would amplify); it returns the C's status."""
+
+    def __init__(self, library):
+        lib = ctypes.PyDLL(str(library))
+        self.state = HardwareState()
+        self.raw, self.out, self.x = (
+            np.zeros(RAW_DIM, np.float64),
+            np.zeros(3, np.float64),
+            np.zeros(FEATURES, np.float32),
+        )
+        self._reset, self._step, self._features = (
+            lib.finger_hardware_reset,
+            lib.finger_hardware_step,
+            lib.finger_hardware_features,
+        )
+        self._reset.argtypes = [ctypes.c_void_p, ctypes.c_double, ctypes.c_int, ctypes.c_double]
+        self._reset.restype = ctypes.c_int
+        for fn in (self._step, self._features):
+            fn.argtypes, fn.restype = [ctypes.c_void_p] * 3, ctypes.c_int
+        self._s, self._raw, self._out, self._x = (
+            ctypes.addressof(self.state),
+            self.raw.ctypes.data,
+            self.out.ctypes.data,
+            self.x.ctypes.data,
+        )
+        self.told = None  # (scale, delay, lag) of the last reset
+
+    def reset(self, scale: float, observation_delay: int = 0, action_lag: float = 0.0):
+        """A new episode; FingerRLError (one line) where the C refuses the values."""
+        ok = isinstance(observation_delay, (int, np.integer)) and not isinstance(observation_delay, bool)
+        if not ok or self._reset(self._s, float(scale), int(observation_delay), float(action_lag)) != 0:
+            raise FingerRLError(
+                f"the C hardware policy refuses scale {scale!r}, observation_delay "
+                f"{observation_delay!r}, action_lag {action_lag!r}"
+            )
+        self.told = (float(scale), int(observation_delay), float(action_lag))
+
+    def step(self) -> int:
+        return self._step(self._s, self._raw, self._out)
+
+    def __call__(self, raw) -> np.ndarray:
+        """The torque (3,) N m for the raw observation (8,); NaN where the C refuses the step."""
+        self.raw[:] = raw
+        return self.out.astype(float) if self.step() == STATUS["OK"] else np.full(3, np.nan)
+
+    def features(self, raw) -> np.ndarray:
+        """The network input this step would use (not committed); NaN where refused."""
+        self.raw[:] = raw
+        if self._features(self._s, self._raw, self._x) != STATUS["OK"]:
+            return np.full(FEATURES, np.nan)
+        return self.x.astype(float)
+
+    def load_state(self, snapshot: dict):
+        """Set the state to a HardwareMemory's (snapshot()), to start a step where it stands."""
+        st = self.state
+        for name, value in snapshot.items():
+            if isinstance(value, np.ndarray):
+                getattr(st, name)[:] = [float(v) for v in value.ravel()]
+            else:
+                setattr(st, name, value)
+
+
+def snapshot(memory) -> dict:
+    """A one-finger HardwareMemory's state as the C struct's fields (its history as the ring:
+    the last d + 1 applied torques in slots 0..d, the newest in slot d)."""
+    d = int(memory.delays[0])
+    ring = np.zeros((HISTORY, 3))
+    ring[: d + 1] = memory.history[0, -(d + 1) :]
+    none = memory.k == 0  # before the first step the memory has no observation yet
+    return {
+        "scale": float(memory.scales[0]),
+        "delay": d,
+        "lag_ms": float(memory.lags[0]),
+        "alpha": float(memory.alpha[0]),
+        "gain": float(memory.gain[0]),
+        "fade_s": float(memory.fade_s[0]),
+        "step": int(memory.k),
+        "newest": d,
+        "applied": memory.applied[0].copy(),
+        "history": ring,
+        "disturbance": memory.disturbance[0].copy(),
+        "start": np.zeros(3) if none else memory.start[0].copy(),
+        "previous_obs": np.zeros(RAW_DIM) if none else memory.previous_obs[0].copy(),
+        "previous_weights": np.zeros(2) if none else memory.weights[0].copy(),
+    }
+
+
+@dataclass
+class Recording:
+    """A Python HardwarePolicy's episode: what it read, gave and kept, step by step."""
+
+    raw: np.ndarray  # (n, 8) the readings
+    torques: np.ndarray  # (n, 3) N m
+    states: list  # per step, its state before the step (snapshot)
+
+
+def _episode(env, seed, steps, act):
+    obs, _ = env.reset(seed=seed)
+    raw = []
+    for _ in range(steps):
+        raw.append(np.asarray(obs, np.float64))
+        obs, _, terminated, truncated, _ = env.step(act(raw[-1]))
+        if terminated or truncated:
+            break
+    return np.array(raw)
+
+
+def recorded_episode(policy, env, told: tuple, seed: int = 0, steps: int | None = None) -> Recording:
+    """The Python HardwarePolicy driving `env`, told (scale, observation_delay, action_lag): its
+    readings (float64, what the C is given), torques and states."""
+    scale, delay, lag = told
+    policy.reset(scale=scale, observation_delay=delay, action_lag=lag)
+    rec = Recording(None, [], [])
+
+    def act(raw):
+        rec.states.append(snapshot(policy.memory))
+        action = policy(raw)
+        rec.torques.append(TORQUE_SCALE * action)
+        return action
+
+    rec.raw = _episode(env, seed, steps or tr.EPISODE_STEPS, act)
+    rec.torques = np.array(rec.torques)
+    return rec
+
+
+def driven_episode(controller: CHardware, env, told: tuple, seed: int = 0, steps: int | None = None):
+    """The C step driving `env` on its own: (readings (n, 8), torques (n, 3) N m)."""
+    controller.reset(*told)
+    torques = []
+
+    def act(raw):
+        torques.append(controller(raw))
+        return torques[-1] / TORQUE_SCALE
+
+    return _episode(env, seed, steps or tr.EPISODE_STEPS, act), np.array(torques)
+
+
+def replayed(controller: CHardware, rec: Recording, told: tuple, forced: bool = True) -> np.ndarray:
+    """The C's torques (n, 3) on a recording's readings; forced: each step from the policy's state."""
+    controller.reset(*told)
+    torques = np.zeros((len(rec.raw), 3))
+    for k, r in enumerate(rec.raw):
+        if forced:
+            controller.load_state(rec.states[k])
+        torques[k] = controller(r)
+    return torques
+
+
+def check(controller: CHardware, policy, told=(1.0, 3, 10.0), steps: int = CHECK_STEPS) -> float:
+    """max |C step - Python policy| (N m) over `steps` steps of the Python policy driving a swing
+    stream with the told delay and lag (the env's too), each C step from the policy's state
+    (replayed, forced). ExportError beyond TOLERANCE_NM."""
+    scale, delay, lag = told
+    env = FingerTrajectoryEnv("swing", scale, observation_delay=delay, action_lag=lag)
+    rec = recorded_episode(policy, env, told, steps=steps)
+    diff = float(np.abs(replayed(controller, rec, told) - rec.torques).max())
+    if not diff <= TOLERANCE_NM:
+        raise ExportError(
+            "the C hardware policy disagrees with the Python one by "
+            f"{diff:.3g} N m (> {TOLERANCE_NM:g}) over {len(rec.raw)} steps"
+        )
+    return diff
