@@ -23,7 +23,8 @@ from pathlib import Path
 import numpy as np
 
 import finger_rl
-from finger_rl.deploy import cbuild, ccontroller, csource, cstep
+from finger_rl.agents.hardware_policy import HardwarePolicy
+from finger_rl.deploy import cbuild, ccontroller, csource, cstep, hwcsource, hwcstep
 from finger_rl.deploy import network as nw
 from finger_rl.errors import ExportError
 from finger_rl.io import atomic_write_text, check_writable_dir
@@ -90,6 +91,10 @@ def export_c(
         raise ExportError(f"--out {out_dir} is a file; the C export writes a folder")
     check_writable_dir(out_dir)
     policy = load_policy(source) if policy is None else policy
+    if isinstance(policy, HardwarePolicy):  # its whole step, history and lag state (hwcsource.py)
+        if weights != "float32":
+            raise ExportError("a hardware policy's C export has float32 weights only; drop --c-weights int8")
+        return export_hardware_c(policy, out_dir, compile_check)
     names = nw.input_names(policy)
     net = nw.read_actor(policy.actor, TORQUE_SCALE, names)
     if names is not None:  # a generalist: its controller, the network input built in C
@@ -154,6 +159,47 @@ def export_c(
     header = atomic_write_text(out_dir / csource.HEADER, csource.header_text(net, provenance, checked))
     src = atomic_write_text(out_dir / csource.SOURCE, source_text)
     return CExportResult(header, src, net, diff, checked_by, bound)
+
+
+@dataclass
+class HardwareCExportResult:
+    header: Path
+    source: Path
+    max_abs_diff_nm: float | None  # the compiled step against the Python policy (None: not compiled)
+    checked_by: str
+
+    def summary(self) -> str:
+        diff = "not measured" if self.max_abs_diff_nm is None else f"{self.max_abs_diff_nm:.2e} N m"
+        return (
+            f"wrote {self.header} and {self.source} (the hardware policy's whole step: "
+            f"finger_hardware_reset/step, told scale, delay and lag): max |C - Python policy| = "
+            f"{diff} ({self.checked_by})"
+        )
+
+
+def export_hardware_c(policy, out_dir, compile_check: bool = True) -> HardwareCExportResult:
+    """A HardwarePolicy's C (hwcsource.py) to out_dir, checked first, when a compiler is found,
+    against the Python policy over hwcstep.CHECK_STEPS steps with delay and lag on (hwcstep.check;
+    ExportError beyond its tolerance, nothing written)."""
+    provenance = {"source": policy.source, "finger_rl_version": finger_rl.__version__}
+    source_text = hwcsource.source_text(policy)
+    diff, checked_by = None, "no C compiler found: not compiled" if compile_check else "compile check skipped"
+    told = hwcstep.CHECK_TOLD
+    if compile_check and cbuild.find_compiler() is not None:
+        with tempfile.TemporaryDirectory(prefix="finger-rl-cexport-") as tmp:
+            tmp = Path(tmp)
+            (tmp / hwcsource.SOURCE).write_text(source_text)
+            (tmp / hwcsource.HEADER).write_text(hwcsource.header_text(policy, provenance, "(pending)"))
+            diff = hwcstep.check(hwcstep.CHardware(cbuild.build_shared(tmp, tmp)), policy, told)
+        checked_by = (
+            f"compiled C (cc -O2), each step from the Python policy's state, {hwcstep.CHECK_STEPS} steps of "
+            f"a swing stream at size {told[0]:g}, delay {told[1]}, lag {told[2]:g} ms; "
+            "finger_rl.deploy.hwcstep.check"
+        )
+    checked = checked_by if diff is None else f"max |torque - Python policy| = {diff:.3g} N m by {checked_by}"
+    header = atomic_write_text(out_dir / hwcsource.HEADER, hwcsource.header_text(policy, provenance, checked))
+    src = atomic_write_text(out_dir / hwcsource.SOURCE, source_text)
+    return HardwareCExportResult(header, src, diff, checked_by)
 
 
 def add_arguments(parser):

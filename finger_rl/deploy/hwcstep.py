@@ -26,6 +26,7 @@ from finger_rl.tasks.env import FingerTrajectoryEnv
 from finger_rl.tasks.env_checks import TORQUE_SCALE
 
 CHECK_STEPS = 200
+CHECK_TOLD = (1.0, 3, 10.0)  # the export's check: size 1, a 3 ms late encoder, a 10 ms lag
 TOLERANCE_NM = 1e-5
 _CTYPES = {"double": ctypes.c_double, "int": ctypes.c_int}
 
@@ -189,7 +190,7 @@ def replayed(controller: CHardware, rec: Recording, told: tuple, forced: bool = 
     return torques
 
 
-def check(controller: CHardware, policy, told=(1.0, 3, 10.0), steps: int = CHECK_STEPS) -> float:
+def check(controller: CHardware, policy, told=CHECK_TOLD, steps: int = CHECK_STEPS) -> float:
     """max |C step - Python policy| (N m) over `steps` steps of the Python policy driving a swing
     stream with the told delay and lag (the env's too), each C step from the policy's state
     (replayed, forced). ExportError beyond TOLERANCE_NM."""

@@ -1,0 +1,210 @@
+"""The hardware policy's C step (finger_rl.deploy.hwcsource, run by hwcstep) against the Python
+HardwarePolicy: whole 1000-step episodes with the encoder's delay and the actuator's lag on (and a
+finger with friction and other masses), each C step from the policy's state (forced), on its own
+state over the same readings, and each driving its own finger; a residual net that is not zero, so
+the residual path and the edge rule are exercised; bad values at reset and a NaN reading refused."""
+
+from __future__ import annotations
+
+import ctypes
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from finger_rl.agents.hardware_policy import HardwarePolicy, ResidualNet, residual_of
+from finger_rl.deploy import cbuild, hwcsource, hwcstep
+from finger_rl.errors import FingerRLError
+from finger_rl.tasks import trajectory as tr
+from finger_rl.tasks.env import FingerTrajectoryEnv
+from finger_rl.tasks.env_checks import input_bounds
+
+TOL = 1e-5  # N m
+
+
+def residual_policy(seed=0, std=0.01):
+    """A HardwarePolicy whose net's last layer is random (seeded): its residual is not zero."""
+    torch.manual_seed(seed)
+    net = ResidualNet()
+    with torch.no_grad():
+        net.body[-1].weight.normal_(0.0, std)
+        net.body[-1].bias.normal_(0.0, std / 3)
+    return HardwarePolicy(net)
+
+
+def build(policy, folder):
+    if cbuild.find_compiler() is None:
+        pytest.skip("no C compiler")
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / hwcsource.SOURCE).write_text(hwcsource.source_text(policy))
+    (folder / hwcsource.HEADER).write_text(hwcsource.header_text(policy, {}, "(test)"))
+    return hwcstep.CHardware(cbuild.build_shared(folder, folder))
+
+
+@pytest.fixture(scope="module")
+def policy():
+    return residual_policy()
+
+
+@pytest.fixture(scope="module")
+def controller(policy, tmp_path_factory):
+    return build(policy, tmp_path_factory.mktemp("hwc"))
+
+
+CASES = [(d, lag, {}) for d in (0, 3, 5) for lag in (0.0, 10.0, 20.0)] + [
+    (3, 10.0, {"joint_friction": (0.004, 0.002, 0.001), "mass_factors": (1.2, 0.8, 1.1)}),
+]
+
+
+@pytest.mark.parametrize("delay, lag, variation", CASES)
+def test_the_c_step_is_the_python_hardware_policy_over_whole_episodes(
+    policy, controller, delay, lag, variation
+):
+    scale = 1.0 if not variation else 1.1
+    told = (scale, delay, lag)
+
+    def env():
+        return FingerTrajectoryEnv("swing", scale, observation_delay=delay, action_lag=lag, **variation)
+
+    rec = hwcstep.recorded_episode(policy, env(), told)
+    assert len(rec.raw) == tr.EPISODE_STEPS  # a whole episode, the finger kept in range
+    forced = np.abs(hwcstep.replayed(controller, rec, told) - rec.torques).max()
+    own = np.abs(hwcstep.replayed(controller, rec, told, forced=False) - rec.torques).max()
+    raw, torques = hwcstep.driven_episode(controller, env(), told)
+    assert len(raw) == tr.EPISODE_STEPS
+    closed = np.abs(torques - rec.torques).max()
+    assert forced <= TOL and own <= TOL and closed <= TOL, (forced, own, closed)
+    # the residual is exercised: the base alone gives other torques on the same readings
+    base = HardwarePolicy.base_only()
+    base.reset(scale=scale, observation_delay=delay, action_lag=lag)
+    base_torques = np.array([0.1 * base(r) for r in rec.raw])
+    assert np.abs(base_torques - rec.torques).max() > 1e-4
+
+
+def test_features_are_the_python_features(policy, controller):
+    """finger_hardware_features, from the Python memory's state each step, is HardwareMemory.features."""
+    env = FingerTrajectoryEnv("swing", 1.0, observation_delay=3, action_lag=10.0)
+    obs, _ = env.reset(seed=0)
+    policy.reset(scale=1.0, observation_delay=3, action_lag=10.0)
+    m = policy.memory
+    for _ in range(300):
+        controller.load_state(hwcstep.snapshot(m))
+        got = controller.features(obs)
+        want = m.features(np.clip(obs, *input_bounds(8))[None])
+        assert np.abs(got - want[0].astype(np.float32)).max() <= 1e-6 * max(1.0, np.abs(want).max())
+        obs, *_ = env.step(m.command(residual_of(policy.net, want))[0])
+
+
+def test_a_zero_net_in_c_is_the_base(tmp_path):
+    c = build(HardwarePolicy(ResidualNet()), tmp_path / "zero")  # the last layer starts at zero
+    told = (1.0, 5, 20.0)
+    rec = hwcstep.recorded_episode(
+        HardwarePolicy.base_only(),
+        FingerTrajectoryEnv("sinusoidal", 1.0, observation_delay=5, action_lag=20.0),
+        told,
+    )
+    assert len(rec.raw) == tr.EPISODE_STEPS
+    assert np.abs(hwcstep.replayed(c, rec, told, forced=False) - rec.torques).max() <= 1e-12
+
+
+@pytest.mark.parametrize(
+    "scale, delay, lag",
+    [
+        (0.3, 0, 0.0),
+        (float("nan"), 0, 0.0),
+        (1.0, -1, 0.0),
+        (1.0, 11, 0.0),
+        (1.0, 0, -1.0),
+        (1.0, 0, 31.0),
+        (1.0, 0, float("nan")),
+        (1.0, 2.5, 0.0),
+        (1.0, True, 0.0),
+    ],
+)
+def test_bad_values_at_reset_are_refused(controller, scale, delay, lag):
+    controller.reset(1.0, 3, 10.0)
+    before = bytes(controller.state)
+    with pytest.raises(FingerRLError, match="refuses"):
+        controller.reset(scale, delay, lag)
+    assert bytes(controller.state) == before  # the C leaves the state as it was
+    if isinstance(delay, int) and not isinstance(delay, bool):  # the C's own return code
+        assert controller._reset(controller._s, scale, delay, lag) == hwcsource.STATUS["BAD_INPUT"]
+
+
+def test_a_nan_reading_is_refused_with_zero_torque_and_the_state_unchanged(policy, controller):
+    controller.reset(1.0, 3, 10.0)
+    env = FingerTrajectoryEnv("swing", 1.0, observation_delay=3, action_lag=10.0)
+    obs, _ = env.reset(seed=0)
+    for _ in range(20):
+        obs, *_ = env.step(controller(obs) / 0.1)
+    before = bytes(controller.state)
+    for bad in (np.nan, np.inf, -np.inf):
+        raw = np.array(obs, float)
+        raw[4] = bad
+        controller.raw[:] = raw
+        controller.out[:] = 7.0
+        assert controller.step() == hwcsource.STATUS["BAD_INPUT"]
+        assert np.all(controller.out == 0.0)
+        assert np.all(np.isnan(controller(raw)))
+        assert bytes(controller.state) == before
+    assert controller.step() == hwcsource.STATUS["BAD_INPUT"]  # raw still holds the NaN
+    controller.raw[:] = obs
+    assert controller.step() == hwcsource.STATUS["OK"]
+
+
+def test_a_state_never_reset_is_refused(tmp_path, policy, controller):
+    fresh = hwcstep.HardwareState()
+    raw = np.zeros(8)
+    out = np.zeros(3)
+    status = controller._step(ctypes.addressof(fresh), raw.ctypes.data, out.ctypes.data)
+    assert status == hwcsource.STATUS["BAD_INPUT"] and np.all(out == 0.0)
+
+
+def test_export_of_a_hardware_policy_file_writes_its_step_and_refuses_int8(tmp_path, policy):
+    if cbuild.find_compiler() is None:
+        pytest.skip("no C compiler")
+    path = tmp_path / "hw.pt"
+    policy.save(path)
+    run = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "finger_rl.cli.app",
+            "export",
+            str(path),
+            "--format",
+            "c",
+            "--out",
+            str(tmp_path / "c"),
+        ],
+        capture_output=True,
+        text=True,
+    )
+    assert run.returncode == 0, run.stderr
+    assert "max |C - Python policy|" in run.stdout
+    header = (tmp_path / "c" / hwcsource.HEADER).read_text()
+    assert "finger_hardware_step" in header and "Checked at export: max |torque - Python policy|" in header
+    # the exported files build and agree with the Python policy
+    c = hwcstep.CHardware(cbuild.build_shared(tmp_path / "c", tmp_path / "c"))
+    assert hwcstep.check(c, policy, (1.2, 5, 20.0)) <= TOL
+    run = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "finger_rl.cli.app",
+            "export",
+            str(path),
+            "--format",
+            "c",
+            "--c-weights",
+            "int8",
+            "--out",
+            str(tmp_path / "c8"),
+        ],
+        capture_output=True,
+        text=True,
+    )
+    assert run.returncode == 2 and "Traceback" not in run.stderr
+    assert len(run.stderr.strip().splitlines()) == 1 and "float32" in run.stderr
