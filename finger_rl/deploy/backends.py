@@ -131,6 +131,25 @@ def _torch_backend(policy, obs_dim: int):
     return PolicyBackend("torch (eager)", obs, call)
 
 
+def hardware_library(policy, name: str, folder) -> tuple[Path | None, str]:
+    """(the shared library of a HardwarePolicy's whole C step, or None for the Python policy; a
+    note of what was skipped) for backend `name`: "c" builds it (ExportError without a compiler),
+    "auto" builds it where a compiler is found, "torch" is the Python policy (its net in torch);
+    a hardware policy has no ONNX export."""
+    if name not in BACKENDS:
+        raise FingerRLError(f"unknown backend {name!r}; use one of {', '.join(BACKENDS)}")
+    if name == "onnx":
+        raise FingerRLError("a hardware policy has no ONNX backend; use --backend c, torch or auto")
+    if name == "torch" or (name == "auto" and cbuild.find_compiler() is None):
+        return None, "c: no C compiler" if name == "auto" else ""
+    src = Path(folder) / "c"
+    cexport.export_hardware_c(policy, src, compile_check=False)  # checked by the caller
+    try:
+        return _cached_shared(src, FAST_FLAGS), ""
+    except ExportError:  # a compiler without -march=native
+        return _cached_shared(src, cbuild.C_FLAGS), ""
+
+
 def make_backend(source, name: str = "auto"):
     """(backend, policy, note): the policy of `source` (loaded once) on backend `name`; note says
     what was skipped. A generalist's C backend also names the library of its whole step

@@ -181,6 +181,8 @@ def export_hardware_c(policy, out_dir, compile_check: bool = True) -> HardwareCE
     """A HardwarePolicy's C (hwcsource.py) to out_dir, checked first, when a compiler is found,
     against the Python policy over hwcstep.CHECK_STEPS steps with delay and lag on (hwcstep.check;
     ExportError beyond its tolerance, nothing written)."""
+    out_dir = Path(out_dir)
+    check_writable_dir(out_dir)
     provenance = {"source": policy.source, "finger_rl_version": finger_rl.__version__}
     source_text = hwcsource.source_text(policy)
     diff, checked_by = None, "no C compiler found: not compiled" if compile_check else "compile check skipped"

@@ -56,20 +56,32 @@ import math
 import os
 import signal
 import sys
+import tempfile
 import time
+from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from finger_rl.agents.hardware_policy import HardwarePolicy
 from finger_rl.deploy import backends, servelog
 from finger_rl.deploy.selector_link import FUTURE_TOLERANCE_S, SelectorReceiver
-from finger_rl.deploy.torque_sources import PolicyControl, ReferenceControl, SafeHold, generalist_control
+from finger_rl.deploy.torque_sources import (
+    PolicyControl,
+    ReferenceControl,
+    SafeHold,
+    generalist_control,
+    hardware_control,
+)
 from finger_rl.errors import ConfigError
 from finger_rl.io import atomic_write_text
 from finger_rl.learn import arg_types
+from finger_rl.learn.policy import load_policy
 from finger_rl.model import finger as fg
 from finger_rl.sim import dynamics as dy
+from finger_rl.sim.actuator import lag_gain
+from finger_rl.sim.variations import LAG_MAX_MS, OBSERVATION_DELAY_MAX
 from finger_rl.tasks import trajectory as tr
 from finger_rl.tasks.env_checks import TORQUE_SCALE
 from finger_rl.tasks.reward import in_range_1
@@ -92,6 +104,8 @@ class ServeOptions:
     timeout_s: float = TIMEOUT_S
     status: bool = True
     spin_ns: int = SPIN_NS
+    observation_delay: int = 0  # steps: the simulated encoder's lateness
+    action_lag: float = 0.0  # ms: the simulated actuator's first-order lag
 
 
 class ServeLoop:
@@ -111,6 +125,7 @@ class ServeLoop:
         self.late_ns = np.zeros(capacity, np.int64)  # the step's start after its deadline (wake-up lateness)
         self.latencies_us = []
         self.missed = self.reanchors = self.range_exits = self.holds = self.nonfinite = 0
+        self.lag_gain = lag_gain(options.action_lag)
 
     def _signal(self, signum, _frame):
         self.stop_reason = signal.Signals(signum).name
@@ -148,6 +163,10 @@ class ServeLoop:
         weights = tuple(float(w) for w in self.opt.selector)
         control.select(weights)
         q, v = fg.REST.copy(), np.zeros(3)
+        # the finger's encoder: the state d steps ago (the start before the cycle); its actuator's lag state
+        delay, gain = self.opt.observation_delay, self.lag_gain
+        seen = deque([(q, v)] * (delay + 1), maxlen=delay + 1)
+        applied = np.zeros(3)
         control_mode = "policy" if isinstance(control, PolicyControl) else "computed-torque"
         k_cycle, cycle, mode = 0, 0, control_mode
         timeout_ns, spin_ns = int(self.opt.timeout_s * 1e9), self.opt.spin_ns
@@ -175,7 +194,7 @@ class ServeLoop:
                 tau = hold.torque(q, v)
             else:
                 k_cycle += 1
-                tau = control.torque(q, v, weights, (k_cycle - 0.5) * dt)
+                tau = control.torque(*seen[0], weights, (k_cycle - 0.5) * dt)
                 if not np.all(np.isfinite(tau)):
                     self.nonfinite += 1
                     hold.engage(q)
@@ -184,7 +203,9 @@ class ServeLoop:
             if got is not None:
                 latency = f"{(time.time_ns() - arrival_ns) / 1e3:.1f}"
                 self.latencies_us.append(float(latency))
-            q, v = dyn.step(q, v, tau)
+            applied = applied + gain * (tau - applied) if gain < 1.0 else tau
+            q, v = dyn.step(q, v, applied)
+            seen.append((q, v))
             tip = fg.fingertip(q, lengths)
             # the waypoint's instant in ms (one control step is 1 ms): 40 ceil(k / 40), in integers
             waypoint = (weights, tr.WAYPOINT_PERIOD_STEPS * -(-max(k_cycle, 1) // tr.WAYPOINT_PERIOD_STEPS))
@@ -230,6 +251,8 @@ class ServeLoop:
             if mode != "hold" and (k_cycle >= tr.EPISODE_STEPS or not in_range_1(*q)):
                 self.range_exits += k_cycle < tr.EPISODE_STEPS
                 q, v, k_cycle, cycle = fg.REST.copy(), np.zeros(3), 0, cycle + 1
+                seen.extend([(q, v)] * (delay + 1))
+                applied = np.zeros(3)
             if self.opt.status and tick >= next_status:
                 next_status = tick + STATUS_EVERY_NS
                 self._status(step, mode, weights, tau, cycle)
@@ -272,6 +295,9 @@ class ServeLoop:
             "steps": steps,
             "stopped_by": self.stop_reason or ("--seconds" if self.timed else "MAX_SECONDS"),
             "controller": self.control.name,
+            "observation_delay": self.opt.observation_delay,
+            "action_lag_ms": self.opt.action_lag,
+            "policy_told": told(self.control),
             "period_us": stats(periods),
             "work_us": stats(self.work_ns[:steps] / 1e3),
             "wake_late_us": stats(self.late_ns[:steps] / 1e3),
@@ -287,6 +313,14 @@ class ServeLoop:
             "nonfinite_replaced": self.nonfinite,
             "kernel_timestamps": self.receiver.kernel_stamps,
         }
+
+
+def told(control) -> str:
+    """What the control was told of the finger's delay and lag (a hardware policy is; others are not)."""
+    values = getattr(control, "told", None)
+    if values is None:
+        return "neither delay nor lag (it takes neither)"
+    return f"scale {values[0]:g}, observation delay {values[1]} steps, action lag {values[2]:g} ms"
 
 
 def _wait_until(deadline_ns: int, spin_ns: int):
@@ -341,6 +375,20 @@ def add_arguments(p):
     )
     p.add_argument("--log", type=Path, required=True, help="CSV file: one row per control step")
     p.add_argument("--scale", type=float, default=1.0, help="finger scale (default 1)")
+    p.add_argument(
+        "--observation-delay",
+        type=_delay,
+        default=0,
+        help=f"the simulated encoder is this many whole 1 ms steps late, 0-{OBSERVATION_DELAY_MAX} "
+        "(default 0); a hardware policy is told it",
+    )
+    p.add_argument(
+        "--action-lag",
+        type=_lag,
+        default=0.0,
+        help=f"the simulated actuator's first-order lag in ms, 0-{LAG_MAX_MS:g} (default 0); "
+        "a hardware policy is told it",
+    )
     p.add_argument(
         "--selector",
         default="sinusoidal",
@@ -399,6 +447,10 @@ def _checked(kind, ok, what):
 _port = _checked(int, lambda v: 1 <= v <= 65535, "a UDP port is 1-65535")
 _positive = _checked(float, lambda v: math.isfinite(v) and v > 0, "expected a positive number")
 _nonnegative = _checked(float, lambda v: math.isfinite(v) and v >= 0, "expected a number >= 0")
+_delay = _checked(
+    int, lambda v: 0 <= v <= OBSERVATION_DELAY_MAX, f"expected whole steps 0-{OBSERVATION_DELAY_MAX}"
+)
+_lag = _checked(float, lambda v: 0 <= v <= LAG_MAX_MS, f"expected a lag in ms, 0-{LAG_MAX_MS:g}")
 _seconds = _checked(
     float,
     lambda v: 0 < v <= MAX_SECONDS,
@@ -415,8 +467,16 @@ def run(args) -> int:
         )
     scale = fg.validate_scale(args.scale)
     selector = tuple(float(w) for w in tr.parse_selector(args.selector))
+    delay, lag = args.observation_delay, args.action_lag
+    keep = None  # the hardware policy's C build folder, alive while serving
     if args.controller:
         control = ReferenceControl(selector, scale)
+    elif isinstance(policy := _hardware_policy(args), HardwarePolicy):
+        keep = tempfile.TemporaryDirectory(prefix="finger-rl-serve-")
+        library, note = backends.hardware_library(policy, args.backend, keep.name)
+        control = hardware_control(policy, library, scale, delay, lag)
+        if note:
+            print(f"backends skipped: {note}", file=sys.stderr)
     else:
         backend, policy, note = backends.make_backend(
             "pretrained" if args.pretrained else args.source, args.backend
@@ -429,7 +489,14 @@ def run(args) -> int:
     log = servelog.LogWriter(args.log)
     try:
         options = ServeOptions(
-            args.seconds, scale, selector, args.timeout_ms / 1e3, not args.quiet, int(args.spin_us * 1e3)
+            args.seconds,
+            scale,
+            selector,
+            args.timeout_ms / 1e3,
+            not args.quiet,
+            int(args.spin_us * 1e3),
+            delay,
+            lag,
         )
         loop = ServeLoop(control, receiver, log, options)
     except BaseException:
@@ -442,15 +509,28 @@ def run(args) -> int:
         f"serving {control.name} at 1 kHz on udp://127.0.0.1:{args.udp_port} (realtime {rt}); log {args.log}",
         flush=True,
     )
+    print(
+        f"finger: observation delay {delay} steps, action lag {lag:g} ms; the policy is told {told(control)}",
+        flush=True,
+    )
     try:
         summary = loop.run()
     finally:
         receiver.close()
         path = log.close()
+    if keep is not None:
+        keep.cleanup()
     summary["log"] = str(path)
     atomic_write_text(path.with_name(path.stem + ".summary.json"), json.dumps(summary, indent=1))
     print(report(summary), flush=True)
     return 0
+
+
+def _hardware_policy(args):
+    """The policy of args (a HardwarePolicy is served by its own path), or None for --pretrained's."""
+    if args.pretrained:
+        return None
+    return load_policy(args.source)
 
 
 def report(s: dict) -> str:
@@ -465,7 +545,9 @@ def report(s: dict) -> str:
 
     return "\n".join(
         [
-            f"{s['steps']} steps ({s['stopped_by']}), {s['controller']}",
+            f"{s['steps']} steps ({s['stopped_by']}), {s['controller']}; finger delay "
+            f"{s['observation_delay']} steps, lag {s['action_lag_ms']:g} ms; "
+            f"the policy told {s['policy_told']}",
             f"period: {fmt(s['period_us'])}; missed deadlines "
             f"{s['missed_deadlines']} ({s['missed_pct']:.3f} %)",
             f"datagram to torque: {fmt(s['datagram_to_torque_us'])}",

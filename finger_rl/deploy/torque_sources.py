@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from finger_rl.control.controllers import ComputedTorqueController
-from finger_rl.deploy import cstep
+from finger_rl.deploy import cstep, hwcstep
 from finger_rl.errors import ConfigError
 from finger_rl.model import finger as fg
 from finger_rl.tasks import trajectory as tr
@@ -138,6 +138,65 @@ class BackendActor:
     def __call__(self, x):
         self.backend.obs[:] = x[0]
         return np.asarray(self.backend.call(), dtype=np.float64).reshape(1, 3) / self.torque_scale
+
+
+class HardwareControl(PolicyControl):
+    """A hardware policy (finger_rl.agents.hardware_policy) in Python: told the finger's scale,
+    observation delay and actuator lag at each cycle's start (its reset), it keeps its own history."""
+
+    def __init__(self, policy, scale: float, observation_delay: int, action_lag: float):
+        self.policy, self.dt, self.torque_scale = policy, tr.CONTROL_DT, TORQUE_SCALE
+        self.told = (float(scale), int(observation_delay), float(action_lag))
+        self.name = "hardware policy in Python"
+        self.policy.reset(scale=scale, observation_delay=observation_delay, action_lag=action_lag)
+        self.observation = np.zeros(8)
+
+    def torque(self, q, v, weights, t):
+        if t < self.dt:
+            s, d, lag = self.told
+            self.policy.reset(scale=s, observation_delay=d, action_lag=lag)
+        if not (np.isfinite(q).all() and np.isfinite(v).all()):
+            return np.full(3, np.nan)  # the policy refuses NaN; the loop holds on a non-finite torque
+        o = self.observation
+        o[0], o[1] = weights
+        o[2:5], o[5:8] = q, v
+        return self.torque_scale * self.policy(o)
+
+
+class CHardwareControl(PolicyControl):
+    """A hardware policy's whole step in C (finger_rl.deploy.hwcsource, through hwcstep.CHardware):
+    its history and lag state live in the C struct; a cycle's first step resets it with the told
+    scale, delay and lag."""
+
+    def __init__(self, controller, scale: float, observation_delay: int, action_lag: float):
+        self.controller, self.dt = controller, tr.CONTROL_DT
+        self.told = (float(scale), int(observation_delay), float(action_lag))
+        self.raw, self.out, self.ok = controller.raw, controller.out, 0
+        self.nan = np.full(3, np.nan)
+        self.name = "hardware policy, whole step in C (ctypes)"
+        controller.reset(*self.told)
+
+    def torque(self, q, v, weights, t):
+        if t < self.dt:
+            self.controller.reset(*self.told)
+        r = self.raw
+        r[0], r[1] = weights
+        r[2:5], r[5:8] = q, v
+        if self.controller.step() != self.ok:  # a non-finite reading: NaN, and the loop holds
+            return self.nan
+        return self.out.copy()
+
+
+def hardware_control(policy, library, scale: float, observation_delay: int, action_lag: float):
+    """The serve loop's control of a hardware policy: its whole step in C when `library` (its C
+    build) is given, checked first against the Python policy with the told delay and lag
+    (hwcstep.check; ExportError if it disagrees: not served), else the Python policy."""
+    told = (float(scale), int(observation_delay), float(action_lag))
+    if library is None:
+        return HardwareControl(policy, *told)
+    controller = hwcstep.CHardware(library)
+    hwcstep.check(controller, policy, told)
+    return CHardwareControl(controller, *told)
 
 
 class ReferenceControl:

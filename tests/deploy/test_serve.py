@@ -421,3 +421,92 @@ def test_an_untimed_serve_loop_stops_at_max_seconds(monkeypatch):
     finally:
         rx.close()
     assert summary["steps"] == len(rows) == 30 and summary["stopped_by"] == "MAX_SECONDS"
+
+
+# -- the finger's delay and lag, told to a hardware policy ---------------------------------------
+def test_serve_a_hardware_policy_with_delay_and_lag_is_the_env_episode(tmp_path):
+    """The served finger has the env's observation_delay and action_lag: the first cycle's torques
+    (the hardware policy's C step, told the same delay and lag) are the Python policy's in the env."""
+    from finger_rl.agents.hardware_policy import HardwarePolicy, ResidualNet
+    from finger_rl.learn.policy import load_policy
+    from finger_rl.tasks.env import FingerTrajectoryEnv
+
+    torch = pytest.importorskip("torch")
+    torch.manual_seed(0)
+    net = ResidualNet()
+    with torch.no_grad():
+        net.body[-1].weight.normal_(0.0, 0.01)
+    HardwarePolicy(net).save(tmp_path / "hw.pt")
+    port, log = free_port(), tmp_path / "serve.csv"
+    proc = serve(
+        tmp_path / "hw.pt",
+        "--udp-port", port, "--seconds", 1.2, "--log", log, "--timeout-ms", 5000,
+        "--observation-delay", 3, "--action-lag", 10, "--no-realtime", "--quiet",
+        tmp_path=tmp_path,
+    )  # fmt: skip
+    wait_serving(proc)
+    told_line = proc.stdout.readline()
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, err
+    assert "observation delay 3 steps, action lag 10 ms" in told_line
+    summary = json.loads((tmp_path / "serve.summary.json").read_text())
+    assert summary["observation_delay"] == 3 and summary["action_lag_ms"] == 10.0
+    assert "action lag 10 ms" in summary["policy_told"]
+    if cbuild.find_compiler() is not None:
+        assert "whole step in C" in summary["controller"]
+    _, rows = read_csv(log)
+    first = [r for r in rows if r["cycle"] == "0"]
+    assert len(first) == 1000 and all(r["mode"] == "policy" for r in first)
+    tau = np.array([[float(r[f"tau{i}"]) for i in (1, 2, 3)] for r in first])
+    policy = load_policy(tmp_path / "hw.pt")
+    policy.reset(scale=1.0, observation_delay=3, action_lag=10.0)
+    env = FingerTrajectoryEnv("sinusoidal", 1.0, observation_delay=3, action_lag=10.0)
+    obs, _ = env.reset(seed=0)
+    want = []
+    for _ in range(1000):
+        action = policy(obs)
+        want.append(0.1 * action)
+        obs, *_ = env.step(action)
+    assert np.abs(tau - np.array(want)).max() < 1e-6
+    assert (
+        servelog.cycle_rollout(servelog.read_log(log), cycle=0)["steps"] == 1000
+    )  # the reader keeps working
+
+
+def test_serve_tells_a_generalist_nothing_and_still_delays_and_lags_its_finger(tmp_path):
+    port, log = free_port(), tmp_path / "serve.csv"
+    proc = serve(
+        "--pretrained", "--backend", "torch", "--udp-port", port, "--seconds", 0.3, "--log", log,
+        "--observation-delay", 2, "--action-lag", 5, "--no-realtime", "--quiet",
+        tmp_path=tmp_path,
+    )  # fmt: skip
+    wait_serving(proc)
+    assert "takes neither" in proc.stdout.readline()
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, err
+    summary = json.loads((tmp_path / "serve.summary.json").read_text())
+    assert (summary["observation_delay"], summary["action_lag_ms"]) == (2, 5.0)
+    assert summary["policy_told"].startswith("neither")
+    _, rows = read_csv(log)
+    assert len(rows) == 300 and np.all(np.isfinite([float(r["tau1"]) for r in rows]))
+
+
+BAD_FINGER = [
+    ("--observation-delay", "11"),
+    ("--observation-delay", "1.5"),
+    ("--action-lag", "-1"),
+    ("--action-lag", "31"),
+    ("--action-lag", "nan"),
+]
+
+
+@pytest.mark.parametrize("flag, value", BAD_FINGER)
+def test_serve_bad_delay_or_lag_is_one_line_exit_2(tmp_path, flag, value):
+    run = subprocess.run(
+        [sys.executable, "-m", "finger_rl.cli.app", "serve", "--pretrained", "--udp-port", "9", "--log",
+         str(tmp_path / "s.csv"), flag, value],
+        capture_output=True, text=True,
+    )  # fmt: skip
+    assert run.returncode == 2 and "Traceback" not in run.stderr
+    assert len(run.stderr.strip().splitlines()) == 1 and flag in run.stderr
+    assert not (tmp_path / "s.csv").exists()
