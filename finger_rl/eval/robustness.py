@@ -38,7 +38,7 @@ teacher, the generalist) is saturated for the whole 20 ms to the next waypoint, 
 them miss by 28-38 mm. The goal's mean for such a row therefore skips the waypoints within
 SETTLE_MS after a jump (one waypoint period; the mean over all 25 is still shown, and the
 final-point goal is unchanged); the row is marked `*` and its settled mean printed below the
-table. A jump is a weight change over JUMP in one step; the smooth streams move at most 0.013
+table. A jump is a weight change over trajectory.JUMP in one step; the smooth streams move at most 0.013
 per step (swing@0.25), so only the step streams have one.
 """
 
@@ -69,7 +69,6 @@ HARDWARE_GROUP = "hardware"
 FAILURE_MM, HARDWARE_RATIO_GOAL = 10.0, 0.5
 # a row on which the policy is worse than its base by more than both of these at once
 WORSE_FRACTION, WORSE_MM = 0.10, 0.05
-JUMP = 0.05  # a selector weight change larger than this in one step is a jump of the desired path
 SETTLE_MS = 40  # the goal's mean skips the waypoints within this long after a jump (module docstring)
 
 
@@ -77,7 +76,7 @@ def settling_waypoints(stream) -> np.ndarray:
     """Indices (into the 25 waypoints) that lie within SETTLE_MS after a jump of the selector.
     stream[i] is in force at step i + 1, so a jump between rows i - 1 and i lands at t = i ms."""
     jumps_ms = (
-        (np.flatnonzero(np.abs(np.diff(np.asarray(stream, float), axis=0)).max(axis=1) > JUMP) + 1)
+        (np.flatnonzero(np.abs(np.diff(np.asarray(stream, float), axis=0)).max(axis=1) > tr.JUMP) + 1)
         * tr.CONTROL_DT
         * 1e3
     )

@@ -47,6 +47,7 @@ from finger_rl.tasks import trajectory as tr
 
 PHYS = fg.PASSIVE_PRESETS["physiological"]
 START_STEPS, START_REPEAT, END_STEPS, END_REPEAT = 30, 20, 150, 4
+JUMP_STEPS = 80  # steps after a jump that are repeated GeneralistConfig.jump_repeat times in the fit
 VALIDATION_SEED = 20261215
 DART_SCALE = np.array([1.0, 0.3, 0.1])  # DART noise per joint, x dart: the distal is light
 
@@ -64,6 +65,7 @@ class GeneralistConfig:
     bc_updates: int = 7500
     round_updates: int = 2500
     batch: int = 512
+    jump_repeat: int = 1  # how often the fit draws the JUMP_STEPS steps after a selector jump
     lr: float = 1e-3
     hidden: tuple = (128, 128, 128)
     select_every: int = 2500
@@ -148,17 +150,27 @@ class _Recorder:
         self.student = student_actor  # the actor only
         # inputs and base only
         self.inputs = BatchedStudent(None, demonstrator.launch, demonstrator.margin, base)
-        self.x, self.y = [], []
+        self.x, self.y, self.since_jump = [], [], []
+        self.weights, self.steps_since = None, None
 
     def start(self, batch):
         self.demo.start(batch)
         self.inputs.start(batch)
+        self.weights, self.steps_since = None, None
 
     def act(self, batch, obs):
         x = self.inputs.inputs(batch, obs)
         q, v = batch.state()
         label = self.demo.label(q, v, batch.k)
         own = self.inputs.memory.base if self.inputs.memory.residual else 0.0
+        w = np.asarray(obs, float)[:, :2]
+        if self.weights is None:
+            self.steps_since = np.full(len(w), JUMP_STEPS)
+        else:
+            jumped = np.abs(w - self.weights).max(axis=1) > tr.JUMP
+            self.steps_since = np.where(jumped, 0, self.steps_since + 1)
+        self.weights = w
+        self.since_jump.append(self.steps_since[batch.alive])
         self.x.append(x[batch.alive].astype(np.float32))
         self.y.append(((label - own)[batch.alive] / ACTION_SCALE).astype(np.float32))
         base = label if self.student is None else self.inputs.memory.action(self.student, x)
@@ -181,7 +193,7 @@ def collect(
     rec = _Recorder(demonstrator, student_actor, noise_levels, rng, base)
     metrics = fleet.run(cases, rec, seed=int(rng.integers(2**31)), horizon=horizon)
     steps = np.concatenate([np.full(len(x), k) for k, x in enumerate(rec.x)])
-    return Data(np.concatenate(rec.x), np.concatenate(rec.y), steps), metrics
+    return Data(np.concatenate(rec.x), np.concatenate(rec.y), steps, np.concatenate(rec.since_jump)), metrics
 
 
 @dataclass
@@ -189,6 +201,7 @@ class Data:
     x: np.ndarray
     y: np.ndarray
     steps: np.ndarray
+    since_jump: np.ndarray  # steps since the selector last jumped (JUMP_STEPS or more: none recent)
 
     def __add__(self, other):
         return Data(
@@ -219,9 +232,12 @@ def check(actor, cases, horizon=tr.EPISODE_STEPS, reference=(LAUNCH_S, UPPER_MAR
     }
 
 
-def _pool(steps):
-    """Index pool with the start and end steps repeated (uniform sampling from it)."""
+def _pool(data, jump_repeat=1):
+    """Index pool with the start and end steps, and those just after a selector jump, repeated
+    (uniform sampling from it)."""
+    steps = data.steps
     reps = np.ones(len(steps), int)
+    reps[data.since_jump < JUMP_STEPS] = jump_repeat
     reps[steps < START_STEPS] = START_REPEAT
     reps[steps >= tr.EPISODE_STEPS - END_STEPS] = END_REPEAT
     return np.repeat(np.arange(len(steps)), reps)
@@ -230,7 +246,7 @@ def _pool(steps):
 def fit(actor, opt, data, updates, cfg, rng, on_check=None):
     """Adam on the squared action error in units of the action scale."""
     Xt, Yt = torch.from_numpy(np.ascontiguousarray(data.x[:, : actor.n_inputs])), torch.from_numpy(data.y)
-    pool = _pool(data.steps)
+    pool = _pool(data, cfg.jump_repeat)
     scale = actor.action_scale
     for u in range(1, updates + 1):
         idx = torch.from_numpy(pool[rng.integers(0, len(pool), cfg.batch)])
@@ -309,6 +325,19 @@ def config_for(seed: int, overrides: dict | None = None) -> GeneralistConfig:
     return GeneralistConfig.from_dict({**(overrides or {}), "seed": seed})
 
 
+def parse_overrides(items) -> dict:
+    """GeneralistConfig overrides from KEY=JSON strings (a text field takes its value as is)."""
+    over = {}
+    for item in items:
+        key, _, value = item.partition("=")
+        text_field = isinstance(getattr(GeneralistConfig, key, None), str)
+        try:
+            over[key] = value if text_field else json.loads(value)
+        except json.JSONDecodeError:
+            over[key] = value
+    return over
+
+
 def recorded_config(cfg: GeneralistConfig) -> dict:
     """The config as a policy file's metadata records it: plain JSON values (tuples as lists)."""
     return json.loads(json.dumps(dataclasses.asdict(cfg)))
@@ -335,14 +364,7 @@ def main(argv=None):
     )
     args = p.parse_args(argv)
     try:
-        over = {}
-        for item in args.set:
-            key, _, value = item.partition("=")
-            text_field = isinstance(getattr(GeneralistConfig, key, None), str)
-            try:
-                over[key] = value if text_field else json.loads(value)
-            except json.JSONDecodeError:
-                over[key] = value
+        over = parse_overrides(args.set)
         command = " ".join(
             ["python -m finger_rl.learn.imitation", "--seed", str(args.seed), "--out", args.out]
             + [f"--set {item}" for item in args.set]

@@ -35,6 +35,7 @@ from finger_rl.model import finger as fg
 DURATION = 1.0  # s
 CONTROL_DT = 1e-3  # s, one env step
 EPISODE_STEPS = 1000
+JUMP = 0.05  # a selector weight change larger than this in one step is a jump of the desired path
 WAYPOINT_PERIOD_STEPS = 40  # 40 ms, one sEMG window
 # 40, 80, ..., 1000
 WAYPOINT_STEPS = np.arange(WAYPOINT_PERIOD_STEPS, EPISODE_STEPS + 1, WAYPOINT_PERIOD_STEPS)

@@ -1,6 +1,6 @@
 """The generalist's default config trained with several seeds, each held to its robustness table.
 
-Usage: python scripts/bench/generalist_seeds.py [--seeds 0 1 2] [--out DIR]
+Usage: python scripts/bench/generalist_seeds.py [--seeds 0 1 2] [--out DIR] [--jobs 2] [--set KEY=JSON ...]
 
 Each seed trains the default GeneralistConfig exactly as `make run` does
 (finger_rl.cli.mainjob.train_generalist; seed 0 is `make run`'s; a finished policy of the same
@@ -14,17 +14,26 @@ machine.
 from __future__ import annotations
 
 import argparse
+import json
+import multiprocessing
 import sys
 import tempfile
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
+
+import torch
 
 from finger_rl.cli import mainjob
 from finger_rl.eval import robustness as rb
+from finger_rl.learn import imitation
 from finger_rl.learn.policy import load_policy
 
 
-def one_seed(seed: int, out: Path) -> str:
-    path, summary, _ = mainjob.train_generalist(out / f"seed{seed}", seed, say=lambda _text: None)
+def one_seed(seed: int, out: Path, overrides: dict | None = None) -> str:
+    torch.set_num_threads(1)
+    path, summary, _ = mainjob.train_generalist(
+        out / f"seed{seed}", seed, overrides=overrides, say=lambda _text: None
+    )
     wall = summary["wall_s"]  # the training's own time, as its policy file records it
     table = rb.robustness_table(load_policy(path), reference=False, rows=rb.original_cases())
     s = rb.summary(table)
@@ -45,13 +54,27 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     p.add_argument("--out", type=Path, default=None, help="where the policies go (default: a temp dir)")
+    p.add_argument("--jobs", type=int, default=1, help="seeds trained at once, one process each (default 1)")
+    p.add_argument(
+        "--set", action="append", default=[], metavar="KEY=JSON", help="override a GeneralistConfig field"
+    )
     args = p.parse_args(argv)
+    overrides = imitation.parse_overrides(args.set)
+    if overrides:
+        print(f"config overrides: {json.dumps(overrides)}")
     print("| seed | completed | meet their goal | training | rows missed (settled mean, final; mm) |")
     print("|---|---|---|---|---|")
     with tempfile.TemporaryDirectory() as tmp:
         out = args.out or Path(tmp)
-        for seed in args.seeds:
-            print(one_seed(seed, out), flush=True)
+        if args.jobs > 1:  # the training's wall time then includes the other jobs' share of the cores
+            with ProcessPoolExecutor(args.jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+                for line in pool.map(
+                    one_seed, args.seeds, [out] * len(args.seeds), [overrides] * len(args.seeds)
+                ):
+                    print(line, flush=True)
+        else:
+            for seed in args.seeds:
+                print(one_seed(seed, out, overrides), flush=True)
     return 0
 
 
