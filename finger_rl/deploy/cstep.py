@@ -9,9 +9,12 @@ Structure here (what `finger-rl serve` runs per 1 kHz step for a generalist). Th
   arithmetic is compared alone; what `check` (the export, serve's start-up) holds to 1e-5 N m;
 - replayed(..., forced=False): the C keeps its own state on the same readings. The disturbance
   estimate then integrates the two's float32-level action differences with nothing to pull it
-  back (the readings do not answer the torque), so this drifts most;
+  back (the readings do not answer the torque), and a policy with a high gain on its own state
+  runs away from the recording: this shows the estimate's open loop, it is no parity test;
+- saved_state after a forced step against the Python policy's next state: the state update
+  (clock, last action, last observation, disturbance estimate) step by step;
 - driven_episode against recorded_episode: each drives its own finger (closed loop); the
-  finger's response closes the estimate's loop.
+  finger's response closes the estimate's loop, and the two fingers move alike.
 """
 
 from __future__ import annotations
@@ -89,6 +92,18 @@ class CController:
             ("disturbance", disturbance),
         ):
             getattr(st, name)[:] = [float(v) for v in values]
+
+    def saved_state(self) -> tuple:
+        """The state, as load_state's arguments (scale, step, previous action, previous observation,
+        disturbance estimate)."""
+        st = self.state
+        return (
+            float(st.scale),
+            int(st.step),
+            np.array(st.previous_action[:], float),
+            np.array(st.previous_obs[:], float),
+            np.array(st.disturbance[:], float),
+        )
 
     def inputs(self, raw) -> np.ndarray:
         """The network input this step would use (not committed)."""
