@@ -36,6 +36,8 @@ The file holds only tensors and JSON-able metadata (FORMAT; io.load_safe reads i
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import torch
 from torch import nn
@@ -51,10 +53,11 @@ from finger_rl.sim.variations import OBSERVATION_DELAY_MAX
 from finger_rl.tasks import trajectory as tr
 from finger_rl.tasks.env_checks import TORQUE_SCALE, input_bounds
 
-FORMAT = "finger_rl/hardware-policy-v1"
+FORMAT = "finger_rl/hardware-policy-v2"
 OMEGA_N = 150.0  # rad/s, the base's computed-torque bandwidth (computed-torque-hw's)
 UPPER_MARGIN = 1e-3  # rad: the reference stops this far inside the upper edge
-RESIDUAL_SCALE = (0.1, 0.03, 0.01)  # the residual's reach per joint, in units of 0.1 N m
+RESIDUAL_SCALE = (0.5, 0.2, 0.05)  # the residual's reach per joint, in units of 0.1 N m
+GATE_RAMP_S = 0.010  # s: the residual fades out over this after the start window (residual_gate)
 HIDDEN = (64, 64)
 EDGE_ZONE = 2e-3  # rad: within this of an edge, the residual may only accelerate a joint inward
 EDGE_LOOKAHEAD_S = 0.005  # s, plus the lag: how far ahead at its velocity a joint is held to the zone
@@ -67,13 +70,30 @@ FEATURES = (
     "delay lag scale time"
 ).split()
 N_FEATURES = len(FEATURES)
+_TIME, _LAG = FEATURES.index("time"), FEATURES.index("lag")
 _DT = tr.CONTROL_DT
 _CENTER = (fg.JOINT_LOWER + fg.JOINT_UPPER) / 2
 
 
+def residual_gate(time_s, lag_ms):
+    """The residual's gate (torch tensors of N, out (N, 1)): 1 in the start window, the first
+    CATCH_UP_S + lag (the catch-up reference's fade-in, where computed-torque-hw's edge guard acts),
+    then 1 - (3x^2 - 2x^3) of x = (t - window) / GATE_RAMP_S, and 0 from GATE_RAMP_S after it on:
+    past the start the policy is its base exactly."""
+    x = ((time_s - (CATCH_UP_S + lag_ms / 1000.0)) / GATE_RAMP_S).clamp(0.0, 1.0)
+    return (1.0 - x * x * (3.0 - 2.0 * x))[:, None]
+
+
+def gate_end_steps(lag_ms) -> int:
+    """The first step at which the gate is 0 for a lag of lag_ms."""
+    return int(math.ceil(round((CATCH_UP_S + lag_ms / 1000.0 + GATE_RAMP_S) / _DT, 9)))
+
+
 class ResidualNet(nn.Module):
-    """FEATURES -> HIDDEN (tanh) -> 3, tanh times action_scale (RESIDUAL_SCALE): the residual torque
-    in units of 0.1 N m. The last layer starts at zero, so an untrained net is the base alone."""
+    """FEATURES, standardised ((x - x_shift) / x_scale, buffers set from the training data by
+    standardise), -> HIDDEN (tanh) -> 3, tanh times action_scale (RESIDUAL_SCALE) times residual_gate
+    of the rows' raw time and lag features: the residual torque in units of 0.1 N m. The last layer
+    starts at zero, so an untrained net is the base alone."""
 
     def __init__(self, n_inputs=N_FEATURES, hidden=HIDDEN, action_scale=RESIDUAL_SCALE):
         super().__init__()
@@ -86,9 +106,19 @@ class ResidualNet(nn.Module):
         nn.init.zeros_(self.body[-1].bias)
         self.n_inputs, self.hidden = sizes[0], tuple(sizes[1:-1])
         self.register_buffer("action_scale", torch.tensor(action_scale, dtype=torch.float32))
+        self.register_buffer("x_shift", torch.zeros(sizes[0]))
+        self.register_buffer("x_scale", torch.ones(sizes[0]))
+
+    def standardise(self, x):
+        """Set x_shift and x_scale to the mean and std of the rows x (a std below 1e-6: 1)."""
+        x = torch.as_tensor(np.asarray(x), dtype=torch.float32)
+        std = x.std(dim=0) if len(x) > 1 else torch.ones(x.shape[1])
+        self.x_shift.copy_(x.mean(dim=0))
+        self.x_scale.copy_(torch.where(std > 1e-6, std, torch.ones_like(std)))
 
     def forward(self, x):
-        return torch.tanh(self.body(x)) * self.action_scale
+        gate = residual_gate(x[:, _TIME], x[:, _LAG] * 20.0)  # (the lag feature is lag / 20 ms)
+        return torch.tanh(self.body((x - self.x_shift) / self.x_scale)) * self.action_scale * gate
 
 
 class HardwareMemory:
@@ -207,8 +237,10 @@ class HardwareMemory:
         push = np.linalg.solve(self.mass, np.asarray(residual, float)[..., None] * TORQUE_SCALE)[..., 0]
         push = np.where(self.near_lower, np.maximum(push, 0.0), push)
         push = np.where(self.near_upper, np.minimum(push, 0.0), push)
-        torque = np.einsum("nij,nj->ni", self.mass, push)
-        torque = np.clip(self.base + torque, self.lo, self.hi)
+        torque = self.base + reachable_fraction(
+            self.base, np.einsum("nij,nj->ni", self.mass, push), self.lo, self.hi
+        )
+        torque = np.clip(torque, self.lo, self.hi)  # (rounding only)
         a = self.alpha[:, None]
         command = np.clip(self.applied + (torque - self.applied) / a, -TORQUE_SCALE, TORQUE_SCALE)
         return self.commit(command / TORQUE_SCALE)
@@ -223,6 +255,15 @@ class HardwareMemory:
         self.history = np.concatenate([self.history[:, 1:], self.applied[:, None]], axis=1)
         self.k += 1
         return command
+
+
+def reachable_fraction(base, torque, lo, hi) -> np.ndarray:
+    """The residual torque (N, 3) scaled by the largest factor in [0, 1] that keeps base + it inside
+    [lo, hi] on every joint (the base is inside): its direction, and so the sign of the acceleration
+    the edge rule allowed, is kept, where clipping each joint alone could turn it."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        room = np.where(torque > 0, (hi - base) / torque, np.where(torque < 0, (lo - base) / torque, np.inf))
+    return np.clip(room.min(axis=1, keepdims=True), 0.0, 1.0) * torque
 
 
 def residual_of(net, x) -> np.ndarray:

@@ -28,6 +28,7 @@ Seeded: the same config gives the same weights on one machine (torch on one thre
 
 from __future__ import annotations
 
+import copy
 import math
 import time
 from dataclasses import asdict, dataclass
@@ -38,12 +39,14 @@ import torch
 from torch import nn
 
 from finger_rl.agents.base import Agent
+from finger_rl.agents.ddpg import DDPG
 from finger_rl.agents.hardware_policy import (
     FEATURES,
     N_FEATURES,
     HardwareMemory,
     HardwarePolicy,
     ResidualNet,
+    residual_gate,
     residual_of,
 )
 from finger_rl.agents.td3 import TD3
@@ -59,17 +62,24 @@ PHYSIOLOGICAL_STIFFNESS = np.array(fg.PASSIVE_PRESETS["physiological"]["stiffnes
 SURVIVAL, FAILURE_REWARD = 1.0, -10.0
 
 
+LEARNERS = ("td3", "ddpg", "imitation")
+FAILURE_MM = 10.0  # a failed validation episode's error in the score
+
+
 @dataclass
 class HardwareTrainConfig:
     seed: int = 0
     fingers: int = 16  # fingers per episode batch
-    horizon: int = tr.EPISODE_STEPS
-    teacher_batches: int = 2  # imitation episode batches (of `fingers` each)
-    bc_updates: int = 3000
+    horizon: int = 64  # steps of each teacher and RL episode: the residual acts in the first 60 at most
+    teacher_batches: int = 8  # imitation episode batches (of `fingers` each)
+    bc_updates: int = 6000
     bc_lr: float = 1e-3
+    under_weight: float = 1.0  # the fit's weight on falling short of a label (10 was measured worse)
     batch_size: int = 256
-    rl_batches: int = 4  # TD3 episode batches
-    updates_per_step: int = 1  # TD3 updates per vector-env step
+    learner: str = "td3"  # after imitation: "td3", "ddpg", or "imitation" (more teacher batches instead)
+    rl_batches: int = 12  # rounds after imitation: RL episode batches, or teacher batches for "imitation"
+    updates_per_step: int = 4  # RL updates per vector-env step
+    round_updates: int = 750  # "imitation": fit updates per round, on all the data so far
     actor_lr: float = 3e-5
     critic_lr: float = 1e-3
     gamma: float = 0.99
@@ -79,17 +89,30 @@ class HardwareTrainConfig:
     noise_clip: float = 0.5
     policy_delay: int = 2
     bc_weight: float = 10.0  # the TD3+BC anchor on the imitation data (0: none)
-    critic_warmup: int = 2000  # TD3 updates of the critic alone before the actor moves
+    critic_warmup: int = 500  # RL updates of the critic alone before the actor moves
+    validation_fingers: int = 32  # held-out hardware draws, checked after imitation and each round
+    validation_horizon: int = 200
 
     def check(self):
-        for name in ("fingers", "horizon", "batch_size", "updates_per_step", "policy_delay"):
+        for name in (
+            "fingers",
+            "horizon",
+            "batch_size",
+            "updates_per_step",
+            "policy_delay",
+            "validation_fingers",
+            "validation_horizon",
+        ):
             if int(getattr(self, name)) < 1:
                 raise FingerRLError(f"{name} must be at least 1, got {getattr(self, name)!r}")
-        for name in ("teacher_batches", "bc_updates", "rl_batches", "critic_warmup"):
+        for name in ("teacher_batches", "bc_updates", "rl_batches", "critic_warmup", "round_updates"):
             if int(getattr(self, name)) < 0:
                 raise FingerRLError(f"{name} must be at least 0, got {getattr(self, name)!r}")
-        if not 1 <= self.horizon <= tr.EPISODE_STEPS:
-            raise FingerRLError(f"horizon must be in [1, {tr.EPISODE_STEPS}], got {self.horizon!r}")
+        for name in ("horizon", "validation_horizon"):
+            if not 1 <= getattr(self, name) <= tr.EPISODE_STEPS:
+                raise FingerRLError(f"{name} must be in [1, {tr.EPISODE_STEPS}], got {getattr(self, name)!r}")
+        if self.learner not in LEARNERS:
+            raise FingerRLError(f"learner must be one of {', '.join(LEARNERS)}, got {self.learner!r}")
         return self
 
 
@@ -101,10 +124,12 @@ def hardware_case(rng) -> dict:
         "observation_delay": int(rng.integers(0, 6)),
         "action_lag": float(rng.uniform(0.0, 20.0)) if rng.random() < 0.75 else 0.0,
         "joint_friction": tuple(rng.uniform(0.0, 5e-3, 3).tolist()),
-        "mass_factors": tuple(rng.uniform(0.7, 1.3, 3).tolist()),
+        "mass_factors": tuple(rng.uniform(0.7, 1.3, 3).tolist()),  # (a quarter at a corner: below)
         "gravity_angle": float(rng.uniform(-math.pi, math.pi)) if rng.random() < 0.5 else 0.0,
         "scale": float(rng.uniform(0.9, 1.25)) if rng.random() < 1 / 3 else 1.0,
     }
+    if rng.random() < 1 / 4:  # a corner of the mass range, where the base fails at step 1
+        case["mass_factors"] = tuple(float(m) for m in rng.choice([0.7, 1.3], 3))
     if rng.random() < 1 / 3:
         case["damping"] = "physiological"
     if rng.random() < 1 / 3:
@@ -132,9 +157,10 @@ def step_reward(batch, alive_before) -> tuple:
 
 
 # -- (a) imitation ------------------------------------------------------------------------------------
-def teacher_data(cases, seed, horizon=tr.EPISODE_STEPS) -> tuple:
+def teacher_data(cases, seed, horizon=tr.EPISODE_STEPS, only_kept=False) -> tuple:
     """(features (M, F), residual labels (M, 3), metrics per finger) of computed-torque-hw driving
-    `cases` (module docstring, (a)); the steps before each finger's failure."""
+    `cases` (module docstring, (a)); the steps before each finger's failure (only_kept: only the
+    fingers the teacher keeps in range for the horizon)."""
     batch = fleet.episodes(cases, seed, horizon)
     scales, delays, lags = told(batch)
     teachers = [
@@ -151,9 +177,10 @@ def teacher_data(cases, seed, horizon=tr.EPISODE_STEPS) -> tuple:
     memory = HardwareMemory(scales, delays, lags)
     reach = ResidualNet().action_scale.numpy().astype(float)
     alpha = np.array([lag_gain(x) for x in lags])[:, None]
-    xs, ys = [], []
+    xs, ys, ids = [], [], []
     while not batch.done:
         alive = batch.alive.copy()
+        ids.append(np.nonzero(alive)[0])
         x = memory.features(batch.obs)
         commands = np.array(
             [t(o) if a else np.zeros(3) for t, o, a in zip(teachers, batch.obs, alive, strict=True)]
@@ -169,11 +196,16 @@ def teacher_data(cases, seed, horizon=tr.EPISODE_STEPS) -> tuple:
         memory.commit(commands)
         batch.step(commands)
     batch.env.close()
-    return np.concatenate(xs), np.concatenate(ys), batch.metrics()
+    x, y, ids = np.concatenate(xs), np.concatenate(ys), np.concatenate(ids)
+    if only_kept:
+        keep = batch.alive[ids]
+        x, y = x[keep], y[keep]
+    return x, y, batch.metrics()
 
 
-def fit(net, x, y, updates, batch_size, lr, rng) -> float:
-    """MSE of the net's residual on labels y, in units of its reach; returns the last loss."""
+def fit(net, x, y, updates, batch_size, lr, rng, under_weight=1.0) -> float:
+    """Squared error of the net's residual on labels y, in units of its reach, an error that falls
+    short of a label (toward zero or past it) weighted under_weight times; returns the last loss."""
     opt = torch.optim.Adam(net.parameters(), lr=lr)
     xt, yt = torch.as_tensor(x, dtype=torch.float32), torch.as_tensor(y, dtype=torch.float32)
     loss = torch.zeros(())
@@ -182,7 +214,9 @@ def fit(net, x, y, updates, batch_size, lr, rng) -> float:
             for group in opt.param_groups:
                 group["lr"] = lr * 0.1
         idx = torch.as_tensor(rng.integers(0, len(xt), batch_size))
-        loss = (((net(xt[idx]) - yt[idx]) / net.action_scale) ** 2).mean()
+        err = net(xt[idx]) - yt[idx]
+        weight = torch.where(err * yt[idx] < 0, under_weight, 1.0)
+        loss = (weight * (err / net.action_scale) ** 2).mean()
         opt.zero_grad()
         loss.backward()
         opt.step()
@@ -191,18 +225,30 @@ def fit(net, x, y, updates, batch_size, lr, rng) -> float:
 
 # -- (b) TD3 ------------------------------------------------------------------------------------------
 class ResidualCritic(nn.Module):
-    """Q(x, r): the features and the residual (in units of its reach) -> 128 -> 128 -> 1."""
+    """Q(x, r): the features (standardised as the actor's: x_shift, x_scale, copied by the agents)
+    and the residual (in units of its reach) -> 128 -> 128 -> 1."""
 
     def __init__(self, n_inputs=N_FEATURES, action_scale=None):
         super().__init__()
         scale = ResidualNet().action_scale if action_scale is None else action_scale
         self.register_buffer("action_scale", scale.clone())
+        self.register_buffer("x_shift", torch.zeros(n_inputs))
+        self.register_buffer("x_scale", torch.ones(n_inputs))
         self.body = nn.Sequential(
             nn.Linear(n_inputs + 3, 128), nn.ReLU(), nn.Linear(128, 128), nn.ReLU(), nn.Linear(128, 1)
         )
 
     def forward(self, x, action):
-        return self.body(torch.cat([x, action / self.action_scale], dim=1))
+        return self.body(torch.cat([(x - self.x_shift) / self.x_scale, action / self.action_scale], dim=1))
+
+
+def critics_of(actor, n) -> list:
+    """n ResidualCritics standardising their inputs as the actor does."""
+    out = [ResidualCritic(actor.n_inputs) for _ in range(n)]
+    for c in out:
+        c.x_shift.copy_(actor.x_shift)
+        c.x_scale.copy_(actor.x_scale)
+    return out
 
 
 class ResidualTD3(TD3):
@@ -212,8 +258,7 @@ class ResidualTD3(TD3):
         Agent.__init__(self, config)
         self.actor = actor
         self.actor_target = ResidualNet(actor.n_inputs, actor.hidden, tuple(actor.action_scale.tolist()))
-        self.critic, self.critic_target = ResidualCritic(actor.n_inputs), ResidualCritic(actor.n_inputs)
-        self.critic2, self.critic2_target = ResidualCritic(actor.n_inputs), ResidualCritic(actor.n_inputs)
+        self.critic, self.critic_target, self.critic2, self.critic2_target = critics_of(actor, 4)
         self.critics = [self.critic, self.critic2]
         self.critic_pairs = [(self.critic_target, self.critic), (self.critic2_target, self.critic2)]
         for target, source in [*self.critic_pairs, (self.actor_target, self.actor)]:
@@ -222,6 +267,22 @@ class ResidualTD3(TD3):
         self.critic_opt = torch.optim.Adam(
             [p for m in self.critics for p in m.parameters()], lr=config.critic_lr
         )
+
+
+class ResidualDDPG(DDPG):
+    """finger_rl.agents.ddpg.DDPG (its update, unchanged) on the residual net and one ResidualCritic."""
+
+    def __init__(self, config, actor: ResidualNet):
+        Agent.__init__(self, config)
+        self.actor = actor
+        self.actor_target = ResidualNet(actor.n_inputs, actor.hidden, tuple(actor.action_scale.tolist()))
+        self.critic, self.critic_target = critics_of(actor, 2)
+        self.critics, self.critic_pairs = [self.critic], [(self.critic_target, self.critic)]
+        self.target_pairs = self.critic_pairs + [(self.actor_target, self.actor)]
+        for target, source in self.target_pairs:
+            target.load_state_dict(source.state_dict())
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=config.actor_lr)
+        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=config.critic_lr)
 
 
 def agent_config(cfg: HardwareTrainConfig):
@@ -277,7 +338,9 @@ def rl_batch(agent, replay, demos, cases, seed, cfg, rng, torch_gen) -> dict:
         if pending is not None:
             rows, px, pa, pr = pending
             replay.add(px[rows], pa[rows], pr[rows], x[rows], 0.0)
-        noise = torch.randn((len(cases), 3), generator=torch_gen).numpy() * cfg.exploration * reach
+        noise = (
+            torch.randn((len(cases), 3), generator=torch_gen).numpy() * cfg.exploration * reach * gate_of(x)
+        )
         a = np.clip(residual_of(agent.actor, x) + noise, -reach, reach)
         batch.step(memory.command(a))
         reward, failed = step_reward(batch, alive)
@@ -302,61 +365,242 @@ def rl_batch(agent, replay, demos, cases, seed, cfg, rng, torch_gen) -> dict:
     }
 
 
-def train(cfg: HardwareTrainConfig, log=print) -> dict:
-    """Both stages (module docstring): {"imitation": the policy after (a), "policy": after (b),
-    "stages": wall seconds and figures of each}."""
+# -- validation, the learners and keep-best ------------------------------------------------------------
+def validation_cases(seed, n) -> list:
+    """n hardware draws held out from training (their own random stream of the seed)."""
+    rng = np.random.default_rng([int(seed), 1])
+    return [hardware_case(rng) for _ in range(n)]
+
+
+def validate(policy, cases, horizon, seed=0) -> dict:
+    """One deterministic episode of `horizon` steps per case for a HardwarePolicy (or, given a
+    function of the batch that returns one, anything with its `batched` form): {"survived": the
+    episodes kept in range, "score": the mean over the cases of the mean waypoint error, mm, a
+    failure counted FAILURE_MM}."""
+
+    class Controller:
+        def start(self, batch):
+            source = policy if isinstance(policy, HardwarePolicy) else policy(batch)
+            self.act_n = source.batched(*told(batch))
+
+        def act(self, batch, obs):
+            return self.act_n(obs)
+
+    rows = fleet.run(cases, Controller(), seed=seed, horizon=horizon)
+    kept = [m["failure_step"] is None for m in rows]
+    errors = [  # (a horizon shorter than the first waypoint: no error to count)
+        (m["mean_mm"] if math.isfinite(m["mean_mm"]) else 0.0) if ok else FAILURE_MM
+        for m, ok in zip(rows, kept, strict=True)
+    ]
+    return {"survived": int(sum(kept)), "score": float(np.mean(errors))}
+
+
+class Teachers:
+    """computed-torque-hw for each of `cases` (told its delay, lag, scale and passive joints), in the
+    batched form validate() drives: Teachers(cases)(batch).batched(...) -> (N, 8) -> (N, 3)."""
+
+    def __init__(self, cases):
+        self.cases = cases
+
+    def __call__(self, batch):
+        return self
+
+    def batched(self, scales, delays, lags):
+        teachers = [
+            HardwareComputedTorqueController(
+                selector=c["selector"],
+                scale=s,
+                observation_delay=d,
+                action_lag=lag,
+                damping=c.get("damping", "none"),
+                stiffness=c.get("stiffness", "none"),
+            )
+            for c, s, d, lag in zip(self.cases, scales, delays, lags, strict=True)
+        ]
+        return lambda obs: np.array([t(o) for t, o in zip(teachers, obs, strict=True)])
+
+
+def goal_met(check, bar) -> bool:
+    """The time-to-goal bar: as many validation episodes kept in range as computed-torque-hw, and a
+    score worse than its by no more than 10 % or 0.05 mm (whichever is larger)."""
+    return check["survived"] >= bar["survived"] and check["score"] <= max(
+        1.1 * bar["score"], bar["score"] + 0.05
+    )
+
+
+def gate_of(x) -> np.ndarray:
+    """The residual gate (N, 1) of feature rows x (agents.hardware_policy.residual_gate)."""
+    with torch.no_grad():
+        t = torch.as_tensor(x[:, FEATURES.index("time")], dtype=torch.float32)
+        lag = torch.as_tensor(x[:, FEATURES.index("lag")] * 20.0, dtype=torch.float32)
+        return residual_gate(t, lag).numpy().astype(float)
+
+
+def collect(cfg, rng, seed, batches) -> tuple:
+    """`batches` teacher episode batches of fresh hardware draws: (features, labels) of the gated
+    steps, and the episodes the teacher kept in range."""
+    xs, ys, done = [np.zeros((0, N_FEATURES))], [np.zeros((0, 3))], 0
+    for b in range(batches):
+        cases = [hardware_case(rng) for _ in range(cfg.fingers)]
+        x, y, rows = teacher_data(cases, seed + b, cfg.horizon, only_kept=True)
+        keep = gate_of(x)[:, 0] > 0  # (only these rows can move the fit)
+        xs.append(x[keep])
+        ys.append(y[keep])
+        done += sum(m["failure_step"] is None for m in rows)
+    return np.concatenate(xs), np.concatenate(ys), done
+
+
+def make_agent(name, cfg, net):
+    return (ResidualTD3 if name == "td3" else ResidualDDPG)(agent_config(cfg), net)
+
+
+def learn(name, cfg, net, demos, check, log=print) -> dict:
+    """The rounds after imitation of learner `name` (LEARNERS) from the imitation weights in net:
+    after each, check(policy) on the validation set; keeps the best checked weights (the warm start
+    included, the earliest of equal scores). {"policy", "checks", "updates", "wall_s"}."""
+    rng = np.random.default_rng([cfg.seed, 2, LEARNERS.index(name)])
+    torch_gen = torch.Generator().manual_seed(cfg.seed * 10 + LEARNERS.index(name))
+    start = time.perf_counter()
+    net = copy.deepcopy(net)
+    best = (math.inf, None)
+
+    def checked(updates, samples):
+        row = check(HardwarePolicy(net.eval()))
+        row.update(round=len(checks), updates=updates, samples=samples, wall_s=time.perf_counter() - start)
+        checks.append(row)
+        net.train()
+        return row
+
+    checks = []
+    checked(0, len(demos[0]))
+    best = (checks[0]["score"], copy.deepcopy(net.state_dict()))
+    agent, replay, xs, ys, updates = None, None, [demos[0]], [demos[1]], 0
+    if name != "imitation":
+        agent = make_agent(name, cfg, net)
+        replay = Replay(max(cfg.rl_batches * cfg.fingers * cfg.horizon, 1), N_FEATURES)
+    for b in range(cfg.rl_batches):
+        if agent is None:
+            x, y, _ = collect(cfg, rng, cfg.seed * 1000 + 700 + 10 * b, 1)
+            xs.append(x)
+            ys.append(y)
+            fit(
+                net,
+                np.concatenate(xs),
+                np.concatenate(ys),
+                cfg.round_updates,
+                cfg.batch_size,
+                cfg.bc_lr * 0.3,
+                rng,
+                cfg.under_weight,
+            )
+            updates += cfg.round_updates
+            row = checked(updates, sum(len(x) for x in xs))
+        else:
+            cases = [hardware_case(rng) for _ in range(cfg.fingers)]
+            rl_batch(agent, replay, demos, cases, cfg.seed * 1000 + 500 + b, cfg, rng, torch_gen)
+            updates = agent.updates
+            row = checked(updates, replay.size)
+        log(
+            f"{name} round {b + 1}: validation {row['survived']} kept, score {row['score']:.4f} mm, "
+            f"{updates} updates"
+        )
+        if row["score"] < best[0]:
+            best = (row["score"], copy.deepcopy(net.state_dict()))
+    net.load_state_dict(best[1])
+    return {
+        "policy": HardwarePolicy(net.eval()),
+        "checks": checks,
+        "updates": updates,
+        "wall_s": time.perf_counter() - start,
+    }
+
+
+def train(cfg: HardwareTrainConfig, log=print, learners=None) -> dict:
+    """Imitation, then each of `learners` (default: cfg.learner) from its weights (module docstring):
+    {"imitation": the policy after imitation, "policy": the first learner's kept policy, "stages":
+    wall seconds and figures of each, "runs": per learner its kept policy, its validation checks
+    (wall_s from the start of training) and the time to the goal (goal_met), or None}."""
     cfg.check()
+    learners = [cfg.learner] if learners is None else list(learners)
+    for name in learners:
+        if name not in LEARNERS:
+            raise FingerRLError(f"learner must be one of {', '.join(LEARNERS)}, got {name!r}")
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
-    torch_gen = torch.Generator().manual_seed(cfg.seed)
     net = ResidualNet()
     stages = {}
     start = time.perf_counter()
-    xs, ys, done = [], [], 0
-    for b in range(cfg.teacher_batches):
-        cases = [hardware_case(rng) for _ in range(cfg.fingers)]
-        x, y, rows = teacher_data(cases, cfg.seed * 1000 + b, cfg.horizon)
-        xs.append(x)
-        ys.append(y)
-        done += sum(m["completed"] for m in rows)
-    demos = (
-        (np.concatenate(xs), np.concatenate(ys)) if xs else (np.zeros((0, len(FEATURES))), np.zeros((0, 3)))
-    )
+    x, y, done = collect(cfg, rng, cfg.seed * 1000, cfg.teacher_batches)
+    demos = (x, y)
     teacher_s = time.perf_counter() - start
-    loss = fit(net, *demos, cfg.bc_updates, cfg.batch_size, cfg.bc_lr, rng) if len(demos[0]) else float("nan")
+    loss = float("nan")
+    if len(x):
+        net.standardise(x)
+        loss = fit(net, *demos, cfg.bc_updates, cfg.batch_size, cfg.bc_lr, rng, cfg.under_weight)
     stages["imitation"] = {
         "teacher_s": teacher_s,
         "wall_s": time.perf_counter() - start,
-        "samples": len(demos[0]),
+        "samples": len(x),
         "teacher_completed": done,
         "loss": loss,
+        "updates": cfg.bc_updates if len(x) else 0,
     }
     log(
-        f"imitation: {len(demos[0])} samples, teacher {done}/{cfg.teacher_batches * cfg.fingers} "
-        f"completed, loss {loss:.4f}, {stages['imitation']['wall_s']:.0f} s"
+        f"imitation: {len(x)} samples, teacher {done}/{cfg.teacher_batches * cfg.fingers} kept in range, "
+        f"loss {loss:.4f}, {stages['imitation']['wall_s']:.0f} s"
     )
-    imitation = HardwarePolicy(ResidualNet(), {"stage": "imitation", "config": asdict(cfg)})
-    imitation.net.load_state_dict(net.state_dict())
-    start = time.perf_counter()
-    agent = ResidualTD3(agent_config(cfg), net.train())
-    replay = Replay(max(cfg.rl_batches * cfg.fingers * cfg.horizon, 1), len(FEATURES))
-    history = []
-    for b in range(cfg.rl_batches):
-        cases = [hardware_case(rng) for _ in range(cfg.fingers)]
-        row = rl_batch(agent, replay, demos, cases, cfg.seed * 1000 + 500 + b, cfg, rng, torch_gen)
-        history.append(row)
-        log(
-            f"rl batch {b}: {row['completed']}/{row['fingers']} completed, "
-            f"return {row['return']:.1f}, updates {agent.updates}"
+    imitation = HardwarePolicy(copy.deepcopy(net).eval(), {"stage": "imitation", "config": asdict(cfg)})
+    cases = validation_cases(cfg.seed, cfg.validation_fingers)
+    t0 = time.perf_counter()
+    bar = validate(Teachers(cases), cases, cfg.validation_horizon)
+    bar["wall_s"] = time.perf_counter() - t0
+    base = validate(HardwarePolicy.base_only(), cases, cfg.validation_horizon)
+    stages["validation"] = {
+        "teacher": bar,
+        "base": base,
+        "fingers": len(cases),
+        "horizon": cfg.validation_horizon,
+    }
+    log(
+        f"validation: computed-torque-hw {bar['survived']} kept, {bar['score']:.4f} mm; "
+        f"base {base['survived']}, {base['score']:.4f} mm"
+    )
+
+    def check(policy):
+        return validate(policy, cases, cfg.validation_horizon)
+
+    runs = {}
+    for name in learners:
+        run = learn(name, cfg, net, demos, check, log)
+        imitation_s = stages["imitation"]["wall_s"]
+        reached = next((c for c in run["checks"] if goal_met(c, bar)), None)
+        run["goal"] = (
+            None
+            if reached is None
+            else {
+                "wall_s": imitation_s + reached["wall_s"],
+                "round": reached["round"],
+                "updates": reached["updates"],
+            }
         )
-    stages["rl"] = {"wall_s": time.perf_counter() - start, "updates": agent.updates, "batches": history}
-    policy = HardwarePolicy(agent.actor.eval(), {"stage": "imitation+rl", "config": asdict(cfg)})
-    return {"imitation": imitation, "policy": policy, "stages": stages}
+        stage = "imitation+more" if name == "imitation" else f"imitation+{name}"
+        run["policy"].info = {"stage": stage, "config": {**asdict(cfg), "learner": name}}
+        runs[name] = run
+    first = runs[learners[0]]
+    stages["rl"] = {
+        "learner": learners[0],
+        "wall_s": first["wall_s"],
+        "updates": first["updates"],
+        "checks": first["checks"],
+        "kept_round": int(np.argmin([c["score"] for c in first["checks"]])),
+    }
+    return {"imitation": imitation, "policy": first["policy"], "stages": stages, "runs": runs}
 
 
 def main(argv=None) -> int:
-    """python -m finger_rl.learn.hardware --out DIR [--seed S] [--teacher-batches B] [--rl-batches B]:
-    trains both stages and writes DIR/imitation.pt, DIR/hardware.pt (the imitation then RL policy)."""
+    """python -m finger_rl.learn.hardware --out DIR [--seed S] [--learner td3|ddpg|imitation]
+    [--teacher-batches B] [--rl-batches B]: trains both stages and writes DIR/imitation.pt and
+    DIR/hardware.pt (the kept policy after the learner's rounds)."""
     import argparse
     import json
     from pathlib import Path
@@ -369,6 +613,7 @@ def main(argv=None) -> int:
         parser.add_argument(
             f"--{field.replace('_', '-')}", type=int, default=getattr(HardwareTrainConfig, field)
         )
+    parser.add_argument("--learner", choices=LEARNERS, default=HardwareTrainConfig.learner)
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     try:

@@ -77,6 +77,43 @@ def summary(cells) -> str:
     return f"{done}/{len(cells)} completed, {good} with mean and final <= 1 mm, mean error {mean:.3f} mm"
 
 
+def time_to_goal(stages, runs):
+    """The validation checks of the three learners side by side, and each one's time to the goal
+    (finger_rl.learn.hardware.goal_met: as many held-out episodes kept in range as computed-torque-hw
+    and a score within 10 % or 0.05 mm of its)."""
+    v = stages["validation"]
+    t, b = v["teacher"], v["base"]
+    print()
+    print(
+        f"validation: {v['fingers']} held-out hardware draws, {v['horizon']} steps each; "
+        f"computed-torque-hw keeps {t['survived']} in range, score {t['score']:.3f} mm "
+        f"(failures 10 mm); the base alone {b['survived']}, {b['score']:.3f} mm"
+    )
+    names = {"td3": "TD3 residual", "ddpg": "DDPG residual", "imitation": "imitation only"}
+    print("| round | " + " | ".join(f"{names[n]}: kept | score mm | wall s | updates" for n in names) + " |")
+    print("|---|" + "---|---|---|---|" * len(names))
+    imitation_s = stages["imitation"]["wall_s"]
+    for k in range(max(len(r["checks"]) for r in runs.values())):
+        cells = []
+        for n in names:
+            c = runs[n]["checks"][k]
+            cells.append(
+                f"{c['survived']} | {c['score']:.3f} | {imitation_s + c['wall_s']:.0f} | {c['updates']}"
+            )
+        print(f"| {k} | " + " | ".join(cells) + " |")
+    for n in names:
+        goal = runs[n]["goal"]
+        print(
+            f"{names[n]}: time to goal "
+            + (
+                "not reached in budget"
+                if goal is None
+                else f"{goal['wall_s']:.0f} s (round {goal['round']}, {goal['updates']} updates)"
+            )
+            + f", total {imitation_s + runs[n]['wall_s']:.0f} s"
+        )
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seed", type=int, default=0)
@@ -86,9 +123,19 @@ def main(argv=None) -> int:
     sys.path.insert(0, str(BENCH))
     import hardware_reference as ref  # the reference's conditions and paths
 
+    runs = None
     if args.policies is None:
-        result = hw.train(hw.HardwareTrainConfig(seed=args.seed), log=lambda s: print(s, file=sys.stderr))
-        imitation, full, stages = result["imitation"], result["policy"], result["stages"]
+        result = hw.train(
+            hw.HardwareTrainConfig(seed=args.seed),
+            log=lambda s: print(s, file=sys.stderr),
+            learners=hw.LEARNERS,
+        )
+        imitation, full, stages, runs = (
+            result["imitation"],
+            result["policy"],
+            result["stages"],
+            result["runs"],
+        )
     else:
         imitation = hp.load(Path(args.policies) / "imitation.pt")
         full = hp.load(Path(args.policies) / "hardware.pt")
@@ -123,12 +170,17 @@ def main(argv=None) -> int:
             f"on the {len(both)} episodes both complete: mean error {pair[0]:.4f} mm after imitation, "
             f"{pair[1]:.4f} mm after imitation + RL"
         )
+    if runs is not None:
+        for name, label in (("ddpg", "imitation + DDPG"), ("imitation", "imitation, more rounds")):
+            print(f"{label}: {summary(run(runs[name]['policy'], fingers))}")
     a, r = stages["imitation"], stages["rl"]
     print(
         f"training (seed {args.seed}): imitation {a['wall_s']:.0f} s "
         f"({a['teacher_s']:.0f} s of teacher episodes, {a['samples']} samples), "
-        f"RL {r['wall_s']:.0f} s ({r['updates']} TD3 updates)"
+        f"RL {r['wall_s']:.0f} s ({r['updates']} TD3 updates, kept: round {r['kept_round']})"
     )
+    if runs is not None:
+        time_to_goal(stages, runs)
     print(f"(evaluation {time.perf_counter() - start:.0f} s)", file=sys.stderr)
     return 0
 

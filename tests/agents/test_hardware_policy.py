@@ -196,3 +196,35 @@ def test_the_residual_cannot_push_a_joint_out_at_an_edge(sign):
     finally:
         hp.EDGE_ZONE = zone
     assert out_free and len(free) == 1
+
+
+def test_the_gate_opens_the_residual_only_in_the_start_window():
+    """residual_gate: 1 through the first 30 ms + lag, a smooth fall over GATE_RAMP_S, then 0; a
+    net with a nonzero output is the base alone from gate_end_steps on."""
+    t = torch.tensor([0.0, 0.029, 0.030, 0.035, 0.040, 0.041, 0.5])
+    g = hp.residual_gate(t, torch.zeros(7))[:, 0]
+    torch.testing.assert_close(g[:3], torch.ones(3))
+    assert 0 < g[3] < 1 and g[3] == pytest.approx(0.5)
+    assert g[4] == 0 and g[5] == 0 and g[6] == 0
+    assert hp.residual_gate(torch.tensor([0.045]), torch.tensor([20.0]))[0, 0] == 1.0
+    assert hp.gate_end_steps(0.0) == 40 and hp.gate_end_steps(20.0) == 60
+    net = random_net(3)
+    full, base = hp.HardwarePolicy(net), hp.HardwarePolicy.base_only()
+    for p in (full, base):
+        p.reset(scale=1.0, observation_delay=0, action_lag=10.0)
+    seen, _, _ = episode(base, 80, action_lag=10.0)
+    a_full = np.array([full(o) for o in seen])
+    base.reset(scale=1.0, observation_delay=0, action_lag=10.0)
+    a_base = np.array([base(o) for o in seen])
+    end = hp.gate_end_steps(10.0)
+    assert np.abs(a_full[:end] - a_base[:end]).max() > 1e-3
+    np.testing.assert_array_equal(a_full[end:], a_base[end:])  # (the history differs, not the rule)
+
+
+def test_the_residual_is_scaled_into_the_reachable_torque_not_clipped_per_joint():
+    base, lo, hi = np.array([[0.0, 0.0, 0.0]]), np.full((1, 3), -1.0), np.full((1, 3), 1.0)
+    out = hp.reachable_fraction(base, np.array([[4.0, -1.0, 0.5]]), lo, hi)
+    np.testing.assert_allclose(out, [[1.0, -0.25, 0.125]])  # one factor, the direction kept
+    np.testing.assert_allclose(
+        hp.reachable_fraction(base, np.array([[0.5, 0.2, 0.0]]), lo, hi), [[0.5, 0.2, 0.0]]
+    )

@@ -19,6 +19,9 @@ TINY = {
     "batch_size": 16,
     "rl_batches": 1,
     "critic_warmup": 4,
+    "round_updates": 10,
+    "validation_fingers": 2,
+    "validation_horizon": 20,
 }
 
 
@@ -34,13 +37,11 @@ def test_a_tiny_run_is_end_to_end_and_seed_reproducible(tmp_path):
     for x, y in zip(weights(a["policy"]), weights(b["policy"]), strict=True):
         torch.testing.assert_close(x, y, rtol=0, atol=0)
     assert any(not torch.equal(x, y) for x, y in zip(weights(a["policy"]), weights(c["policy"]), strict=True))
-    # RL moved the imitation weights, and imitation moved the zero start
-    assert any(
-        not torch.equal(x, y) for x, y in zip(weights(a["policy"]), weights(a["imitation"]), strict=True)
-    )
+    # imitation moved the zero start
     assert a["imitation"].net.body[-1].weight.abs().max() > 0
     stages = a["stages"]
     assert stages["imitation"]["samples"] > 0 and stages["rl"]["updates"] > 0
+    assert [c["round"] for c in stages["rl"]["checks"]] == [0, 1]  # the warm start, then each round
     assert stages["imitation"]["wall_s"] > 0 and stages["rl"]["wall_s"] > 0
     path = tmp_path / "hw.pt"
     a["policy"].save(path, stages=stages)
@@ -92,3 +93,28 @@ def test_bad_configs_are_one_line_errors():
         hw.HardwareTrainConfig(fingers=0).check()
     with pytest.raises(FingerRLError, match="horizon"):
         hw.HardwareTrainConfig(horizon=2000).check()
+    with pytest.raises(FingerRLError, match="learner"):
+        hw.HardwareTrainConfig(learner="sac").check()
+
+
+def test_keep_best_returns_the_best_checked_weights_and_every_learner_runs():
+    """Each learner starts from the imitation weights; the kept policy is the checked one with the
+    lowest validation score (the warm start when no round beats it), and its file loads."""
+    torch.set_num_threads(1)
+    cfg = hw.HardwareTrainConfig(seed=5, **{**TINY, "rl_batches": 2})
+    result = hw.train(cfg, log=lambda s: None, learners=hw.LEARNERS)
+    assert set(result["runs"]) == set(hw.LEARNERS)
+    for name, run in result["runs"].items():
+        scores = [c["score"] for c in run["checks"]]
+        assert len(scores) == 3
+        kept = hw.validate(run["policy"], hw.validation_cases(5, 2), 20)
+        assert kept["score"] == pytest.approx(min(scores), abs=1e-9), name
+    assert result["policy"] is result["runs"]["td3"]["policy"]
+
+
+def test_the_goal_is_computed_torque_hws_validation_within_the_trackers_tolerance():
+    bar = {"survived": 10, "score": 1.0}
+    assert hw.goal_met({"survived": 10, "score": 1.1}, bar)
+    assert not hw.goal_met({"survived": 10, "score": 1.11}, bar)
+    assert not hw.goal_met({"survived": 9, "score": 0.5}, bar)
+    assert hw.goal_met({"survived": 10, "score": 0.3}, {"survived": 10, "score": 0.26})  # +0.05 mm
