@@ -19,16 +19,17 @@ reference) and a disturbance estimate. Each step, for N fingers at once (Hardwar
    edge, faded in from the first observation over 30 ms + tau (control.hardware.fade);
 4. computed torque on the predicted state (omega_n 150 rad/s), saturated in acceleration space
    within the torque the lag can reach this step: the base torque;
-5. the residual network's output (FEATURES, below; tanh times RESIDUAL_SCALE of 0.1 N m per joint)
-   added to the base torque, clipped to what the lag can reach; where a joint's predicted angle,
-   run ahead at its velocity for EDGE_LOOKAHEAD_S plus the lag, is within EDGE_ZONE of an edge,
-   the residual's acceleration of that joint (through the nominal D(q)) may only point inward:
-   the start and both paths' ends lie on the edges, where a residual error of any sign would end
-   the episode at step 1;
+5. the residual network's output (FEATURES, below, standardised; tanh times RESIDUAL_SCALE of
+   0.1 N m per joint, times residual_gate: 1 in the start window of 30 ms + tau, where
+   computed-torque-hw's edge guard acts, faded to 0 over GATE_RAMP_S; past it the policy is its
+   base exactly); where a joint's predicted angle, run ahead at its velocity for EDGE_LOOKAHEAD_S
+   plus the lag, is within EDGE_ZONE of an edge, the residual's acceleration of that joint (through
+   the nominal D(q)) may only point inward; the residual torque is then scaled by one factor
+   (reachable_fraction) so that base plus residual is a torque the lag can reach this step;
 6. the exact inversion of the lag: the command whose filtered torque is that one, in [-1, 1].
 
 There is no edge guard (computed-torque-hw's linear programmes are kept out of the base, for speed):
-keeping the finger inside the range where the model is wrong is the residual's job. A network
+keeping the finger inside the range at the start, where the model is wrong, is the residual's job. A network
 with zero output is the base alone (`HardwarePolicy.base_only`).
 
 The file holds only tensors and JSON-able metadata (FORMAT; io.load_safe reads it).

@@ -1,27 +1,39 @@
 """Training the hardware policy (finger_rl.agents.hardware_policy): imitation of computed-torque-hw,
-then TD3 fine-tuning of the residual, both in the vector env under hardware randomisation.
+then TD3 (or DDPG, or more imitation) on the residual with keep-best on a held-out validation set,
+in the vector env under hardware randomisation.
 
     result = train(HardwareTrainConfig(seed=0))      # {"policy", "imitation", "stages"}
     result["policy"].save("runs/hardware.pt")
 
 Every episode batch is N fingers of `gymnasium.make_vec` (finger_rl.tasks.fleet), each drawn by
 hardware_case: a blend of the two paths, an observation delay of 0-5 steps, a lag of 0-20 ms,
-Coulomb friction of 0-5 mN m per joint, masses x[0.7, 1.3] per phalanx, gravity turned in the
-plane (half the fingers), physiological damping and up to twice its stiffness (a third each),
-and a scale in [0.9, 1.25] (a third). The policy is told the delay, the lag and the scale.
+Coulomb friction of 0-5 mN m per joint, masses x[0.7, 1.3] per phalanx (a quarter at a corner of
+that cube), gravity turned in the plane (half the fingers), physiological damping and up to twice
+its stiffness (a third each), and a scale in [0.9, 1.25] (a third). The policy is told the delay, the lag and the scale.
+
+Teacher and RL episodes are `horizon` steps (64): the residual is gated to the first 30 ms + lag
+(agents.hardware_policy.residual_gate), so the steps after it teach nothing.
 
 (a) Imitation: computed-torque-hw (told the delay, the lag and the passive joints) drives the
 fingers; the policy's memory follows the same commands, and the label of each step is the residual
 that would make the policy's command the teacher's (its torque after the lag minus the base's,
-clipped to the residual's reach). The residual net is fitted to them (MSE in units of its reach).
-The teacher's edge guard makes it slow, so few episodes.
+clipped to the residual's reach). The samples of the episodes the teacher keeps in range, in the
+gate's window, are the data; the net's input standardisation is set from them and the net is fitted
+to them (squared error in units of the reach).
 
-(b) RL: the project's TD3 (finger_rl.agents.td3.TD3, its update, twin critics, target smoothing,
-delayed actor and the TD3+BC anchor on the imitation data), its actor the residual net and its
-critic a small MLP, on a shaped reward: each step 1 - min(e, 2) with e the fingertip error in mm
-(a survival term: with the failure mask, a step survived is worth up to 1, so leaving the range
-early is never optimal, as it is with the paper's reward: CALIBRATION.md), and -10 at a failure
-(masked: no bootstrap). Exploration: Gaussian noise of `exploration` times the residual's reach.
+(b) After imitation, one of LEARNERS for `rl_batches` rounds, each followed by a check on a held-out
+validation set (validation_cases: 32 hardware draws of their own random stream, 200 steps each,
+scored by the mean waypoint error with a failure counted 10 mm); the kept policy is the best
+checked one, the imitation warm start included. "td3": the project's TD3
+(finger_rl.agents.td3.TD3, its update, twin critics, target smoothing, delayed actor and the TD3+BC
+anchor on the imitation data), its actor the residual net and its critics small MLPs; "ddpg": the
+project's DDPG update the same way; "imitation": one more teacher batch per round and a refit on
+all the data. The RL reward is shaped: each step 1 - min(e, 2) with e the fingertip error in mm (a
+survival term: with the failure mask, a step survived is worth up to 1, so leaving the range early
+is never optimal, as it is with the paper's reward: CALIBRATION.md), and -10 at a failure (masked:
+no bootstrap). Exploration: Gaussian noise of `exploration` times the residual's reach, gated as
+the residual is. The time to goal (goal_met) is the first check with as many validation episodes
+kept in range as computed-torque-hw and a score within 10 % or 0.05 mm of its.
 
 Seeded: the same config gives the same weights on one machine (torch on one thread).
 """

@@ -187,7 +187,11 @@ def test_the_residual_cannot_push_a_joint_out_at_an_edge(sign):
     base = hp.HardwarePolicy.base_only()
     base.reset()
     _, base_actions, _ = episode(base, 5)
-    assert np.abs(actions - base_actions).max() > 1e-3  # the residual acts, inward
+    if sign > 0:  # inward on every joint at rest: the residual acts, and would without the rule too
+        assert np.abs(actions - base_actions).max() > 1e-3
+        return
+    # outward on every joint (at this reach every joint's acceleration too): the rule removes all of it
+    np.testing.assert_array_equal(actions, base_actions)
     zone = hp.EDGE_ZONE
     try:
         hp.EDGE_ZONE = -1.0  # no joint is ever near an edge: no rule
@@ -209,16 +213,14 @@ def test_the_gate_opens_the_residual_only_in_the_start_window():
     assert hp.residual_gate(torch.tensor([0.045]), torch.tensor([20.0]))[0, 0] == 1.0
     assert hp.gate_end_steps(0.0) == 40 and hp.gate_end_steps(20.0) == 60
     net = random_net(3)
-    full, base = hp.HardwarePolicy(net), hp.HardwarePolicy.base_only()
-    for p in (full, base):
-        p.reset(scale=1.0, observation_delay=0, action_lag=10.0)
-    seen, _, _ = episode(base, 80, action_lag=10.0)
-    a_full = np.array([full(o) for o in seen])
-    base.reset(scale=1.0, observation_delay=0, action_lag=10.0)
-    a_base = np.array([base(o) for o in seen])
-    end = hp.gate_end_steps(10.0)
-    assert np.abs(a_full[:end] - a_base[:end]).max() > 1e-3
-    np.testing.assert_array_equal(a_full[end:], a_base[end:])  # (the history differs, not the rule)
+    x = torch.randn(6, hp.N_FEATURES)
+    lag = hp.FEATURES.index("lag")
+    x[:, lag] = 0.5  # 10 ms
+    x[:, hp.FEATURES.index("time")] = torch.tensor([0.0, 0.02, 0.045, 0.05, 0.1, 0.9])
+    out = net(x)
+    assert out[:3].abs().min() > 0
+    assert hp.gate_end_steps(10.0) == 50
+    torch.testing.assert_close(out[3:], torch.zeros(3, 3), rtol=0, atol=0)  # exactly the base
 
 
 def test_the_residual_is_scaled_into_the_reachable_torque_not_clipped_per_joint():

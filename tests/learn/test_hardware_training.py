@@ -12,7 +12,7 @@ from finger_rl.errors import FingerRLError
 from finger_rl.learn import hardware as hw
 
 TINY = {
-    "fingers": 2,
+    "fingers": 4,
     "horizon": 25,
     "teacher_batches": 1,
     "bc_updates": 30,
