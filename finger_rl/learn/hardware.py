@@ -9,7 +9,8 @@ Every episode batch is N fingers of `gymnasium.make_vec` (finger_rl.tasks.fleet)
 hardware_case: a blend of the two paths, an observation delay of 0-5 steps, a lag of 0-20 ms,
 Coulomb friction of 0-5 mN m per joint, masses x[0.7, 1.3] per phalanx (a quarter at a corner of
 that cube), gravity turned in the plane (half the fingers), physiological damping and up to twice
-its stiffness (a third each), and a scale in [0.9, 1.25] (a third). The policy is told the delay, the lag and the scale.
+its stiffness (a third each), and a scale in [0.9, 1.25] (a third). The policy is told the delay,
+the lag and the scale.
 
 Teacher and RL episodes are `horizon` steps (64): the residual is gated to the first 30 ms + lag
 (agents.hardware_policy.residual_gate), so the steps after it teach nothing.
