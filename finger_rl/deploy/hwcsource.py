@@ -12,8 +12,10 @@ step function by function, so a change to the policy's math is a change to one f
 
     HardwareMemory.features  -> hw_features (its steps 1-4: hw_disturbance, hw_predict, hw_reference
                                 with hw_fade and hw_brake, hw_base; the edge flags; the 39 features)
-    residual_of              -> hw_residual (ResidualNet: float32 weights, tanhf)
-    HardwareMemory.command   -> hw_command (step 5's residual and edge rule, step 6's lag inversion)
+    residual_of              -> hw_residual (ResidualNet: its standardisation, float32 weights, tanhf,
+                                and hw_gate for residual_gate)
+    HardwareMemory.command   -> hw_command (step 5's edge rule and hw_reachable_fraction for
+                                reachable_fraction, step 6's lag inversion)
     HardwareMemory.commit    -> hw_commit (the lag filter, the history ring, the clock)
 
 The nominal chain's pieces (M(q), C(q, v) v + g(q), the solve by cofactors) are generated from
@@ -46,6 +48,7 @@ from finger_rl.tasks.env_checks import TORQUE_SCALE, input_bounds
 HEADER, SOURCE = "finger_policy.h", "finger_policy.c"  # the names of every C export (cbuild builds them)
 RAW_DIM = 8
 FEATURES = hp.N_FEATURES
+_TIME, _LAG = hp.FEATURES.index("time"), hp.FEATURES.index("lag")  # the gate's inputs
 HISTORY = OBSERVATION_DELAY_MAX + 1  # the ring's slots; a delay d uses d + 1 of them
 STATUS = {"OK": 0, "BAD_INPUT": 1}
 CHAIN_NAMES = tuple(f"HW_{name.upper()}" for name in eq.CONSTANT_NAMES)
@@ -135,6 +138,8 @@ def constants_text() -> str:
         f"static const double HW_EDGE_LOOKAHEAD = {_d(hp.EDGE_LOOKAHEAD_S)}; /* s, plus the lag */",
         f"static const double HW_CATCH_UP = {_d(CATCH_UP_S)}; /* s, the fade-in, plus the lag */",
         f"static const double HW_LAG_MAX = {_d(LAG_MAX_MS)}; /* ms */",
+        f"static const float HW_CATCH_UP_F = {float_literal(CATCH_UP_S)}; /* s, the gate's window, + lag */",
+        f"static const float HW_GATE_RAMP_F = {float_literal(hp.GATE_RAMP_S)}; /* s, the gate's fade-out */",
         _darray("HW_SCALE_RANGE", (fg.SCALE_MIN, fg.SCALE_MAX), "the sizes finger_hardware_reset accepts"),
         _darray("HW_LOW", low, "the env's observation bounds: raw is clipped to them"),
         _darray("HW_HIGH", high),
@@ -217,23 +222,40 @@ static void hw_mul(const double m[6], const double x[3], double y[3])
 
 
 def net_text(net) -> str:
-    """The ResidualNet as float32 C: its weights [in][out] and hw_residual (x -> the residual,
-    units of 0.1 N m), residual_of's arithmetic."""
+    """The ResidualNet as float32 C: its standardisation, weights [in][out] and hw_residual (x -> the
+    residual, units of 0.1 N m), residual_of's arithmetic, with hw_gate (residual_gate)."""
     layers = _dense_layers(net)
-    parts = []
+    parts = [
+        _farray("HW_X_SHIFT", net.x_shift.detach().numpy()),
+        _farray("HW_X_SCALE", net.x_scale.detach().numpy()),
+    ]
     for i, (w, b, _) in enumerate(layers):
         parts += [_farray(f"HW_L{i}_W", w.T), _farray(f"HW_L{i}_B", b)]
     parts.append(_farray("HW_RESIDUAL_SCALE", net.action_scale.detach().numpy()))
     width = max(w.shape[0] for w, _, _ in layers)
+    gate = [
+        "/* the residual's gate at time t (s) for a lag of lag_ms, float32 as torch runs it: 1 in the",
+        " * start window (HW_CATCH_UP + lag), then 1 - (3 x^2 - 2 x^3) of x = (t - window) / HW_GATE_RAMP",
+        " * clamped to [0, 1]: finger_rl.agents.hardware_policy.residual_gate */",
+        "static float hw_gate(float t, float lag_ms)",
+        "{",
+        "    float x = (t - (HW_CATCH_UP_F + lag_ms / 1000.0f)) / HW_GATE_RAMP_F;",
+        "    x = x < 0.0f ? 0.0f : (x > 1.0f ? 1.0f : x);",
+        "    return 1.0f - x * x * (3.0f - 2.0f * x);",
+        "}",
+    ]
     body = [
-        "/* the residual network (finger_rl.agents.hardware_policy.ResidualNet): x -> tanh(body(x)) x scale,",
-        " * units of 0.1 N m per joint; float32, as torch runs it */",
+        "/* the residual network (finger_rl.agents.hardware_policy.ResidualNet):",
+        " * x -> tanh(body((x - shift) / scale)) x action scale x hw_gate of x's raw time and lag (the lag",
+        " * feature is lag / 20 ms), units of 0.1 N m per joint; float32, as torch runs it */",
         f"static void hw_residual(const float x[{FEATURES}], double residual[3])",
         "{",
-        f"    float a[{width}], b[{width}];",
-        "    const float *in = x;",
+        f"    float z[{FEATURES}], a[{width}], b[{width}];",
+        "    const float *in = z;",
         "    float *out = a;",
+        f"    const float gate = hw_gate(x[{_TIME}], x[{_LAG}] * 20.0f);",
         "    int i, j;",
+        f"    for (i = 0; i < {FEATURES}; ++i) z[i] = (x[i] - HW_X_SHIFT[i]) / HW_X_SCALE[i];",
     ]
     for i, (w, _, act) in enumerate(layers):
         n_out, n_in = w.shape
@@ -249,10 +271,10 @@ def net_text(net) -> str:
             body.append("    in = out;")
             body.append("    out = out == a ? b : a;")
     body += [
-        "    for (j = 0; j < 3; ++j) residual[j] = (double)(tanhf(out[j]) * HW_RESIDUAL_SCALE[j]);",
+        "    for (j = 0; j < 3; ++j) residual[j] = (double)(tanhf(out[j]) * HW_RESIDUAL_SCALE[j] * gate);",
         "}",
     ]
-    return "\n".join(parts) + "\n\n" + "\n".join(body) + "\n"
+    return "\n".join(parts) + "\n\n" + "\n".join(gate) + "\n\n" + "\n".join(body) + "\n"
 
 
 def step_text() -> str:
@@ -428,6 +450,22 @@ static double hw_commit(finger_hardware_state *s, int j, double command)
     return c;
 }}
 
+/* reachable_fraction: the residual torque scaled in place by the largest factor in [0, 1] that keeps
+ * base + it inside [lo, hi] on every joint (its direction kept) */
+static void hw_reachable_fraction(const double base[3], double torque[3], const double lo[3], const double hi[3])
+{{
+    double f = INFINITY;
+    int j;
+    for (j = 0; j < 3; ++j) {{
+        double room = INFINITY;
+        if (torque[j] > 0.0) room = (hi[j] - base[j]) / torque[j];
+        else if (torque[j] < 0.0) room = (lo[j] - base[j]) / torque[j];
+        if (room < f) f = room;
+    }}
+    f = f < 0.0 ? 0.0 : (f > 1.0 ? 1.0 : f);
+    for (j = 0; j < 3; ++j) torque[j] = f * torque[j];
+}}
+
 /* HardwareMemory.command: steps 5-6 for the features in w and the residual; commits the step */
 static void hw_command(finger_hardware_state *s, const hw_work *w, const double residual[3], double torque_Nm[3])
 {{
@@ -440,9 +478,10 @@ static void hw_command(finger_hardware_state *s, const hw_work *w, const double 
         if (w->near_upper[j] && push[j] > 0.0) push[j] = 0.0;
     }}
     hw_mul(w->m, push, extra);
+    hw_reachable_fraction(w->base, extra, w->lo, w->hi);
     for (j = 0; j < 3; ++j) {{
         double t = w->base[j] + extra[j], command;
-        t = t < w->lo[j] ? w->lo[j] : (t > w->hi[j] ? w->hi[j] : t);
+        t = t < w->lo[j] ? w->lo[j] : (t > w->hi[j] ? w->hi[j] : t); /* (rounding only) */
         command = s->applied[j] + (t - s->applied[j]) / s->alpha; /* step 6: the lag inverted */
         command = command < -HW_TORQUE_SCALE ? -HW_TORQUE_SCALE : (command > HW_TORQUE_SCALE ? HW_TORQUE_SCALE : command);
         c[j] = command / HW_TORQUE_SCALE;
@@ -524,7 +563,9 @@ def header_text(policy, provenance: dict, checked: str) -> str:
  * The policy of finger_rl.agents.hardware_policy (docs/hardware.md): a model-based base told the encoder's delay
  * d (whole 1 ms steps, 0-{OBSERVATION_DELAY_MAX}) and the actuator's lag tau (0-{LAG_MAX_MS:g} ms) - disturbance estimate, Smith predictor over its
  * own last d applied torques, catch-up reference, computed torque within what the lag can reach - plus a residual
- * network ({sizes}, tanh; its output x ({", ".join(f"{v:g}" for v in policy.net.action_scale.tolist())}) x 0.1 N m) with the edge rule, and the lag's exact inversion.
+ * network ({sizes}, tanh, on standardised inputs; its output x ({", ".join(f"{v:g}" for v in policy.net.action_scale.tolist())}) x 0.1 N m x the gate: 1 for the first
+ * {1000 * CATCH_UP_S:g} ms + tau, faded to 0 over {1000 * hp.GATE_RAMP_S:g} ms, then the base alone) with the edge rule and scaled into the torque the lag can
+ * reach, and the lag's exact inversion.
  *
  *   int finger_hardware_reset(finger_hardware_state *s, double scale, int delay, double lag_ms);  start an episode
  *   int finger_hardware_step(finger_hardware_state *s, const double raw[8], double torque_Nm[3]);

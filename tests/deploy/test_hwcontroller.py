@@ -1,8 +1,10 @@
 """The hardware policy's C step (finger_rl.deploy.hwcsource, run by hwcstep) against the Python
 HardwarePolicy: whole 1000-step episodes with the encoder's delay and the actuator's lag on (and a
 finger with friction and other masses), each C step from the policy's state (forced), on its own
-state over the same readings, and each driving its own finger; a residual net that is not zero, so
-the residual path and the edge rule are exercised; bad values at reset and a NaN reading refused."""
+state over the same readings, and each driving its own finger; a residual net that is not zero and
+standardises its inputs, so the residual path, its gate and the edge rule are exercised (the
+residual acts in the start window, and a step past the gate is the base's); bad values at reset and
+a NaN reading refused."""
 
 from __future__ import annotations
 
@@ -14,7 +16,8 @@ import numpy as np
 import pytest
 import torch
 
-from finger_rl.agents.hardware_policy import HardwarePolicy, ResidualNet, residual_of
+from finger_rl.agents.hardware_policy import HardwarePolicy, ResidualNet, gate_end_steps, residual_of
+from finger_rl.control.hardware import CATCH_UP_S
 from finger_rl.deploy import cbuild, hwcsource, hwcstep
 from finger_rl.errors import FingerRLError
 from finger_rl.tasks import trajectory as tr
@@ -24,13 +27,42 @@ from finger_rl.tasks.env_checks import input_bounds
 TOL = 1e-5  # N m
 
 
-def residual_policy(seed=0, std=0.01):
-    """A HardwarePolicy whose net's last layer is random (seeded): its residual is not zero."""
+CASES = [(d, lag, {}) for d in (0, 3, 5) for lag in (0.0, 10.0, 20.0)] + [
+    (3, 10.0, {"joint_friction": (0.004, 0.002, 0.001), "mass_factors": (1.2, 0.8, 1.1)}),
+]
+
+
+def swing(delay, lag, variation):
+    scale = 1.0 if not variation else 1.1
+    return FingerTrajectoryEnv("swing", scale, observation_delay=delay, action_lag=lag, **variation)
+
+
+def base_features():
+    """The base alone's feature rows over the gate's span of each case's episode (what the
+    residual sees), for the test net's standardisation."""
+    rows = []
+    for delay, lag, variation in CASES:
+        base = HardwarePolicy.base_only()
+        base.reset(scale=1.0 if not variation else 1.1, observation_delay=delay, action_lag=lag)
+        env = swing(delay, lag, variation)
+        obs, _ = env.reset(seed=0)
+        for _ in range(gate_end_steps(lag)):
+            rows.append(base.memory.features(np.clip(obs, *input_bounds(8))[None])[0])
+            obs, *_ = env.step(base.memory.command(np.zeros((1, 3)))[0])
+    return np.array(rows)
+
+
+def residual_policy(seed=0, std=0.003):
+    """A HardwarePolicy whose net's last layer is random (seeded) and whose inputs are standardised
+    by the base's features: its residual is not zero. (A last layer of std 0.01, or one unstandardised
+    of 0.003, takes the finger out of range within 3-8 steps at a 10 or 20 ms lag.)"""
     torch.manual_seed(seed)
     net = ResidualNet()
     with torch.no_grad():
         net.body[-1].weight.normal_(0.0, std)
         net.body[-1].bias.normal_(0.0, std / 3)
+    net.standardise(base_features())
+    assert float(net.x_scale.min()) < 0.01 and float(net.x_shift.abs().max()) > 1.0  # far from the identity
     return HardwarePolicy(net)
 
 
@@ -53,20 +85,20 @@ def controller(policy, tmp_path_factory):
     return build(policy, tmp_path_factory.mktemp("hwc"))
 
 
-CASES = [(d, lag, {}) for d in (0, 3, 5) for lag in (0.0, 10.0, 20.0)] + [
-    (3, 10.0, {"joint_friction": (0.004, 0.002, 0.001), "mass_factors": (1.2, 0.8, 1.1)}),
-]
+@pytest.fixture(scope="module")
+def base_controller(tmp_path_factory):
+    return build(HardwarePolicy(ResidualNet()), tmp_path_factory.mktemp("zero"))  # the last layer is zero
 
 
 @pytest.mark.parametrize("delay, lag, variation", CASES)
 def test_the_c_step_is_the_python_hardware_policy_over_whole_episodes(
-    policy, controller, delay, lag, variation
+    policy, controller, base_controller, delay, lag, variation
 ):
     scale = 1.0 if not variation else 1.1
     told = (scale, delay, lag)
 
     def env():
-        return FingerTrajectoryEnv("swing", scale, observation_delay=delay, action_lag=lag, **variation)
+        return swing(delay, lag, variation)
 
     rec = hwcstep.recorded_episode(policy, env(), told)
     assert len(rec.raw) == tr.EPISODE_STEPS  # a whole episode, the finger kept in range
@@ -76,11 +108,13 @@ def test_the_c_step_is_the_python_hardware_policy_over_whole_episodes(
     assert len(raw) == tr.EPISODE_STEPS
     closed = np.abs(torques - rec.torques).max()
     assert forced <= TOL and own <= TOL and closed <= TOL, (forced, own, closed)
-    # the residual is exercised: the base alone gives other torques on the same readings
-    base = HardwarePolicy.base_only()
-    base.reset(scale=scale, observation_delay=delay, action_lag=lag)
-    base_torques = np.array([0.1 * base(r) for r in rec.raw])
-    assert np.abs(base_torques - rec.torques).max() > 1e-4
+    # the residual is exercised in the start window (the first 30 ms + lag): the C base alone, each
+    # step from the same state, gives other torques; from the gate's end on, the C step is the base's
+    base = hwcstep.replayed(base_controller, rec, told)
+    window, end = int(round((CATCH_UP_S + lag / 1000.0) / tr.CONTROL_DT)), gate_end_steps(lag)
+    with_net = hwcstep.replayed(controller, rec, told)
+    assert np.abs(with_net[:window] - base[:window]).max() > 1e-4
+    assert np.array_equal(with_net[end:], base[end:])
 
 
 def test_features_are_the_python_features(policy, controller):
@@ -97,8 +131,8 @@ def test_features_are_the_python_features(policy, controller):
         obs, *_ = env.step(m.command(residual_of(policy.net, want))[0])
 
 
-def test_a_zero_net_in_c_is_the_base(tmp_path):
-    c = build(HardwarePolicy(ResidualNet()), tmp_path / "zero")  # the last layer starts at zero
+def test_a_zero_net_in_c_is_the_base(base_controller):
+    c = base_controller
     told = (1.0, 5, 20.0)
     rec = hwcstep.recorded_episode(
         HardwarePolicy.base_only(),
