@@ -434,8 +434,8 @@ def test_serve_a_hardware_policy_with_delay_and_lag_is_the_env_episode(tmp_path)
     torch = pytest.importorskip("torch")
     torch.manual_seed(0)
     net = ResidualNet()
-    with torch.no_grad():
-        net.body[-1].weight.normal_(0.0, 0.01)
+    with torch.no_grad():  # (0.01 takes the finger out of range at step 3 with the 10 ms lag)
+        net.body[-1].weight.normal_(0.0, 0.003)
     HardwarePolicy(net).save(tmp_path / "hw.pt")
     port, log = free_port(), tmp_path / "serve.csv"
     proc = serve(
