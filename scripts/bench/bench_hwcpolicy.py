@@ -5,9 +5,10 @@ readings, per (observation delay, action lag).
     python scripts/bench/bench_hwcpolicy.py [--steps 1000] [--repeats 5]
 
 Each row: one swing episode recorded from the Python policy (a seeded random residual net, so the
-net runs), then the C step (its own state, from a reset) and the Python step (from a reset) timed
-over the same readings, the best of --repeats; the ratio Python / C, and max |C - Python| (N m)
-over the episode. Writes results/bench/bench_hwcpolicy.txt (scripts/bench/record.py).
+net runs; it runs every step, its gate letting the residual act in the first 30 ms + lag only),
+then the C step (its own state, from a reset) and the Python step (from a reset) timed over the
+same readings, the best of --repeats; the ratio Python / C, and max |C - Python| (N m) over the
+episode. Writes results/bench/bench_hwcpolicy.txt (scripts/bench/record.py).
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ def policy():
     torch.manual_seed(0)
     net = ResidualNet()
     with torch.no_grad():
-        net.body[-1].weight.normal_(0.0, 0.01)
+        net.body[-1].weight.normal_(0.0, 0.001)  # (0.003 leaves the range at step 3 with a 20 ms lag)
     return HardwarePolicy(net)
 
 
