@@ -4,7 +4,7 @@
 
 1. Draw fingers and selectors from the generalist's distribution (draw_case): constant blends over the
    whole simplex, random streams (ramps, swings, steps, piecewise-linear), scales 0.9-1.25, mass
-   and inertia factors 0.75-1.25 per phalanx, damping and stiffness from 0 to the physiological
+   and inertia factors 0.7-1.3 per phalanx, damping and stiffness from 0 to the physiological
    presets, sensor noise up to 1.5 mrad (0.03 rad/s), observation delay 0 or 1 step. Each finger
    is a dict of the vector env's options, and every batch of them one
    `gymnasium.make_vec("finger_rl/FingerTrajectory-v0", ...)` env (finger_rl.tasks.fleet).
@@ -18,7 +18,9 @@
    masses) with the finger's own damping and stiffness (which the student sees in its
    disturbance estimate).
 3. Fit the student (MSE in units of the action scale), the first steps repeated START_REPEAT
-   times and the last END_STEPS steps END_REPEAT times: the start lies on the range edge.
+   times and the last END_STEPS steps END_REPEAT times (the start and the end lie on the range
+   edges), and the JUMP_STEPS steps after a selector jump jump_repeat times (the transient after
+   a jump is rare in the data and decides the jumping rows of the table).
 4. DAgger: the student drives (with a little noise), the demonstrator labels, the data grows.
 5. Clone selection: every select_every updates, a noiseless check of the student over a fixed
    validation set (fixed fingers, streams and sensor seeds); the best (fewest failures, then the
@@ -58,19 +60,20 @@ class GeneralistConfig:
     # Table 1 masses + the finger's damping and stiffness (measured best with the disturbance input);
     # "nominal"; "true"
     demonstrator: str = "nominal-masses"
-    demos: int = 256  # demonstration episodes
+    demos: int = 512  # demonstration episodes
     dart: float = 0.08  # max DART noise, x action scale
-    dagger_rounds: int = 2
-    dagger_episodes: int = 128
-    bc_updates: int = 7500
-    round_updates: int = 2500
+    dagger_rounds: int = 3
+    dagger_episodes: int = 256
+    bc_updates: int = 10000
+    round_updates: int = 4000
     batch: int = 512
-    jump_repeat: int = 1  # how often the fit draws the JUMP_STEPS steps after a selector jump
+    jump_repeat: int = 8  # how often the fit draws the JUMP_STEPS steps after a selector jump
     lr: float = 1e-3
     hidden: tuple = (128, 128, 128)
     select_every: int = 2500
     validation: int = 32
     nominal_fraction: float = 0.25
+    mass_range: float = 0.3  # mass and inertia factors per phalanx U(1 - mass_range, 1 + mass_range)
     upper_margin: tuple = UPPER_MARGIN_RAD  # rad, the demonstrator's brake below the upper edges
     launch: tuple = LAUNCH_S  # s, the demonstrator's per-joint launch warp
     horizon: int = tr.EPISODE_STEPS  # steps per episode: fewer only for quick tests
@@ -116,7 +119,7 @@ def draw_stream(rng) -> np.ndarray:
     return np.stack([ws, 1 - ws], 1)
 
 
-def draw_case(rng, nominal_fraction=0.25) -> dict:
+def draw_case(rng, nominal_fraction=0.25, mass_range=0.25) -> dict:
     """One finger and selector from the training distribution (module docstring, item 1), as the
     vector env's options for one finger (finger_rl.tasks.fleet: "selector" and the variation
     options of finger_rl.sim.variations, fixed values)."""
@@ -126,8 +129,8 @@ def draw_case(rng, nominal_fraction=0.25) -> dict:
     return {
         "selector": stream,
         "scale": scale,
-        "mass_factors": tuple(rng.uniform(0.75, 1.25, 3)),
-        "inertia_factors": tuple(rng.uniform(0.75, 1.25, 3)),
+        "mass_factors": tuple(rng.uniform(1 - mass_range, 1 + mass_range, 3)),
+        "inertia_factors": tuple(rng.uniform(1 - mass_range, 1 + mass_range, 3)),
         "damping": tuple(rng.uniform() * np.array(PHYS["damping"])),
         "stiffness": tuple(rng.uniform() * np.array(PHYS["stiffness"])),
         "angle_noise": float(rng.uniform(0, 1.5e-3)),
@@ -266,7 +269,7 @@ def train(cfg: GeneralistConfig, log=print):
     t0 = time.perf_counter()
     demo = Demonstrator(cfg.demonstrator, launch=cfg.launch, margin=cfg.upper_margin)
     val = validation_cases(cfg.validation)
-    cases = [draw_case(rng, cfg.nominal_fraction) for _ in range(cfg.demos)]
+    cases = [draw_case(rng, cfg.nominal_fraction, cfg.mass_range) for _ in range(cfg.demos)]
     data, m = collect(
         cases, demo, rng, rng.uniform(0, cfg.dart, len(cases)), horizon=cfg.horizon, base=cfg.base
     )
@@ -299,7 +302,7 @@ def train(cfg: GeneralistConfig, log=print):
         rounds.append(r)
         student = Actor(cfg.hidden, n_inputs=n_inputs, base=cfg.base)
         student.load_state_dict(best["state"])
-        new = [draw_case(rng, cfg.nominal_fraction) for _ in range(cfg.dagger_episodes)]
+        new = [draw_case(rng, cfg.nominal_fraction, cfg.mass_range) for _ in range(cfg.dagger_episodes)]
         more, m = collect(
             new, demo, rng, rng.uniform(0, cfg.dart / 2, len(new)), student.eval(), cfg.horizon, cfg.base
         )
