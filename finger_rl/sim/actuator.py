@@ -131,3 +131,65 @@ class Joints:
             q_new = np.array(q_new, float)
             q_new[:, 0] += self.angle
         return q_new, v_new
+
+
+class Joint:
+    """One finger's lag, friction and gravity angle on plain floats, for the single env's step:
+    the operations of a Joints of one finger in the same order, so the same numbers, without
+    numpy around the lag and the turned gravity (tests/sim/test_hardware_options.py holds the two
+    together). The step is the dynamics' own float step (the C++ one where it is built)."""
+
+    def __init__(self, variation):
+        self.gain = lag_gain(variation.action_lag)
+        self.applied = (0.0, 0.0, 0.0)  # N m, the lag's state
+        self.friction = np.broadcast_to(np.asarray(variation.joint_friction, float), (3,)).copy()
+        self.rough = bool(self.friction.any())
+        self.angle = float(variation.gravity_angle)
+
+    def lagged(self, t0, t1, t2):
+        """The torque applied in this step for the commanded one (Joints.lagged)."""
+        g = self.gain
+        if g == 1.0:
+            return t0, t1, t2
+        a0, a1, a2 = self.applied
+        self.applied = applied = (a0 + g * (t0 - a0), a1 + g * (t1 - a1), a2 + g * (t2 - a2))
+        return applied
+
+    def turned(self, q):
+        """Joints.turned of one finger's q (a list of 3)."""
+        return [q[0] - self.angle, q[1], q[2]] if self.angle else q
+
+    def step(self, dynamics, q, v, tau):
+        """Joints.step of one finger: q, v, tau lists of 3, `dynamics` a FingerDynamics; (q, v) lists."""
+        phi = self.angle
+        qs = self.turned(q)
+        t0, t1, t2 = tau
+        if phi:  # the joint-1 spring sees theta1 - phi in the step: give back k1 phi
+            t0 = t0 - float(dynamics.stiffness[0]) * phi
+        tau = [t0, t1, t2]
+        stuck = None
+        if self.rough:
+            friction, stuck = self._friction(dynamics, qs, v, tau)
+            tau = (np.array(tau) + friction).tolist()
+        q_new, v_new = dynamics.step_floats(qs, v, tau)
+        if stuck is not None and stuck.any():  # a stuck joint stays where it was, at rest
+            for j in np.flatnonzero(stuck).tolist():
+                q_new[j], v_new[j] = qs[j], 0.0
+        if phi:
+            q_new[0] = q_new[0] + phi
+        return q_new, v_new
+
+    def _friction(self, dynamics, qs, v, tau):
+        """coulomb_friction's torque (3,) and stuck joints (3,) for one finger, its accelerations
+        and inverse mass matrix measured by ABA as in Joints.step."""
+        qs, v = np.array(qs), np.array(v)
+        drive = np.array(tau) - dynamics.damping * v - dynamics.stiffness * (qs - fg.REST)
+        a_free = dynamics.aba(qs, v, drive)
+        probed = np.empty((3, 3))  # row j: ABA with _PROBE more on joint j
+        for j in range(3):
+            probe = drive.copy()
+            probe[j] += _PROBE
+            probed[j] = dynamics.aba(qs, v, probe)
+        minv = ((probed - a_free) / _PROBE).T
+        friction, stuck = coulomb_friction(a_free[None], minv[None], v[None], self.friction[None])
+        return friction[0], stuck[0]

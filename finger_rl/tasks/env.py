@@ -405,9 +405,7 @@ class FingerTrajectoryEnv(gym.Env):
             if self.variation.ideal_sensors
             else va.Sensors(self.variation, self.np_random, self._q, self._v)
         )
-        self._joints = None if self.variation.ideal_joints else ac.Joints(1)
-        if self._joints is not None:
-            self._joints.set(0, self.variation)
+        self._joints = None if self.variation.ideal_joints else ac.Joint(self.variation)
         info = {
             "fingertip": self.dynamics.fingertip(self._q),
             "time": 0.0,
@@ -424,30 +422,17 @@ class FingerTrajectoryEnv(gym.Env):
         if sensors is not None:
             a0, a1, a2 = sensors.delay_action((a0, a1, a2))
         t0, t1, t2 = TORQUE_SCALE * a0, TORQUE_SCALE * a1, TORQUE_SCALE * a2
-        joints = self._joints
+        joints = self._joints  # lag, friction, turned gravity, on plain floats too
         if joints is not None:  # the actuator's lag acts on the command, before the compensation
-            t0, t1, t2 = joints.lagged(np.array([[t0, t1, t2]]), 0)[0].tolist()
+            t0, t1, t2 = joints.lagged(t0, t1, t2)
         if self.gravity_compensation:
-            g0, g1, g2 = (
-                self.dynamics.gravity(self._q)
-                if joints is None
-                else joints.gravity(self._gravity, self._q[None])[0]
-            ).tolist()
+            q = self._qf if joints is None else joints.turned(self._qf)
+            g0, g1, g2 = self.dynamics.gravity(q).tolist()
             t0, t1, t2 = clip_torque(t0 + g0), clip_torque(t1 + g1), clip_torque(t2 + g2)
         if joints is None:
             self._qf, self._vf = self.dynamics.step_floats(self._qf, self._vf, (t0, t1, t2))
         else:
-            d = self.dynamics
-            q, v = joints.step(
-                self._step,
-                self._aba,
-                d.damping[None],
-                d.stiffness[None],
-                self._q[None],
-                self._v[None],
-                np.array([[t0, t1, t2]]),
-            )
-            self._qf, self._vf = q[0].tolist(), v[0].tolist()
+            self._qf, self._vf = joints.step(self.dynamics, self._qf, self._vf, (t0, t1, t2))
         (q0, q1, q2), (v0, v1, v2) = self._qf, self._vf
         self._k = k = self._k + 1
         x, y = fg.fingertip_1(q0, q1, q2, self._lengths)  # SPEC §2, and the error against this step's target
@@ -472,17 +457,6 @@ class FingerTrajectoryEnv(gym.Env):
         if sensors is not None:
             sensors.observe(self._qf, self._vf)
         return self._obs(), reward, failure, truncated, info
-
-    # the dynamics as a batch of one, for finger_rl.sim.actuator.Joints (as the vector env's)
-    def _step(self, q, v, tau):
-        q, v = self.dynamics.step_floats(q[0].tolist(), v[0].tolist(), tau[0].tolist())
-        return np.array([q]), np.array([v])
-
-    def _aba(self, q, v, tau):
-        return self.dynamics.aba(q[0], v[0], tau[0])[None]
-
-    def _gravity(self, q):
-        return self.dynamics.gravity(q[0])[None]
 
     def render(self):
         if self.render_mode != "rgb_array":

@@ -12,7 +12,8 @@ Usage: python scripts/bench/bench_env.py [--quick] [--batched N [N ...]] [--spli
      note without MuJoCo: pip install -e ".[bench]").
    Goals: >= 4x the previous step and >= 0.5x MuJoCo.
    Then the same step with each option on (streams, finger variations, noisy and delayed
-   sensors, observe_scale, the learnable variant): options off must cost nothing.
+   sensors, observe_scale, the learnable variant, the hardware options action_lag, joint_friction
+   and gravity_angle): options off must cost nothing.
 2) Batched env (FingerTrajectoryVectorEnv.step) at N = 1 ... 1024: env-steps/s with 1 thread,
    2 threads and the default, against its floor (8 abaInParallel calls) and mujoco.rollout per
    finger (one thread, the same 2 substeps), and the env with backend="lagrange" (the paper's
@@ -299,6 +300,12 @@ def single(actions, rounds, block_s):
         ),
         "observe_scale": dict(observe_scale=True),
         "learnable variant": dict(failure_cost="steps_left", gravity_compensation=True),
+        "action_lag 10 ms": dict(action_lag=10.0),
+        "joint_friction 3 mN m": dict(joint_friction=3e-3),
+        "gravity_angle 90 deg": dict(gravity_angle=math.pi / 2),
+        "lag + friction + gravity_angle": dict(
+            action_lag=10.0, joint_friction=3e-3, gravity_angle=math.pi / 2
+        ),
     }
     for name, kwargs in options.items():
         candidates["  with " + name] = env_runner(

@@ -249,3 +249,78 @@ def test_vector_env_with_hardware_options_equals_single_envs(gravity_compensatio
             alive[i] = not (row[2] or row[3])
         obs = vobs
     assert alive[[0, 1, 4]].all()  # the comparison ran through their episodes' start
+
+
+# -- the single env's float step == the batched numpy rule (Joints) --------------------------------------
+class _JointsEnv(FingerTrajectoryEnv):
+    """The single env's step through ac.Joints as a batch of one (numpy): the general path the
+    float one (ac.Joint) must give the same numbers as."""
+
+    def reset(self, **kwargs):
+        out = super().reset(**kwargs)
+        self._general = ac.Joints(1)
+        self._general.set(0, self.variation)
+        return out
+
+    def step(self, action):
+        joints, d = self._general, self.dynamics
+        t = 0.1 * np.clip(np.asarray(action, float), -1.0, 1.0)
+        t = joints.lagged(t[None], 0)[0]
+        if self.gravity_compensation:
+            t = np.clip(t + joints.gravity(lambda q: d.gravity(q[0])[None], self._q[None])[0], -0.1, 0.1)
+
+        def step(q, v, tau):
+            q, v = d.step_floats(q[0].tolist(), v[0].tolist(), tau[0].tolist())
+            return np.array([q]), np.array([v])
+
+        def aba(q, v, tau):
+            return d.aba(q[0], v[0], tau[0])[None]
+
+        q, v = joints.step(
+            step, aba, d.damping[None], d.stiffness[None], self._q[None], self._v[None], t[None]
+        )
+        self._q, self._v = q[0], v[0]
+        self._k += 1
+        return t
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"action_lag": 10.0},
+        {"action_lag": 25.0, "gravity_compensation": True},
+        {"joint_friction": 3e-3},
+        {"joint_friction": (1e-3, 3e-3, 5e-3), "damping": "physiological", "gravity_compensation": True},
+        {"gravity_angle": math.pi / 2},
+        {"gravity_angle": -0.7, "stiffness": "physiological", "gravity_compensation": True},
+        {
+            "action_lag": 10.0,
+            "joint_friction": 3e-3,
+            "gravity_angle": 0.4,
+            "scale": 1.2,
+            "gravity_compensation": True,
+        },
+    ],
+)
+def test_single_env_float_step_equals_the_joints_step_bit_for_bit(kwargs):
+    """Over a whole episode (or until the finger leaves its range) of a computed-torque controller's
+    actions, scaled so the hardware options matter: the same state and torque, bit for bit."""
+    fast, general = FingerTrajectoryEnv(**kwargs), _JointsEnv(**kwargs)
+    obs, _ = fast.reset(seed=1)
+    general.reset(seed=1)
+    ctrl = ComputedTorqueController()
+    ctrl.reset(selector=fast.selector, variation=fast.variation)
+    steps = stuck = 0
+    for _ in range(1000):
+        a = 0.5 * ctrl(obs)
+        obs, _, term, trunc, info = fast.step(a)
+        torque = general.step(a)
+        steps += 1
+        stuck += int((fast.get_state()[1] == 0.0).any())
+        np.testing.assert_array_equal(info["torque"], torque)
+        np.testing.assert_array_equal(fast.get_state()[0], general.get_state()[0])
+        np.testing.assert_array_equal(fast.get_state()[1], general.get_state()[1])
+        if term or trunc:
+            break
+    assert steps >= 300
+    assert (stuck > 50) == ("joint_friction" in kwargs)  # friction's cases stick at times, the others never
