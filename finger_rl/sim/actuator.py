@@ -4,8 +4,9 @@ finger_rl.sim.variations, whose docstring gives their meaning).
 
 All three act on the torque and the state handed to a control step, never inside it, so the
 single and the batched step (the C++ one, abaInParallel, the closed form) stay as they are. One
-class, Joints, holds them for N fingers as arrays; the single env is a batch of one, so both
-envs run the same arithmetic and give the same numbers.
+class, Joints, holds them for N fingers as arrays; Joint is one finger's on plain floats, for the
+single env, the same operations in the same order, so both envs give the same numbers (Joint's
+friction still solves its stick-slip rule with Joints' numpy function).
 
 Friction, per 1 ms step (coulomb_friction). A torque -f sign(v) held through an RK4 step
 chatters at v = 0: a joint at rest flips the sign every step. Instead the friction torque of
@@ -142,8 +143,9 @@ class Joint:
     def __init__(self, variation):
         self.gain = lag_gain(variation.action_lag)
         self.applied = (0.0, 0.0, 0.0)  # N m, the lag's state
-        self.friction = np.broadcast_to(np.asarray(variation.joint_friction, float), (3,)).copy()
-        self.rough = bool(self.friction.any())
+        friction = np.asarray(variation.joint_friction, float)
+        self.friction = friction if friction.shape == (3,) else np.full(3, friction)  # N m
+        self.rough = any(self.friction.tolist())
         self.angle = float(variation.gravity_angle)
 
     def lagged(self, t0, t1, t2):
