@@ -4,7 +4,7 @@
 
 1. Draw fingers and selectors from the generalist's distribution (draw_case): constant blends over the
    whole simplex, random streams (ramps, swings, steps, piecewise-linear), scales 0.9-1.25, mass
-   and inertia factors 0.7-1.3 per phalanx, damping and stiffness from 0 to the physiological
+   and inertia factors 0.75-1.25 per phalanx, damping and stiffness from 0 to the physiological
    presets, sensor noise up to 1.5 mrad (0.03 rad/s), observation delay 0 or 1 step. Each finger
    is a dict of the vector env's options, and every batch of them one
    `gymnasium.make_vec("finger_rl/FingerTrajectory-v0", ...)` env (finger_rl.tasks.fleet).
@@ -73,7 +73,7 @@ class GeneralistConfig:
     select_every: int = 2500
     validation: int = 32
     nominal_fraction: float = 0.25
-    mass_range: float = 0.3  # mass and inertia factors per phalanx U(1 - mass_range, 1 + mass_range)
+    mass_range: float = 0.25  # mass and inertia factors per phalanx U(1 - mass_range, 1 + mass_range)
     upper_margin: tuple = UPPER_MARGIN_RAD  # rad, the demonstrator's brake below the upper edges
     launch: tuple = LAUNCH_S  # s, the demonstrator's per-joint launch warp
     horizon: int = tr.EPISODE_STEPS  # steps per episode: fewer only for quick tests
