@@ -122,6 +122,8 @@ def cmd_evaluate(args):
     from finger_rl.eval import evaluate as ev
     from finger_rl.learn import policy as policy_io
 
+    if args.hw_reference and not args.robustness:
+        raise ConfigError("--hw-reference applies to --robustness only")
     if (
         args.controller is not None
     ):  # a model-based controller on the finger (finger_rl/cli/hand.py lets it by)
@@ -132,7 +134,7 @@ def cmd_evaluate(args):
     if args.robustness:  # the robustness table (finger_rl/cli/robustness.py)
         from finger_rl.cli import robustness
 
-        print(robustness.run_cli(source, args.json))
+        print(robustness.run_cli(source, args.json, hw_reference=args.hw_reference))
         return 0
     policy = policy_io.load_policy(source)
     _one_torch_thread(policy)
@@ -478,6 +480,11 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="print the robustness table instead: scales, blends, "
         "streams, mass mismatch, damping, noise, delay",
+    )
+    p.add_argument(
+        "--hw-reference",
+        action="store_true",
+        help="with --robustness: also a computed-torque-hw column (told each row's delay and lag; slow)",
     )
     p.add_argument(
         "--out",

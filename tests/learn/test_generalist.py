@@ -453,3 +453,22 @@ def test_the_shipped_generalist_meets_every_row_of_its_table():
     )
     missed = [(r["case"], r["policy"]) for r in table if not r["meets_goal"]]
     assert len(table) == 71 and missed == []  # the original rows; the hardware group is a later policy's
+
+
+def test_evaluate_hw_reference_goes_to_the_robustness_table_and_only_there(monkeypatch, capsys):
+    from conftest import run_cli
+
+    from finger_rl.cli import app, robustness
+
+    done = run_cli("evaluate", "--pretrained", "--hw-reference")
+    assert done.returncode == 2 and "--hw-reference applies to --robustness only" in done.stderr
+    assert len(done.stderr.strip().splitlines()) == 1 and "Traceback" not in done.stderr
+    seen = {}
+
+    def fake_table(source, as_json=False, **kwargs):
+        seen.update(source=source, **kwargs)
+        return "table"
+
+    monkeypatch.setattr(robustness, "run_cli", fake_table)
+    assert app.main(["evaluate", "--pretrained", "--robustness", "--hw-reference"]) == 0
+    assert seen == {"source": "pretrained", "hw_reference": True} and "table" in capsys.readouterr().out
