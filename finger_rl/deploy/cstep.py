@@ -133,12 +133,13 @@ def policy_state(policy) -> tuple:
     return policy.scale, policy.step, np.ravel(m.previous), previous_obs, np.ravel(m.disturbance)
 
 
-def _episode(env, seed, steps, act):
-    """Run act(raw float32) -> action on env from reset(seed) for up to `steps` steps; the readings."""
+def episode(env, seed, steps, act, dtype=np.float32):
+    """Run act(raw) -> action on env from reset(seed) for up to `steps` steps, each observation
+    given as `dtype` (float32: what the generalist's C reads); the readings."""
     obs, _ = env.reset(seed=seed)
     raw = []
     for _ in range(steps):
-        raw.append(np.asarray(obs, np.float32))
+        raw.append(np.asarray(obs, dtype))
         obs, _, terminated, truncated, _ = env.step(act(raw[-1]))
         if terminated or truncated:
             break
@@ -159,7 +160,7 @@ def recorded_episode(policy, env, scale: float, seed: int = 0, steps: int | None
         rec.inputs.append(policy.last_input.copy())
         return action
 
-    rec.raw = _episode(env, seed, steps or tr.EPISODE_STEPS, act)
+    rec.raw = episode(env, seed, steps or tr.EPISODE_STEPS, act)
     rec.torques, rec.inputs = np.array(rec.torques), np.array(rec.inputs)
     return rec
 
@@ -173,7 +174,7 @@ def driven_episode(controller: CController, env, scale: float, seed: int = 0, st
         torques.append(controller(raw))
         return torques[-1] / TORQUE_SCALE
 
-    return _episode(env, seed, steps or tr.EPISODE_STEPS, act), np.array(torques)
+    return episode(env, seed, steps or tr.EPISODE_STEPS, act), np.array(torques)
 
 
 def replayed(controller: CController, rec: Recording, scale: float, forced: bool = True):

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from finger_rl.deploy import cstep
 from finger_rl.deploy.hwcsource import FEATURES, HISTORY, RAW_DIM, STATE_FIELDS, STATUS
 from finger_rl.errors import ExportError, FingerRLError
 from finger_rl.tasks import trajectory as tr
@@ -138,17 +139,6 @@ class Recording:
     states: list  # per step, its state before the step (snapshot)
 
 
-def _episode(env, seed, steps, act):
-    obs, _ = env.reset(seed=seed)
-    raw = []
-    for _ in range(steps):
-        raw.append(np.asarray(obs, np.float64))
-        obs, _, terminated, truncated, _ = env.step(act(raw[-1]))
-        if terminated or truncated:
-            break
-    return np.array(raw)
-
-
 def recorded_episode(policy, env, told: tuple, seed: int = 0, steps: int | None = None) -> Recording:
     """The Python HardwarePolicy driving `env`, told (scale, observation_delay, action_lag): its
     readings (float64, what the C is given), torques and states."""
@@ -162,7 +152,7 @@ def recorded_episode(policy, env, told: tuple, seed: int = 0, steps: int | None 
         rec.torques.append(TORQUE_SCALE * action)
         return action
 
-    rec.raw = _episode(env, seed, steps or tr.EPISODE_STEPS, act)
+    rec.raw = cstep.episode(env, seed, steps or tr.EPISODE_STEPS, act, np.float64)
     rec.torques = np.array(rec.torques)
     return rec
 
@@ -176,7 +166,7 @@ def driven_episode(controller: CHardware, env, told: tuple, seed: int = 0, steps
         torques.append(controller(raw))
         return torques[-1] / TORQUE_SCALE
 
-    return _episode(env, seed, steps or tr.EPISODE_STEPS, act), np.array(torques)
+    return cstep.episode(env, seed, steps or tr.EPISODE_STEPS, act, np.float64), np.array(torques)
 
 
 def replayed(controller: CHardware, rec: Recording, told: tuple, forced: bool = True) -> np.ndarray:
