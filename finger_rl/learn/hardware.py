@@ -170,13 +170,9 @@ def step_reward(batch, alive_before) -> tuple:
 
 
 # -- (a) imitation ------------------------------------------------------------------------------------
-def teacher_data(cases, seed, horizon=tr.EPISODE_STEPS, only_kept=False) -> tuple:
-    """(features (M, F), residual labels (M, 3), metrics per finger) of computed-torque-hw driving
-    `cases` (module docstring, (a)); the steps before each finger's failure (only_kept: only the
-    fingers the teacher keeps in range for the horizon)."""
-    batch = fleet.episodes(cases, seed, horizon)
-    scales, delays, lags = told(batch)
-    teachers = [
+def teachers_for(cases, scales, delays, lags) -> list:
+    """computed-torque-hw for each of `cases`, told its scale, delay, lag and passive joints."""
+    return [
         HardwareComputedTorqueController(
             selector=case["selector"],
             scale=s,
@@ -187,6 +183,15 @@ def teacher_data(cases, seed, horizon=tr.EPISODE_STEPS, only_kept=False) -> tupl
         )
         for case, s, d, lag in zip(cases, scales, delays, lags, strict=True)
     ]
+
+
+def teacher_data(cases, seed, horizon=tr.EPISODE_STEPS, only_kept=False) -> tuple:
+    """(features (M, F), residual labels (M, 3), metrics per finger) of computed-torque-hw driving
+    `cases` (module docstring, (a)); the steps before each finger's failure (only_kept: only the
+    fingers the teacher keeps in range for the horizon)."""
+    batch = fleet.episodes(cases, seed, horizon)
+    scales, delays, lags = told(batch)
+    teachers = teachers_for(cases, scales, delays, lags)
     memory = HardwareMemory(scales, delays, lags)
     reach = ResidualNet().action_scale.numpy().astype(float)
     alpha = np.array([lag_gain(x) for x in lags])[:, None]
@@ -419,17 +424,7 @@ class Teachers:
         return self
 
     def batched(self, scales, delays, lags):
-        teachers = [
-            HardwareComputedTorqueController(
-                selector=c["selector"],
-                scale=s,
-                observation_delay=d,
-                action_lag=lag,
-                damping=c.get("damping", "none"),
-                stiffness=c.get("stiffness", "none"),
-            )
-            for c, s, d, lag in zip(self.cases, scales, delays, lags, strict=True)
-        ]
+        teachers = teachers_for(self.cases, scales, delays, lags)
         return lambda obs: np.array([t(o) for t, o in zip(teachers, obs, strict=True)])
 
 
