@@ -9,12 +9,11 @@ a NaN reading refused."""
 from __future__ import annotations
 
 import ctypes
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 import torch
+from conftest import run_cli_process
 
 from finger_rl.agents.hardware_policy import HardwarePolicy, ResidualNet, gate_end_steps, residual_of
 from finger_rl.control.hardware import CATCH_UP_S
@@ -201,21 +200,7 @@ def test_export_of_a_hardware_policy_file_writes_its_step_and_refuses_int8(tmp_p
         pytest.skip("no C compiler")
     path = tmp_path / "hw.pt"
     policy.save(path)
-    run = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "finger_rl.cli.app",
-            "export",
-            str(path),
-            "--format",
-            "c",
-            "--out",
-            str(tmp_path / "c"),
-        ],
-        capture_output=True,
-        text=True,
-    )
+    run = run_cli_process("export", path, "--format", "c", "--out", tmp_path / "c")
     assert run.returncode == 0, run.stderr
     assert "max |C - Python policy|" in run.stdout
     header = (tmp_path / "c" / hwcsource.HEADER).read_text()
@@ -223,22 +208,6 @@ def test_export_of_a_hardware_policy_file_writes_its_step_and_refuses_int8(tmp_p
     # the exported files build and agree with the Python policy
     c = hwcstep.CHardware(cbuild.build_shared(tmp_path / "c", tmp_path / "c"))
     assert hwcstep.check(c, policy, (1.2, 5, 20.0)) <= TOL
-    run = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "finger_rl.cli.app",
-            "export",
-            str(path),
-            "--format",
-            "c",
-            "--c-weights",
-            "int8",
-            "--out",
-            str(tmp_path / "c8"),
-        ],
-        capture_output=True,
-        text=True,
-    )
+    run = run_cli_process("export", path, "--format", "c", "--c-weights", "int8", "--out", tmp_path / "c8")
     assert run.returncode == 2 and "Traceback" not in run.stderr
     assert len(run.stderr.strip().splitlines()) == 1 and "float32" in run.stderr
