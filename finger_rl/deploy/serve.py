@@ -14,7 +14,7 @@ lateness does not accumulate; a step whose work ends after the next deadline is 
 deadline. The garbage collector is off during the loop. The policy runs on the fastest path
 that builds (backends.py: the C export through ctypes, else ONNX Runtime, else torch); a
 generalist on the C path runs its whole step in C, its network input built there too
-(torque_sources.CGeneralistControl).
+(torque_sources.CStepControl).
 
 The selector's meaning over time (a design choice; the paper's episode is one 1 s motion):
 - the motion is the paper's 1 s path, repeated: a cycle starts with the finger at rest and
@@ -316,9 +316,11 @@ class ServeLoop:
 
 
 def told(control) -> str:
-    """What the control was told of the finger's delay and lag (a hardware policy is; others are not)."""
+    """What the control was told of the finger's delay and lag (a hardware policy is; others are not).
+    `told` is what the control resets its policy with: (scale, delay, lag) for a hardware policy,
+    (scale,) for a generalist's C step, absent for the rest."""
     values = getattr(control, "told", None)
-    if values is None:
+    if values is None or len(values) < 3:
         return "neither delay nor lag (it takes neither)"
     return f"scale {values[0]:g}, observation delay {values[1]} steps, action lag {values[2]:g} ms"
 

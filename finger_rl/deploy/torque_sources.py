@@ -93,27 +93,29 @@ class GeneralistControl(PolicyControl):
         return self.torque_scale * self.policy(o)
 
 
-class CGeneralistControl(PolicyControl):
-    """A generalist's whole step in C (finger_rl.deploy.ccontroller, through cstep.CController):
-    the selector, angles and velocities go in, the torque comes out; the history lives in the C
-    struct. Python does no per-step policy work. A cycle's first step resets it, as GeneralistControl."""
+class CStepControl(PolicyControl):
+    """A policy's whole step in C, through its ctypes runner (cstep.CController for a generalist,
+    hwcstep.CHardware for a hardware policy): the selector, angles and velocities go in, the torque
+    comes out; the history (and a hardware policy's lag state) lives in the C struct. Python does no
+    per-step policy work. A cycle's first step resets it with what the policy is told: `told`, the
+    runner's reset arguments (the scale; for a hardware policy also the delay and lag)."""
 
-    def __init__(self, controller, scale: float):
-        self.controller, self.scale, self.dt = controller, float(scale), tr.CONTROL_DT
+    def __init__(self, controller, told: tuple, name: str):
+        self.controller, self.told, self.dt = controller, tuple(told), tr.CONTROL_DT
         self.raw, self.out, self.ok = controller.raw, controller.out, 0
         self.nan = np.full(3, np.nan)
-        self.name = "generalist, whole step in C (ctypes)"
-        controller.reset(self.scale)
+        self.name = name
+        controller.reset(*self.told)
 
     def torque(self, q, v, weights, t):
         if t < self.dt:
-            self.controller.reset(self.scale)
+            self.controller.reset(*self.told)
         r = self.raw
         r[0], r[1] = weights
         r[2:5], r[5:8] = q, v
         if self.controller.step() != self.ok:  # a non-finite reading: NaN, and the loop holds
             return self.nan
-        return self.out.astype(float)
+        return self.out.astype(float)  # a new float64 array (the C's buffer is reused)
 
 
 def generalist_control(backend, policy, scale: float):
@@ -125,7 +127,7 @@ def generalist_control(backend, policy, scale: float):
 
     controller = cstep.CController(backend.controller_library)
     cstep.check(controller, policy, scale)  # ExportError (a FingerRLError) if it disagrees: not served
-    return CGeneralistControl(controller, scale)
+    return CStepControl(controller, (float(scale),), "generalist, whole step in C (ctypes)")
 
 
 class BackendActor:
@@ -163,30 +165,6 @@ class HardwareControl(PolicyControl):
         return self.torque_scale * self.policy(o)
 
 
-class CHardwareControl(PolicyControl):
-    """A hardware policy's whole step in C (finger_rl.deploy.hwcsource, through hwcstep.CHardware):
-    its history and lag state live in the C struct; a cycle's first step resets it with the told
-    scale, delay and lag."""
-
-    def __init__(self, controller, scale: float, observation_delay: int, action_lag: float):
-        self.controller, self.dt = controller, tr.CONTROL_DT
-        self.told = (float(scale), int(observation_delay), float(action_lag))
-        self.raw, self.out, self.ok = controller.raw, controller.out, 0
-        self.nan = np.full(3, np.nan)
-        self.name = "hardware policy, whole step in C (ctypes)"
-        controller.reset(*self.told)
-
-    def torque(self, q, v, weights, t):
-        if t < self.dt:
-            self.controller.reset(*self.told)
-        r = self.raw
-        r[0], r[1] = weights
-        r[2:5], r[5:8] = q, v
-        if self.controller.step() != self.ok:  # a non-finite reading: NaN, and the loop holds
-            return self.nan
-        return self.out.copy()
-
-
 def hardware_control(policy, library, scale: float, observation_delay: int, action_lag: float):
     """The serve loop's control of a hardware policy: its whole step in C when `library` (its C
     build) is given, checked first against the Python policy with the told delay and lag
@@ -196,7 +174,7 @@ def hardware_control(policy, library, scale: float, observation_delay: int, acti
         return HardwareControl(policy, *told)
     controller = hwcstep.CHardware(library)
     hwcstep.check(controller, policy, told)
-    return CHardwareControl(controller, *told)
+    return CStepControl(controller, told, "hardware policy, whole step in C (ctypes)")
 
 
 class ReferenceControl:

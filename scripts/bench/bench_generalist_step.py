@@ -1,7 +1,7 @@
 """Benchmark: one serve step of the generalist three ways, in the same run: its Python input
 building on the batch arrays with N = 1 (lean = False), the lean single-finger input building
 (GeneralistPolicy.lean, generalist_step.FingerMemory), and the whole step in C (finger_controller_step,
-torque_sources.CGeneralistControl: what `finger-rl serve --pretrained` runs when cc is found).
+torque_sources.CStepControl: what `finger-rl serve --pretrained` runs when cc is found).
 
 Usage: python scripts/bench/bench_generalist_step.py [--steps 1000] [--repeats 7] [--backend c]
 

@@ -201,7 +201,9 @@ def test_serve_builds_the_generalist_once_and_runs_its_whole_step_in_c(tmp_path,
     backend, policy, _ = backends.make_backend("pretrained", "c")
     assert len(loads) == 1  # loaded once: the export takes the loaded policy
     control = torque_sources.generalist_control(backend, policy, 1.1)
-    assert isinstance(control, torque_sources.CGeneralistControl)
+    assert isinstance(control, torque_sources.CStepControl) and isinstance(
+        control.controller, cstep.CController
+    )
     rec = cstep.recorded_episode(shipped[0], FingerTrajectoryEnv("swing", 1.1), 1.1, steps=30)
     for cycle in range(2):  # each cycle starts from a reset
         got = np.array(
