@@ -233,6 +233,7 @@ def train_sb3(args):
     import stable_baselines3 as sb3
     import torch
     from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.logger import Logger
 
     torch.set_num_threads(1)
     kwargs = zoo_hyperparameters(args.algo) if args.zoo else {}
@@ -265,6 +266,7 @@ def train_sb3(args):
                 return not passed and log.train_s < 60 * args.minutes
             return True
 
+    model.set_logger(Logger(None, []))  # no log folder in the system temp dir
     with log.finishing():
         model.learn(total_timesteps=10**9, callback=Evaluate())
 

@@ -15,6 +15,12 @@ sb3 = pytest.importorskip(
 )
 
 
+@pytest.fixture(autouse=True)
+def sb3_logs_in_tmp(tmp_path, monkeypatch):
+    """SB3 makes a log folder (SB3_LOGDIR, else the system temp dir) for every learn() call."""
+    monkeypatch.setenv("SB3_LOGDIR", str(tmp_path / "sb3-logs"))
+
+
 def test_sb3_env_checker_accepts_the_env():
     from stable_baselines3.common.env_checker import check_env
 
