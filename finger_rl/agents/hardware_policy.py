@@ -32,6 +32,13 @@ There is no edge guard (computed-torque-hw's linear programmes are kept out of t
 keeping the finger inside the range at the start, where the model is wrong, is the residual's job. A network
 with zero output is the base alone (`HardwarePolicy.base_only`).
 
+The base above is BASES[0], "computed-torque-hw-unguarded" (the default, and the base of every
+file without a "base" field). The other, "computed-torque" (ComputedTorqueMemory), is the shipped
+generalist's base (finger_rl.agents.generalist_step.EpisodeMemory, base
+"computed-torque+disturbance"): computed torque on the observed state with its disturbance
+estimate, knowing nothing of the delay or the lag. Its residual (CT_FEATURES, CT_REACH) acts over
+the whole episode (no gate, no edge rule) and is added to the base's command, clipped to [-1, 1].
+
 The file holds only tensors and JSON-able metadata (FORMAT; io.load_safe reads it).
 """
 
@@ -43,9 +50,10 @@ import numpy as np
 import torch
 from torch import nn
 
-from finger_rl.control.demonstrator import warped_reference
+from finger_rl.agents.generalist_step import EpisodeMemory
+from finger_rl.control.demonstrator import LAUNCH_S, UPPER_MARGIN_RAD, warped_reference
 from finger_rl.control.hardware import CATCH_UP_S, checked_delay, checked_lag, fade
-from finger_rl.errors import ActionError, CheckpointError
+from finger_rl.errors import ActionError, CheckpointError, FingerRLError
 from finger_rl.io import atomic_torch_save, first_line, load_safe
 from finger_rl.model import finger as fg
 from finger_rl.sim.actuator import lag_gain
@@ -71,6 +79,22 @@ FEATURES = (
     "delay lag scale time"
 ).split()
 N_FEATURES = len(FEATURES)
+BASES = ("computed-torque-hw-unguarded", "computed-torque")
+DEFAULT_BASE = BASES[0]
+CT_HISTORY = OBSERVATION_DELAY_MAX + 1  # the "computed-torque" base's residual sees its last commands
+CT_FEATURES = (
+    "w_s w_l theta1 theta2 theta3 theta_dot1 theta_dot2 theta_dot3 "
+    + " ".join(f"command{k}_{j}" for k in range(1, CT_HISTORY + 1) for j in (1, 2, 3))
+    + " applied1 applied2 applied3 base1 base2 base3 disturbance1 disturbance2 disturbance3 "
+    "err_theta1 err_theta2 err_theta3 err_theta_dot1 err_theta_dot2 err_theta_dot3 "
+    "delay lag scale time"
+).split()
+# the "computed-torque" residual's reach per joint (units of 0.1 N m, as the command): teacher minus
+# base reaches the whole command range and more (docs/hardware.md, "On the plain computed-torque base")
+CT_REACH = (2.0, 1.2, 0.5)
+# s: the "computed-torque" residual's clock input saturates here; past the start (the teacher's fade-in
+# of 30 ms + the lag) the clock tells it nothing, and an episode's later times lie outside training's
+CT_CLOCK_S = 0.1
 _TIME, _LAG = FEATURES.index("time"), FEATURES.index("lag")
 _DT = tr.CONTROL_DT
 _CENTER = (fg.JOINT_LOWER + fg.JOINT_UPPER) / 2
@@ -90,14 +114,34 @@ def gate_end_steps(lag_ms) -> int:
     return int(math.ceil(round((CATCH_UP_S + lag_ms / 1000.0 + GATE_RAMP_S) / _DT, 9)))
 
 
+def checked_base(base) -> str:
+    if base not in BASES:
+        raise FingerRLError(f"unknown hardware policy base {base!r}; use one of {', '.join(BASES)}")
+    return base
+
+
+def features_of(base) -> list:
+    """The network's input names for `base` (BASES)."""
+    return list(FEATURES if checked_base(base) == DEFAULT_BASE else CT_FEATURES)
+
+
+def reach_of(base) -> tuple:
+    """The residual's default reach per joint for `base` (units of 0.1 N m)."""
+    return RESIDUAL_SCALE if checked_base(base) == DEFAULT_BASE else CT_REACH
+
+
 class ResidualNet(nn.Module):
     """FEATURES, standardised ((x - x_shift) / x_scale, buffers set from the training data by
     standardise), -> HIDDEN (tanh) -> 3, tanh times action_scale (RESIDUAL_SCALE) times residual_gate
     of the rows' raw time and lag features: the residual torque in units of 0.1 N m. The last layer
-    starts at zero, so an untrained net is the base alone."""
+    starts at zero, so an untrained net is the base alone. For base "computed-torque" its inputs are
+    CT_FEATURES, its reach CT_REACH and it has no gate (1 throughout)."""
 
-    def __init__(self, n_inputs=N_FEATURES, hidden=HIDDEN, action_scale=RESIDUAL_SCALE):
+    def __init__(self, n_inputs=None, hidden=HIDDEN, action_scale=None, base=DEFAULT_BASE):
         super().__init__()
+        self.base = checked_base(base)
+        n_inputs = len(features_of(base)) if n_inputs is None else n_inputs
+        action_scale = reach_of(base) if action_scale is None else action_scale
         sizes = [int(n_inputs), *(int(h) for h in hidden), 3]
         layers = []
         for a, b in zip(sizes[:-1], sizes[1:], strict=True):
@@ -118,8 +162,14 @@ class ResidualNet(nn.Module):
         self.x_scale.copy_(torch.where(std > 1e-6, std, torch.ones_like(std)))
 
     def forward(self, x):
-        gate = residual_gate(x[:, _TIME], x[:, _LAG] * 20.0)  # (the lag feature is lag / 20 ms)
-        return torch.tanh(self.body((x - self.x_shift) / self.x_scale)) * self.action_scale * gate
+        out = torch.tanh(self.body((x - self.x_shift) / self.x_scale)) * self.action_scale
+        if self.base != DEFAULT_BASE:
+            return out
+        return out * residual_gate(x[:, _TIME], x[:, _LAG] * 20.0)  # (the lag feature is lag / 20 ms)
+
+    def copy_empty(self):
+        """A new net of the same shape, reach and base (its weights fresh)."""
+        return ResidualNet(self.n_inputs, self.hidden, tuple(self.action_scale.tolist()), self.base)
 
 
 class HardwareMemory:
@@ -246,6 +296,14 @@ class HardwareMemory:
         command = np.clip(self.applied + (torque - self.applied) / a, -TORQUE_SCALE, TORQUE_SCALE)
         return self.commit(command / TORQUE_SCALE)
 
+    def label(self, commands, reach) -> np.ndarray:
+        """The residual (N, 3), clipped to `reach`, that would make this step's command `commands`
+        (a teacher's, in [-1, 1]): its torque after the lag minus the base's (before commit)."""
+        u = np.asarray(commands, float) * TORQUE_SCALE
+        a = self.alpha[:, None]
+        applied = np.where(a < 1.0, self.applied + a * (u - self.applied), u)
+        return np.clip((applied - self.base) / TORQUE_SCALE, -np.asarray(reach), np.asarray(reach))
+
     def commit(self, command) -> np.ndarray:
         """Commit the step with the commands (N, 3) in [-1, 1] sent (the policy's, or a teacher's
         when the policy's memory follows it): the lag's applied torque joins the history."""
@@ -256,6 +314,97 @@ class HardwareMemory:
         self.history = np.concatenate([self.history[:, 1:], self.applied[:, None]], axis=1)
         self.k += 1
         return command
+
+
+class ComputedTorqueMemory:
+    """Base "computed-torque" for N fingers, with HardwareMemory's interface (features, command,
+    commit, label). The base is the shipped generalist's (generalist_step.EpisodeMemory, base
+    "computed-torque+disturbance", its reference): computed torque on the observed state plus its
+    disturbance estimate, which takes the last command as the torque applied. The policy's own
+    bookkeeping beside it: its last CT_HISTORY commands and the torque the told lag filter has
+    applied from them. The command is base + residual, the residual held to the edge rule and
+    scaled into [-1, 1] (command)."""
+
+    edge_rule = True
+
+    def __init__(self, scales, delays, lags):
+        self.scales = np.atleast_1d(np.asarray(scales, float))
+        n = self.scales.size
+        self.delays = np.array([checked_delay(d) for d in np.broadcast_to(np.asarray(delays, object), (n,))])
+        self.lags = np.array([checked_lag(x) for x in np.broadcast_to(np.asarray(lags, object), (n,))])
+        self.alpha = np.array([lag_gain(x) for x in self.lags])
+        self.inner = EpisodeMemory(self.scales, (LAUNCH_S, UPPER_MARGIN_RAD), "computed-torque+disturbance")
+        self.k = 0
+        self.applied = np.zeros((n, 3))  # N m: the lag filter's state after the last command
+        self.commands = np.zeros((n, CT_HISTORY, 3))  # the last commands, in [-1, 1], newest first
+        self.obs = None
+
+    @property
+    def n(self) -> int:
+        return self.scales.size
+
+    def features(self, obs) -> np.ndarray:
+        obs = np.asarray(obs, float)
+        x = self.inner.inputs(obs, self.k)
+        self.base, self.obs = self.inner.base, obs.copy()  # the base's command (N, 3), action units
+        q, v = obs[:, 2:5], obs[:, 5:8]
+        return np.concatenate(
+            [
+                obs[:, :2],
+                q - _CENTER,
+                v / 10.0,
+                self.commands.reshape(self.n, -1),
+                self.applied / TORQUE_SCALE,
+                self.base,
+                self.inner.pending,
+                100.0 * (x[:, 13:16] - q),
+                (x[:, 16:19] - v) / 2.0,
+                (self.delays / 5.0)[:, None],
+                (self.lags / 20.0)[:, None],
+                (self.scales - 1.0)[:, None],
+                np.full((self.n, 1), min(self.k * _DT, CT_CLOCK_S)),
+            ],
+            axis=1,
+        )
+
+    def label(self, commands, reach) -> np.ndarray:
+        """The residual (N, 3), clipped to `reach`, that makes this step's command `commands`."""
+        r = np.asarray(reach)
+        return np.clip(np.asarray(commands, float) - self.base, -r, r)
+
+    def command(self, residual) -> np.ndarray:
+        """base + residual: the residual first held to the edge rule on the observed state (where a
+        joint's angle, run ahead at its velocity for EDGE_LOOKAHEAD_S plus the lag, is within
+        EDGE_ZONE of an edge, its acceleration through the nominal D(q) may only point inward),
+        then scaled by one factor into [-1, 1] about the clipped base (reachable_fraction), so that
+        clipping cannot turn a joint's acceleration."""
+        residual = np.asarray(residual, float)
+        base = np.clip(self.base, -1.0, 1.0)
+        if self.edge_rule:
+            q, v = self.obs[:, 2:5], self.obs[:, 5:8]
+            ahead = q + (EDGE_LOOKAHEAD_S + self.lags[:, None] / 1000.0) * v
+            mass = self.inner.model.mass_matrix(q)
+            push = np.linalg.solve(mass, residual[..., None])[..., 0]
+            push = np.where(ahead - fg.JOINT_LOWER < EDGE_ZONE, np.maximum(push, 0.0), push)
+            push = np.where(fg.JOINT_UPPER - ahead < EDGE_ZONE, np.minimum(push, 0.0), push)
+            residual = np.einsum("nij,nj->ni", mass, push)
+            residual = reachable_fraction(base, residual, -1.0, 1.0)
+        return self.commit(base + residual)
+
+    def commit(self, command) -> np.ndarray:
+        command = np.clip(np.asarray(command, float), -1.0, 1.0)
+        self.inner.advance(self.obs, command)
+        a = self.alpha[:, None]
+        u = command * TORQUE_SCALE
+        self.applied = np.where(a < 1.0, self.applied + a * (u - self.applied), u)
+        self.commands = np.concatenate([command[:, None], self.commands[:, :-1]], axis=1)
+        self.k += 1
+        return command
+
+
+def memory_of(base):
+    """The memory class of `base` (BASES)."""
+    return HardwareMemory if checked_base(base) == DEFAULT_BASE else ComputedTorqueMemory
 
 
 def reachable_fraction(base, torque, lo, hi) -> np.ndarray:
@@ -281,15 +430,21 @@ class HardwarePolicy:
     input_names = None  # it reads the env's observation
 
     def __init__(
-        self, net: ResidualNet | None = None, info: dict | None = None, source: str = "", residual=True
+        self,
+        net: ResidualNet | None = None,
+        info: dict | None = None,
+        source: str = "",
+        residual=True,
+        base=DEFAULT_BASE,
     ):
-        self.net = (net or ResidualNet()).eval()
+        self.net = (net or ResidualNet(base=base)).eval()
+        self.base = self.net.base
         self.info, self.source, self.residual = dict(info or {}), source, bool(residual)
         self.reset()
 
     @classmethod
-    def base_only(cls):
-        return cls(residual=False)
+    def base_only(cls, base=DEFAULT_BASE):
+        return cls(residual=False, base=base)
 
     def reset(self, selector=None, scale=1.0, observation_delay=0, action_lag=0.0, variation=None):
         """A new episode of a finger of size `scale`, whose encoder is observation_delay whole steps
@@ -298,7 +453,7 @@ class HardwarePolicy:
         if variation is not None:
             scale = variation.scale
             observation_delay, action_lag = variation.observation_delay, variation.action_lag
-        self.memory = HardwareMemory([scale], [observation_delay], [action_lag])
+        self.memory = memory_of(self.base)([scale], [observation_delay], [action_lag])
 
     def __call__(self, obs) -> np.ndarray:
         x = np.asarray(obs, float)
@@ -318,7 +473,7 @@ class HardwarePolicy:
     def batched(self, scales, observation_delay=0, action_lag=0.0):
         """A callable (N, 8) -> (N, 3) for N fingers of sizes `scales` with their delays and lags
         (one value or N each), its own history from its first call."""
-        memory = HardwareMemory(scales, observation_delay, action_lag)
+        memory = memory_of(self.base)(scales, observation_delay, action_lag)
         return lambda obs: self.step(memory, obs)
 
     def save(self, path, **info):
@@ -327,7 +482,8 @@ class HardwarePolicy:
             path,
             {
                 "format": FORMAT,
-                "features": list(FEATURES),
+                "base": self.base,
+                "features": features_of(self.base),
                 "hidden": list(self.net.hidden),
                 "action_scale": self.net.action_scale.tolist(),
                 "net": {k: v.detach().clone() for k, v in self.net.state_dict().items()},
@@ -336,7 +492,7 @@ class HardwarePolicy:
         )
 
     def __repr__(self):
-        return f"HardwarePolicy({self.source!r}, residual={self.residual})"
+        return f"HardwarePolicy({self.source!r}, residual={self.residual}, base={self.base!r})"
 
 
 def is_hardware_data(data) -> bool:
@@ -348,10 +504,14 @@ def from_data(data, source="", residual=True) -> HardwarePolicy:
     CheckpointError."""
     if not is_hardware_data(data):
         raise CheckpointError(f"{source} is no hardware policy file (format {FORMAT})")
+    base = data.get("base", DEFAULT_BASE)
+    if base not in BASES:
+        raise CheckpointError(f"{source} has an unknown hardware policy base {base!r}")
     try:
-        if list(data["features"]) != FEATURES:
+        features = features_of(base)
+        if list(data["features"]) != features:
             raise ValueError("its features are not this version's")
-        net = ResidualNet(len(FEATURES), data["hidden"], tuple(data["action_scale"]))
+        net = ResidualNet(len(features), data["hidden"], tuple(data["action_scale"]), base)
         net.load_state_dict(data["net"])
     except Exception as exc:
         raise CheckpointError(

@@ -170,12 +170,21 @@ class HardwareComputedTorqueController:
         q_hat, v_hat = self._predict(q, v)
         torque = self._choose(q_hat, v_hat, k * _DT)
         command = np.clip(self._applied + (torque - self._applied) / self.alpha, -TORQUE_SCALE, TORQUE_SCALE)
+        self._before = self._applied.copy()
         self._applied = self._applied + self.alpha * (command - self._applied)
         if self.alpha == 1.0:
             self._applied = command
         self._history.append(self._applied.copy())
         self._k += 1
         return command / TORQUE_SCALE
+
+    def follow(self, action):
+        """The step's action (3,) in [-1, 1] as sent, when another controller drove it (this one
+        only labelled the step): the lag state and the torque history take it in place of this
+        controller's own command, so its next steps start from the state the finger is in."""
+        u = np.clip(np.asarray(action, float), -1.0, 1.0) * TORQUE_SCALE
+        self._applied = u if self.alpha == 1.0 else self._before + self.alpha * (u - self._before)
+        self._history[-1] = self._applied.copy()
 
     # -- estimate and prediction --------------------------------------------------------------
     def _update_disturbance(self, q, v):

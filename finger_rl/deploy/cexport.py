@@ -180,7 +180,12 @@ class HardwareCExportResult:
 def export_hardware_c(policy, out_dir, compile_check: bool = True) -> HardwareCExportResult:
     """A HardwarePolicy's C (hwcsource.py) to out_dir, checked first, when a compiler is found,
     against the Python policy over hwcstep.CHECK_STEPS steps with delay and lag on (hwcstep.check;
-    ExportError beyond its tolerance, nothing written)."""
+    ExportError beyond its tolerance, nothing written). Only the default base has a C step."""
+    if policy.base != "computed-torque-hw-unguarded":
+        raise ExportError(
+            f"a hardware policy on the {policy.base!r} base has no C export (only the default base "
+            "computed-torque-hw-unguarded); serve it with --backend torch"
+        )
     out_dir = Path(out_dir)
     check_writable_dir(out_dir)
     provenance = {"source": policy.source, "finger_rl_version": finger_rl.__version__}

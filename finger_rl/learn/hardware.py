@@ -54,11 +54,14 @@ from torch import nn
 from finger_rl.agents.base import Agent
 from finger_rl.agents.ddpg import DDPG
 from finger_rl.agents.hardware_policy import (
+    BASES,
+    DEFAULT_BASE,
     FEATURES,
-    N_FEATURES,
-    HardwareMemory,
+    HIDDEN,
     HardwarePolicy,
     ResidualNet,
+    features_of,
+    memory_of,
     residual_gate,
     residual_of,
 )
@@ -66,10 +69,8 @@ from finger_rl.agents.td3 import TD3
 from finger_rl.control.hardware import HardwareComputedTorqueController
 from finger_rl.errors import FingerRLError
 from finger_rl.model import finger as fg
-from finger_rl.sim.actuator import lag_gain
 from finger_rl.tasks import fleet
 from finger_rl.tasks import trajectory as tr
-from finger_rl.tasks.env_checks import TORQUE_SCALE
 
 PHYSIOLOGICAL_STIFFNESS = np.array(fg.PASSIVE_PRESETS["physiological"]["stiffness"])
 SURVIVAL, FAILURE_REWARD = 1.0, -10.0
@@ -105,6 +106,9 @@ class HardwareTrainConfig:
     critic_warmup: int = 500  # RL updates of the critic alone before the actor moves
     validation_fingers: int = 32  # held-out hardware draws, checked after imitation and each round
     validation_horizon: int = 200
+    base: str = DEFAULT_BASE  # the policy's base (agents.hardware_policy.BASES)
+    hidden: tuple = HIDDEN  # the residual net's hidden layers
+    dagger_batches: int = 0  # imitation batches after the teacher's in which the student drives
 
     def check(self):
         for name in (
@@ -118,7 +122,18 @@ class HardwareTrainConfig:
         ):
             if int(getattr(self, name)) < 1:
                 raise FingerRLError(f"{name} must be at least 1, got {getattr(self, name)!r}")
-        for name in ("teacher_batches", "bc_updates", "rl_batches", "critic_warmup", "round_updates"):
+        if not self.hidden or any(int(h) < 1 for h in self.hidden):
+            raise FingerRLError(f"hidden must be one or more layer sizes of at least 1, got {self.hidden!r}")
+        if self.base not in BASES:
+            raise FingerRLError(f"base must be one of {', '.join(BASES)}, got {self.base!r}")
+        for name in (
+            "teacher_batches",
+            "bc_updates",
+            "rl_batches",
+            "critic_warmup",
+            "round_updates",
+            "dagger_batches",
+        ):
             if int(getattr(self, name)) < 0:
                 raise FingerRLError(f"{name} must be at least 0, got {getattr(self, name)!r}")
         for name in ("horizon", "validation_horizon"):
@@ -185,16 +200,19 @@ def teachers_for(cases, scales, delays, lags) -> list:
     ]
 
 
-def teacher_data(cases, seed, horizon=tr.EPISODE_STEPS, only_kept=False) -> tuple:
+def teacher_data(
+    cases, seed, horizon=tr.EPISODE_STEPS, only_kept=False, base=DEFAULT_BASE, student=None
+) -> tuple:
     """(features (M, F), residual labels (M, 3), metrics per finger) of computed-torque-hw driving
     `cases` (module docstring, (a)); the steps before each finger's failure (only_kept: only the
-    fingers the teacher keeps in range for the horizon)."""
+    fingers the teacher keeps in range for the horizon). With `student` (a ResidualNet of `base`),
+    DAgger: the student's policy drives and the teacher, following the student's commands, only
+    labels each step."""
     batch = fleet.episodes(cases, seed, horizon)
     scales, delays, lags = told(batch)
     teachers = teachers_for(cases, scales, delays, lags)
-    memory = HardwareMemory(scales, delays, lags)
-    reach = ResidualNet().action_scale.numpy().astype(float)
-    alpha = np.array([lag_gain(x) for x in lags])[:, None]
+    memory = memory_of(base)(scales, delays, lags)
+    reach = ResidualNet(base=base).action_scale.numpy().astype(float)
     xs, ys, ids = [], [], []
     while not batch.done:
         alive = batch.alive.copy()
@@ -203,15 +221,16 @@ def teacher_data(cases, seed, horizon=tr.EPISODE_STEPS, only_kept=False) -> tupl
         commands = np.array(
             [t(o) if a else np.zeros(3) for t, o, a in zip(teachers, batch.obs, alive, strict=True)]
         )
-        applied = np.where(
-            alpha < 1.0,
-            memory.applied + alpha * (commands * TORQUE_SCALE - memory.applied),
-            commands * TORQUE_SCALE,
-        )
-        label = np.clip((applied - memory.base) / TORQUE_SCALE, -reach, reach)
+        label = memory.label(commands, reach)
         xs.append(x[alive])
         ys.append(label[alive])
-        memory.commit(commands)
+        if student is None:
+            memory.commit(commands)
+        else:
+            commands = memory.command(residual_of(student, x))
+            for t, c, a in zip(teachers, commands, alive, strict=True):
+                if a:
+                    t.follow(c)
         batch.step(commands)
     batch.env.close()
     x, y, ids = np.concatenate(xs), np.concatenate(ys), np.concatenate(ids)
@@ -246,10 +265,9 @@ class ResidualCritic(nn.Module):
     """Q(x, r): the features (standardised as the actor's: x_shift, x_scale, copied by the agents)
     and the residual (in units of its reach) -> 128 -> 128 -> 1."""
 
-    def __init__(self, n_inputs=N_FEATURES, action_scale=None):
+    def __init__(self, n_inputs, action_scale):
         super().__init__()
-        scale = ResidualNet().action_scale if action_scale is None else action_scale
-        self.register_buffer("action_scale", scale.clone())
+        self.register_buffer("action_scale", torch.as_tensor(action_scale, dtype=torch.float32).clone())
         self.register_buffer("x_shift", torch.zeros(n_inputs))
         self.register_buffer("x_scale", torch.ones(n_inputs))
         self.body = nn.Sequential(
@@ -262,7 +280,7 @@ class ResidualCritic(nn.Module):
 
 def critics_of(actor, n) -> list:
     """n ResidualCritics standardising their inputs as the actor does."""
-    out = [ResidualCritic(actor.n_inputs) for _ in range(n)]
+    out = [ResidualCritic(actor.n_inputs, actor.action_scale) for _ in range(n)]
     for c in out:
         c.x_shift.copy_(actor.x_shift)
         c.x_scale.copy_(actor.x_scale)
@@ -275,7 +293,7 @@ class ResidualTD3(TD3):
     def __init__(self, config, actor: ResidualNet):
         Agent.__init__(self, config)
         self.actor = actor
-        self.actor_target = ResidualNet(actor.n_inputs, actor.hidden, tuple(actor.action_scale.tolist()))
+        self.actor_target = actor.copy_empty()
         self.critic, self.critic_target, self.critic2, self.critic2_target = critics_of(actor, 4)
         self.critics = [self.critic, self.critic2]
         self.critic_pairs = [(self.critic_target, self.critic), (self.critic2_target, self.critic2)]
@@ -293,7 +311,7 @@ class ResidualDDPG(DDPG):
     def __init__(self, config, actor: ResidualNet):
         Agent.__init__(self, config)
         self.actor = actor
-        self.actor_target = ResidualNet(actor.n_inputs, actor.hidden, tuple(actor.action_scale.tolist()))
+        self.actor_target = actor.copy_empty()
         self.critic, self.critic_target = critics_of(actor, 2)
         self.critics, self.critic_pairs = [self.critic], [(self.critic_target, self.critic)]
         self.target_pairs = self.critic_pairs + [(self.actor_target, self.actor)]
@@ -346,7 +364,7 @@ class Replay:
 def rl_batch(agent, replay, demos, cases, seed, cfg, rng, torch_gen) -> dict:
     """One episode batch of TD3: act with exploration, store, update (module docstring, (b))."""
     batch = fleet.episodes(cases, seed, cfg.horizon)
-    memory = HardwareMemory(*told(batch))
+    memory = memory_of(agent.actor.base)(*told(batch))
     reach = agent.actor.action_scale.numpy().astype(float)
     pending = None  # (rows, x, a, r) of the last step, waiting for their next features
     returns = np.zeros(len(cases))
@@ -357,7 +375,10 @@ def rl_batch(agent, replay, demos, cases, seed, cfg, rng, torch_gen) -> dict:
             rows, px, pa, pr = pending
             replay.add(px[rows], pa[rows], pr[rows], x[rows], 0.0)
         noise = (
-            torch.randn((len(cases), 3), generator=torch_gen).numpy() * cfg.exploration * reach * gate_of(x)
+            torch.randn((len(cases), 3), generator=torch_gen).numpy()
+            * cfg.exploration
+            * reach
+            * gate_of(x, agent.actor.base)
         )
         a = np.clip(residual_of(agent.actor, x) + noise, -reach, reach)
         batch.step(memory.command(a))
@@ -436,22 +457,28 @@ def goal_met(check, bar) -> bool:
     )
 
 
-def gate_of(x) -> np.ndarray:
-    """The residual gate (N, 1) of feature rows x (agents.hardware_policy.residual_gate)."""
+def gate_of(x, base=DEFAULT_BASE) -> np.ndarray:
+    """The residual gate (N, 1) of feature rows x (agents.hardware_policy.residual_gate; 1 for the
+    "computed-torque" base, whose residual acts all episode)."""
+    if base != DEFAULT_BASE:
+        return np.ones((len(x), 1))
     with torch.no_grad():
         t = torch.as_tensor(x[:, FEATURES.index("time")], dtype=torch.float32)
         lag = torch.as_tensor(x[:, FEATURES.index("lag")] * 20.0, dtype=torch.float32)
         return residual_gate(t, lag).numpy().astype(float)
 
 
-def collect(cfg, rng, seed, batches) -> tuple:
+def collect(cfg, rng, seed, batches, student=None) -> tuple:
     """`batches` teacher episode batches of fresh hardware draws: (features, labels) of the gated
-    steps, and the episodes the teacher kept in range."""
-    xs, ys, done = [np.zeros((0, N_FEATURES))], [np.zeros((0, 3))], 0
+    steps, and the episodes the teacher kept in range. With `student`, DAgger batches (teacher_data):
+    the student drives, every step before a failure is labelled, and the count is the student's."""
+    xs, ys, done = [np.zeros((0, len(features_of(cfg.base))))], [np.zeros((0, 3))], 0
     for b in range(batches):
         cases = [hardware_case(rng) for _ in range(cfg.fingers)]
-        x, y, rows = teacher_data(cases, seed + b, cfg.horizon, only_kept=True)
-        keep = gate_of(x)[:, 0] > 0  # (only these rows can move the fit)
+        x, y, rows = teacher_data(
+            cases, seed + b, cfg.horizon, only_kept=student is None, base=cfg.base, student=student
+        )
+        keep = gate_of(x, cfg.base)[:, 0] > 0  # (only these rows can move the fit)
         xs.append(x[keep])
         ys.append(y[keep])
         done += sum(m["failure_step"] is None for m in rows)
@@ -485,10 +512,11 @@ def learn(name, cfg, net, demos, check, log=print) -> dict:
     agent, replay, xs, ys, updates = None, None, [demos[0]], [demos[1]], 0
     if name != "imitation":
         agent = make_agent(name, cfg, net)
-        replay = Replay(max(cfg.rl_batches * cfg.fingers * cfg.horizon, 1), N_FEATURES)
+        replay = Replay(max(cfg.rl_batches * cfg.fingers * cfg.horizon, 1), net.n_inputs)
     for b in range(cfg.rl_batches):
-        if agent is None:
-            x, y, _ = collect(cfg, rng, cfg.seed * 1000 + 700 + 10 * b, 1)
+        if agent is None:  # (a DAgger round when the imitation stage has them)
+            student = copy.deepcopy(net).eval() if cfg.dagger_batches else None
+            x, y, _ = collect(cfg, rng, cfg.seed * 1000 + 700 + 10 * b, 1, student)
             xs.append(x)
             ys.append(y)
             fit(
@@ -535,7 +563,7 @@ def train(cfg: HardwareTrainConfig, log=print, learners=None) -> dict:
             raise FingerRLError(f"learner must be one of {', '.join(LEARNERS)}, got {name!r}")
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
-    net = ResidualNet()
+    net = ResidualNet(hidden=tuple(int(h) for h in cfg.hidden), base=cfg.base)
     stages = {}
     start = time.perf_counter()
     x, y, done = collect(cfg, rng, cfg.seed * 1000, cfg.teacher_batches)
@@ -545,13 +573,23 @@ def train(cfg: HardwareTrainConfig, log=print, learners=None) -> dict:
     if len(x):
         net.standardise(x)
         loss = fit(net, *demos, cfg.bc_updates, cfg.batch_size, cfg.bc_lr, rng, cfg.under_weight)
+    dagger, teacher_samples = [], len(x)
+    for b in range(cfg.dagger_batches):  # the student drives, the teacher labels, refit on all
+        dx, dy, kept = collect(cfg, rng, cfg.seed * 1000 + 300 + 10 * b, 1, copy.deepcopy(net).eval())
+        x, y = np.concatenate([x, dx]), np.concatenate([y, dy])
+        loss = fit(net, x, y, cfg.round_updates, cfg.batch_size, cfg.bc_lr * 0.3, rng, cfg.under_weight)
+        dagger.append({"samples": len(dx), "student_kept": kept})
+        log(f"dagger round {b + 1}: student kept {kept}/{cfg.fingers}, {len(x)} samples, loss {loss:.4f}")
+    demos = (x, y)
     stages["imitation"] = {
         "teacher_s": teacher_s,
         "wall_s": time.perf_counter() - start,
         "samples": len(x),
+        "teacher_samples": teacher_samples,
         "teacher_completed": done,
         "loss": loss,
-        "updates": cfg.bc_updates if len(x) else 0,
+        "updates": (cfg.bc_updates if len(x) else 0) + cfg.round_updates * cfg.dagger_batches,
+        "dagger": dagger,
     }
     log(
         f"imitation: {len(x)} samples, teacher {done}/{cfg.teacher_batches * cfg.fingers} kept in range, "
@@ -562,7 +600,7 @@ def train(cfg: HardwareTrainConfig, log=print, learners=None) -> dict:
     t0 = time.perf_counter()
     bar = validate(Teachers(cases), cases, cfg.validation_horizon)
     bar["wall_s"] = time.perf_counter() - t0
-    base = validate(HardwarePolicy.base_only(), cases, cfg.validation_horizon)
+    base = validate(HardwarePolicy.base_only(cfg.base), cases, cfg.validation_horizon)
     stages["validation"] = {
         "teacher": bar,
         "base": base,

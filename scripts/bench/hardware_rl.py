@@ -1,7 +1,7 @@
 """The hardware policy on the hardware reference's conditions: base alone, imitation only,
 imitation then RL, and computed-torque-hw (from results/bench/hardware_reference.txt).
 
-Usage: python scripts/bench/hardware_rl.py [--seed 0] [--policies DIR]
+Usage: python scripts/bench/hardware_rl.py [--seed 0] [--policies DIR] [--base computed-torque]
 
 Trains the hardware policy (finger_rl.learn.hardware, the default HardwareTrainConfig at --seed;
 or reads DIR/imitation.pt and DIR/hardware.pt, written by `python -m finger_rl.learn.hardware`),
@@ -15,11 +15,19 @@ reference's own file, not re-run (its edge guard takes seconds per episode). The
 episodes completed, completed with mean and final error <= 1 mm, the mean of the mean errors
 (failures counted as 10 mm), the mean error after imitation and after RL on the episodes both
 complete, and each training stage's wall time.
+
+--base computed-torque trains the policy on the plain computed-torque base (CT_CONFIG: the shipped
+generalist's base, which knows nothing of the delay or the lag; its residual acts all episode),
+imitation with DAgger rounds, and writes results/bench/hardware_rl_ctbase.txt: a column for the
+base alone, imitation (after its DAgger rounds), imitation then TD3, then DDPG, more imitation
+rounds and computed-torque-hw, each learned column's mean error as a ratio to the base's and its
+rows worse than the base by more than 10 % and 0.05 mm at once (failures counted 10 mm).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import sys
 import time
@@ -36,6 +44,27 @@ BENCH = Path(__file__).resolve().parent
 REFERENCE = BENCH.parents[1] / "results" / "bench" / "hardware_reference.txt"
 FAILURE_MM = 10.0
 LABELS = ("base alone", "imitation", "imitation + RL", "computed-torque-hw")
+CT_LABELS = (
+    "base alone",
+    "imitation",
+    "imitation + TD3",
+    "imitation + DDPG",
+    "imitation, more rounds",
+    "computed-torque-hw",
+)
+# the plain base's training: episodes of 200 steps (the base leaves the range with a lag at steps
+# 14-60 and with a delay from step 15 on: the residual acts all episode and must hold it past them;
+# validation's horizon), the teacher's 4 batches then 3 DAgger rounds, 6 rounds per learner of one
+# update per vector-env step
+CT_CONFIG = {
+    "base": "computed-torque",
+    "horizon": 200,
+    "teacher_batches": 4,
+    "dagger_batches": 3,
+    "bc_updates": 3000,
+    "rl_batches": 6,
+    "updates_per_step": 1,
+}
 
 
 def reference_cells(conditions, paths) -> dict:
@@ -68,6 +97,18 @@ def cell(c) -> str:
     done, mean, final = c
     mean = "-" if math.isnan(mean) else f"{mean:.4f}"
     return f"{done} | {mean} | {'-' if math.isnan(final) else f'{final:.3f}'}"
+
+
+def error_of(c) -> float:
+    return c[1] if c[0] == "yes" else FAILURE_MM
+
+
+def against_base(cells, base) -> str:
+    """The mean error (failures 10 mm) as a ratio to the base's, and the rows worse than the base by
+    more than 10 % and 0.05 mm at once."""
+    mine, theirs = [error_of(c) for c in cells], [error_of(c) for c in base]
+    worse = sum(m > 1.1 * b and m > b + 0.05 for m, b in zip(mine, theirs, strict=True))
+    return f"ratio to the base {np.mean(mine) / np.mean(theirs):.3f}, {worse} rows worse than the base"
 
 
 def summary(cells) -> str:
@@ -118,11 +159,14 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--policies", default=None)
+    parser.add_argument("--base", choices=hp.BASES, default=hp.DEFAULT_BASE)
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     sys.path.insert(0, str(BENCH))
     import hardware_reference as ref  # the reference's conditions and paths
 
+    if args.base != hp.DEFAULT_BASE:
+        return main_ct(args, ref)
     runs = None
     if args.policies is None:
         result = hw.train(
@@ -185,9 +229,58 @@ def main(argv=None) -> int:
     return 0
 
 
+def main_ct(args, ref) -> int:
+    """--base computed-torque (module docstring)."""
+    if args.policies is not None:
+        print("error: --policies is not read with --base computed-torque (it trains)", file=sys.stderr)
+        return 2
+    cfg = hw.HardwareTrainConfig(seed=args.seed, **CT_CONFIG)
+    result = hw.train(cfg, log=lambda s: print(s, file=sys.stderr), learners=hw.LEARNERS)
+    stages, runs = result["stages"], result["runs"]
+    fingers, keys = [], []
+    for name, options in ref.CONDITIONS.items():
+        for path in ref.PATHS:
+            fingers.append({"selector": path, **options})
+            keys.append((name, path))
+    start = time.perf_counter()
+    policies = (
+        hp.HardwarePolicy.base_only(cfg.base),
+        result["imitation"],
+        runs["td3"]["policy"],
+        runs["ddpg"]["policy"],
+        runs["imitation"]["policy"],
+    )
+    results = {label: run(p, fingers) for label, p in zip(CT_LABELS, policies, strict=False)}
+    reference = reference_cells(set(ref.CONDITIONS), set(ref.PATHS))
+    results[CT_LABELS[-1]] = [reference[k] for k in keys]
+    print(f"base: {cfg.base}; training: {dataclasses.asdict(cfg)}")
+    print()
+    head = " | ".join(f"{label}: completed | mean mm | final mm" for label in CT_LABELS)
+    print(f"| condition | path | {head} |")
+    print("|---|---|" + "---|---|---|" * len(CT_LABELS))
+    for i, (name, path) in enumerate(keys):
+        print(f"| {name} | {path} | " + " | ".join(cell(results[label][i]) for label in CT_LABELS) + " |")
+    print()
+    base = results[CT_LABELS[0]]
+    for label in CT_LABELS:
+        extra = "" if label == CT_LABELS[0] else f"; {against_base(results[label], base)}"
+        print(f"{label}: {summary(results[label])}{extra}")
+    a = stages["imitation"]
+    rounds = ", ".join(f"{d['student_kept']}/{cfg.fingers}" for d in a["dagger"])
+    print(
+        f"training (seed {args.seed}): imitation {a['wall_s']:.0f} s ({a['teacher_s']:.0f} s of teacher "
+        f"episodes, {a['teacher_samples']} teacher samples, then {len(a['dagger'])} DAgger rounds, the "
+        f"student keeping {rounds} of its episodes in range; {a['samples']} samples in all)"
+    )
+    time_to_goal(stages, runs)
+    print(f"(evaluation {time.perf_counter() - start:.0f} s)", file=sys.stderr)
+    return 0
+
+
 if __name__ == "__main__":
     sys.path.insert(0, str(BENCH))
     import record  # scripts/bench/record.py: writes results/bench/NAME.txt
 
-    with record.recorded(__file__):
+    name = "hardware_rl_ctbase" if "computed-torque" in sys.argv[1:] else None
+    with record.recorded(__file__, name):
         sys.exit(main())

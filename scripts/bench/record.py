@@ -52,11 +52,12 @@ def header(script, argv) -> str:
     return f"# {command}\n# machine: {machine()}\n# date: {datetime.date.today().isoformat()}\n\n"
 
 
-def write(script, text: str, argv=None) -> Path:
-    """Write results/bench/NAME.txt atomically (a temporary file renamed into place)."""
+def write(script, text: str, argv=None, name=None) -> Path:
+    """Write results/bench/NAME.txt atomically (a temporary file renamed into place); NAME is the
+    script's stem unless `name` is given (a script that writes one file per mode)."""
     from finger_rl.io import atomic_write_text
 
-    path = RESULTS / f"{Path(script).stem}.txt"
+    path = RESULTS / f"{name or Path(script).stem}.txt"
     path.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(path, header(script, sys.argv[1:] if argv is None else argv) + text)
     return path
@@ -77,8 +78,9 @@ class _Tee(io.TextIOBase):
 
 
 @contextlib.contextmanager
-def recorded(script):
-    """Copy stdout into a buffer while the block runs; write the results file if it ends well."""
+def recorded(script, name=None):
+    """Copy stdout into a buffer while the block runs; write the results file (NAME: `name`, or the
+    script's stem) if it ends well."""
     captured = io.StringIO()
     stdout = sys.stdout
     sys.stdout = _Tee(stdout, captured)
@@ -92,4 +94,4 @@ def recorded(script):
     finally:
         sys.stdout = stdout
         if ok and captured.getvalue().strip():
-            print(f"wrote {write(script, captured.getvalue())}", file=sys.stderr)
+            print(f"wrote {write(script, captured.getvalue(), name=name)}", file=sys.stderr)
