@@ -89,8 +89,9 @@ CT_FEATURES = (
     "err_theta1 err_theta2 err_theta3 err_theta_dot1 err_theta_dot2 err_theta_dot3 "
     "delay lag scale time"
 ).split()
-# the "computed-torque" residual's reach per joint (units of 0.1 N m, as the command): teacher minus
-# base reaches the whole command range and more (docs/hardware.md, "On the plain computed-torque base")
+# the "computed-torque" residual's reach per joint (units of 0.1 N m, as the command): computed-torque-hw's
+# command minus this base's reaches 2.3, 1.05 and 0.35 over hardware draws, 99.9 % of it within 2.1, 0.91
+# and 0.27 (scripts/bench/hardware_ct_labels.py)
 CT_REACH = (2.0, 1.2, 0.5)
 # s: the "computed-torque" residual's clock input saturates here; past the start (the teacher's fade-in
 # of 30 ms + the lag) the clock tells it nothing, and an episode's later times lie outside training's

@@ -36,6 +36,15 @@ no bootstrap). Exploration: Gaussian noise of `exploration` times the residual's
 the residual is. The time to goal (goal_met) is the first check with as many validation episodes
 kept in range as computed-torque-hw and a score within 10 % or 0.05 mm of its.
 
+The base (`base`, agents.hardware_policy.BASES) is computed-torque-hw without its edge guard by
+default; "computed-torque" is the shipped generalist's base, which knows nothing of the delay or the
+lag, with a residual that acts all episode (labels: the teacher's command minus the base's). For it,
+`dagger_batches` imitation rounds follow the teacher's batches: the student drives, the teacher
+(HardwareComputedTorqueController.follow keeping its lag state on the student's commands) labels
+every step before a failure, and the net is refit on all the data; the "imitation" learner's rounds
+are then DAgger rounds too. start_weight draws an episode's first start_s that many times as often
+in each fit (1: uniformly).
+
 Seeded: the same config gives the same weights on one machine (torch on one thread).
 """
 
@@ -108,6 +117,8 @@ class HardwareTrainConfig:
     validation_horizon: int = 200
     base: str = DEFAULT_BASE  # the policy's base (agents.hardware_policy.BASES)
     hidden: tuple = HIDDEN  # the residual net's hidden layers
+    start_weight: float = 1.0  # the fit draws the rows of an episode's first start_s this many times as often
+    start_s: float = 0.02
     dagger_batches: int = 0  # imitation batches after the teacher's in which the student drives
 
     def check(self):
@@ -124,6 +135,10 @@ class HardwareTrainConfig:
                 raise FingerRLError(f"{name} must be at least 1, got {getattr(self, name)!r}")
         if not self.hidden or any(int(h) < 1 for h in self.hidden):
             raise FingerRLError(f"hidden must be one or more layer sizes of at least 1, got {self.hidden!r}")
+        if not (self.start_weight > 0 and self.start_s >= 0):
+            raise FingerRLError(
+                f"start_weight must be > 0 and start_s >= 0, got {self.start_weight!r}, {self.start_s!r}"
+            )
         if self.base not in BASES:
             raise FingerRLError(f"base must be one of {', '.join(BASES)}, got {self.base!r}")
         for name in (
@@ -201,18 +216,18 @@ def teachers_for(cases, scales, delays, lags) -> list:
 
 
 def teacher_data(
-    cases, seed, horizon=tr.EPISODE_STEPS, only_kept=False, base=DEFAULT_BASE, student=None
+    cases, seed, horizon=tr.EPISODE_STEPS, only_kept=False, base=DEFAULT_BASE, student=None, reach=None
 ) -> tuple:
     """(features (M, F), residual labels (M, 3), metrics per finger) of computed-torque-hw driving
     `cases` (module docstring, (a)); the steps before each finger's failure (only_kept: only the
     fingers the teacher keeps in range for the horizon). With `student` (a ResidualNet of `base`),
     DAgger: the student's policy drives and the teacher, following the student's commands, only
-    labels each step."""
+    labels each step. reach: the labels' clip (default the base's residual reach)."""
     batch = fleet.episodes(cases, seed, horizon)
     scales, delays, lags = told(batch)
     teachers = teachers_for(cases, scales, delays, lags)
     memory = memory_of(base)(scales, delays, lags)
-    reach = ResidualNet(base=base).action_scale.numpy().astype(float)
+    reach = ResidualNet(base=base).action_scale.numpy().astype(float) if reach is None else reach
     xs, ys, ids = [], [], []
     while not batch.done:
         alive = batch.alive.copy()
@@ -240,17 +255,23 @@ def teacher_data(
     return x, y, batch.metrics()
 
 
-def fit(net, x, y, updates, batch_size, lr, rng, under_weight=1.0) -> float:
+def fit(net, x, y, updates, batch_size, lr, rng, under_weight=1.0, sample_weight=None) -> float:
     """Squared error of the net's residual on labels y, in units of its reach, an error that falls
-    short of a label (toward zero or past it) weighted under_weight times; returns the last loss."""
+    short of a label (toward zero or past it) weighted under_weight times; the rows drawn with
+    probability proportional to sample_weight (None: uniformly); returns the last loss."""
     opt = torch.optim.Adam(net.parameters(), lr=lr)
     xt, yt = torch.as_tensor(x, dtype=torch.float32), torch.as_tensor(y, dtype=torch.float32)
+    cumulative = None if sample_weight is None else np.cumsum(np.asarray(sample_weight, float))
     loss = torch.zeros(())
     for k in range(updates):
         if k == int(0.75 * updates):
             for group in opt.param_groups:
                 group["lr"] = lr * 0.1
-        idx = torch.as_tensor(rng.integers(0, len(xt), batch_size))
+        if cumulative is None:
+            idx = torch.as_tensor(rng.integers(0, len(xt), batch_size))
+        else:
+            draw = rng.uniform(0.0, cumulative[-1], batch_size)
+            idx = torch.as_tensor(np.minimum(np.searchsorted(cumulative, draw, side="right"), len(xt) - 1))
         err = net(xt[idx]) - yt[idx]
         weight = torch.where(err * yt[idx] < 0, under_weight, 1.0)
         loss = (weight * (err / net.action_scale) ** 2).mean()
@@ -485,6 +506,14 @@ def collect(cfg, rng, seed, batches, student=None) -> tuple:
     return np.concatenate(xs), np.concatenate(ys), done
 
 
+def start_weights(cfg, x):
+    """The fit's sample weights of feature rows x: start_weight in an episode's first start_s (where
+    an error at the launch from the range edges costs the episode), 1 after (None when all are 1)."""
+    if cfg.start_weight == 1.0:
+        return None
+    return np.where(x[:, features_of(cfg.base).index("time")] < cfg.start_s, cfg.start_weight, 1.0)
+
+
 def make_agent(name, cfg, net):
     return (ResidualTD3 if name == "td3" else ResidualDDPG)(agent_config(cfg), net)
 
@@ -528,6 +557,7 @@ def learn(name, cfg, net, demos, check, log=print) -> dict:
                 cfg.bc_lr * 0.3,
                 rng,
                 cfg.under_weight,
+                start_weights(cfg, np.concatenate(xs)),
             )
             updates += cfg.round_updates
             row = checked(updates, sum(len(x) for x in xs))
@@ -572,12 +602,31 @@ def train(cfg: HardwareTrainConfig, log=print, learners=None) -> dict:
     loss = float("nan")
     if len(x):
         net.standardise(x)
-        loss = fit(net, *demos, cfg.bc_updates, cfg.batch_size, cfg.bc_lr, rng, cfg.under_weight)
+        loss = fit(
+            net,
+            *demos,
+            cfg.bc_updates,
+            cfg.batch_size,
+            cfg.bc_lr,
+            rng,
+            cfg.under_weight,
+            start_weights(cfg, x),
+        )
     dagger, teacher_samples = [], len(x)
     for b in range(cfg.dagger_batches):  # the student drives, the teacher labels, refit on all
         dx, dy, kept = collect(cfg, rng, cfg.seed * 1000 + 300 + 10 * b, 1, copy.deepcopy(net).eval())
         x, y = np.concatenate([x, dx]), np.concatenate([y, dy])
-        loss = fit(net, x, y, cfg.round_updates, cfg.batch_size, cfg.bc_lr * 0.3, rng, cfg.under_weight)
+        loss = fit(
+            net,
+            x,
+            y,
+            cfg.round_updates,
+            cfg.batch_size,
+            cfg.bc_lr * 0.3,
+            rng,
+            cfg.under_weight,
+            start_weights(cfg, x),
+        )
         dagger.append({"samples": len(dx), "student_kept": kept})
         log(f"dagger round {b + 1}: student kept {kept}/{cfg.fingers}, {len(x)} samples, loss {loss:.4f}")
     demos = (x, y)
@@ -645,8 +694,9 @@ def train(cfg: HardwareTrainConfig, log=print, learners=None) -> dict:
 
 def main(argv=None) -> int:
     """python -m finger_rl.learn.hardware --out DIR [--seed S] [--learner td3|ddpg|imitation]
-    [--teacher-batches B] [--rl-batches B]: trains both stages and writes DIR/imitation.pt and
-    DIR/hardware.pt (the kept policy after the learner's rounds)."""
+    [--base B] [--horizon H] [--teacher-batches B] [--dagger-batches B] [--rl-batches B]: trains both
+    stages and writes DIR/imitation.pt and DIR/hardware.pt (the kept policy after the learner's
+    rounds)."""
     import argparse
     import json
     from pathlib import Path
@@ -655,11 +705,21 @@ def main(argv=None) -> int:
 
     parser = argparse.ArgumentParser(description="train the hardware policy (imitation, then TD3)")
     parser.add_argument("--out", required=True)
-    for field in ("seed", "fingers", "teacher_batches", "bc_updates", "rl_batches", "updates_per_step"):
+    for field in (
+        "seed",
+        "fingers",
+        "horizon",
+        "teacher_batches",
+        "dagger_batches",
+        "bc_updates",
+        "rl_batches",
+        "updates_per_step",
+    ):
         parser.add_argument(
             f"--{field.replace('_', '-')}", type=int, default=getattr(HardwareTrainConfig, field)
         )
     parser.add_argument("--learner", choices=LEARNERS, default=HardwareTrainConfig.learner)
+    parser.add_argument("--base", choices=BASES, default=HardwareTrainConfig.base)
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     try:

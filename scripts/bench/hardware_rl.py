@@ -54,16 +54,16 @@ CT_LABELS = (
 )
 # the plain base's training: episodes of 200 steps (the base leaves the range with a lag at steps
 # 14-60 and with a delay from step 15 on: the residual acts all episode and must hold it past them;
-# validation's horizon), the teacher's 4 batches then 3 DAgger rounds, 6 rounds per learner of one
-# update per vector-env step
+# validation's horizon), the teacher's 4 batches then 3 DAgger rounds, 8 rounds per learner of two
+# updates per vector-env step
 CT_CONFIG = {
     "base": "computed-torque",
     "horizon": 200,
     "teacher_batches": 4,
     "dagger_batches": 3,
     "bc_updates": 3000,
-    "rl_batches": 6,
-    "updates_per_step": 1,
+    "rl_batches": 8,
+    "updates_per_step": 2,
 }
 
 
