@@ -37,7 +37,8 @@ file without a "base" field). The other, "computed-torque" (ComputedTorqueMemory
 generalist's base (finger_rl.agents.generalist_step.EpisodeMemory, base
 "computed-torque+disturbance"): computed torque on the observed state with its disturbance
 estimate, knowing nothing of the delay or the lag. Its residual (CT_FEATURES, CT_REACH) acts over
-the whole episode (no gate, no edge rule) and is added to the base's command, clipped to [-1, 1].
+the whole episode (no gate) and is added to the base's command, held to the edge rule on the
+observed state and scaled into [-1, 1] (ComputedTorqueMemory.command).
 
 The file holds only tensors and JSON-able metadata (FORMAT; io.load_safe reads it).
 """

@@ -732,7 +732,7 @@ def main(argv=None) -> int:
     result["imitation"].save(Path(out) / "imitation.pt", stages=result["stages"])
     result["policy"].save(Path(out) / "hardware.pt", stages=result["stages"])
     atomic_write_text(Path(out) / "stages.json", strict_json(result["stages"], indent=1) + "\n")
-    print(json.dumps({k: round(v["wall_s"], 1) for k, v in result["stages"].items()}))
+    print(json.dumps({k: round(v["wall_s"], 1) for k, v in result["stages"].items() if "wall_s" in v}))
     return 0
 
 
