@@ -134,14 +134,16 @@ def _torch_backend(policy, obs_dim: int):
 def hardware_library(policy, name: str, folder) -> tuple[Path | None, str]:
     """(the shared library of a HardwarePolicy's whole C step, or None for the Python policy; a
     note of what was skipped) for backend `name`: "c" builds it (ExportError without a compiler),
-    "auto" builds it where a compiler is found, "torch" is the Python policy (its net in torch);
-    a hardware policy has no ONNX export."""
+    "auto" builds it where a compiler is found and the policy's base has a C step, "torch" is the
+    Python policy (its net in torch); a hardware policy has no ONNX export."""
     if name not in BACKENDS:
         raise FingerRLError(f"unknown backend {name!r}; use one of {', '.join(BACKENDS)}")
     if name == "onnx":
         raise FingerRLError("a hardware policy has no ONNX backend; use --backend c, torch or auto")
     if name == "torch" or (name == "auto" and cbuild.find_compiler() is None):
         return None, "c: no C compiler" if name == "auto" else ""
+    if name == "auto" and not cexport.has_hardware_c(policy):
+        return None, f"c: the {policy.base!r} base has no C step"
     src = Path(folder) / "c"
     cexport.export_hardware_c(policy, src, compile_check=False)  # checked by the caller
     try:

@@ -177,11 +177,16 @@ class HardwareCExportResult:
         )
 
 
+def has_hardware_c(policy) -> bool:
+    """Whether a HardwarePolicy has a C step: only on the default base."""
+    return policy.base == "computed-torque-hw-unguarded"
+
+
 def export_hardware_c(policy, out_dir, compile_check: bool = True) -> HardwareCExportResult:
     """A HardwarePolicy's C (hwcsource.py) to out_dir, checked first, when a compiler is found,
     against the Python policy over hwcstep.CHECK_STEPS steps with delay and lag on (hwcstep.check;
     ExportError beyond its tolerance, nothing written). Only the default base has a C step."""
-    if policy.base != "computed-torque-hw-unguarded":
+    if not has_hardware_c(policy):
         raise ExportError(
             f"a hardware policy on the {policy.base!r} base has no C export (only the default base "
             "computed-torque-hw-unguarded); serve it with --backend torch"

@@ -156,3 +156,13 @@ def test_the_c_export_refuses_this_base_in_one_line(tmp_path):
     with pytest.raises(ExportError, match="no C export") as err:
         cexport.export_hardware_c(hp.HardwarePolicy.base_only(CT), tmp_path / "c", compile_check=False)
     assert "\n" not in str(err.value)
+
+
+def test_serve_backends_run_this_base_in_python_and_refuse_c(tmp_path):
+    from finger_rl.deploy import backends
+
+    policy = hp.HardwarePolicy.base_only(CT)
+    library, note = backends.hardware_library(policy, "auto", tmp_path)
+    assert library is None and "no C step" in note  # auto: the Python policy
+    with pytest.raises(ExportError, match="no C export"):
+        backends.hardware_library(policy, "c", tmp_path)  # c asked for: refused, not replaced
