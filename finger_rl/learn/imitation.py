@@ -219,8 +219,10 @@ class Data:
 
 
 def check(actor, cases, horizon=tr.EPISODE_STEPS, reference=(LAUNCH_S, UPPER_MARGIN_RAD)) -> dict:
-    """The noiseless check: the student alone on the validation cases (fixed sensor seed)."""
-    m = fleet.run(cases, BatchedStudent(actor, *reference), seed=VALIDATION_SEED, horizon=horizon)
+    """The noiseless check: the student alone on the validation cases (fixed sensor seed), outside
+    autograd (the same numbers)."""
+    with torch.inference_mode():
+        m = fleet.run(cases, BatchedStudent(actor, *reference), seed=VALIDATION_SEED, horizon=horizon)
     fails = sum(r["failure_step"] is not None for r in m)
     done = [r for r in m if r["completed"]]
     mean = float(np.mean([r["mean_mm"] for r in done])) if done else float("inf")
@@ -280,7 +282,9 @@ def train(cfg: GeneralistConfig, log=print):
     )
     n_inputs = len(INPUTS if cfg.disturbance else INPUTS_V1)
     actor = Actor.fitted(cfg.hidden, data.x, n_inputs, cfg.base)
-    opt = torch.optim.Adam(actor.parameters(), lr=cfg.lr)
+    # foreach: the same update as the per-tensor loop (the same ops on each tensor, the same numbers)
+    # with a fraction of its Python overhead, a sixth of an update's time at these sizes
+    opt = torch.optim.Adam(actor.parameters(), lr=cfg.lr, foreach=True)
     best = {"score": [np.inf, np.inf]}
     checks = []
 

@@ -28,9 +28,11 @@ from finger_rl.sim.integrators import CONTROL_DT
 SUBSTEPS = 2  # the env's default integrator, rk4-2
 
 
-@functools.lru_cache(maxsize=256)
+# Room for every size a training meets: the generalist's builds two batches of the same sizes per
+# collection (its teacher's and its student's), 512 at once, and an evicted size is meshed again.
+@functools.lru_cache(maxsize=8192)
 def chain_parameters(scale: float) -> lg.ChainParameters:
-    """The Table 1 chain at a scale, kept: building it meshes the phalanges (about 0.1 s), and a
+    """The Table 1 chain at a scale, kept: building it meshes the phalanges (a few ms), and a
     policy builds its nominal model at every reset (finger_rl.agents.generalist). Read-only."""
     return lg.ChainParameters.of(fg.PAPER_FINGER.at_scale(scale))
 

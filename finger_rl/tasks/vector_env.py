@@ -122,6 +122,7 @@ class FingerTrajectoryVectorEnv(VectorEnv):
             backend=backend,
         )
         self.variations = [None] * self.num_envs
+        self._ideal_joints = np.ones(self.num_envs, dtype=bool)  # each finger's variations.ideal_joints
         self._joints = ac.Joints(self.num_envs)  # lag, friction, turned gravity (finger_rl.sim.actuator)
         self._apply(range(self.num_envs), centers)
         self.init_noise = nonnegative(init_noise, "init_noise")
@@ -151,6 +152,7 @@ class FingerTrajectoryVectorEnv(VectorEnv):
         self._needs_reset = np.zeros(self.num_envs, dtype=bool)
         self._sensors = [None] * self.num_envs
         self._sensed = np.zeros(self.num_envs, dtype=bool)  # fingers with noisy or delayed sensors
+        self._acting_late = np.zeros(self.num_envs, dtype=bool)  # fingers with an action delay
         self._rngs = None
 
     def _set_selectors(self, idx, selectors):
@@ -174,7 +176,8 @@ class FingerTrajectoryVectorEnv(VectorEnv):
             )
             self.variations[i] = variation
             self._joints.set(i, variation)
-        self._joints_on = not all(v.ideal_joints for v in self.variations)
+            self._ideal_joints[i] = variation.ideal_joints
+        self._joints_on = not bool(self._ideal_joints.all())
         resized = scales != self.dynamics.scales
         if resized.any():
             self.dynamics.set_scales(scales)
@@ -222,8 +225,8 @@ class FingerTrajectoryVectorEnv(VectorEnv):
         weights = self._streams[np.arange(self.num_envs), np.minimum(self._k, tr.EPISODE_STEPS - 1)]
         reading = np.concatenate([self._q, self._v], axis=1)
         if self._sensed.any():
-            for i in np.flatnonzero(self._sensed):
-                reading[i] = self._sensors[i].reading
+            sensed = np.flatnonzero(self._sensed)
+            reading[sensed] = [self._sensors[i].reading for i in sensed.tolist()]
         extra = (self.dynamics.scales[:, None],) if self.observe_scale else ()
         return np.concatenate([weights, reading, *extra], axis=1)
 
@@ -244,6 +247,7 @@ class FingerTrajectoryVectorEnv(VectorEnv):
                 None if drawn[-1].ideal_sensors else va.Sensors(drawn[-1], rng, self._q[i], np.zeros(3))
             )
             self._sensed[i] = self._sensors[i] is not None
+            self._acting_late[i] = self._sensed[i] and drawn[-1].action_delay > 0
         resized |= self._apply(idx, drawn)
         self._v[idx] = 0.0
         self._joints.restart(idx)
@@ -272,7 +276,7 @@ class FingerTrajectoryVectorEnv(VectorEnv):
         resetting = self._needs_reset.copy()
         active = ~resetting
         delayed = np.flatnonzero(self._sensed & active) if self._sensed.any() else ()
-        for i in delayed:
+        for i in np.flatnonzero(self._acting_late & active):  # the others' delay_action returns a as it is
             a[i] = self._sensors[i].delay_action(a[i])
         tau = TORQUE_SCALE * a
         joints = self._joints if self._joints_on else None
@@ -292,8 +296,8 @@ class FingerTrajectoryVectorEnv(VectorEnv):
             q, v = joints.step(d.step, d.aba, d.damping, d.stiffness, self._q, self._v, tau)
         self._q[active], self._v[active] = q[active], v[active]
         self._k[active] += 1
-        for i in delayed:
-            self._sensors[i].observe(self._q[i], self._v[i])
+        if len(delayed):
+            va.observe_all([self._sensors[i] for i in delayed.tolist()], self._q[delayed], self._v[delayed])
         k = np.maximum(self._k, 1)
         tip = self.dynamics.fingertip(self._q)
         target = self._targets[np.arange(self.num_envs), k - 1]
