@@ -223,9 +223,17 @@ def assert_clean_failure(result, out: Path, what: str):
 
 @pytest.mark.parametrize("scale", ["0", "-1", "nan", "2.5", "inf", "abc"])
 def test_cli_bad_scale(tmp_path, scale):
-    """As a real process: exit 2, one line, no traceback (the other CLI tests run in-process)."""
+    """Exit 2, one line, no traceback, no output (in-process, as the other CLI tests; the real
+    process is test_cli_bad_scale_as_a_real_process's)."""
     out = tmp_path / "out"
-    assert_clean_failure(run_cli_process("urdf", "--scale", scale, "--out", out), out, "scale")
+    assert_clean_failure(run_cli("urdf", "--scale", scale, "--out", out), out, "scale")
+
+
+def test_cli_bad_scale_as_a_real_process(tmp_path):
+    """As a real process too: exit 2, one line, no traceback (one bad value: the others give the
+    same exit in-process, test_cli_bad_scale)."""
+    out = tmp_path / "out"
+    assert_clean_failure(run_cli_process("urdf", "--scale", "nan", "--out", out), out, "scale")
 
 
 def test_cli_unknown_inertia(tmp_path):
