@@ -83,6 +83,15 @@ def _noise_free(finger) -> bool:
     return not finger.get("angle_noise") and not finger.get("velocity_noise")
 
 
+def batch_bits(policy, n) -> str:
+    """How far the actor's float32 output for one input moves with the batch it is computed in."""
+    x = torch.randn(n, policy.actor.n_inputs, generator=torch.Generator().manual_seed(0))
+    with torch.inference_mode():
+        together = policy.actor(x)
+        alone = torch.cat([policy.actor(x[i : i + 1]) for i in range(n)])
+    return f"max |diff| {float((together - alone).abs().max()):.1e} (the action in [-1, 1] per joint)"
+
+
 def robustness(policy, specialist):
     rows = rb.cases()
     together_s, table = timed(lambda: rb.robustness_table(policy))
@@ -94,6 +103,21 @@ def robustness(policy, specialist):
         for who in ("policy", "reference")
     ]
     line(f"robustness table ({len(rows)} rows x policy, reference)", together_s, alone_s, agreement(pairs))
+    for row, t, a in zip(rows, table, alone, strict=True):
+        for who in ("policy", "reference"):
+            x, y = t[who], a[who]
+            if _noise_free(row["spec"]) and (
+                x["failure_step"] != y["failure_step"]
+                or not np.isclose(x["mean_mm"], y["mean_mm"], 0, 1e-5, equal_nan=True)
+            ):
+                print(
+                    f"{'':<4}differs: {row['case']} ({who}): end step {x['failure_step']} together, "
+                    f"{y['failure_step']} alone; mean {x['mean_mm']:.5f} and {y['mean_mm']:.5f} mm"
+                )
+    print(
+        f"{'':<4}the actor's output, one finger alone against inside a batch of {len(rows)}: "
+        f"{batch_bits(policy, len(rows))}"
+    )
     paper = [r["spec"] for r in rows if r["group"] == "paper"]
     s_together, got = timed(lambda: fleet.run(paper, rb.batch_controller(specialist)))
     s_alone, one = timed(lambda: [fleet.run([c], rb.batch_controller(specialist))[0] for c in paper])
