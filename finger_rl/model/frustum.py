@@ -8,10 +8,13 @@ proximal to the distal value. All quantities are SI.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.polynomial import polynomial as P
+
+from finger_rl.errors import FingerRLError
 
 # Segments around the ellipse. With the area correction below, 96 segments put mass, COM and
 # inertia within 1e-4 relative of the analytic frustum (tests/model/test_frustum.py checks 1e-3).
@@ -73,45 +76,86 @@ def analytic_mass_properties(length, a0, b0, a1, b1, density) -> MassProperties:
     return MassProperties(mass=float(mass), com=np.array([xc, 0.0, 0.0]), inertia=np.diag([ixx, iyy, izz]))
 
 
+@functools.lru_cache(maxsize=8)
+def _closed_faces(n: int) -> np.ndarray:
+    """The faces of an n-segment frustum (they depend on n alone), checked watertight once.
+
+    Per segment i (j = i + 1 mod n), in this order: the side quad's two triangles (i, j, n+j)
+    and (i, n+j, n+i), the proximal cap's (2n, j, i) facing -x and the distal cap's
+    (2n+1, n+i, n+j) facing +x; outward normals throughout. Read-only: frustum_mesh copies it.
+    """
+    # a heavy dependency, imported only where it is used
+    import trimesh
+
+    i = np.arange(n)
+    j = (i + 1) % n
+    c0, c1 = np.full(n, 2 * n), np.full(n, 2 * n + 1)
+    faces = np.stack(
+        [
+            np.column_stack([i, j, n + j]),
+            np.column_stack([i, n + j, n + i]),
+            np.column_stack([c0, j, i]),
+            np.column_stack([c1, n + i, n + j]),
+        ],
+        axis=1,
+    ).reshape(4 * n, 3)
+    # watertightness is a property of the faces' edges alone, so one check serves every size
+    ring = np.zeros((2 * n + 2, 3))
+    if not trimesh.Trimesh(vertices=ring, faces=faces, process=False).is_watertight:
+        raise RuntimeError(f"the {n}-segment frustum faces do not close a solid")
+    faces.setflags(write=False)
+    return faces
+
+
 def frustum_mesh(length, a0, b0, a1, b1, segments: int = MESH_SEGMENTS):
     """A watertight trimesh of the frustum, in the link frame.
 
     The polygon's vertices sit on an ellipse enlarged by sqrt(2 pi / (n sin(2 pi / n))), which
     makes each polygonal cross-section's area equal the ellipse's. That removes the polygon's
     leading O(1/n^2) error in mass and inertia.
+
+    The volume check computes the mesh's mass properties at unit density and trimesh keeps them
+    on the mesh; mesh_mass_properties reuses them instead of computing them again.
     """
     # a heavy dependency, imported only where it is used
     import trimesh
 
     n = int(segments)
+    if n < 3:
+        raise FingerRLError(f"a frustum mesh needs at least 3 segments, got {segments!r}")
     angles = 2 * np.pi * np.arange(n) / n
     grow = np.sqrt(2 * np.pi / (n * np.sin(2 * np.pi / n)))
     ring = np.stack([np.cos(angles), np.sin(angles)], axis=1) * grow
     proximal = np.column_stack([np.zeros(n), a0 * ring[:, 0], b0 * ring[:, 1]])
     distal = np.column_stack([np.full(n, length), a1 * ring[:, 0], b1 * ring[:, 1]])
     vertices = np.vstack([proximal, distal, [[0.0, 0.0, 0.0], [length, 0.0, 0.0]]])
-    c0, c1 = 2 * n, 2 * n + 1
-    faces = []
-    for i in range(n):
-        j = (i + 1) % n
-        faces.append([i, j, n + j])  # side, two triangles per quad, normals outward
-        faces.append([i, n + j, n + i])
-        faces.append([c0, j, i])  # proximal cap faces -x
-        faces.append([c1, n + i, n + j])  # distal cap faces +x
-    mesh = trimesh.Trimesh(vertices=vertices, faces=np.array(faces), process=False)
-    if not mesh.is_watertight or mesh.volume <= 0:
+    mesh = trimesh.Trimesh(vertices=vertices, faces=_closed_faces(n).copy(), process=False)
+    if mesh.volume <= 0:
         raise RuntimeError("frustum mesh is not a closed, outward-facing solid")
     return mesh
 
 
 def mesh_mass_properties(mesh, density) -> MassProperties:
-    """Mass properties that trimesh computes for a closed mesh at the given density."""
-    mesh = mesh.copy()
-    mesh.density = density
+    """Mass properties that trimesh computes for a closed mesh at the given density.
+
+    trimesh integrates the mesh independently of the density and then multiplies: mass =
+    density x volume, inertia = (unit-density inertia) x density. So a unit-density result that
+    trimesh keeps on the mesh (frustum_mesh's volume check computed one) gives, through the same
+    two products, exactly the bits of a copy of the mesh set to this density, without integrating
+    again; tests/model/test_frustum_mesh.py compares the two bit for bit. A mesh whose kept result is
+    at another density is copied and integrated at this one.
+    """
+    density = float(density)
+    kept = mesh.mass_properties
+    if kept.density == 1.0:
+        mass, inertia = density * kept.volume, kept.inertia * density
+    else:
+        mesh = mesh.copy()
+        mesh.density = density
+        kept = mesh.mass_properties
+        mass, inertia = kept.mass, kept.inertia
     return MassProperties(
-        mass=float(mesh.mass),
-        com=np.array(mesh.center_mass, dtype=float),
-        inertia=np.array(mesh.moment_inertia, dtype=float),
+        mass=float(mass), com=np.array(kept.center_mass, dtype=float), inertia=np.array(inertia, dtype=float)
     )
 
 
