@@ -1,6 +1,7 @@
 """Helpers that several test modules share (the SPEC restatements and the process helpers are
 in conftest.py): the browser tests' camera, colours and Chromium flags; the training tests'
-smoke configs and their `finger-rl train` call."""
+smoke configs and their `finger-rl train` call; the hardware training's tiny config and a
+single-env episode."""
 
 from __future__ import annotations
 
@@ -9,9 +10,11 @@ import math
 import shutil
 from pathlib import Path
 
+import gymnasium
 import numpy as np
 import torch
 
+from finger_rl import ENV_ID
 from finger_rl.cli import app as cli
 from finger_rl.model.urdf import PHALANX_COLOR
 
@@ -28,6 +31,19 @@ TINY_GENERALIST = dict(
     select_every=4,
     validation=2,
     horizon=60,
+)
+# the hardware policy's training shrunk to seconds (finger_rl.learn.hardware.HardwareTrainConfig fields)
+TINY_HARDWARE = dict(
+    fingers=4,
+    horizon=25,
+    teacher_batches=1,
+    bc_updates=30,
+    batch_size=16,
+    rl_batches=1,
+    critic_warmup=4,
+    round_updates=10,
+    validation_fingers=2,
+    validation_horizon=20,
 )
 
 CHROMIUM = next(
@@ -105,6 +121,29 @@ def smoke_toml(tmp_path, extra="", name="tiny.toml"):
 
 def train_cli(argv):
     return cli.main(["train", "--no-progress", *map(str, argv)])
+
+
+def env_episode(policy, steps, **env_options):
+    """Run `policy` (reset by the caller) in the single env made with `env_options`, from
+    reset(seed=0); returns (obs list, actions, terminated)."""
+    env = gymnasium.make(ENV_ID, **env_options)
+    obs, _ = env.reset(seed=0)
+    seen, actions = [], []
+    terminated = False
+    for _ in range(steps):
+        seen.append(obs)
+        a = policy(obs)
+        actions.append(a)
+        obs, _, terminated, _, _ = env.step(a)
+        if terminated:
+            break
+    env.close()
+    return seen, np.array(actions), terminated
+
+
+def net_weights(policy):
+    """Copies of a hardware policy's net parameters."""
+    return [p.detach().clone() for p in policy.net.parameters()]
 
 
 def same_nets(a, b):

@@ -4,13 +4,12 @@ shipped generalist's base alone, an untrained policy is its base exactly, its hi
 
 import math
 
-import gymnasium
 import numpy as np
 import pytest
 import torch
+from helpers import env_episode as episode
 
 import finger_rl
-from finger_rl import ENV_ID
 from finger_rl.agents import hardware_policy as hp
 from finger_rl.errors import CheckpointError, ExportError, FingerRLError
 from finger_rl.sim.actuator import lag_gain
@@ -31,21 +30,6 @@ def random_net(seed=0, last=0.05):
     return net
 
 
-def episode(policy, steps, **env_options):
-    env = gymnasium.make(ENV_ID, **env_options)
-    obs, _ = env.reset(seed=0)
-    seen, actions = [], []
-    for _ in range(steps):
-        seen.append(obs)
-        a = policy(obs)
-        actions.append(a)
-        obs, _, terminated, _, _ = env.step(a)
-        if terminated:
-            break
-    env.close()
-    return seen, np.array(actions)
-
-
 @pytest.mark.parametrize("told", [(0, 0.0), (3, 0.0), (0, 10.0), (2, 20.0)])
 def test_the_base_is_the_shipped_generalists_base_alone_knowing_nothing_of_delay_or_lag(told):
     """The same observations give the generalist's base-alone actions (its own step code), whatever
@@ -53,7 +37,7 @@ def test_the_base_is_the_shipped_generalists_base_alone_knowing_nothing_of_delay
     delay, lag = told
     base = hp.HardwarePolicy.base_only(CT)
     base.reset(scale=1.0, observation_delay=delay, action_lag=lag)
-    seen, actions = episode(base, 60, observation_delay=delay, action_lag=lag)
+    seen, actions, _ = episode(base, 60, observation_delay=delay, action_lag=lag)
     generalist = finger_rl.load_policy("generalist", residual=False)
     generalist.reset(scale=1.0)
     expected = np.array([generalist(o) for o in seen])
@@ -68,7 +52,7 @@ def test_an_untrained_policy_is_its_base_exactly():
     base = hp.HardwarePolicy.base_only(CT)
     for p in (full, base):
         p.reset(scale=1.1, observation_delay=3, action_lag=10.0)
-    seen, a_full = episode(full, 80, observation_delay=3, action_lag=10.0, scale=1.1)
+    seen, a_full, _ = episode(full, 80, observation_delay=3, action_lag=10.0, scale=1.1)
     np.testing.assert_array_equal(a_full, np.array([base(o) for o in seen]))
     # and a non-zero one is not (its residual acts all episode: no gate)
     moved = hp.HardwarePolicy(random_net(1, last=0.01))
@@ -81,7 +65,7 @@ def test_an_untrained_policy_is_its_base_exactly():
 def test_its_history_is_its_last_commands_and_the_told_lags_applied_torque():
     policy = hp.HardwarePolicy(random_net(2, last=0.001))
     policy.reset(scale=1.0, observation_delay=2, action_lag=10.0)
-    _, actions = episode(policy, 20, observation_delay=2, action_lag=10.0)
+    _, actions, _ = episode(policy, 20, observation_delay=2, action_lag=10.0)
     alpha, applied = lag_gain(10.0), np.zeros(3)
     for a in actions:
         applied = applied + alpha * (0.1 * a - applied)

@@ -3,13 +3,12 @@ reset, the batched form against the single one, its file and load_policy's dispa
 
 import math
 
-import gymnasium
 import numpy as np
 import pytest
 import torch
+from helpers import env_episode as episode
 
 import finger_rl
-from finger_rl import ENV_ID
 from finger_rl.agents import hardware_policy as hp
 from finger_rl.errors import ActionError, CheckpointError, FingerRLError
 from finger_rl.sim.actuator import lag_gain
@@ -22,23 +21,6 @@ def random_net(seed=0):
         for p in net.parameters():
             p.copy_(torch.randn_like(p) * 0.05)
     return net
-
-
-def episode(policy, steps, **env_options):
-    """Run `policy` (reset by the caller) in the single env; returns (obs list, actions, terminated)."""
-    env = gymnasium.make(ENV_ID, **env_options)
-    obs, _ = env.reset(seed=0)
-    seen, actions = [], []
-    terminated = False
-    for _ in range(steps):
-        seen.append(obs)
-        a = policy(obs)
-        actions.append(a)
-        obs, _, terminated, _, _ = env.step(a)
-        if terminated:
-            break
-    env.close()
-    return seen, np.array(actions), terminated
 
 
 def test_the_history_is_its_own_commands_through_the_told_lag():

@@ -5,6 +5,8 @@ that follows another controller's commands keeps their lag state."""
 import numpy as np
 import pytest
 import torch
+from helpers import TINY_HARDWARE
+from helpers import net_weights as weights
 
 from finger_rl.agents import hardware_policy as hp
 from finger_rl.control.hardware import HardwareComputedTorqueController
@@ -13,24 +15,7 @@ from finger_rl.learn import hardware as hw
 from finger_rl.sim.actuator import lag_gain
 from finger_rl.tasks import fleet
 
-TINY = {
-    "base": "computed-torque",
-    "fingers": 4,
-    "horizon": 25,
-    "teacher_batches": 1,
-    "dagger_batches": 1,
-    "bc_updates": 30,
-    "batch_size": 16,
-    "rl_batches": 1,
-    "critic_warmup": 4,
-    "round_updates": 10,
-    "validation_fingers": 2,
-    "validation_horizon": 20,
-}
-
-
-def weights(policy):
-    return [p.detach().clone() for p in policy.net.parameters()]
+TINY = {**TINY_HARDWARE, "base": "computed-torque", "dagger_batches": 1}
 
 
 def test_a_tiny_run_with_dagger_is_end_to_end_and_seed_reproducible(tmp_path):

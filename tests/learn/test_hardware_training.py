@@ -6,27 +6,12 @@ import copy
 import numpy as np
 import pytest
 import torch
+from helpers import TINY_HARDWARE as TINY
+from helpers import net_weights as weights
 
 from finger_rl.agents import hardware_policy as hp
 from finger_rl.errors import FingerRLError
 from finger_rl.learn import hardware as hw
-
-TINY = {
-    "fingers": 4,
-    "horizon": 25,
-    "teacher_batches": 1,
-    "bc_updates": 30,
-    "batch_size": 16,
-    "rl_batches": 1,
-    "critic_warmup": 4,
-    "round_updates": 10,
-    "validation_fingers": 2,
-    "validation_horizon": 20,
-}
-
-
-def weights(policy):
-    return [p.detach().clone() for p in policy.net.parameters()]
 
 
 def test_a_tiny_run_is_end_to_end_and_seed_reproducible(tmp_path):
