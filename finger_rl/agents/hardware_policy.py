@@ -174,12 +174,10 @@ class ResidualNet(nn.Module):
         return ResidualNet(self.n_inputs, self.hidden, tuple(self.action_scale.tolist()), self.base)
 
 
-class HardwareMemory:
-    """The base and the history of N fingers (module docstring, steps 1-6), (N, ...) arrays.
-
-    features(obs) computes steps 1-4 for the step's observations and returns the network's input
-    rows; command(residual) takes the residual (N, 3, units of 0.1 N m) and returns the commands
-    in [-1, 1], committing the step (its applied torques join the history)."""
+class ToldMemory:
+    """What both bases' memories keep of N fingers: the told scales, delays and lags (checked), the
+    lag's step gains, the step count and the torque the told lag filter has applied from the
+    commands sent (N m, exact: the filter is known)."""
 
     def __init__(self, scales, delays, lags):
         self.scales = np.atleast_1d(np.asarray(scales, float))
@@ -187,20 +185,39 @@ class HardwareMemory:
         self.delays = np.array([checked_delay(d) for d in np.broadcast_to(np.asarray(delays, object), (n,))])
         self.lags = np.array([checked_lag(x) for x in np.broadcast_to(np.asarray(lags, object), (n,))])
         self.alpha = np.array([lag_gain(x) for x in self.lags])
+        self.k = 0
+        self.applied = np.zeros((n, 3))  # N m: the lag filter's state after the last command
+
+    @property
+    def n(self) -> int:
+        return self.scales.size
+
+    def lagged(self, command) -> np.ndarray:
+        """The torque (N, 3, N m) the told lag filter applies this step for `command` (N, 3) in
+        [-1, 1], from the last committed state: the command itself without lag."""
+        a = self.alpha[:, None]
+        u = np.asarray(command, float) * TORQUE_SCALE
+        return np.where(a < 1.0, self.applied + a * (u - self.applied), u)
+
+
+class HardwareMemory(ToldMemory):
+    """The base and the history of N fingers (module docstring, steps 1-6), (N, ...) arrays.
+
+    features(obs) computes steps 1-4 for the step's observations and returns the network's input
+    rows; command(residual) takes the residual (N, 3, units of 0.1 N m) and returns the commands
+    in [-1, 1], committing the step (its applied torques join the history)."""
+
+    def __init__(self, scales, delays, lags):
+        super().__init__(scales, delays, lags)
+        n = self.n
         self.gain = np.where((self.delays > 0) | (self.lags > 0), 0.1, 0.3)
         self.fade_s = CATCH_UP_S + self.lags / 1000.0
         self.model = ChainBatch(self.scales)  # the nominal Table 1 fingers at the policy's sizes
-        self.k = 0
-        self.applied = np.zeros((n, 3))  # N m: the lag filter's state after the last command
         self.history = np.zeros((n, OBSERVATION_DELAY_MAX + 1, 3))  # applied torques, newest last
         self.disturbance = np.zeros((n, 3))  # N m
         self.previous_obs = None
         self.start = None
         self.weights = None  # the previous step's observed weights (the reference's rate)
-
-    @property
-    def n(self) -> int:
-        return self.scales.size
 
     def features(self, obs) -> np.ndarray:
         obs = np.asarray(obs, float)
@@ -301,24 +318,20 @@ class HardwareMemory:
     def label(self, commands, reach) -> np.ndarray:
         """The residual (N, 3), clipped to `reach`, that would make this step's command `commands`
         (a teacher's, in [-1, 1]): its torque after the lag minus the base's (before commit)."""
-        u = np.asarray(commands, float) * TORQUE_SCALE
-        a = self.alpha[:, None]
-        applied = np.where(a < 1.0, self.applied + a * (u - self.applied), u)
+        applied = self.lagged(commands)
         return np.clip((applied - self.base) / TORQUE_SCALE, -np.asarray(reach), np.asarray(reach))
 
     def commit(self, command) -> np.ndarray:
         """Commit the step with the commands (N, 3) in [-1, 1] sent (the policy's, or a teacher's
         when the policy's memory follows it): the lag's applied torque joins the history."""
         command = np.clip(np.asarray(command, float), -1.0, 1.0)
-        a = self.alpha[:, None]
-        u = command * TORQUE_SCALE
-        self.applied = np.where(a < 1.0, self.applied + a * (u - self.applied), u)
+        self.applied = self.lagged(command)
         self.history = np.concatenate([self.history[:, 1:], self.applied[:, None]], axis=1)
         self.k += 1
         return command
 
 
-class ComputedTorqueMemory:
+class ComputedTorqueMemory(ToldMemory):
     """Base "computed-torque" for N fingers, with HardwareMemory's interface (features, command,
     commit, label). The base is the shipped generalist's (generalist_step.EpisodeMemory, base
     "computed-torque+disturbance", its reference): computed torque on the observed state plus its
@@ -330,20 +343,10 @@ class ComputedTorqueMemory:
     edge_rule = True
 
     def __init__(self, scales, delays, lags):
-        self.scales = np.atleast_1d(np.asarray(scales, float))
-        n = self.scales.size
-        self.delays = np.array([checked_delay(d) for d in np.broadcast_to(np.asarray(delays, object), (n,))])
-        self.lags = np.array([checked_lag(x) for x in np.broadcast_to(np.asarray(lags, object), (n,))])
-        self.alpha = np.array([lag_gain(x) for x in self.lags])
+        super().__init__(scales, delays, lags)
         self.inner = EpisodeMemory(self.scales, (LAUNCH_S, UPPER_MARGIN_RAD), "computed-torque+disturbance")
-        self.k = 0
-        self.applied = np.zeros((n, 3))  # N m: the lag filter's state after the last command
-        self.commands = np.zeros((n, CT_HISTORY, 3))  # the last commands, in [-1, 1], newest first
+        self.commands = np.zeros((self.n, CT_HISTORY, 3))  # the last commands, in [-1, 1], newest first
         self.obs = None
-
-    @property
-    def n(self) -> int:
-        return self.scales.size
 
     def features(self, obs) -> np.ndarray:
         obs = np.asarray(obs, float)
@@ -396,9 +399,7 @@ class ComputedTorqueMemory:
     def commit(self, command) -> np.ndarray:
         command = np.clip(np.asarray(command, float), -1.0, 1.0)
         self.inner.advance(self.obs, command)
-        a = self.alpha[:, None]
-        u = command * TORQUE_SCALE
-        self.applied = np.where(a < 1.0, self.applied + a * (u - self.applied), u)
+        self.applied = self.lagged(command)
         self.commands = np.concatenate([command[:, None], self.commands[:, :-1]], axis=1)
         self.k += 1
         return command
