@@ -111,6 +111,26 @@ def against_base(cells, base) -> str:
     return f"ratio to the base {np.mean(mine) / np.mean(theirs):.3f}, {worse} rows worse than the base"
 
 
+def bench_fingers(ref) -> tuple[list, list]:
+    """The bench's episodes: (the vector env's finger options, (condition, path) keys), one per
+    hardware_reference condition and path."""
+    fingers, keys = [], []
+    for name, options in ref.CONDITIONS.items():
+        for path in ref.PATHS:
+            fingers.append({"selector": path, **options})
+            keys.append((name, path))
+    return fingers, keys
+
+
+def print_table(keys, results, labels):
+    """The side-by-side table: a row per (condition, path), three cells per label."""
+    head = " | ".join(f"{label}: completed | mean mm | final mm" for label in labels)
+    print(f"| condition | path | {head} |")
+    print("|---|---|" + "---|---|---|" * len(labels))
+    for i, (name, path) in enumerate(keys):
+        print(f"| {name} | {path} | " + " | ".join(cell(results[label][i]) for label in labels) + " |")
+
+
 def summary(cells) -> str:
     done = sum(c[0] == "yes" for c in cells)
     good = sum(c[0] == "yes" and c[1] <= 1.0 and c[2] <= 1.0 for c in cells)
@@ -184,11 +204,7 @@ def main(argv=None) -> int:
         imitation = hp.load(Path(args.policies) / "imitation.pt")
         full = hp.load(Path(args.policies) / "hardware.pt")
         stages = full.info["stages"]
-    fingers, keys = [], []
-    for name, options in ref.CONDITIONS.items():
-        for path in ref.PATHS:
-            fingers.append({"selector": path, **options})
-            keys.append((name, path))
+    fingers, keys = bench_fingers(ref)
     start = time.perf_counter()
     results = {
         LABELS[0]: run(hp.HardwarePolicy.base_only(), fingers),
@@ -197,11 +213,7 @@ def main(argv=None) -> int:
     }
     reference = reference_cells(set(ref.CONDITIONS), set(ref.PATHS))
     results[LABELS[3]] = [reference[k] for k in keys]
-    head = " | ".join(f"{label}: completed | mean mm | final mm" for label in LABELS)
-    print(f"| condition | path | {head} |")
-    print("|---|---|" + "---|---|---|" * len(LABELS))
-    for i, (name, path) in enumerate(keys):
-        print(f"| {name} | {path} | " + " | ".join(cell(results[label][i]) for label in LABELS) + " |")
+    print_table(keys, results, LABELS)
     print()
     for label in LABELS:
         print(f"{label}: {summary(results[label])}")
@@ -237,11 +249,7 @@ def main_ct(args, ref) -> int:
     cfg = hw.HardwareTrainConfig(seed=args.seed, **CT_CONFIG)
     result = hw.train(cfg, log=lambda s: print(s, file=sys.stderr), learners=hw.LEARNERS)
     stages, runs = result["stages"], result["runs"]
-    fingers, keys = [], []
-    for name, options in ref.CONDITIONS.items():
-        for path in ref.PATHS:
-            fingers.append({"selector": path, **options})
-            keys.append((name, path))
+    fingers, keys = bench_fingers(ref)
     start = time.perf_counter()
     policies = (
         hp.HardwarePolicy.base_only(cfg.base),
@@ -255,11 +263,7 @@ def main_ct(args, ref) -> int:
     results[CT_LABELS[-1]] = [reference[k] for k in keys]
     print(f"base: {cfg.base}; training: {dataclasses.asdict(cfg)}")
     print()
-    head = " | ".join(f"{label}: completed | mean mm | final mm" for label in CT_LABELS)
-    print(f"| condition | path | {head} |")
-    print("|---|---|" + "---|---|---|" * len(CT_LABELS))
-    for i, (name, path) in enumerate(keys):
-        print(f"| {name} | {path} | " + " | ".join(cell(results[label][i]) for label in CT_LABELS) + " |")
+    print_table(keys, results, CT_LABELS)
     print()
     base = results[CT_LABELS[0]]
     for label in CT_LABELS:
