@@ -107,6 +107,17 @@ def _closed_faces(n: int) -> np.ndarray:
     return faces
 
 
+def frustum_vertices(length, a0, b0, a1, b1, n: int) -> np.ndarray:
+    """The (2n + 2, 3) vertices of an n-segment frustum: the proximal ring, the distal ring (on
+    ellipses enlarged as frustum_mesh says), then the proximal and the distal cap's centres."""
+    angles = 2 * np.pi * np.arange(n) / n
+    grow = np.sqrt(2 * np.pi / (n * np.sin(2 * np.pi / n)))
+    ring = np.stack([np.cos(angles), np.sin(angles)], axis=1) * grow
+    proximal = np.column_stack([np.zeros(n), a0 * ring[:, 0], b0 * ring[:, 1]])
+    distal = np.column_stack([np.full(n, length), a1 * ring[:, 0], b1 * ring[:, 1]])
+    return np.vstack([proximal, distal, [[0.0, 0.0, 0.0], [length, 0.0, 0.0]]])
+
+
 def frustum_mesh(length, a0, b0, a1, b1, segments: int = MESH_SEGMENTS):
     """A watertight trimesh of the frustum, in the link frame.
 
@@ -123,12 +134,7 @@ def frustum_mesh(length, a0, b0, a1, b1, segments: int = MESH_SEGMENTS):
     n = int(segments)
     if n < 3:
         raise FingerRLError(f"a frustum mesh needs at least 3 segments, got {segments!r}")
-    angles = 2 * np.pi * np.arange(n) / n
-    grow = np.sqrt(2 * np.pi / (n * np.sin(2 * np.pi / n)))
-    ring = np.stack([np.cos(angles), np.sin(angles)], axis=1) * grow
-    proximal = np.column_stack([np.zeros(n), a0 * ring[:, 0], b0 * ring[:, 1]])
-    distal = np.column_stack([np.full(n, length), a1 * ring[:, 0], b1 * ring[:, 1]])
-    vertices = np.vstack([proximal, distal, [[0.0, 0.0, 0.0], [length, 0.0, 0.0]]])
+    vertices = frustum_vertices(length, a0, b0, a1, b1, n)
     mesh = trimesh.Trimesh(vertices=vertices, faces=_closed_faces(n).copy(), process=False)
     if mesh.volume <= 0:
         raise RuntimeError("frustum mesh is not a closed, outward-facing solid")

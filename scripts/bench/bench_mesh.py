@@ -33,12 +33,7 @@ from finger_rl.sim import lagrange as lg
 
 def plain_mesh(length, a0, b0, a1, b1, segments=frustum.MESH_SEGMENTS):
     n = int(segments)
-    angles = 2 * np.pi * np.arange(n) / n
-    grow = np.sqrt(2 * np.pi / (n * np.sin(2 * np.pi / n)))
-    ring = np.stack([np.cos(angles), np.sin(angles)], axis=1) * grow
-    proximal = np.column_stack([np.zeros(n), a0 * ring[:, 0], b0 * ring[:, 1]])
-    distal = np.column_stack([np.full(n, length), a1 * ring[:, 0], b1 * ring[:, 1]])
-    vertices = np.vstack([proximal, distal, [[0.0, 0.0, 0.0], [length, 0.0, 0.0]]])
+    vertices = frustum.frustum_vertices(length, a0, b0, a1, b1, n)  # the same in both forms
     c0, c1 = 2 * n, 2 * n + 1
     faces = []
     for i in range(n):

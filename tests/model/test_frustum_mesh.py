@@ -73,15 +73,21 @@ def test_a_mesh_with_its_own_density_or_centre_of_mass_still_matches_trimesh():
     assert_bitwise(frustum.mesh_mass_properties(mesh, 1100.0), *trimesh_own(mesh, 1100.0))
 
 
-def test_a_finger_integrates_each_mesh_once(monkeypatch):
-    calls = []
-    integrate = trimesh.triangles.mass_properties
+def counted_calls(monkeypatch, module, name) -> list:
+    """Patch module.name to count its calls (one entry per call in the returned list)."""
+    calls, real = [], getattr(module, name)
 
     def counted(*args, **kwargs):
         calls.append(1)
-        return integrate(*args, **kwargs)
+        return real(*args, **kwargs)
 
-    monkeypatch.setattr(trimesh.triangles, "mass_properties", counted)
+    monkeypatch.setattr(module, name, counted)
+    return calls
+
+
+def test_a_finger_integrates_each_mesh_once(monkeypatch):
+    integrate = trimesh.triangles.mass_properties
+    calls = counted_calls(monkeypatch, trimesh.triangles, "mass_properties")
     props = fg.PAPER_FINGER.at_scale(1.07).mass_properties("mesh")
     assert len(calls) == 3
     monkeypatch.setattr(trimesh.triangles, "mass_properties", integrate)
@@ -90,14 +96,7 @@ def test_a_finger_integrates_each_mesh_once(monkeypatch):
 
 
 def test_the_watertight_check_runs_once_per_segment_count(monkeypatch):
-    calls = []
-    check = trimesh.graph.is_watertight
-
-    def counted(*args, **kwargs):
-        calls.append(1)
-        return check(*args, **kwargs)
-
-    monkeypatch.setattr(trimesh.graph, "is_watertight", counted)
+    calls = counted_calls(monkeypatch, trimesh.graph, "is_watertight")
     for s in (0.9, 1.0, 1.1, 1.2):
         frustum.frustum_mesh(*(s * x for x in (30e-3, 6e-3, 5e-3, 9e-3, 8e-3)), segments=53)
     assert len(calls) <= 1  # none if an earlier test in this process already meshed 53 segments
