@@ -39,3 +39,7 @@ class OutputError(FingerRLError, OSError):
 
 class ExportError(FingerRLError, ValueError):
     """An unknown export format, a missing exporter, or an export that disagrees with torch."""
+
+
+class BudgetExceeded(FingerRLError):
+    """A training passed its wall-time budget; nothing was written."""

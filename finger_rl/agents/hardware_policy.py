@@ -333,12 +333,13 @@ class HardwareMemory(ToldMemory):
 
 class ComputedTorqueMemory(ToldMemory):
     """Base "computed-torque" for N fingers, with HardwareMemory's interface (features, command,
-    commit, label). The base is the shipped generalist's (generalist_step.EpisodeMemory, base
-    "computed-torque+disturbance", its reference): computed torque on the observed state plus its
-    disturbance estimate, which takes the last command as the torque applied. The policy's own
-    bookkeeping beside it: its last CT_HISTORY commands and the torque the told lag filter has
-    applied from them. The command is base + residual, the residual held to the edge rule and
-    scaled into [-1, 1] (command)."""
+    commit, label). The base is the shipped generalist's step code (generalist_step.EpisodeMemory,
+    base "computed-torque+disturbance") with the demonstrator's reference (LAUNCH_S,
+    UPPER_MARGIN_RAD; the shipped generalist's upper_margin is thinner at MCP): computed torque on
+    the observed state plus its disturbance estimate, which takes the last command as the torque
+    applied. The policy's own bookkeeping beside it: its last CT_HISTORY commands and the torque
+    the told lag filter has applied from them. The command is base + residual, the residual held
+    to the edge rule and scaled into [-1, 1] (command)."""
 
     edge_rule = True
 

@@ -32,33 +32,13 @@ import sys
 import time
 from pathlib import Path
 
-from finger_rl.errors import CheckpointError, ConfigError, FingerRLError
+from finger_rl.errors import CheckpointError, ConfigError
 
 # imported by the parser (SHIPPED_SEED): the job's modules are imported inside its functions, so
 # that `finger-rl --help` stays quick
 
 SHIPPED_SEED = 0  # the seed of finger_rl/pretrained/generalist.pt (its metadata records it)
 POLICY_FILE = "best.pt"  # the name load_policy(run_dir) resolves first
-
-
-class BudgetExceeded(FingerRLError):
-    """The generalist's training passed its --minutes budget; nothing was written."""
-
-
-def _budget_log(minutes, say):
-    """A log callback for imitation.train that raises BudgetExceeded once `minutes` have passed."""
-    start = time.perf_counter()
-
-    def log(text):
-        say(text)
-        elapsed = time.perf_counter() - start
-        if minutes is not None and elapsed > 60 * minutes:
-            raise BudgetExceeded(
-                f"the generalist's training passed its {minutes:g}-minute budget after {elapsed:.0f} s; "
-                "nothing was written (give it more minutes; README, `make run`, says how long it took)"
-            )
-
-    return log
 
 
 def train_generalist(
@@ -91,7 +71,7 @@ def train_generalist(
         f"training the generalist, seed {seed}, into {path}"
         + (f", at most {minutes:g} min" if minutes is not None else "")
     )
-    summary = imitation.train_policy(cfg, path, log=_budget_log(minutes, say))
+    summary = imitation.train_policy(cfg, path, log=say, minutes=minutes)
     b = summary["best_check"]
     say(
         f"wrote {path}: {summary['wall_s']} s, best clone check {b['failures']} failures, "

@@ -1,14 +1,16 @@
 """The generalist's training time (`make run`'s, seed 0, the default config) in this tree against
-another revision's, both trained at the same time so that they share the machine's load.
+another revision's, each trained alone on the machine, as `make run` trains it.
 
-Usage: python scripts/bench/generalist_train_time.py --against REV [--seed 0]
+Usage: python scripts/bench/generalist_train_time.py --against REV [--seed 0] [--rounds 1]
 
-REV's tree is unpacked from git (`git archive REV`) into a temporary folder, and both trees run
+REV's tree is unpacked from git (`git archive REV`) into a temporary folder, and each tree runs
 `python -m finger_rl.learn.imitation --seed S --out FILE` (the training `finger-rl main` runs,
-finger_rl.learn.imitation.train_policy) side by side with this checkout's Python; each tree's
-own finger_rl is first on its path. A row per tree: the training's wall time as its policy file
-records it (summary["wall_s"]), its demonstrations' time (the training's first progress line)
-and its best clone check; then the ratio of the wall times (this tree / REV).
+finger_rl.learn.imitation.train_policy) with this checkout's Python; each tree's own finger_rl
+is first on its path. The trainings run one at a time in the order this, REV, REV, this, once
+per round, so that a drift in the machine's load falls on both trees alike. A row per training:
+its wall time as its policy file records it (summary["wall_s"]), its demonstrations' time (the
+training's first progress line) and its best clone check; then the ratio of the trees' median
+wall times (this tree / REV).
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from __future__ import annotations
 import argparse
 import os
 import re
+import statistics
 import subprocess
 import sys
 import tarfile
@@ -59,27 +62,27 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--against", required=True, help="the git revision to compare with (e.g. a commit)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--rounds", type=int, default=1, help="rounds of this, REV, REV, this (default 1)")
     args = p.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         trees = {"this tree": ROOT, f"{args.against}": unpack(args.against, tmp)}
-        jobs = {}
-        for i, (name, tree) in enumerate(trees.items()):
+        order = ["this tree", args.against, args.against, "this tree"] * max(args.rounds, 1)
+        rows, walls = [], {name: [] for name in trees}
+        for i, name in enumerate(order):
             out, log = tmp / f"policy{i}.pt", tmp / f"log{i}.txt"
-            jobs[name] = (start(tree, args.seed, out, log), out, log)
-        for name, (proc, _, log) in jobs.items():
-            if proc.wait() != 0:
+            if start(trees[name], args.seed, out, log).wait() != 0:
                 print(f"{name}: the training failed:\n{log.read_text()[-2000:]}", file=sys.stderr)
                 return 1
-        print(f"seed {args.seed}, both trainings at the same time")
+            text, wall = row(name, out, log)
+            rows.append(text)
+            walls[name].append(wall)
+        print(f"seed {args.seed}, each training alone, in the order {', '.join(order)}")
         print("| tree | training | demonstrations | best clone check |")
         print("|---|---|---|---|")
-        walls = []
-        for name, (_, out, log) in jobs.items():
-            text, wall = row(name, out, log)
-            walls.append(wall)
-            print(text)
-        print(f"ratio of the training times (this tree / {args.against}): {walls[0] / walls[1]:.2f}")
+        print("\n".join(rows))
+        this, other = (statistics.median(walls[name]) for name in trees)
+        print(f"ratio of the median training times (this tree / {args.against}): {this / other:.2f}")
     return 0
 
 

@@ -33,7 +33,8 @@ def random_net(seed=0, last=0.05):
 @pytest.mark.parametrize("told", [(0, 0.0), (3, 0.0), (0, 10.0), (2, 20.0)])
 def test_the_base_is_the_shipped_generalists_base_alone_knowing_nothing_of_delay_or_lag(told):
     """The same observations give the generalist's base-alone actions (its own step code), whatever
-    delay and lag the policy is told: this base does not use them."""
+    delay and lag the policy is told: this base does not use them. (Over the first 60 steps, far
+    from the upper edges, where the shipped generalist's thinner MCP margin would show.)"""
     delay, lag = told
     base = hp.HardwarePolicy.base_only(CT)
     base.reset(scale=1.0, observation_delay=delay, action_lag=lag)

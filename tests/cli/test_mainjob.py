@@ -13,7 +13,7 @@ import finger_rl
 from finger_rl.agents.generalist import GeneralistPolicy, is_generalist_data
 from finger_rl.cli import app as cli
 from finger_rl.cli import mainjob
-from finger_rl.errors import CheckpointError, ConfigError
+from finger_rl.errors import BudgetExceeded, CheckpointError, ConfigError
 from finger_rl.eval import robustness as rb
 from finger_rl.io import load_safe
 from finger_rl.learn import imitation
@@ -74,7 +74,7 @@ def test_a_run_directory_holding_another_policy_is_refused(tmp_path):
 
 
 def test_past_its_minutes_the_training_stops_and_writes_nothing(tmp_path):
-    with pytest.raises(mainjob.BudgetExceeded, match="budget"):
+    with pytest.raises(BudgetExceeded, match="budget"):
         mainjob.train_generalist(tmp_path / "run", 2, minutes=1e-9, overrides=TINY_GENERALIST, say=_quiet)
     assert not (tmp_path / "run" / "best.pt").exists()
 

@@ -305,13 +305,50 @@ def test_robustness_table_structure_and_strict_json():
 
 def test_tiny_training_run_is_reproducible():
     cfg = im.GeneralistConfig.from_dict(TINY_GENERALIST)
-    a1, s1 = im.train(cfg, log=lambda s: None)
+    seen = []
+    a1, s1 = im.train(cfg, log=lambda s: None, on_check=lambda c, w: seen.append((c, w)))
     a2, s2 = im.train(cfg, log=lambda s: None)
     for (k, v), w in zip(a1.state_dict().items(), a2.state_dict().values(), strict=True):
         assert torch.equal(v, w), k
     strip = lambda checks: [{k: v for k, v in c.items() if k != "wall_s"} for c in checks]  # noqa: E731
     assert strip(s1["checks"]) == strip(s2["checks"]) and len(s1["checks"]) == 2
     assert s1["samples"] == s2["samples"] >= 3 * 60  # the three demonstrations complete their 60 steps
+    # on_check saw every check with the weights it checked; the kept weights are the best check's
+    assert [c for c, _ in seen] == s1["checks"]
+    kept = next(w for c, w in seen if c["score"] == s1["best_check"]["score"])
+    assert all(torch.equal(kept[k], v) for k, v in a1.state_dict().items())
+
+
+def test_the_weight_average_is_an_exponential_moving_average_of_the_updates():
+    net = torch.nn.Linear(3, 2)
+    average = im.WeightAverage(net, 0.9)
+    expected = None
+    for step in range(4):
+        with torch.no_grad():
+            for p in net.parameters():
+                p.add_(0.5 * (step + 1))
+        average.update()
+        now = [p.detach().clone() for p in net.parameters()]
+        expected = (
+            now if expected is None else [0.9 * e + 0.1 * n for e, n in zip(expected, now, strict=True)]
+        )
+        for got, want in zip(average.module.parameters(), expected, strict=True):
+            assert torch.allclose(got, want, atol=1e-6)
+    assert not torch.equal(average.module.weight, net.weight)  # the average lags the weights
+
+
+@pytest.mark.parametrize("ema", [-0.1, 1.0, 1.5, float("nan"), "0.9"])
+def test_a_bad_weight_average_decay_is_a_config_error(ema):
+    with pytest.raises(ConfigError, match="ema"):
+        im.GeneralistConfig.from_dict({"ema": ema})
+
+
+def test_a_tiny_training_with_the_weight_average_keeps_the_averaged_student():
+    cfg = im.GeneralistConfig.from_dict({**TINY_GENERALIST, "ema": 0.5})
+    actor, summary = im.train(cfg, log=lambda s: None)
+    plain, _ = im.train(im.GeneralistConfig.from_dict({**TINY_GENERALIST, "ema": 0}), log=lambda s: None)
+    assert summary["config"]["ema"] == 0.5 and len(summary["checks"]) == 2
+    assert not torch.equal(actor.net[0].weight, plain.net[0].weight)
 
 
 def test_the_shipped_generalist_loads_by_name_through_load_policy():
