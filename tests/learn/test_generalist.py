@@ -337,6 +337,25 @@ def test_the_weight_average_is_an_exponential_moving_average_of_the_updates():
     assert not torch.equal(average.module.weight, net.weight)  # the average lags the weights
 
 
+def test_the_weight_average_is_torchs_averaged_model_with_its_ema_function_bit_for_bit():
+    from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
+
+    torch.manual_seed(0)
+    net = torch.nn.Sequential(torch.nn.Linear(5, 7), torch.nn.Linear(7, 3))
+    ours = im.WeightAverage(net, 0.999)
+    torchs = AveragedModel(net, multi_avg_fn=get_ema_multi_avg_fn(0.999), use_buffers=False)
+    opt = torch.optim.Adam(net.parameters(), lr=1e-2)
+    for _ in range(50):
+        loss = net(torch.randn(16, 5)).square().mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        ours.update()
+        torchs.update_parameters(net)
+    for a, b in zip(ours.module.parameters(), torchs.module.parameters(), strict=True):
+        assert torch.equal(a, b)
+
+
 @pytest.mark.parametrize("ema", [-0.1, 1.0, 1.5, float("nan"), "0.9"])
 def test_a_bad_weight_average_decay_is_a_config_error(ema):
     with pytest.raises(ConfigError, match="ema"):
