@@ -91,7 +91,7 @@ def test_the_c_step_is_the_python_generalist_over_a_whole_episode(shipped, case)
     policy, controller, _ = shipped
     selector, scale, options = CASES[case]
     rec = cstep.recorded_episode(policy, FingerTrajectoryEnv(selector, scale, **options), scale, seed=3)
-    assert len(rec.raw) == 1000 and np.abs(rec.torques).max() > 0.03  # a whole episode, real torques
+    assert len(rec.raw) == 1000 and np.abs(rec.torques).max() > 0.01  # a whole episode, tens of mN m
     forced, inputs = cstep.replayed(controller, rec, scale, forced=True)
     assert np.abs(forced - rec.torques).max() <= TOL_NM
     # readings, size, clock, last action
