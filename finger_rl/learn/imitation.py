@@ -271,11 +271,13 @@ class Selection:
             f"  check: {c['failures']} failures {c['failure_steps'][:8]}, {c['mean_mm']:.3f} "
             f"mm, final {c['final_mm']:.3f} mm, loss {loss:.4f}, {c['wall_s']} s"
         )
-        state = {k: v.clone() for k, v in actor.state_dict().items()}
-        if tuple(c["score"]) < tuple(self.best["score"]):
-            self.best = {**c, "state": state}
-        if self.on_check is not None:
-            self.on_check(c, state)
+        better = tuple(c["score"]) < tuple(self.best["score"])
+        if better or self.on_check is not None:
+            state = {k: v.clone() for k, v in actor.state_dict().items()}
+            if better:
+                self.best = {**c, "state": state}
+            if self.on_check is not None:
+                self.on_check(c, state)
 
 
 class WeightAverage:
@@ -336,10 +338,9 @@ def train(cfg: GeneralistConfig, log=print, minutes: float | None = None, on_che
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
     t0 = time.perf_counter()
-    say = log
 
-    def log(text):
-        say(text)
+    def progress(text):  # log a progress line, then hold the budget
+        log(text)
         elapsed = time.perf_counter() - t0
         if minutes is not None and elapsed > 60 * minutes:
             raise BudgetExceeded(
@@ -349,13 +350,13 @@ def train(cfg: GeneralistConfig, log=print, minutes: float | None = None, on_che
 
     demo = Demonstrator(cfg.demonstrator, launch=cfg.launch, margin=cfg.upper_margin)
     n_inputs = len(INPUTS if cfg.disturbance else INPUTS_V1)
-    selection = Selection(cfg, validation_cases(cfg.validation), t0, log, on_check)
+    selection = Selection(cfg, validation_cases(cfg.validation), t0, progress, on_check)
     cases = [draw_case(rng, cfg.nominal_fraction, cfg.mass_range) for _ in range(cfg.demos)]
     data, m = collect(
         cases, demo, rng, rng.uniform(0, cfg.dart, len(cases)), horizon=cfg.horizon, base=cfg.base
     )
     fails = [q["failure_step"] for q in m if q["failure_step"] is not None]
-    log(
+    progress(
         f"demonstrations: {len(cases)} episodes ({len(fails)} failed, at steps "
         f"{sorted(fails)[:8]}), {len(data)} steps, {time.perf_counter() - t0:.0f} s"
     )
@@ -377,7 +378,7 @@ def train(cfg: GeneralistConfig, log=print, minutes: float | None = None, on_che
             more, m = collect(new, demo, rng, noise, student.eval(), cfg.horizon, cfg.base)
             data = data + more
             fails = sum(q["failure_step"] is not None for q in m)
-            log(
+            progress(
                 f"DAgger round {r}: {len(new)} episodes driven by the student ({fails} failed), "
                 f"{len(data)} steps"
             )
