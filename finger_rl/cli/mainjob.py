@@ -42,10 +42,16 @@ POLICY_FILE = "best.pt"  # the name load_policy(run_dir) resolves first
 
 
 def train_generalist(
-    run_dir, seed: int = SHIPPED_SEED, minutes: float | None = None, overrides: dict | None = None, say=print
+    run_dir,
+    seed: int = SHIPPED_SEED,
+    minutes: float | None = None,
+    overrides: dict | None = None,
+    say=print,
+    threads: int | None = None,
 ) -> tuple[Path, dict, bool]:
     """(policy file, its training summary, whether it was trained now) for RUN_DIR/best.pt:
-    trained by finger_rl.learn.imitation.train_policy, or kept when it already holds this config."""
+    trained by finger_rl.learn.imitation.train_policy, or kept when it already holds this config.
+    threads: torch's threads for the training (None: imitation.default_threads())."""
     from finger_rl.agents import generalist
     from finger_rl.io import check_writable_dir, load_safe
     from finger_rl.learn import imitation
@@ -71,7 +77,13 @@ def train_generalist(
         f"training the generalist, seed {seed}, into {path}"
         + (f", at most {minutes:g} min" if minutes is not None else "")
     )
-    summary = imitation.train_policy(cfg, path, log=say, minutes=minutes)
+    summary = imitation.train_policy(
+        cfg,
+        path,
+        log=say,
+        minutes=minutes,
+        threads=imitation.default_threads() if threads is None else threads,
+    )
     b = summary["best_check"]
     say(
         f"wrote {path}: {summary['wall_s']} s, best clone check {b['failures']} failures, "

@@ -38,6 +38,7 @@ import argparse
 import copy
 import dataclasses
 import json
+import os
 import sys
 import time
 from dataclasses import dataclass
@@ -329,12 +330,26 @@ def fit(actor, opt, data, updates, cfg, rng, on_check=None, averaged=None):
             on_check(float(loss.detach()))
 
 
-def train(cfg: GeneralistConfig, log=print, minutes: float | None = None, on_check=None):
+def default_threads() -> int:
+    """The torch threads that the command-line trainings use: OMP_NUM_THREADS where it is set to
+    a whole number (as for torch's own default; the test suite's workers set it to 1), else two
+    where the process may run on two cores or more, else one. More do not pay at these sizes: the
+    fit's matrices are 512 x 128."""
+    env = os.environ.get("OMP_NUM_THREADS", "").strip()
+    if env.isdigit() and int(env) > 0:
+        return int(env)
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    return min(2, cores)
+
+
+def train(cfg: GeneralistConfig, log=print, minutes: float | None = None, on_check=None, threads: int = 1):
     """Train the generalist; returns (best actor, summary dict). With `minutes`, a wall-time
     budget: past it, at the next progress line (the demonstrations, a clone check, a DAgger
     round), a BudgetExceeded (a cut-short run is not the policy its config describes).
-    on_check(check, weights) sees every clone check (Selection)."""
-    torch.set_num_threads(1)
+    on_check(check, weights) sees every clone check (Selection). `threads`: torch's intra-op
+    threads for the run (the command lines give default_threads(); trainings that share the
+    cores, as the test suite's workers or generalist_seeds --jobs 2, keep 1)."""
+    torch.set_num_threads(threads)
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
     t0 = time.perf_counter()
@@ -425,10 +440,12 @@ def train_policy(
     log=print,
     command: str | None = None,
     minutes: float | None = None,
+    threads: int = 1,
 ) -> dict:
     """Train the generalist of `cfg` (config_for builds one from a seed) and write the policy
-    file `out` (its metadata: the summary, and the command if given); `minutes` as train's."""
-    actor, summary = train(cfg, log=log, minutes=minutes)
+    file `out` (its metadata: the summary, and the command if given); `minutes` and `threads`
+    as train's."""
+    actor, summary = train(cfg, log=log, minutes=minutes, threads=threads)
     if command:
         summary["command"] = command
     save(out, actor, summary)
@@ -452,7 +469,11 @@ def main(argv=None):
             + [f"--set {item}" for item in args.set]
         )
         summary = train_policy(
-            config_for(args.seed, over), args.out, log=lambda s: print(s, flush=True), command=command
+            config_for(args.seed, over),
+            args.out,
+            log=lambda s: print(s, flush=True),
+            command=command,
+            threads=default_threads(),
         )
     except FingerRLError as exc:
         print(f"finger-rl-generalist: error: {exc}", file=sys.stderr)

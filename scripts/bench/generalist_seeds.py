@@ -3,12 +3,12 @@
 Usage: python scripts/bench/generalist_seeds.py [--seeds 0 1 2] [--out DIR] [--jobs 2] [--set KEY=JSON ...]
 
 Each seed trains the default GeneralistConfig exactly as `make run` does
-(finger_rl.cli.mainjob.train_generalist; seed 0 is `make run`'s; a finished policy of the same
-config in --out is kept, as `make run` keeps it), then runs the 71-row robustness table on it. A
-row per seed: rows completed, rows meeting their goal, the training's wall time (as the policy
-file records it) and the rows missed with their settled mean and final-point error (mm). The
-trained weights depend on the CPU kind (docs/reproducibility.md), so the results file names the
-machine.
+(finger_rl.cli.mainjob.train_generalist, with its torch threads, or one each with --jobs 2 or
+more; seed 0 is `make run`'s; a finished policy of the same config in --out is kept, as `make run`
+keeps it), then runs the 71-row robustness table on it. A row per seed: rows completed, rows
+meeting their goal, the training's wall time (as the policy file records it) and the rows missed
+with their settled mean and final-point error (mm). The trained weights depend on the CPU kind
+(docs/reproducibility.md), so the results file names the machine.
 """
 
 from __future__ import annotations
@@ -29,11 +29,11 @@ from finger_rl.learn import imitation
 from finger_rl.learn.policy import load_policy
 
 
-def one_seed(seed: int, out: Path, overrides: dict | None = None) -> str:
-    torch.set_num_threads(1)
+def one_seed(seed: int, out: Path, overrides: dict | None = None, threads: int | None = None) -> str:
     path, summary, _ = mainjob.train_generalist(
-        out / f"seed{seed}", seed, overrides=overrides, say=lambda _text: None
+        out / f"seed{seed}", seed, overrides=overrides, say=lambda _text: None, threads=threads
     )
+    torch.set_num_threads(1)
     wall = summary["wall_s"]  # the training's own time, as its policy file records it
     table = rb.robustness_table(load_policy(path), reference=False, rows=rb.original_cases())
     s = rb.summary(table)
@@ -67,10 +67,9 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         out = args.out or Path(tmp)
         if args.jobs > 1:  # the training's wall time then includes the other jobs' share of the cores
+            n = len(args.seeds)  # one torch thread each: two jobs of two threads on two cores collapse
             with ProcessPoolExecutor(args.jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
-                for line in pool.map(
-                    one_seed, args.seeds, [out] * len(args.seeds), [overrides] * len(args.seeds)
-                ):
+                for line in pool.map(one_seed, args.seeds, [out] * n, [overrides] * n, [1] * n):
                     print(line, flush=True)
         else:
             for seed in args.seeds:

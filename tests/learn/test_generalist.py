@@ -4,6 +4,7 @@ table, a tiny training run."""
 
 import json
 import math
+import os
 
 import numpy as np
 import pinocchio as pin
@@ -528,3 +529,27 @@ def test_evaluate_hw_reference_goes_to_the_robustness_table_and_only_there(monke
     monkeypatch.setattr(robustness, "run_cli", fake_table)
     assert app.main(["evaluate", "--pretrained", "--robustness", "--hw-reference"]) == 0
     assert seen == {"source": "pretrained", "hw_reference": True} and "table" in capsys.readouterr().out
+
+
+def test_the_command_line_trainings_take_omp_num_threads_else_two_threads_where_there_are_two_cores(
+    monkeypatch,
+):
+    monkeypatch.setenv("OMP_NUM_THREADS", "3")
+    assert im.default_threads() == 3
+    monkeypatch.setenv("OMP_NUM_THREADS", "junk")  # not a whole number: the cores decide
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    assert im.default_threads() == min(2, cores)
+    monkeypatch.delenv("OMP_NUM_THREADS")
+    assert im.default_threads() == min(2, cores)
+
+
+def test_a_training_runs_with_the_threads_it_is_given(monkeypatch):
+    seen, before = [], torch.get_num_threads()
+    monkeypatch.setattr(im, "collect", lambda *a, **k: seen.append(torch.get_num_threads()) or 1 / 0)
+    try:
+        for threads in (2, 1):
+            with pytest.raises(ZeroDivisionError):  # stopped at its demonstrations
+                im.train(im.config_for(0, TINY_GENERALIST), log=lambda _s: None, threads=threads)
+    finally:
+        torch.set_num_threads(before)
+    assert seen == [2, 1]
