@@ -40,6 +40,7 @@ from torch import nn
 
 from finger_rl.agents import hardware_policy as hp
 from finger_rl.agents.generalist_step import base_action, disturbance_update, network_input
+from finger_rl.io import atomic_torch_save
 from finger_rl.learn import hardware as hw
 from finger_rl.tasks import fleet
 from finger_rl.tasks.env_checks import TORQUE_SCALE as TS
@@ -57,19 +58,29 @@ class LagAware(hp.ComputedTorqueMemory):
         super().__init__(scales, delays, lags)
         self.history = np.zeros((self.n, hp.CT_HISTORY, 3))  # applied torques (N m), newest last
 
-    def wanted(self):
-        """The base's torque (N m), its change from the applied one scaled into the lag's reach."""
+    def reach(self):
+        """The torques (N m) the lag can apply this step: (lowest, highest), (N, 3) each."""
         a = self.alpha[:, None]
         lo = np.where(a < 1, (1 - a) * self.applied - a * TS, -TS)
         hi = np.where(a < 1, (1 - a) * self.applied + a * TS, TS)
+        return lo, hi
+
+    def wanted(self):
+        """The base's torque (N m), its change from the applied one scaled into the lag's reach."""
+        lo, hi = self.reach()
         want = np.clip(self.base, -1, 1) * TS
         return np.clip(
             self.applied + hp.reachable_fraction(self.applied, want - self.applied, lo, hi), lo, hi
         )
 
-    def propose(self):
+    def propose(self, extra=None):
+        """The command (N, 3) in [-1, 1] whose filtered torque is the wanted one, plus `extra` (N m,
+        scaled by one factor into the lag's reach) when given."""
         a = self.alpha[:, None]
         target = self.wanted()
+        if extra is not None:
+            lo, hi = self.reach()
+            target = np.clip(target + hp.reachable_fraction(target, np.asarray(extra, float), lo, hi), lo, hi)
         return np.clip(np.where(a < 1, self.applied + (target - self.applied) / a, target) / TS, -1, 1)
 
     def command(self, residual):
@@ -240,6 +251,7 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--rounds", type=int, default=6)
+    p.add_argument("--save", type=Path, default=None, help="write the last predictor here")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     torch.manual_seed(args.seed)
@@ -289,6 +301,8 @@ def main(argv=None) -> int:
             dx, dy, kept = driven([hw.hardware_case(rng) for _ in range(32)], 1000 * args.seed + 100 + r, net)
             print(f"  round {r + 1}: it drove 32 new draws, {kept} kept in range", flush=True)
             x, y = np.concatenate([x, dx]), np.concatenate([y, dy])
+    if args.save is not None:
+        atomic_torch_save(args.save, {"state": net.state_dict(), "n_inputs": x.shape[1]})
     return 0
 
 
