@@ -302,7 +302,7 @@ class Sensors:
     def __init__(self, variation: Variation, rng, q, v):
         self.rng = rng
         self.angle_noise, self.velocity_noise = variation.angle_noise, variation.velocity_noise
-        # both noises: the six standard deviations, for observe_all's one draw of six
+        # both noises: the six standard deviations, for Sensors.observe_all's one draw of six
         self._sigma = (
             np.array([self.angle_noise] * 3 + [self.velocity_noise] * 3)
             if self.angle_noise > 0 and self.velocity_noise > 0
@@ -351,23 +351,23 @@ class Sensors:
         self._actions.append(action)
         return self._actions.popleft()
 
-
-def observe_all(sensors, q, v) -> None:
-    """Sensors.observe(q[j], v[j]) for each of `sensors` (a list, one finger's Sensors each; q, v
-    (M, 3)), with the same numbers: each finger's generator makes the draws its own observe
-    would, in the same order. A finger with both noises takes its six as one standard-normal
-    draw scaled by its deviations, 0 + sigma z, which is normal(0, sigma)'s arithmetic, and its
-    reading is the state plus them, element by element as measure adds them; one numpy sum for
-    all such fingers instead of a Python one per finger (the batched env's step)."""
-    both = [j for j, s in enumerate(sensors) if s._sigma is not None]
-    if both:
-        z = np.array([sensors[j].rng.standard_normal(6) for j in both])
-        sigma = np.array([sensors[j]._sigma for j in both])
-        readings = (np.concatenate([q[both], v[both]], axis=1) + (0.0 + sigma * z)).tolist()
-        for j, reading in zip(both, readings, strict=True):
-            sensors[j]._readings.append(reading)
-    if len(both) < len(sensors):
-        chosen = set(both)
-        for j, s in enumerate(sensors):
-            if j not in chosen:
-                s.observe(q[j], v[j])
+    @staticmethod
+    def observe_all(sensors, q, v) -> None:
+        """Sensors.observe(q[j], v[j]) for each of `sensors` (a list, one finger's Sensors each; q, v
+        (M, 3)), with the same numbers: each finger's generator makes the draws its own observe
+        would, in the same order. A finger with both noises takes its six as one standard-normal
+        draw scaled by its deviations, 0 + sigma z, which is normal(0, sigma)'s arithmetic, and its
+        reading is the state plus them, element by element as measure adds them; one numpy sum for
+        all such fingers instead of a Python one per finger (the batched env's step)."""
+        both = [j for j, s in enumerate(sensors) if s._sigma is not None]
+        if both:
+            z = np.array([sensors[j].rng.standard_normal(6) for j in both])
+            sigma = np.array([sensors[j]._sigma for j in both])
+            readings = (np.concatenate([q[both], v[both]], axis=1) + (0.0 + sigma * z)).tolist()
+            for j, reading in zip(both, readings, strict=True):
+                sensors[j]._readings.append(reading)
+        if len(both) < len(sensors):
+            chosen = set(both)
+            for j, s in enumerate(sensors):
+                if j not in chosen:
+                    s.observe(q[j], v[j])

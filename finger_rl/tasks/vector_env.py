@@ -297,7 +297,9 @@ class FingerTrajectoryVectorEnv(VectorEnv):
         self._q[active], self._v[active] = q[active], v[active]
         self._k[active] += 1
         if len(delayed):
-            va.observe_all([self._sensors[i] for i in delayed.tolist()], self._q[delayed], self._v[delayed])
+            va.Sensors.observe_all(
+                [self._sensors[i] for i in delayed.tolist()], self._q[delayed], self._v[delayed]
+            )
         k = np.maximum(self._k, 1)
         tip = self.dynamics.fingertip(self._q)
         target = self._targets[np.arange(self.num_envs), k - 1]
