@@ -28,8 +28,8 @@
 5. Clone selection: every select_every updates, a noiseless check of the student over a fixed
    validation set (fixed fingers, streams and sensor seeds); the best (fewest failures, then the
    lowest waypoint plus half the final-point error) is kept.
-Same seed and config => the same file, bit for bit, on one machine (one torch thread, seeded
-NumPy and torch).
+Same seed and config => the same file, bit for bit, on one machine (the same torch thread
+count, seeded NumPy and torch).
 """
 
 from __future__ import annotations
@@ -41,6 +41,7 @@ import json
 import os
 import sys
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass
 from functools import partial
 
@@ -331,15 +332,30 @@ def fit(actor, opt, data, updates, cfg, rng, on_check=None, averaged=None):
 
 
 def default_threads() -> int:
-    """The torch threads that the command-line trainings use: OMP_NUM_THREADS where it is set to
-    a whole number (as for torch's own default; the test suite's workers set it to 1), else two
-    where the process may run on two cores or more, else one. More do not pay at these sizes: the
-    fit's matrices are 512 x 128."""
-    env = os.environ.get("OMP_NUM_THREADS", "").strip()
-    if env.isdigit() and int(env) > 0:
-        return int(env)
+    """The torch threads that the command-line trainings use: OMP_NUM_THREADS where it is a
+    positive integer (the first of a comma list, as torch reads it; the test suite's workers set
+    it to 1), else two where the process may run on two cores or more, else one. More do not pay
+    at these sizes: the fit's matrices are 512 x 128."""
+    first = os.environ.get("OMP_NUM_THREADS", "").split(",")[0].strip()
+    try:
+        wanted = int(first) if first.isascii() else 0
+    except ValueError:
+        wanted = 0
+    if wanted > 0:
+        return wanted
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
     return min(2, cores)
+
+
+@contextmanager
+def torch_threads(n: int):
+    """torch's intra-op threads set to n inside the block, and put back after it."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
 
 
 def train(cfg: GeneralistConfig, log=print, minutes: float | None = None, on_check=None, threads: int = 1):
@@ -348,8 +364,12 @@ def train(cfg: GeneralistConfig, log=print, minutes: float | None = None, on_che
     round), a BudgetExceeded (a cut-short run is not the policy its config describes).
     on_check(check, weights) sees every clone check (Selection). `threads`: torch's intra-op
     threads for the run (the command lines give default_threads(); trainings that share the
-    cores, as the test suite's workers or generalist_seeds --jobs 2, keep 1)."""
-    torch.set_num_threads(threads)
+    cores, as the test suite's workers or generalist_seeds --jobs 2, keep 1), put back after it."""
+    with torch_threads(threads):
+        return _train(cfg, log, minutes, on_check)
+
+
+def _train(cfg, log, minutes, on_check):
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
     t0 = time.perf_counter()

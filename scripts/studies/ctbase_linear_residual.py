@@ -1,6 +1,7 @@
 """A study: on the plain computed-torque base (the shipped generalist's, which knows nothing of the
 delay or the lag), a residual that is linear in the policy's own features, its gains a function of
-the told delay and lag, against the MLP residual of finger_rl.learn.hardware.
+the told delay and lag, beside the base alone and the lag's inversion written by hand (the MLP
+residual of finger_rl.learn.hardware on this base is results/bench/hardware_rl_ctbase.txt's).
 
 Usage: python scripts/studies/ctbase_linear_residual.py [--seed 0] [--batches 4] [--dagger 3]
        [--horizon 200] [--ridge 1e-6]

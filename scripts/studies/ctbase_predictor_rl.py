@@ -1,4 +1,4 @@
-"""A study: TD3 on top of the learned state predictor of ctbase_what_it_lacks.py, on the plain
+"""A study: TD3 or DDPG on top of the learned state predictor of ctbase_what_it_lacks.py, on the plain
 computed-torque base: does RL add something measurable to it?
 
 Usage: python scripts/studies/ctbase_predictor_rl.py --predictor FILE [--seed 0] [--rounds 8]
@@ -9,14 +9,16 @@ that study's variant 6 (the base on the learned prediction, through the told lag
 estimate told the applied torque) plus a torque residual added to the torque wanted before the
 inversion: a ResidualNet of the "computed-torque" base (its 60 inputs, computed on the predicted
 state; tanh times `--reach`, in units of 0.1 N m; its last layer zero, so round 0 is variant 6
-itself). The residual is trained by the project's TD3 (or DDPG) update
-(finger_rl.learn.hardware.ResidualTD3), as the hardware policy's learners: episodes of 16 fresh
-hardware draws, 200 steps, 2 updates per step, the shaped reward (1 - min(e, 2) per step, -10 at a
-failure, masked), Gaussian exploration of 0.1 of the reach, and the TD3+BC anchor pulling the
-residual toward zero (the warm start) on the warm start's own steps. After each round, a check on
-32 held-out hardware draws (200 steps, failures 10 mm); the kept residual is the best checked one,
-round 0 included. Then the 51 episodes of scripts/bench/hardware_rl.py for round 0 and the kept
-one, with that bench's summary and their ratios to the plain base alone.
+itself). The residual is trained by the project's TD3 or DDPG update
+(finger_rl.learn.hardware.ResidualTD3, ResidualDDPG) with the hardware policy's learners'
+settings: episodes of 16 fresh hardware draws, 200 steps, then 2 updates per step of the batch
+(after its episodes, where the hardware policy's learners update during them), the shaped reward
+(1 - min(e, 2) per step, -10 at a failure, masked), Gaussian exploration of 0.1 of the reach, and
+the TD3+BC anchor pulling the residual toward zero (the warm start) on the warm start's own steps.
+After each round, a check on 32 held-out hardware draws (200 steps, failures 10 mm); the kept
+residual is the best checked one, round 0 included. Then the 51 episodes of
+scripts/bench/hardware_rl.py for round 0 and the kept one, with that bench's summary and their
+ratios to the plain base alone.
 """
 
 from __future__ import annotations
@@ -72,7 +74,8 @@ class Policy:
 
 
 def rollouts(memory, actor, cases, seed, horizon, noise=None, torch_gen=None):
-    """One batch: (x, a, reward, next x, failed) per step of the fingers in range, and the steps' x."""
+    """One batch: (x, a, reward, next x, failed) per step of the fingers in range, the steps' x and
+    the batch's step count."""
     batch = fleet.episodes(cases, seed, horizon)
     m = memory(*hw.told(batch))
     reach = actor.action_scale.numpy().astype(float)
@@ -93,7 +96,7 @@ def rollouts(memory, actor, cases, seed, horizon, noise=None, torch_gen=None):
         out.append((x[failed], a[failed], reward[failed], x[failed], np.ones(failed.sum())))
         pending = (alive & ~failed, x, a, reward)
     batch.env.close()
-    return out, np.concatenate(xs)
+    return out, np.concatenate(xs), batch.k
 
 
 def main(argv=None) -> int:
@@ -122,7 +125,7 @@ def main(argv=None) -> int:
     torch_gen = torch.Generator().manual_seed(args.seed)
     actor = hp.ResidualNet(base=BASE, action_scale=tuple(args.reach))
     t0 = time.perf_counter()
-    _, demo_x = rollouts(memory, actor, [hw.hardware_case(rng) for _ in range(16)], 9000 + args.seed, 200)
+    _, demo_x, _ = rollouts(memory, actor, [hw.hardware_case(rng) for _ in range(16)], 9000 + args.seed, 200)
     actor.standardise(demo_x)
     demos = (demo_x, np.zeros((len(demo_x), 3)))
     agent = hw.make_agent(args.learner, cfg, actor)
@@ -137,19 +140,26 @@ def main(argv=None) -> int:
     print(f"round 0: validation {first['survived']}/32 kept, score {first['score']:.3f} mm", flush=True)
     for r in range(1, args.rounds + 1):
         actor.train()
-        steps, _ = rollouts(
-            memory, actor, [hw.hardware_case(rng) for _ in range(16)], 9100 + r, 200, 0.1, torch_gen
+        batch_steps = rollouts(
+            memory,
+            actor,
+            [hw.hardware_case(rng) for _ in range(16)],
+            9100 + 100 * args.seed + r,
+            200,
+            0.1,
+            torch_gen,
         )
-        for x, a, reward, next_x, failed in steps:
-            replay.add(x, a, reward, next_x, failed)
-            for _ in range(cfg.updates_per_step * len(x) // 16):
-                if replay.size >= cfg.batch_size:
-                    idx = rng.integers(0, len(demos[0]), cfg.batch_size)
-                    agent.update(
-                        replay.sample(rng, cfg.batch_size),
-                        (demos[0][idx], demos[1][idx]),
-                        update_actor=agent.updates >= cfg.critic_warmup,
-                    )
+        steps, _, n_steps = batch_steps
+        for chunk in steps:
+            replay.add(*chunk)
+        for _ in range(cfg.updates_per_step * n_steps):
+            if replay.size >= cfg.batch_size:
+                idx = rng.integers(0, len(demos[0]), cfg.batch_size)
+                agent.update(
+                    replay.sample(rng, cfg.batch_size),
+                    (demos[0][idx], demos[1][idx]),
+                    update_actor=agent.updates >= cfg.critic_warmup,
+                )
         row = check()
         print(
             f"round {r}: validation {row['survived']}/32 kept, score {row['score']:.3f} mm, "

@@ -2,7 +2,7 @@
 delay or the lag) lacks on a finger with a late encoder and a lagging actuator, piece by piece, and
 how much of it a learned state predictor supplies.
 
-Usage: python scripts/studies/ctbase_what_it_lacks.py [--seed 0] [--rounds 6]
+Usage: python scripts/studies/ctbase_what_it_lacks.py [--seed 0] [--rounds 6] [--save FILE]
 
 On the 51 episodes of scripts/bench/hardware_rl.py (the hardware reference's 17 conditions at
 scale 1 on three paths), each with that bench's summary, its ratio to the base alone's mean error
@@ -22,7 +22,7 @@ scale 1 on three paths), each with that bench's summary, its ratio to the base a
    current state's difference from the observed one (zero for d = 0). Its data: 4 batches of 32
    hardware draws driven by SmithTwin, then `--rounds` rounds in which the policy of 6 drives 32
    new draws and their steps join the data (the targets are the true states, whoever drives).
-   Reported after each fit.
+   Reported after each fit; --save writes the last fit's predictor (for ctbase_predictor_rl.py).
 
 2-6 are engineered but for 6's predictor; nothing here is RL.
 """

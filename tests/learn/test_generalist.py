@@ -536,20 +536,24 @@ def test_the_command_line_trainings_take_omp_num_threads_else_two_threads_where_
 ):
     monkeypatch.setenv("OMP_NUM_THREADS", "3")
     assert im.default_threads() == 3
-    monkeypatch.setenv("OMP_NUM_THREADS", "junk")  # not a whole number: the cores decide
+    monkeypatch.setenv("OMP_NUM_THREADS", "4,1")  # a comma list: its first, as torch reads it
+    assert im.default_threads() == 4
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    assert im.default_threads() == min(2, cores)
+    for junk in ("junk", "0", "-2", "\u00b2"):  # not a positive integer: the cores decide
+        monkeypatch.setenv("OMP_NUM_THREADS", junk)
+        assert im.default_threads() == min(2, cores)
     monkeypatch.delenv("OMP_NUM_THREADS")
     assert im.default_threads() == min(2, cores)
 
 
-def test_a_training_runs_with_the_threads_it_is_given(monkeypatch):
+def test_a_training_runs_with_the_threads_it_is_given_and_puts_them_back(monkeypatch):
     seen, before = [], torch.get_num_threads()
     monkeypatch.setattr(im, "collect", lambda *a, **k: seen.append(torch.get_num_threads()) or 1 / 0)
     try:
-        for threads in (2, 1):
+        for threads in (2, 3):
             with pytest.raises(ZeroDivisionError):  # stopped at its demonstrations
                 im.train(im.config_for(0, TINY_GENERALIST), log=lambda _s: None, threads=threads)
+            assert torch.get_num_threads() == before  # put back, even when the training raises
     finally:
         torch.set_num_threads(before)
-    assert seen == [2, 1]
+    assert seen == [2, 3]
