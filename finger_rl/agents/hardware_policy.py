@@ -192,12 +192,31 @@ class ToldMemory:
     def n(self) -> int:
         return self.scales.size
 
+    def reach(self) -> tuple:
+        """The torques (N, 3, N m) the told lag filter can apply this step, from its last state:
+        (lowest, highest), those of commands -1 and +1."""
+        a = self.alpha[:, None]
+        return (1 - a) * self.applied - a * TORQUE_SCALE, (1 - a) * self.applied + a * TORQUE_SCALE
+
     def lagged(self, command) -> np.ndarray:
         """The torque (N, 3, N m) the told lag filter applies this step for `command` (N, 3) in
         [-1, 1], from the last committed state: the command itself without lag."""
         a = self.alpha[:, None]
         u = np.asarray(command, float) * TORQUE_SCALE
         return np.where(a < 1.0, self.applied + a * (u - self.applied), u)
+
+
+def smith_roll(model, q, v, history, unseen, extra) -> tuple:
+    """The Smith prediction (q, v), (N, 3) each: the model (a chain.ChainBatch) rolled from the
+    observed (q, v) over each finger's last `unseen` (N,) torques of `history` (N, H, 3, N m,
+    newest last), oldest first, each plus `extra` (N, 3, N m)."""
+    rows = np.arange(len(q))
+    for j in range(int(np.max(unseen, initial=0))):
+        pending = (j < unseen)[:, None]
+        u = history[rows, np.clip(-unseen + j, -history.shape[1], -1)]
+        qn, vn = model.step(q, v, u + extra)
+        q, v = np.where(pending, qn, q), np.where(pending, vn, v)
+    return q, v
 
 
 class HardwareMemory(ToldMemory):
@@ -236,21 +255,15 @@ class HardwareMemory(ToldMemory):
                 self.disturbance = np.where(
                     new[:, None], self.disturbance + self.gain[:, None] * residual, self.disturbance
                 )
-        qh, vh = q.copy(), v.copy()  # step 2: the torques applied since the observed state
-        unseen = np.minimum(d, k)
-        for j in range(int(unseen.max(initial=0))):
-            pending = j < unseen
-            u = self.history[rows, np.clip(-unseen + j, -self.history.shape[1], -1)]
-            qn, vn = self.model.step(qh, vh, u + self.disturbance)
-            qh, vh = np.where(pending[:, None], qn, qh), np.where(pending[:, None], vn, vh)
+        # step 2: the torques applied since the observed state
+        qh, vh = smith_roll(self.model, q, v, self.history, np.minimum(d, k), self.disturbance)
         qr, vr, ar = self._reference(obs[:, :2], k * _DT)  # step 3
         ar = self._reference(obs[:, :2], (k + 0.5) * _DT)[2]
         a_ref = ar + 2.0 * OMEGA_N * (vr - vh) + OMEGA_N**2 * (qr - qh)  # step 4
         mass = self.model.mass_matrix(qh)
         bias = self.model.bias(qh, vh) - self.disturbance
         push = np.einsum("nij,nj->ni", mass, a_ref)
-        self.lo = (1 - self.alpha[:, None]) * self.applied - self.alpha[:, None] * TORQUE_SCALE
-        self.hi = (1 - self.alpha[:, None]) * self.applied + self.alpha[:, None] * TORQUE_SCALE
+        self.lo, self.hi = self.reach()
         with np.errstate(divide="ignore", invalid="ignore"):
             room = np.where(
                 push > 0, (self.hi - bias) / push, np.where(push < 0, (self.lo - bias) / push, np.inf)

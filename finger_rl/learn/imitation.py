@@ -52,6 +52,7 @@ from finger_rl.agents.generalist import BASES, INPUTS, INPUTS_V1, Actor, Batched
 from finger_rl.control.demonstrator import ACTION_SCALE, LAUNCH_S, MODELS, UPPER_MARGIN_RAD, Demonstrator
 from finger_rl.errors import BudgetExceeded, ConfigError, FingerRLError
 from finger_rl.model import finger as fg
+from finger_rl.sim.batched import available_cores
 from finger_rl.tasks import fleet
 from finger_rl.tasks import trajectory as tr
 
@@ -343,8 +344,7 @@ def default_threads() -> int:
         wanted = 0
     if wanted > 0:
         return wanted
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
-    return min(2, cores)
+    return min(2, available_cores())
 
 
 @contextmanager

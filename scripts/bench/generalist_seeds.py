@@ -21,8 +21,6 @@ import tempfile
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-import torch
-
 from finger_rl.cli import mainjob
 from finger_rl.eval import robustness as rb
 from finger_rl.learn import imitation
@@ -33,7 +31,6 @@ def one_seed(seed: int, out: Path, overrides: dict | None = None, threads: int |
     path, summary, _ = mainjob.train_generalist(
         out / f"seed{seed}", seed, overrides=overrides, say=lambda _text: None, threads=threads
     )
-    torch.set_num_threads(1)
     wall = summary["wall_s"]  # the training's own time, as its policy file records it
     table = rb.robustness_table(load_policy(path), reference=False, rows=rb.original_cases())
     s = rb.summary(table)

@@ -170,24 +170,10 @@ def main(argv=None) -> int:
             best = (row["score"], {k: v.clone() for k, v in actor.state_dict().items()}, r)
     fingers, keys = bench.bench_fingers(ref)
 
-    def cells_of(policy):
-        class Controller:
-            def start(self, batch):
-                self.step = policy.batched(*hw.told(batch))
-
-            def act(self, batch, obs):
-                return self.step(obs)
-
-        rows = fleet.run(fingers, Controller(), seed=0)
-        return [
-            ("yes" if m["completed"] else f"fail@{m['failure_step']}", m["mean_mm"], m["final_mm"])
-            for m in rows
-        ]
-
-    base = cells_of(Policy(hp.ComputedTorqueMemory))
-    warm = cells_of(Policy(memory))
+    base = bench.run(Policy(hp.ComputedTorqueMemory), fingers)
+    warm = bench.run(Policy(memory), fingers)
     actor.load_state_dict(best[1])
-    kept = cells_of(Policy(memory, actor.eval()))
+    kept = bench.run(Policy(memory, actor.eval()), fingers)
     for label, cells in (("round 0 (the predictor policy)", warm), (f"kept, round {best[2]}", kept)):
         print(f"{label}: {bench.summary(cells)}; {bench.against_base(cells, base)}")
         missed = [f"{k[0]}/{k[1]} {c[0]}" for k, c in zip(keys, cells, strict=True) if c[0] != "yes"]

@@ -58,13 +58,6 @@ class LagAware(hp.ComputedTorqueMemory):
         super().__init__(scales, delays, lags)
         self.history = np.zeros((self.n, hp.CT_HISTORY, 3))  # applied torques (N m), newest last
 
-    def reach(self):
-        """The torques (N m) the lag can apply this step: (lowest, highest), (N, 3) each."""
-        a = self.alpha[:, None]
-        lo = np.where(a < 1, (1 - a) * self.applied - a * TS, -TS)
-        hi = np.where(a < 1, (1 - a) * self.applied + a * TS, TS)
-        return lo, hi
-
     def wanted(self):
         """The base's torque (N m), its change from the applied one scaled into the lag's reach."""
         lo, hi = self.reach()
@@ -117,13 +110,9 @@ class SmithTwin(ToldApplied):
             update = disturbance_update(model, self.estimate, obs, self.raw_previous, then, 0.1)
             self.estimate = np.where((k - d >= 1)[:, None], update, self.estimate)
         self.raw_previous = obs.copy()
-        q, v = obs[:, 2:5].copy(), obs[:, 5:8].copy()
-        unseen = np.minimum(d, k)
-        for j in range(int(unseen.max(initial=0))):
-            torque = self.history[rows, np.clip(-unseen + j, -self.history.shape[1], -1)]
-            qn, vn = model.step(q, v, torque + self.estimate * TS)
-            on = (j < unseen)[:, None]
-            q, v = np.where(on, qn, q), np.where(on, vn, v)
+        q, v = hp.smith_roll(
+            model, obs[:, 2:5], obs[:, 5:8], self.history, np.minimum(d, k), self.estimate * TS
+        )
         predicted = np.concatenate([obs[:, :2], q, v], axis=1)
         inner = self.inner
         inner.pending = self.estimate

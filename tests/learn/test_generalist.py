@@ -4,7 +4,6 @@ table, a tiny training run."""
 
 import json
 import math
-import os
 
 import numpy as np
 import pinocchio as pin
@@ -28,6 +27,7 @@ from finger_rl.eval import robustness as rb
 from finger_rl.learn import imitation as im
 from finger_rl.model import finger as fg
 from finger_rl.sim import dynamics as dy
+from finger_rl.sim.batched import available_cores
 from finger_rl.sim.chain import ChainBatch
 from finger_rl.tasks import fleet
 from finger_rl.tasks import trajectory as tr
@@ -538,7 +538,7 @@ def test_the_command_line_trainings_take_omp_num_threads_else_two_threads_where_
     assert im.default_threads() == 3
     monkeypatch.setenv("OMP_NUM_THREADS", "4,1")  # a comma list: its first, as torch reads it
     assert im.default_threads() == 4
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    cores = available_cores()
     for junk in ("junk", "0", "-2", "\u00b2"):  # not a positive integer: the cores decide
         monkeypatch.setenv("OMP_NUM_THREADS", junk)
         assert im.default_threads() == min(2, cores)
