@@ -38,7 +38,10 @@ generalist's base (finger_rl.agents.generalist_step.EpisodeMemory, base
 "computed-torque+disturbance"): computed torque on the observed state with its disturbance
 estimate, knowing nothing of the delay or the lag. Its residual (CT_FEATURES, CT_REACH) acts over
 the whole episode (no gate) and is added to the base's command, held to the edge rule on the
-observed state and scaled into [-1, 1] (ComputedTorqueMemory.command).
+observed state and scaled into [-1, 1] (ComputedTorqueMemory.command). The third,
+"computed-torque-predicted" (PredictedMemory), runs that base on a learned prediction of the
+finger's current state (finger_rl.agents.state_predictor, trained by finger_rl.learn.predictor),
+through the told lag's exact inversion; its residual (PREDICTED_REACH) corrects the torque wanted.
 
 The file holds only tensors and JSON-able metadata (FORMAT; io.load_safe reads it).
 """
@@ -51,6 +54,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from finger_rl.agents import state_predictor as sp
 from finger_rl.agents.generalist_step import EpisodeMemory
 from finger_rl.control.demonstrator import LAUNCH_S, UPPER_MARGIN_RAD, warped_reference
 from finger_rl.control.hardware import CATCH_UP_S, checked_delay, checked_lag, fade
@@ -80,8 +84,8 @@ FEATURES = (
     "delay lag scale time"
 ).split()
 N_FEATURES = len(FEATURES)
-BASES = ("computed-torque-hw-unguarded", "computed-torque")
-DEFAULT_BASE = BASES[0]
+BASES = ("computed-torque-hw-unguarded", "computed-torque", "computed-torque-predicted")
+DEFAULT_BASE, CT_BASE, PREDICTED_BASE = BASES
 CT_HISTORY = OBSERVATION_DELAY_MAX + 1  # the "computed-torque" base's residual sees its last commands
 CT_FEATURES = (
     "w_s w_l theta1 theta2 theta3 theta_dot1 theta_dot2 theta_dot3 "
@@ -94,6 +98,9 @@ CT_FEATURES = (
 # command minus this base's reaches 2.3, 1.05 and 0.35 over hardware draws, 99.9 % of it within 2.1, 0.91
 # and 0.27 (scripts/bench/hardware_ct_labels.py)
 CT_REACH = (2.0, 1.2, 0.5)
+# the "computed-torque-predicted" residual's reach (units of 0.1 N m): a small correction to the torque the
+# base wants, on top of the learned state prediction (docs/hardware.md, "The predictor policy")
+PREDICTED_REACH = (0.05, 0.02, 0.005)
 # s: the "computed-torque" residual's clock input saturates here; past the start (the teacher's fade-in
 # of 30 ms + the lag) the clock tells it nothing, and an episode's later times lie outside training's
 CT_CLOCK_S = 0.1
@@ -129,7 +136,9 @@ def features_of(base) -> list:
 
 def reach_of(base) -> tuple:
     """The residual's default reach per joint for `base` (units of 0.1 N m)."""
-    return RESIDUAL_SCALE if checked_base(base) == DEFAULT_BASE else CT_REACH
+    return {DEFAULT_BASE: RESIDUAL_SCALE, CT_BASE: CT_REACH, PREDICTED_BASE: PREDICTED_REACH}[
+        checked_base(base)
+    ]
 
 
 class ResidualNet(nn.Module):
@@ -137,11 +146,19 @@ class ResidualNet(nn.Module):
     standardise), -> HIDDEN (tanh) -> 3, tanh times action_scale (RESIDUAL_SCALE) times residual_gate
     of the rows' raw time and lag features: the residual torque in units of 0.1 N m. The last layer
     starts at zero, so an untrained net is the base alone. For base "computed-torque" its inputs are
-    CT_FEATURES, its reach CT_REACH and it has no gate (1 throughout)."""
+    CT_FEATURES, its reach CT_REACH and it has no gate (1 throughout); base "computed-torque-predicted"
+    is the same with PREDICTED_REACH, and the net holds the learned state predictor its memory runs
+    (`predictor`, a state_predictor.StatePredictor of `predictor_hidden`, frozen: the residual's
+    training does not move it)."""
 
-    def __init__(self, n_inputs=None, hidden=HIDDEN, action_scale=None, base=DEFAULT_BASE):
+    def __init__(
+        self, n_inputs=None, hidden=HIDDEN, action_scale=None, base=DEFAULT_BASE, predictor_hidden=sp.HIDDEN
+    ):
         super().__init__()
         self.base = checked_base(base)
+        self.predictor = None
+        if self.base == PREDICTED_BASE:
+            self.predictor = sp.StatePredictor(hidden=predictor_hidden).requires_grad_(False)
         n_inputs = len(features_of(base)) if n_inputs is None else n_inputs
         action_scale = reach_of(base) if action_scale is None else action_scale
         sizes = [int(n_inputs), *(int(h) for h in hidden), 3]
@@ -171,7 +188,8 @@ class ResidualNet(nn.Module):
 
     def copy_empty(self):
         """A new net of the same shape, reach and base (its weights fresh)."""
-        return ResidualNet(self.n_inputs, self.hidden, tuple(self.action_scale.tolist()), self.base)
+        hidden = sp.HIDDEN if self.predictor is None else self.predictor.hidden
+        return ResidualNet(self.n_inputs, self.hidden, tuple(self.action_scale.tolist()), self.base, hidden)
 
 
 class ToldMemory:
@@ -419,9 +437,73 @@ class ComputedTorqueMemory(ToldMemory):
         return command
 
 
+class PredictedMemory(ComputedTorqueMemory):
+    """Base "computed-torque-predicted": the "computed-torque" base (ComputedTorqueMemory: the shipped
+    generalist's base, its reference and its disturbance estimate) on the learned prediction of the
+    finger's current state, through the told lag's exact inversion. Each step:
+
+    1. the predictor's inputs (state_predictor.predictor_inputs, kept as `predictor_x`) and, with a
+       predictor, the observations with the predicted current angles and velocities (as observed
+       where d = 0, or without a predictor: the learned part off);
+    2. the base's command on that state, taken as the torque it wants; its change from the torque
+       applied now scaled by one factor into what the lag can reach this step (reachable_fraction);
+    3. plus the residual (units of 0.1 N m), scaled by one factor into that reach;
+    4. the command whose filtered torque is that one (the exact inversion, in [-1, 1]);
+    5. the base's disturbance estimate told the torque the lag filter applied, not the command.
+
+    Its history: the last CT_HISTORY commands (the residual's input) and applied torques (the
+    predictor's). No edge rule: the reach is small."""
+
+    def __init__(self, scales, delays, lags, predictor=None):
+        super().__init__(scales, delays, lags)
+        self.predictor = predictor
+        self.history = np.zeros((self.n, CT_HISTORY, 3))  # applied torques (N m), newest last
+        self.changes = sp.VelocityChanges(self.n)
+
+    def features(self, obs) -> np.ndarray:
+        obs = np.asarray(obs, float)
+        self.changes.see(obs[:, 5:8])
+        self.predictor_x = sp.predictor_inputs(
+            obs, self.history, self.delays, self.scales, self.inner.disturbance, self.k, self.changes
+        )
+        if self.predictor is not None:
+            obs = sp.predict(self.predictor, obs, self.predictor_x, self.delays)
+        return super().features(obs)
+
+    def command(self, residual) -> np.ndarray:
+        lo, hi = self.reach()
+        want = np.clip(self.base, -1.0, 1.0) * TORQUE_SCALE
+        target = np.clip(self.applied + reachable_fraction(self.applied, want - self.applied, lo, hi), lo, hi)
+        extra = np.asarray(residual, float) * TORQUE_SCALE
+        target = np.clip(target + reachable_fraction(target, extra, lo, hi), lo, hi)
+        a = self.alpha[:, None]
+        inverted = np.where(a < 1.0, self.applied + (target - self.applied) / a, target)
+        return self.commit(np.clip(inverted / TORQUE_SCALE, -1.0, 1.0))
+
+    def commit(self, command) -> np.ndarray:
+        command = np.clip(np.asarray(command, float), -1.0, 1.0)
+        applied = self.lagged(command)
+        self.inner.advance(self.obs, applied / TORQUE_SCALE)
+        self.applied = applied
+        self.history = np.concatenate([self.history[:, 1:], applied[:, None]], axis=1)
+        self.commands = np.concatenate([command[:, None], self.commands[:, :-1]], axis=1)
+        self.k += 1
+        return command
+
+
 def memory_of(base):
     """The memory class of `base` (BASES)."""
-    return HardwareMemory if checked_base(base) == DEFAULT_BASE else ComputedTorqueMemory
+    return {DEFAULT_BASE: HardwareMemory, CT_BASE: ComputedTorqueMemory, PREDICTED_BASE: PredictedMemory}[
+        checked_base(base)
+    ]
+
+
+def memory_for(net, scales, delays, lags, learned=True):
+    """A memory of net's base for N fingers; for base "computed-torque-predicted", running the net's
+    predictor (learned=False: none, the learned part off)."""
+    if net.base == PREDICTED_BASE:
+        return PredictedMemory(scales, delays, lags, net.predictor if learned else None)
+    return memory_of(net.base)(scales, delays, lags)
 
 
 def reachable_fraction(base, torque, lo, hi) -> np.ndarray:
@@ -442,9 +524,11 @@ def residual_of(net, x) -> np.ndarray:
 class HardwarePolicy:
     """The hardware policy (module docstring): reset(scale=, observation_delay=, action_lag=) then
     one call per env step, obs (8,) -> action (3,) in [-1, 1]; batched(...) is the same for N
-    fingers. residual=False gives the base alone."""
+    fingers. residual=False gives the base alone: its learned parts off (the residual, and for base
+    "computed-torque-predicted" the state predictor too)."""
 
     input_names = None  # it reads the env's observation
+    told_hardware = True  # an evaluation tells it each finger's delay and lag (eval.robustness.Told)
 
     def __init__(
         self,
@@ -470,7 +554,7 @@ class HardwarePolicy:
         if variation is not None:
             scale = variation.scale
             observation_delay, action_lag = variation.observation_delay, variation.action_lag
-        self.memory = memory_of(self.base)([scale], [observation_delay], [action_lag])
+        self.memory = memory_for(self.net, [scale], [observation_delay], [action_lag], self.residual)
 
     def __call__(self, obs) -> np.ndarray:
         x = np.asarray(obs, float)
@@ -490,7 +574,7 @@ class HardwarePolicy:
     def batched(self, scales, observation_delay=0, action_lag=0.0):
         """A callable (N, 8) -> (N, 3) for N fingers of sizes `scales` with their delays and lags
         (one value or N each), its own history from its first call."""
-        memory = memory_of(self.base)(scales, observation_delay, action_lag)
+        memory = memory_for(self.net, scales, observation_delay, action_lag, self.residual)
         return lambda obs: self.step(memory, obs)
 
     def save(self, path, **info):
@@ -502,6 +586,11 @@ class HardwarePolicy:
                 "base": self.base,
                 "features": features_of(self.base),
                 "hidden": list(self.net.hidden),
+                **(
+                    {}
+                    if self.net.predictor is None
+                    else {"predictor_hidden": list(self.net.predictor.hidden)}
+                ),
                 "action_scale": self.net.action_scale.tolist(),
                 "net": {k: v.detach().clone() for k, v in self.net.state_dict().items()},
                 "info": {**self.info, **info},
@@ -528,7 +617,8 @@ def from_data(data, source="", residual=True) -> HardwarePolicy:
         features = features_of(base)
         if list(data["features"]) != features:
             raise ValueError("its features are not this version's")
-        net = ResidualNet(len(features), data["hidden"], tuple(data["action_scale"]), base)
+        hidden = data.get("predictor_hidden", sp.HIDDEN)
+        net = ResidualNet(len(features), data["hidden"], tuple(data["action_scale"]), base, hidden)
         net.load_state_dict(data["net"])
     except Exception as exc:
         raise CheckpointError(

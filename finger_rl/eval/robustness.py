@@ -280,8 +280,21 @@ class Batched:
         return self.call(obs)
 
 
+class Told(Batched):
+    """Batched for a policy told each finger's observation delay and actuator lag (a hardware
+    policy, told_hardware: what a device's data sheet gives), never its masses, friction or gravity."""
+
+    def start(self, batch):
+        v = batch.variations
+        delays = [int(x.observation_delay) for x in v]
+        self.call = self.policy.batched(batch.scales, delays, [float(x.action_lag) for x in v])
+
+
 def batch_controller(policy):
-    """The batch form of a policy: its own (Batched) or, for one without, PerScale."""
+    """The batch form of a policy: Told for a hardware policy, its own (Batched) or, for one
+    without, PerScale."""
+    if getattr(policy, "told_hardware", False):
+        return Told(policy)
     return Batched(policy) if hasattr(policy, "batched") else PerScale(policy)
 
 

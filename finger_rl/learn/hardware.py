@@ -64,12 +64,15 @@ from finger_rl.agents.base import Agent
 from finger_rl.agents.ddpg import DDPG
 from finger_rl.agents.hardware_policy import (
     BASES,
+    CT_BASE,
     DEFAULT_BASE,
     FEATURES,
     HIDDEN,
+    PREDICTED_BASE,
     HardwarePolicy,
     ResidualNet,
     features_of,
+    memory_for,
     memory_of,
     residual_gate,
     residual_of,
@@ -141,6 +144,12 @@ class HardwareTrainConfig:
             )
         if self.base not in BASES:
             raise FingerRLError(f"base must be one of {', '.join(BASES)}, got {self.base!r}")
+        if self.base == PREDICTED_BASE and (
+            self.teacher_batches or self.dagger_batches or self.learner == "imitation"
+        ):
+            raise FingerRLError(
+                f"base {PREDICTED_BASE!r} has no teacher: train it with finger_rl.learn.predictor"
+            )
         for name in (
             "teacher_batches",
             "bc_updates",
@@ -385,7 +394,7 @@ class Replay:
 def rl_batch(agent, replay, demos, cases, seed, cfg, rng, torch_gen) -> dict:
     """One episode batch of TD3: act with exploration, store, update (module docstring, (b))."""
     batch = fleet.episodes(cases, seed, cfg.horizon)
-    memory = memory_of(agent.actor.base)(*told(batch))
+    memory = memory_for(agent.actor, *told(batch))
     reach = agent.actor.action_scale.numpy().astype(float)
     pending = None  # (rows, x, a, r) of the last step, waiting for their next features
     returns = np.zeros(len(cases))
@@ -719,7 +728,7 @@ def main(argv=None) -> int:
             f"--{field.replace('_', '-')}", type=int, default=getattr(HardwareTrainConfig, field)
         )
     parser.add_argument("--learner", choices=LEARNERS, default=HardwareTrainConfig.learner)
-    parser.add_argument("--base", choices=BASES, default=HardwareTrainConfig.base)
+    parser.add_argument("--base", choices=(DEFAULT_BASE, CT_BASE), default=HardwareTrainConfig.base)
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     try:

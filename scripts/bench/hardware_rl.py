@@ -1,7 +1,8 @@
 """The hardware policy on the hardware reference's conditions: base alone, imitation only,
 imitation then RL, and computed-torque-hw (from results/bench/hardware_reference.txt).
 
-Usage: python scripts/bench/hardware_rl.py [--seed 0] [--policies DIR] [--base computed-torque]
+Usage: python scripts/bench/hardware_rl.py [--seed 0] [--policies DIR]
+       [--base computed-torque|computed-torque-predicted]
 
 Trains the hardware policy (finger_rl.learn.hardware, the default HardwareTrainConfig at --seed;
 or reads DIR/imitation.pt and DIR/hardware.pt, written by `python -m finger_rl.learn.hardware`),
@@ -15,6 +16,13 @@ reference's own file, not re-run (its edge guard takes seconds per episode). The
 episodes completed, completed with mean and final error <= 1 mm, the mean of the mean errors
 (failures counted as 10 mm), the mean error after imitation and after RL on the episodes both
 complete, and each training stage's wall time.
+
+--base computed-torque-predicted trains the predictor policy (finger_rl.learn.predictor, the default
+PredictorTrainConfig: the state predictor, then TD3 and DDPG on its residual) and writes
+results/bench/hardware_rl_predicted.txt: a column for the plain base alone, the policy with its
+learned parts off (the lag's inversion and bookkeeping alone), the state predictor, then TD3, then
+DDPG, and computed-torque-hw, with their ratios to the plain base and to the learned parts off, and
+the learners' validation checks per round.
 
 --base computed-torque trains the policy on the plain computed-torque base (CT_CONFIG: the shipped
 generalist's base, which knows nothing of the delay or the lag; its residual acts all episode),
@@ -38,6 +46,7 @@ import torch
 
 from finger_rl.agents import hardware_policy as hp
 from finger_rl.learn import hardware as hw
+from finger_rl.learn import predictor as pr
 from finger_rl.tasks import fleet
 
 BENCH = Path(__file__).resolve().parent
@@ -65,6 +74,14 @@ CT_CONFIG = {
     "rl_batches": 8,
     "updates_per_step": 2,
 }
+PREDICTED_LABELS = (
+    "the plain base alone",
+    "learned parts off",
+    "state predictor",
+    "predictor + TD3",
+    "predictor + DDPG",
+    "computed-torque-hw",
+)
 
 
 def reference_cells(conditions, paths) -> dict:
@@ -185,6 +202,8 @@ def main(argv=None) -> int:
     sys.path.insert(0, str(BENCH))
     import hardware_reference as ref  # the reference's conditions and paths
 
+    if args.base == hp.PREDICTED_BASE:
+        return main_predicted(args, ref)
     if args.base != hp.DEFAULT_BASE:
         return main_ct(args, ref)
     runs = None
@@ -281,10 +300,70 @@ def main_ct(args, ref) -> int:
     return 0
 
 
+def main_predicted(args, ref) -> int:
+    """--base computed-torque-predicted (module docstring)."""
+    if args.policies is not None:
+        print(f"error: --policies is not read with --base {hp.PREDICTED_BASE} (it trains)", file=sys.stderr)
+        return 2
+    cfg = pr.PredictorTrainConfig(seed=args.seed, rl=pr.rl_config(args.seed))
+    result = pr.train(cfg, log=lambda s: print(s, file=sys.stderr), learners=pr.LEARNERS)
+    stages, runs = result["stages"], result["runs"]
+    fingers, keys = bench_fingers(ref)
+    start = time.perf_counter()
+    warm = result["predictor"]
+    policies = (
+        hp.HardwarePolicy.base_only(hp.CT_BASE),
+        hp.HardwarePolicy(warm.net, residual=False),
+        warm,
+        runs["td3"]["policy"],
+        runs["ddpg"]["policy"],
+    )
+    results = {label: run(p, fingers) for label, p in zip(PREDICTED_LABELS, policies, strict=False)}
+    reference = reference_cells(set(ref.CONDITIONS), set(ref.PATHS))
+    results[PREDICTED_LABELS[-1]] = [reference[k] for k in keys]
+    print(f"base: {hp.PREDICTED_BASE}; training: {dataclasses.asdict(cfg)}")
+    print()
+    print_table(keys, results, PREDICTED_LABELS)
+    print()
+    plain, off = results[PREDICTED_LABELS[0]], results[PREDICTED_LABELS[1]]
+    for label in PREDICTED_LABELS:
+        extra = "" if label == PREDICTED_LABELS[0] else f"; {against_base(results[label], plain)}"
+        if label not in PREDICTED_LABELS[:2]:
+            extra += f"; against the learned parts off: {against_base(results[label], off)}"
+        print(f"{label}: {summary(results[label])}{extra}")
+    a, v = stages["predictor"], stages["validation"]
+    kept = ", ".join(f"{r['kept']}/{cfg.fingers}" for r in a["rounds"])
+    print(
+        f"training (seed {args.seed}): the state predictor {a['wall_s']:.0f} s ({a['samples']} samples; "
+        f"its policy kept {kept} of its rounds' episodes in range)"
+    )
+    print(
+        f"validation ({v['fingers']} held-out draws, {v['horizon']} steps, failures 10 mm): the plain base "
+        f"alone keeps {v['base']['survived']}, {v['base']['score']:.3f} mm"
+    )
+    names = {"td3": "TD3 residual", "ddpg": "DDPG residual"}
+    print("| round | " + " | ".join(f"{names[n]}: kept | score mm | wall s | updates" for n in names) + " |")
+    print("|---|" + "---|---|---|---|" * len(names))
+    for k in range(max(len(r["checks"]) for r in runs.values())):
+        cells = []
+        for n in names:
+            c = runs[n]["checks"][k]
+            cells.append(
+                f"{c['survived']} | {c['score']:.3f} | {a['wall_s'] + stages['warm_s'] + c['wall_s']:.0f} | "
+                f"{c['updates']}"
+            )
+        print(f"| {k} | " + " | ".join(cells) + " |")
+    for n in names:
+        print(f"{names[n]}: kept round {stages[n]['kept_round']}, {stages[n]['wall_s']:.0f} s of RL")
+    print(f"(evaluation {time.perf_counter() - start:.0f} s)", file=sys.stderr)
+    return 0
+
+
 if __name__ == "__main__":
     sys.path.insert(0, str(BENCH))
     import record  # scripts/bench/record.py: writes results/bench/NAME.txt
 
-    name = "hardware_rl_ctbase" if "computed-torque" in sys.argv[1:] else None
+    names = {"computed-torque": "hardware_rl_ctbase", hp.PREDICTED_BASE: "hardware_rl_predicted"}
+    name = next((names[a] for a in sys.argv[1:] if a in names), None)
     with record.recorded(__file__, name):
         sys.exit(main())

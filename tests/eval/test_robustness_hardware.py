@@ -205,3 +205,34 @@ def test_the_hw_reference_column_and_the_cli():
     assert args.hw_reference and args.json
     assert cli.base_of("specialist", finger_rl.load_policy("specialist")) is None
     assert cli.main(["no/such/policy.pt"]) == 2
+
+
+def test_a_hardware_policy_is_told_each_rows_delay_and_lag():
+    """The table tells a hardware policy the delay and lag of each row's finger (rb.Told): its
+    cells are those of the policy told them directly, and differ from the policy told none."""
+    from finger_rl.agents.hardware_policy import HardwarePolicy
+
+    names = ("M5050 delay 3 ms", "linear lag 10 ms")
+    rows = [r for r in rb.cases() if r["case"] in names]
+    policy = HardwarePolicy.base_only()
+    assert isinstance(rb.batch_controller(policy), rb.Told)
+    table = rb.robustness_table(policy, reference=False, rows=rows)
+
+    class Controller:
+        def __init__(self, delay=0, lag=0.0):
+            self.told = (delay, lag)
+
+        def start(self, batch):
+            self.call = policy.batched(batch.scales, *self.told)
+
+        def act(self, batch, obs):
+            return self.call(obs)
+
+    for row, r in zip(rows, table, strict=True):
+        spec = row["spec"]
+        told = Controller(spec.get("observation_delay", 0), spec.get("action_lag", 0.0))
+        direct = fleet.run([spec], told, seed=0)[0]
+        untold = fleet.run([spec], Controller(), seed=0)[0]
+        assert r["policy"]["completed"] == direct["completed"]
+        assert r["policy"]["mean_mm"] == direct["mean_mm"] or not direct["completed"]
+        assert (untold["completed"], untold["mean_mm"]) != (direct["completed"], direct["mean_mm"])

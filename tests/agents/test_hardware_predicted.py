@@ -1,0 +1,121 @@
+"""The hardware policy on base "computed-torque-predicted": with its learned parts off it is the plain
+computed-torque base where there is no lag, its lag inversion applies the torque the base wants, the
+predictor acts only where the encoder is late, its history, its file, and bad input."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from helpers import env_episode as episode
+
+import finger_rl
+from finger_rl.agents import hardware_policy as hp
+from finger_rl.agents import state_predictor as sp
+from finger_rl.errors import CheckpointError, ExportError
+from finger_rl.sim.actuator import lag_gain
+
+P = hp.PREDICTED_BASE
+
+
+def random_net(seed=0, last=0.0, predictor_std=0.05):
+    """A net of the base: a residual whose last layer has std `last` (0: zero), and a predictor
+    with random weights of std `predictor_std` on its last layer."""
+    torch.manual_seed(seed)
+    net = hp.ResidualNet(base=P)
+    with torch.no_grad():
+        for name, p in net.named_parameters():
+            if name.startswith("predictor."):
+                p.copy_(torch.randn_like(p) * (predictor_std if name.startswith("predictor.body.4") else 0.3))
+            else:
+                p.copy_(torch.randn_like(p) * (last if name.startswith("body.4") else 0.5))
+    return net
+
+
+def test_with_its_learned_parts_off_and_no_lag_it_is_the_plain_base():
+    """No delay and no lag: the inversion is the identity, and the policy's commands are the plain
+    computed-torque base's (to rounding: the wanted torque goes through N m and back)."""
+    policy = hp.HardwarePolicy(random_net(1, last=0.01), residual=False)
+    plain = hp.HardwarePolicy.base_only(hp.CT_BASE)
+    for p in (policy, plain):
+        p.reset(scale=1.1)
+    seen, actions, _ = episode(policy, 120, scale=1.1)
+    np.testing.assert_allclose(actions, [plain(o) for o in seen], rtol=0, atol=1e-12)
+
+
+def test_the_predictor_acts_only_where_the_encoder_is_late():
+    net = random_net(2)
+    on, off = hp.HardwarePolicy(net), hp.HardwarePolicy(net, residual=False)
+    for delay, same in ((0, True), (3, False)):
+        for p in (on, off):
+            p.reset(observation_delay=delay, action_lag=5.0)
+        seen, actions, _ = episode(on, 40, observation_delay=delay, action_lag=5.0)
+        other = np.array([off(o) for o in seen])
+        assert np.array_equal(actions, other) == same
+
+
+def test_the_inversion_applies_the_torque_the_base_wants_where_the_lag_can_reach_it():
+    policy = hp.HardwarePolicy(random_net(3), residual=False)
+    policy.reset(action_lag=10.0)
+    env_options = {"action_lag": 10.0}
+    seen, actions, _ = episode(policy, 1, **env_options)
+    memory = hp.PredictedMemory([1.0], [0], [10.0])
+    lo, hi = memory.reach()
+    memory.features(seen[0][None])
+    want = np.clip(memory.base, -1, 1) * 0.1
+    reachable = np.all((want >= lo) & (want <= hi))
+    sent = memory.command(np.zeros((1, 3)))
+    np.testing.assert_array_equal(sent[0], actions[0])
+    if reachable:
+        np.testing.assert_allclose(memory.applied, want, rtol=0, atol=1e-15)
+    else:  # the first step from rest: the lag reaches only a part, in the wanted direction
+        assert np.all(np.sign(memory.applied) == np.sign(want))
+
+
+def test_its_history_is_the_lag_filters_applied_torques_and_its_commands():
+    policy = hp.HardwarePolicy(random_net(4, last=0.001, predictor_std=0.01))
+    policy.reset(action_lag=10.0)
+    _, actions, _ = episode(policy, 20, action_lag=10.0)
+    assert len(actions) == 20
+    alpha, applied, history = lag_gain(10.0), np.zeros(3), []
+    for a in actions:
+        applied = applied + alpha * (0.1 * a - applied)
+        history.append(applied)
+    m = policy.memory
+    np.testing.assert_allclose(m.history[0], history[-hp.CT_HISTORY :], rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(m.commands[0], actions[::-1][: hp.CT_HISTORY])
+    assert m.predictor_x.shape == (1, sp.N_INPUTS)
+
+
+def test_the_file_round_trip_keeps_the_predictor(tmp_path):
+    policy = hp.HardwarePolicy(random_net(5, last=0.01), {"stage": "test"})
+    path = tmp_path / "p.pt"
+    policy.save(path)
+    data = torch.load(path, weights_only=True)
+    assert data["base"] == P and data["predictor_hidden"] == list(sp.HIDDEN)
+    loaded = finger_rl.load_policy(path)
+    assert isinstance(loaded, hp.HardwarePolicy) and loaded.base == P
+    for name, t in policy.net.state_dict().items():
+        assert torch.equal(t, loaded.net.state_dict()[name]), name
+    obs = np.array([0.5, 0.5, math.pi / 2, 0.0, 0.0, 0.1, 0.2, -0.1])
+    for p in (policy, loaded):
+        p.reset(scale=1.05, observation_delay=3, action_lag=5.0)
+    for _ in range(5):
+        np.testing.assert_array_equal(policy(obs), loaded(obs))
+    alone = finger_rl.load_policy(path, residual=False)
+    assert alone.base == P and not alone.residual and alone.memory.predictor is None
+
+
+def test_a_damaged_file_and_the_c_export_are_one_line_errors(tmp_path):
+    from finger_rl.deploy import cexport
+
+    path = tmp_path / "p.pt"
+    hp.HardwarePolicy(random_net(6)).save(path)
+    data = torch.load(path, weights_only=True)
+    torch.save({**data, "predictor_hidden": [7]}, path)
+    with pytest.raises(CheckpointError, match="does not hold a usable hardware policy") as err:
+        finger_rl.load_policy(path)
+    assert "\n" not in str(err.value)
+    with pytest.raises(ExportError, match="no C export") as err:
+        cexport.export_hardware_c(hp.HardwarePolicy(random_net(6)), tmp_path / "c", compile_check=False)
+    assert "\n" not in str(err.value)
