@@ -100,11 +100,12 @@ CT_FEATURES = (
 CT_REACH = (2.0, 1.2, 0.5)
 # the "computed-torque-predicted" residual's reach (units of 0.1 N m): a small correction to the torque the
 # base wants, on top of the learned state prediction (docs/hardware.md, "The predictor policy")
-PREDICTED_REACH = (0.05, 0.02, 0.005)
+PREDICTED_REACH = RESIDUAL_SCALE
 # s: the "computed-torque" residual's clock input saturates here; past the start (the teacher's fade-in
 # of 30 ms + the lag) the clock tells it nothing, and an episode's later times lie outside training's
 CT_CLOCK_S = 0.1
 _TIME, _LAG = FEATURES.index("time"), FEATURES.index("lag")
+_CT_TIME, _CT_LAG = CT_FEATURES.index("time"), CT_FEATURES.index("lag")
 _DT = tr.CONTROL_DT
 _CENTER = (fg.JOINT_LOWER + fg.JOINT_UPPER) / 2
 
@@ -182,9 +183,10 @@ class ResidualNet(nn.Module):
 
     def forward(self, x):
         out = torch.tanh(self.body((x - self.x_shift) / self.x_scale)) * self.action_scale
-        if self.base != DEFAULT_BASE:
+        if self.base == CT_BASE:
             return out
-        return out * residual_gate(x[:, _TIME], x[:, _LAG] * 20.0)  # (the lag feature is lag / 20 ms)
+        time, lag = (_TIME, _LAG) if self.base == DEFAULT_BASE else (_CT_TIME, _CT_LAG)
+        return out * residual_gate(x[:, time], x[:, lag] * 20.0)  # (the lag feature is lag / 20 ms)
 
     def copy_empty(self):
         """A new net of the same shape, reach and base (its weights fresh)."""
@@ -447,12 +449,13 @@ class PredictedMemory(ComputedTorqueMemory):
        where d = 0, or without a predictor: the learned part off);
     2. the base's command on that state, taken as the torque it wants; its change from the torque
        applied now scaled by one factor into what the lag can reach this step (reachable_fraction);
-    3. plus the residual (units of 0.1 N m), scaled by one factor into that reach;
+    3. plus the residual (units of 0.1 N m), held to the edge rule on the predicted state
+       (edge_ruled) and scaled by one factor into that reach;
     4. the command whose filtered torque is that one (the exact inversion, in [-1, 1]);
     5. the base's disturbance estimate told the torque the lag filter applied, not the command.
 
     Its history: the last CT_HISTORY commands (the residual's input) and applied torques (the
-    predictor's). No edge rule: the reach is small."""
+    predictor's)."""
 
     def __init__(self, scales, delays, lags, predictor=None):
         super().__init__(scales, delays, lags)
@@ -474,11 +477,23 @@ class PredictedMemory(ComputedTorqueMemory):
         lo, hi = self.reach()
         want = np.clip(self.base, -1.0, 1.0) * TORQUE_SCALE
         target = np.clip(self.applied + reachable_fraction(self.applied, want - self.applied, lo, hi), lo, hi)
-        extra = np.asarray(residual, float) * TORQUE_SCALE
+        extra = self.edge_ruled(np.asarray(residual, float) * TORQUE_SCALE)
         target = np.clip(target + reachable_fraction(target, extra, lo, hi), lo, hi)
         a = self.alpha[:, None]
         inverted = np.where(a < 1.0, self.applied + (target - self.applied) / a, target)
         return self.commit(np.clip(inverted / TORQUE_SCALE, -1.0, 1.0))
+
+    def edge_ruled(self, torque) -> np.ndarray:
+        """The residual torque (N, 3, N m) held to the edge rule on the predicted state: where a
+        joint's angle, run ahead at its velocity for EDGE_LOOKAHEAD_S plus the lag, is within
+        EDGE_ZONE of an edge, its acceleration through the nominal D(q) may only point inward."""
+        q, v = self.obs[:, 2:5], self.obs[:, 5:8]
+        ahead = q + (EDGE_LOOKAHEAD_S + self.lags[:, None] / 1000.0) * v
+        mass = self.inner.model.mass_matrix(q)
+        push = np.linalg.solve(mass, torque[..., None])[..., 0]
+        push = np.where(ahead - fg.JOINT_LOWER < EDGE_ZONE, np.maximum(push, 0.0), push)
+        push = np.where(fg.JOINT_UPPER - ahead < EDGE_ZONE, np.minimum(push, 0.0), push)
+        return np.einsum("nij,nj->ni", mass, push)
 
     def commit(self, command) -> np.ndarray:
         command = np.clip(np.asarray(command, float), -1.0, 1.0)

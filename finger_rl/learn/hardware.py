@@ -66,7 +66,6 @@ from finger_rl.agents.hardware_policy import (
     BASES,
     CT_BASE,
     DEFAULT_BASE,
-    FEATURES,
     HIDDEN,
     PREDICTED_BASE,
     HardwarePolicy,
@@ -490,11 +489,12 @@ def goal_met(check, bar) -> bool:
 def gate_of(x, base=DEFAULT_BASE) -> np.ndarray:
     """The residual gate (N, 1) of feature rows x (agents.hardware_policy.residual_gate; 1 for the
     "computed-torque" base, whose residual acts all episode)."""
-    if base != DEFAULT_BASE:
+    if base == CT_BASE:
         return np.ones((len(x), 1))
+    names = features_of(base)
     with torch.no_grad():
-        t = torch.as_tensor(x[:, FEATURES.index("time")], dtype=torch.float32)
-        lag = torch.as_tensor(x[:, FEATURES.index("lag")] * 20.0, dtype=torch.float32)
+        t = torch.as_tensor(x[:, names.index("time")], dtype=torch.float32)
+        lag = torch.as_tensor(x[:, names.index("lag")] * 20.0, dtype=torch.float32)
         return residual_gate(t, lag).numpy().astype(float)
 
 

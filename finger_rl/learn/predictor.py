@@ -15,9 +15,10 @@ states, whoever drives), and it is refitted (`round_updates`, lr 0.3 `lr`). A fi
 whipping toward a failure (an observed speed over 20 rad/s, or a velocity difference over 20 rad/s).
 
 (b) After it, each of `learners` ("td3", "ddpg"): the residual, its last layer zero (so the warm
-start is the predictor policy), trained by finger_rl.learn.hardware.learn (the project's TD3 or
-DDPG update, the TD3+BC anchor toward zero on the warm start's own steps, keep-best on the
-held-out validation set) in episodes of `rl.horizon` steps; the predictor is not moved.
+start is the predictor policy), gated to the start window (30 ms + the lag, then a 10 ms fade:
+agents.hardware_policy.residual_gate), trained by finger_rl.learn.hardware.learn (the project's
+TD3 or DDPG update, the TD3+BC anchor toward zero on the warm start's own steps, keep-best on the
+held-out validation set) in episodes of `rl.horizon` steps (rl_config); the predictor is frozen.
 
 Seeded: the same config gives the same weights on one machine (torch on one thread).
 """
@@ -52,9 +53,19 @@ LEARNERS = ("td3", "ddpg")
 
 
 def rl_config(seed=0) -> hw.HardwareTrainConfig:
-    """The residual's RL settings: 200-step episodes of 16 draws, 2 updates per vector-env step."""
+    """The residual's RL settings: 64-step episodes of 16 draws (the residual acts in the first 60
+    steps at most), 4 updates per vector-env step, Gaussian exploration of 0.2 of the reach, actor
+    learning rate 1e-5, 12 rounds, each checked on 64 held-out draws of 200 steps."""
     return hw.HardwareTrainConfig(
-        seed=seed, base=PREDICTED_BASE, horizon=200, rl_batches=8, updates_per_step=2, teacher_batches=0
+        seed=seed,
+        base=PREDICTED_BASE,
+        horizon=64,
+        rl_batches=12,
+        updates_per_step=4,
+        teacher_batches=0,
+        exploration=0.2,
+        actor_lr=1e-5,
+        validation_fingers=64,
     )
 
 

@@ -2,7 +2,7 @@
 imitation then RL, and computed-torque-hw (from results/bench/hardware_reference.txt).
 
 Usage: python scripts/bench/hardware_rl.py [--seed 0] [--policies DIR]
-       [--base computed-torque|computed-torque-predicted]
+       [--base computed-torque|computed-torque-predicted [--out DIR]]
 
 Trains the hardware policy (finger_rl.learn.hardware, the default HardwareTrainConfig at --seed;
 or reads DIR/imitation.pt and DIR/hardware.pt, written by `python -m finger_rl.learn.hardware`),
@@ -22,7 +22,9 @@ PredictorTrainConfig: the state predictor, then TD3 and DDPG on its residual) an
 results/bench/hardware_rl_predicted.txt: a column for the plain base alone, the policy with its
 learned parts off (the lag's inversion and bookkeeping alone), the state predictor, then TD3, then
 DDPG, and computed-torque-hw, with their ratios to the plain base and to the learned parts off, and
-the learners' validation checks per round.
+the learners' validation checks per round, then each learned policy's robustness table (all its rows)
+against its learned parts off; --out DIR saves DIR/predictor.pt, td3.pt and ddpg.pt, and --policies
+DIR reads them instead of training.
 
 --base computed-torque trains the policy on the plain computed-torque base (CT_CONFIG: the shipped
 generalist's base, which knows nothing of the delay or the lag; its residual acts all episode),
@@ -45,6 +47,7 @@ import numpy as np
 import torch
 
 from finger_rl.agents import hardware_policy as hp
+from finger_rl.eval import robustness as rb
 from finger_rl.learn import hardware as hw
 from finger_rl.learn import predictor as pr
 from finger_rl.tasks import fleet
@@ -197,6 +200,7 @@ def main(argv=None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--policies", default=None)
     parser.add_argument("--base", choices=hp.BASES, default=hp.DEFAULT_BASE)
+    parser.add_argument("--out", default=None, help="with the predicted base: save its policies here")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     sys.path.insert(0, str(BENCH))
@@ -302,12 +306,25 @@ def main_ct(args, ref) -> int:
 
 def main_predicted(args, ref) -> int:
     """--base computed-torque-predicted (module docstring)."""
-    if args.policies is not None:
-        print(f"error: --policies is not read with --base {hp.PREDICTED_BASE} (it trains)", file=sys.stderr)
-        return 2
     cfg = pr.PredictorTrainConfig(seed=args.seed, rl=pr.rl_config(args.seed))
-    result = pr.train(cfg, log=lambda s: print(s, file=sys.stderr), learners=pr.LEARNERS)
+    if args.policies is None:
+        result = pr.train(cfg, log=lambda s: print(s, file=sys.stderr), learners=pr.LEARNERS)
+    else:  # the files of an earlier run's --out
+        folder = Path(args.policies)
+        warm = hp.load(folder / "predictor.pt")
+        stages = warm.info["stages"]
+        runs = {
+            n: {"policy": hp.load(folder / f"{n}.pt"), "checks": stages[n]["checks"]} for n in pr.LEARNERS
+        }
+        result = {"predictor": warm, "stages": stages, "runs": runs}
+        cfg = pr.PredictorTrainConfig(seed=warm.info["config"]["seed"], rl=pr.rl_config(args.seed))
     stages, runs = result["stages"], result["runs"]
+    if args.out is not None:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        result["predictor"].save(out / "predictor.pt", stages=stages)
+        for name in pr.LEARNERS:
+            runs[name]["policy"].save(out / f"{name}.pt", stages=stages)
     fingers, keys = bench_fingers(ref)
     start = time.perf_counter()
     warm = result["predictor"]
@@ -355,6 +372,32 @@ def main_predicted(args, ref) -> int:
         print(f"| {k} | " + " | ".join(cells) + " |")
     for n in names:
         print(f"{names[n]}: kept round {stages[n]['kept_round']}, {stages[n]['wall_s']:.0f} s of RL")
+    print()
+    print(
+        "the robustness table (finger_rl.eval.robustness, all its rows; a failure counts 10 mm), each "
+        "policy against its learned parts off:"
+    )
+    off_policy = hp.HardwarePolicy(warm.net, residual=False)
+    base_table = rb.robustness_table(off_policy, reference=False)
+    for label, policy in zip(PREDICTED_LABELS[2:5], policies[2:], strict=True):
+        table = rb.robustness_table(policy, reference=False)
+        for row, b in zip(table, base_table, strict=True):
+            row["base"], row["base_meets_goal"] = b["policy"], b["meets_goal"]
+        sm = rb.summary(table)
+        h = sm["hardware_set"]
+        missed = [r["case"] for r in table if not r["meets_goal"]]
+        print(
+            f"{label}: original rows {sm['original']['met']}/{sm['original']['rows']}, hardware rows "
+            f"{sm['hardware']['met']}/{sm['hardware']['rows']}; hardware set {h['policy_mean_mm']:.3f} mm "
+            f"against {h['base_mean_mm']:.3f} mm (ratio {h['ratio']:.3f}); "
+            f"{sm['worse_than_base']['rows']} rows worse than the learned parts off"
+        )
+        print("  not met: " + "; ".join(missed))
+    sm = rb.summary(base_table)
+    print(
+        f"learned parts off: original rows {sm['original']['met']}/{sm['original']['rows']}, "
+        f"hardware rows {sm['hardware']['met']}/{sm['hardware']['rows']}"
+    )
     print(f"(evaluation {time.perf_counter() - start:.0f} s)", file=sys.stderr)
     return 0
 

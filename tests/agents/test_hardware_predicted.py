@@ -119,3 +119,30 @@ def test_a_damaged_file_and_the_c_export_are_one_line_errors(tmp_path):
     with pytest.raises(ExportError, match="no C export") as err:
         cexport.export_hardware_c(hp.HardwarePolicy(random_net(6)), tmp_path / "c", compile_check=False)
     assert "\n" not in str(err.value)
+
+
+def test_the_residual_acts_in_the_start_window_only_and_keeps_off_the_edges():
+    """Past the gate (30 ms + lag, then a 10 ms fade) the residual is exactly zero; within it, it
+    moves the command. The first step, from rest at the lower edges, may not push a joint outward
+    (the edge rule)."""
+    net, lag = random_net(7, last=0.001, predictor_std=0.0), 5.0
+    policy = hp.HardwarePolicy(net)
+    policy.reset(observation_delay=1, action_lag=lag)
+    seen, actions, _ = episode(policy, 80, observation_delay=1, action_lag=lag)
+    memory = hp.memory_for(net, [1.0], [1], [lag])
+    residuals = []
+    for obs, a in zip(seen, actions, strict=True):
+        r = hp.residual_of(net, memory.features(obs[None]))
+        np.testing.assert_array_equal(memory.command(r)[0], a)
+        residuals.append(r[0])
+    end = hp.gate_end_steps(lag)
+    residuals = np.array(residuals)
+    assert len(residuals) == 80 and np.abs(residuals[:end]).min(axis=1).max() > 1e-4
+    assert not residuals[end:].any()
+    memory = hp.PredictedMemory([1.0], [0], [0.0])
+    memory.features(seen[0][None])
+    q = memory.obs[:, 2:5]
+    assert np.all(q - hp.fg.JOINT_LOWER < hp.EDGE_ZONE)  # the start is at the lower edges
+    outward = memory.edge_ruled(-np.ones((1, 3)))
+    push = np.linalg.solve(memory.inner.model.mass_matrix(q), outward[..., None])[..., 0]
+    assert np.all(push >= -1e-12 * np.abs(push).max())  # (rounding of the solve)
