@@ -420,15 +420,21 @@ class ComputedTorqueMemory(ToldMemory):
         residual = np.asarray(residual, float)
         base = np.clip(self.base, -1.0, 1.0)
         if self.edge_rule:
-            q, v = self.obs[:, 2:5], self.obs[:, 5:8]
-            ahead = q + (EDGE_LOOKAHEAD_S + self.lags[:, None] / 1000.0) * v
-            mass = self.inner.model.mass_matrix(q)
-            push = np.linalg.solve(mass, residual[..., None])[..., 0]
-            push = np.where(ahead - fg.JOINT_LOWER < EDGE_ZONE, np.maximum(push, 0.0), push)
-            push = np.where(fg.JOINT_UPPER - ahead < EDGE_ZONE, np.minimum(push, 0.0), push)
-            residual = np.einsum("nij,nj->ni", mass, push)
-            residual = reachable_fraction(base, residual, -1.0, 1.0)
+            residual = reachable_fraction(base, self.edge_ruled(residual), -1.0, 1.0)
         return self.commit(base + residual)
+
+    def edge_ruled(self, torque) -> np.ndarray:
+        """A residual torque (N, 3) held to the edge rule on the state the base ran on (the
+        observed one here, the predicted one in PredictedMemory): where a joint's angle, run ahead
+        at its velocity for EDGE_LOOKAHEAD_S plus the lag, is within EDGE_ZONE of an edge, its
+        acceleration through the nominal D(q) may only point inward."""
+        q, v = self.obs[:, 2:5], self.obs[:, 5:8]
+        ahead = q + (EDGE_LOOKAHEAD_S + self.lags[:, None] / 1000.0) * v
+        mass = self.inner.model.mass_matrix(q)
+        push = np.linalg.solve(mass, torque[..., None])[..., 0]
+        push = np.where(ahead - fg.JOINT_LOWER < EDGE_ZONE, np.maximum(push, 0.0), push)
+        push = np.where(fg.JOINT_UPPER - ahead < EDGE_ZONE, np.minimum(push, 0.0), push)
+        return np.einsum("nij,nj->ni", mass, push)
 
     def commit(self, command) -> np.ndarray:
         command = np.clip(np.asarray(command, float), -1.0, 1.0)
@@ -482,18 +488,6 @@ class PredictedMemory(ComputedTorqueMemory):
         a = self.alpha[:, None]
         inverted = np.where(a < 1.0, self.applied + (target - self.applied) / a, target)
         return self.commit(np.clip(inverted / TORQUE_SCALE, -1.0, 1.0))
-
-    def edge_ruled(self, torque) -> np.ndarray:
-        """The residual torque (N, 3, N m) held to the edge rule on the predicted state: where a
-        joint's angle, run ahead at its velocity for EDGE_LOOKAHEAD_S plus the lag, is within
-        EDGE_ZONE of an edge, its acceleration through the nominal D(q) may only point inward."""
-        q, v = self.obs[:, 2:5], self.obs[:, 5:8]
-        ahead = q + (EDGE_LOOKAHEAD_S + self.lags[:, None] / 1000.0) * v
-        mass = self.inner.model.mass_matrix(q)
-        push = np.linalg.solve(mass, torque[..., None])[..., 0]
-        push = np.where(ahead - fg.JOINT_LOWER < EDGE_ZONE, np.maximum(push, 0.0), push)
-        push = np.where(fg.JOINT_UPPER - ahead < EDGE_ZONE, np.minimum(push, 0.0), push)
-        return np.einsum("nij,nj->ni", mass, push)
 
     def commit(self, command) -> np.ndarray:
         command = np.clip(np.asarray(command, float), -1.0, 1.0)
