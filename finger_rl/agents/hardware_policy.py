@@ -147,10 +147,13 @@ class ResidualNet(nn.Module):
     standardise), -> HIDDEN (tanh) -> 3, tanh times action_scale (RESIDUAL_SCALE) times residual_gate
     of the rows' raw time and lag features: the residual torque in units of 0.1 N m. The last layer
     starts at zero, so an untrained net is the base alone. For base "computed-torque" its inputs are
-    CT_FEATURES, its reach CT_REACH and it has no gate (1 throughout); base "computed-torque-predicted"
-    is the same with PREDICTED_REACH, and the net holds the learned state predictor its memory runs
-    (`predictor`, a state_predictor.StatePredictor of `predictor_hidden`, frozen: the residual's
-    training does not move it)."""
+    CT_FEATURES, its reach CT_REACH and it has no gate (1 throughout). For base
+    "computed-torque-predicted" its inputs are CT_FEATURES, its reach PREDICTED_REACH, it is gated as
+    the default base's (on CT_FEATURES' time and lag), and the net holds the learned state predictor
+    its memory runs (`predictor`, a state_predictor.StatePredictor of `predictor_hidden`, its weights
+    buffers (state_predictor.frozen): no optimiser or soft update of the residual's training sees
+    them). A new net's predictor is random until trained (finger_rl.learn.predictor); its residual
+    is zero."""
 
     def __init__(
         self, n_inputs=None, hidden=HIDDEN, action_scale=None, base=DEFAULT_BASE, predictor_hidden=sp.HIDDEN
@@ -159,7 +162,7 @@ class ResidualNet(nn.Module):
         self.base = checked_base(base)
         self.predictor = None
         if self.base == PREDICTED_BASE:
-            self.predictor = sp.StatePredictor(hidden=predictor_hidden).requires_grad_(False)
+            self.predictor = sp.frozen(sp.StatePredictor(hidden=predictor_hidden))
         n_inputs = len(features_of(base)) if n_inputs is None else n_inputs
         action_scale = reach_of(base) if action_scale is None else action_scale
         sizes = [int(n_inputs), *(int(h) for h in hidden), 3]
@@ -195,7 +198,7 @@ class ResidualNet(nn.Module):
 
 
 class ToldMemory:
-    """What both bases' memories keep of N fingers: the told scales, delays and lags (checked), the
+    """What every base's memory keeps of N fingers: the told scales, delays and lags (checked), the
     lag's step gains, the step count and the torque the told lag filter has applied from the
     commands sent (N m, exact: the filter is known)."""
 
@@ -483,11 +486,16 @@ class PredictedMemory(ComputedTorqueMemory):
         lo, hi = self.reach()
         want = np.clip(self.base, -1.0, 1.0) * TORQUE_SCALE
         target = np.clip(self.applied + reachable_fraction(self.applied, want - self.applied, lo, hi), lo, hi)
-        extra = self.edge_ruled(np.asarray(residual, float) * TORQUE_SCALE)
+        extra = np.asarray(residual, float) * TORQUE_SCALE
+        if self.edge_rule:
+            extra = self.edge_ruled(extra)
         target = np.clip(target + reachable_fraction(target, extra, lo, hi), lo, hi)
         a = self.alpha[:, None]
         inverted = np.where(a < 1.0, self.applied + (target - self.applied) / a, target)
         return self.commit(np.clip(inverted / TORQUE_SCALE, -1.0, 1.0))
+
+    def label(self, commands, reach) -> np.ndarray:
+        raise FingerRLError(f"base {PREDICTED_BASE!r} has no teacher labels (finger_rl.learn.predictor)")
 
     def commit(self, command) -> np.ndarray:
         command = np.clip(np.asarray(command, float), -1.0, 1.0)

@@ -2,14 +2,14 @@
 observes and what it has sent, the finger's current state (docs/hardware.md, "The predictor policy").
 
     net = StatePredictor()
-    x = predictor_inputs(obs, memory)      # (N, N_INPUTS) from the observations and the history
+    x = predictor_inputs(obs, applied_history, delays, scales, disturbance, k, changes)  # (N, N_INPUTS)
     now = predict(net, obs, x, delays)     # (N, 8): the observations with the current state's angles
 
 Its inputs, per finger: the observed angles (about the range's centre) and velocities (/ 10), the
 last PENDING torques the told lag filter applied (units of 0.1 N m, newest first), d / 5, the scale
 - 1, the base's disturbance estimate, the clock (saturated at 50 steps) and the observed velocity's
 last three changes (/ 0.2). Its output: the current state's difference from the observed one,
-angles x 100 and velocities / 2 (TARGET_SCALE), which predict() adds back. Where d = 0 the
+angles x ANGLE_SCALE (100) and velocities x VELOCITY_SCALE (0.5), which predict() adds back. Where d = 0 the
 observation is the state, and predict() returns it unchanged.
 
 It is trained by regression on the env's true state (finger_rl.learn.predictor): nothing in it is
@@ -18,11 +18,14 @@ told the masses, the friction or gravity; it learns what the hardware draws it s
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import torch
 from torch import nn
 
 from finger_rl.model import finger as fg
+from finger_rl.tasks.env_checks import TORQUE_SCALE
 
 PENDING = 5  # applied torques the predictor sees (the training draws' largest delay)
 CHANGES = 3  # observed velocity changes it sees
@@ -52,6 +55,29 @@ class StatePredictor(nn.Module):
         return self.body((x - self.x_shift) / self.x_scale) * self.y_scale
 
 
+def frozen(net: StatePredictor) -> StatePredictor:
+    """A copy of `net` whose weights are buffers, not parameters: the same state_dict and outputs,
+    but no optimiser, gradient or soft update sees them (the predictor inside a residual net)."""
+    out = copy.deepcopy(net)
+    for module in out.modules():
+        for name, p in list(module._parameters.items()):
+            del module._parameters[name]
+            module.register_buffer(name, p.detach())
+    return out
+
+
+def trainable(net: StatePredictor) -> StatePredictor:
+    """A copy of `net` whose weights are parameters again (frozen's inverse)."""
+    out = copy.deepcopy(net)
+    for layer in out.body:
+        if isinstance(layer, nn.Linear):
+            for name in ("weight", "bias"):
+                value = layer._buffers.pop(name, None)
+                if value is not None:
+                    layer.register_parameter(name, nn.Parameter(value.clone()))
+    return out
+
+
 class VelocityChanges:
     """The last CHANGES changes of the observed velocities of N fingers, newest first."""
 
@@ -72,7 +98,7 @@ def predictor_inputs(obs, applied_history, delays, scales, disturbance, k, chang
     base's disturbance estimate (N, 3, units of 0.1 N m), the step count k and the VelocityChanges
     (after it has seen this step's observation)."""
     n = len(obs)
-    recent = applied_history[:, ::-1][:, :PENDING].reshape(n, -1) / 0.1
+    recent = applied_history[:, ::-1][:, :PENDING].reshape(n, -1) / TORQUE_SCALE
     return np.concatenate(
         [
             obs[:, 2:5] - CENTER,

@@ -94,7 +94,8 @@ class PredictorTrainConfig:
             raise FingerRLError(f"horizon must be in [1, {tr.EPISODE_STEPS}], got {self.horizon!r}")
         if not self.lr > 0:
             raise FingerRLError(f"lr must be > 0, got {self.lr!r}")
-        if not self.hidden or any(int(h) < 1 for h in self.hidden):
+        hidden = self.hidden if isinstance(self.hidden, (tuple, list)) else ()
+        if not hidden or any(not isinstance(h, int) or h < 1 for h in hidden):
             raise FingerRLError(f"hidden must be one or more layer sizes of at least 1, got {self.hidden!r}")
         if self.rl.base != PREDICTED_BASE:
             raise FingerRLError(f"rl.base must be {PREDICTED_BASE!r}, got {self.rl.base!r}")
@@ -178,7 +179,6 @@ def fit(net, x, y, updates, batch_size, lr, rng) -> float:
     keep = calm(x, y)
     xt = torch.as_tensor(x[keep], dtype=torch.float32)
     yt = torch.as_tensor(y[keep], dtype=torch.float32)
-    net.requires_grad_(True)
     opt = torch.optim.Adam(net.parameters(), lr=lr)
     loss = torch.zeros(())
     for _ in range(updates):
@@ -187,7 +187,6 @@ def fit(net, x, y, updates, batch_size, lr, rng) -> float:
         opt.zero_grad()
         loss.backward()
         opt.step()
-    net.requires_grad_(False)
     return float(loss.detach())
 
 
@@ -215,7 +214,7 @@ def train(cfg: PredictorTrainConfig, log=print, learners=("td3",)) -> dict:
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
     net = ResidualNet(base=PREDICTED_BASE, predictor_hidden=tuple(int(h) for h in cfg.hidden))
-    predictor = net.predictor
+    predictor = sp.trainable(net.predictor)  # (its initial weights: the net's)
     start = time.perf_counter()
     xs, ys = [], []
     for b in range(cfg.smith_batches):
@@ -241,8 +240,9 @@ def train(cfg: PredictorTrainConfig, log=print, learners=("td3",)) -> dict:
             f"predictor round {r + 1}: it kept {kept}/{cfg.fingers} in range, {len(x)} samples, "
             f"loss {loss:.4f}, {time.perf_counter() - start:.0f} s"
         )
+    net.predictor = sp.frozen(predictor)
     stages = {"predictor": {"wall_s": time.perf_counter() - start, "samples": len(x), "rounds": rounds}}
-    info = {"config": {**asdict(cfg), "rl": asdict(cfg.rl)}}
+    info = {"config": asdict(cfg)}
     warm = HardwarePolicy(copy.deepcopy(net).eval(), {"stage": "predictor", **info})
     rl = cfg.rl
     runs = {}

@@ -47,6 +47,7 @@ import numpy as np
 import torch
 
 from finger_rl.agents import hardware_policy as hp
+from finger_rl.errors import FingerRLError
 from finger_rl.eval import robustness as rb
 from finger_rl.learn import hardware as hw
 from finger_rl.learn import predictor as pr
@@ -123,12 +124,12 @@ def error_of(c) -> float:
     return c[1] if c[0] == "yes" else FAILURE_MM
 
 
-def against_base(cells, base) -> str:
+def against_base(cells, base, name="the base") -> str:
     """The mean error (failures 10 mm) as a ratio to the base's, and the rows worse than the base by
     more than 10 % and 0.05 mm at once."""
     mine, theirs = [error_of(c) for c in cells], [error_of(c) for c in base]
     worse = sum(m > 1.1 * b and m > b + 0.05 for m, b in zip(mine, theirs, strict=True))
-    return f"ratio to the base {np.mean(mine) / np.mean(theirs):.3f}, {worse} rows worse than the base"
+    return f"ratio to {name} {np.mean(mine) / np.mean(theirs):.3f}, {worse} rows worse than {name}"
 
 
 def bench_fingers(ref) -> tuple[list, list]:
@@ -311,14 +312,17 @@ def main_predicted(args, ref) -> int:
         result = pr.train(cfg, log=lambda s: print(s, file=sys.stderr), learners=pr.LEARNERS)
     else:  # the files of an earlier run's --out
         folder = Path(args.policies)
-        warm = hp.load(folder / "predictor.pt")
+        try:
+            warm = hp.load(folder / "predictor.pt")
+            loaded = {n: hp.load(folder / f"{n}.pt") for n in pr.LEARNERS}
+        except FingerRLError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
         stages = warm.info["stages"]
-        runs = {
-            n: {"policy": hp.load(folder / f"{n}.pt"), "checks": stages[n]["checks"]} for n in pr.LEARNERS
-        }
+        runs = {n: {"policy": loaded[n], "checks": stages[n]["checks"]} for n in pr.LEARNERS}
         result = {"predictor": warm, "stages": stages, "runs": runs}
-        cfg = pr.PredictorTrainConfig(seed=warm.info["config"]["seed"], rl=pr.rl_config(args.seed))
     stages, runs = result["stages"], result["runs"]
+    config = result["predictor"].info["config"]
     if args.out is not None:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
@@ -335,10 +339,10 @@ def main_predicted(args, ref) -> int:
         runs["td3"]["policy"],
         runs["ddpg"]["policy"],
     )
-    results = {label: run(p, fingers) for label, p in zip(PREDICTED_LABELS, policies, strict=False)}
+    results = {label: run(p, fingers) for label, p in zip(PREDICTED_LABELS[:-1], policies, strict=True)}
     reference = reference_cells(set(ref.CONDITIONS), set(ref.PATHS))
     results[PREDICTED_LABELS[-1]] = [reference[k] for k in keys]
-    print(f"base: {hp.PREDICTED_BASE}; training: {dataclasses.asdict(cfg)}")
+    print(f"base: {hp.PREDICTED_BASE}; training: {config}")
     print()
     print_table(keys, results, PREDICTED_LABELS)
     print()
@@ -346,12 +350,12 @@ def main_predicted(args, ref) -> int:
     for label in PREDICTED_LABELS:
         extra = "" if label == PREDICTED_LABELS[0] else f"; {against_base(results[label], plain)}"
         if label not in PREDICTED_LABELS[:2]:
-            extra += f"; against the learned parts off: {against_base(results[label], off)}"
+            extra += f"; {against_base(results[label], off, 'the learned parts off')}"
         print(f"{label}: {summary(results[label])}{extra}")
     a, v = stages["predictor"], stages["validation"]
-    kept = ", ".join(f"{r['kept']}/{cfg.fingers}" for r in a["rounds"])
+    kept = ", ".join(f"{r['kept']}/{config['fingers']}" for r in a["rounds"])
     print(
-        f"training (seed {args.seed}): the state predictor {a['wall_s']:.0f} s ({a['samples']} samples; "
+        f"training (seed {config['seed']}): the state predictor {a['wall_s']:.0f} s ({a['samples']} samples; "
         f"its policy kept {kept} of its rounds' episodes in range)"
     )
     print(
@@ -407,6 +411,6 @@ if __name__ == "__main__":
     import record  # scripts/bench/record.py: writes results/bench/NAME.txt
 
     names = {"computed-torque": "hardware_rl_ctbase", hp.PREDICTED_BASE: "hardware_rl_predicted"}
-    name = next((names[a] for a in sys.argv[1:] if a in names), None)
+    name = next((names[a.split("=")[-1]] for a in sys.argv[1:] if a.split("=")[-1] in names), None)
     with record.recorded(__file__, name):
         sys.exit(main())

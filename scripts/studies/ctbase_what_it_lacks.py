@@ -2,7 +2,7 @@
 delay or the lag) lacks on a finger with a late encoder and a lagging actuator, piece by piece, and
 how much of it a learned state predictor supplies.
 
-Usage: python scripts/studies/ctbase_what_it_lacks.py [--seed 0] [--rounds 6] [--save FILE]
+Usage: python scripts/studies/ctbase_what_it_lacks.py [--seed 0] [--rounds 6]
 
 On the 51 episodes of scripts/bench/hardware_rl.py (the hardware reference's 17 conditions at
 scale 1 on three paths), each with that bench's summary, its ratio to the base alone's mean error
@@ -25,7 +25,7 @@ scale 1 on three paths), each with that bench's summary, its ratio to the base a
    batches of 32 hardware draws driven by SmithMemory, then `--rounds` rounds in which the policy
    of 6 drives 32 new draws and their steps join the data (the targets are the true states,
    whoever drives).
-   Reported after each fit; --save writes the last fit's predictor.
+   Reported after each fit.
 
 2-6 are engineered but for 6's predictor; nothing here is RL.
 """
@@ -42,7 +42,6 @@ import torch
 
 from finger_rl.agents import hardware_policy as hp
 from finger_rl.agents.state_predictor import StatePredictor
-from finger_rl.io import atomic_torch_save
 from finger_rl.learn import hardware as hw
 from finger_rl.learn import predictor as pr
 from finger_rl.tasks import fleet
@@ -91,7 +90,6 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--rounds", type=int, default=6)
-    p.add_argument("--save", type=Path, default=None, help="write the last predictor here")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     torch.manual_seed(args.seed)
@@ -138,8 +136,6 @@ def main(argv=None) -> int:
             dx, dy, kept = pr.driven(cases, 1000 * args.seed + 100 + r, net)
             print(f"  round {r + 1}: it drove 32 new draws, {kept} kept in range", flush=True)
             x, y = np.concatenate([x, dx]), np.concatenate([y, dy])
-    if args.save is not None:
-        atomic_torch_save(args.save, {"state": net.state_dict(), "n_inputs": x.shape[1]})
     return 0
 
 

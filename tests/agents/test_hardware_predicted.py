@@ -55,21 +55,27 @@ def test_the_predictor_acts_only_where_the_encoder_is_late():
 
 
 def test_the_inversion_applies_the_torque_the_base_wants_where_the_lag_can_reach_it():
+    """With its learned parts off and a 10 ms lag: on every step where the lag can reach the torque
+    the base wants, the lag filter applies it (the exact inversion); elsewhere the step's change
+    is scaled by one factor, so every joint moves toward it."""
     policy = hp.HardwarePolicy(random_net(3), residual=False)
     policy.reset(action_lag=10.0)
-    env_options = {"action_lag": 10.0}
-    seen, actions, _ = episode(policy, 1, **env_options)
+    seen, actions, _ = episode(policy, 200, action_lag=10.0)
     memory = hp.PredictedMemory([1.0], [0], [10.0])
-    lo, hi = memory.reach()
-    memory.features(seen[0][None])
-    want = np.clip(memory.base, -1, 1) * 0.1
-    reachable = np.all((want >= lo) & (want <= hi))
-    sent = memory.command(np.zeros((1, 3)))
-    np.testing.assert_array_equal(sent[0], actions[0])
-    if reachable:
-        np.testing.assert_allclose(memory.applied, want, rtol=0, atol=1e-15)
-    else:  # the first step from rest: the lag reaches only a part, in the wanted direction
-        assert np.all(np.sign(memory.applied) == np.sign(want))
+    exact = 0
+    for obs, a in zip(seen, actions, strict=True):
+        lo, hi = memory.reach()
+        before = memory.applied.copy()
+        memory.features(obs[None])
+        want = np.clip(memory.base, -1, 1) * 0.1
+        np.testing.assert_array_equal(memory.command(np.zeros((1, 3)))[0], a)
+        if np.all((want >= lo) & (want <= hi)):
+            np.testing.assert_allclose(memory.applied, want, rtol=0, atol=1e-15)
+            exact += 1
+        else:
+            step, wanted = memory.applied - before, want - before
+            assert np.all(step * wanted >= 0)
+    assert len(actions) == 200 and 20 < exact < 200
 
 
 def test_its_history_is_the_lag_filters_applied_torques_and_its_commands():

@@ -1,6 +1,7 @@
 """finger_rl.learn.predictor: a tiny run of both stages is seed-reproducible, RL does not move the
 predictor, the file loads as the policy, and bad settings are one-line errors (exit 2 on the CLI)."""
 
+import numpy as np
 import pytest
 import torch
 
@@ -20,7 +21,7 @@ RL = dict(
     critic_warmup=4,
     updates_per_step=1,
     validation_fingers=2,
-    validation_horizon=20,
+    validation_horizon=60,  # (past the first 40 ms waypoint: the checks score)
 )
 
 
@@ -60,10 +61,39 @@ def test_a_tiny_run_is_seed_reproducible_and_rl_leaves_the_predictor(tmp_path):
     assert loaded.base == hp.PREDICTED_BASE and loaded.info["stage"] == "predictor+td3"
 
 
+def test_rl_updates_move_the_residual_and_never_the_predictor():
+    """The predictor's weights are buffers: no optimiser or soft update sees them."""
+    torch.manual_seed(0)
+    net = hp.ResidualNet(base=hp.PREDICTED_BASE)
+    names = {n for n, _ in net.named_parameters()}
+    assert names and not any(n.startswith("predictor.") for n in names)
+    before = {k: v.clone() for k, v in net.state_dict().items()}
+    agent = hw.make_agent("td3", hw.HardwareTrainConfig(**RL), net)
+    rng = np.random.default_rng(0)
+    n, f = 64, net.n_inputs
+    for _ in range(20):
+        batch = (
+            rng.normal(size=(n, f)).astype(np.float32),
+            (rng.uniform(-1, 1, (n, 3)) * np.array(hp.PREDICTED_REACH)).astype(np.float32),
+            rng.normal(size=(n, 1)).astype(np.float32),
+            rng.normal(size=(n, f)).astype(np.float32),
+            np.zeros((n, 1), np.float32),
+        )
+        agent.update(batch, (batch[0], np.zeros((n, 3), np.float32)), update_actor=True)
+    after = net.state_dict()
+    assert not torch.equal(before["body.4.weight"], after["body.4.weight"])
+    for key in (k for k in before if k.startswith("predictor.")):
+        assert torch.equal(before[key], after[key]), key
+        assert torch.equal(agent.actor_target.state_dict()[key], before[key]), key
+
+
 @pytest.mark.parametrize(
     "change, message",
     [
         ({"rounds": -1}, "rounds must be at least 0"),
+        ({"fingers": 0}, "fingers must be at least 1"),
+        ({"hidden": ()}, "hidden must be"),
+        ({"hidden": ("a",)}, "hidden must be"),
         ({"horizon": 0}, "horizon must be in"),
         ({"lr": float("nan")}, "lr must be > 0"),
         ({"rl": hw.HardwareTrainConfig()}, "rl.base must be"),
@@ -81,5 +111,9 @@ def test_bad_settings_are_one_line_errors(change, message):
 def test_the_teacher_trainer_refuses_this_base_and_the_cli_exits_2(tmp_path, capsys):
     with pytest.raises(FingerRLError, match="has no teacher"):
         hw.HardwareTrainConfig(base=hp.PREDICTED_BASE).check()
+    with pytest.raises(FingerRLError, match="learner must be one of td3, ddpg"):
+        pr.train(tiny(0), log=lambda s: None, learners=("sac",))
+    with pytest.raises(FingerRLError, match="has no teacher labels"):
+        hp.PredictedMemory([1.0], [0], [0.0]).label(np.zeros((1, 3)), hp.PREDICTED_REACH)
     assert pr.main(["--out", str(tmp_path / "out"), "--rounds", "-1"]) == 2
     assert capsys.readouterr().out.strip() == "error: rounds must be at least 0, got -1"
