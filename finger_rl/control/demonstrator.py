@@ -184,13 +184,16 @@ class Demonstrator:
         self.model = finger_models(batch.variations, self.model_kind)
         self.streams = batch.streams
 
-    def label(self, q, v, k):
-        """Actions for states (N, 3) at step k (the torque is held from t_k to t_k+1)."""
-        w, dw = stream_weights(self.streams, k)
-        ref = warped_reference(
-            w, dw, (k + 0.5) * tr.CONTROL_DT, self.launch, self.margin, lower_margin=self.lower_margin
-        )
-        return computed_torque(self.model, q, v, ref, self.kp, self.kd, self.limit)
+    def label(self, q, v, k, reference=None):
+        """Actions for states (N, 3) at step k (the torque is held from t_k to t_k+1). `reference`:
+        the step's (theta, theta_dot, theta_ddot) where the caller has it already (computed as
+        warped_reference's, with this teacher's launch and margins), else computed here."""
+        if reference is None:
+            w, dw = stream_weights(self.streams, k)
+            reference = warped_reference(
+                w, dw, (k + 0.5) * tr.CONTROL_DT, self.launch, self.margin, lower_margin=self.lower_margin
+            )
+        return computed_torque(self.model, q, v, reference, self.kp, self.kd, self.limit)
 
     def act(self, batch, obs):
         q, v = (obs[:, 2:5], obs[:, 5:8]) if self.observed else batch.state()

@@ -61,6 +61,10 @@ START_STEPS, START_REPEAT, END_STEPS, END_REPEAT = 30, 20, 150, 4
 JUMP_STEPS = 80  # steps after a jump that are repeated GeneralistConfig.jump_repeat times in the fit
 VALIDATION_SEED = 20261215
 DART_SCALE = np.array([1.0, 0.3, 0.1])  # DART noise per joint, x dart: the distal is light
+# torch threads of the rollouts' actor calls (the checks, DAgger): at 32-256 rows a second thread
+# costs more than it gains, and far more when another job holds the other core; the forward's
+# numbers are the same at any thread count (the fit keeps train's threads)
+ROLLOUT_THREADS = 1
 
 
 @dataclass
@@ -170,6 +174,10 @@ class _Recorder:
         self.student = student_actor  # the actor only
         # inputs and base only
         self.inputs = BatchedStudent(None, demonstrator.launch, demonstrator.margin, base)
+        # the student's reference inputs (INPUTS 13-21) are the teacher's reference on every alive
+        # finger (the observed weights are the stream's, the step and the formulas the same), so
+        # the teacher labels with them unless it brakes at a lower edge too
+        self.shared_reference = demonstrator.lower_margin is None
         self.x, self.y, self.since_jump = [], [], []
         self.weights, self.steps_since = None, None
 
@@ -181,7 +189,8 @@ class _Recorder:
     def act(self, batch, obs):
         x = self.inputs.inputs(batch, obs)
         q, v = batch.state()
-        label = self.demo.label(q, v, batch.k)
+        reference = (x[:, 13:16], x[:, 16:19], x[:, 19:22]) if self.shared_reference else None
+        label = self.demo.label(q, v, batch.k, reference)
         own = self.inputs.memory.base if self.inputs.memory.residual else 0.0
         w = np.asarray(obs, float)[:, :2]
         if self.weights is None:
@@ -211,7 +220,8 @@ def collect(
     """Data of every alive step of every case (inputs, labels in units of the action scale,
     step index) and the episodes' metrics; residual: labels minus the student's own base."""
     rec = _Recorder(demonstrator, student_actor, noise_levels, rng, base)
-    metrics = fleet.run(cases, rec, seed=int(rng.integers(2**31)), horizon=horizon)
+    with torch_threads(ROLLOUT_THREADS):
+        metrics = fleet.run(cases, rec, seed=int(rng.integers(2**31)), horizon=horizon)
     steps = np.concatenate([np.full(len(x), k) for k, x in enumerate(rec.x)])
     return Data(np.concatenate(rec.x), np.concatenate(rec.y), steps, np.concatenate(rec.since_jump)), metrics
 
@@ -238,7 +248,7 @@ class Data:
 def check(actor, cases, horizon=tr.EPISODE_STEPS, reference=(LAUNCH_S, UPPER_MARGIN_RAD)) -> dict:
     """The noiseless check: the student alone on the validation cases (fixed sensor seed), outside
     autograd (the same numbers)."""
-    with torch.inference_mode():
+    with torch.inference_mode(), torch_threads(ROLLOUT_THREADS):
         m = fleet.run(cases, BatchedStudent(actor, *reference), seed=VALIDATION_SEED, horizon=horizon)
     fails = sum(r["failure_step"] is not None for r in m)
     done = [r for r in m if r["completed"]]
