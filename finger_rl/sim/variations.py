@@ -361,7 +361,9 @@ class Sensors:
         all such fingers instead of a Python one per finger (the batched env's step)."""
         both = [j for j, s in enumerate(sensors) if s._sigma is not None]
         if both:
-            z = np.array([sensors[j].rng.standard_normal(6) for j in both])
+            z = np.empty((len(both), 6))
+            for row, j in zip(z, both, strict=True):  # each generator draws its six into its row
+                sensors[j].rng.standard_normal(out=row)
             sigma = np.array([sensors[j]._sigma for j in both])
             readings = (np.concatenate([q[both], v[both]], axis=1) + (0.0 + sigma * z)).tolist()
             for j, reading in zip(both, readings, strict=True):
