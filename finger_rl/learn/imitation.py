@@ -62,8 +62,8 @@ JUMP_STEPS = 80  # steps after a jump that are repeated GeneralistConfig.jump_re
 VALIDATION_SEED = 20261215
 DART_SCALE = np.array([1.0, 0.3, 0.1])  # DART noise per joint, x dart: the distal is light
 # torch threads of the rollouts' actor calls (the checks, DAgger): at 32-256 rows a second thread
-# costs more than it gains, and far more when another job holds the other core; the forward's
-# numbers are the same at any thread count (the fit keeps train's threads)
+# costs more than it gains, and far more when another job holds the other core (the fit keeps
+# train's threads)
 ROLLOUT_THREADS = 1
 
 
