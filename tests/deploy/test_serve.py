@@ -510,3 +510,45 @@ def test_serve_bad_delay_or_lag_is_one_line_exit_2(tmp_path, flag, value):
     assert run.returncode == 2 and "Traceback" not in run.stderr
     assert len(run.stderr.strip().splitlines()) == 1 and flag in run.stderr
     assert not (tmp_path / "s.csv").exists()
+
+
+def test_serve_a_predictor_policy_runs_it_in_python_as_the_env_episode(tmp_path):
+    """A hardware policy on the "computed-torque-predicted" base has no C step: serve runs the
+    Python policy, told the delay and lag, and its first cycle's torques are the env episode's."""
+    from finger_rl.agents.hardware_policy import PREDICTED_BASE, HardwarePolicy, ResidualNet
+    from finger_rl.learn.policy import load_policy
+    from finger_rl.tasks.env import FingerTrajectoryEnv
+
+    torch = pytest.importorskip("torch")
+    torch.manual_seed(0)
+    net = ResidualNet(base=PREDICTED_BASE)
+    with torch.no_grad():
+        net.predictor.body[-1].weight.normal_(0.0, 0.001)
+        net.body[-1].weight.normal_(0.0, 0.001)
+    HardwarePolicy(net).save(tmp_path / "pred.pt")
+    port, log = free_port(), tmp_path / "serve.csv"
+    proc = serve(
+        tmp_path / "pred.pt",
+        "--udp-port", port, "--seconds", 1.2, "--log", log, "--timeout-ms", 5000,
+        "--observation-delay", 1, "--action-lag", 10, "--no-realtime", "--quiet",
+        tmp_path=tmp_path,
+    )  # fmt: skip
+    wait_serving(proc)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, err
+    summary = json.loads((tmp_path / "serve.summary.json").read_text())
+    assert summary["controller"] == "hardware policy in Python"
+    _, rows = read_csv(log)
+    first = [r for r in rows if r["cycle"] == "0"]
+    assert len(first) == 1000 and all(r["mode"] == "policy" for r in first)
+    tau = np.array([[float(r[f"tau{i}"]) for i in (1, 2, 3)] for r in first])
+    policy = load_policy(tmp_path / "pred.pt")
+    policy.reset(scale=1.0, observation_delay=1, action_lag=10.0)
+    env = FingerTrajectoryEnv("sinusoidal", 1.0, observation_delay=1, action_lag=10.0)
+    obs, _ = env.reset(seed=0)
+    want = []
+    for _ in range(1000):
+        action = policy(obs)
+        want.append(0.1 * action)
+        obs, *_ = env.step(action)
+    assert np.abs(tau - np.array(want)).max() < 1e-6
