@@ -152,3 +152,21 @@ def test_the_residual_acts_in_the_start_window_only_and_keeps_off_the_edges():
     outward = memory.edge_ruled(-np.ones((1, 3)))
     push = np.linalg.solve(memory.inner.model.mass_matrix(q), outward[..., None])[..., 0]
     assert np.all(push >= -1e-12 * np.abs(push).max())  # (rounding of the solve)
+
+
+def test_the_shipped_predictor_policy_holds_a_late_encoder_its_learned_parts_off_do_not():
+    """load_policy("predictor"): the bench's seed-0 TD3 policy. On the robustness table's 3 ms delay
+    row it completes within the hardware goal; with its learned parts off the finger leaves its
+    range (the table: step 15)."""
+    from finger_rl.eval import robustness as rb
+
+    policy = finger_rl.load_policy("predictor")
+    assert isinstance(policy, hp.HardwarePolicy) and policy.base == P
+    assert policy.info["stage"] == "predictor+td3" and policy.info["config"]["seed"] == 0
+    rows = [r for r in rb.cases() if r["case"] == "M5050 delay 3 ms"]
+    full = rb.robustness_table(policy, reference=False, rows=rows)[0]
+    off = rb.robustness_table(finger_rl.load_policy("predictor", residual=False), reference=False, rows=rows)[
+        0
+    ]
+    assert full["meets_goal"] and full["policy"]["mean_mm"] < 0.3
+    assert not off["policy"]["completed"]
