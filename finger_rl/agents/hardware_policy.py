@@ -560,6 +560,15 @@ class HardwarePolicy:
         self.info, self.source, self.residual = dict(info or {}), source, bool(residual)
         self.reset()
 
+    @property
+    def config(self) -> dict:
+        """The evaluation's view of the policy's finger (none of its keys: the paper's finger)."""
+        return {}
+
+    def trained_finger(self):
+        """None: the paper's finger (a hardware policy is told its scale, not a finger file)."""
+        return None
+
     @classmethod
     def base_only(cls, base=DEFAULT_BASE):
         return cls(residual=False, base=base)

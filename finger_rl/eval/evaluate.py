@@ -62,18 +62,23 @@ def rollouts(policy, episodes, threads=1, **env_kwargs) -> list:
     episodes = [(sel, float(fg.validate_scale(s))) for sel, s in episodes]
     if not episodes:
         return []
-    act = batch_form(policy, [s for _, s in episodes])
+    act = batch_form(policy, [s for _, s in episodes], env_kwargs)
     if act is None:  # per-episode state and no batch form of its own: one finger at a time
         return [_roll(_one_finger(policy, sel, s), [(sel, s)], threads, env_kwargs)[0] for sel, s in episodes]
     return _roll(act, episodes, threads, env_kwargs)
 
 
-def batch_form(policy, scales):
+def batch_form(policy, scales, env_kwargs=None):
     """`policy` as one call per step for N fresh episodes of fingers of sizes `scales`: a
     callable (N, 8) -> (N, 3). A policy with a `batched(scales)` method gives its own
-    (finger_rl.learn.policy.Policy, finger_rl.agents.generalist.GeneralistPolicy); a plain callable (no
+    (finger_rl.learn.policy.Policy, finger_rl.agents.generalist.GeneralistPolicy), a hardware policy
+    (told_hardware) told the observation_delay and action_lag of `env_kwargs`; a plain callable (no
     reset) is called row by row; None for one that keeps per-episode state (it has reset) and
     has no batch form, which rollouts then drives one finger at a time."""
+    if getattr(policy, "told_hardware", False):
+        told = env_kwargs or {}
+        scales = np.asarray(scales, float)
+        return policy.batched(scales, told.get("observation_delay", 0), told.get("action_lag", 0.0))
     if hasattr(policy, "batched"):
         return policy.batched(np.asarray(scales, float))
     if hasattr(policy, "reset"):

@@ -156,3 +156,33 @@ def test_evaluate_pretrained_gives_the_papers_metrics_for_the_generalist(tmp_pat
         m["steps"] == 1000 and m["waypoint_error_mm"]["mean"] < 3.417
     )  # the paper's figure at 1.1 (the specialist fails there)
     assert "generalist.pt" in (tmp_path / "report.md").read_text()
+
+
+def test_evaluate_a_hardware_policy_tells_it_the_flags_delay_and_lag(tmp_path, capsys):
+    """finger-rl evaluate predictor --observation-delay 3 --action-lag 10: the policy is told the
+    delay and lag of the env it runs in (its episode's return is that of the policy reset with them
+    in the single env), and it tracks within 1 mm, where told nothing it leaves the range."""
+    import json
+
+    from finger_rl.tasks.env import FingerTrajectoryEnv
+
+    args = ["evaluate", "predictor", "--scale", "1", "--selector", "sinusoidal", "--no-mixtures"]
+    args += ["--observation-delay", "3", "--action-lag", "10", "--json", "--out", str(tmp_path)]
+    assert cli.main(args) == 0
+    m = json.loads(capsys.readouterr().out)["scales"]["1"]["sinusoidal"]
+    assert m["steps"] == 1000 and m["waypoint_error_mm"]["mean"] < 1.0
+
+    def episode_return(delay, lag):
+        policy = finger_rl.load_policy("predictor")
+        policy.reset(scale=1.0, observation_delay=delay, action_lag=lag)
+        env = FingerTrajectoryEnv("sinusoidal", 1.0, observation_delay=3, action_lag=10.0)
+        obs, _ = env.reset(seed=0)
+        total, steps, done = 0.0, 0, False
+        while not done:
+            obs, reward, terminated, truncated, _ = env.step(policy(obs))
+            total, steps, done = total + reward, steps + 1, terminated or truncated
+        return total, steps
+
+    told, steps = episode_return(3, 10.0)
+    assert steps == 1000 and abs(told - m["return"]) < 1e-6 * abs(told)
+    assert episode_return(0, 0.0)[1] < 1000
