@@ -205,6 +205,11 @@ def export_policy(source, fmt: str, out, exporter: str | None = None, policy=Non
         exporter = "torch.jit.trace+optimize_for_inference"
 
     policy = load_policy(source) if policy is None else policy
+    if getattr(policy, "told_hardware", False):
+        raise ExportError(
+            f"a hardware policy has no {fmt} export: its step keeps a history a stateless graph cannot "
+            "(use --format c for the default base, or finger-rl serve)"
+        )
     names = nw.input_names(policy)
     base = None
     if (

@@ -170,3 +170,12 @@ def test_the_shipped_predictor_policy_holds_a_late_encoder_its_learned_parts_off
     ]
     assert full["meets_goal"] and full["policy"]["mean_mm"] < 0.3
     assert not off["policy"]["completed"]
+
+
+def test_a_hardware_policy_has_no_stateless_export_and_says_so_in_one_line(tmp_path):
+    from finger_rl.deploy import export
+
+    for fmt in ("torchscript", "onnx"):
+        with pytest.raises(ExportError, match=f"a hardware policy has no {fmt} export") as err:
+            export.export_policy("predictor", fmt, tmp_path / f"p.{fmt}")
+        assert "\n" not in str(err.value) and not (tmp_path / f"p.{fmt}").exists()
