@@ -15,7 +15,9 @@ from __future__ import annotations
 
 import hashlib
 import os
+import shutil
 import tempfile
+import weakref
 from pathlib import Path
 
 import numpy as np
@@ -163,23 +165,25 @@ def make_backend(source, name: str = "auto"):
     # a generalist's: over its own network input
     net = nw.read_actor(policy.actor, TORQUE_SCALE, nw.input_names(policy))
     obs_dim = net.obs_dim
-    tmp = tempfile.TemporaryDirectory(prefix="finger-rl-serve-")
+    # the build folder lives as long as the backend that runs from it (removed quietly with it)
+    tmp = Path(tempfile.mkdtemp(prefix="finger-rl-serve-"))
     order = ("c", "onnx", "torch") if name == "auto" else (name,)
     notes = []
     for candidate in order:
         try:
             if candidate == "c":
-                backend = _c_backend(source, Path(tmp.name), policy)
+                backend = _c_backend(source, tmp, policy)
             elif candidate == "onnx":
-                backend = _onnx_backend(source, Path(tmp.name), obs_dim, policy)
+                backend = _onnx_backend(source, tmp, obs_dim, policy)
             else:
                 backend = _torch_backend(policy, obs_dim)
         except (FingerRLError, ImportError, OSError) as exc:
             if name != "auto":
+                shutil.rmtree(tmp, ignore_errors=True)
                 raise
             notes.append(f"{candidate}: {first_line(exc, 100)}")
             continue
-        backend._keep = (backend._keep, tmp)
+        weakref.finalize(backend, shutil.rmtree, tmp, True)
         obs = nw.check_observations(net, CHECK_N)
         want = nw.torch_torque(policy.actor, obs, TORQUE_SCALE)
         got = np.array([backend(o) for o in obs])
@@ -189,4 +193,5 @@ def make_backend(source, name: str = "auto"):
                 f"the {backend.name} policy disagrees with torch by {diff:.3g} N m; not serving it"
             )
         return backend, policy, "; ".join(notes)
+    shutil.rmtree(tmp, ignore_errors=True)
     raise FingerRLError("no policy backend could be built: " + "; ".join(notes))
