@@ -504,6 +504,8 @@ def run(args) -> int:
     except BaseException:
         receiver.close()
         log.discard()
+        if keep is not None:
+            keep.cleanup()
         raise
     _tighten_timer_slack()
     rt = _realtime() if args.realtime else "off"
@@ -520,8 +522,8 @@ def run(args) -> int:
     finally:
         receiver.close()
         path = log.close()
-    if keep is not None:
-        keep.cleanup()
+        if keep is not None:
+            keep.cleanup()
     summary["log"] = str(path)
     atomic_write_text(path.with_name(path.stem + ".summary.json"), json.dumps(summary, indent=1))
     print(report(summary), flush=True)
