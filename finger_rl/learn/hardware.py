@@ -701,16 +701,28 @@ def train(cfg: HardwareTrainConfig, log=print, learners=None) -> dict:
     return {"imitation": imitation, "policy": first["policy"], "stages": stages, "runs": runs}
 
 
+def write_run(out, policies: dict, stages: dict) -> None:
+    """A training run's files in folder `out`: each of `policies` (file name -> HardwarePolicy) with
+    the stages in its info, and stages.json; then the stages' wall seconds on one line."""
+    import json
+    from pathlib import Path
+
+    from finger_rl.io import atomic_write_text, strict_json
+
+    for name, policy in policies.items():
+        policy.save(Path(out) / name, stages=stages)
+    atomic_write_text(Path(out) / "stages.json", strict_json(stages, indent=1) + "\n")
+    print(json.dumps({k: round(v["wall_s"], 1) for k, v in stages.items() if "wall_s" in v}))
+
+
 def main(argv=None) -> int:
     """python -m finger_rl.learn.hardware --out DIR [--seed S] [--learner td3|ddpg|imitation]
     [--base B] [--horizon H] [--teacher-batches B] [--dagger-batches B] [--rl-batches B]: trains both
     stages and writes DIR/imitation.pt and DIR/hardware.pt (the kept policy after the learner's
     rounds)."""
     import argparse
-    import json
-    from pathlib import Path
 
-    from finger_rl.io import atomic_write_text, check_writable_dir, strict_json
+    from finger_rl.io import check_writable_dir
 
     parser = argparse.ArgumentParser(description="train the hardware policy (imitation, then TD3)")
     parser.add_argument("--out", required=True)
@@ -738,10 +750,7 @@ def main(argv=None) -> int:
     except FingerRLError as exc:
         print(f"error: {exc}")
         return 2
-    result["imitation"].save(Path(out) / "imitation.pt", stages=result["stages"])
-    result["policy"].save(Path(out) / "hardware.pt", stages=result["stages"])
-    atomic_write_text(Path(out) / "stages.json", strict_json(result["stages"], indent=1) + "\n")
-    print(json.dumps({k: round(v["wall_s"], 1) for k, v in result["stages"].items() if "wall_s" in v}))
+    write_run(out, {"imitation.pt": result["imitation"], "hardware.pt": result["policy"]}, result["stages"])
     return 0
 
 

@@ -281,10 +281,8 @@ def main(argv=None) -> int:
     [--learner td3|ddpg|none]: writes DIR/predictor.pt (after (a)), DIR/policy.pt (the learner's kept
     policy) and DIR/stages.json."""
     import argparse
-    import json
-    from pathlib import Path
 
-    from finger_rl.io import atomic_write_text, check_writable_dir, strict_json
+    from finger_rl.io import check_writable_dir
 
     parser = argparse.ArgumentParser(description="train the predictor policy (state predictor, then TD3)")
     parser.add_argument("--out", required=True)
@@ -306,10 +304,7 @@ def main(argv=None) -> int:
     except FingerRLError as exc:
         print(f"error: {exc}")
         return 2
-    result["predictor"].save(Path(out) / "predictor.pt", stages=result["stages"])
-    result["policy"].save(Path(out) / "policy.pt", stages=result["stages"])
-    atomic_write_text(Path(out) / "stages.json", strict_json(result["stages"], indent=1) + "\n")
-    print(json.dumps({k: round(v["wall_s"], 1) for k, v in result["stages"].items() if "wall_s" in v}))
+    hw.write_run(out, {"predictor.pt": result["predictor"], "policy.pt": result["policy"]}, result["stages"])
     return 0
 
 

@@ -117,3 +117,19 @@ def test_the_teacher_trainer_refuses_this_base_and_the_cli_exits_2(tmp_path, cap
         hp.PredictedMemory([1.0], [0], [0.0]).label(np.zeros((1, 3)), hp.PREDICTED_REACH)
     assert pr.main(["--out", str(tmp_path / "out"), "--rounds", "-1"]) == 2
     assert capsys.readouterr().out.strip() == "error: rounds must be at least 0, got -1"
+
+
+def test_write_run_saves_each_policy_with_its_stages_and_the_stages_file(tmp_path, capsys):
+    import json
+
+    stages = {"predictor": {"wall_s": 1.25, "samples": 3}}
+    policies = {
+        "predictor.pt": hp.HardwarePolicy.base_only(hp.PREDICTED_BASE),
+        "policy.pt": hp.HardwarePolicy(),
+    }
+    hw.write_run(tmp_path, policies, stages)
+    for name, policy in policies.items():
+        loaded = hp.load(tmp_path / name)
+        assert loaded.base == policy.base and loaded.info["stages"] == stages
+    assert json.loads((tmp_path / "stages.json").read_text()) == stages
+    assert json.loads(capsys.readouterr().out) == {"predictor": 1.2}
