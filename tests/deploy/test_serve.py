@@ -424,12 +424,33 @@ def test_an_untimed_serve_loop_stops_at_max_seconds(monkeypatch):
 
 
 # -- the finger's delay and lag, told to a hardware policy ---------------------------------------
+def first_cycle_against_env(log, policy_file, delay, lag) -> float:
+    """The largest difference (N m) between the served first cycle's torques (1000 steps, all in
+    policy mode) and those of the policy of `policy_file`, told the delay and lag, in the env with
+    them on the sinusoidal path."""
+    from finger_rl.learn.policy import load_policy
+    from finger_rl.tasks.env import FingerTrajectoryEnv
+
+    _, rows = read_csv(log)
+    first = [r for r in rows if r["cycle"] == "0"]
+    assert len(first) == 1000 and all(r["mode"] == "policy" for r in first)
+    tau = np.array([[float(r[f"tau{i}"]) for i in (1, 2, 3)] for r in first])
+    policy = load_policy(policy_file)
+    policy.reset(scale=1.0, observation_delay=delay, action_lag=lag)
+    env = FingerTrajectoryEnv("sinusoidal", 1.0, observation_delay=delay, action_lag=lag)
+    obs, _ = env.reset(seed=0)
+    want = []
+    for _ in range(1000):
+        action = policy(obs)
+        want.append(0.1 * action)
+        obs, *_ = env.step(action)
+    return float(np.abs(tau - np.array(want)).max())
+
+
 def test_serve_a_hardware_policy_with_delay_and_lag_is_the_env_episode(tmp_path):
     """The served finger has the env's observation_delay and action_lag: the first cycle's torques
     (the hardware policy's C step, told the same delay and lag) are the Python policy's in the env."""
     from finger_rl.agents.hardware_policy import HardwarePolicy, ResidualNet
-    from finger_rl.learn.policy import load_policy
-    from finger_rl.tasks.env import FingerTrajectoryEnv
 
     torch = pytest.importorskip("torch")
     torch.manual_seed(0)
@@ -454,20 +475,7 @@ def test_serve_a_hardware_policy_with_delay_and_lag_is_the_env_episode(tmp_path)
     assert "action lag 10 ms" in summary["policy_told"]
     if cbuild.find_compiler() is not None:
         assert "whole step in C" in summary["controller"]
-    _, rows = read_csv(log)
-    first = [r for r in rows if r["cycle"] == "0"]
-    assert len(first) == 1000 and all(r["mode"] == "policy" for r in first)
-    tau = np.array([[float(r[f"tau{i}"]) for i in (1, 2, 3)] for r in first])
-    policy = load_policy(tmp_path / "hw.pt")
-    policy.reset(scale=1.0, observation_delay=3, action_lag=10.0)
-    env = FingerTrajectoryEnv("sinusoidal", 1.0, observation_delay=3, action_lag=10.0)
-    obs, _ = env.reset(seed=0)
-    want = []
-    for _ in range(1000):
-        action = policy(obs)
-        want.append(0.1 * action)
-        obs, *_ = env.step(action)
-    assert np.abs(tau - np.array(want)).max() < 1e-6
+    assert first_cycle_against_env(log, tmp_path / "hw.pt", 3, 10.0) < 1e-6
     assert (
         servelog.cycle_rollout(servelog.read_log(log), cycle=0)["steps"] == 1000
     )  # the reader keeps working
@@ -516,8 +524,6 @@ def test_serve_a_predictor_policy_runs_it_in_python_as_the_env_episode(tmp_path)
     """A hardware policy on the "computed-torque-predicted" base has no C step: serve runs the
     Python policy, told the delay and lag, and its first cycle's torques are the env episode's."""
     from finger_rl.agents.hardware_policy import PREDICTED_BASE, HardwarePolicy, ResidualNet
-    from finger_rl.learn.policy import load_policy
-    from finger_rl.tasks.env import FingerTrajectoryEnv
 
     torch = pytest.importorskip("torch")
     torch.manual_seed(0)
@@ -538,17 +544,4 @@ def test_serve_a_predictor_policy_runs_it_in_python_as_the_env_episode(tmp_path)
     assert proc.returncode == 0, err
     summary = json.loads((tmp_path / "serve.summary.json").read_text())
     assert summary["controller"] == "hardware policy in Python"
-    _, rows = read_csv(log)
-    first = [r for r in rows if r["cycle"] == "0"]
-    assert len(first) == 1000 and all(r["mode"] == "policy" for r in first)
-    tau = np.array([[float(r[f"tau{i}"]) for i in (1, 2, 3)] for r in first])
-    policy = load_policy(tmp_path / "pred.pt")
-    policy.reset(scale=1.0, observation_delay=1, action_lag=10.0)
-    env = FingerTrajectoryEnv("sinusoidal", 1.0, observation_delay=1, action_lag=10.0)
-    obs, _ = env.reset(seed=0)
-    want = []
-    for _ in range(1000):
-        action = policy(obs)
-        want.append(0.1 * action)
-        obs, *_ = env.step(action)
-    assert np.abs(tau - np.array(want)).max() < 1e-6
+    assert first_cycle_against_env(log, tmp_path / "pred.pt", 1, 10.0) < 1e-6
