@@ -230,15 +230,7 @@ def main(argv=None) -> int:
         stages = full.info["stages"]
     fingers, keys = bench_fingers(ref)
     start = time.perf_counter()
-    results = {
-        LABELS[0]: run(hp.HardwarePolicy.base_only(), fingers),
-        LABELS[1]: run(imitation, fingers),
-        LABELS[2]: run(full, fingers),
-    }
-    reference = reference_cells(set(ref.CONDITIONS), set(ref.PATHS))
-    results[LABELS[3]] = [reference[k] for k in keys]
-    print_table(keys, results, LABELS)
-    print()
+    results = side_by_side(ref, LABELS, (hp.HardwarePolicy.base_only(), imitation, full))
     for label in LABELS:
         print(f"{label}: {summary(results[label])}")
     both = [
@@ -265,6 +257,22 @@ def main(argv=None) -> int:
     return 0
 
 
+def side_by_side(ref, labels, policies, header=None) -> dict:
+    """label -> cells of the bench's episodes: each of `policies` under its label, and the last
+    label computed-torque-hw's cells from its results file; printed as the table (after `header`
+    and a blank line, when given)."""
+    fingers, keys = bench_fingers(ref)
+    results = {label: run(p, fingers) for label, p in zip(labels[:-1], policies, strict=True)}
+    reference = reference_cells(set(ref.CONDITIONS), set(ref.PATHS))
+    results[labels[-1]] = [reference[k] for k in keys]
+    if header is not None:
+        print(header)
+        print()
+    print_table(keys, results, labels)
+    print()
+    return results
+
+
 def main_ct(args, ref) -> int:
     """--base computed-torque (module docstring)."""
     if args.policies is not None:
@@ -273,7 +281,6 @@ def main_ct(args, ref) -> int:
     cfg = hw.HardwareTrainConfig(seed=args.seed, **CT_CONFIG)
     result = hw.train(cfg, log=lambda s: print(s, file=sys.stderr), learners=hw.LEARNERS)
     stages, runs = result["stages"], result["runs"]
-    fingers, keys = bench_fingers(ref)
     start = time.perf_counter()
     policies = (
         hp.HardwarePolicy.base_only(cfg.base),
@@ -282,13 +289,7 @@ def main_ct(args, ref) -> int:
         runs["ddpg"]["policy"],
         runs["imitation"]["policy"],
     )
-    results = {label: run(p, fingers) for label, p in zip(CT_LABELS, policies, strict=False)}
-    reference = reference_cells(set(ref.CONDITIONS), set(ref.PATHS))
-    results[CT_LABELS[-1]] = [reference[k] for k in keys]
-    print(f"base: {cfg.base}; training: {dataclasses.asdict(cfg)}")
-    print()
-    print_table(keys, results, CT_LABELS)
-    print()
+    results = side_by_side(ref, CT_LABELS, policies, f"base: {cfg.base}; training: {dataclasses.asdict(cfg)}")
     base = results[CT_LABELS[0]]
     for label in CT_LABELS:
         extra = "" if label == CT_LABELS[0] else f"; {against_base(results[label], base)}"
@@ -329,7 +330,6 @@ def main_predicted(args, ref) -> int:
         result["predictor"].save(out / "predictor.pt", stages=stages)
         for name in pr.LEARNERS:
             runs[name]["policy"].save(out / f"{name}.pt", stages=stages)
-    fingers, keys = bench_fingers(ref)
     start = time.perf_counter()
     warm = result["predictor"]
     policies = (
@@ -339,13 +339,7 @@ def main_predicted(args, ref) -> int:
         runs["td3"]["policy"],
         runs["ddpg"]["policy"],
     )
-    results = {label: run(p, fingers) for label, p in zip(PREDICTED_LABELS[:-1], policies, strict=True)}
-    reference = reference_cells(set(ref.CONDITIONS), set(ref.PATHS))
-    results[PREDICTED_LABELS[-1]] = [reference[k] for k in keys]
-    print(f"base: {hp.PREDICTED_BASE}; training: {config}")
-    print()
-    print_table(keys, results, PREDICTED_LABELS)
-    print()
+    results = side_by_side(ref, PREDICTED_LABELS, policies, f"base: {hp.PREDICTED_BASE}; training: {config}")
     plain, off = results[PREDICTED_LABELS[0]], results[PREDICTED_LABELS[1]]
     for label in PREDICTED_LABELS:
         extra = "" if label == PREDICTED_LABELS[0] else f"; {against_base(results[label], plain)}"
