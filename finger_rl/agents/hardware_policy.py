@@ -98,8 +98,8 @@ CT_FEATURES = (
 # command minus this base's reaches 2.3, 1.05 and 0.35 over hardware draws, 99.9 % of it within 2.1, 0.91
 # and 0.27 (scripts/bench/hardware_ct_labels.py)
 CT_REACH = (2.0, 1.2, 0.5)
-# the "computed-torque-predicted" residual's reach (units of 0.1 N m): a small correction to the torque the
-# base wants, on top of the learned state prediction (docs/hardware.md, "The predictor policy")
+# the "computed-torque-predicted" residual's reach (units of 0.1 N m): the default base's, gated to the
+# same start window, a correction to the torque the base wants (docs/hardware.md, "The predictor policy")
 PREDICTED_REACH = RESIDUAL_SCALE
 # s: the "computed-torque" residual's clock input saturates here; past the start (the teacher's fade-in
 # of 30 ms + the lag) the clock tells it nothing, and an episode's later times lie outside training's
@@ -441,10 +441,16 @@ class ComputedTorqueMemory(ToldMemory):
 
     def commit(self, command) -> np.ndarray:
         command = np.clip(np.asarray(command, float), -1.0, 1.0)
-        self.inner.advance(self.obs, command)
-        self.applied = self.lagged(command)
+        applied = self.lagged(command)
+        self.inner.advance(self.obs, self.estimate_told(command, applied))
+        self.applied = applied
         self.commands = np.concatenate([command[:, None], self.commands[:, :-1]], axis=1)
         self.k += 1
+        return command
+
+    def estimate_told(self, command, applied) -> np.ndarray:
+        """What the base's disturbance estimate takes as the torque applied (action units): the
+        command sent, as the shipped generalist's step does."""
         return command
 
 
@@ -497,14 +503,13 @@ class PredictedMemory(ComputedTorqueMemory):
     def label(self, commands, reach) -> np.ndarray:
         raise FingerRLError(f"base {PREDICTED_BASE!r} has no teacher labels (finger_rl.learn.predictor)")
 
+    def estimate_told(self, command, applied) -> np.ndarray:
+        """The torque the told lag filter applied (step 5), in action units."""
+        return applied / TORQUE_SCALE
+
     def commit(self, command) -> np.ndarray:
-        command = np.clip(np.asarray(command, float), -1.0, 1.0)
-        applied = self.lagged(command)
-        self.inner.advance(self.obs, applied / TORQUE_SCALE)
-        self.applied = applied
-        self.history = np.concatenate([self.history[:, 1:], applied[:, None]], axis=1)
-        self.commands = np.concatenate([command[:, None], self.commands[:, :-1]], axis=1)
-        self.k += 1
+        command = super().commit(command)
+        self.history = np.concatenate([self.history[:, 1:], self.applied[:, None]], axis=1)
         return command
 
 

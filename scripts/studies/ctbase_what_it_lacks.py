@@ -53,14 +53,7 @@ class LagAware(hp.PredictedMemory):
     """2: the base through the told lag's exact inversion (PredictedMemory with no predictor), its
     disturbance estimate still told the command sent rather than the torque applied."""
 
-    def commit(self, command):
-        command = np.clip(np.asarray(command, float), -1.0, 1.0)
-        applied = self.lagged(command)
-        self.inner.advance(self.obs, command)
-        self.applied = applied
-        self.history = np.concatenate([self.history[:, 1:], applied[:, None]], axis=1)
-        self.commands = np.concatenate([command[:, None], self.commands[:, :-1]], axis=1)
-        self.k += 1
+    def estimate_told(self, command, applied):
         return command
 
 
