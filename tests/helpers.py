@@ -1,7 +1,7 @@
 """Helpers that several test modules share (the SPEC restatements and the process helpers are
 in conftest.py): the browser tests' camera, colours and Chromium flags; the training tests'
 smoke configs and their `finger-rl train` call; the hardware training's tiny config and a
-single-env episode."""
+single-env episode; what a hardware policy's C step (finger_rl.deploy.hwcstep.CHardware) refuses."""
 
 from __future__ import annotations
 
@@ -153,3 +153,53 @@ def same_nets(a, b):
         assert part.keys() == b["agent"][key].keys()
         for k in part:
             assert torch.equal(part[k], b["agent"][key][k]), f"{key}.{k} differs"
+
+
+# told values (scale, delay, lag) a hardware policy's C step refuses at reset
+BAD_TOLD = [
+    (0.3, 0, 0.0),
+    (float("nan"), 0, 0.0),
+    (1.0, -1, 0.0),
+    (1.0, 11, 0.0),
+    (1.0, 0, -1.0),
+    (1.0, 0, 31.0),
+    (1.0, 0, float("nan")),
+    (1.0, 2.5, 0.0),
+    (1.0, True, 0.0),
+]
+
+
+def assert_refuses_told(controller, scale, delay, lag):
+    """The C step (a hwcstep.CHardware, reset once before) refuses the told values: a one-line
+    FingerRLError, its state as it was, and the C's own BAD_INPUT where the types reach it."""
+    import pytest
+
+    from finger_rl.deploy.hwcsource import STATUS
+    from finger_rl.errors import FingerRLError
+
+    controller.reset(1.0, 3, 10.0)
+    before = bytes(controller.state)
+    with pytest.raises(FingerRLError, match="refuses"):
+        controller.reset(scale, delay, lag)
+    assert bytes(controller.state) == before  # the C leaves the state as it was
+    if isinstance(delay, int) and not isinstance(delay, bool):  # the C's own return code
+        assert controller._reset(controller._s, scale, delay, lag) == STATUS["BAD_INPUT"]
+
+
+def assert_refuses_non_finite(controller, obs, index):
+    """The C step refuses obs with NaN, inf or -inf at `index`: BAD_INPUT, zero torque, NaN from
+    its __call__ and its features, the state unchanged; obs itself is then stepped."""
+    from finger_rl.deploy.hwcsource import STATUS
+
+    before = bytes(controller.state)
+    for bad in (np.nan, np.inf, -np.inf):
+        raw = np.array(obs, float)
+        raw[index] = bad
+        controller.raw[:] = raw
+        controller.out[:] = 7.0
+        assert controller.step() == STATUS["BAD_INPUT"] and np.all(controller.out == 0.0)
+        assert np.all(np.isnan(controller(raw))) and np.all(np.isnan(controller.features(raw)))
+        assert bytes(controller.state) == before
+    assert controller.step() == STATUS["BAD_INPUT"]  # raw still holds the -inf
+    controller.raw[:] = obs
+    assert controller.step() == STATUS["OK"]

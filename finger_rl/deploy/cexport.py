@@ -23,8 +23,8 @@ from pathlib import Path
 import numpy as np
 
 import finger_rl
-from finger_rl.agents.hardware_policy import HardwarePolicy
-from finger_rl.deploy import cbuild, ccontroller, csource, cstep, hwcsource, hwcstep
+from finger_rl.agents.hardware_policy import DEFAULT_BASE, PREDICTED_BASE, HardwarePolicy
+from finger_rl.deploy import cbuild, ccontroller, csource, cstep, hwcpredicted, hwcsource, hwcstep
 from finger_rl.deploy import network as nw
 from finger_rl.errors import ExportError
 from finger_rl.io import atomic_write_text, check_writable_dir
@@ -34,6 +34,8 @@ from finger_rl.tasks.env_checks import TORQUE_SCALE
 # light imports only at module level: the CLI builds its parser from add_arguments below
 
 WEIGHTS = ("float32", "int8")
+# the hardware policy bases with a C step, and the module that writes it
+HARDWARE_C = {DEFAULT_BASE: hwcsource, PREDICTED_BASE: hwcpredicted}
 TOLERANCE_NM = 1e-5  # float32 C against torch
 CHECK_OBSERVATIONS = 1000
 INT8_BOUND_LABEL = "int8 error bound"
@@ -91,7 +93,7 @@ def export_c(
         raise ExportError(f"--out {out_dir} is a file; the C export writes a folder")
     check_writable_dir(out_dir)
     policy = load_policy(source) if policy is None else policy
-    if isinstance(policy, HardwarePolicy):  # its whole step, history and lag state (hwcsource.py)
+    if isinstance(policy, HardwarePolicy):  # its whole step, history and lag state (HARDWARE_C)
         if weights != "float32":
             raise ExportError("a hardware policy's C export has float32 weights only; drop --c-weights int8")
         return export_hardware_c(policy, out_dir, compile_check)
@@ -178,38 +180,47 @@ class HardwareCExportResult:
 
 
 def has_hardware_c(policy) -> bool:
-    """Whether a HardwarePolicy has a C step: only on the default base."""
-    return policy.base == "computed-torque-hw-unguarded"
+    """Whether a HardwarePolicy has a C step: on the default base and on computed-torque-predicted."""
+    return policy.base in HARDWARE_C
+
+
+def hardware_c(policy):
+    """The module that writes a HardwarePolicy's C (HARDWARE_C: its source_text and header_text),
+    or a one-line ExportError for a base without a C step."""
+    if not has_hardware_c(policy):
+        raise ExportError(
+            f"a hardware policy on the {policy.base!r} base has no C export (only the bases "
+            f"{' and '.join(HARDWARE_C)}); serve it with --backend torch"
+        )
+    return HARDWARE_C[policy.base]
 
 
 def export_hardware_c(policy, out_dir, compile_check: bool = True) -> HardwareCExportResult:
-    """A HardwarePolicy's C (hwcsource.py) to out_dir, checked first, when a compiler is found,
-    against the Python policy over hwcstep.CHECK_STEPS steps with delay and lag on (hwcstep.check;
-    ExportError beyond its tolerance, nothing written). Only the default base has a C step."""
-    if not has_hardware_c(policy):
-        raise ExportError(
-            f"a hardware policy on the {policy.base!r} base has no C export (only the default base "
-            "computed-torque-hw-unguarded); serve it with --backend torch"
-        )
+    """A HardwarePolicy's C (hwcsource.py, or hwcpredicted.py for base computed-torque-predicted)
+    to out_dir, checked first, when a compiler is found, against the Python policy over
+    hwcstep.CHECK_STEPS steps with delay and lag on (hwcstep.check; ExportError beyond its
+    tolerance, nothing written). The other bases have no C step (ExportError)."""
+    writer = hardware_c(policy)
     out_dir = Path(out_dir)
     check_writable_dir(out_dir)
     provenance = {"source": policy.source, "finger_rl_version": finger_rl.__version__}
-    source_text = hwcsource.source_text(policy)
+    source_text = writer.source_text(policy)
     diff, checked_by = None, "no C compiler found: not compiled" if compile_check else "compile check skipped"
     told = hwcstep.CHECK_TOLD
     if compile_check and cbuild.find_compiler() is not None:
         with tempfile.TemporaryDirectory(prefix="finger-rl-cexport-") as tmp:
             tmp = Path(tmp)
             (tmp / hwcsource.SOURCE).write_text(source_text)
-            (tmp / hwcsource.HEADER).write_text(hwcsource.header_text(policy, provenance, "(pending)"))
-            diff = hwcstep.check(hwcstep.CHardware(cbuild.build_shared(tmp, tmp)), policy, told)
+            (tmp / hwcsource.HEADER).write_text(writer.header_text(policy, provenance, "(pending)"))
+            controller = hwcstep.CHardware(cbuild.build_shared(tmp, tmp), policy.base)
+            diff = hwcstep.check(controller, policy, told)
         checked_by = (
             f"compiled C (cc -O2), each step from the Python policy's state, {hwcstep.CHECK_STEPS} steps of "
             f"a swing stream at size {told[0]:g}, delay {told[1]}, lag {told[2]:g} ms; "
             "finger_rl.deploy.hwcstep.check"
         )
     checked = checked_by if diff is None else f"max |torque - Python policy| = {diff:.3g} N m by {checked_by}"
-    header = atomic_write_text(out_dir / hwcsource.HEADER, hwcsource.header_text(policy, provenance, checked))
+    header = atomic_write_text(out_dir / hwcsource.HEADER, writer.header_text(policy, provenance, checked))
     src = atomic_write_text(out_dir / hwcsource.SOURCE, source_text)
     return HardwareCExportResult(header, src, diff, checked_by)
 

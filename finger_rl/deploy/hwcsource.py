@@ -55,12 +55,16 @@ FEATURES = hp.N_FEATURES
 HISTORY = OBSERVATION_DELAY_MAX + 1  # the ring's slots; a delay d uses d + 1 of them
 STATUS = {"OK": 0, "BAD_INPUT": 1}
 CHAIN_NAMES = tuple(f"HW_{name.upper()}" for name in eq.CONSTANT_NAMES)
-# the caller-owned state, in this order (the C struct and hwcstep.HardwareState are both written from it)
-STATE_FIELDS = (
+# the told values and the lag's gain: every base's state starts with them (reset_text stores them)
+TOLD_FIELDS = (
     ("scale", "double", 1, "the finger's size s told at reset"),
     ("delay", "int", 1, "the observation delay d told at reset (steps)"),
     ("lag_ms", "double", 1, "the actuator lag tau told at reset (ms)"),
     ("alpha", "double", 1, "the lag's step gain 1 - exp(-1 ms / tau) (1: no lag)"),
+)
+# the caller-owned state, in this order (the C struct and hwcstep.HardwareState are both written from it)
+STATE_FIELDS = (
+    *TOLD_FIELDS,
     ("gain", "double", 1, "the disturbance estimate's gain (0.3; 0.1 with delay or lag)"),
     ("fade_s", "double", 1, "the catch-up reference's fade-in, 30 ms + tau"),
     ("step", "int", 1, "control steps since the reset: the clock is step x 1 ms"),
@@ -358,8 +362,8 @@ static void hw_desired(int j, const double w[2], const double dw[2], double t, d
 def tools_text() -> str:
     """The C every base's step shares: the told values' check (hw_told) and the lag's gain, the
     reading's check and clip (hw_observed), hw_clip, the lag filter's reach (hw_reach) and step
-    (hw_commit), computed torque's saturation (hw_saturated), the edge rule (hw_near_edges,
-    hw_edge_ruled) and hw_reachable_fraction. After chain_text (hw_solve, hw_mul)."""
+    (hw_commit), the edge rule (hw_near_edges, hw_edge_ruled), hw_reachable_fraction and computed
+    torque's saturation by it (hw_saturated). After chain_text (hw_solve, hw_mul)."""
     return f"""
 /* whether finger_hardware_reset accepts the told values: a scale in HW_SCALE_RANGE, a delay of
  * 0-{OBSERVATION_DELAY_MAX} steps, a lag in [0, HW_LAG_MAX] ms (NaN refused) */
@@ -416,22 +420,6 @@ static double hw_commit(finger_hardware_state *s, int j, double command)
     return c;
 }}
 
-/* computed torque's saturation in acceleration space into out: bias + sat push, sat the largest in
- * [0, 1] that keeps every joint within [lo, hi], clipped to it (demonstrator.computed_torque) */
-static void hw_saturated(const double bias[3], const double push[3], const double lo[3], const double hi[3], double out[3])
-{{
-    double sat = INFINITY;
-    int j;
-    for (j = 0; j < 3; ++j) {{
-        double room = INFINITY;
-        if (push[j] > 0.0) room = (hi[j] - bias[j]) / push[j];
-        else if (push[j] < 0.0) room = (lo[j] - bias[j]) / push[j];
-        if (room < sat) sat = room;
-    }}
-    sat = sat < 0.0 ? 0.0 : (sat > 1.0 ? 1.0 : sat);
-    for (j = 0; j < 3; ++j) out[j] = hw_clip(bias[j] + sat * push[j], lo[j], hi[j]);
-}}
-
 /* the edge rule's flags for the state (q, v): the joints whose angle, run ahead at its velocity for
  * HW_EDGE_LOOKAHEAD plus the lag, is within HW_EDGE_ZONE of the lower or the upper edge */
 static void hw_near_edges(const double q[3], const double v[3], double lag_ms, int near_lower[3], int near_upper[3])
@@ -473,13 +461,26 @@ static void hw_reachable_fraction(const double base[3], double torque[3], const 
     f = f < 0.0 ? 0.0 : (f > 1.0 ? 1.0 : f);
     for (j = 0; j < 3; ++j) torque[j] = f * torque[j];
 }}
+
+/* computed torque's saturation in acceleration space into out: bias + sat push, sat the largest in
+ * [0, 1] that keeps every joint within [lo, hi] (hw_reachable_fraction's), clipped to it
+ * (demonstrator.computed_torque) */
+static void hw_saturated(const double bias[3], const double push[3], const double lo[3], const double hi[3], double out[3])
+{{
+    double scaled[3];
+    int j;
+    for (j = 0; j < 3; ++j) scaled[j] = push[j];
+    hw_reachable_fraction(bias, scaled, lo, hi);
+    for (j = 0; j < 3; ++j) out[j] = hw_clip(bias[j] + scaled[j], lo[j], hi[j]);
+}}
 """  # noqa: E501 (C source, emitted line for line)
 
 
 def reset_text(fields, derived=()) -> str:
     """finger_hardware_reset for a state of `fields` (a STATE_FIELDS): the told values checked
-    (hw_told), stored with the lag's gain, then the `derived` lines, every other field zeroed."""
-    told = ("scale", "delay", "lag_ms", "alpha")
+    (hw_told), stored with the lag's gain (TOLD_FIELDS), then the `derived` lines, every other
+    field zeroed."""
+    told = [name for name, *_ in TOLD_FIELDS]
     zeroed = []
     for name, kind, n, _ in fields:
         if name in told or any(line.lstrip().startswith(f"s->{name} ") for line in derived):

@@ -1,15 +1,18 @@
-"""The hardware policy's C step (finger_rl.deploy.hwcsource) run from Python, and held against the
-Python HardwarePolicy.
+"""The hardware policy's C step (finger_rl.deploy.hwcsource for the default base, hwcpredicted for
+base "computed-torque-predicted") run from Python, and held against the Python HardwarePolicy.
 
 CHardware calls finger_hardware_reset/step/features through ctypes, its state a ctypes Structure
-here (what `finger-rl serve` runs per 1 kHz step for a hardware policy). The comparisons, on the
-same readings:
+here of its base's layout (what `finger-rl serve` runs per 1 kHz step for a hardware policy). The
+comparisons, on the same readings:
 
 - replayed(..., forced=True): each C step starts from the Python policy's own state (load_state
   from its HardwareMemory), so each step's arithmetic is compared alone; what `check` (the
   export, serve's start-up) holds to TOLERANCE_NM;
 - replayed(..., forced=False): the C keeps its own state on the recorded readings;
 - driven_episode against recorded_episode: each drives its own finger (closed loop).
+
+recorded_episode(..., driver=...) records the policy on the readings of a finger another controller
+drives: whole episodes where the policy would leave the range (the predictor policy at a 5 ms delay).
 """
 
 from __future__ import annotations
@@ -19,7 +22,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from finger_rl.deploy import cstep
+from finger_rl.agents import hardware_policy as hp
+from finger_rl.agents import state_predictor as sp
+from finger_rl.deploy import cstep, hwcpredicted
 from finger_rl.deploy.hwcsource import FEATURES, HISTORY, RAW_DIM, STATE_FIELDS, STATUS
 from finger_rl.errors import ExportError, FingerRLError
 from finger_rl.tasks import trajectory as tr
@@ -32,26 +37,47 @@ TOLERANCE_NM = 1e-5
 _CTYPES = {"double": ctypes.c_double, "int": ctypes.c_int}
 
 
-class HardwareState(ctypes.Structure):
-    """finger_hardware_state, field for field (STATE_FIELDS)."""
+def _fields(fields) -> list:
+    return [(name, _CTYPES[kind] * n if n > 1 else _CTYPES[kind]) for name, kind, n, _ in fields]
 
-    _fields_ = [(name, _CTYPES[kind] * n if n > 1 else _CTYPES[kind]) for name, kind, n, _ in STATE_FIELDS]
+
+class HardwareState(ctypes.Structure):
+    """finger_hardware_state of the default base, field for field (hwcsource.STATE_FIELDS)."""
+
+    _fields_ = _fields(STATE_FIELDS)
+
+
+class PredictedState(ctypes.Structure):
+    """finger_hardware_state of base computed-torque-predicted (hwcpredicted.STATE_FIELDS)."""
+
+    _fields_ = _fields(hwcpredicted.STATE_FIELDS)
+
+
+# per base with a C step: its state struct and the network input's size
+LAYOUTS = {
+    hp.DEFAULT_BASE: (HardwareState, FEATURES),
+    hp.PREDICTED_BASE: (PredictedState, hwcpredicted.FEATURES),
+}
 
 
 class CHardware:
-    """The C step in a shared library (cbuild.build_shared), through ctypes, with its state here.
+    """The C step in a shared library (cbuild.build_shared) of a policy on `base` (LAYOUTS), through
+    ctypes, with its state here.
 
     step() is the control loop's allocation-free call: fill self.raw, read self.out (float64
     buffers bound once: neither the reading nor the command is rounded to float32, a rounding the
     closed loop's gains would amplify); it returns the C's status."""
 
-    def __init__(self, library):
+    def __init__(self, library, base: str = hp.DEFAULT_BASE):
+        if base not in LAYOUTS:
+            raise ExportError(f"a hardware policy on the {base!r} base has no C step")
         lib = ctypes.PyDLL(str(library))
-        self.state = HardwareState()
+        state, self.n_features = LAYOUTS[base]
+        self.state = state()
         self.raw, self.out, self.x = (
             np.zeros(RAW_DIM, np.float64),
             np.zeros(3, np.float64),
-            np.zeros(FEATURES, np.float32),
+            np.zeros(self.n_features, np.float32),
         )
         self._reset, self._step, self._features = (
             lib.finger_hardware_reset,
@@ -92,11 +118,11 @@ class CHardware:
         """The network input this step would use (not committed); NaN where refused."""
         self.raw[:] = raw
         if self._features(self._s, self._raw, self._x) != STATUS["OK"]:
-            return np.full(FEATURES, np.nan)
+            return np.full(self.n_features, np.nan)
         return self.x.astype(float)
 
     def load_state(self, snapshot: dict):
-        """Set the state to a HardwareMemory's (snapshot()), to start a step where it stands."""
+        """Set the state to a policy memory's (snapshot()), to start a step where it stands."""
         st = self.state
         for name, value in snapshot.items():
             if isinstance(value, np.ndarray):
@@ -107,7 +133,10 @@ class CHardware:
 
 def snapshot(memory) -> dict:
     """A one-finger HardwareMemory's state as the C struct's fields (its history as the ring:
-    the last d + 1 applied torques in slots 0..d, the newest in slot d)."""
+    the last d + 1 applied torques in slots 0..d, the newest in slot d); a PredictedMemory's as
+    its struct's (predicted_snapshot)."""
+    if isinstance(memory, hp.PredictedMemory):
+        return predicted_snapshot(memory)
     d = int(memory.delays[0])
     ring = np.zeros((HISTORY, 3))
     ring[: d + 1] = memory.history[0, -(d + 1) :]
@@ -130,6 +159,27 @@ def snapshot(memory) -> dict:
     }
 
 
+def predicted_snapshot(memory) -> dict:
+    """A one-finger PredictedMemory's state as hwcpredicted's struct fields (its histories newest
+    first; the estimate's last torque is the struct's applied one, which it derives it from)."""
+    inner, changes = memory.inner, memory.changes
+    none = memory.k == 0  # before the first step the memory has no observation yet
+    return {
+        "scale": float(memory.scales[0]),
+        "delay": int(memory.delays[0]),
+        "lag_ms": float(memory.lags[0]),
+        "alpha": float(memory.alpha[0]),
+        "step": int(memory.k),
+        "applied": memory.applied[0].copy(),
+        "recent": memory.history[0, ::-1][: sp.PENDING].copy(),
+        "commands": memory.commands[0].copy(),
+        "disturbance": inner.disturbance[0].copy(),
+        "previous_obs": np.zeros(RAW_DIM) if none else np.asarray(inner.previous_obs, float)[0].copy(),
+        "previous_v": np.zeros(3) if changes.previous is None else changes.previous[0].copy(),
+        "changes": changes.changes[:, 0].copy(),
+    }
+
+
 @dataclass
 class Recording:
     """A Python HardwarePolicy's episode: what it read, gave and kept, step by step."""
@@ -139,9 +189,13 @@ class Recording:
     states: list  # per step, its state before the step (snapshot)
 
 
-def recorded_episode(policy, env, told: tuple, seed: int = 0, steps: int | None = None) -> Recording:
+def recorded_episode(
+    policy, env, told: tuple, seed: int = 0, steps: int | None = None, driver=None
+) -> Recording:
     """The Python HardwarePolicy driving `env`, told (scale, observation_delay, action_lag): its
-    readings (float64, what the C is given), torques and states."""
+    readings (float64, what the C is given), torques and states. driver: a callable raw (8,) ->
+    action that drives the env instead (reset by the caller); the policy then steps on the
+    readings of a finger it does not drive (its history is its own commands), all the same."""
     scale, delay, lag = told
     policy.reset(scale=scale, observation_delay=delay, action_lag=lag)
     rec = Recording(None, [], [])
@@ -150,7 +204,7 @@ def recorded_episode(policy, env, told: tuple, seed: int = 0, steps: int | None 
         rec.states.append(snapshot(policy.memory))
         action = policy(raw)
         rec.torques.append(TORQUE_SCALE * action)
-        return action
+        return action if driver is None else driver(raw)
 
     rec.raw = cstep.episode(env, seed, steps or tr.EPISODE_STEPS, act, np.float64)
     rec.torques = np.array(rec.torques)

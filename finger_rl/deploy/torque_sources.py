@@ -172,7 +172,7 @@ def hardware_control(policy, library, scale: float, observation_delay: int, acti
     told = (float(scale), int(observation_delay), float(action_lag))
     if library is None:
         return HardwareControl(policy, *told)
-    controller = hwcstep.CHardware(library)
+    controller = hwcstep.CHardware(library, policy.base)
     hwcstep.check(controller, policy, told)
     return CStepControl(controller, told, "hardware policy, whole step in C (ctypes)")
 

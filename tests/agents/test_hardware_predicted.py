@@ -1,6 +1,7 @@
 """The hardware policy on base "computed-torque-predicted": with its learned parts off it is the plain
 computed-torque base where there is no lag, its lag inversion applies the torque the base wants, the
-predictor acts only where the encoder is late, its history, its file, and bad input."""
+predictor acts only where the encoder is late, its history, its file, and bad input (its C step:
+tests/deploy/test_hwcpredicted.py)."""
 
 import math
 
@@ -112,18 +113,13 @@ def test_the_file_round_trip_keeps_the_predictor(tmp_path):
     assert alone.base == P and not alone.residual and alone.memory.predictor is None
 
 
-def test_a_damaged_file_and_the_c_export_are_one_line_errors(tmp_path):
-    from finger_rl.deploy import cexport
-
+def test_a_damaged_file_is_a_one_line_error(tmp_path):
     path = tmp_path / "p.pt"
     hp.HardwarePolicy(random_net(6)).save(path)
     data = torch.load(path, weights_only=True)
     torch.save({**data, "predictor_hidden": [7]}, path)
     with pytest.raises(CheckpointError, match="does not hold a usable hardware policy") as err:
         finger_rl.load_policy(path)
-    assert "\n" not in str(err.value)
-    with pytest.raises(ExportError, match="no C export") as err:
-        cexport.export_hardware_c(hp.HardwarePolicy(random_net(6)), tmp_path / "c", compile_check=False)
     assert "\n" not in str(err.value)
 
 

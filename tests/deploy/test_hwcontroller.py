@@ -14,11 +14,11 @@ import numpy as np
 import pytest
 import torch
 from conftest import run_cli_process
+from helpers import BAD_TOLD, assert_refuses_non_finite, assert_refuses_told
 
 from finger_rl.agents.hardware_policy import HardwarePolicy, ResidualNet, gate_end_steps, residual_of
 from finger_rl.control.hardware import CATCH_UP_S
 from finger_rl.deploy import cbuild, hwcsource, hwcstep
-from finger_rl.errors import FingerRLError
 from finger_rl.tasks import trajectory as tr
 from finger_rl.tasks.env import FingerTrajectoryEnv
 from finger_rl.tasks.env_checks import input_bounds
@@ -142,28 +142,9 @@ def test_a_zero_net_in_c_is_the_base(base_controller):
     assert np.abs(hwcstep.replayed(c, rec, told, forced=False) - rec.torques).max() <= 1e-12
 
 
-@pytest.mark.parametrize(
-    "scale, delay, lag",
-    [
-        (0.3, 0, 0.0),
-        (float("nan"), 0, 0.0),
-        (1.0, -1, 0.0),
-        (1.0, 11, 0.0),
-        (1.0, 0, -1.0),
-        (1.0, 0, 31.0),
-        (1.0, 0, float("nan")),
-        (1.0, 2.5, 0.0),
-        (1.0, True, 0.0),
-    ],
-)
+@pytest.mark.parametrize("scale, delay, lag", BAD_TOLD)
 def test_bad_values_at_reset_are_refused(controller, scale, delay, lag):
-    controller.reset(1.0, 3, 10.0)
-    before = bytes(controller.state)
-    with pytest.raises(FingerRLError, match="refuses"):
-        controller.reset(scale, delay, lag)
-    assert bytes(controller.state) == before  # the C leaves the state as it was
-    if isinstance(delay, int) and not isinstance(delay, bool):  # the C's own return code
-        assert controller._reset(controller._s, scale, delay, lag) == hwcsource.STATUS["BAD_INPUT"]
+    assert_refuses_told(controller, scale, delay, lag)
 
 
 def test_a_nan_reading_is_refused_with_zero_torque_and_the_state_unchanged(policy, controller):
@@ -172,19 +153,7 @@ def test_a_nan_reading_is_refused_with_zero_torque_and_the_state_unchanged(polic
     obs, _ = env.reset(seed=0)
     for _ in range(20):
         obs, *_ = env.step(controller(obs) / 0.1)
-    before = bytes(controller.state)
-    for bad in (np.nan, np.inf, -np.inf):
-        raw = np.array(obs, float)
-        raw[4] = bad
-        controller.raw[:] = raw
-        controller.out[:] = 7.0
-        assert controller.step() == hwcsource.STATUS["BAD_INPUT"]
-        assert np.all(controller.out == 0.0)
-        assert np.all(np.isnan(controller(raw)))
-        assert bytes(controller.state) == before
-    assert controller.step() == hwcsource.STATUS["BAD_INPUT"]  # raw still holds the NaN
-    controller.raw[:] = obs
-    assert controller.step() == hwcsource.STATUS["OK"]
+    assert_refuses_non_finite(controller, obs, 4)
 
 
 def test_a_state_never_reset_is_refused(tmp_path, policy, controller):

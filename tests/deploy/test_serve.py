@@ -520,9 +520,11 @@ def test_serve_bad_delay_or_lag_is_one_line_exit_2(tmp_path, flag, value):
     assert not (tmp_path / "s.csv").exists()
 
 
-def test_serve_a_predictor_policy_runs_it_in_python_as_the_env_episode(tmp_path):
-    """A hardware policy on the "computed-torque-predicted" base has no C step: serve runs the
-    Python policy, told the delay and lag, and its first cycle's torques are the env episode's."""
+@pytest.mark.parametrize("backend", ["auto", "torch"])
+def test_serve_a_predictor_policy_is_the_env_episode(tmp_path, backend):
+    """A hardware policy on the "computed-torque-predicted" base: serve runs its C step (auto, with a
+    compiler) or the Python policy (torch), told the delay and lag, and its first cycle's torques
+    are the env episode's."""
     from finger_rl.agents.hardware_policy import PREDICTED_BASE, HardwarePolicy, ResidualNet
 
     torch = pytest.importorskip("torch")
@@ -536,12 +538,16 @@ def test_serve_a_predictor_policy_runs_it_in_python_as_the_env_episode(tmp_path)
     proc = serve(
         tmp_path / "pred.pt",
         "--udp-port", port, "--seconds", 1.2, "--log", log, "--timeout-ms", 5000,
-        "--observation-delay", 1, "--action-lag", 10, "--no-realtime", "--quiet",
+        "--observation-delay", 1, "--action-lag", 10, "--no-realtime", "--quiet", "--backend", backend,
         tmp_path=tmp_path,
     )  # fmt: skip
     wait_serving(proc)
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 0, err
     summary = json.loads((tmp_path / "serve.summary.json").read_text())
-    assert summary["controller"] == "hardware policy in Python"
+    in_c = backend == "auto" and cbuild.find_compiler() is not None
+    assert summary["controller"] == (
+        "hardware policy, whole step in C (ctypes)" if in_c else "hardware policy in Python"
+    )
+    assert "observation delay 1 steps, action lag 10 ms" in summary["policy_told"]
     assert first_cycle_against_env(log, tmp_path / "pred.pt", 1, 10.0) < 1e-6

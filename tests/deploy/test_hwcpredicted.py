@@ -1,0 +1,233 @@
+"""Base "computed-torque-predicted"'s C step (finger_rl.deploy.hwcpredicted, run by hwcstep) against
+the Python HardwarePolicy, for the shipped predictor policy (finger_rl/pretrained/predictor.pt) and
+a net that is its own with a seeded random last layer on the residual (so the residual, its gate and
+the edge rule act differently), over whole 1000-step swing episodes at every delay in {0, 3, 5} and
+lag in {0, 10, 20} ms and on a finger with friction and other masses: each C step from the Python
+policy's state (forced) and the C on its own state over the same readings, within 1e-5 N m. Where
+the policy leaves the range before the episode's end (every 5 ms delay, some 20 ms lags), the
+readings are those of a finger the default base's C step drives, the policy stepping on them.
+
+Driving its own finger, the C is held to the Python policy over the whole episode without a delay,
+and over the first CLOSED_STEPS steps with one: there the closed loop of the policy and the finger
+grows any difference, the Python policy's own too (a 1e-9 N m nudge of its first command leaves
+it by more than 1e-5 N m within the episode; test_with_a_delay_the_python_policy_leaves_itself_...),
+so no implementation whose float32 rounding is not torch's would stay within 1e-5 N m longer.
+Also: the features step by step, the edge rule binding, a policy without its learned parts,
+bad values at reset and a NaN reading refused, the export through the CLI."""
+
+from __future__ import annotations
+
+import copy
+import ctypes
+
+import numpy as np
+import pytest
+import torch
+from conftest import run_cli
+from helpers import BAD_TOLD, assert_refuses_non_finite, assert_refuses_told
+
+import finger_rl
+from finger_rl.agents import hardware_policy as hp
+from finger_rl.control.hardware import CATCH_UP_S
+from finger_rl.deploy import cbuild, cexport, hwcpredicted, hwcsource, hwcstep
+from finger_rl.tasks import trajectory as tr
+from finger_rl.tasks.env import FingerTrajectoryEnv
+from finger_rl.tasks.env_checks import TORQUE_SCALE, input_bounds
+
+TOL = 1e-5  # N m
+CLOSED_STEPS = 20  # with a delay, the closed loop is held to TOL over these first steps (module docstring)
+FRICTION = {"joint_friction": (0.004, 0.002, 0.001), "mass_factors": (1.2, 0.8, 1.1)}
+CASES = [("test", d, lag, {}) for d in (0, 3, 5) for lag in (0.0, 10.0, 20.0)]
+CASES += [
+    ("test", 3, 10.0, FRICTION),
+    ("shipped", 0, 0.0, {}),
+    ("shipped", 3, 10.0, {}),
+    ("shipped", 5, 20.0, {}),
+]
+
+
+def swing(delay, lag, variation):
+    return FingerTrajectoryEnv(
+        "swing", told_scale(variation), observation_delay=delay, action_lag=lag, **variation
+    )
+
+
+def told_scale(variation) -> float:
+    return 1.1 if variation else 1.0
+
+
+def with_last_layer(net, std, seed=0):
+    """A copy of `net` whose residual's last layer is random (std, seeded; 0: zero)."""
+    net = copy.deepcopy(net)
+    torch.manual_seed(seed)
+    with torch.no_grad():
+        net.body[-1].weight.normal_(0.0, std)
+        net.body[-1].bias.normal_(0.0, std / 3)
+    return net
+
+
+def build(policy, folder):
+    if cbuild.find_compiler() is None:
+        pytest.skip("no C compiler")
+    writer = cexport.hardware_c(policy)
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / hwcsource.SOURCE).write_text(writer.source_text(policy))
+    (folder / hwcsource.HEADER).write_text(writer.header_text(policy, {}, "(test)"))
+    return hwcstep.CHardware(cbuild.build_shared(folder, folder), policy.base)
+
+
+@pytest.fixture(scope="module")
+def policies():
+    """The shipped predictor policy, and its net with a random residual last layer of std 0.001
+    (the shipped one's is at most 1e-3; 0.003 takes the finger out of range within 8 steps at a
+    20 ms lag without a delay)."""
+    shipped = finger_rl.load_policy("predictor")
+    assert shipped.base == hp.PREDICTED_BASE and shipped.residual
+    return {"shipped": shipped, "test": hp.HardwarePolicy(with_last_layer(shipped.net, 0.001))}
+
+
+@pytest.fixture(scope="module")
+def controllers(policies, tmp_path_factory):
+    """The C steps of both policies, of the shipped predictor with a zero residual (the base on the
+    same predictions) and the default base's alone (the driver)."""
+    zero = hp.HardwarePolicy(with_last_layer(policies["shipped"].net, 0.0))
+    return {
+        **{name: build(p, tmp_path_factory.mktemp(name)) for name, p in policies.items()},
+        "zero": build(zero, tmp_path_factory.mktemp("zero")),
+        "driver": build(hp.HardwarePolicy.base_only(), tmp_path_factory.mktemp("driver")),
+    }
+
+
+def readings(policy, driver, told, variation) -> tuple:
+    """(a recording of the policy over a whole episode, its own episode): the policy driving its
+    finger, or, where it leaves the range before the end, stepping on the readings of the finger
+    the driver drives."""
+    own = hwcstep.recorded_episode(policy, swing(*told[1:], variation), told)
+    if len(own.raw) == tr.EPISODE_STEPS:
+        return own, own
+    driver.reset(*told)
+    drive = lambda raw: driver(raw) / TORQUE_SCALE  # noqa: E731
+    return hwcstep.recorded_episode(policy, swing(*told[1:], variation), told, driver=drive), own
+
+
+@pytest.mark.heavy(2)
+@pytest.mark.parametrize("which, delay, lag, variation", CASES)
+def test_the_c_step_is_the_python_predictor_policy_over_whole_episodes(
+    policies, controllers, which, delay, lag, variation
+):
+    policy, c = policies[which], controllers[which]
+    told = (told_scale(variation), delay, lag)
+    rec, own = readings(policy, controllers["driver"], told, variation)
+    assert len(rec.raw) == tr.EPISODE_STEPS
+    forced = hwcstep.replayed(c, rec, told)
+    forced_diff = np.abs(forced - rec.torques).max()
+    free = np.abs(hwcstep.replayed(c, rec, told, forced=False) - rec.torques).max()
+    raw, torques = hwcstep.driven_episode(c, swing(delay, lag, variation), told)
+    if delay == 0:  # the whole episode, each completing it
+        assert len(own.raw) == len(raw) == tr.EPISODE_STEPS
+        n = tr.EPISODE_STEPS
+    else:
+        n = min(CLOSED_STEPS, len(own.raw))
+        assert len(raw) >= n
+    closed = np.abs(torques[:n] - own.torques[:n]).max()
+    assert forced_diff <= TOL and free <= TOL and closed <= TOL, (forced_diff, free, closed)
+    # the residual acts in the start window (30 ms + lag): the same predictions with a zero residual,
+    # each step from the same state, give other torques; from the gate's end on, they are the same
+    base = hwcstep.replayed(controllers["zero"], rec, told)
+    window, end = int(round((CATCH_UP_S + lag / 1000.0) / tr.CONTROL_DT)), hp.gate_end_steps(lag)
+    assert np.abs(forced[:window] - base[:window]).max() > 1e-4
+    assert np.array_equal(forced[end:], base[end:])
+
+
+def test_with_a_delay_the_python_policy_leaves_itself_from_a_1e9_nudge(policies):
+    """Why the closed loop is held over CLOSED_STEPS with a delay: the Python policy driving its
+    finger, its first command nudged by 1e-9 N m, leaves its own episode by more than 1e-5 N m
+    within 300 steps with a 3 ms delay; without one the nudge dies out."""
+    policy, steps = policies["test"], 300
+    for delay, grows in ((3, True), (0, False)):
+        told = (1.0, delay, 10.0)
+        own = hwcstep.recorded_episode(policy, swing(delay, 10.0, {}), told, steps=steps)
+        policy.reset(scale=1.0, observation_delay=delay, action_lag=10.0)
+        nudged = []
+
+        def act(raw, nudged=nudged):
+            action = policy(raw) + (1e-8 if not nudged else 0.0)  # 1e-8 of 0.1 N m
+            nudged.append(TORQUE_SCALE * action)
+            return action
+
+        hwcstep.cstep.episode(swing(delay, 10.0, {}), 0, steps, act, np.float64)
+        diff = np.abs(np.array(nudged) - own.torques).max(axis=1)
+        assert len(diff) == steps and diff[:CLOSED_STEPS].max() < TOL
+        assert (diff.max() > TOL) == grows, diff.max()
+
+
+def test_features_are_the_python_features_and_the_edge_rule_binds(policies, controllers):
+    """finger_hardware_features, from the Python memory's state each step, is PredictedMemory.features:
+    to float32 without a delay; with one, the features on the predicted state carry the predictor's
+    float32 rounding (torch's sums and tanh against the C's: about 1e-6 on 100 x the angle error),
+    within 1e-5. The predictor moves the state the base runs on, and in the start window the edge
+    rule changes the residual."""
+    policy, c = policies["test"], controllers["test"]
+    for delay, tol in ((0, 1e-6), (3, 1e-5)):
+        env = FingerTrajectoryEnv("swing", 1.0, observation_delay=delay, action_lag=10.0)
+        obs, _ = env.reset(seed=0)
+        policy.reset(scale=1.0, observation_delay=delay, action_lag=10.0)
+        m, ruled, predicted = policy.memory, 0, 0
+        for _ in range(100):
+            c.load_state(hwcstep.snapshot(m))
+            got = c.features(obs)
+            want = m.features(np.clip(obs, *input_bounds(8))[None])
+            assert np.abs(got - want[0].astype(np.float32)).max() <= tol * max(1.0, np.abs(want).max())
+            seen = np.clip(obs, *input_bounds(8))[2:8]
+            predicted += not np.allclose(m.obs[0, 2:8], seen, rtol=0, atol=1e-9)
+            residual = hp.residual_of(policy.net, want)
+            torque = residual * TORQUE_SCALE
+            ruled += not np.allclose(m.edge_ruled(torque), torque, rtol=0, atol=1e-12)
+            obs, *_ = env.step(m.command(residual)[0])
+        assert ruled > 0 and (predicted > 50) == (delay > 0), (delay, ruled, predicted)
+
+
+def test_without_its_learned_parts_the_c_is_the_base_alone(tmp_path, controllers):
+    """residual=False: no predictor and no residual in the C, the base on the observed state, the
+    C on its own state over a whole episode's readings (the driver's) to 1e-12 N m."""
+    policy = hp.HardwarePolicy.base_only(hp.PREDICTED_BASE)
+    text = hwcpredicted.source_text(policy)
+    assert "hw_predictor" not in text and "HW_L0_W" in text
+    c = build(policy, tmp_path)
+    told = (1.0, 3, 10.0)
+    rec, _ = readings(policy, controllers["driver"], told, {})
+    assert len(rec.raw) == tr.EPISODE_STEPS
+    assert np.abs(hwcstep.replayed(c, rec, told, forced=False) - rec.torques).max() <= 1e-12
+
+
+@pytest.mark.parametrize("scale, delay, lag", BAD_TOLD)
+def test_bad_values_at_reset_are_refused(controllers, scale, delay, lag):
+    assert_refuses_told(controllers["test"], scale, delay, lag)
+
+
+def test_a_nan_reading_and_a_state_never_reset_are_refused(controllers):
+    c = controllers["test"]
+    c.reset(1.0, 3, 10.0)
+    env = FingerTrajectoryEnv("swing", 1.0, observation_delay=3, action_lag=10.0)
+    obs, _ = env.reset(seed=0)
+    for _ in range(20):
+        obs, *_ = env.step(c(obs) / TORQUE_SCALE)
+    assert_refuses_non_finite(c, obs, 6)
+    fresh, out = hwcstep.PredictedState(), np.zeros(3)  # a state never reset: zeroed
+    status = c._step(ctypes.addressof(fresh), np.zeros(8).ctypes.data, out.ctypes.data)
+    assert status == hwcpredicted.STATUS["BAD_INPUT"] and not out.any()
+
+
+def test_export_of_the_shipped_predictor_writes_its_step(tmp_path, policies):
+    if cbuild.find_compiler() is None:
+        pytest.skip("no C compiler")
+    run = run_cli("export", "predictor", "--format", "c", "--out", tmp_path / "c")
+    assert run.returncode == 0, run.stderr
+    assert "max |C - Python policy|" in run.stdout and "compiled C" in run.stdout
+    header = (tmp_path / "c" / hwcsource.HEADER).read_text()
+    assert (
+        "computed-torque-predicted" in header and "Checked at export: max |torque - Python policy|" in header
+    )
+    assert f"#define FINGER_HARDWARE_FEATURES {len(hp.CT_FEATURES)}" in header
+    c = hwcstep.CHardware(cbuild.build_shared(tmp_path / "c", tmp_path / "c"), hp.PREDICTED_BASE)
+    assert hwcstep.check(c, policies["shipped"], (1.0, 2, 5.0)) <= TOL
