@@ -1,14 +1,18 @@
-"""The hardware policy's step: its whole C step (finger_rl.deploy.hwcsource, through ctypes, as
-`finger-rl serve` calls it) against the Python HardwarePolicy, in the same process, on the same
-readings, per (observation delay, action lag).
+"""The hardware policy's step: its whole C step (finger_rl.deploy.hwcsource, or hwcpredicted for
+base computed-torque-predicted, through ctypes, as `finger-rl serve` calls it) against the Python
+HardwarePolicy, in the same process, on the same readings, per (observation delay, action lag).
 
-    python scripts/bench/bench_hwcpolicy.py [--steps 1000] [--repeats 5]
+    python scripts/bench/bench_hwcpolicy.py [--steps 1000] [--repeats 5] [--base BASE]
 
-Each row: one swing episode recorded from the Python policy (a seeded random residual net, so the
-net runs; it runs every step, its gate letting the residual act in the first 30 ms + lag only),
-then the C step (its own state, from a reset) and the Python step (from a reset) timed over the
-same readings, the best of --repeats; the ratio Python / C, and max |C - Python| (N m) over the
-episode. Writes results/bench/bench_hwcpolicy.txt (scripts/bench/record.py).
+Each row: one swing episode recorded from the Python policy, then the C step (its own state, from
+a reset) and the Python step (from a reset) timed over the same readings, the best of --repeats;
+the ratio Python / C, and max |C - Python| (N m) over the episode. The default base's policy has a
+seeded random residual net (so the net runs; it runs every step, its gate letting the residual act
+in the first 30 ms + lag only); --base computed-torque-predicted times the shipped predictor policy
+(finger_rl.load_policy("predictor")), and where it leaves the range before the episode's end (its
+5 ms delays) the readings are those of a finger the default base's C step drives ("driven"), the
+policy stepping on them. Writes results/bench/bench_hwcpolicy.txt, or bench_hwcpolicy_predicted.txt
+for the predicted base (scripts/bench/record.py).
 """
 
 from __future__ import annotations
@@ -22,19 +26,34 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from finger_rl.agents.hardware_policy import HardwarePolicy, ResidualNet
-from finger_rl.deploy import cbuild, hwcsource, hwcstep
+import finger_rl
+from finger_rl.agents import hardware_policy as hp
+from finger_rl.deploy import cbuild, cexport, hwcsource, hwcstep
+from finger_rl.tasks import trajectory as tr
 from finger_rl.tasks.env import FingerTrajectoryEnv
+from finger_rl.tasks.env_checks import TORQUE_SCALE
 
 CASES = ((0, 0.0), (3, 10.0), (5, 20.0), (10, 30.0))
+RESULTS = {hp.DEFAULT_BASE: None, hp.PREDICTED_BASE: "bench_hwcpolicy_predicted"}  # results file names
 
 
-def policy():
+def policy(base=hp.DEFAULT_BASE):
+    if base == hp.PREDICTED_BASE:
+        return finger_rl.load_policy("predictor")
     torch.manual_seed(0)
-    net = ResidualNet()
+    net = hp.ResidualNet()
     with torch.no_grad():
         net.body[-1].weight.normal_(0.0, 0.001)  # (0.003 leaves the range at step 3 with a 20 ms lag)
-    return HardwarePolicy(net)
+    return hp.HardwarePolicy(net)
+
+
+def built(pol, folder: Path) -> hwcstep.CHardware:
+    """The C step of `pol`, built -O2 in folder."""
+    writer = cexport.hardware_c(pol)
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / hwcsource.SOURCE).write_text(writer.source_text(pol))
+    (folder / hwcsource.HEADER).write_text(writer.header_text(pol, {}, "(bench)"))
+    return hwcstep.CHardware(cbuild.build_shared(folder, folder), pol.base)
 
 
 def best(run, repeats):
@@ -46,30 +65,43 @@ def best(run, repeats):
     return min(times)
 
 
+def recording(pol, told, steps, driver):
+    """(the Python policy's recording on a swing episode, how its readings came): its own finger,
+    or, where it leaves the range first and there is a driver, the driver's finger."""
+    _, delay, lag = told
+    env = lambda: FingerTrajectoryEnv("swing", 1.0, observation_delay=delay, action_lag=lag)  # noqa: E731
+    rec = hwcstep.recorded_episode(pol, env(), told, steps=steps)
+    if driver is None or len(rec.raw) == min(steps, tr.EPISODE_STEPS):
+        return rec, "own"
+    driver.reset(*told)
+    drive = lambda raw: driver(raw) / TORQUE_SCALE  # noqa: E731
+    return hwcstep.recorded_episode(pol, env(), told, steps=steps, driver=drive), "driven"
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser()
     p.add_argument("--steps", type=int, default=1000)
     p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--base", choices=tuple(RESULTS), default=hp.DEFAULT_BASE)
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     if cbuild.find_compiler() is None:
         print("no C compiler: nothing to measure")
         return 1
-    pol = policy()
+    pol = policy(args.base)
+    predicted = args.base == hp.PREDICTED_BASE
     with tempfile.TemporaryDirectory() as tmp:
-        tmp = Path(tmp)
-        (tmp / hwcsource.SOURCE).write_text(hwcsource.source_text(pol))
-        (tmp / hwcsource.HEADER).write_text(hwcsource.header_text(pol, {}, "(bench)"))
-        c = hwcstep.CHardware(cbuild.build_shared(tmp, tmp))
-        print(f"hardware policy step, {args.steps}-step swing episodes, best of {args.repeats}; C built -O2")
+        c = built(pol, Path(tmp) / "c")
+        driver = built(hp.HardwarePolicy.base_only(), Path(tmp) / "driver") if predicted else None
+        what = "the shipped predictor policy" if predicted else "hardware policy"
+        print(f"{what} step, {args.steps}-step swing episodes, best of {args.repeats}; C built -O2")
         print(
             f"{'delay':>5} {'lag ms':>6} {'steps':>5} {'Python us/step':>14} {'C us/step':>9} "
-            f"{'Python / C':>10} {'max |C - Python| N m':>21}"
+            f"{'Python / C':>10} {'max |C - Python| N m':>21}" + (f" {'readings':>8}" if predicted else "")
         )
         for delay, lag in CASES:
             told = (1.0, delay, lag)
-            env = FingerTrajectoryEnv("swing", 1.0, observation_delay=delay, action_lag=lag)
-            rec = hwcstep.recorded_episode(pol, env, told, steps=args.steps)
+            rec, readings = recording(pol, told, args.steps, driver)
             n = len(rec.raw)
 
             def run_c(rec=rec, told=told):
@@ -87,7 +119,7 @@ def main(argv=None) -> int:
             diff = np.abs(hwcstep.replayed(c, rec, told, forced=False) - rec.torques).max()
             print(
                 f"{delay:>5} {lag:>6g} {n:>5} {1e6 * t_py / n:>14.1f} {1e6 * t_c / n:>9.2f} "
-                f"{t_py / t_c:>10.0f} {diff:>21.2e}"
+                f"{t_py / t_c:>10.0f} {diff:>21.2e}" + (f" {readings:>8}" if predicted else "")
             )
     return 0
 
@@ -96,5 +128,6 @@ if __name__ == "__main__":
     sys.path.insert(0, str(Path(__file__).parent))
     import record  # scripts/bench/record.py: writes results/bench/NAME.txt
 
-    with record.recorded(__file__):
+    name = next((RESULTS[a.split("=")[-1]] for a in sys.argv[1:] if a.split("=")[-1] in RESULTS), None)
+    with record.recorded(__file__, name):
         sys.exit(main())
