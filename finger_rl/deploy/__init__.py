@@ -9,8 +9,10 @@
 - ccontroller.py: a generalist's whole per-step controller in C (its network input built there,
   finger_controller_reset/step with a caller-owned state), written into the same export;
 - cstep.py: that C step through ctypes, and held against the Python policy (recordings, checks);
-- hwcsource.py, hwcstep.py: the same for a hardware policy (agents/hardware_policy.py): its whole
-  step in C, told the scale, delay and lag, and that step through ctypes against the Python policy;
+- hwcsource.py, hwcpredicted.py, hwcstep.py: the same for a hardware policy
+  (agents/hardware_policy.py): its whole step in C, told the scale, delay and lag (the default
+  base's, and base computed-torque-predicted's from the same pieces), and that step through ctypes
+  against the Python policy;
 - cbuild.py: finding the C compiler, building the test harness and the shared library, and
   calling the C policy through ctypes;
 - cexport.py: `finger-rl export --format c` (the export, its check, its CLI arguments);
