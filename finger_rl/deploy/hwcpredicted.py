@@ -269,19 +269,18 @@ def header_text(policy, provenance: dict, checked: str) -> str:
     scale = ", ".join(f"{v:g}" for v in policy.net.action_scale.tolist())
     if policy.residual:
         hidden = " -> ".join(str(h) for h in policy.net.predictor.hidden)
-        learned = f"""a learned state predictor ({sp.N_INPUTS} -> {hidden} -> 6, tanh) moves the
- * observation to the finger's predicted current state (with a delay; d = 0: the observation as it is), and the base
- * runs on that state; a residual network ({sizes}, tanh, on standardised inputs; its output x ({scale}) x 0.1 N m
- * x the gate: 1 for the first {1000 * CATCH_UP_S:g} ms + tau, faded to 0 over {1000 * hp.GATE_RAMP_S:g} ms, then 0) is added to the torque wanted,
- * held to the edge rule on the predicted state and scaled into the torque the lag can reach."""  # noqa: E501 (C source)
+        learned = f"""A learned state predictor ({sp.N_INPUTS} -> {hidden} -> 6, tanh) moves the observation to the finger's
+ * predicted current state (with a delay; d = 0: the observation as it is), and the base runs on that state; a residual
+ * network ({sizes}, tanh, on standardised inputs; its output x ({scale}) x 0.1 N m x the gate: 1 for the first
+ * {1000 * CATCH_UP_S:g} ms + tau, faded to 0 over {1000 * hp.GATE_RAMP_S:g} ms, then 0) is added to the torque wanted, held to the edge rule on the
+ * predicted state and scaled into the torque the lag can reach."""  # noqa: E501 (C source)
     else:
-        learned = (
-            "its learned parts off (no state predictor, no residual): the base runs on the observed state."
-        )
+        learned = "Its learned parts off (no state predictor, no residual): the base on the observed state."
     what = f"""The policy of finger_rl.agents.hardware_policy (docs/hardware.md), base computed-torque-predicted, told the encoder's
  * delay d (whole 1 ms steps, 0-{OBSERVATION_DELAY_MAX}) and the actuator's lag tau (0-{LAG_MAX_MS:g} ms): the shipped generalist's base (computed torque
  * with the demonstrator's reference and gains, plus its disturbance estimate, told the torque the lag applied),
- * the wanted torque's change scaled into what the lag can reach and the lag's exact inversion; {learned}"""  # noqa: E501 (C source, emitted line for line)
+ * the wanted torque's change scaled into what the lag can reach and the lag's exact inversion.
+ * {learned}"""  # noqa: E501 (C source, emitted line for line)
     return hs.header_frame(what, STATE_FIELDS, hp.CT_FEATURES, provenance, checked)
 
 

@@ -28,7 +28,9 @@ them. The model-based part is C double, the network float32 (as torch runs it): 
 arithmetic amplifies rounding (22500 s^-2 on angle differences, the disturbance estimate's
 velocity difference over 1 ms, the lag inversion's 1 / (1 - exp(-1 ms / tau)), about 20 at 20 ms),
 so float32 there would leave the Python policy by more than 1e-5 N m. The state is the caller's
-struct (no malloc, no static state); libm's cos, exp, expm1, log1p, pow, tanh and tanhf.
+struct (no malloc, no static state); libm's cos, exp, expm1, log1p, pow, tanh and tanhf, and
+libc's memmove (and at -O3 memcpy and memset), into which the compiler turns some copy and zeroing
+loops.
 """
 
 from __future__ import annotations
@@ -729,7 +731,8 @@ def header_frame(what: str, fields, features, provenance: dict, checked: str, de
  * Returns FINGER_HARDWARE_OK (0), or FINGER_HARDWARE_BAD_INPUT (1) for a raw number that is not finite, a scale
  * outside [{fg.SCALE_MIN:g}, {fg.SCALE_MAX:g}], a delay outside 0-{OBSERVATION_DELAY_MAX} or a lag outside [0, {LAG_MAX_MS:g}] ms (from reset, or a state never reset): then
  * torque_Nm is zero and *s unchanged. The model-based part is double, the networks float32 (as torch);
- * libm's cos, exp, expm1, log1p, pow, tanh and tanhf.
+ * libm's cos, exp, expm1, log1p, pow, tanh and tanhf; libc's memmove (at -O3 also memcpy and memset), into which
+ * the compiler turns some copy and zeroing loops.
  * Checked at export: {checked}.
  */
 #ifndef FINGER_POLICY_H

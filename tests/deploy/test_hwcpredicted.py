@@ -231,3 +231,6 @@ def test_export_of_the_shipped_predictor_writes_its_step(tmp_path, policies):
     assert f"#define FINGER_HARDWARE_FEATURES {len(hp.CT_FEATURES)}" in header
     c = hwcstep.CHardware(cbuild.build_shared(tmp_path / "c", tmp_path / "c"), hp.PREDICTED_BASE)
     assert hwcstep.check(c, policies["shipped"], (1.0, 2, 5.0)) <= TOL
+    needed = cbuild.undefined_symbols(cbuild.build_object(tmp_path / "c", tmp_path))
+    if needed is not None:  # as the header says: libm's, and the copy loops' memmove; no malloc
+        assert set(needed) <= {"cos", "exp", "expm1", "log1p", "pow", "tanh", "tanhf", "memmove"}, needed
