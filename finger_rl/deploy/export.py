@@ -208,7 +208,7 @@ def export_policy(source, fmt: str, out, exporter: str | None = None, policy=Non
     if getattr(policy, "told_hardware", False):
         raise ExportError(
             f"a hardware policy has no {fmt} export: its step keeps a history a stateless graph cannot "
-            "(use --format c for the default base, or finger-rl serve)"
+            "(use --format c for the default base and computed-torque-predicted, or finger-rl serve)"
         )
     names = nw.input_names(policy)
     base = None
