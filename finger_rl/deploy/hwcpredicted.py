@@ -156,11 +156,13 @@ static void hw_pending(const finger_hardware_state *s, hw_work *w)
     hw_mul(m, acc, needed);
     for (j = 0; j < 3; ++j) {{
         const double told = hw_clip(s->applied[j] / HW_TORQUE_SCALE, -1.0, 1.0);
-        w->pending[j] = s->disturbance[j] + HW_GAIN * ((told - (needed[j] + bias[j]) / HW_TORQUE_SCALE) - s->disturbance[j]);
+        const double residual = told - (needed[j] + bias[j]) / HW_TORQUE_SCALE;
+        w->pending[j] = s->disturbance[j] + HW_GAIN * (residual - s->disturbance[j]);
     }}
 }}
 
-/* PredictedMemory.features: the predicted state, the base on it and the network's input, or a status (nothing changed) */
+/* PredictedMemory.features: the predicted state, the base on it and the network's input, or a status
+ * (nothing changed) */
 static int hw_features(const finger_hardware_state *s, const double raw[8], hw_work *w)
 {{
     const int k = s->step;
@@ -228,7 +230,8 @@ static void hw_command(finger_hardware_state *s, const hw_work *w, const double 
     hw_reachable_fraction(target, extra, lo, hi);
     for (j = 0; j < 3; ++j) {{
         const double t = hw_clip(target[j] + extra[j], lo[j], hi[j]);
-        const double inverted = s->alpha < 1.0 ? s->applied[j] + (t - s->applied[j]) / s->alpha : t; /* the lag inverted */
+        /* the lag inverted: the command whose filtered torque is t */
+        const double inverted = s->alpha < 1.0 ? s->applied[j] + (t - s->applied[j]) / s->alpha : t;
         c[j] = hw_clip(inverted / HW_TORQUE_SCALE, -1.0, 1.0);
     }}
     for (j = {3 * hp.CT_HISTORY - 1}; j >= 3; --j) s->commands[j] = s->commands[j - 3];
@@ -269,17 +272,19 @@ def header_text(policy, provenance: dict, checked: str) -> str:
     scale = ", ".join(f"{v:g}" for v in policy.net.action_scale.tolist())
     if policy.residual:
         hidden = " -> ".join(str(h) for h in policy.net.predictor.hidden)
-        learned = f"""A learned state predictor ({sp.N_INPUTS} -> {hidden} -> 6, tanh) moves the observation to the finger's
- * predicted current state (with a delay; d = 0: the observation as it is), and the base runs on that state; a residual
- * network ({sizes}, tanh, on standardised inputs; its output x ({scale}) x 0.1 N m x the gate: 1 for the first
- * {1000 * CATCH_UP_S:g} ms + tau, faded to 0 over {1000 * hp.GATE_RAMP_S:g} ms, then 0) is added to the torque wanted, held to the edge rule on the
- * predicted state and scaled into the torque the lag can reach."""  # noqa: E501 (C source)
+        window, ramp = 1000 * CATCH_UP_S, 1000 * hp.GATE_RAMP_S
+        learned = f"""A learned state predictor ({sp.N_INPUTS} -> {hidden} -> 6, tanh) moves the observation to the
+ * finger's predicted current state (with a delay; d = 0: the observation as it is), and the base runs on that
+ * state; a residual network ({sizes}, tanh, on standardised inputs; its output x ({scale}) x 0.1 N m
+ * x the gate: 1 for the first {window:g} ms + tau, faded to 0 over {ramp:g} ms, then 0) is added to the torque
+ * wanted, held to the edge rule on the predicted state and scaled into the torque the lag can reach."""  # noqa: E501 (C source)
     else:
         learned = "Its learned parts off (no state predictor, no residual): the base on the observed state."
-    what = f"""The policy of finger_rl.agents.hardware_policy (docs/hardware.md), base computed-torque-predicted, told the encoder's
- * delay d (whole 1 ms steps, 0-{OBSERVATION_DELAY_MAX}) and the actuator's lag tau (0-{LAG_MAX_MS:g} ms): the shipped generalist's base (computed torque
- * with the demonstrator's reference and gains, plus its disturbance estimate, told the torque the lag applied),
- * the wanted torque's change scaled into what the lag can reach and the lag's exact inversion.
+    what = f"""The policy of finger_rl.agents.hardware_policy (docs/hardware.md), base computed-torque-predicted,
+ * told the encoder's delay d (whole 1 ms steps, 0-{OBSERVATION_DELAY_MAX}) and the actuator's lag tau (0-{LAG_MAX_MS:g} ms): the
+ * shipped generalist's base (computed torque with the demonstrator's reference and gains, plus its disturbance
+ * estimate, told the torque the lag applied), the wanted torque's change scaled into what the lag can reach and
+ * the lag's exact inversion.
  * {learned}"""  # noqa: E501 (C source, emitted line for line)
     return hs.header_frame(what, STATE_FIELDS, hp.CT_FEATURES, provenance, checked)
 

@@ -386,8 +386,8 @@ static double hw_lag_gain(double lag_ms)
 static int hw_observed(const finger_hardware_state *s, const double raw[8], double o[8])
 {{
     int j;
-    if (!(s->scale >= HW_SCALE_RANGE[0] && s->scale <= HW_SCALE_RANGE[1]) || s->delay < 0 || s->delay > {OBSERVATION_DELAY_MAX}
-        || !(s->alpha > 0.0 && s->alpha <= 1.0) || s->step < 0)
+    if (!(s->scale >= HW_SCALE_RANGE[0] && s->scale <= HW_SCALE_RANGE[1])
+        || s->delay < 0 || s->delay > {OBSERVATION_DELAY_MAX} || !(s->alpha > 0.0 && s->alpha <= 1.0) || s->step < 0)
         return FINGER_HARDWARE_BAD_INPUT;
     for (j = 0; j < 8; ++j) {{
         const double r = raw[j];
@@ -467,7 +467,8 @@ static void hw_reachable_fraction(const double base[3], double torque[3], const 
 /* computed torque's saturation in acceleration space into out: bias + sat push, sat the largest in
  * [0, 1] that keeps every joint within [lo, hi] (hw_reachable_fraction's), clipped to it
  * (demonstrator.computed_torque) */
-static void hw_saturated(const double bias[3], const double push[3], const double lo[3], const double hi[3], double out[3])
+static void hw_saturated(const double bias[3], const double push[3], const double lo[3], const double hi[3],
+                         double out[3])
 {{
     double scaled[3];
     int j;
@@ -695,12 +696,14 @@ def header_text(policy, provenance: dict, checked: str) -> str:
     """finger_policy.h of a hardware policy on the default base. `checked`: what the export measured."""
     sizes = " -> ".join([str(FEATURES), *(str(h) for h in policy.net.hidden), "3"])
     scale = ", ".join(f"{v:g}" for v in policy.net.action_scale.tolist())
-    what = f"""The policy of finger_rl.agents.hardware_policy (docs/hardware.md), base computed-torque-hw-unguarded: a model-based
- * base told the encoder's delay d (whole 1 ms steps, 0-{OBSERVATION_DELAY_MAX}) and the actuator's lag tau (0-{LAG_MAX_MS:g} ms) - disturbance
- * estimate, Smith predictor over its own last d applied torques, catch-up reference, computed torque within what the
- * lag can reach - plus a residual network ({sizes}, tanh, on standardised inputs; its output x ({scale}) x 0.1 N m x the
- * gate: 1 for the first {1000 * CATCH_UP_S:g} ms + tau, faded to 0 over {1000 * hp.GATE_RAMP_S:g} ms, then the base alone) with the edge rule and scaled
- * into the torque the lag can reach, and the lag's exact inversion."""  # noqa: E501 (C source, emitted line for line)
+    window, ramp = 1000 * CATCH_UP_S, 1000 * hp.GATE_RAMP_S
+    what = f"""The policy of finger_rl.agents.hardware_policy (docs/hardware.md), base computed-torque-hw-unguarded:
+ * a model-based base told the encoder's delay d (whole 1 ms steps, 0-{OBSERVATION_DELAY_MAX}) and the actuator's lag tau
+ * (0-{LAG_MAX_MS:g} ms) - disturbance estimate, Smith predictor over its own last d applied torques, catch-up reference,
+ * computed torque within what the lag can reach - plus a residual network ({sizes}, tanh, on
+ * standardised inputs; its output x ({scale}) x 0.1 N m x the gate: 1 for the first {window:g} ms + tau, faded
+ * to 0 over {ramp:g} ms, then the base alone) with the edge rule and scaled into the torque the lag can reach,
+ * and the lag's exact inversion."""  # noqa: E501 (C source, emitted line for line)
     return header_frame(what, STATE_FIELDS, hp.FEATURES, provenance, checked, {"HISTORY": HISTORY})
 
 
@@ -730,7 +733,7 @@ def header_frame(what: str, fields, features, provenance: dict, checked: str, de
 {names}
  * Returns FINGER_HARDWARE_OK (0), or FINGER_HARDWARE_BAD_INPUT (1) for a raw number that is not finite, a scale
  * outside [{fg.SCALE_MIN:g}, {fg.SCALE_MAX:g}], a delay outside 0-{OBSERVATION_DELAY_MAX} or a lag outside [0, {LAG_MAX_MS:g}] ms (from reset, or a state never reset): then
- * torque_Nm is zero and *s unchanged. The model-based part is double, the networks float32 (as torch);
+ * torque_Nm is zero and *s unchanged. The model-based part is double, the neural part float32 (as torch);
  * libm's cos, exp, expm1, log1p, pow, tanh and tanhf; libc's memmove (at -O3 also memcpy and memset), into which
  * the compiler turns some copy and zeroing loops.
  * Checked at export: {checked}.
