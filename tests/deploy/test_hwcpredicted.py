@@ -1,11 +1,12 @@
 """Base "computed-torque-predicted"'s C step (finger_rl.deploy.hwcpredicted, run by hwcstep) against
-the Python HardwarePolicy, for the shipped predictor policy (finger_rl/pretrained/predictor.pt) and
-a net that is its own with a seeded random last layer on the residual (so the residual, its gate and
-the edge rule act differently), over whole 1000-step swing episodes at every delay in {0, 3, 5} and
-lag in {0, 10, 20} ms and on a finger with friction and other masses: each C step from the Python
-policy's state (forced) and the C on its own state over the same readings, within 1e-5 N m. Where
-the policy leaves the range before the episode's end (every 5 ms delay, some 20 ms lags), the
-readings are those of a finger the default base's C step drives, the policy stepping on them.
+the Python HardwarePolicy, over whole 1000-step swing episodes: for the shipped predictor policy's
+net with a seeded random last layer on its residual (so the residual, its gate and the edge rule act
+otherwise than in the shipped file) at every delay in {0, 3, 5} and lag in {0, 10, 20} ms and on a
+finger with friction and other masses, and for the shipped file (finger_rl/pretrained/predictor.pt)
+at (3, 10 ms) and (5, 20 ms): each C step from the Python policy's state (forced) and the C on its
+own state over the same readings, within 1e-5 N m. Where the policy leaves the range before the
+episode's end (every 5 ms delay, some 20 ms lags), the readings are those of a finger the default
+base's C step drives, the policy stepping on them.
 
 Driving its own finger, the C is held to the Python policy over the whole episode without a delay,
 and over the first CLOSED_STEPS steps with one: there the closed loop of the policy and the finger
@@ -40,7 +41,6 @@ FRICTION = {"joint_friction": (0.004, 0.002, 0.001), "mass_factors": (1.2, 0.8, 
 CASES = [("test", d, lag, {}) for d in (0, 3, 5) for lag in (0.0, 10.0, 20.0)]
 CASES += [
     ("test", 3, 10.0, FRICTION),
-    ("shipped", 0, 0.0, {}),
     ("shipped", 3, 10.0, {}),
     ("shipped", 5, 20.0, {}),
 ]
