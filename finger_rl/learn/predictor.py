@@ -120,9 +120,7 @@ class SmithMemory(PredictedMemory):
             update = disturbance_update(model, self.estimate, obs, self.raw_previous, then, 0.1)
             self.estimate = np.where((k - d >= 1)[:, None], update, self.estimate)
         self.raw_previous = obs.copy()
-        q, v = smith_roll(
-            model, obs[:, 2:5], obs[:, 5:8], self.history, np.minimum(d, k), self.estimate * TORQUE_SCALE
-        )
+        q, v = self.roll(obs, np.minimum(d, k))
         predicted = np.concatenate([obs[:, :2], q, v], axis=1)
         inner = self.inner
         inner.pending = self.estimate
@@ -132,6 +130,12 @@ class SmithMemory(PredictedMemory):
         inner.base = base_action(model, x, inner.base_kind)
         self.base, self.obs = inner.base, predicted
         return x
+
+    def roll(self, obs, unseen) -> tuple:
+        """The predicted current (q, v): the nominal model rolled from the observed state over the
+        `unseen` (N,) last applied torques, each plus the disturbance estimate."""
+        q, v = obs[:, 2:5], obs[:, 5:8]
+        return smith_roll(self.inner.model, q, v, self.history, unseen, self.estimate * TORQUE_SCALE)
 
 
 def driven(cases, seed, predictor=None, horizon=tr.EPISODE_STEPS) -> tuple:
