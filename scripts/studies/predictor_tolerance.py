@@ -18,9 +18,11 @@ model's Smith prediction is exact there):
    policy (its residual off, so its base runs on the prediction alone): the completed episodes and,
    over the steps before any failure, the RMS velocity error (rad/s) and the predictor's gain: the
    least-squares factor g of predicted - observed = g (true - observed) over the velocities, so
-   that g - 1 is the gain error e of 1, over the first FIRST_STEPS steps and over all.
+   that g - 1 is the gain error e of 1, over the first FIRST_STEPS steps and over all;
+3. the learned predictor's change scaled by each c of SCALES (Scaled): the episodes completed and
+   their failure steps (whether raising its gain by hand helps).
 
-Nothing here is trained; it takes about a minute.
+Nothing here is trained; it takes about 5 minutes.
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from torch import nn
 
 from finger_rl import load_policy
 from finger_rl.agents import hardware_policy as hp
@@ -43,6 +46,7 @@ BENCH = Path(__file__).resolve().parents[1] / "bench"
 DELAYS = ("delay 2 ms", "delay 3 ms", "delay 5 ms")
 GAINS = (-0.9, -0.8, -0.7, -0.5, -0.2, 0.2, 0.5)
 FIRST_STEPS = 20  # the start, where the 5 ms delays fail
+SCALES = (1.5, 2.0, 3.0)
 NOISE = (0.01, 0.03, 0.1, 0.3, 1.0)
 
 
@@ -64,6 +68,17 @@ class Corrupted(pr.SmithMemory):
         return q, v + late * self.rng.normal(0.0, self.noise, v.shape)
 
 
+class Scaled(nn.Module):
+    """A state predictor whose output, the predicted change, is `c` times `net`'s."""
+
+    def __init__(self, net, c):
+        super().__init__()
+        self.net, self.c = net, float(c)
+
+    def forward(self, x):
+        return self.c * self.net(x)
+
+
 def run_smith(fingers, gain=0.0, noise=0.0) -> list:
     """Each finger's failure step (None: completed) with the corrupted Smith prediction."""
     Corrupted.gain, Corrupted.noise = gain, noise
@@ -76,15 +91,16 @@ def run_smith(fingers, gain=0.0, noise=0.0) -> list:
     return [m["failure_step"] for m in batch.metrics()]
 
 
-def run_learned(fingers, net) -> tuple:
-    """(failure steps, velocity errors, relative errors) of the predictor policy on `fingers`."""
+def run_learned(fingers, net, c=1.0) -> tuple:
+    """(failure steps, run rows) of the predictor policy on `fingers`, its predicted change times c."""
     batch = fleet.episodes(fingers, 0)
-    memory, zero = hp.memory_for(net, *hw.told(batch)), np.zeros((len(fingers), 3))
+    predictor = net.predictor if c == 1.0 else Scaled(net.predictor, c)
+    memory, zero = hp.PredictedMemory(*hw.told(batch), predictor), np.zeros((len(fingers), 3))
     rows = []  # (step, predicted - observed, true - observed) of each finger still in range
     while not batch.done:
         alive, obs = batch.alive.copy(), batch.obs
         memory.features(obs)
-        predicted = sp.predict(net.predictor, obs, memory.predictor_x, memory.delays)[:, 5:8]
+        predicted = sp.predict(predictor, obs, memory.predictor_x, memory.delays)[:, 5:8]
         v = batch.state()[1]
         for i in np.flatnonzero(alive):
             rows.append((batch.k, predicted[i] - obs[i, 5:8], v[i] - obs[i, 5:8]))
@@ -141,6 +157,14 @@ def main(argv=None) -> int:
         fails = ", ".join("-" if s is None else str(s) for s in steps)
         gains = f"{gain(first):.2f} | {gain(found):.2f}"
         print(f"| {name} | {completed(steps)} | {fails} | {rms:.3f} | {gains} |")
+    print("\nthe learned predictor's change times c: episodes completed (failure steps)\n")
+    print("| c | " + " | ".join(DELAYS) + " |\n|" + "---|" * (len(DELAYS) + 1))
+    for c in SCALES:
+        cells = []
+        for name in DELAYS:
+            steps = run_learned(rows[name], policy.net, c)[0]
+            cells.append(f"{completed(steps)} ({', '.join('-' if s is None else str(s) for s in steps)})")
+        print(f"| {c:g} | " + " | ".join(cells) + " |")
     return 0
 
 
