@@ -120,10 +120,14 @@ def target_of(obs, q, v) -> np.ndarray:
 
 
 def predict(net, obs, x, delays) -> np.ndarray:
-    """The observations (N, 8) with the predicted current angles and velocities (none where d = 0)."""
+    """The observations (N, 8) with the predicted current angles and velocities (none where d = 0;
+    where every d is 0 the net is not run)."""
+    late = np.asarray(delays) > 0
+    if not late.any():
+        return np.array(obs, float)
     with torch.no_grad():
         y = net(torch.as_tensor(x, dtype=torch.float32)).numpy().astype(float)
-    y *= (np.asarray(delays) > 0)[:, None]
+    y *= late[:, None]
     out = np.array(obs, float)
     out[:, 2:5] += y[:, :3] / ANGLE_SCALE
     out[:, 5:8] += y[:, 3:] / VELOCITY_SCALE

@@ -175,3 +175,15 @@ def test_a_hardware_policy_has_no_stateless_export_and_says_so_in_one_line(tmp_p
         with pytest.raises(ExportError, match=f"a hardware policy has no {fmt} export") as err:
             export.export_policy("predictor", fmt, tmp_path / f"p.{fmt}")
         assert "\n" not in str(err.value) and not (tmp_path / f"p.{fmt}").exists()
+
+
+def test_predict_does_not_run_the_net_where_every_delay_is_zero():
+    class Refuses(torch.nn.Module):
+        def forward(self, x):
+            raise AssertionError("the predictor ran at delay 0")
+
+    obs = np.arange(16, dtype=float).reshape(2, 8)
+    out = sp.predict(Refuses(), obs, np.zeros((2, sp.N_INPUTS)), [0, 0])
+    assert np.array_equal(out, obs) and out is not obs
+    with pytest.raises(AssertionError, match="ran at delay 0"):
+        sp.predict(Refuses(), obs, np.zeros((2, sp.N_INPUTS)), [0, 1])
