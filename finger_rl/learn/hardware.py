@@ -9,8 +9,8 @@ Every episode batch is N fingers of `gymnasium.make_vec` (finger_rl.tasks.fleet)
 hardware_case: a blend of the two paths, an observation delay of 0-5 steps, a lag of 0-20 ms,
 Coulomb friction of 0-5 mN m per joint, masses x[0.7, 1.3] per phalanx (a quarter at a corner of
 that cube), gravity turned in the plane (half the fingers), physiological damping and up to twice
-its stiffness (a third each), and a scale in [0.9, 1.25] (a third). The policy is told the delay,
-the lag and the scale.
+its stiffness (a third each), and a scale in [0.9, 1.25] (a third); with `inertias`, the phalanx
+inertias scaled by the masses' factors. The policy is told the delay, the lag and the scale.
 
 Teacher and RL episodes are `horizon` steps (64): the residual is gated to the first 30 ms + lag
 (agents.hardware_policy.residual_gate), so the steps after it teach nothing.
@@ -122,6 +122,7 @@ class HardwareTrainConfig:
     start_weight: float = 1.0  # the fit draws the rows of an episode's first start_s this many times as often
     start_s: float = 0.02
     dagger_batches: int = 0  # imitation batches after the teacher's in which the student drives
+    inertias: bool = False  # each draw's phalanx inertias scaled with its masses (hardware_case)
 
     def check(self):
         for name in (
@@ -162,13 +163,16 @@ class HardwareTrainConfig:
         for name in ("horizon", "validation_horizon"):
             if not 1 <= getattr(self, name) <= tr.EPISODE_STEPS:
                 raise FingerRLError(f"{name} must be in [1, {tr.EPISODE_STEPS}], got {getattr(self, name)!r}")
+        if not isinstance(self.inertias, bool):
+            raise FingerRLError(f"inertias must be True or False, got {self.inertias!r}")
         if self.learner not in LEARNERS:
             raise FingerRLError(f"learner must be one of {', '.join(LEARNERS)}, got {self.learner!r}")
         return self
 
 
-def hardware_case(rng) -> dict:
-    """One finger of the training randomisation (module docstring): fleet's finger options."""
+def hardware_case(rng, inertias=False) -> dict:
+    """One finger of the training randomisation (module docstring): fleet's finger options. With
+    `inertias`, the phalanx inertias carry the same factors as the masses (no further draws)."""
     w = float(rng.uniform(0.0, 1.0))
     case = {
         "selector": (w, 1.0 - w),
@@ -185,6 +189,8 @@ def hardware_case(rng) -> dict:
         case["damping"] = "physiological"
     if rng.random() < 1 / 3:
         case["stiffness"] = tuple((rng.uniform(0.0, 2.0) * PHYSIOLOGICAL_STIFFNESS).tolist())
+    if inertias:
+        case["inertia_factors"] = case["mass_factors"]
     return case
 
 
@@ -434,10 +440,10 @@ def rl_batch(agent, replay, demos, cases, seed, cfg, rng, torch_gen) -> dict:
 
 
 # -- validation, the learners and keep-best ------------------------------------------------------------
-def validation_cases(seed, n) -> list:
+def validation_cases(seed, n, inertias=False) -> list:
     """n hardware draws held out from training (their own random stream of the seed)."""
     rng = np.random.default_rng([int(seed), 1])
-    return [hardware_case(rng) for _ in range(n)]
+    return [hardware_case(rng, inertias) for _ in range(n)]
 
 
 def validate(policy, cases, horizon, seed=0) -> dict:
@@ -504,7 +510,7 @@ def collect(cfg, rng, seed, batches, student=None) -> tuple:
     the student drives, every step before a failure is labelled, and the count is the student's."""
     xs, ys, done = [np.zeros((0, len(features_of(cfg.base))))], [np.zeros((0, 3))], 0
     for b in range(batches):
-        cases = [hardware_case(rng) for _ in range(cfg.fingers)]
+        cases = [hardware_case(rng, cfg.inertias) for _ in range(cfg.fingers)]
         x, y, rows = teacher_data(
             cases, seed + b, cfg.horizon, only_kept=student is None, base=cfg.base, student=student
         )
@@ -571,7 +577,7 @@ def learn(name, cfg, net, demos, check, log=print) -> dict:
             updates += cfg.round_updates
             row = checked(updates, sum(len(x) for x in xs))
         else:
-            cases = [hardware_case(rng) for _ in range(cfg.fingers)]
+            cases = [hardware_case(rng, cfg.inertias) for _ in range(cfg.fingers)]
             rl_batch(agent, replay, demos, cases, cfg.seed * 1000 + 500 + b, cfg, rng, torch_gen)
             updates = agent.updates
             row = checked(updates, replay.size)
@@ -654,7 +660,7 @@ def train(cfg: HardwareTrainConfig, log=print, learners=None) -> dict:
         f"loss {loss:.4f}, {stages['imitation']['wall_s']:.0f} s"
     )
     imitation = HardwarePolicy(copy.deepcopy(net).eval(), {"stage": "imitation", "config": asdict(cfg)})
-    cases = validation_cases(cfg.seed, cfg.validation_fingers)
+    cases = validation_cases(cfg.seed, cfg.validation_fingers, cfg.inertias)
     t0 = time.perf_counter()
     bar = validate(Teachers(cases), cases, cfg.validation_horizon)
     bar["wall_s"] = time.perf_counter() - t0

@@ -52,10 +52,12 @@ from finger_rl.tasks.env_checks import TORQUE_SCALE
 LEARNERS = ("td3", "ddpg")
 
 
-def rl_config(seed=0) -> hw.HardwareTrainConfig:
+def rl_config(seed=0, inertias=False) -> hw.HardwareTrainConfig:
     """The residual's RL settings: 64-step episodes of 16 draws (the residual acts in the first 60
     steps at most), 4 updates per vector-env step, Gaussian exploration of 0.2 of the reach, actor
-    learning rate 1e-5, 12 rounds, each checked on 64 held-out draws of 200 steps."""
+    learning rate 1e-5, 12 rounds, each checked on 64 held-out draws of 200 steps. With `inertias`,
+    every draw of the predictor's data, its RL and its validation has its phalanx inertias scaled
+    with its masses (as the robustness table's mass rows have)."""
     return hw.HardwareTrainConfig(
         seed=seed,
         base=PREDICTED_BASE,
@@ -66,6 +68,7 @@ def rl_config(seed=0) -> hw.HardwareTrainConfig:
         exploration=0.2,
         actor_lr=1e-5,
         validation_fingers=64,
+        inertias=bool(inertias),
     )
 
 
@@ -120,7 +123,9 @@ class SmithMemory(PredictedMemory):
             update = disturbance_update(model, self.estimate, obs, self.raw_previous, then, 0.1)
             self.estimate = np.where((k - d >= 1)[:, None], update, self.estimate)
         self.raw_previous = obs.copy()
-        q, v = self.roll(obs, np.minimum(d, k))
+        q, v = smith_roll(
+            model, obs[:, 2:5], obs[:, 5:8], self.history, np.minimum(d, k), self.estimate * TORQUE_SCALE
+        )
         predicted = np.concatenate([obs[:, :2], q, v], axis=1)
         inner = self.inner
         inner.pending = self.estimate
@@ -130,12 +135,6 @@ class SmithMemory(PredictedMemory):
         inner.base = base_action(model, x, inner.base_kind)
         self.base, self.obs = inner.base, predicted
         return x
-
-    def roll(self, obs, unseen) -> tuple:
-        """The predicted current (q, v): the nominal model rolled from the observed state over the
-        `unseen` (N,) last applied torques, each plus the disturbance estimate."""
-        q, v = obs[:, 2:5], obs[:, 5:8]
-        return smith_roll(self.inner.model, q, v, self.history, unseen, self.estimate * TORQUE_SCALE)
 
 
 def driven(cases, seed, predictor=None, horizon=tr.EPISODE_STEPS) -> tuple:
@@ -222,7 +221,7 @@ def train(cfg: PredictorTrainConfig, log=print, learners=("td3",)) -> dict:
     start = time.perf_counter()
     xs, ys = [], []
     for b in range(cfg.smith_batches):
-        cases = [hw.hardware_case(rng) for _ in range(cfg.fingers)]
+        cases = [hw.hardware_case(rng, cfg.rl.inertias) for _ in range(cfg.fingers)]
         x, y, _ = driven(cases, 1000 * cfg.seed + b, horizon=cfg.horizon)
         xs.append(x)
         ys.append(y)
@@ -235,7 +234,7 @@ def train(cfg: PredictorTrainConfig, log=print, learners=("td3",)) -> dict:
         f"{time.perf_counter() - start:.0f} s"
     )
     for r in range(cfg.rounds):
-        cases = [hw.hardware_case(rng) for _ in range(cfg.fingers)]
+        cases = [hw.hardware_case(rng, cfg.rl.inertias) for _ in range(cfg.fingers)]
         dx, dy, kept = driven(cases, 1000 * cfg.seed + 100 + r, predictor, cfg.horizon)
         x, y = np.concatenate([x, dx]), np.concatenate([y, dy])
         loss = fit(predictor, x, y, cfg.round_updates, cfg.batch_size, cfg.lr * 0.3, rng)
@@ -254,11 +253,14 @@ def train(cfg: PredictorTrainConfig, log=print, learners=("td3",)) -> dict:
         t0 = time.perf_counter()
         demo_rng = np.random.default_rng([cfg.seed, 7])
         demo_x = warm_steps(
-            net, [hw.hardware_case(demo_rng) for _ in range(rl.fingers)], 9000 + cfg.seed, rl.horizon
+            net,
+            [hw.hardware_case(demo_rng, rl.inertias) for _ in range(rl.fingers)],
+            9000 + cfg.seed,
+            rl.horizon,
         )
         net.standardise(demo_x)
         demos = (demo_x, np.zeros((len(demo_x), 3)))
-        cases = hw.validation_cases(cfg.seed, rl.validation_fingers)
+        cases = hw.validation_cases(cfg.seed, rl.validation_fingers, rl.inertias)
 
         def check(policy):
             return hw.validate(policy, cases, rl.validation_horizon)
@@ -282,8 +284,8 @@ def train(cfg: PredictorTrainConfig, log=print, learners=("td3",)) -> dict:
 
 def main(argv=None) -> int:
     """python -m finger_rl.learn.predictor --out DIR [--seed S] [--rounds R] [--rl-batches B]
-    [--learner td3|ddpg|none]: writes DIR/predictor.pt (after (a)), DIR/policy.pt (the learner's kept
-    policy) and DIR/stages.json."""
+    [--learner td3|ddpg|none] [--inertias]: writes DIR/predictor.pt (after (a)), DIR/policy.pt (the
+    learner's kept policy) and DIR/stages.json."""
     import argparse
 
     from finger_rl.io import check_writable_dir
@@ -296,13 +298,17 @@ def main(argv=None) -> int:
         )
     parser.add_argument("--rl-batches", type=int, default=rl_config().rl_batches)
     parser.add_argument("--learner", choices=(*LEARNERS, "none"), default="td3")
+    parser.add_argument(
+        "--inertias", action="store_true", help="draw the phalanx inertias with the masses' factors"
+    )
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     try:
         out = check_writable_dir(args.out)
-        rl = rl_config(args.seed)
+        rl = rl_config(args.seed, args.inertias)
         rl.rl_batches = args.rl_batches
-        options = {k: v for k, v in vars(args).items() if k not in ("out", "rl_batches", "learner")}
+        skip = ("out", "rl_batches", "learner", "inertias")
+        options = {k: v for k, v in vars(args).items() if k not in skip}
         learners = () if args.learner == "none" else (args.learner,)
         result = train(PredictorTrainConfig(**options, rl=rl), learners=learners)
     except FingerRLError as exc:

@@ -24,7 +24,8 @@ learned parts off (the lag's inversion and bookkeeping alone), the state predict
 DDPG, and computed-torque-hw, with their ratios to the plain base and to the learned parts off, and
 the learners' validation checks per round, then each learned policy's robustness table (all its rows)
 against its learned parts off; --out DIR saves DIR/predictor.pt, td3.pt and ddpg.pt, and --policies
-DIR reads them instead of training.
+DIR reads them instead of training. With --inertias its training draws' phalanx inertias are
+scaled with their masses (learn.predictor.rl_config); its file is hardware_rl_predicted_inertias.txt.
 
 --base computed-torque trains the policy on the plain computed-torque base (CT_CONFIG: the shipped
 generalist's base, which knows nothing of the delay or the lag; its residual acts all episode),
@@ -202,6 +203,11 @@ def main(argv=None) -> int:
     parser.add_argument("--policies", default=None)
     parser.add_argument("--base", choices=hp.BASES, default=hp.DEFAULT_BASE)
     parser.add_argument("--out", default=None, help="with the predicted base: save its policies here")
+    parser.add_argument(
+        "--inertias",
+        action="store_true",
+        help="with the predicted base: its training draws' inertias scaled with their masses",
+    )
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     sys.path.insert(0, str(BENCH))
@@ -308,7 +314,7 @@ def main_ct(args, ref) -> int:
 
 def main_predicted(args, ref) -> int:
     """--base computed-torque-predicted (module docstring)."""
-    cfg = pr.PredictorTrainConfig(seed=args.seed, rl=pr.rl_config(args.seed))
+    cfg = pr.PredictorTrainConfig(seed=args.seed, rl=pr.rl_config(args.seed, args.inertias))
     if args.policies is None:
         result = pr.train(cfg, log=lambda s: print(s, file=sys.stderr), learners=pr.LEARNERS)
     else:  # the files of an earlier run's --out
@@ -406,5 +412,7 @@ if __name__ == "__main__":
 
     names = {"computed-torque": "hardware_rl_ctbase", hp.PREDICTED_BASE: "hardware_rl_predicted"}
     name = next((names[a.split("=")[-1]] for a in sys.argv[1:] if a.split("=")[-1] in names), None)
+    if name is not None and "--inertias" in sys.argv[1:]:
+        name += "_inertias"
     with record.recorded(__file__, name):
         sys.exit(main())

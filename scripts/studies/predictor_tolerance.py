@@ -8,8 +8,10 @@ On the delay rows of scripts/bench/hardware_rl.py (the hardware reference's "del
 3 ms" and "delay 5 ms" at scale 1, each on its three paths; the nominal finger, so the nominal
 model's Smith prediction is exact there):
 
-1. the base on the Smith prediction (learn.predictor.SmithMemory: engineered) with an error put in
-   by hand, and the episodes it completes of each delay's three:
+1. the predictor policy's base on an exact prediction with an error put in by hand (Corrupted: the
+   nominal model's Smith roll, exact on these fingers, in the learned predictor's place; the base
+   and its disturbance estimate then run on it as on the learned one), and the episodes it
+   completes of each delay's three:
    - a gain error: the predicted change from the observed state (angles and velocities) times
      1 + e, for each e of GAINS;
    - a random error: Gaussian noise of standard deviation s rad/s on each predicted velocity,
@@ -39,7 +41,6 @@ from finger_rl.agents import hardware_policy as hp
 from finger_rl.agents import state_predictor as sp
 from finger_rl.errors import FingerRLError
 from finger_rl.learn import hardware as hw
-from finger_rl.learn import predictor as pr
 from finger_rl.tasks import fleet
 
 BENCH = Path(__file__).resolve().parents[1] / "bench"
@@ -50,9 +51,12 @@ SCALES = (1.5, 2.0, 3.0)
 NOISE = (0.01, 0.03, 0.1, 0.3, 1.0)
 
 
-class Corrupted(pr.SmithMemory):
-    """SmithMemory whose prediction carries a gain error (`gain`) and Gaussian velocity noise
-    (`noise` rad/s)."""
+class Corrupted(hp.PredictedMemory):
+    """The predictor policy with its learned part off and, in the learned predictor's place, the
+    nominal model rolled from the observed state over the last min(d, k) applied torques (exact on
+    the nominal finger), carrying a gain error (`gain`) and Gaussian velocity noise (`noise`
+    rad/s). Everything after the prediction is PredictedMemory's: the base and its disturbance
+    estimate run on the predicted state, as they do on the learned predictor's."""
 
     gain, noise = 0.0, 0.0
 
@@ -60,12 +64,17 @@ class Corrupted(pr.SmithMemory):
         super().__init__(scales, delays, lags)
         self.rng = np.random.default_rng(0)
 
-    def roll(self, obs, unseen):
-        q, v = super().roll(obs, unseen)
-        late = (np.asarray(unseen) > 0)[:, None]
-        q = obs[:, 2:5] + (1.0 + self.gain) * (q - obs[:, 2:5])
-        v = obs[:, 5:8] + (1.0 + self.gain) * (v - obs[:, 5:8])
-        return q, v + late * self.rng.normal(0.0, self.noise, v.shape)
+    def features(self, obs):
+        obs = np.asarray(obs, float)
+        unseen = np.minimum(self.delays, self.k)
+        q0, v0 = obs[:, 2:5], obs[:, 5:8]
+        q, v = hp.smith_roll(self.inner.model, q0, v0, self.history, unseen, np.zeros((self.n, 3)))
+        late = (unseen > 0)[:, None]
+        predicted = np.array(obs)
+        predicted[:, 2:5] = q0 + (1.0 + self.gain) * (q - q0)
+        noise = late * self.rng.normal(0.0, self.noise, v.shape)
+        predicted[:, 5:8] = v0 + (1.0 + self.gain) * (v - v0) + noise
+        return hp.ComputedTorqueMemory.features(self, predicted)
 
 
 class Scaled(nn.Module):
@@ -80,7 +89,7 @@ class Scaled(nn.Module):
 
 
 def run_smith(fingers, gain=0.0, noise=0.0) -> list:
-    """Each finger's failure step (None: completed) with the corrupted Smith prediction."""
+    """Each finger's failure step (None: completed) with the corrupted exact prediction."""
     Corrupted.gain, Corrupted.noise = gain, noise
     batch = fleet.episodes(fingers, 0)
     memory, zero = Corrupted(*hw.told(batch)), np.zeros((len(fingers), 3))
@@ -135,7 +144,7 @@ def main(argv=None) -> int:
 
     rows = {name: [{"selector": path, **ref.CONDITIONS[name]} for path in ref.PATHS] for name in DELAYS}
     print(f"# python scripts/studies/predictor_tolerance.py --policy {args.policy}")
-    print("the base on the Smith prediction with an error put in: episodes completed of each delay's three\n")
+    print("the base on an exact prediction with an error put in: episodes completed of each delay's three\n")
     head = ["gain error e"] + [f"{g:+.2f}" for g in (0.0, *GAINS)]
     print("| " + " | ".join(head) + " |\n|" + "---|" * len(head))
     for name in DELAYS:

@@ -12,6 +12,7 @@ from helpers import net_weights as weights
 from finger_rl.agents import hardware_policy as hp
 from finger_rl.errors import FingerRLError
 from finger_rl.learn import hardware as hw
+from finger_rl.learn import predictor as pr
 
 
 def test_a_tiny_run_is_end_to_end_and_seed_reproducible(tmp_path):
@@ -73,7 +74,21 @@ def test_the_randomisation_is_the_hardware_set():
     assert any(c["gravity_angle"] != 0 for c in cases) and any(c["gravity_angle"] == 0 for c in cases)
 
 
+def test_inertias_scale_with_the_masses_and_change_no_other_draw():
+    plain = [hw.hardware_case(np.random.default_rng(3)) for _ in range(1)] + hw.validation_cases(3, 40)
+    both = [hw.hardware_case(np.random.default_rng(3), inertias=True)] + hw.validation_cases(3, 40, True)
+    for a, b in zip(plain, both, strict=True):
+        assert "inertia_factors" not in a
+        assert b["inertia_factors"] == b["mass_factors"]
+        assert {k: v for k, v in b.items() if k != "inertia_factors"} == a
+    assert any(len(set(b["inertia_factors"])) == 3 for b in both)
+    assert pr.rl_config(inertias=True).inertias is True
+    assert pr.rl_config().inertias is False and hw.HardwareTrainConfig().inertias is False
+
+
 def test_bad_configs_are_one_line_errors():
+    with pytest.raises(FingerRLError, match="inertias"):
+        hw.HardwareTrainConfig(inertias="yes").check()
     with pytest.raises(FingerRLError, match="fingers"):
         hw.HardwareTrainConfig(fingers=0).check()
     with pytest.raises(FingerRLError, match="horizon"):
