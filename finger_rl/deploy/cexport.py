@@ -17,6 +17,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import tempfile
+import textwrap
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -198,8 +199,9 @@ def hardware_c(policy):
 def export_hardware_c(policy, out_dir, compile_check: bool = True) -> HardwareCExportResult:
     """A HardwarePolicy's C (hwcsource.py, or hwcpredicted.py for base computed-torque-predicted)
     to out_dir, checked first, when a compiler is found, against the Python policy over
-    hwcstep.CHECK_STEPS steps with delay and lag on (hwcstep.check; ExportError beyond its
-    tolerance, nothing written). The other bases have no C step (ExportError)."""
+    hwcstep.CHECK_STEPS steps with delay and lag on, each C step from the policy's state and the C
+    on its own state (hwcstep.check, whose text the header states; ExportError beyond its tolerance
+    or where fewer steps could be compared, nothing written). The other bases have no C step (ExportError)."""
     writer = hardware_c(policy)
     out_dir = Path(out_dir)
     check_writable_dir(out_dir)
@@ -213,13 +215,11 @@ def export_hardware_c(policy, out_dir, compile_check: bool = True) -> HardwareCE
             (tmp / hwcsource.SOURCE).write_text(source_text)
             (tmp / hwcsource.HEADER).write_text(writer.header_text(policy, provenance, "(pending)"))
             controller = hwcstep.CHardware(cbuild.build_shared(tmp, tmp), policy.base)
-            diff = hwcstep.check(controller, policy, told)
-        checked_by = (
-            f"compiled C (cc -O2), each step from the Python policy's state, {hwcstep.CHECK_STEPS} steps of "
-            f"a swing stream at size {told[0]:g}, delay {told[1]}, lag {told[2]:g} ms; "
-            "finger_rl.deploy.hwcstep.check"
-        )
+            checked = hwcstep.check(controller, policy, told)
+        diff = checked.max_abs_diff_nm
+        checked_by = f"compiled C (cc -O2) against the Python policy over {checked.text()}; hwcstep.check"
     checked = checked_by if diff is None else f"max |torque - Python policy| = {diff:.3g} N m by {checked_by}"
+    checked = "\n *   ".join(textwrap.wrap(checked, 100))
     header = atomic_write_text(out_dir / hwcsource.HEADER, writer.header_text(policy, provenance, checked))
     src = atomic_write_text(out_dir / hwcsource.SOURCE, source_text)
     return HardwareCExportResult(header, src, diff, checked_by)

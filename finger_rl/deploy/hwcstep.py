@@ -6,13 +6,15 @@ here of its base's layout (what `finger-rl serve` runs per 1 kHz step for a hard
 comparisons, on the same readings:
 
 - replayed(..., forced=True): each C step starts from the Python policy's own state (load_state
-  from its HardwareMemory), so each step's arithmetic is compared alone; what `check` (the
-  export, serve's start-up) holds to TOLERANCE_NM;
-- replayed(..., forced=False): the C keeps its own state on the recorded readings;
+  from its HardwareMemory), so each step's arithmetic is compared alone;
+- replayed(..., forced=False): the C keeps its own state on the recorded readings (what it carries
+  between steps); `check` (the export, serve's start-up) holds both to TOLERANCE_NM over
+  CHECK_STEPS steps, the second at CHECK_TOLD;
 - driven_episode against recorded_episode: each drives its own finger (closed loop).
 
 recorded_episode(..., driver=...) records the policy on the readings of a finger another controller
-drives: whole episodes where the policy would leave the range (the predictor policy at a 5 ms delay).
+drives; in_range_recording does so where the policy would leave the range (the predictor policy at
+a 5 ms delay, or at size 2), with the default base's step as the driver unless told another.
 """
 
 from __future__ import annotations
@@ -234,17 +236,93 @@ def replayed(controller: CHardware, rec: Recording, told: tuple, forced: bool = 
     return torques
 
 
-def check(controller: CHardware, policy, told=CHECK_TOLD, steps: int = CHECK_STEPS) -> float:
-    """max |C step - Python policy| (N m) over `steps` steps of the Python policy driving a swing
-    stream with the told delay and lag (the env's too), each C step from the policy's state
-    (replayed, forced). ExportError beyond TOLERANCE_NM."""
-    scale, delay, lag = told
-    env = FingerTrajectoryEnv("swing", scale, observation_delay=delay, action_lag=lag)
-    rec = recorded_episode(policy, env, told, steps=steps)
-    diff = float(np.abs(replayed(controller, rec, told) - rec.torques).max())
-    if not diff <= TOLERANCE_NM:
-        raise ExportError(
-            "the C hardware policy disagrees with the Python one by "
-            f"{diff:.3g} N m (> {TOLERANCE_NM:g}) over {len(rec.raw)} steps"
+def in_range_recording(
+    policy, make_env, told: tuple, steps: int | None = None, driver=None, seed: int = 0
+) -> tuple[Recording, Recording]:
+    """(a recording of `steps` steps, the policy's own episode): the Python policy driving the
+    finger of make_env(), or, where it leaves the joint range first, stepping on the readings of a
+    finger `driver` drives (a CHardware or a HardwarePolicy; default: the default base's Python
+    step, HardwarePolicy.base_only(), which stays in range). The first is the second where the
+    policy drove its own finger throughout; it is shorter than `steps` only where the driver's
+    finger left the range too."""
+    own = recorded_episode(policy, make_env(), told, seed, steps)
+    if len(own.raw) == (steps or tr.EPISODE_STEPS):
+        return own, own
+    driver = hp.HardwarePolicy.base_only() if driver is None else driver
+    if isinstance(driver, CHardware):
+        driver.reset(*told)
+        drive = lambda raw: driver(raw) / TORQUE_SCALE  # noqa: E731
+    else:
+        driver.reset(scale=told[0], observation_delay=told[1], action_lag=told[2])
+        drive = driver
+    return recorded_episode(policy, make_env(), told, seed, steps, driver=drive), own
+
+
+@dataclass
+class Check:
+    """What `check` compared: at `told`, each C step from the Python policy's state (forced_nm)
+    over `steps` steps; at CHECK_TOLD, the C on its own state over as many (own_state_nm)."""
+
+    told: tuple
+    steps: int
+    own_steps: int  # the steps the Python policy drove its own finger at `told` before it left the range
+    forced_nm: float
+    own_state_nm: float
+
+    @property
+    def max_abs_diff_nm(self) -> float:
+        return max(self.forced_nm, self.own_state_nm)
+
+    def text(self) -> str:
+        """What was compared and found, for the export's header and the messages."""
+        s, d, lag = self.told
+        readings = (
+            "the policy driving its finger"
+            if self.own_steps >= self.steps
+            else f"the readings of a finger the default base drives (the policy's own left the range at step "
+            f"{self.own_steps})"
         )
-    return diff
+        cs, cd, clag = CHECK_TOLD
+        own = "" if self.told == CHECK_TOLD else f" at size {cs:g}, delay {cd}, lag {clag:g} ms"
+        return (
+            f"{self.steps} steps of a swing stream at size {s:g}, delay {d}, lag {lag:g} ms, {readings}: "
+            f"each C step from the Python policy's state max {self.forced_nm:.3g} N m; the C on its own "
+            f"state{own} max {self.own_state_nm:.3g} N m"
+        )
+
+
+def _compared(policy, told, steps, driver) -> tuple[Recording, Recording]:
+    """in_range_recording on a swing stream at `told`; ExportError where it is shorter than `steps`."""
+    scale, delay, lag = told
+    make_env = lambda: FingerTrajectoryEnv("swing", scale, observation_delay=delay, action_lag=lag)  # noqa: E731
+    rec, own = in_range_recording(policy, make_env, told, steps, driver)
+    if len(rec.raw) < steps:
+        raise ExportError(
+            f"the C hardware policy could be compared over only {len(rec.raw)} of {steps} steps at size "
+            f"{scale:g}, delay {delay}, lag {lag:g} ms (the policy's finger and the default base's leave "
+            "the joint range); not checked"
+        )
+    return rec, own
+
+
+def check(controller: CHardware, policy, told=CHECK_TOLD, steps: int = CHECK_STEPS, driver=None) -> Check:
+    """The C step against the Python policy over `steps` steps of a swing stream with the told delay
+    and lag (the env's too), on the policy's own finger or, where it leaves the range before, on
+    the readings of the driver's (in_range_recording): each C step from the policy's state (replayed,
+    forced), and, at CHECK_TOLD, the C on its own state (forced=False; at other told values the
+    policy's own loop through its commands can grow a float32 difference: nudged by 1e-9 N m, the
+    predictor policy moves by 1e-4 N m at size 2, delay 3, lag 10 ms). ExportError (one line) beyond
+    TOLERANCE_NM, or where fewer than `steps` steps could be compared."""
+    told = (float(told[0]), int(told[1]), float(told[2]))
+    rec, own = _compared(policy, told, steps, driver)
+    forced = float(np.abs(replayed(controller, rec, told) - rec.torques).max())
+    if told != CHECK_TOLD:
+        rec = _compared(policy, CHECK_TOLD, steps, driver)[0]
+    own_state = float(np.abs(replayed(controller, rec, CHECK_TOLD, forced=False) - rec.torques).max())
+    result = Check(told, steps, len(own.raw), forced, own_state)
+    if not (forced <= TOLERANCE_NM and own_state <= TOLERANCE_NM):
+        raise ExportError(
+            f"the C hardware policy disagrees with the Python one (> {TOLERANCE_NM:g} N m) over "
+            f"{result.text()}"
+        )
+    return result

@@ -29,9 +29,7 @@ import torch
 import finger_rl
 from finger_rl.agents import hardware_policy as hp
 from finger_rl.deploy import cbuild, cexport, hwcsource, hwcstep
-from finger_rl.tasks import trajectory as tr
 from finger_rl.tasks.env import FingerTrajectoryEnv
-from finger_rl.tasks.env_checks import TORQUE_SCALE
 
 CASES = ((0, 0.0), (3, 10.0), (5, 20.0), (10, 30.0))
 RESULTS = {hp.DEFAULT_BASE: None, hp.PREDICTED_BASE: "bench_hwcpolicy_predicted"}  # results file names
@@ -67,15 +65,11 @@ def best(run, repeats):
 
 def recording(pol, told, steps, driver):
     """(the Python policy's recording on a swing episode, how its readings came): its own finger,
-    or, where it leaves the range first and there is a driver, the driver's finger."""
+    or, where it leaves the range first, the driver's finger (hwcstep.in_range_recording)."""
     _, delay, lag = told
     env = lambda: FingerTrajectoryEnv("swing", 1.0, observation_delay=delay, action_lag=lag)  # noqa: E731
-    rec = hwcstep.recorded_episode(pol, env(), told, steps=steps)
-    if driver is None or len(rec.raw) == min(steps, tr.EPISODE_STEPS):
-        return rec, "own"
-    driver.reset(*told)
-    drive = lambda raw: driver(raw) / TORQUE_SCALE  # noqa: E731
-    return hwcstep.recorded_episode(pol, env(), told, steps=steps, driver=drive), "driven"
+    rec, own = hwcstep.in_range_recording(pol, env, told, steps, driver)
+    return rec, "own" if rec is own else "driven"
 
 
 def main(argv=None) -> int:

@@ -19,6 +19,7 @@ from helpers import BAD_TOLD, assert_refuses_non_finite, assert_refuses_told
 from finger_rl.agents.hardware_policy import HardwarePolicy, ResidualNet, gate_end_steps, residual_of
 from finger_rl.control.hardware import CATCH_UP_S
 from finger_rl.deploy import cbuild, hwcsource, hwcstep
+from finger_rl.errors import ExportError
 from finger_rl.tasks import trajectory as tr
 from finger_rl.tasks.env import FingerTrajectoryEnv
 from finger_rl.tasks.env_checks import input_bounds
@@ -164,6 +165,15 @@ def test_a_state_never_reset_is_refused(tmp_path, policy, controller):
     assert status == hwcsource.STATUS["BAD_INPUT"] and np.all(out == 0.0)
 
 
+def test_the_check_refuses_where_fewer_than_its_steps_can_be_compared(policy, controller):
+    """At size 1.2 and a 20 ms lag the default base's own finger leaves the range at step 41, as
+    the policy's: the check (export, serve) compares no fewer than CHECK_STEPS steps, so it refuses."""
+    with pytest.raises(ExportError, match=f"only 41 of {hwcstep.CHECK_STEPS} steps"):
+        hwcstep.check(controller, policy, (1.2, 0, 20.0))
+    checked = hwcstep.check(controller, policy, (1.0, 5, 20.0))
+    assert checked.steps == checked.own_steps == hwcstep.CHECK_STEPS and checked.max_abs_diff_nm <= TOL
+
+
 def test_export_of_a_hardware_policy_file_writes_its_step_and_refuses_int8(tmp_path, policy):
     if cbuild.find_compiler() is None:
         pytest.skip("no C compiler")
@@ -176,7 +186,7 @@ def test_export_of_a_hardware_policy_file_writes_its_step_and_refuses_int8(tmp_p
     assert "finger_hardware_step" in header and "Checked at export: max |torque - Python policy|" in header
     # the exported files build and agree with the Python policy
     c = hwcstep.CHardware(cbuild.build_shared(tmp_path / "c", tmp_path / "c"))
-    assert hwcstep.check(c, policy, (1.2, 5, 20.0)) <= TOL
+    assert hwcstep.check(c, policy, (1.2, 5, 10.0)).max_abs_diff_nm <= TOL
     run = run_cli_process("export", path, "--format", "c", "--c-weights", "int8", "--out", tmp_path / "c8")
     assert run.returncode == 2 and "Traceback" not in run.stderr
     assert len(run.stderr.strip().splitlines()) == 1 and "float32" in run.stderr

@@ -101,13 +101,8 @@ def controllers(policies, tmp_path_factory):
 def readings(policy, driver, told, variation) -> tuple:
     """(a recording of the policy over a whole episode, its own episode): the policy driving its
     finger, or, where it leaves the range before the end, stepping on the readings of the finger
-    the driver drives."""
-    own = hwcstep.recorded_episode(policy, swing(*told[1:], variation), told)
-    if len(own.raw) == tr.EPISODE_STEPS:
-        return own, own
-    driver.reset(*told)
-    drive = lambda raw: driver(raw) / TORQUE_SCALE  # noqa: E731
-    return hwcstep.recorded_episode(policy, swing(*told[1:], variation), told, driver=drive), own
+    the driver drives (hwcstep.in_range_recording)."""
+    return hwcstep.in_range_recording(policy, lambda: swing(*told[1:], variation), told, driver=driver)
 
 
 @pytest.mark.heavy(2)
@@ -230,7 +225,12 @@ def test_export_of_the_shipped_predictor_writes_its_step(tmp_path, policies):
     )
     assert f"#define FINGER_HARDWARE_FEATURES {len(hp.CT_FEATURES)}" in header
     c = hwcstep.CHardware(cbuild.build_shared(tmp_path / "c", tmp_path / "c"), hp.PREDICTED_BASE)
-    assert hwcstep.check(c, policies["shipped"], (1.0, 2, 5.0)) <= TOL
+    # at size 2 the policy leaves the range at step 6: the check compares its CHECK_STEPS steps on the
+    # readings of the finger the default base drives, and the C on its own state at CHECK_TOLD
+    checked = hwcstep.check(c, policies["shipped"], (2.0, 3, 10.0))
+    assert checked.steps == hwcstep.CHECK_STEPS and checked.own_steps == 6, checked
+    assert checked.forced_nm <= TOL and checked.own_state_nm <= TOL and "step 6" in checked.text()
+    assert f"{hwcstep.CHECK_STEPS} steps" in " ".join(header.replace(" *  ", " ").split())
     needed = cbuild.undefined_symbols(cbuild.build_object(tmp_path / "c", tmp_path))
     if needed is not None:  # as the header says: libm's, and the copy loops' memmove; no malloc
         assert set(needed) <= {"cos", "exp", "expm1", "log1p", "pow", "tanh", "tanhf", "memmove"}, needed
