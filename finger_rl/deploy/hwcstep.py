@@ -213,6 +213,20 @@ def recorded_episode(
     return rec
 
 
+def recorded_readings(policy, raw, told: tuple) -> Recording:
+    """The Python HardwarePolicy, reset and told (scale, observation_delay, action_lag), stepping on
+    the given readings (n, 8): e.g. a stream's from mid-episode, the finger moving at the first step
+    (serve resets the policy at each cycle's start, wherever the finger is)."""
+    scale, delay, lag = told
+    policy.reset(scale=scale, observation_delay=delay, action_lag=lag)
+    rec = Recording(np.array(raw, np.float64), [], [])
+    for r in rec.raw:
+        rec.states.append(snapshot(policy.memory))
+        rec.torques.append(TORQUE_SCALE * policy(r))
+    rec.torques = np.array(rec.torques)
+    return rec
+
+
 def driven_episode(controller: CHardware, env, told: tuple, seed: int = 0, steps: int | None = None):
     """The C step driving `env` on its own: (readings (n, 8), torques (n, 3) N m)."""
     controller.reset(*told)

@@ -98,11 +98,11 @@ def controllers(policies, tmp_path_factory):
     }
 
 
-def readings(policy, driver, told, variation) -> tuple:
-    """(a recording of the policy over a whole episode, its own episode): the policy driving its
+def readings(policy, driver, told, variation, steps=None) -> tuple:
+    """(a recording of the policy over a whole episode or `steps`, its own episode): the policy driving its
     finger, or, where it leaves the range before the end, stepping on the readings of the finger
     the driver drives (hwcstep.in_range_recording)."""
-    return hwcstep.in_range_recording(policy, lambda: swing(*told[1:], variation), told, driver=driver)
+    return hwcstep.in_range_recording(policy, lambda: swing(*told[1:], variation), told, steps, driver)
 
 
 @pytest.mark.heavy(2)
@@ -132,6 +132,32 @@ def test_the_c_step_is_the_python_predictor_policy_over_whole_episodes(
     window, end = int(round((CATCH_UP_S + lag / 1000.0) / tr.CONTROL_DT)), hp.gate_end_steps(lag)
     assert np.abs(forced[:window] - base[:window]).max() > 1e-4
     assert np.array_equal(forced[end:], base[end:])
+
+
+@pytest.mark.parametrize("delay, lag", [(1, 0.0), (3, 10.0)])
+def test_from_a_moving_start_the_c_is_the_python_predictor_policy(policies, controllers, delay, lag):
+    """The readings of steps 150-250 of an episode, the policy reset at the first (what serve gives
+    it at each cycle's start): the finger moves at the first step, so the velocity change the C
+    keeps from its second step on is not zero (the C counting it from its third step instead
+    leaves the Python policy by 1e-4 N m here, 2e-9 N m when it is right)."""
+    policy, c, told = policies["test"], controllers["test"], (1.0, delay, lag)
+    episode, _ = readings(policy, controllers["driver"], told, {}, steps=250)
+    rec = hwcstep.recorded_readings(policy, episode.raw[150:250], told)
+    assert np.abs(rec.raw[0, 5:8]).max() > 0.1  # moving
+    forced = np.abs(hwcstep.replayed(c, rec, told) - rec.torques).max()
+    free = np.abs(hwcstep.replayed(c, rec, told, forced=False) - rec.torques).max()
+    assert forced <= TOL and free <= TOL, (forced, free)
+
+
+@pytest.mark.parametrize("delay, lag", [(1, 10.0), (8, 30.0)])
+def test_each_c_step_is_the_python_step_at_other_delays(policies, controllers, delay, lag):
+    """The shipped file, CHECK_STEPS steps at a 1-step delay and at an 8-step one (beyond the 0-5 the
+    predictor was trained on): each C step from the Python policy's state within 1e-5 N m. (On its
+    own state beyond 5 steps the C is not held: the policy's own loop grows a float32 difference.)"""
+    told = (1.0, delay, lag)
+    rec, _ = readings(policies["shipped"], controllers["driver"], told, {}, steps=hwcstep.CHECK_STEPS)
+    assert len(rec.raw) == hwcstep.CHECK_STEPS
+    assert np.abs(hwcstep.replayed(controllers["shipped"], rec, told) - rec.torques).max() <= TOL
 
 
 def test_with_a_delay_the_python_policy_leaves_itself_from_a_1e9_nudge(policies):
