@@ -18,8 +18,8 @@ def _umask_mode() -> int:
     return 0o666 & ~mask
 
 
-def _atomic(path, write):
-    path = Path(path)
+def _temporary(path: Path, write) -> str:
+    """write(fh) to a temporary file beside path, flushed and fsynced, with the usual permissions."""
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
@@ -31,20 +31,56 @@ def _atomic(path, write):
             fh.flush()
             os.fsync(fh.fileno())
         os.chmod(tmp, _umask_mode())  # mkstemp makes 0600; give the file the usual permissions
-        os.replace(tmp, path)
     except BaseException as exc:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
+        _unlink(tmp)
         if isinstance(exc, OSError):
             raise OutputError(f"cannot write {path}: {exc.strerror or exc}") from None
         raise
-    return path
+    return tmp
+
+
+def _unlink(tmp):
+    try:
+        os.unlink(tmp)
+    except OSError:
+        pass
+
+
+def _atomic(path, write):
+    return atomic_write_all({Path(path): write})[0]
+
+
+def atomic_write_all(writes: dict) -> list:
+    """{path: write(fh)}: every file written to a temporary beside its target first, then all
+    renamed into place back to back, so a failure while writing leaves every old file as it was
+    (and none of the new ones); the paths."""
+    temporaries = {}
+    try:
+        for path, write in writes.items():
+            temporaries[Path(path)] = _temporary(Path(path), write)
+        for path, tmp in list(temporaries.items()):
+            try:
+                os.replace(tmp, path)
+            except OSError as exc:
+                raise OutputError(f"cannot write {path}: {exc.strerror or exc}") from None
+            del temporaries[path]
+    finally:
+        for tmp in temporaries.values():
+            _unlink(tmp)
+    return [Path(p) for p in writes]
+
+
+def atomic_write_texts(texts: dict) -> list:
+    """{path: text}, written as atomic_write_all does: all appear together; the paths."""
+    return atomic_write_all({path: _writer(text.encode()) for path, text in texts.items()})
+
+
+def _writer(data: bytes):
+    return lambda fh: fh.write(data)
 
 
 def atomic_write_bytes(path, data: bytes):
-    return _atomic(path, lambda fh: fh.write(data))
+    return _atomic(path, _writer(data))
 
 
 def atomic_write_text(path, text: str):

@@ -9,7 +9,9 @@ observations (network.check_observations): the numpy forward pass of the very ar
 and, when a C compiler is found (cbuild.find_compiler), the compiled C itself through a text
 harness. float32 must agree to TOLERANCE_NM; the int8 variant's measured error is stated in
 the header, rounded up to two digits (the bound the tests hold it to). Both files are then
-written atomically.
+written atomically and together (io.atomic_write_texts: both to temporaries, then renamed back to
+back), so a failure while writing either leaves the old pair (only the second rename failing
+after the first could part them).
 """
 
 from __future__ import annotations
@@ -28,7 +30,7 @@ from finger_rl.agents.hardware_policy import DEFAULT_BASE, PREDICTED_BASE, Hardw
 from finger_rl.deploy import cbuild, ccontroller, csource, cstep, hwcpredicted, hwcsource, hwcstep
 from finger_rl.deploy import network as nw
 from finger_rl.errors import ExportError
-from finger_rl.io import atomic_write_text, check_writable_dir
+from finger_rl.io import atomic_write_texts, check_writable_dir
 from finger_rl.learn.policy import load_policy
 from finger_rl.tasks.env_checks import TORQUE_SCALE
 
@@ -159,8 +161,12 @@ def export_c(
             f"observations ({100 * bound / TORQUE_SCALE:.2g} % of the"
             f" {TORQUE_SCALE:g} N m range;\n *   measured, not a worst-case guarantee)"
         )
-    header = atomic_write_text(out_dir / csource.HEADER, csource.header_text(net, provenance, checked))
-    src = atomic_write_text(out_dir / csource.SOURCE, source_text)
+    header, src = atomic_write_texts(
+        {
+            out_dir / csource.HEADER: csource.header_text(net, provenance, checked),
+            out_dir / csource.SOURCE: source_text,
+        }
+    )
     return CExportResult(header, src, net, diff, checked_by, bound)
 
 
@@ -220,8 +226,10 @@ def export_hardware_c(policy, out_dir, compile_check: bool = True) -> HardwareCE
         checked_by = f"compiled C (cc -O2) against the Python policy over {checked.text()}; hwcstep.check"
     checked = checked_by if diff is None else f"max |torque - Python policy| = {diff:.3g} N m by {checked_by}"
     checked = "\n *   ".join(textwrap.wrap(checked, 100))
-    header = atomic_write_text(out_dir / hwcsource.HEADER, writer.header_text(policy, provenance, checked))
-    src = atomic_write_text(out_dir / hwcsource.SOURCE, source_text)
+    header_text = writer.header_text(policy, provenance, checked)
+    header, src = atomic_write_texts(
+        {out_dir / hwcsource.HEADER: header_text, out_dir / hwcsource.SOURCE: source_text}
+    )
     return HardwareCExportResult(header, src, diff, checked_by)
 
 

@@ -17,7 +17,8 @@ from conftest import run_cli
 import finger_rl
 from finger_rl.deploy import cbuild, cexport
 from finger_rl.deploy import network as nw
-from finger_rl.errors import ExportError
+from finger_rl.errors import ExportError, OutputError
+from finger_rl.io import atomic_write_all, atomic_write_texts
 from finger_rl.learn.config import load_config
 
 TORQUE_SCALE = 0.1  # N m per unit action (SPEC: the actor's x0.1)
@@ -217,3 +218,18 @@ def test_cli_errors_are_one_line(tmp_path, capsys):
     )
     err = capsys.readouterr().err
     assert "int4" in err and len(err.strip().splitlines()) == 1
+
+
+def test_the_header_and_source_are_written_together(tmp_path):
+    """io.atomic_write_all, as the export writes its two files: a failure while writing the second
+    leaves both old files as they were, and no temporaries."""
+    header, source = tmp_path / "finger_policy.h", tmp_path / "finger_policy.c"
+    assert atomic_write_texts({header: "old h", source: "old c"}) == [header, source]
+
+    def fails(fh):
+        raise OSError(28, "No space left on device")
+
+    with pytest.raises(OutputError, match="No space left"):
+        atomic_write_all({header: lambda fh: fh.write(b"new h"), source: fails})
+    assert (header.read_text(), source.read_text()) == ("old h", "old c")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["finger_policy.c", "finger_policy.h"]
