@@ -323,9 +323,9 @@ def check(controller: CHardware, policy, told=CHECK_TOLD, steps: int = CHECK_STE
     """The C step against the Python policy over `steps` steps of a swing stream with the told delay
     and lag (the env's too), on the policy's own finger or, where it leaves the range before, on
     the readings of the driver's (in_range_recording): each C step from the policy's state (replayed,
-    forced), and, at CHECK_TOLD, the C on its own state (forced=False; at other told values the
-    policy's own loop through its commands can grow a float32 difference: nudged by 1e-9 N m, the
-    predictor policy moves by 1e-4 N m at size 2, delay 3, lag 10 ms). ExportError (one line) beyond
+    forced), and, at CHECK_TOLD, the C on its own state (forced=False; at other told values, beyond
+    a 5-step delay or at size 2, the policy's own loop through its commands can grow a float32
+    difference past TOLERANCE_NM, the Python policy's own too). ExportError (one line) beyond
     TOLERANCE_NM, or where fewer than `steps` steps could be compared."""
     told = (float(told[0]), int(told[1]), float(told[2]))
     rec, own = _compared(policy, told, steps, driver)

@@ -13,8 +13,11 @@ and over the first CLOSED_STEPS steps with one: there the closed loop of the pol
 grows any difference, the Python policy's own too (a 1e-9 N m nudge of its first command leaves
 it by more than 1e-5 N m within the episode; test_with_a_delay_the_python_policy_leaves_itself_...),
 so no implementation whose float32 rounding is not torch's would stay within 1e-5 N m longer.
-Also: the features step by step, the edge rule binding, a policy without its learned parts,
-bad values at reset and a NaN reading refused, the export through the CLI."""
+Also: steps 150-250 of an episode replayed with the policy reset at the first (a moving start, as
+serve gives it), the shipped file each step from the Python policy's state at delays of 1 and 8
+steps (beyond its 0-5: there only that is held), the features step by step, the edge rule binding,
+a policy without its learned parts, bad values at reset and a NaN reading refused, the export
+through the CLI and its check where the policy leaves the range early."""
 
 from __future__ import annotations
 
@@ -138,8 +141,8 @@ def test_the_c_step_is_the_python_predictor_policy_over_whole_episodes(
 def test_from_a_moving_start_the_c_is_the_python_predictor_policy(policies, controllers, delay, lag):
     """The readings of steps 150-250 of an episode, the policy reset at the first (what serve gives
     it at each cycle's start): the finger moves at the first step, so the velocity change the C
-    keeps from its second step on is not zero (the C counting it from its third step instead
-    leaves the Python policy by 1e-4 N m here, 2e-9 N m when it is right)."""
+    keeps from its second step on is not zero (the C changed to count it from its third step, tried
+    once, left the Python policy here by 5e-4 and 1e-4 N m, and passed every other test)."""
     policy, c, told = policies["test"], controllers["test"], (1.0, delay, lag)
     episode, _ = readings(policy, controllers["driver"], told, {}, steps=250)
     rec = hwcstep.recorded_readings(policy, episode.raw[150:250], told)
