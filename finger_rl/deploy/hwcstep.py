@@ -73,7 +73,7 @@ class CHardware:
     def __init__(self, library, base: str = hp.DEFAULT_BASE):
         if base not in LAYOUTS:
             raise ExportError(f"a hardware policy on the {base!r} base has no C step")
-        lib = ctypes.PyDLL(str(library))
+        self.library, lib = library, ctypes.PyDLL(str(library))
         state, self.n_features = LAYOUTS[base]
         self.state = state()
         self.raw, self.out, self.x = (
@@ -305,13 +305,18 @@ class Check:
         )
 
 
+class UncheckedError(ExportError):
+    """The C step could not be compared over enough steps at the told values (not a disagreement):
+    the export refuses to write it; serve runs the Python policy instead (torque_sources)."""
+
+
 def _compared(policy, told, steps, driver) -> tuple[Recording, Recording]:
-    """in_range_recording on a swing stream at `told`; ExportError where it is shorter than `steps`."""
+    """in_range_recording on a swing stream at `told`; UncheckedError where it is shorter than `steps`."""
     scale, delay, lag = told
     make_env = lambda: FingerTrajectoryEnv("swing", scale, observation_delay=delay, action_lag=lag)  # noqa: E731
     rec, own = in_range_recording(policy, make_env, told, steps, driver)
     if len(rec.raw) < steps:
-        raise ExportError(
+        raise UncheckedError(
             f"the C hardware policy could be compared over only {len(rec.raw)} of {steps} steps at size "
             f"{scale:g}, delay {delay}, lag {lag:g} ms (the policy's finger and the default base's leave "
             "the joint range); not checked"
@@ -326,7 +331,7 @@ def check(controller: CHardware, policy, told=CHECK_TOLD, steps: int = CHECK_STE
     forced), and, at CHECK_TOLD, the C on its own state (forced=False; at other told values, beyond
     a 5-step delay or at size 2, the policy's own loop through its commands can grow a float32
     difference past TOLERANCE_NM, the Python policy's own too). ExportError (one line) beyond
-    TOLERANCE_NM, or where fewer than `steps` steps could be compared."""
+    TOLERANCE_NM; UncheckedError (an ExportError) where fewer than `steps` steps could be compared."""
     told = (float(told[0]), int(told[1]), float(told[2]))
     rec, own = _compared(policy, told, steps, driver)
     forced = float(np.abs(replayed(controller, rec, told) - rec.torques).max())

@@ -168,12 +168,19 @@ class HardwareControl(PolicyControl):
 def hardware_control(policy, library, scale: float, observation_delay: int, action_lag: float):
     """The serve loop's control of a hardware policy: its whole step in C when `library` (its C
     build) is given, checked first against the Python policy with the told delay and lag
-    (hwcstep.check; ExportError if it disagrees: not served), else the Python policy."""
+    (hwcstep.check; ExportError if it disagrees: not served), else the Python policy. Where the C
+    step cannot be checked at the told values (hwcstep.UncheckedError: too few steps stay in the
+    range), the Python policy, its name saying why."""
     told = (float(scale), int(observation_delay), float(action_lag))
     if library is None:
         return HardwareControl(policy, *told)
     controller = hwcstep.CHardware(library, policy.base)
-    hwcstep.check(controller, policy, told)
+    try:
+        hwcstep.check(controller, policy, told)
+    except hwcstep.UncheckedError as exc:
+        control = HardwareControl(policy, *told)
+        control.name = f"hardware policy in Python (its C step not served: {exc})"
+        return control
     return CStepControl(controller, told, "hardware policy, whole step in C (ctypes)")
 
 

@@ -18,8 +18,7 @@ from helpers import BAD_TOLD, assert_refuses_non_finite, assert_refuses_told
 
 from finger_rl.agents.hardware_policy import HardwarePolicy, ResidualNet, gate_end_steps, residual_of
 from finger_rl.control.hardware import CATCH_UP_S
-from finger_rl.deploy import cbuild, hwcsource, hwcstep
-from finger_rl.errors import ExportError
+from finger_rl.deploy import cbuild, hwcsource, hwcstep, torque_sources
 from finger_rl.tasks import trajectory as tr
 from finger_rl.tasks.env import FingerTrajectoryEnv
 from finger_rl.tasks.env_checks import input_bounds
@@ -167,9 +166,14 @@ def test_a_state_never_reset_is_refused(tmp_path, policy, controller):
 
 def test_the_check_refuses_where_fewer_than_its_steps_can_be_compared(policy, controller):
     """At size 1.2 and a 20 ms lag the default base's own finger leaves the range at step 41, as
-    the policy's: the check (export, serve) compares no fewer than CHECK_STEPS steps, so it refuses."""
-    with pytest.raises(ExportError, match=f"only 41 of {hwcstep.CHECK_STEPS} steps"):
+    the policy's: the check compares no fewer than CHECK_STEPS steps, so it refuses (the export
+    writes nothing), and serve's control there is the Python policy, saying why."""
+    with pytest.raises(hwcstep.UncheckedError, match=f"only 41 of {hwcstep.CHECK_STEPS} steps"):
         hwcstep.check(controller, policy, (1.2, 0, 20.0))
+    served = torque_sources.hardware_control(policy, controller.library, 1.2, 0, 20.0)
+    assert isinstance(served, torque_sources.HardwareControl) and "not served: " in served.name
+    served = torque_sources.hardware_control(policy, controller.library, 1.0, 3, 10.0)
+    assert isinstance(served, torque_sources.CStepControl)
     checked = hwcstep.check(controller, policy, (1.0, 5, 20.0))
     assert checked.steps == checked.own_steps == hwcstep.CHECK_STEPS and checked.max_abs_diff_nm <= TOL
 
