@@ -9,7 +9,9 @@ observations (network.check_observations): the numpy forward pass of the very ar
 and, when a C compiler is found (cbuild.find_compiler), the compiled C itself through a text
 harness. float32 must agree to TOLERANCE_NM; the int8 variant's measured error is stated in
 the header, rounded up to two digits (the bound the tests hold it to). Both files are then
-written atomically.
+written atomically and together (io.atomic_write_texts: both to temporaries, then renamed back to
+back), so a failure while writing either leaves the old pair (only the second rename failing
+after the first could part them).
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import tempfile
+import textwrap
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -27,7 +30,7 @@ from finger_rl.agents.hardware_policy import DEFAULT_BASE, PREDICTED_BASE, Hardw
 from finger_rl.deploy import cbuild, ccontroller, csource, cstep, hwcpredicted, hwcsource, hwcstep
 from finger_rl.deploy import network as nw
 from finger_rl.errors import ExportError
-from finger_rl.io import atomic_write_text, check_writable_dir
+from finger_rl.io import atomic_write_texts, check_writable_dir
 from finger_rl.learn.policy import load_policy
 from finger_rl.tasks.env_checks import TORQUE_SCALE
 
@@ -158,8 +161,12 @@ def export_c(
             f"observations ({100 * bound / TORQUE_SCALE:.2g} % of the"
             f" {TORQUE_SCALE:g} N m range;\n *   measured, not a worst-case guarantee)"
         )
-    header = atomic_write_text(out_dir / csource.HEADER, csource.header_text(net, provenance, checked))
-    src = atomic_write_text(out_dir / csource.SOURCE, source_text)
+    header, src = atomic_write_texts(
+        {
+            out_dir / csource.HEADER: csource.header_text(net, provenance, checked),
+            out_dir / csource.SOURCE: source_text,
+        }
+    )
     return CExportResult(header, src, net, diff, checked_by, bound)
 
 
@@ -198,8 +205,9 @@ def hardware_c(policy):
 def export_hardware_c(policy, out_dir, compile_check: bool = True) -> HardwareCExportResult:
     """A HardwarePolicy's C (hwcsource.py, or hwcpredicted.py for base computed-torque-predicted)
     to out_dir, checked first, when a compiler is found, against the Python policy over
-    hwcstep.CHECK_STEPS steps with delay and lag on (hwcstep.check; ExportError beyond its
-    tolerance, nothing written). The other bases have no C step (ExportError)."""
+    hwcstep.CHECK_STEPS steps with delay and lag on, each C step from the policy's state and the C
+    on its own state (hwcstep.check, whose text the header states; ExportError beyond its tolerance
+    or where fewer steps could be compared, nothing written). The other bases have no C step (ExportError)."""
     writer = hardware_c(policy)
     out_dir = Path(out_dir)
     check_writable_dir(out_dir)
@@ -213,15 +221,15 @@ def export_hardware_c(policy, out_dir, compile_check: bool = True) -> HardwareCE
             (tmp / hwcsource.SOURCE).write_text(source_text)
             (tmp / hwcsource.HEADER).write_text(writer.header_text(policy, provenance, "(pending)"))
             controller = hwcstep.CHardware(cbuild.build_shared(tmp, tmp), policy.base)
-            diff = hwcstep.check(controller, policy, told)
-        checked_by = (
-            f"compiled C (cc -O2), each step from the Python policy's state, {hwcstep.CHECK_STEPS} steps of "
-            f"a swing stream at size {told[0]:g}, delay {told[1]}, lag {told[2]:g} ms; "
-            "finger_rl.deploy.hwcstep.check"
-        )
+            checked = hwcstep.check(controller, policy, told)
+        diff = checked.max_abs_diff_nm
+        checked_by = f"compiled C (cc -O2) against the Python policy over {checked.text()}; hwcstep.check"
     checked = checked_by if diff is None else f"max |torque - Python policy| = {diff:.3g} N m by {checked_by}"
-    header = atomic_write_text(out_dir / hwcsource.HEADER, writer.header_text(policy, provenance, checked))
-    src = atomic_write_text(out_dir / hwcsource.SOURCE, source_text)
+    checked = "\n *   ".join(textwrap.wrap(checked, 100))
+    header_text = writer.header_text(policy, provenance, checked)
+    header, src = atomic_write_texts(
+        {out_dir / hwcsource.HEADER: header_text, out_dir / hwcsource.SOURCE: source_text}
+    )
     return HardwareCExportResult(header, src, diff, checked_by)
 
 

@@ -13,8 +13,11 @@ and over the first CLOSED_STEPS steps with one: there the closed loop of the pol
 grows any difference, the Python policy's own too (a 1e-9 N m nudge of its first command leaves
 it by more than 1e-5 N m within the episode; test_with_a_delay_the_python_policy_leaves_itself_...),
 so no implementation whose float32 rounding is not torch's would stay within 1e-5 N m longer.
-Also: the features step by step, the edge rule binding, a policy without its learned parts,
-bad values at reset and a NaN reading refused, the export through the CLI."""
+Also: steps 150-250 of an episode replayed with the policy reset at the first (a moving start, as
+serve gives it), the shipped file each step from the Python policy's state at delays of 1 and 8
+steps (beyond its 0-5: there only that is held), the features step by step, the edge rule binding,
+a policy without its learned parts, bad values at reset and a NaN reading refused, the export
+through the CLI and its check where the policy leaves the range early."""
 
 from __future__ import annotations
 
@@ -98,16 +101,11 @@ def controllers(policies, tmp_path_factory):
     }
 
 
-def readings(policy, driver, told, variation) -> tuple:
-    """(a recording of the policy over a whole episode, its own episode): the policy driving its
+def readings(policy, driver, told, variation, steps=None) -> tuple:
+    """(a recording of the policy over a whole episode or `steps`, its own episode): the policy driving its
     finger, or, where it leaves the range before the end, stepping on the readings of the finger
-    the driver drives."""
-    own = hwcstep.recorded_episode(policy, swing(*told[1:], variation), told)
-    if len(own.raw) == tr.EPISODE_STEPS:
-        return own, own
-    driver.reset(*told)
-    drive = lambda raw: driver(raw) / TORQUE_SCALE  # noqa: E731
-    return hwcstep.recorded_episode(policy, swing(*told[1:], variation), told, driver=drive), own
+    the driver drives (hwcstep.in_range_recording)."""
+    return hwcstep.in_range_recording(policy, lambda: swing(*told[1:], variation), told, steps, driver)
 
 
 @pytest.mark.heavy(2)
@@ -137,6 +135,32 @@ def test_the_c_step_is_the_python_predictor_policy_over_whole_episodes(
     window, end = int(round((CATCH_UP_S + lag / 1000.0) / tr.CONTROL_DT)), hp.gate_end_steps(lag)
     assert np.abs(forced[:window] - base[:window]).max() > 1e-4
     assert np.array_equal(forced[end:], base[end:])
+
+
+@pytest.mark.parametrize("delay, lag", [(1, 0.0), (3, 10.0)])
+def test_from_a_moving_start_the_c_is_the_python_predictor_policy(policies, controllers, delay, lag):
+    """The readings of steps 150-250 of an episode, the policy reset at the first (what serve gives
+    it at each cycle's start): the finger moves at the first step, so the velocity change the C
+    keeps from its second step on is not zero (the C changed to count it from its third step, tried
+    once, left the Python policy here by 5e-4 and 1e-4 N m, and passed every other test)."""
+    policy, c, told = policies["test"], controllers["test"], (1.0, delay, lag)
+    episode, _ = readings(policy, controllers["driver"], told, {}, steps=250)
+    rec = hwcstep.recorded_readings(policy, episode.raw[150:250], told)
+    assert np.abs(rec.raw[0, 5:8]).max() > 0.1  # moving
+    forced = np.abs(hwcstep.replayed(c, rec, told) - rec.torques).max()
+    free = np.abs(hwcstep.replayed(c, rec, told, forced=False) - rec.torques).max()
+    assert forced <= TOL and free <= TOL, (forced, free)
+
+
+@pytest.mark.parametrize("delay, lag", [(1, 10.0), (8, 30.0)])
+def test_each_c_step_is_the_python_step_at_other_delays(policies, controllers, delay, lag):
+    """The shipped file, CHECK_STEPS steps at a 1-step delay and at an 8-step one (beyond the 0-5 the
+    predictor was trained on): each C step from the Python policy's state within 1e-5 N m. (On its
+    own state beyond 5 steps the C is not held: the policy's own loop grows a float32 difference.)"""
+    told = (1.0, delay, lag)
+    rec, _ = readings(policies["shipped"], controllers["driver"], told, {}, steps=hwcstep.CHECK_STEPS)
+    assert len(rec.raw) == hwcstep.CHECK_STEPS
+    assert np.abs(hwcstep.replayed(controllers["shipped"], rec, told) - rec.torques).max() <= TOL
 
 
 def test_with_a_delay_the_python_policy_leaves_itself_from_a_1e9_nudge(policies):
@@ -230,7 +254,12 @@ def test_export_of_the_shipped_predictor_writes_its_step(tmp_path, policies):
     )
     assert f"#define FINGER_HARDWARE_FEATURES {len(hp.CT_FEATURES)}" in header
     c = hwcstep.CHardware(cbuild.build_shared(tmp_path / "c", tmp_path / "c"), hp.PREDICTED_BASE)
-    assert hwcstep.check(c, policies["shipped"], (1.0, 2, 5.0)) <= TOL
+    # at size 2 the policy leaves the range at step 6: the check compares its CHECK_STEPS steps on the
+    # readings of the finger the default base drives, and the C on its own state at CHECK_TOLD
+    checked = hwcstep.check(c, policies["shipped"], (2.0, 3, 10.0))
+    assert checked.steps == hwcstep.CHECK_STEPS and checked.own_steps == 6, checked
+    assert checked.forced_nm <= TOL and checked.own_state_nm <= TOL and "step 6" in checked.text()
+    assert f"{hwcstep.CHECK_STEPS} steps" in " ".join(header.replace(" *  ", " ").split())
     needed = cbuild.undefined_symbols(cbuild.build_object(tmp_path / "c", tmp_path))
     if needed is not None:  # as the header says: libm's, and the copy loops' memmove; no malloc
         assert set(needed) <= {"cos", "exp", "expm1", "log1p", "pow", "tanh", "tanhf", "memmove"}, needed
