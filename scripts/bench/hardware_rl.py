@@ -160,6 +160,20 @@ def summary(cells) -> str:
     return f"{done}/{len(cells)} completed, {good} with mean and final <= 1 mm, mean error {mean:.3f} mm"
 
 
+def print_rounds(names, runs, before_s):
+    """The learners' validation checks side by side, a row per round: kept, score, wall seconds
+    (from the training's start: `before_s` before the first check) and updates, per learner."""
+    print("| round | " + " | ".join(f"{names[n]}: kept | score mm | wall s | updates" for n in names) + " |")
+    print("|---|" + "---|---|---|---|" * len(names))
+    for k in range(max(len(r["checks"]) for r in runs.values())):
+        cells = []
+        for n in names:
+            c = runs[n]["checks"][k]
+            wall = before_s + c["wall_s"]
+            cells.append(f"{c['survived']} | {c['score']:.3f} | {wall:.0f} | {c['updates']}")
+        print(f"| {k} | " + " | ".join(cells) + " |")
+
+
 def time_to_goal(stages, runs):
     """The validation checks of the three learners side by side, and each one's time to the goal
     (finger_rl.learn.hardware.goal_met: as many held-out episodes kept in range as computed-torque-hw
@@ -173,17 +187,8 @@ def time_to_goal(stages, runs):
         f"(failures 10 mm); the base alone {b['survived']}, {b['score']:.3f} mm"
     )
     names = {"td3": "TD3 residual", "ddpg": "DDPG residual", "imitation": "imitation only"}
-    print("| round | " + " | ".join(f"{names[n]}: kept | score mm | wall s | updates" for n in names) + " |")
-    print("|---|" + "---|---|---|---|" * len(names))
     imitation_s = stages["imitation"]["wall_s"]
-    for k in range(max(len(r["checks"]) for r in runs.values())):
-        cells = []
-        for n in names:
-            c = runs[n]["checks"][k]
-            cells.append(
-                f"{c['survived']} | {c['score']:.3f} | {imitation_s + c['wall_s']:.0f} | {c['updates']}"
-            )
-        print(f"| {k} | " + " | ".join(cells) + " |")
+    print_rounds(names, runs, imitation_s)
     for n in names:
         goal = runs[n]["goal"]
         print(
@@ -363,17 +368,7 @@ def main_predicted(args, ref) -> int:
         f"alone keeps {v['base']['survived']}, {v['base']['score']:.3f} mm"
     )
     names = {"td3": "TD3 residual", "ddpg": "DDPG residual"}
-    print("| round | " + " | ".join(f"{names[n]}: kept | score mm | wall s | updates" for n in names) + " |")
-    print("|---|" + "---|---|---|---|" * len(names))
-    for k in range(max(len(r["checks"]) for r in runs.values())):
-        cells = []
-        for n in names:
-            c = runs[n]["checks"][k]
-            cells.append(
-                f"{c['survived']} | {c['score']:.3f} | {a['wall_s'] + stages['warm_s'] + c['wall_s']:.0f} | "
-                f"{c['updates']}"
-            )
-        print(f"| {k} | " + " | ".join(cells) + " |")
+    print_rounds(names, runs, a["wall_s"] + stages["warm_s"])
     for n in names:
         print(f"{names[n]}: kept round {stages[n]['kept_round']}, {stages[n]['wall_s']:.0f} s of RL")
     print()
