@@ -447,6 +447,20 @@ def first_cycle_against_env(log, policy_file, delay, lag) -> float:
     return float(np.abs(tau - np.array(want)).max())
 
 
+def serve_hardware_file(policy_file, tmp_path, delay, lag, *extra):
+    """`finger-rl serve` of a hardware policy file for 1.2 s, told `delay` and `lag`, logging to
+    tmp_path/serve.csv; (the process, once it serves, and the log)."""
+    port, log = free_port(), tmp_path / "serve.csv"
+    proc = serve(
+        policy_file,
+        "--udp-port", port, "--seconds", 1.2, "--log", log, "--timeout-ms", 5000,
+        "--observation-delay", delay, "--action-lag", lag, "--no-realtime", "--quiet", *extra,
+        tmp_path=tmp_path,
+    )  # fmt: skip
+    wait_serving(proc)
+    return proc, log
+
+
 def test_serve_a_hardware_policy_with_delay_and_lag_is_the_env_episode(tmp_path):
     """The served finger has the env's observation_delay and action_lag: the first cycle's torques
     (the hardware policy's C step, told the same delay and lag) are the Python policy's in the env."""
@@ -458,14 +472,7 @@ def test_serve_a_hardware_policy_with_delay_and_lag_is_the_env_episode(tmp_path)
     with torch.no_grad():  # (0.01 takes the finger out of range at step 3 with the 10 ms lag)
         net.body[-1].weight.normal_(0.0, 0.003)
     HardwarePolicy(net).save(tmp_path / "hw.pt")
-    port, log = free_port(), tmp_path / "serve.csv"
-    proc = serve(
-        tmp_path / "hw.pt",
-        "--udp-port", port, "--seconds", 1.2, "--log", log, "--timeout-ms", 5000,
-        "--observation-delay", 3, "--action-lag", 10, "--no-realtime", "--quiet",
-        tmp_path=tmp_path,
-    )  # fmt: skip
-    wait_serving(proc)
+    proc, log = serve_hardware_file(tmp_path / "hw.pt", tmp_path, 3, 10)
     told_line = proc.stdout.readline()
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 0, err
@@ -534,14 +541,7 @@ def test_serve_a_predictor_policy_is_the_env_episode(tmp_path, backend):
         net.predictor.body[-1].weight.normal_(0.0, 0.001)
         net.body[-1].weight.normal_(0.0, 0.001)
     HardwarePolicy(net).save(tmp_path / "pred.pt")
-    port, log = free_port(), tmp_path / "serve.csv"
-    proc = serve(
-        tmp_path / "pred.pt",
-        "--udp-port", port, "--seconds", 1.2, "--log", log, "--timeout-ms", 5000,
-        "--observation-delay", 1, "--action-lag", 10, "--no-realtime", "--quiet", "--backend", backend,
-        tmp_path=tmp_path,
-    )  # fmt: skip
-    wait_serving(proc)
+    proc, log = serve_hardware_file(tmp_path / "pred.pt", tmp_path, 1, 10, "--backend", backend)
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 0, err
     summary = json.loads((tmp_path / "serve.summary.json").read_text())
