@@ -285,9 +285,7 @@ class Told(Batched):
     policy, told_hardware: what a device's data sheet gives), never its masses, friction or gravity."""
 
     def start(self, batch):
-        v = batch.variations
-        delays = [int(x.observation_delay) for x in v]
-        self.call = self.policy.batched(batch.scales, delays, [float(x.action_lag) for x in v])
+        self.call = self.policy.batched(*batch.told())
 
 
 def batch_controller(policy):

@@ -194,16 +194,6 @@ def hardware_case(rng, inertias=False) -> dict:
     return case
 
 
-def told(batch):
-    """The scales, delays and lags (N,) the policy is told, from the batch's episode values."""
-    v = batch.variations
-    return (
-        batch.scales,
-        [int(x.observation_delay) for x in v],
-        [float(x.action_lag) for x in v],
-    )
-
-
 def step_reward(batch, alive_before) -> tuple:
     """(reward (N,), failed (N,) bool) of the step just taken (module docstring)."""
     k = batch.k - 1
@@ -238,7 +228,7 @@ def teacher_data(
     DAgger: the student's policy drives and the teacher, following the student's commands, only
     labels each step. reach: the labels' clip (default the base's residual reach)."""
     batch = fleet.episodes(cases, seed, horizon)
-    scales, delays, lags = told(batch)
+    scales, delays, lags = batch.told()
     teachers = teachers_for(cases, scales, delays, lags)
     memory = memory_of(base)(scales, delays, lags)
     reach = ResidualNet(base=base).action_scale.numpy().astype(float) if reach is None else reach
@@ -399,7 +389,7 @@ class Replay:
 def rl_batch(agent, replay, demos, cases, seed, cfg, rng, torch_gen) -> dict:
     """One episode batch of TD3: act with exploration, store, update (module docstring, (b))."""
     batch = fleet.episodes(cases, seed, cfg.horizon)
-    memory = memory_for(agent.actor, *told(batch))
+    memory = memory_for(agent.actor, *batch.told())
     reach = agent.actor.action_scale.numpy().astype(float)
     pending = None  # (rows, x, a, r) of the last step, waiting for their next features
     returns = np.zeros(len(cases))
@@ -455,7 +445,7 @@ def validate(policy, cases, horizon, seed=0) -> dict:
     class Controller:
         def start(self, batch):
             source = policy if isinstance(policy, HardwarePolicy) else policy(batch)
-            self.act_n = source.batched(*told(batch))
+            self.act_n = source.batched(*batch.told())
 
         def act(self, batch, obs):
             return self.act_n(obs)

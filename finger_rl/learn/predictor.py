@@ -141,7 +141,7 @@ def driven(cases, seed, predictor=None, horizon=tr.EPISODE_STEPS) -> tuple:
     """(predictor inputs, targets, episodes kept in range) of `cases` driven by SmithMemory, or with
     `predictor` by the predictor policy; the steps before each failure."""
     batch = fleet.episodes(cases, seed, horizon)
-    told = hw.told(batch)
+    told = batch.told()
     twin = SmithMemory(*told) if predictor is None else None
     memory = PredictedMemory(*told, predictor)
     xs, ys = [], []
@@ -196,7 +196,7 @@ def fit(net, x, y, updates, batch_size, lr, rng) -> float:
 def warm_steps(net, cases, seed, horizon) -> np.ndarray:
     """The residual's feature rows of the warm start (net's policy, no exploration) driving `cases`."""
     batch = fleet.episodes(cases, seed, horizon)
-    memory = memory_for(net, *hw.told(batch))
+    memory = memory_for(net, *batch.told())
     xs, zero = [], np.zeros((len(cases), 3))
     while not batch.done:
         alive = batch.alive.copy()

@@ -76,6 +76,12 @@ class Batch:
         """The true (q, v) of every finger, each (N, 3)."""
         return self.env.get_state()
 
+    def told(self) -> tuple:
+        """What a device knows of its own electronics, per finger: the scales, observation delays
+        and actuator lags (N,) of the episodes, as a hardware policy's batched() takes them."""
+        v = self.variations
+        return self.scales, [int(x.observation_delay) for x in v], [float(x.action_lag) for x in v]
+
     def step(self, actions):
         alive = self.alive
         self.obs, _, terminated, _, info = self.env.step(np.clip(np.asarray(actions, float), -1.0, 1.0))

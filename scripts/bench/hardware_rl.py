@@ -104,7 +104,7 @@ def reference_cells(conditions, paths) -> dict:
 def run(policy, fingers) -> list:
     class Controller:
         def start(self, batch):
-            self.act_n = policy.batched(*hw.told(batch))
+            self.act_n = policy.batched(*batch.told())
 
         def act(self, batch, obs):
             return self.act_n(obs)

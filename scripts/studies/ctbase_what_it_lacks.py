@@ -63,7 +63,7 @@ def controller(kind, net=None):
 
     class Controller:
         def start(self, batch):
-            told = hw.told(batch)
+            told = batch.told()
             if kind == "learned":
                 self.memory = hp.PredictedMemory(*told, net)
             else:

@@ -40,7 +40,6 @@ from finger_rl import load_policy
 from finger_rl.agents import hardware_policy as hp
 from finger_rl.agents import state_predictor as sp
 from finger_rl.errors import FingerRLError
-from finger_rl.learn import hardware as hw
 from finger_rl.tasks import fleet
 
 BENCH = Path(__file__).resolve().parents[1] / "bench"
@@ -92,7 +91,7 @@ def run_smith(fingers, gain=0.0, noise=0.0) -> list:
     """Each finger's failure step (None: completed) with the corrupted exact prediction."""
     Corrupted.gain, Corrupted.noise = gain, noise
     batch = fleet.episodes(fingers, 0)
-    memory, zero = Corrupted(*hw.told(batch)), np.zeros((len(fingers), 3))
+    memory, zero = Corrupted(*batch.told()), np.zeros((len(fingers), 3))
     while not batch.done:
         memory.features(batch.obs)
         batch.step(memory.command(zero))
@@ -104,7 +103,7 @@ def run_learned(fingers, net, c=1.0) -> tuple:
     """(failure steps, run rows) of the predictor policy on `fingers`, its predicted change times c."""
     batch = fleet.episodes(fingers, 0)
     predictor = net.predictor if c == 1.0 else Scaled(net.predictor, c)
-    memory, zero = hp.PredictedMemory(*hw.told(batch), predictor), np.zeros((len(fingers), 3))
+    memory, zero = hp.PredictedMemory(*batch.told(), predictor), np.zeros((len(fingers), 3))
     rows = []  # (step, predicted - observed, true - observed) of each finger still in range
     while not batch.done:
         alive, obs = batch.alive.copy(), batch.obs
