@@ -123,11 +123,14 @@ class EpisodeMemory:
         self.disturbance = self.pending = np.zeros((self.scales.size, 3))
         self.base = np.zeros((self.scales.size, 3))
 
-    def inputs(self, obs, step):
+    def inputs(self, obs, step, pending=None):
         """The step's INPUTS rows; for a residual actor also the base action (self.base): the
         robust computed torque of finger_rl.control.demonstrator on the nominal model, from the observed
-        state and the reference inputs (the nominal teacher's action, had it these sensors)."""
-        self.pending = disturbance_update(self.model, self.disturbance, obs, self.previous_obs, self.previous)
+        state and the reference inputs (the nominal teacher's action, had it these sensors). A
+        caller that keeps its own disturbance estimate passes it as `pending` (N, 3)."""
+        if pending is None:
+            pending = disturbance_update(self.model, self.disturbance, obs, self.previous_obs, self.previous)
+        self.pending = pending
         x = network_input(
             obs, self.scales, step, self.previous, self.previous_obs, self.reference, self.pending
         )

@@ -55,7 +55,7 @@ import torch
 from torch import nn
 
 from finger_rl.agents import state_predictor as sp
-from finger_rl.agents.generalist_step import EpisodeMemory
+from finger_rl.agents.generalist_step import EpisodeMemory, disturbance_update
 from finger_rl.control.demonstrator import LAUNCH_S, UPPER_MARGIN_RAD, warped_reference
 from finger_rl.control.hardware import CATCH_UP_S, checked_delay, checked_lag, fade
 from finger_rl.errors import ActionError, CheckpointError, FingerRLError
@@ -68,6 +68,8 @@ from finger_rl.tasks import trajectory as tr
 from finger_rl.tasks.env_checks import TORQUE_SCALE, input_bounds
 
 FORMAT = "finger_rl/hardware-policy-v2"
+# a "computed-torque-predicted" file's "predictor" field: its state predictor corrects the Smith prior
+PREDICTOR_KIND = "smith-corrected"
 OMEGA_N = 150.0  # rad/s, the base's computed-torque bandwidth (computed-torque-hw's)
 UPPER_MARGIN = 1e-3  # rad: the reference stops this far inside the upper edge
 RESIDUAL_SCALE = (0.5, 0.2, 0.05)  # the residual's reach per joint, in units of 0.1 N m
@@ -385,9 +387,12 @@ class ComputedTorqueMemory(ToldMemory):
         self.commands = np.zeros((self.n, CT_HISTORY, 3))  # the last commands, in [-1, 1], newest first
         self.obs = None
 
-    def features(self, obs) -> np.ndarray:
+    def features(self, obs, pending=None) -> np.ndarray:
+        """The residual's input rows for the observations `obs` (N, 8), computing the base's command
+        (self.base); `pending` (N, 3): a disturbance estimate kept by the caller instead of the
+        base's own."""
         obs = np.asarray(obs, float)
-        x = self.inner.inputs(obs, self.k)
+        x = self.inner.inputs(obs, self.k, pending)
         self.base, self.obs = self.inner.base, obs.copy()  # the base's command (N, 3), action units
         q, v = obs[:, 2:5], obs[:, 5:8]
         return np.concatenate(
@@ -456,37 +461,58 @@ class ComputedTorqueMemory(ToldMemory):
 
 class PredictedMemory(ComputedTorqueMemory):
     """Base "computed-torque-predicted": the "computed-torque" base (ComputedTorqueMemory: the shipped
-    generalist's base, its reference and its disturbance estimate) on the learned prediction of the
-    finger's current state, through the told lag's exact inversion. Each step:
+    generalist's base and its reference) on a prediction of the finger's current state, through the
+    told lag's exact inversion. Each step:
 
-    1. the predictor's inputs (state_predictor.predictor_inputs, kept as `predictor_x`) and, with a
-       predictor, the observations with the predicted current angles and velocities (as observed
-       where d = 0, or without a predictor: the learned part off);
-    2. the base's command on that state, taken as the torque it wants; its change from the torque
+    1. the disturbance estimate (disturbance_update: the torque the nominal model does not explain,
+       gain DISTURBANCE_GAIN), from the newest observation against the one before and the torque
+       applied between them, d steps back: the base adds it to its command;
+    2. the prior: the nominal model rolled from the observed state over the d torques applied
+       since, each less the estimate (smith_roll); with `prior=False`, the observed state itself;
+    3. with a predictor, its inputs (state_predictor.predictor_inputs, kept as `predictor_x`) and
+       its correction of the prior, low-passed (state_predictor.CORRECTION_GAIN) and added to it
+       (none where d = 0);
+    4. the base's command on that state, taken as the torque it wants; its change from the torque
        applied now scaled by one factor into what the lag can reach this step (reachable_fraction);
-    3. plus the residual (units of 0.1 N m), held to the edge rule on the predicted state
+    5. plus the residual (units of 0.1 N m), held to the edge rule on the predicted state
        (edge_ruled) and scaled by one factor into that reach;
-    4. the command whose filtered torque is that one (the exact inversion, in [-1, 1]);
-    5. the base's disturbance estimate told the torque the lag filter applied, not the command.
+    6. the command whose filtered torque is that one (the exact inversion, in [-1, 1]).
 
     Its history: the last CT_HISTORY commands (the residual's input) and applied torques (the
-    predictor's)."""
+    prior's and the predictor's)."""
 
-    def __init__(self, scales, delays, lags, predictor=None):
+    def __init__(self, scales, delays, lags, predictor=None, prior=True):
         super().__init__(scales, delays, lags)
-        self.predictor = predictor
+        self.predictor, self.use_prior = predictor, bool(prior)
         self.history = np.zeros((self.n, CT_HISTORY, 3))  # applied torques (N m), newest last
         self.changes = sp.VelocityChanges(self.n)
+        self.estimate = np.zeros((self.n, 3))  # action units (disturbance_update's)
+        self.raw_previous = None
+        self.correction = np.zeros((self.n, 6))
 
     def features(self, obs) -> np.ndarray:
         obs = np.asarray(obs, float)
+        rows, d, model = np.arange(self.n), self.delays, self.inner.model
+        if self.raw_previous is not None:
+            then = self.history[rows, -1 - d] / TORQUE_SCALE  # applied between the two observations
+            update = disturbance_update(model, self.estimate, obs, self.raw_previous, then)
+            self.estimate = np.where((self.k - d >= 1)[:, None], update, self.estimate)
+        self.raw_previous = obs.copy()
         self.changes.see(obs[:, 5:8])
+        q, v = obs[:, 2:5], obs[:, 5:8]
+        if self.use_prior:
+            unseen = np.minimum(d, self.k)
+            q, v = smith_roll(model, q, v, self.history, unseen, -self.estimate * TORQUE_SCALE)
+        self.prior_state = np.concatenate([obs[:, :2], q, v], axis=1)
         self.predictor_x = sp.predictor_inputs(
-            obs, self.history, self.delays, self.scales, self.inner.disturbance, self.k, self.changes
+            obs, self.history, d, self.scales, self.estimate, self.k, self.changes, (q, v)
         )
+        predicted = self.prior_state
         if self.predictor is not None:
-            obs = sp.predict(self.predictor, obs, self.predictor_x, self.delays)
-        return super().features(obs)
+            y = sp.correction(self.predictor, self.predictor_x, d)
+            self.correction = self.correction + sp.CORRECTION_GAIN * (y - self.correction)
+            predicted = sp.corrected(self.prior_state, self.correction)
+        return super().features(predicted, self.estimate)
 
     def command(self, residual) -> np.ndarray:
         lo, hi = self.reach()
@@ -504,7 +530,8 @@ class PredictedMemory(ComputedTorqueMemory):
         raise FingerRLError(f"base {PREDICTED_BASE!r} has no teacher labels (finger_rl.learn.predictor)")
 
     def estimate_told(self, command, applied) -> np.ndarray:
-        """The torque the told lag filter applied (step 5), in action units."""
+        """The torque the told lag filter applied, in action units (the base's own estimate is not
+        used: features passes the memory's)."""
         return applied / TORQUE_SCALE
 
     def commit(self, command) -> np.ndarray:
@@ -520,11 +547,13 @@ def memory_of(base):
     ]
 
 
-def memory_for(net, scales, delays, lags, learned=True):
+def memory_for(net, scales, delays, lags, learned=True, prior=None):
     """A memory of net's base for N fingers; for base "computed-torque-predicted", running the net's
-    predictor (learned=False: none, the learned part off)."""
+    predictor on its Smith prior (learned=False: neither, the learned part off, the base on the
+    observed state; prior=True with learned=False: the prior alone)."""
     if net.base == PREDICTED_BASE:
-        return PredictedMemory(scales, delays, lags, net.predictor if learned else None)
+        prior = learned if prior is None else prior
+        return PredictedMemory(scales, delays, lags, net.predictor if learned else None, prior)
     return memory_of(net.base)(scales, delays, lags)
 
 
@@ -547,7 +576,8 @@ class HardwarePolicy:
     """The hardware policy (module docstring): reset(scale=, observation_delay=, action_lag=) then
     one call per env step, obs (8,) -> action (3,) in [-1, 1]; batched(...) is the same for N
     fingers. residual=False gives the base alone: its learned parts off (the residual, and for base
-    "computed-torque-predicted" the state predictor too)."""
+    "computed-torque-predicted" the state predictor and its Smith prior too; with prior=True, the
+    base on the Smith prior, the engineered part of the prediction alone)."""
 
     input_names = None  # it reads the env's observation
     told_hardware = True  # an evaluation tells it each finger's delay and lag (eval.robustness.Told)
@@ -559,10 +589,12 @@ class HardwarePolicy:
         source: str = "",
         residual=True,
         base=DEFAULT_BASE,
+        prior=None,
     ):
         self.net = (net or ResidualNet(base=base)).eval()
         self.base = self.net.base
         self.info, self.source, self.residual = dict(info or {}), source, bool(residual)
+        self.prior = prior  # base "computed-torque-predicted" with residual=False: True runs the Smith prior
         self.reset()
 
     @property
@@ -585,7 +617,8 @@ class HardwarePolicy:
         if variation is not None:
             scale = variation.scale
             observation_delay, action_lag = variation.observation_delay, variation.action_lag
-        self.memory = memory_for(self.net, [scale], [observation_delay], [action_lag], self.residual)
+        told = [scale], [observation_delay], [action_lag]
+        self.memory = memory_for(self.net, *told, self.residual, self.prior)
 
     def __call__(self, obs) -> np.ndarray:
         x = np.asarray(obs, float)
@@ -605,7 +638,7 @@ class HardwarePolicy:
     def batched(self, scales, observation_delay=0, action_lag=0.0):
         """A callable (N, 8) -> (N, 3) for N fingers of sizes `scales` with their delays and lags
         (one value or N each), its own history from its first call."""
-        memory = memory_for(self.net, scales, observation_delay, action_lag, self.residual)
+        memory = memory_for(self.net, scales, observation_delay, action_lag, self.residual, self.prior)
         return lambda obs: self.step(memory, obs)
 
     def save(self, path, **info):
@@ -620,7 +653,7 @@ class HardwarePolicy:
                 **(
                     {}
                     if self.net.predictor is None
-                    else {"predictor_hidden": list(self.net.predictor.hidden)}
+                    else {"predictor": PREDICTOR_KIND, "predictor_hidden": list(self.net.predictor.hidden)}
                 ),
                 "action_scale": self.net.action_scale.tolist(),
                 "net": {k: v.detach().clone() for k, v in self.net.state_dict().items()},
@@ -644,6 +677,11 @@ def from_data(data, source="", residual=True) -> HardwarePolicy:
     base = data.get("base", DEFAULT_BASE)
     if base not in BASES:
         raise CheckpointError(f"{source} has an unknown hardware policy base {base!r}")
+    if base == PREDICTED_BASE and data.get("predictor") != PREDICTOR_KIND:
+        raise CheckpointError(
+            f"{source} holds a state predictor of an earlier kind (not {PREDICTOR_KIND!r}); "
+            "retrain it: python -m finger_rl.learn.predictor"
+        )
     try:
         features = features_of(base)
         if list(data["features"]) != features:

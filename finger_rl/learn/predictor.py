@@ -6,13 +6,14 @@
     result["policy"].save("runs/predictor/predictor.pt")
 
 (a) The state predictor, by regression on the env's true state (the vector env's get_state(),
-which a simulator has and a device has not). Its first data are `smith_batches` batches of
+which a simulator has and a device has not): its target is the true state's difference from the
+nominal Smith prior (hardware_policy.PredictedMemory). Its first data are `smith_batches` batches of
 `fingers` hardware draws (finger_rl.learn.hardware.hardware_case), `horizon` steps (1000), driven
-by the same base on the nominal model's Smith prediction (SmithMemory: engineered, no learning); the predictor
-is fitted to them (`first_updates` Adam steps of `batch_size`, lr `lr`). Then `rounds` rounds: the
-predictor policy drives `fingers` new draws, their steps join the data (the targets are the true
-states, whoever drives), and it is refitted (`round_updates`, lr 0.3 `lr`). A fit skips the rows
-whipping toward a failure (an observed speed over 20 rad/s, or a velocity difference over 20 rad/s).
+by the same base on the prior alone (engineered, no learning); the predictor is fitted to them
+(`first_updates` Adam steps of `batch_size`, lr `lr`). Then `rounds` rounds: the predictor policy
+drives `fingers` new draws, their steps join the data (the targets are the true states, whoever
+drives), and it is refitted (`round_updates`, lr 0.3 `lr`). A fit skips the rows whipping toward a
+failure (an observed speed over 20 rad/s, or a velocity difference over 20 rad/s).
 
 (b) After it, each of `learners` ("td3", "ddpg"): the residual, its last layer zero (so the warm
 start is the predictor policy), gated to the start window (30 ms + the lag, then a 10 ms fade:
@@ -33,7 +34,6 @@ import numpy as np
 import torch
 
 from finger_rl.agents import state_predictor as sp
-from finger_rl.agents.generalist_step import base_action, disturbance_update, network_input
 from finger_rl.agents.hardware_policy import (
     CT_BASE,
     PREDICTED_BASE,
@@ -41,13 +41,11 @@ from finger_rl.agents.hardware_policy import (
     PredictedMemory,
     ResidualNet,
     memory_for,
-    smith_roll,
 )
 from finger_rl.errors import FingerRLError
 from finger_rl.learn import hardware as hw
 from finger_rl.tasks import fleet
 from finger_rl.tasks import trajectory as tr
-from finger_rl.tasks.env_checks import TORQUE_SCALE
 
 LEARNERS = ("td3", "ddpg")
 
@@ -77,7 +75,7 @@ class PredictorTrainConfig:
     seed: int = 0
     fingers: int = 32  # hardware draws per predictor data batch
     horizon: int = tr.EPISODE_STEPS  # steps of each predictor data episode
-    smith_batches: int = 4  # data batches driven by SmithMemory
+    smith_batches: int = 4  # data batches driven on the Smith prior alone
     rounds: int = 6  # rounds in which the predictor policy drives
     first_updates: int = 8000
     round_updates: int = 2000
@@ -106,57 +104,20 @@ class PredictorTrainConfig:
         return self
 
 
-class SmithMemory(PredictedMemory):
-    """The first data's driver: PredictedMemory's base on the nominal model's Smith prediction
-    (hardware_policy.smith_roll over the last d applied torques, plus its own disturbance estimate
-    paired with the torque applied d steps back) instead of a learned one."""
-
-    def __init__(self, scales, delays, lags):
-        super().__init__(scales, delays, lags)
-        self.raw_previous, self.estimate = None, np.zeros((self.n, 3))
-
-    def features(self, obs) -> np.ndarray:
-        obs = np.asarray(obs, float)
-        rows, k, d, model = np.arange(self.n), self.k, self.delays, self.inner.model
-        if self.raw_previous is not None:
-            then = self.history[rows, -1 - d] / TORQUE_SCALE
-            update = disturbance_update(model, self.estimate, obs, self.raw_previous, then, 0.1)
-            self.estimate = np.where((k - d >= 1)[:, None], update, self.estimate)
-        self.raw_previous = obs.copy()
-        q, v = smith_roll(
-            model, obs[:, 2:5], obs[:, 5:8], self.history, np.minimum(d, k), self.estimate * TORQUE_SCALE
-        )
-        predicted = np.concatenate([obs[:, :2], q, v], axis=1)
-        inner = self.inner
-        inner.pending = self.estimate
-        x = network_input(
-            predicted, inner.scales, k, inner.previous, inner.previous_obs, inner.reference, self.estimate
-        )
-        inner.base = base_action(model, x, inner.base_kind)
-        self.base, self.obs = inner.base, predicted
-        return x
-
-
 def driven(cases, seed, predictor=None, horizon=tr.EPISODE_STEPS) -> tuple:
-    """(predictor inputs, targets, episodes kept in range) of `cases` driven by SmithMemory, or with
-    `predictor` by the predictor policy; the steps before each failure."""
+    """(predictor inputs, targets, episodes kept in range) of `cases` driven by the base on the Smith
+    prior alone, or with `predictor` by the predictor policy; the steps before each failure. The
+    targets are the true states' difference from the prior (state_predictor.target_of)."""
     batch = fleet.episodes(cases, seed, horizon)
-    told = batch.told()
-    twin = SmithMemory(*told) if predictor is None else None
-    memory = PredictedMemory(*told, predictor)
+    memory = PredictedMemory(*batch.told(), predictor, prior=True)
     xs, ys = [], []
     zero = np.zeros((len(cases), 3))
     while not batch.done:
         alive, obs = batch.alive.copy(), batch.obs
         memory.features(obs)
         xs.append(memory.predictor_x[alive])
-        ys.append(sp.target_of(obs, *batch.state())[alive])
-        if twin is None:
-            command = memory.command(zero)
-        else:
-            twin.features(obs)
-            command = memory.commit(twin.command(zero))
-        batch.step(command)
+        ys.append(sp.target_of(memory.prior_state, *batch.state())[alive])
+        batch.step(memory.command(zero))
     batch.env.close()
     kept = sum(m["failure_step"] is None for m in batch.metrics())
     return np.concatenate(xs), np.concatenate(ys), kept
@@ -230,7 +191,7 @@ def train(cfg: PredictorTrainConfig, log=print, learners=("td3",)) -> dict:
     loss = fit(predictor, x, y, cfg.first_updates, cfg.batch_size, cfg.lr, rng)
     rounds = []
     log(
-        f"predictor: {len(x)} samples from the Smith driver, loss {loss:.4f}, "
+        f"predictor: {len(x)} samples driven on the Smith prior, loss {loss:.4f}, "
         f"{time.perf_counter() - start:.0f} s"
     )
     for r in range(cfg.rounds):

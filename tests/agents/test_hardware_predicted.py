@@ -177,13 +177,43 @@ def test_a_hardware_policy_has_no_stateless_export_and_says_so_in_one_line(tmp_p
         assert "\n" not in str(err.value) and not (tmp_path / f"p.{fmt}").exists()
 
 
-def test_predict_does_not_run_the_net_where_every_delay_is_zero():
+def test_the_correction_is_not_run_where_every_delay_is_zero():
     class Refuses(torch.nn.Module):
         def forward(self, x):
             raise AssertionError("the predictor ran at delay 0")
 
-    obs = np.arange(16, dtype=float).reshape(2, 8)
-    out = sp.predict(Refuses(), obs, np.zeros((2, sp.N_INPUTS)), [0, 0])
-    assert np.array_equal(out, obs) and out is not obs
+    out = sp.correction(Refuses(), np.zeros((2, sp.N_INPUTS)), [0, 0])
+    assert np.array_equal(out, np.zeros((2, 6)))
     with pytest.raises(AssertionError, match="ran at delay 0"):
-        sp.predict(Refuses(), obs, np.zeros((2, sp.N_INPUTS)), [0, 1])
+        sp.correction(Refuses(), np.zeros((2, sp.N_INPUTS)), [0, 1])
+
+
+def test_the_smith_prior_takes_the_estimate_as_torque_the_finger_does_not_get():
+    """disturbance_update's estimate is the torque the nominal model does not explain (applied less
+    needed): the prior rolls each applied torque less it. On a physiologically stiff and damped
+    finger 3 ms late, the prior's angles are over 4x nearer the true ones than the observation's
+    (rms, 0.088 against 0.468 mrad when measured), and the base on the prior alone tracks the linear
+    path within 1 mm at delays of 1 and 3 ms; with the estimate added instead (the sign once
+    wrong in the first data's driver) the 3 ms episode ended 21 mm off."""
+    from finger_rl.learn import predictor as pr
+    from finger_rl.tasks import fleet
+
+    case = {"selector": "linear", "stiffness": "physiological", "damping": "physiological"}
+    x, y, kept = pr.driven([{**case, "observation_delay": 3}], 0)
+    prior_error = np.sqrt((y[:, :3] ** 2).mean())
+    observed_error = np.sqrt(((y + x[:, -6:])[:, :3] ** 2).mean())  # the true state against the observation
+    assert kept == 1 and len(x) == 1000 and prior_error < observed_error / 4
+
+    class Controller:  # fleet.run's controller: the policy told each finger's scale, delay and lag
+        def __init__(self, policy):
+            self.policy = policy
+
+        def start(self, batch):
+            self.step = self.policy.batched(*batch.told())
+
+        def act(self, batch, obs):
+            return self.step(obs)
+
+    prior_only = hp.HardwarePolicy(random_net(7), residual=False, prior=True)
+    rows = fleet.run([{**case, "observation_delay": d} for d in (1, 3)], Controller(prior_only), seed=0)
+    assert all(r["completed"] and r["mean_mm"] < 1.0 and r["final_mm"] < 1.0 for r in rows), rows
