@@ -351,6 +351,7 @@ def _result(r):
         "mean_mm": r["mean_mm"],
         "std_mm": r["std_mm"],
         "final_mm": r["final_mm"],
+        "command_change": r["command_change"],
     }
 
 
@@ -474,8 +475,10 @@ def _group_count(rows, key="meets_goal") -> dict:
 
 
 def summary(table) -> dict:
-    """The counts; "original" and "hardware": rows met in each group; with a base column, the
-    base's count, the hardware-set statistic and the rows where the policy is worse than its base."""
+    """The counts; "original" and "hardware": rows met in each group; "command_change": the
+    policy's command change per step over the completed hardware rows (mean, largest); with a base
+    column, the base's count, the hardware-set statistic and the rows where the policy is worse
+    than its base."""
     original = [r for r in table if r["group"] != HARDWARE_GROUP]
     hardware = [r for r in table if r["group"] == HARDWARE_GROUP]
     out = {
@@ -486,6 +489,7 @@ def summary(table) -> dict:
         "reference_completed": sum(bool(r["reference"] and r["reference"]["completed"]) for r in table),
         "original": _group_count(original),
         "hardware": _group_count(hardware),
+        "command_change": _command_change(hardware),
     }
     with_base = [r for r in table if r.get("base") is not None]
     if with_base:
@@ -510,6 +514,15 @@ def summary(table) -> dict:
             "hardware": _group_count([r for r in hardware if "hw_reference" in r], "hw_reference_meets_goal"),
         }
     return out
+
+
+def _command_change(rows) -> dict:
+    """The policy's command change per step (fleet's command_change) over the completed rows: mean
+    and largest (None without such rows)."""
+    changes = [r["policy"]["command_change"] for r in rows if r["policy"]["completed"]]
+    if not changes:
+        return {"mean": None, "largest": None}
+    return {"mean": float(np.mean(changes)), "largest": float(np.max(changes))}
 
 
 def _cell(r):

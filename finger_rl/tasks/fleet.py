@@ -67,6 +67,8 @@ class Batch:
         self.failure_step = np.zeros(self.n, int)  # 0: completed (or still running)
         self.tips = np.full((self.n, tr.EPISODE_STEPS, 2), np.nan)
         self.targets = np.full((self.n, tr.EPISODE_STEPS, 2), np.nan)
+        self.previous_action = None
+        self.change = np.zeros(self.n)  # the sum over steps of the command's mean |change| over joints
 
     @property
     def done(self) -> bool:
@@ -84,7 +86,11 @@ class Batch:
 
     def step(self, actions):
         alive = self.alive
-        self.obs, _, terminated, _, info = self.env.step(np.clip(np.asarray(actions, float), -1.0, 1.0))
+        actions = np.clip(np.asarray(actions, float), -1.0, 1.0)
+        if self.previous_action is not None:
+            self.change[alive] += np.abs(actions - self.previous_action).mean(axis=1)[alive]
+        self.previous_action = actions
+        self.obs, _, terminated, _, info = self.env.step(actions)
         self.k += 1
         self.tips[alive, self.k - 1] = info["fingertip"][alive]
         self.targets[alive, self.k - 1] = info["target"][alive]
@@ -94,7 +100,10 @@ class Batch:
 
     def metrics(self) -> list:
         """Per finger: failure step (None = completed), waypoint errors mm (25, NaN after a
-        failure), their mean and std, and the final-point error mm (SPEC §8)."""
+        failure), their mean and std, the final-point error mm (SPEC §8), and command_change: the
+        command's mean |change| from one step to the next (action units, averaged over the joints
+        and the steps it ran), 0 for a smooth command and up to 2 for one flipping between its
+        limits every step."""
         idx = tr.WAYPOINT_STEPS - 1
         err = np.linalg.norm(self.tips[:, idx] - self.targets[:, idx], axis=2) * 1e3
         rows = []
@@ -109,6 +118,7 @@ class Batch:
                     "mean_mm": float(e.mean()) if e.size else float("nan"),
                     "std_mm": float(e.std()) if e.size else float("nan"),
                     "final_mm": float(err[i, -1]) if fail is None else float("nan"),
+                    "command_change": float(self.change[i] / max((fail or self.k) - 1, 1)),
                 }
             )
         return rows

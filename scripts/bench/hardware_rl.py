@@ -20,11 +20,14 @@ complete, and each training stage's wall time.
 --base computed-torque-predicted trains the predictor policy (finger_rl.learn.predictor, the default
 PredictorTrainConfig: the state predictor, then TD3 and DDPG on its residual) and writes
 results/bench/hardware_rl_predicted.txt: a column for the plain base alone, the policy with its
-learned parts off (the lag's inversion and bookkeeping alone), the state predictor, then TD3, then
-DDPG, and computed-torque-hw, with their ratios to the plain base and to the learned parts off, and
-the learners' validation checks per round, then each learned policy's robustness table (all its rows)
-against its learned parts off; --out DIR saves DIR/predictor.pt, td3.pt and ddpg.pt, and --policies
-DIR reads them instead of training. With --inertias its training draws' phalanx inertias are
+learned parts off (the lag's inversion, the estimate and bookkeeping alone), the Smith prior alone
+(the base on the nominal model's prediction: engineered), the state predictor (the prior plus its
+learned correction), then TD3, then DDPG, and computed-torque-hw, with their ratios to the plain
+base, to the learned parts off and (the learned columns) to the Smith prior alone, each summary with
+its command change per step, and the learners' validation checks per round, then the robustness
+table (all its rows) of the prior alone and of each learned policy against the learned parts off;
+--out DIR saves DIR/predictor.pt, td3.pt and ddpg.pt, and --policies DIR reads them instead of
+training. With --inertias its training draws' phalanx inertias are
 scaled with their masses (learn.predictor.rl_config); its file is hardware_rl_predicted_inertias.txt.
 
 --base computed-torque trains the policy on the plain computed-torque base (CT_CONFIG: the shipped
@@ -82,6 +85,7 @@ CT_CONFIG = {
 PREDICTED_LABELS = (
     "the plain base alone",
     "learned parts off",
+    "Smith prior alone",
     "state predictor",
     "predictor + TD3",
     "predictor + DDPG",
@@ -111,12 +115,18 @@ def run(policy, fingers) -> list:
 
     rows = fleet.run(fingers, Controller(), seed=0)
     return [
-        ("yes" if m["completed"] else f"fail@{m['failure_step']}", m["mean_mm"], m["final_mm"]) for m in rows
+        (
+            "yes" if m["completed"] else f"fail@{m['failure_step']}",
+            m["mean_mm"],
+            m["final_mm"],
+            m["command_change"],
+        )
+        for m in rows
     ]
 
 
 def cell(c) -> str:
-    done, mean, final = c
+    done, mean, final = c[:3]
     mean = "-" if math.isnan(mean) else f"{mean:.4f}"
     return f"{done} | {mean} | {'-' if math.isnan(final) else f'{final:.3f}'}"
 
@@ -154,10 +164,17 @@ def print_table(keys, results, labels):
 
 
 def summary(cells) -> str:
+    """Completed, within 1 mm, the mean error (failures 10 mm) and, for cells run here, the command's
+    mean |change| per step (fleet's command_change) over the completed episodes: a smooth command's
+    is near 0.001 of the full range, a chattering one's 0.1 and more."""
     done = sum(c[0] == "yes" for c in cells)
     good = sum(c[0] == "yes" and c[1] <= 1.0 and c[2] <= 1.0 for c in cells)
     mean = np.mean([c[1] if c[0] == "yes" else FAILURE_MM for c in cells])
-    return f"{done}/{len(cells)} completed, {good} with mean and final <= 1 mm, mean error {mean:.3f} mm"
+    out = f"{done}/{len(cells)} completed, {good} with mean and final <= 1 mm, mean error {mean:.3f} mm"
+    changes = [c[3] for c in cells if len(c) > 3 and c[0] == "yes"]
+    if changes:
+        out += f", command change per step {np.mean(changes):.4f} (largest {np.max(changes):.4f})"
+    return out
 
 
 def print_rounds(names, runs, before_s):
@@ -346,6 +363,7 @@ def main_predicted(args, ref) -> int:
     policies = (
         hp.HardwarePolicy.base_only(hp.CT_BASE),
         hp.HardwarePolicy(warm.net, residual=False),
+        hp.HardwarePolicy(warm.net, residual=False, prior=True),
         warm,
         runs["td3"]["policy"],
         runs["ddpg"]["policy"],
@@ -356,6 +374,9 @@ def main_predicted(args, ref) -> int:
         extra = "" if label == PREDICTED_LABELS[0] else f"; {against_base(results[label], plain)}"
         if label not in PREDICTED_LABELS[:2]:
             extra += f"; {against_base(results[label], off, 'the learned parts off')}"
+        if label in PREDICTED_LABELS[3:6]:
+            prior = results[PREDICTED_LABELS[2]]
+            extra += f"; {against_base(results[label], prior, 'the Smith prior alone')}"
         print(f"{label}: {summary(results[label])}{extra}")
     a, v = stages["predictor"], stages["validation"]
     kept = ", ".join(f"{r['kept']}/{config['fingers']}" for r in a["rounds"])
@@ -378,7 +399,7 @@ def main_predicted(args, ref) -> int:
     )
     off_policy = hp.HardwarePolicy(warm.net, residual=False)
     base_table = rb.robustness_table(off_policy, reference=False)
-    for label, policy in zip(PREDICTED_LABELS[2:5], policies[2:], strict=True):
+    for label, policy in zip(PREDICTED_LABELS[2:6], policies[2:], strict=True):
         table = rb.robustness_table(policy, reference=False)
         for row, b in zip(table, base_table, strict=True):
             row["base"], row["base_meets_goal"] = b["policy"], b["meets_goal"]
@@ -389,7 +410,9 @@ def main_predicted(args, ref) -> int:
             f"{label}: original rows {sm['original']['met']}/{sm['original']['rows']}, hardware rows "
             f"{sm['hardware']['met']}/{sm['hardware']['rows']}; hardware set {h['policy_mean_mm']:.3f} mm "
             f"against {h['base_mean_mm']:.3f} mm (ratio {h['ratio']:.3f}); "
-            f"{sm['worse_than_base']['rows']} rows worse than the learned parts off"
+            f"{sm['worse_than_base']['rows']} rows worse than the learned parts off; command change per step "
+            f"on the hardware rows it completes {sm['command_change']['mean']:.4f} "
+            f"(largest {sm['command_change']['largest']:.4f})"
         )
         print("  not met: " + "; ".join(missed))
     sm = rb.summary(base_table)

@@ -151,14 +151,15 @@ def test_the_residual_acts_in_the_start_window_only_and_keeps_off_the_edges():
 
 
 def test_the_shipped_predictor_policy_holds_a_late_encoder_its_learned_parts_off_do_not():
-    """load_policy("predictor"): the bench's seed-0 TD3 policy. On the robustness table's 3 ms delay
-    row it completes within the hardware goal; with its learned parts off the finger leaves its
-    range (the table: step 15)."""
+    """load_policy("predictor"): the bench's seed-0 TD3 policy (its predictor a correction of
+    the Smith prior). On the robustness table's 3 ms delay row it completes within the hardware
+    goal; with its learned parts off the finger leaves its range."""
     from finger_rl.eval import robustness as rb
 
     policy = finger_rl.load_policy("predictor")
     assert isinstance(policy, hp.HardwarePolicy) and policy.base == P
     assert policy.info["stage"] == "predictor+td3" and policy.info["config"]["seed"] == 0
+    assert policy.net.predictor.n_inputs == sp.N_INPUTS
     rows = [r for r in rb.cases() if r["case"] == "M5050 delay 3 ms"]
     full = rb.robustness_table(policy, reference=False, rows=rows)[0]
     off = rb.robustness_table(finger_rl.load_policy("predictor", residual=False), reference=False, rows=rows)[
@@ -193,8 +194,8 @@ def test_the_smith_prior_takes_the_estimate_as_torque_the_finger_does_not_get():
     needed): the prior rolls each applied torque less it. On a physiologically stiff and damped
     finger 3 ms late, the prior's angles are over 4x nearer the true ones than the observation's
     (rms, 0.088 against 0.468 mrad when measured), and the base on the prior alone tracks the linear
-    path within 1 mm at delays of 1 and 3 ms; with the estimate added instead (the sign once
-    wrong in the first data's driver) the 3 ms episode ended 21 mm off."""
+    path within 1 mm at delays of 1 and 3 ms (with the estimate added instead, the 3 ms episode
+    ended 21 mm off when measured)."""
     from finger_rl.learn import predictor as pr
     from finger_rl.tasks import fleet
 

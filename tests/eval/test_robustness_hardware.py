@@ -142,6 +142,7 @@ def _r(completed, mean):
         "mean_mm": mean,
         "std_mm": 0.0,
         "final_mm": 0.5 if completed else math.nan,
+        "command_change": mean / 100,  # (a value to tell the rows apart)
     }
 
 
@@ -182,6 +183,8 @@ def test_hardware_statistic_and_worse_count_on_a_hand_made_table():
     assert s["worse_than_base"]["cases"] == [table[1]["case"], table[3]["case"], table[6]["case"]]
     assert s["original"] == {"rows": 3, "met": 3} and s["hardware"] == {"rows": 4, "met": 2}
     assert s["base"]["hardware"] == {"rows": 4, "met": 1}
+    # the command change over the hardware rows the policy completes (0.2, 0.5 and 9.0 mm: / 100)
+    assert s["command_change"] == pytest.approx({"mean": (0.002 + 0.005 + 0.09) / 3, "largest": 0.09})
     halved = [_row("hardware", (True, 0.5), (True, 1.0)), _row("hardware", (True, 0.4), (False, 0.0))]
     assert rb.hardware_set(halved)["ratio"] == pytest.approx(0.9 / 11) and rb.hardware_set(halved)["met"]
     text = "\n".join(rb.summary_lines(s))

@@ -70,3 +70,28 @@ def test_a_short_horizon_stops_early_and_completes_nothing():
         np.isfinite(rows[0]["waypoint_errors_mm"][:2]).all()
         and np.isnan(rows[0]["waypoint_errors_mm"][2:]).all()
     )
+
+
+class _Flips(_PerFinger):
+    """As _PerFinger, but from step 100 (off the edges it starts on) finger 1's joint-3 command adds
+    +-0.01 in turn (a 500 Hz chatter)."""
+
+    def act(self, batch, obs):
+        a = super().act(batch, obs)
+        if batch.k >= 100:
+            a[1, 2] += 0.01 if batch.k % 2 else -0.01
+        return a
+
+
+def test_command_change_is_the_commands_mean_step_to_step_change():
+    """The same controller on two fingers, one with a +-0.01 chatter on one joint: that finger's
+    command_change exceeds the other's by the chatter's 0.02 per step over three joints for 900 of
+    its 999 changes, and by what the controller adds answering it; a finger pushed out of range
+    counts its steps to the failure."""
+    rows = fleet.run([{"selector": "sinusoidal"}] * 2, _Flips(), seed=0)
+    smooth, chatter = rows[0]["command_change"], rows[1]["command_change"]
+    assert all(r["completed"] for r in rows) and 0 < smooth < 0.002
+    added = 0.02 / 3 * 900 / 999
+    assert 0.9 * added < chatter - smooth < 1.5 * added  # (measured: 1.2, the controller answering it)
+    pushed = fleet.run([{"selector": "sinusoidal"}] * 2, _Pushes(), seed=0)
+    assert pushed[1]["failure_step"] is not None and pushed[1]["command_change"] > pushed[0]["command_change"]
