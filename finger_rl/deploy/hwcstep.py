@@ -14,7 +14,7 @@ comparisons, on the same readings:
 
 recorded_episode(..., driver=...) records the policy on the readings of a finger another controller
 drives; in_range_recording does so where the policy would leave the range (the predictor policy at
-a 5 ms delay, or at size 2), with the default base's step as the driver unless told another.
+size 2, or with a 30 ms lag), with the default base's step as the driver unless told another.
 """
 
 from __future__ import annotations
@@ -25,7 +25,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from finger_rl.agents import hardware_policy as hp
-from finger_rl.agents import state_predictor as sp
 from finger_rl.deploy import cstep, hwcpredicted
 from finger_rl.deploy.hwcsource import FEATURES, HISTORY, RAW_DIM, STATE_FIELDS, STATUS
 from finger_rl.errors import ExportError, FingerRLError
@@ -163,8 +162,7 @@ def snapshot(memory) -> dict:
 
 def predicted_snapshot(memory) -> dict:
     """A one-finger PredictedMemory's state as hwcpredicted's struct fields (its histories newest
-    first; the estimate's last torque is the struct's applied one, which it derives it from)."""
-    inner, changes = memory.inner, memory.changes
+    first; the last observation, clipped, is what the estimate and the velocity changes read)."""
     none = memory.k == 0  # before the first step the memory has no observation yet
     return {
         "scale": float(memory.scales[0]),
@@ -173,12 +171,12 @@ def predicted_snapshot(memory) -> dict:
         "alpha": float(memory.alpha[0]),
         "step": int(memory.k),
         "applied": memory.applied[0].copy(),
-        "recent": memory.history[0, ::-1][: sp.PENDING].copy(),
+        "history": memory.history[0, ::-1].copy(),
         "commands": memory.commands[0].copy(),
-        "disturbance": inner.disturbance[0].copy(),
-        "previous_obs": np.zeros(RAW_DIM) if none else np.asarray(inner.previous_obs, float)[0].copy(),
-        "previous_v": np.zeros(3) if changes.previous is None else changes.previous[0].copy(),
-        "changes": changes.changes[:, 0].copy(),
+        "estimate": memory.estimate[0].copy(),
+        "correction": memory.correction[0].copy(),
+        "previous_obs": np.zeros(RAW_DIM) if none else memory.raw_previous[0].copy(),
+        "changes": memory.changes.changes[:, 0].copy(),
     }
 
 
@@ -328,9 +326,10 @@ def check(controller: CHardware, policy, told=CHECK_TOLD, steps: int = CHECK_STE
     """The C step against the Python policy over `steps` steps of a swing stream with the told delay
     and lag (the env's too), on the policy's own finger or, where it leaves the range before, on
     the readings of the driver's (in_range_recording): each C step from the policy's state (replayed,
-    forced), and, at CHECK_TOLD, the C on its own state (forced=False; at other told values, beyond
-    a 5-step delay or at size 2, the policy's own loop through its commands can grow a float32
-    difference past TOLERANCE_NM, the Python policy's own too). ExportError (one line) beyond
+    forced), and, at CHECK_TOLD, the C on its own state (forced=False; at other told values the
+    policy's own loop through its commands, on readings its commands do not move, can grow a
+    float32 difference past TOLERANCE_NM, the Python policy's own too: the predictor policy's a
+    1e-9 N m nudge to 0.1 N m at delays of 4 steps and more). ExportError (one line) beyond
     TOLERANCE_NM; UncheckedError (an ExportError) where fewer than `steps` steps could be compared."""
     told = (float(told[0]), int(told[1]), float(told[2]))
     rec, own = _compared(policy, told, steps, driver)
