@@ -3,21 +3,20 @@ the Python HardwarePolicy, over whole 1000-step swing episodes: for the shipped 
 net with a seeded random last layer on its residual (so the residual, its gate and the edge rule act
 otherwise than in the shipped file) at every delay in {0, 3, 5} and lag in {0, 10, 20} ms and on a
 finger with friction and other masses, and for the shipped file (finger_rl/pretrained/predictor.pt)
-at (3, 10 ms) and (5, 20 ms): each C step from the Python policy's state (forced) and the C on its
-own state over the same readings, within 1e-5 N m. Where the policy leaves the range before the
-episode's end (every 5 ms delay, some 20 ms lags), the readings are those of a finger the default
-base's C step drives, the policy stepping on them.
+at (3, 10 ms), (5, 20 ms) and (8, 20 ms), beyond the 0-5 steps it was trained on: each C step from
+the Python policy's state (forced), and the C driving its own finger against the Python policy
+driving its own, within 1e-5 N m over the whole episode.
 
-Driving its own finger, the C is held to the Python policy over the whole episode without a delay,
-and over the first CLOSED_STEPS steps with one: there the closed loop of the policy and the finger
-grows any difference, the Python policy's own too (a 1e-9 N m nudge of its first command leaves
-it by more than 1e-5 N m within the episode; test_with_a_delay_the_python_policy_leaves_itself_...),
-so no implementation whose float32 rounding is not torch's would stay within 1e-5 N m longer.
-Also: steps 150-250 of an episode replayed with the policy reset at the first (a moving start, as
-serve gives it), the shipped file each step from the Python policy's state at delays of 1 and 8
-steps (beyond its 0-5: there only that is held), the features step by step, the edge rule binding,
-a policy without its learned parts, bad values at reset and a NaN reading refused, the export
-through the CLI and its check where the policy leaves the range early."""
+The closed loop of the policy and its finger keeps a difference small, with a delay too (a 1e-9 N m
+nudge of its first command stays below 1e-6 N m: test_driving_its_finger_the_python_policy_keeps_...).
+Stepping on readings its commands do not move, it does not at delays of 4 steps and more (the same
+nudge grows past 1e-5 N m: test_on_readings_it_does_not_drive_...): there the C on its own state over
+recorded readings is held only at delays up to 3 (steps 150-250 of an episode replayed with the
+policy reset at the first, a moving start, as serve gives it; hwcstep.check at CHECK_TOLD). Also:
+the shipped file each step from the Python policy's state at delays of 1 and 8 steps (at 8 with a
+30 ms lag on the readings of a finger the default base's C drives), the features step by step, the edge rule binding, a policy
+without its learned parts and one with the prior alone, bad values at reset and a NaN reading
+refused, the export through the CLI and its check where the policy leaves the range early."""
 
 from __future__ import annotations
 
@@ -39,13 +38,13 @@ from finger_rl.tasks.env import FingerTrajectoryEnv
 from finger_rl.tasks.env_checks import TORQUE_SCALE, input_bounds
 
 TOL = 1e-5  # N m
-CLOSED_STEPS = 20  # with a delay, the closed loop is held to TOL over these first steps (module docstring)
 FRICTION = {"joint_friction": (0.004, 0.002, 0.001), "mass_factors": (1.2, 0.8, 1.1)}
 CASES = [("test", d, lag, {}) for d in (0, 3, 5) for lag in (0.0, 10.0, 20.0)]
 CASES += [
     ("test", 3, 10.0, FRICTION),
     ("shipped", 3, 10.0, {}),
     ("shipped", 5, 20.0, {}),
+    ("shipped", 8, 20.0, {}),
 ]
 
 
@@ -115,23 +114,16 @@ def test_the_c_step_is_the_python_predictor_policy_over_whole_episodes(
 ):
     policy, c = policies[which], controllers[which]
     told = (told_scale(variation), delay, lag)
-    rec, own = readings(policy, controllers["driver"], told, variation)
-    assert len(rec.raw) == tr.EPISODE_STEPS
-    forced = hwcstep.replayed(c, rec, told)
-    forced_diff = np.abs(forced - rec.torques).max()
-    free = np.abs(hwcstep.replayed(c, rec, told, forced=False) - rec.torques).max()
+    own = hwcstep.recorded_episode(policy, swing(delay, lag, variation), told)
     raw, torques = hwcstep.driven_episode(c, swing(delay, lag, variation), told)
-    if delay == 0:  # the whole episode, each completing it
-        assert len(own.raw) == len(raw) == tr.EPISODE_STEPS
-        n = tr.EPISODE_STEPS
-    else:
-        n = min(CLOSED_STEPS, len(own.raw))
-        assert len(raw) >= n
-    closed = np.abs(torques[:n] - own.torques[:n]).max()
-    assert forced_diff <= TOL and free <= TOL and closed <= TOL, (forced_diff, free, closed)
+    assert len(own.raw) == len(raw) == tr.EPISODE_STEPS  # each drives its finger through the episode
+    forced = hwcstep.replayed(c, own, told)
+    forced_diff = np.abs(forced - own.torques).max()
+    closed = np.abs(torques - own.torques).max()
+    assert forced_diff <= TOL and closed <= TOL, (forced_diff, closed)
     # the residual acts in the start window (30 ms + lag): the same predictions with a zero residual,
     # each step from the same state, give other torques; from the gate's end on, they are the same
-    base = hwcstep.replayed(controllers["zero"], rec, told)
+    base = hwcstep.replayed(controllers["zero"], own, told)
     window, end = int(round((CATCH_UP_S + lag / 1000.0) / tr.CONTROL_DT)), hp.gate_end_steps(lag)
     assert np.abs(forced[:window] - base[:window]).max() > 1e-4
     assert np.array_equal(forced[end:], base[end:])
@@ -154,24 +146,27 @@ def test_from_a_moving_start_the_c_is_the_python_predictor_policy(policies, cont
 
 @pytest.mark.parametrize("delay, lag", [(1, 10.0), (8, 30.0)])
 def test_each_c_step_is_the_python_step_at_other_delays(policies, controllers, delay, lag):
-    """The shipped file, CHECK_STEPS steps at a 1-step delay and at an 8-step one (beyond the 0-5 the
-    predictor was trained on): each C step from the Python policy's state within 1e-5 N m. (On its
-    own state beyond 5 steps the C is not held: the policy's own loop grows a float32 difference.)"""
+    """The shipped file, CHECK_STEPS steps at a 1-step delay and a 10 ms lag, and at an 8-step delay
+    (beyond the 0-5 the predictor was trained on) and a 30 ms lag, where it leaves the range (at step
+    65) and steps on the readings of a finger the default base's C drives: each C step from the
+    Python policy's state within 1e-5 N m."""
     told = (1.0, delay, lag)
     rec, _ = readings(policies["shipped"], controllers["driver"], told, {}, steps=hwcstep.CHECK_STEPS)
     assert len(rec.raw) == hwcstep.CHECK_STEPS
     assert np.abs(hwcstep.replayed(controllers["shipped"], rec, told) - rec.torques).max() <= TOL
 
 
-def test_with_a_delay_the_python_policy_leaves_itself_from_a_1e9_nudge(policies):
-    """Why the closed loop is held over CLOSED_STEPS with a delay: the Python policy driving its
-    finger, its first command nudged by 1e-9 N m, leaves its own episode by more than 1e-5 N m
-    within 300 steps with a 3 ms delay; without one the nudge dies out."""
-    policy, steps = policies["test"], 300
-    for delay, grows in ((3, True), (0, False)):
-        told = (1.0, delay, 10.0)
-        own = hwcstep.recorded_episode(policy, swing(delay, 10.0, {}), told, steps=steps)
-        policy.reset(scale=1.0, observation_delay=delay, action_lag=10.0)
+@pytest.mark.heavy(2)
+def test_driving_its_finger_the_python_policy_keeps_a_1e9_nudge_below_1e6(policies):
+    """Why the C driving its own finger is held over whole episodes: the Python policy driving its
+    finger, its first command nudged by 1e-9 N m, stays within TOL / 10 of its own episode over the
+    whole episode, without a delay and with one (the predictor policy before the Smith prior, whose
+    commands chattered, left itself by more than 1e-5 N m within 300 steps at a 3-step delay)."""
+    policy = policies["test"]
+    for delay, lag in ((0, 10.0), (3, 10.0), (5, 20.0)):
+        told = (1.0, delay, lag)
+        own = hwcstep.recorded_episode(policy, swing(delay, lag, {}), told)
+        policy.reset(scale=1.0, observation_delay=delay, action_lag=lag)
         nudged = []
 
         def act(raw, nudged=nudged):
@@ -179,18 +174,37 @@ def test_with_a_delay_the_python_policy_leaves_itself_from_a_1e9_nudge(policies)
             nudged.append(TORQUE_SCALE * action)
             return action
 
-        hwcstep.cstep.episode(swing(delay, 10.0, {}), 0, steps, act, np.float64)
-        diff = np.abs(np.array(nudged) - own.torques).max(axis=1)
-        assert len(diff) == steps and diff[:CLOSED_STEPS].max() < TOL
-        assert (diff.max() > TOL) == grows, diff.max()
+        hwcstep.cstep.episode(swing(delay, lag, {}), 0, tr.EPISODE_STEPS, act, np.float64)
+        diff = np.abs(np.array(nudged) - own.torques).max()
+        assert len(nudged) == tr.EPISODE_STEPS and diff < TOL / 10, (delay, lag, diff)
+
+
+def test_on_readings_it_does_not_drive_the_python_policy_leaves_itself_from_a_1e9_nudge(policies):
+    """Why the C on its own state over recorded readings is held only at delays up to 3 steps:
+    stepping on its own episode's readings, its applied torque nudged by 1e-9 N m at the second
+    step, the Python policy stays within TOL of itself at a 3-step delay, while at a 5-step one its
+    loop through its commands (the estimate, the prior and the base, which the readings no longer
+    answer) leaves it by more than TOL within 300 steps (by about 0.1 N m within the episode)."""
+    policy, steps = policies["test"], 300
+    for delay, grows in ((3, False), (5, True)):
+        told = (1.0, delay, 10.0)
+        own = hwcstep.recorded_episode(policy, swing(delay, 10.0, {}), told, steps=steps)
+        policy.reset(scale=1.0, observation_delay=delay, action_lag=10.0)
+        torques = []
+        for k, raw in enumerate(own.raw):
+            if k == 1:
+                policy.memory.applied = policy.memory.applied + 1e-9
+            torques.append(TORQUE_SCALE * policy(raw))
+        diff = np.abs(np.array(torques) - own.torques).max()
+        assert len(own.raw) == steps and (diff > TOL) == grows, (delay, diff)
 
 
 def test_features_are_the_python_features_and_the_edge_rule_binds(policies, controllers):
     """finger_hardware_features, from the Python memory's state each step, is PredictedMemory.features:
     to float32 without a delay; with one, the features on the predicted state carry the predictor's
     float32 rounding (torch's sums and tanh against the C's: about 1e-6 on 100 x the angle error),
-    within 1e-5. The predictor moves the state the base runs on, and in the start window the edge
-    rule changes the residual."""
+    within 1e-5. The prior and the predictor move the state the base runs on, and in the start window
+    the edge rule changes the residual."""
     policy, c = policies["test"], controllers["test"]
     for delay, tol in ((0, 1e-6), (3, 1e-5)):
         env = FingerTrajectoryEnv("swing", 1.0, observation_delay=delay, action_lag=10.0)
@@ -212,16 +226,31 @@ def test_features_are_the_python_features_and_the_edge_rule_binds(policies, cont
 
 
 def test_without_its_learned_parts_the_c_is_the_base_alone(tmp_path, controllers):
-    """residual=False: no predictor and no residual in the C, the base on the observed state, the
-    C on its own state over a whole episode's readings (the driver's) to 1e-12 N m."""
+    """residual=False: no prior, no predictor and no residual in the C, the base on the observed
+    state, the C on its own state over a whole episode's readings (the driver's) to 1e-12 N m."""
     policy = hp.HardwarePolicy.base_only(hp.PREDICTED_BASE)
     text = hwcpredicted.source_text(policy)
-    assert "hw_predictor" not in text and "HW_L0_W" in text
+    assert "hw_predictor" not in text and "hw_prior" not in text and "HW_L0_W" in text
     c = build(policy, tmp_path)
     told = (1.0, 3, 10.0)
     rec, _ = readings(policy, controllers["driver"], told, {})
     assert len(rec.raw) == tr.EPISODE_STEPS
     assert np.abs(hwcstep.replayed(c, rec, told, forced=False) - rec.torques).max() <= 1e-12
+
+
+def test_the_prior_alone_in_c_is_the_python_prior_alone(tmp_path, policies):
+    """residual=False, prior=True: the base on the Smith prior with the estimate, no net in the C;
+    driving its own finger over a whole episode at a 3-step delay and a 10 ms lag, the C is the
+    Python policy to 1e-12 N m (both double throughout)."""
+    policy = hp.HardwarePolicy(policies["shipped"].net, residual=False, prior=True)
+    text = hwcpredicted.source_text(policy)
+    assert "hw_prior" in text and "hw_predictor" not in text
+    c = build(policy, tmp_path)
+    told = (1.0, 3, 10.0)
+    own = hwcstep.recorded_episode(policy, swing(3, 10.0, {}), told)
+    raw, torques = hwcstep.driven_episode(c, swing(3, 10.0, {}), told)
+    assert len(own.raw) == len(raw) == tr.EPISODE_STEPS
+    assert np.abs(torques - own.torques).max() <= 1e-12
 
 
 @pytest.mark.parametrize("scale, delay, lag", BAD_TOLD)
@@ -254,11 +283,11 @@ def test_export_of_the_shipped_predictor_writes_its_step(tmp_path, policies):
     )
     assert f"#define FINGER_HARDWARE_FEATURES {len(hp.CT_FEATURES)}" in header
     c = hwcstep.CHardware(cbuild.build_shared(tmp_path / "c", tmp_path / "c"), hp.PREDICTED_BASE)
-    # at size 2 the policy leaves the range at step 6: the check compares its CHECK_STEPS steps on the
+    # at size 2 the policy leaves the range at step 190: the check compares its CHECK_STEPS steps on the
     # readings of the finger the default base drives, and the C on its own state at CHECK_TOLD
     checked = hwcstep.check(c, policies["shipped"], (2.0, 3, 10.0))
-    assert checked.steps == hwcstep.CHECK_STEPS and checked.own_steps == 6, checked
-    assert checked.forced_nm <= TOL and checked.own_state_nm <= TOL and "step 6" in checked.text()
+    assert checked.steps == hwcstep.CHECK_STEPS and checked.own_steps == 190, checked
+    assert checked.forced_nm <= TOL and checked.own_state_nm <= TOL and "step 190" in checked.text()
     assert f"{hwcstep.CHECK_STEPS} steps" in " ".join(header.replace(" *  ", " ").split())
     needed = cbuild.undefined_symbols(cbuild.build_object(tmp_path / "c", tmp_path))
     if needed is not None:  # as the header says: libm's, and the copy loops' memmove; no malloc
