@@ -10,8 +10,13 @@ the ratio Python / C, and max |C - Python| (N m) over the episode. The default b
 seeded random residual net (so the net runs; it runs every step, its gate letting the residual act
 in the first 30 ms + lag only); --base computed-torque-predicted times the shipped predictor policy
 (finger_rl.load_policy("predictor")), and where it leaves the range before the episode's end (its
-5 ms delays) the readings are those of a finger the default base's C step drives ("driven"), the
-policy stepping on them. Writes results/bench/bench_hwcpolicy.txt, or bench_hwcpolicy_predicted.txt
+30 ms lags) the readings are those of a finger the default base's C step drives ("driven"), the
+policy stepping on them. For it, max |C - Python| is two columns: each C step from the Python
+policy's state over those readings (forced), and the C driving its own finger against the Python
+policy driving its own, over the steps the Python policy kept its finger in range ("own steps"; on
+readings its commands do not move, the C on its own state is not bounded at delays of 4 steps and
+more, the Python policy's own loop growing a 1e-9 N m nudge to 0.1 N m: tests/deploy/
+test_hwcpredicted.py). Writes results/bench/bench_hwcpolicy.txt, or bench_hwcpolicy_predicted.txt
 for the predicted base (scripts/bench/record.py).
 """
 
@@ -63,13 +68,23 @@ def best(run, repeats):
     return min(times)
 
 
-def recording(pol, told, steps, driver):
-    """(the Python policy's recording on a swing episode, how its readings came): its own finger,
-    or, where it leaves the range first, the driver's finger (hwcstep.in_range_recording)."""
+def swing(told):
     _, delay, lag = told
-    env = lambda: FingerTrajectoryEnv("swing", 1.0, observation_delay=delay, action_lag=lag)  # noqa: E731
-    rec, own = hwcstep.in_range_recording(pol, env, told, steps, driver)
-    return rec, "own" if rec is own else "driven"
+    return FingerTrajectoryEnv("swing", 1.0, observation_delay=delay, action_lag=lag)
+
+
+def recording(pol, told, steps, driver):
+    """(the Python policy's recording on a swing episode, its own episode): its own finger, or,
+    where it leaves the range first, the driver's finger (hwcstep.in_range_recording)."""
+    return hwcstep.in_range_recording(pol, lambda: swing(told), told, steps, driver)
+
+
+def own_finger_diff(c, own, told, steps) -> float:
+    """max |C - Python| N m, the C driving its own finger against the Python policy's own episode,
+    over the steps both drove."""
+    _, torques = hwcstep.driven_episode(c, swing(told), told, steps=steps)
+    n = min(len(torques), len(own.torques))
+    return float(np.abs(torques[:n] - own.torques[:n]).max())
 
 
 def main(argv=None) -> int:
@@ -89,13 +104,18 @@ def main(argv=None) -> int:
         driver = built(hp.HardwarePolicy.base_only(), Path(tmp) / "driver") if predicted else None
         what = "the shipped predictor policy" if predicted else "hardware policy"
         print(f"{what} step, {args.steps}-step swing episodes, best of {args.repeats}; C built -O2")
+        diffs = (
+            f"{'forced N m':>10} {'own finger N m':>14} {'own steps':>9} {'readings':>8}"
+            if predicted
+            else f"{'max |C - Python| N m':>21}"
+        )
         print(
             f"{'delay':>5} {'lag ms':>6} {'steps':>5} {'Python us/step':>14} {'C us/step':>9} "
-            f"{'Python / C':>10} {'max |C - Python| N m':>21}" + (f" {'readings':>8}" if predicted else "")
+            f"{'Python / C':>10} {diffs}"
         )
         for delay, lag in CASES:
             told = (1.0, delay, lag)
-            rec, readings = recording(pol, told, args.steps, driver)
+            rec, own = recording(pol, told, args.steps, driver)
             n = len(rec.raw)
 
             def run_c(rec=rec, told=told):
@@ -110,10 +130,16 @@ def main(argv=None) -> int:
                     pol(r)
 
             t_c, t_py = best(run_c, args.repeats), best(run_py, args.repeats)
-            diff = np.abs(hwcstep.replayed(c, rec, told, forced=False) - rec.torques).max()
+            if predicted:
+                forced = np.abs(hwcstep.replayed(c, rec, told) - rec.torques).max()
+                closed = own_finger_diff(c, own, told, args.steps)
+                readings = "own" if rec is own else "driven"
+                diffs = f"{forced:>10.2e} {closed:>14.2e} {len(own.raw):>9} {readings:>8}"
+            else:
+                diffs = f"{np.abs(hwcstep.replayed(c, rec, told, forced=False) - rec.torques).max():>21.2e}"
             print(
                 f"{delay:>5} {lag:>6g} {n:>5} {1e6 * t_py / n:>14.1f} {1e6 * t_c / n:>9.2f} "
-                f"{t_py / t_c:>10.0f} {diff:>21.2e}" + (f" {readings:>8}" if predicted else "")
+                f"{t_py / t_c:>10.0f} {diffs}"
             )
     return 0
 
