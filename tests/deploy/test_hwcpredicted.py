@@ -14,9 +14,10 @@ nudge grows past 1e-5 N m: test_on_readings_it_does_not_drive_...): there the C 
 recorded readings is held only at delays up to 3 (steps 150-250 of an episode replayed with the
 policy reset at the first, a moving start, as serve gives it; hwcstep.check at CHECK_TOLD). Also:
 the shipped file each step from the Python policy's state at delays of 1 and 8 steps (at 8 with a
-30 ms lag on the readings of a finger the default base's C drives), the features step by step, the edge rule binding, a policy
-without its learned parts and one with the prior alone, bad values at reset and a NaN reading
-refused, the export through the CLI and its check where the policy leaves the range early."""
+30 ms lag on the readings of a finger the default base's C drives), the features step by step, the
+edge rule binding, a policy without its learned parts and one with the prior alone, bad values at
+reset and a NaN reading refused, the export through the CLI and its check where the policy leaves
+the range early."""
 
 from __future__ import annotations
 
