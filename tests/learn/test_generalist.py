@@ -293,8 +293,10 @@ def test_robustness_table_structure_and_strict_json():
     assert [r["case"] for r in table] == [r["case"] for r in rows]
     for r in table:
         for who in ("policy", "reference"):
-            assert set(r[who]) == {"completed", "failure_step", "mean_mm", "std_mm", "final_mm"}
+            keys = {"completed", "failure_step", "mean_mm", "std_mm", "final_mm", "command_change"}
+            assert set(r[who]) == keys
             assert r[who]["completed"] == (r[who]["failure_step"] is None)
+            assert 0 <= r[who]["command_change"] <= 2
     heavy = next(r for r in table if r["group"] == "mass")
     assert heavy["reference"]["failure_step"] in (1, 2, 3)  # today's controller, heavier distal
     data = json.loads(rb.to_json(table))  # strict: NaN written as null
