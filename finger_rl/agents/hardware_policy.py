@@ -39,9 +39,10 @@ generalist's base (finger_rl.agents.generalist_step.EpisodeMemory, base
 estimate, knowing nothing of the delay or the lag. Its residual (CT_FEATURES, CT_REACH) acts over
 the whole episode (no gate) and is added to the base's command, held to the edge rule on the
 observed state and scaled into [-1, 1] (ComputedTorqueMemory.command). The third,
-"computed-torque-predicted" (PredictedMemory), runs that base on a learned prediction of the
-finger's current state (finger_rl.agents.state_predictor, trained by finger_rl.learn.predictor),
-through the told lag's exact inversion; its residual (PREDICTED_REACH) corrects the torque wanted.
+"computed-torque-predicted" (PredictedMemory), runs that base on a prediction of the finger's
+current state, the nominal model's Smith prior plus a learned correction of it
+(finger_rl.agents.state_predictor, trained by finger_rl.learn.predictor), through the told lag's
+exact inversion; its residual (PREDICTED_REACH) corrects the torque wanted.
 
 The file holds only tensors and JSON-able metadata (FORMAT; io.load_safe reads it).
 """
@@ -593,6 +594,11 @@ class HardwarePolicy:
     ):
         self.net = (net or ResidualNet(base=base)).eval()
         self.base = self.net.base
+        if prior is not None and (self.base != PREDICTED_BASE or residual):
+            raise FingerRLError(
+                f"prior= is for base {PREDICTED_BASE!r} with residual=False (the base on the Smith prior "
+                f"alone, or not), got base {self.base!r} with residual={residual!r}"
+            )
         self.info, self.source, self.residual = dict(info or {}), source, bool(residual)
         self.prior = prior  # base "computed-torque-predicted" with residual=False: True runs the Smith prior
         self.reset()

@@ -13,7 +13,7 @@ from helpers import env_episode as episode
 import finger_rl
 from finger_rl.agents import hardware_policy as hp
 from finger_rl.agents import state_predictor as sp
-from finger_rl.errors import CheckpointError, ExportError
+from finger_rl.errors import CheckpointError, ExportError, FingerRLError
 from finger_rl.sim.actuator import lag_gain
 
 P = hp.PREDICTED_BASE
@@ -218,3 +218,39 @@ def test_the_smith_prior_takes_the_estimate_as_torque_the_finger_does_not_get():
     prior_only = hp.HardwarePolicy(random_net(7), residual=False, prior=True)
     rows = fleet.run([{**case, "observation_delay": d} for d in (1, 3)], Controller(prior_only), seed=0)
     assert all(r["completed"] and r["mean_mm"] < 1.0 and r["final_mm"] < 1.0 for r in rows), rows
+
+
+def test_the_correction_is_the_low_passed_net_output_added_to_the_prior():
+    """PredictedMemory step by step at a 3 ms delay: its correction is the net's output, zero at
+    d = 0, low-passed by CORRECTION_GAIN from zero, and the state the base runs on is the prior
+    moved by it; the shipped file's correction moves the state by more than rounding."""
+    policy = finger_rl.load_policy("predictor")
+    for delay in (3, 0):
+        policy.reset(observation_delay=delay, action_lag=10.0)
+        seen, _, _ = episode(policy, 60, observation_delay=delay, action_lag=10.0)
+        memory = hp.PredictedMemory([1.0], [delay], [10.0], policy.net.predictor)
+        low = np.zeros((1, 6))
+        for obs in seen:
+            memory.features(obs[None])
+            y = sp.correction(policy.net.predictor, memory.predictor_x, [delay])
+            low = low + sp.CORRECTION_GAIN * (y - low)
+            np.testing.assert_allclose(memory.correction, low, rtol=0, atol=1e-12)
+            np.testing.assert_allclose(memory.obs, sp.corrected(memory.prior_state, low), rtol=0, atol=1e-15)
+            memory.command(np.zeros((1, 3)))
+        moved = np.abs(memory.obs - memory.prior_state).max()
+        assert (moved > 1e-6) if delay else (moved == 0.0 and not low.any())
+
+
+def test_a_predictor_file_of_an_earlier_kind_and_a_misplaced_prior_are_one_line_errors(tmp_path):
+    path = tmp_path / "p.pt"
+    hp.HardwarePolicy(random_net(8)).save(path)
+    data = torch.load(path, weights_only=True)
+    torch.save({k: v for k, v in data.items() if k != "predictor"}, path)
+    for residual in (True, False):
+        with pytest.raises(CheckpointError, match="state predictor of an earlier kind") as err:
+            finger_rl.load_policy(path, residual=residual)
+        assert "\n" not in str(err.value)
+    for net, residual in ((random_net(8), True), (hp.ResidualNet(), False)):
+        with pytest.raises(FingerRLError, match="prior= is for base") as err:
+            hp.HardwarePolicy(net, residual=residual, prior=True)
+        assert "\n" not in str(err.value)

@@ -293,3 +293,34 @@ def test_export_of_the_shipped_predictor_writes_its_step(tmp_path, policies):
     needed = cbuild.undefined_symbols(cbuild.build_object(tmp_path / "c", tmp_path))
     if needed is not None:  # as the header says: libm's, and the copy loops' memmove; no malloc
         assert set(needed) <= {"cos", "exp", "expm1", "log1p", "pow", "tanh", "tanhf", "memmove"}, needed
+
+
+def test_the_c_carries_the_python_state_step_by_step_across_episodes(policies, controllers):
+    """The C on its own state over the Python policy's readings: after every step its struct holds
+    what PredictedMemory holds (the velocity changes, read from the readings alone, to 1e-12; the
+    history, commands, estimate and low-passed correction, downstream of both nets' float32, to
+    1e-6). On one struct in turn (each reset clears the last): whole-episode starts at delays 3 and
+    0 (the first d readings of a late encoder are the start), and steps 150-250 of an episode with
+    the policy reset at the first (a moving start, as serve gives it)."""
+    policy, c = policies["shipped"], controllers["shipped"]
+    late, now = (1.0, 3, 10.0), (1.0, 0, 10.0)
+    moving = hwcstep.recorded_episode(policy, swing(3, 10.0, {}), late, steps=250).raw[150:]
+    recordings = [
+        (late, hwcstep.recorded_episode(policy, swing(3, 10.0, {}), late, seed=0, steps=200)),
+        (now, hwcstep.recorded_episode(policy, swing(0, 10.0, {}), now, seed=1, steps=200)),
+        (late, hwcstep.recorded_readings(policy, moving, late)),
+    ]
+    for told, rec in recordings:
+        c.reset(*told)
+        for k, r in enumerate(rec.raw[:-1]):
+            c(r)
+            want, st = rec.states[k + 1], c.state
+            assert st.step == want["step"] == k + 1
+            changes = np.array(st.changes).reshape(np.shape(want["changes"]))
+            np.testing.assert_allclose(
+                changes, want["changes"], rtol=0, atol=1e-12, err_msg=f"changes at {k}"
+            )
+            for name in ("history", "commands", "applied", "estimate", "correction", "previous_obs"):
+                got = np.array(getattr(st, name)).reshape(np.shape(want[name]))
+                np.testing.assert_allclose(got, want[name], rtol=0, atol=1e-6, err_msg=f"{name} at {k}")
+    assert np.abs(recordings[0][1].states[-1]["correction"]).max() > 1e-3  # the correction is at work
