@@ -113,6 +113,35 @@ class ChainBatch:
         out[:, 0], out[:, 1], out[:, 2] = eq.solve(eq.mass_entries(self.constants, q.T, np), r)
         return out
 
+    def accel_1(self, q, v, tau) -> tuple:
+        """accel of a one-finger batch at q, v, tau (3 floats each), as 3 floats (see mass_matrix_1)."""
+        b1, b2, b3 = self.bias_1(q, v)
+        return eq.solve(eq.mass_entries(self._one[0], q, math), (tau[0] - b1, tau[1] - b2, tau[2] - b3))
+
+    def step_1(self, q, v, tau) -> tuple:
+        """step of a one-finger batch on 3 floats each: the same RK4 on plain floats ((q, v), tuples),
+        for a controller's single-finger roll, where (1, 3) arrays cost most of the time."""
+        h = CONTROL_DT / SUBSTEPS
+
+        def ahead(x, dx, f):
+            return tuple(a + f * b for a, b in zip(x, dx, strict=True))
+
+        for _ in range(SUBSTEPS):
+            a1 = self.accel_1(q, v, tau)
+            q2, v2 = ahead(q, v, 0.5 * h), ahead(v, a1, 0.5 * h)
+            a2 = self.accel_1(q2, v2, tau)
+            q3, v3 = ahead(q, v2, 0.5 * h), ahead(v, a2, 0.5 * h)
+            a3 = self.accel_1(q3, v3, tau)
+            q4, v4 = ahead(q, v3, h), ahead(v, a3, h)
+            a4 = self.accel_1(q4, v4, tau)
+            q = tuple(
+                qi + h / 6 * (vi + 2 * (b + c) + d) for qi, vi, b, c, d in zip(q, v, v2, v3, v4, strict=True)
+            )
+            v = tuple(
+                vi + h / 6 * (a + 2 * (b + c) + d) for vi, a, b, c, d in zip(v, a1, a2, a3, a4, strict=True)
+            )
+        return q, v
+
     def step(self, q, v, tau):
         """Hold tau (N m) for one 1 ms step: RK4 with SUBSTEPS substeps, as the env."""
         h = CONTROL_DT / SUBSTEPS
