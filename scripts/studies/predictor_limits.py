@@ -1,26 +1,29 @@
 """A study: where the shipped predictor policy stops holding, beyond the robustness table's rows:
-delays of 4-10 steps, alone on the nominal finger and with each of the table's flaws.
+delays of 3-10 steps, alone on the nominal finger and with each of the table's flaws.
 
 Usage: python scripts/studies/predictor_limits.py
 
 One deterministic episode per (delay, flaw, path) in the vector env (finger_rl.tasks.fleet), for
-the Smith prior alone (HardwarePolicy(net, residual=False, prior=True), engineered) and the shipped
-policy (load_policy("predictor"): the prior, its learned correction and the TD3 residual), each
-told the delay and the lag. The flaws: none; the masses x(1.2, 0.8, 1.2); 3 mN m of friction;
+the Smith prior alone (HardwarePolicy(net, residual=False, prior=True), engineered), the prior and
+the learned correction (the shipped net with its RL residual's last layer zeroed: its warm start)
+and the shipped policy (load_policy("predictor"): the prior, its learned correction and the TD3
+residual), each told the delay and the lag. The flaws: none; the masses x(1.2, 0.8, 1.2); 3 mN m of friction;
 gravity turned 90 degrees; the physiological damping and stiffness; and all of those with a 10 ms
 lag ("combined", the table's combined rows at this delay). Paths: sinusoidal and the 50/50 blend.
 A row: the delay and flaw, then per policy the episodes completed, the mean waypoint error over
 them (failures 10 mm), the failing steps and the command change per step (fleet's command_change,
-the mean over the completed episodes). About 2 min.
+the mean over the completed episodes). About 4 min.
 """
 
 from __future__ import annotations
 
 import argparse
+import copy
 import sys
 from pathlib import Path
 
 import numpy as np
+import torch
 
 import finger_rl
 from finger_rl.agents import hardware_policy as hp
@@ -40,7 +43,7 @@ FLAWS = {
         "action_lag": 10.0,
     },
 }
-DELAYS = (4, 5, 6, 8, 10)
+DELAYS = (3, 4, 5, 6, 8, 10)
 PATHS = ("sinusoidal", "M5050")
 
 
@@ -50,9 +53,14 @@ def main(argv=None) -> int:
     import hardware_rl as bench  # its episodes' runner and cells
 
     shipped = finger_rl.load_policy("predictor")
+    warm = copy.deepcopy(shipped.net)
+    with torch.no_grad():
+        warm.body[-1].weight.zero_()
+        warm.body[-1].bias.zero_()
     policies = {
         "Smith prior alone": hp.HardwarePolicy(shipped.net, residual=False, prior=True),
-        "shipped predictor policy": shipped,
+        "+ learned correction": hp.HardwarePolicy(warm),
+        "+ TD3 residual (shipped)": shipped,
     }
     keys = [(d, flaw, path) for d in DELAYS for flaw in FLAWS for path in PATHS]
     fingers = [{"selector": path, "observation_delay": d, **FLAWS[flaw]} for d, flaw, path in keys]
