@@ -237,12 +237,6 @@ def smith_roll(model, q, v, history, unseen, extra) -> tuple:
     observed (q, v) over each finger's last `unseen` (N,) torques of `history` (N, H, 3, N m,
     newest last), oldest first, each plus `extra` (N, 3, N m)."""
     rows = np.arange(len(q))
-    if len(q) == 1:  # one finger (a single policy's step): the same RK4 on plain floats
-        q1, v1, e1 = tuple(q[0].tolist()), tuple(v[0].tolist()), extra[0].tolist()
-        for j in range(int(unseen[0])):
-            u = history[0, -unseen[0] + j].tolist()
-            q1, v1 = model.step_1(q1, v1, (u[0] + e1[0], u[1] + e1[1], u[2] + e1[2]))
-        return np.array([q1]), np.array([v1])
     for j in range(int(np.max(unseen, initial=0))):
         pending = (j < unseen)[:, None]
         u = history[rows, np.clip(-unseen + j, -history.shape[1], -1)]

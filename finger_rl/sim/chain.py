@@ -120,7 +120,8 @@ class ChainBatch:
 
     def step_1(self, q, v, tau) -> tuple:
         """step of a one-finger batch on 3 floats each: the same RK4 on plain floats ((q, v), tuples),
-        for a controller's single-finger roll, where (1, 3) arrays cost most of the time."""
+        6x faster than on (1, 3) arrays, whose overhead is most of the time (scripts/bench's
+        bench_hwcpolicy.py times the single policy's step that runs it)."""
         h = CONTROL_DT / SUBSTEPS
 
         def ahead(x, dx, f):
@@ -143,7 +144,12 @@ class ChainBatch:
         return q, v
 
     def step(self, q, v, tau):
-        """Hold tau (N m) for one 1 ms step: RK4 with SUBSTEPS substeps, as the env."""
+        """Hold tau (N m) for one 1 ms step: RK4 with SUBSTEPS substeps, as the env. A batch of one
+        finger runs step_1, the same RK4 on plain floats (a single policy's step)."""
+        if self.l.shape[0] == 1:
+            t = np.broadcast_to(np.asarray(tau, float), (1, 3))[0]
+            q1, v1 = self.step_1(tuple(q[0].tolist()), tuple(v[0].tolist()), tuple(t.tolist()))
+            return np.array([q1]), np.array([v1])
         h = CONTROL_DT / SUBSTEPS
         for _ in range(SUBSTEPS):
             a1 = self.accel(q, v, tau)

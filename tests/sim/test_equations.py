@@ -82,15 +82,19 @@ def test_floats_numpy_and_torch_give_the_same_terms(rng):
 
 
 def test_the_one_finger_float_step_is_the_batch_step():
-    """ChainBatch.step_1 (plain floats, a single policy's Smith roll) against step on (1, 3) arrays,
-    with passive joints, over random states and torques: the same RK4, to 1e-12 of the state."""
+    """A one-finger ChainBatch's step (step_1: plain floats, a single policy's) against the array
+    step of a two-finger batch of the same finger twice, with passive joints, over random states and
+    torques: the same RK4, to 1e-12 of the state."""
     rng = np.random.default_rng(3)
+    k = fg.PASSIVE_PRESETS["physiological"]
     for _ in range(20):
-        k = fg.PASSIVE_PRESETS["physiological"]
-        one = ChainBatch(rng.uniform(0.9, 1.25, 1), damping=[k["damping"]], stiffness=[k["stiffness"]])
+        scale = rng.uniform(0.9, 1.25)
+        one = ChainBatch([scale], damping=[k["damping"]], stiffness=[k["stiffness"]])
+        two = ChainBatch([scale] * 2, damping=[k["damping"]] * 2, stiffness=[k["stiffness"]] * 2)
         q = rng.uniform(fg.JOINT_LOWER, fg.JOINT_UPPER, (1, 3))
         v, tau = rng.normal(0, 2, (1, 3)), rng.normal(0, 0.05, (1, 3))
-        qa, va = one.step(q, v, tau)
-        qb, vb = one.step_1(tuple(q[0].tolist()), tuple(v[0].tolist()), tuple(tau[0].tolist()))
-        np.testing.assert_allclose(qb, qa[0], rtol=0, atol=1e-12)
-        np.testing.assert_allclose(vb, va[0], rtol=0, atol=1e-12)
+        qa, va = two.step(np.repeat(q, 2, 0), np.repeat(v, 2, 0), np.repeat(tau, 2, 0))
+        qb, vb = one.step(q, v, tau)
+        assert qb.shape == vb.shape == (1, 3)
+        np.testing.assert_allclose(qb[0], qa[0], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(vb[0], va[0], rtol=0, atol=1e-12)
