@@ -27,8 +27,8 @@ base, to the learned parts off and (the learned columns) to the Smith prior alon
 its command change per step, and the learners' validation checks per round, then the robustness
 table (all its rows) of the prior alone and of each learned policy against the learned parts off;
 --out DIR saves DIR/predictor.pt, td3.pt and ddpg.pt, and --policies DIR reads them instead of
-training. With --inertias its training draws' phalanx inertias are
-scaled with their masses (learn.predictor.rl_config); its file is hardware_rl_predicted_inertias.txt.
+training. With --inertias its training draws' phalanx inertias are scaled with their masses
+(learn.predictor.rl_config); its file is hardware_rl_predicted_inertias.txt.
 
 --base computed-torque trains the policy on the plain computed-torque base (CT_CONFIG: the shipped
 generalist's base, which knows nothing of the delay or the lag; its residual acts all episode),
@@ -106,14 +106,12 @@ def reference_cells(conditions, paths) -> dict:
 
 
 def run(policy, fingers) -> list:
-    class Controller:
-        def start(self, batch):
-            self.act_n = policy.batched(*batch.told())
+    """The cells of a hardware policy, told each finger's scale, delay and lag, on `fingers`."""
+    return cells_of(fleet.run(fingers, rb.Told(policy), seed=0))
 
-        def act(self, batch, obs):
-            return self.act_n(obs)
 
-    rows = fleet.run(fingers, Controller(), seed=0)
+def cells_of(rows) -> list:
+    """fleet's metrics rows as cells: (completed or fail@step, mean mm, final mm, command change)."""
     return [
         (
             "yes" if m["completed"] else f"fail@{m['failure_step']}",

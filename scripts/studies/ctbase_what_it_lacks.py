@@ -70,16 +70,7 @@ def main(argv=None) -> int:
     results = {}
 
     def report(label, kind):
-        rows = fleet.run(fingers, controller(kind), seed=0)
-        cells = [
-            (
-                "yes" if m["completed"] else f"fail@{m['failure_step']}",
-                m["mean_mm"],
-                m["final_mm"],
-                m["command_change"],
-            )
-            for m in rows
-        ]
+        cells = bench.cells_of(fleet.run(fingers, controller(kind), seed=0))
         results[label] = cells
         extra = "" if label == "base alone" else f"; {bench.against_base(cells, results['base alone'])}"
         print(f"{label}: {bench.summary(cells)}{extra}", flush=True)

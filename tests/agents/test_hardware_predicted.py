@@ -196,6 +196,7 @@ def test_the_smith_prior_takes_the_estimate_as_torque_the_finger_does_not_get():
     (rms, 0.088 against 0.468 mrad when measured), and the base on the prior alone tracks the linear
     path within 1 mm at delays of 1 and 3 ms (with the estimate added instead, the 3 ms episode
     ended 21 mm off when measured)."""
+    from finger_rl.eval import robustness as rb
     from finger_rl.learn import predictor as pr
     from finger_rl.tasks import fleet
 
@@ -205,18 +206,8 @@ def test_the_smith_prior_takes_the_estimate_as_torque_the_finger_does_not_get():
     observed_error = np.sqrt(((y + x[:, -6:])[:, :3] ** 2).mean())  # the true state against the observation
     assert kept == 1 and len(x) == 1000 and prior_error < observed_error / 4
 
-    class Controller:  # fleet.run's controller: the policy told each finger's scale, delay and lag
-        def __init__(self, policy):
-            self.policy = policy
-
-        def start(self, batch):
-            self.step = self.policy.batched(*batch.told())
-
-        def act(self, batch, obs):
-            return self.step(obs)
-
     prior_only = hp.HardwarePolicy(random_net(7), residual=False, prior=True)
-    rows = fleet.run([{**case, "observation_delay": d} for d in (1, 3)], Controller(prior_only), seed=0)
+    rows = fleet.run([{**case, "observation_delay": d} for d in (1, 3)], rb.Told(prior_only), seed=0)
     assert all(r["completed"] and r["mean_mm"] < 1.0 and r["final_mm"] < 1.0 for r in rows), rows
 
 
